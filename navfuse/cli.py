@@ -1,0 +1,111 @@
+"""The ``navfuse`` command: a thin layer over the package (argument parsing, files, exit codes).
+
+Exit codes: 0 success; 2 unusable input or a usage error (one line on stderr
+naming the file and the problem, never a traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Optional
+
+from navfuse.io.mavlink import LogError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+BUNDLED_LOG = REPO_ROOT / "logs" / "px4_octo_2015-06-11.px4log"
+
+
+class UsageError(Exception):
+    """A mistake in what the user asked for (the CLI prints it, exit 2)."""
+
+
+def _interactive() -> bool:
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+@contextmanager
+def _progress_bar(total_bytes: int, desc: str):
+    """A byte-count progress bar on a terminal; nothing in CI or a pipe."""
+    if not _interactive() or total_bytes <= 0:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total_bytes, unit="B", unit_scale=True, desc=desc, leave=False) as bar:
+        yield bar.update
+
+
+def cmd_inspect(args) -> int:
+    from navfuse.io.inspect import format_summary, summarize
+
+    path = args.log
+    size = os.path.getsize(path) if os.path.isfile(path) else 0
+    with _progress_bar(size, "inspect") as progress:
+        summary = summarize(path, progress=progress, sysid=args.sysid)
+    if sum(m["count"] for m in summary["messages"].values()) == 0:
+        raise LogError(path, f"no complete message found ({summary['skipped_bytes']} bytes, all skipped)")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary))
+    if summary["sensors"]["imu"] is None:
+        print(f"navfuse: error: {path}: no IMU messages found; the log cannot be navigated", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """The whole chain on the bundled default. At this stage: the bundled log's summary."""
+    from navfuse.io.inspect import format_summary, summarize
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not BUNDLED_LOG.is_file():
+        raise UsageError(f"{BUNDLED_LOG}: the bundled sample log is missing (is this a full checkout?)")
+    summary = summarize(str(BUNDLED_LOG))
+    (out / "inspect.json").write_text(json.dumps(summary, indent=2) + "\n")
+    text = format_summary(summary)
+    (out / "summary.txt").write_text(text + "\n")
+    print(text)
+    print(f"\nwritten: {out / 'inspect.json'}, {out / 'summary.txt'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="navfuse", description="GPS-denied navigation and AR overlay for UAV ground stations")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sp = sub.add_parser("inspect", help="message types, rates, duration and sensors of a log")
+    sp.add_argument("log", help=".tlog, DataFlash .bin/.log or PX4 .px4log")
+    sp.add_argument("--json", action="store_true", help="print JSON instead of text")
+    sp.add_argument("--sysid", type=int, default=None, help="vehicle system id in a multi-vehicle tlog")
+    sp.set_defaults(func=cmd_inspect)
+
+    sp = sub.add_parser("demo", help="the whole chain on the bundled default")
+    sp.add_argument("--out", required=True, help="output directory")
+    sp.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Optional[list] = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (LogError, UsageError) as e:
+        print(f"navfuse: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # an output directory we cannot write, a disk that is full
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"navfuse: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("navfuse: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

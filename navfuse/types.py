@@ -1,0 +1,208 @@
+"""Measurement and solution records: the vocabulary between sources, estimator and outputs.
+
+Every record carries ``t``: float64 seconds on the run's single clock (the
+vehicle's boot time for MAVLink and DataFlash logs; the data set's own clock for
+the other readers). Units are SI and frames are in the field names (see
+:mod:`navfuse.geo` for the conventions): ``accel_mps2`` is specific force in the
+sensor frame (FRD for autopilot IMUs), ``vel_ned_mps`` a velocity in NED axes,
+``rpy_rad`` MAVLink ZYX Euler angles of the FRD body in NED. Geodetic latitude
+and longitude are in degrees, heights in metres (MSL as logs give them).
+
+``source`` names where a record came from (``"HIGHRES_IMU"``, ``"DF:GPS[0]"``,
+``"kitti"``...), so a consumer can tell instances apart and a report can say
+what was used.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional, Union
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class ImuSample:
+    """Specific force (m/s^2, gravity included: ~-9.81 on z at rest in FRD) and angular rate."""
+
+    t: float
+    accel_mps2: np.ndarray
+    gyro_radps: np.ndarray
+    source: str = ""
+
+
+@dataclass(slots=True)
+class GnssFix:
+    """A GNSS receiver solution as the receiver reported it.
+
+    ``h_acc_m``/``v_acc_m`` are 1-sigma-like accuracies when the message has them
+    (HDOP/VDOP-derived or EPH/EPV otherwise; ``None`` when unknown). ``fix_type``
+    follows MAVLink's GPS_FIX_TYPE (0-1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float,
+    6 RTK fixed). ``jamming_state``/``spoofing_state`` are the receiver's own
+    flags where the message carries them (MAVLink GPS_JAMMING_STATE /
+    GPS_SPOOFING_STATE: 0 unknown, 1 ok, 2 mitigated, 3 detected): evidence, not
+    verdicts. ``gps_time_s`` is the receiver's own time stamp when known.
+    """
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_mps: Optional[np.ndarray]
+    h_acc_m: Optional[float]
+    v_acc_m: Optional[float]
+    fix_type: int
+    n_sats: int
+    source: str = ""
+    vel_acc_mps: Optional[float] = None
+    gps_time_s: Optional[float] = None
+    jamming_state: Optional[int] = None
+    spoofing_state: Optional[int] = None
+
+
+@dataclass(slots=True)
+class BaroSample:
+    """Barometric altitude (m, as the autopilot computes it) and pressure (Pa) when known."""
+
+    t: float
+    alt_m: Optional[float]
+    pressure_pa: Optional[float] = None
+    source: str = ""
+
+
+@dataclass(slots=True)
+class AttitudeRef:
+    """The autopilot's own attitude: a reference for comparison, never fused."""
+
+    t: float
+    rpy_rad: np.ndarray
+    source: str = ""
+
+
+@dataclass(slots=True)
+class OnboardEstimate:
+    """The autopilot's own navigation solution (GLOBAL_POSITION_INT, POS, GPOS...).
+
+    A reference to compare against when a log has no truth; never fused.
+    """
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_mps: Optional[np.ndarray] = None
+    rpy_rad: Optional[np.ndarray] = None
+    source: str = ""
+
+
+@dataclass(slots=True)
+class Truth:
+    """Ground truth (simulator state, RTK reference). Never fused; used for metrics."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_mps: Optional[np.ndarray] = None
+    rpy_rad: Optional[np.ndarray] = None
+    source: str = ""
+
+
+@dataclass(slots=True)
+class CameraEvent:
+    """A camera shutter event logged by the autopilot, with its own pose tag when given."""
+
+    t: float
+    seq: int
+    lat_deg: Optional[float] = None
+    lon_deg: Optional[float] = None
+    alt_m: Optional[float] = None
+    rpy_rad: Optional[np.ndarray] = None
+    source: str = ""
+
+
+@dataclass(slots=True)
+class GimbalAttitude:
+    """Gimbal device attitude ``q_wxyz`` = R_frame_cam-mount, Hamilton (w, x, y, z).
+
+    ``frame`` is ``"earth"`` (relative to NED) or ``"vehicle"`` (relative to the
+    body, or yaw relative to the vehicle heading: MAVLink's
+    GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME), as the message's flags say.
+    """
+
+    t: float
+    q_wxyz: np.ndarray
+    frame: str
+    flags: int = 0
+    source: str = ""
+
+
+@dataclass(slots=True)
+class MissionItem:
+    """One mission (route) item as uploaded to or read from the vehicle."""
+
+    t: float
+    seq: int
+    command: int
+    frame: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    params: tuple = ()
+    source: str = ""
+
+
+@dataclass(slots=True)
+class StreamEvent:
+    """Something a reader had to handle in the stream (a clock jump, a reboot...)."""
+
+    t: float
+    kind: str
+    detail: str = ""
+
+
+@dataclass(slots=True)
+class CameraFrame:
+    """A video frame: pixels in memory or a path, with the gimbal and intrinsics at ``t``."""
+
+    t: float
+    image: Optional[np.ndarray] = None
+    path: Optional[str] = None
+    gimbal: Any = None
+    intrinsics: Any = None
+
+
+@dataclass(slots=True)
+class PoseFix:
+    """An absolute 6-DoF pose fix from a registration front end.
+
+    ``T_enu_body`` is a gtsam ``Pose3``; ``covariance`` 6x6 in gtsam's tangent
+    ordering (rotation first, then translation, in the body frame).
+    """
+
+    t: float
+    T_enu_body: Any
+    covariance: np.ndarray
+    source: str
+    quality: dict = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class NavSolution:
+    """The estimator's output at ``t``: position, velocity, attitude and uncertainty.
+
+    ``covariance`` is 9x9 over (attitude [rad, body], position [m, ENU],
+    velocity [m/s, ENU]); ``gnss_state`` is the integrity monitor's state name.
+    """
+
+    t: float
+    p_enu: np.ndarray
+    lla: tuple
+    v_enu: np.ndarray
+    R_enu_body: np.ndarray
+    covariance: np.ndarray
+    gnss_state: str = "trusted"
+    flags: tuple = ()
+
+
+Measurement = Union[ImuSample, GnssFix, BaroSample, AttitudeRef, OnboardEstimate, Truth,
+                    CameraEvent, GimbalAttitude, MissionItem, StreamEvent, CameraFrame, PoseFix]

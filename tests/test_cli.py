@@ -1,0 +1,88 @@
+"""The command line: inspect's JSON contract, and one clear line (exit 2) for every bad input."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import BUNDLED_PX4LOG
+from navfuse.cli import main
+from navfuse.io.tlog_writer import TlogWriter
+from logfactory import T0_UNIX, write_vehicle_tlog
+
+
+def test_inspect_json_contract(capsys):
+    assert main(["inspect", str(BUNDLED_PX4LOG), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("file", "format", "duration_s", "messages", "sensors", "warnings", "skipped_bytes"):
+        assert key in out
+    for key in ("imu", "gnss", "baro", "truth", "onboard_estimate", "camera"):
+        assert key in out["sensors"]
+    assert out["messages"]["IMU"]["count"] == 5742
+    assert 75 <= out["sensors"]["imu"]["rate_hz"] <= 90
+
+
+def test_inspect_text(capsys):
+    assert main(["inspect", str(BUNDLED_PX4LOG)]) == 0
+    out = capsys.readouterr().out
+    assert "DF:IMU" in out and "dataflash" in out
+
+
+def _no_imu_tlog(path):
+    with TlogWriter(path) as w:
+        for i in range(20):
+            w.write(w.mav.gps_raw_int_encode(1000 * i, 3, 1, 2, 3, 100, 100, 0, 0, 9), T0_UNIX + 0.2 * i)
+
+
+def _cases(tmp_path):
+    good = tmp_path / "good.tlog"
+    write_vehicle_tlog(good, duration_s=1.0)
+    data = good.read_bytes()
+    rng = np.random.default_rng(7)
+    files = {
+        "missing": (tmp_path / "nope.tlog", None, "no such file"),
+        "empty": (tmp_path / "empty.tlog", b"", "empty file"),
+        "random": (tmp_path / "random.bin", rng.integers(0, 256, 20000, dtype=np.uint8).tobytes(), "not a MAVLink"),
+        "truncated": (tmp_path / "trunc.tlog", data[:30], "truncated inside its first message"),
+        "no_imu": (tmp_path / "noimu.tlog", None, "no IMU"),
+        "directory": (tmp_path, None, "is a directory"),
+    }
+    for name, (path, content, _) in files.items():
+        if content is not None:
+            path.write_bytes(content)
+    _no_imu_tlog(files["no_imu"][0])
+    return files
+
+
+@pytest.mark.parametrize("case", ["missing", "empty", "random", "truncated", "no_imu", "directory"])
+def test_bad_input_one_line_exit_2(tmp_path, capsys, case):
+    path, _, problem = _cases(tmp_path)[case]
+    assert main(["inspect", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert problem in err[0] and str(path) in err[0] and "Traceback" not in err[0]
+
+
+def test_cut_mid_message_is_usable_with_a_warning(tmp_path, capsys):
+    good = tmp_path / "good.tlog"
+    write_vehicle_tlog(good, duration_s=1.0)
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(good.read_bytes()[:-9])
+    assert main(["inspect", str(cut), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["skipped_bytes"] > 0 and any("ends inside a message" in w for w in out["warnings"])
+
+
+def test_console_script_no_traceback(tmp_path):
+    """The real process: exit 2 and one line, for a user mistake."""
+    r = subprocess.run([sys.executable, "-m", "navfuse.cli", "inspect", str(tmp_path / "missing.tlog")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_demo_writes_summary(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    s = json.loads((tmp_path / "demo" / "inspect.json").read_text())
+    assert s["sensors"]["imu"]["count"] == 5742

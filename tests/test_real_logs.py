@@ -1,0 +1,114 @@
+"""The reader on real logs recorded by others, and on real logs damaged at random."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import BUNDLED_PX4LOG, SITL_TLOG
+from navfuse.io.inspect import summarize
+from navfuse.io.mavlink import LogError, LogReader
+from navfuse.types import GnssFix, ImuSample, Truth
+
+
+def test_px4log_summary():
+    s = summarize(str(BUNDLED_PX4LOG))
+    assert s["format"] == "dataflash"
+    assert 75 <= s["sensors"]["imu"]["rate_hz"] <= 90
+    assert 4 <= s["sensors"]["gnss"]["rate_hz"] <= 6
+    assert 65 <= s["duration_s"] <= 75
+    assert s["sensors"]["onboard_estimate"]["source"] == "DF:GPOS"
+    assert s["skipped_bytes"] == 0 and not s["warnings"]
+
+
+def test_px4log_physics():
+    """On the ground at the start, the accelerometer reads ~1 g; fixes sit near Purdue (40.47 N, 86.97 W)."""
+    imu, gps = [], []
+    for r in LogReader(str(BUNDLED_PX4LOG)):
+        if isinstance(r, ImuSample):
+            imu.append(r)
+        elif isinstance(r, GnssFix):
+            gps.append(r)
+    norms = np.array([np.linalg.norm(r.accel_mps2) for r in imu[:200]])
+    assert abs(np.median(norms) - 9.81) < 0.3
+    assert np.median([r.accel_mps2[2] for r in imu[:200]]) < -9.0  # FRD: z down, specific force up
+    assert all(abs(g.lat_deg - 40.466) < 0.01 and abs(g.lon_deg + 86.970) < 0.01 for g in gps if g.fix_type >= 3)
+
+
+def test_sitl_tlog_summary(sitl_tlog):
+    s = summarize(str(sitl_tlog))
+    assert s["format"] == "tlog"
+    assert s["sensors"]["imu"] is not None and s["sensors"]["gnss"] is not None
+    assert s["sensors"]["truth"]["source"] == "SIMSTATE"
+    assert s["sensors"]["onboard_estimate"]["source"] == "GLOBAL_POSITION_INT"
+    assert any("too low for good preintegration" in w for w in s["warnings"])
+    assert 8 <= s["sensors"]["imu"]["rate_hz"] <= 12
+    # 301.7 s simulated after the autotest's reboot, plus the 6 s before it: one clock, both segments.
+    assert 300 <= s["duration_s"] <= 310 and s["clock"]["jumps_back"] == 1
+
+
+def test_sitl_truth_and_gnss_agree(sitl_tlog):
+    """SIMSTATE and a 3D GPS fix at the same time are metres apart (SITL's GPS is near-perfect)."""
+    from navfuse.geo import LocalFrame
+
+    truth, gps = [], []
+    for r in LogReader(str(sitl_tlog)):
+        if isinstance(r, Truth):
+            truth.append(r)
+        elif isinstance(r, GnssFix) and r.fix_type >= 3:
+            gps.append(r)
+    frame = LocalFrame(truth[0].lat_deg, truth[0].lon_deg, 0.0)
+    tt = np.array([r.t for r in truth])
+    pt = frame.lla_to_enu([r.lat_deg for r in truth], [r.lon_deg for r in truth], np.zeros(len(truth)))
+    errs = []
+    for g in gps[::10]:
+        k = np.searchsorted(tt, g.t)
+        if 0 < k < len(tt):
+            pg = frame.lla_to_enu(g.lat_deg, g.lon_deg, 0.0)
+            errs.append(np.linalg.norm((pg - pt[k])[:2]))
+    assert len(errs) > 50 and np.median(errs) < 2.0
+
+
+def _corpus():
+    out = [BUNDLED_PX4LOG.read_bytes()[:400_000]]
+    if SITL_TLOG.exists():
+        out.append(SITL_TLOG.read_bytes()[:400_000])
+    return out
+
+
+CORPUS = _corpus()
+
+
+@st.composite
+def damaged(draw):
+    data = bytearray(draw(st.sampled_from(CORPUS)))
+    for _ in range(draw(st.integers(0, 20))):  # bit flips
+        i = draw(st.integers(0, len(data) - 1))
+        data[i] ^= 1 << draw(st.integers(0, 7))
+    if draw(st.booleans()):  # splice: a copy of one region over another
+        a, b = sorted(draw(st.lists(st.integers(0, len(data) - 1), min_size=2, max_size=2)))
+        c = draw(st.integers(0, len(data) - 1))
+        data[c:c] = data[a:min(b, a + 5000)]
+    if draw(st.booleans()):  # truncation
+        data = data[:draw(st.integers(0, len(data)))]
+    return bytes(data)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(damaged())
+def test_damaged_real_logs_never_raise(tmp_path_factory, data):
+    path = tmp_path_factory.mktemp("dmg") / "damaged.bin"
+    path.write_bytes(data)
+    try:
+        reader = LogReader(str(path))
+        recs = list(reader)
+    except LogError as e:
+        assert str(path) in str(e)  # unusable as a whole: a clear error, nothing else
+        return
+    t = [r.t for r in recs]
+    assert t == sorted(t)
+    assert all(math.isfinite(x) for x in t)
+    for r in recs:
+        if isinstance(r, ImuSample):
+            assert r.accel_mps2.shape == (3,) and r.gyro_radps.shape == (3,)

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Set-up for navfuse: system libraries (when root and missing), a venv, the package.
+# Idempotent: the Makefile runs it only when pyproject.toml or this file changed.
+set -euo pipefail
+venv="${1:-.venv}"
+
+# Open3D's pybind module links these; a bare Debian/Ubuntu lacks some of them.
+need_libs=(libusb-1.0.so.0 libgomp.so.1 libGL.so.1 libEGL.so.1 libX11.so.6 libudev.so.1)
+need_pkgs=(libusb-1.0-0 libgomp1 libgl1 libegl1 libx11-6 libudev1)
+missing=()
+for i in "${!need_libs[@]}"; do
+  if ! ldconfig -p 2>/dev/null | grep -q "${need_libs[$i]}"; then
+    missing+=("${need_pkgs[$i]}")
+  fi
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+    echo "setup: installing system libraries: ${missing[*]}"
+    apt-get update -qq >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+  else
+    echo "setup: warning: missing system libraries ${missing[*]} (install them with your package manager; Open3D needs them)" >&2
+  fi
+fi
+
+py="${PYTHON:-python3}"
+"$py" - <<'PYEOF'
+import sys
+if sys.version_info < (3, 10):
+    sys.exit(f"setup: Python >= 3.10 is needed, found {sys.version.split()[0]}")
+PYEOF
+
+if [ ! -x "$venv/bin/python" ]; then
+  echo "setup: creating $venv"
+  "$py" -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install -q --disable-pip-version-check -e ".[dev]"
+echo "setup: ready ($("$venv/bin/python" --version), $venv)"
