@@ -79,11 +79,8 @@ class AttitudeRef:
 
 
 @dataclass(slots=True)
-class OnboardEstimate:
-    """The autopilot's own navigation solution (GLOBAL_POSITION_INT, POS, GPOS...).
-
-    A reference to compare against when a log has no truth; never fused.
-    """
+class _PositionRecord:
+    """A full navigation state from somewhere else than navfuse (shared fields)."""
 
     t: float
     lat_deg: float
@@ -95,16 +92,19 @@ class OnboardEstimate:
 
 
 @dataclass(slots=True)
-class Truth:
-    """Ground truth (simulator state, RTK reference). Never fused; used for metrics."""
+class OnboardEstimate(_PositionRecord):
+    """The autopilot's own navigation solution (GLOBAL_POSITION_INT, POS, GPOS...).
 
-    t: float
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    vel_ned_mps: Optional[np.ndarray] = None
-    rpy_rad: Optional[np.ndarray] = None
-    source: str = ""
+    A reference to compare against when a log has no truth; never fused.
+    """
+
+
+@dataclass(slots=True)
+class Truth(_PositionRecord):
+    """Ground truth (simulator state, RTK reference). Never fused; used for metrics.
+
+    ``alt_m`` is NaN where the source has no height (ArduPilot's SIMSTATE).
+    """
 
 
 @dataclass(slots=True)

@@ -223,3 +223,40 @@ def test_unusable_inputs_raise_log_error(tmp_path, content, problem):
     with pytest.raises(LogError) as e:
         LogReader(str(path))
     assert problem in str(e.value) and str(path) in str(e.value)
+
+
+def test_gps_input_camera_and_gimbal(tmp_path):
+    from navfuse.types import CameraEvent, GimbalAttitude
+
+    mavlink = __import__("pymavlink.dialects.v20.all", fromlist=["all"])
+    path = tmp_path / "cam.tlog"
+    with TlogWriter(path) as w:
+        m = w.mav
+        gimbal = w.sender(1, 154)
+        flags = mavlink.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+        for i in range(10):
+            t_ms = 2000 + 100 * i
+            a = T0_UNIX + 0.1 * i
+            w.write(m.scaled_imu2_encode(t_ms, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0), a)
+            if i == 0:
+                w.write(m.system_time_encode(int((T0_UNIX + 10) * 1e6), 2050), a + 0.01)
+            if i == 1:
+                w.write(m.gps_input_encode(2_100_000, 0, 0, 0, 0, 3, int(-35e7), int(149e7), 600.0, 0.9, 1.2,
+                                           1.0, 2.0, -0.5, 0.3, 1.1, 1.7, 15), a + 0.01)
+            if i == 3:
+                # Stamped in Unix time: mapped to boot time through SYSTEM_TIME.
+                w.write(m.camera_feedback_encode(int((T0_UNIX + 10 + 0.3) * 1e6), 1, 0, 4, int(-35e7),
+                                                 int(149e7), 610.0, 60.0, 1.0, -2.0, 90.0, 8.0, 0), a + 0.01)
+            if i == 4:
+                w.write(gimbal.gimbal_device_attitude_status_encode(
+                    0, 0, 999999, flags, [0.9238795, 0, 0.3826834, 0], 0, 0, 0, 0), a + 0.01, sender=gimbal)
+    recs, stats = read_log(str(path), gnss_source="GPS_INPUT")
+    assert stats.imu_source == "SCALED_IMU2"
+    fix = _of(recs, GnssFix)[0]
+    assert fix.source == "GPS_INPUT" and fix.h_acc_m == pytest.approx(1.1) and fix.n_sats == 15
+    np.testing.assert_allclose(fix.vel_ned_mps, [1.0, 2.0, -0.5])
+    cam = _of(recs, CameraEvent)[0]
+    assert cam.seq == 4 and cam.t == pytest.approx(2.35, abs=1e-3)
+    g = _of(recs, GimbalAttitude)[0]
+    assert g.frame == "vehicle_yaw" and g.t == pytest.approx(2.4)  # the gimbal's own clock is not used
+    np.testing.assert_allclose(g.q_wxyz, [0.9238795, 0, 0.3826834, 0], atol=1e-6)

@@ -256,6 +256,21 @@ class _Chunks:
     def remaining(self) -> int:
         return len(self.buf) - self.pos
 
+    def skip_byte(self, stats: "ReaderStats", resyncing: bool) -> bool:
+        """Step over one byte that starts no valid record; a new damaged region is counted."""
+        if not resyncing:
+            stats.bad_regions += 1
+        stats.skipped_bytes += 1
+        self.pos += 1
+        return True
+
+    def skip_tail(self, stats: "ReaderStats") -> None:
+        """The file ends inside a record: count what is left as skipped."""
+        rest = self.remaining()
+        stats.truncated_tail_bytes += rest
+        stats.skipped_bytes += rest
+        self.pos = len(self.buf)
+
 
 # ---------------------------------------------------------------------------
 # tlog framing
@@ -282,19 +297,14 @@ def iter_tlog_frames(f, stats: ReaderStats, wanted: set[int], mavlink, progress=
     resyncing = False
     while True:
         if not ch.ensure(16):
-            rest = ch.remaining()
-            if rest:
-                stats.truncated_tail_bytes += rest
-                stats.skipped_bytes += rest
+            ch.skip_tail(stats)
             return
         buf, i = ch.buf, ch.pos
         n = _frame_len_at(buf, i)
         good = False
         if n is not None:
             if not ch.ensure(n):
-                rest = ch.remaining()
-                stats.truncated_tail_bytes += rest
-                stats.skipped_bytes += rest
+                ch.skip_tail(stats)
                 return
             buf, i = ch.buf, ch.pos
             arrival_us = TLOG_STAMP.unpack_from(buf, i)[0]
@@ -315,11 +325,7 @@ def iter_tlog_frames(f, stats: ReaderStats, wanted: set[int], mavlink, progress=
                     # An unknown id cannot be checked: accept it only in step.
                     good = ok is True or (ok is None and not resyncing)
         if not good:
-            if not resyncing:
-                stats.bad_regions += 1
-                resyncing = True
-            stats.skipped_bytes += 1
-            ch.pos += 1
+            resyncing = ch.skip_byte(stats, resyncing)
             continue
         resyncing = False
         last_arrival_us = arrival_us
@@ -381,18 +387,13 @@ def iter_dataflash_binary(f, stats: ReaderStats, wanted: set[str], progress=None
     resyncing = False
     while True:
         if not ch.ensure(3):
-            rest = ch.remaining()
-            if rest:
-                stats.truncated_tail_bytes += rest
-                stats.skipped_bytes += rest
+            ch.skip_tail(stats)
             return
         buf, i = ch.buf, ch.pos
         dft = types.get(buf[i + 2]) if buf[i] == 0xA3 and buf[i + 1] == 0x95 else None
         if dft is not None:
             if not ch.ensure(dft.length):
-                rest = ch.remaining()
-                stats.truncated_tail_bytes += rest
-                stats.skipped_bytes += rest
+                ch.skip_tail(stats)
                 return
             buf, i = ch.buf, ch.pos
             if resyncing and ch.ensure(dft.length + 2):
@@ -401,11 +402,7 @@ def iter_dataflash_binary(f, stats: ReaderStats, wanted: set[str], progress=None
                 if buf[j] != 0xA3 or buf[j + 1] != 0x95:
                     dft = None  # a header-like pair of bytes inside damaged data
         if dft is None:
-            if not resyncing:
-                stats.bad_regions += 1
-                resyncing = True
-            stats.skipped_bytes += 1
-            ch.pos += 1
+            resyncing = ch.skip_byte(stats, resyncing)
             continue
         resyncing = False
         body_start = i + 3
