@@ -57,7 +57,9 @@ Camera frame
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -109,6 +111,8 @@ def ecef_to_lla(p_ecef) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     poles, where it is undefined, is ``atan2(y, x)`` (0 on the axis itself).
     """
     p_ecef = np.asarray(p_ecef, dtype=np.float64)
+    if p_ecef.ndim == 1:
+        return _ecef_to_lla_scalar(float(p_ecef[0]), float(p_ecef[1]), float(p_ecef[2]))
     x, y, z = p_ecef[..., 0], p_ecef[..., 1], p_ecef[..., 2]
     p = np.hypot(x, y)
     lon = np.arctan2(y, x)
@@ -121,6 +125,20 @@ def ecef_to_lla(p_ecef) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sin_lat, cos_lat = np.sin(lat), np.cos(lat)
     h = p * cos_lat + z * sin_lat - WGS84_A_M * np.sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat)
     return np.degrees(lat), np.degrees(lon), h
+
+
+def _ecef_to_lla_scalar(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`ecef_to_lla` for one point with ``math`` (the same iterations, ~20x faster than numpy)."""
+    p = math.hypot(x, y)
+    lon = math.atan2(y, x)
+    beta = math.atan2(z, (1.0 - WGS84_F) * p)
+    for _ in range(3):
+        sb, cb = math.sin(beta), math.cos(beta)
+        lat = math.atan2(z + WGS84_EP2 * WGS84_B_M * sb**3, p - WGS84_E2 * WGS84_A_M * cb**3)
+        beta = math.atan2((1.0 - WGS84_F) * math.sin(lat), math.cos(lat))
+    sl, cl = math.sin(lat), math.cos(lat)
+    h = p * cl + z * sl - WGS84_A_M * math.sqrt(1.0 - WGS84_E2 * sl * sl)
+    return math.degrees(lat), math.degrees(lon), h
 
 
 # --------------------------------------------------------------------------
@@ -148,11 +166,11 @@ class LocalFrame:
     lon0_deg: float
     alt0_m: float
 
-    @property
+    @cached_property
     def p0_ecef(self) -> np.ndarray:
         return lla_to_ecef(self.lat0_deg, self.lon0_deg, self.alt0_m)
 
-    @property
+    @cached_property
     def R_enu_ecef(self) -> np.ndarray:
         return R_enu_ecef(self.lat0_deg, self.lon0_deg)
 

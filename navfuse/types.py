@@ -191,17 +191,38 @@ class NavSolution:
     """The estimator's output at ``t``: position, velocity, attitude and uncertainty.
 
     ``covariance`` is 9x9 over (attitude [rad, body], position [m, ENU],
-    velocity [m/s, ENU]); ``gnss_state`` is the integrity monitor's state name.
+    velocity [m/s, ENU]); ``lla`` is (lat_deg, lon_deg, alt_m); ``gnss_state``
+    is the integrity monitor's state name. An estimator emitting at IMU rate
+    may pass ``derive`` instead of ``lla``/``covariance``: a function giving
+    both, called on first access (most outputs of a replay are never read).
     """
 
     t: float
     p_enu: np.ndarray
-    lla: tuple
     v_enu: np.ndarray
     R_enu_body: np.ndarray
-    covariance: np.ndarray
     gnss_state: str = "trusted"
     flags: tuple = ()
+    _lla: Optional[tuple] = None
+    _covariance: Optional[np.ndarray] = None
+    derive: Optional[Any] = None
+
+    @property
+    def lla(self) -> tuple:
+        if self._lla is None:
+            self._lla, self._covariance = self.derive()
+        return self._lla
+
+    @property
+    def covariance(self) -> np.ndarray:
+        if self._covariance is None:
+            self._lla, self._covariance = self.derive()
+        return self._covariance
+
+    @property
+    def sigma_enu_m(self) -> np.ndarray:
+        """1-sigma of the position along E, N, U."""
+        return np.sqrt(np.diag(self.covariance)[3:6])
 
 
 Measurement = Union[ImuSample, GnssFix, BaroSample, AttitudeRef, OnboardEstimate, Truth,

@@ -1,0 +1,242 @@
+"""Initial alignment: the full attitude, velocity and position from GNSS positions and preintegrated IMU.
+
+No stillness and no magnetometer are needed. Over a window starting at the
+first fix (time 0), the IMU is preintegrated in the body frame at the start
+(``dP_j, dV_j, dR_j`` to each later fix time ``t_j``, zero bias). GTSAM's
+preintegration identities then hold with the unknown start state::
+
+    p_j = p_0 + v_0 t_j + 1/2 g t_j^2 + R_0 dP_j
+    v_j = v_0 + g t_j + R_0 dV_j                  (when the receiver gives velocity)
+
+They are *linear* in ``(p_0, v_0, M = R_0)``: stacking every fix gives a
+linear least-squares problem in 15 unknowns whose ``M``, projected onto SO(3)
+(SVD polar factor with det +1), starts a Gauss-Newton refinement over the 9
+true unknowns ``(p_0, v_0, delta)`` with ``R_0 <- Exp(delta) R_0`` (``delta`` in
+the ENU frame, so its third component is yaw) and the Jacobian
+``d(R_0 dP_j)/d(delta) = -[R_0 dP_j]x``. The relaxed linear problem has more
+freedom than a rotation and is biased by noise; the refinement is not, and it
+is started from eight yaws about the linear answer so a poor start cannot
+trap it. Gravity in ``dP`` fixes roll and pitch; horizontal acceleration
+(turns, speed changes) fixes yaw. The yaw's standard deviation comes from the
+Gauss-Newton covariance, so the caller can tell an observable alignment from a
+guess; on a straight, steady track it falls back on the course over ground
+(``course_yaw``), which is right for cars and fixed wings.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from navfuse.geo import R_ENU_NED, R_NED_ENU, R_to_euler_zyx, euler_zyx_to_R, rot_z
+
+
+@dataclass
+class Alignment:
+    R_enu_body_0: np.ndarray  # attitude at the window start
+    p_enu_0: np.ndarray
+    v_enu_0: np.ndarray
+    yaw_sigma_rad: float
+    residual_rms_m: float
+    method: str  # "wahba_ls" or "course"
+
+
+def _polar_so3(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _rows(t, dP, p_meas, g_enu):
+    """Design rows of the position equations for one fix: A x = b, x = [p0, v0, vec(M)]."""
+    A = np.zeros((3, 15))
+    A[:, 0:3] = np.eye(3)
+    A[:, 3:6] = np.eye(3) * t
+    A[:, 6:15] = np.kron(dP.reshape(1, 3), np.eye(3))  # M dP = (dP^T kron I) vec_colmajor(M)
+    b = p_meas - 0.5 * g_enu * t * t
+    return A, b
+
+
+def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8):
+    """Refine ``(p0, v0, R0)``; returns them, the residuals (N, 3) and the 9x9 normal matrix."""
+    from navfuse.geo import skew
+
+    p0 = np.zeros(3)
+    v0 = np.zeros(3)
+    n = len(t)
+    b = p_meas - 0.5 * g_enu * t[:, None] ** 2
+    J = np.zeros((3 * n, 9))
+    for j, tj in enumerate(t):
+        J[3 * j:3 * j + 3, 0:3] = np.eye(3)
+        J[3 * j:3 * j + 3, 3:6] = np.eye(3) * tj
+    for it in range(iters):
+        RdP = dP @ R0.T
+        res = b - p0 - np.outer(t, v0) - RdP
+        for j in range(n):
+            J[3 * j:3 * j + 3, 6:9] = -skew(RdP[j])
+        dx, *_ = np.linalg.lstsq(J, res.reshape(-1), rcond=None)
+        p0 = p0 + dx[0:3]
+        v0 = v0 + dx[3:6]
+        R0 = _exp_so3(dx[6:9]) @ R0
+        if np.linalg.norm(dx[6:9]) < 1e-10 and it > 0:
+            break
+    res = b - p0 - np.outer(t, v0) - dP @ R0.T
+    return p0, v0, R0, res, J.T @ J
+
+
+def _exp_so3(w):
+    th = np.linalg.norm(w)
+    from navfuse.geo import skew
+
+    K = skew(w)
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * (K @ K)
+
+
+def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray, sigma_m: float = 1.0,
+                         gravity_mps2: float = 9.80665) -> Optional[Alignment]:
+    """Align from ``N >= 5`` fixes: times from the window start (s), ENU positions, preintegrated ``dP``.
+
+    Returns ``None`` when the problem is degenerate (too few fixes, no motion
+    information at all).
+    """
+    t = np.asarray(t_s, dtype=float)
+    p = np.asarray(p_enu, dtype=float)
+    dP = np.asarray(dP_body, dtype=float)
+    if len(t) < 5 or t[-1] - t[0] < 1.0:
+        return None
+    g = np.array([0.0, 0.0, -gravity_mps2])
+    A = np.vstack([_rows(tj, dPj, pj, g)[0] for tj, dPj, pj in zip(t, dP, p)])
+    b = np.concatenate([_rows(tj, dPj, pj, g)[1] for tj, dPj, pj in zip(t, dP, p)])
+    x, *_ = np.linalg.lstsq(A, b, rcond=None)
+    if not np.all(np.isfinite(x)):
+        return None
+    R_lin = _polar_so3(x[6:15].reshape(3, 3, order="F"))
+    best = None
+    for k in range(8):
+        p0, v0, R0, res, H = _gauss_newton(rot_z(k * np.pi / 4) @ R_lin, t, dP, p, g)
+        cost = float(np.sum(res**2))
+        if np.all(np.isfinite(res)) and (best is None or cost < best[0]):
+            best = (cost, p0, v0, R0, res, H)
+    if best is None:
+        return None
+    _, p0, v0, R0, res, H = best
+    rms = float(np.sqrt(np.mean(res**2)))
+    sigma2 = max(sigma_m, rms) ** 2
+    try:
+        cov = np.linalg.inv(H) * sigma2
+        yaw_sigma = float(np.sqrt(max(cov[8, 8], 0.0)))
+    except np.linalg.LinAlgError:
+        yaw_sigma = float("inf")
+    return Alignment(R0, p0, v0, yaw_sigma, rms, "wahba_ls")
+
+
+def course_yaw(al: Alignment) -> Alignment:
+    """Replace the yaw by the course over ground (nose along the horizontal velocity)."""
+    roll, pitch, _ = R_to_euler_zyx(R_NED_ENU @ al.R_enu_body_0)
+    course = float(np.arctan2(al.v_enu_0[0], al.v_enu_0[1]))  # from north towards east
+    R0 = R_ENU_NED @ euler_zyx_to_R(roll, pitch, course)
+    return Alignment(R0, al.p_enu_0, al.v_enu_0, np.radians(15.0), al.residual_rms_m, "course")
+
+
+@dataclass
+class InitialState:
+    """The state at the last fix of an alignment window, ready to start an estimator."""
+
+    t: float
+    R_enu_body: np.ndarray
+    p_enu: np.ndarray
+    v_enu: np.ndarray
+    alignment: Alignment
+    imu_after: list  # (t, accel, gyro) samples after ``t``, to be replayed
+
+
+class AlignmentWindow:
+    """Collect IMU samples and fixes from the first fix on; :meth:`add_fix` returns an InitialState when ready.
+
+    Ready means: at least ``window_s`` and 5 fixes, and a yaw standard deviation
+    below ``max_yaw_sigma_rad``. Past ``max_window_s`` a moving vehicle falls
+    back on the course over ground; a still one keeps a bounded window and waits.
+    """
+
+    def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
+                 min_speed_mps: float = 2.0, gravity_mps2: float = 9.80665):
+        self.window_s = window_s
+        self.max_window_s = max_window_s
+        self.max_yaw_sigma_rad = max_yaw_sigma_rad
+        self.min_speed_mps = min_speed_mps
+        self.gravity_mps2 = gravity_mps2
+        self.imu: list = []
+        self.fixes: list = []  # (t, p_enu, sigma_h)
+
+    def add_imu(self, t: float, accel, gyro) -> None:
+        if self.fixes or not self.imu:
+            self.imu.append((t, accel, gyro))
+        else:
+            self.imu[-1] = (t, accel, gyro)  # before the first fix only the latest sample matters
+
+    def add_fix(self, t: float, p_enu, sigma_h_m: float) -> Optional[InitialState]:
+        if not self.imu:
+            return None
+        self.fixes.append((t, np.asarray(p_enu, dtype=float), float(sigma_h_m)))
+        if len(self.fixes) < 5 or self.fixes[-1][0] - self.fixes[0][0] < self.window_s:
+            return None
+        return self._try()
+
+    def _preintegrate(self):
+        import gtsam
+
+        pim = gtsam.PreintegratedImuMeasurements(gtsam.PreintegrationParams.MakeSharedU(self.gravity_mps2),
+                                                 gtsam.imuBias.ConstantBias())
+        t0 = self.fixes[0][0]
+        rows = []  # (t - t0, p, sigma, dP, dV, dR)
+        j, t_cur = 0, t0
+        for t, acc, gyr in self.imu:  # each sample holds over (t_prev, t]
+            if t <= t0:
+                continue
+            while j < len(self.fixes) and self.fixes[j][0] <= t:
+                tf, p, s = self.fixes[j]
+                if tf > t_cur:
+                    pim.integrateMeasurement(acc, gyr, tf - t_cur)
+                    t_cur = tf
+                rows.append((tf - t0, p, s, np.array(pim.deltaPij()), np.array(pim.deltaVij()),
+                             pim.deltaRij().matrix()))
+                j += 1
+            if t > t_cur:
+                pim.integrateMeasurement(acc, gyr, t - t_cur)
+                t_cur = t
+        return rows
+
+    def _try(self) -> Optional[InitialState]:
+        rows = self._preintegrate()
+        if len(rows) < 5:
+            return None
+        ts = np.array([r[0] for r in rows])
+        al = align_from_positions(ts, np.array([r[1] for r in rows]), np.array([r[3] for r in rows]),
+                                  sigma_m=float(np.median([r[2] for r in rows])), gravity_mps2=self.gravity_mps2)
+        if al is None:
+            return None
+        span = self.fixes[-1][0] - self.fixes[0][0]
+        if al.yaw_sigma_rad > self.max_yaw_sigma_rad:
+            if span < self.max_window_s:
+                return None  # wait for a turn or a speed change
+            if np.linalg.norm(al.v_enu_0[:2]) < self.min_speed_mps:
+                self.fixes = self.fixes[-5:]  # still: keep waiting, bounded
+                self.imu = [s for s in self.imu if s[0] >= self.fixes[0][0] - 1.0]
+                return None
+            al = course_yaw(al)
+        tj, _, _, dP, dV, dR = rows[-1]
+        g = np.array([0.0, 0.0, -self.gravity_mps2])
+        t_end = self.fixes[0][0] + tj
+        state = InitialState(
+            t=t_end,
+            R_enu_body=al.R_enu_body_0 @ dR,
+            p_enu=al.p_enu_0 + al.v_enu_0 * tj + 0.5 * g * tj**2 + al.R_enu_body_0 @ dP,
+            v_enu=al.v_enu_0 + g * tj + al.R_enu_body_0 @ dV,
+            alignment=al,
+            imu_after=[s for s in self.imu if s[0] > t_end],
+        )
+        self.imu, self.fixes = [], []
+        return state

@@ -1,0 +1,81 @@
+"""Estimator settings: one dataclass, read from and written to JSON (``--config``, ``config.json``)."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+from navfuse.fusion.imu import IMU_GRADES, ImuNoise
+from navfuse.types import GnssFix
+
+
+@dataclass
+class NavigatorConfig:
+    imu: ImuNoise = field(default_factory=lambda: IMU_GRADES["consumer"])
+    lag_s: float = 10.0
+    keyframe_max_hz: float = 10.0
+    keyframe_min_hz: float = 1.0
+    gnss_min_fix_type: int = 3
+    gnss_h_sigma_floor_m: float = 0.3
+    gnss_v_sigma_floor_m: float = 0.5
+    gnss_h_sigma_default_m: float = 2.5
+    gnss_v_sigma_default_m: float = 5.0
+    gnss_v_sigma_scale: float = 1.0  # receivers' v_acc is often optimistic
+    gnss_vel_sigma_floor_mps: float = 0.1
+    gnss_vel_sigma_default_mps: float = 0.5
+    use_gnss_velocity: bool = True
+    gnss_lever_arm_m: tuple = (0.0, 0.0, 0.0)
+    baro_sigma_m: float = 1.0
+    baro_offset_rw_m_rts: float = 0.05
+    align_window_s: float = 5.0
+    align_max_window_s: float = 60.0
+    align_max_yaw_sigma_deg: float = 5.0
+    align_min_speed_mps: float = 2.0
+    imu_gap_s: float = 1.0
+    imu_max_accel_mps2: float = 16 * 9.81
+    imu_max_gyro_radps: float = 35.0
+    init_vel_sigma_mps: float = 0.5
+    init_pos_sigma_floor_m: float = 0.5
+    pose_fix_huber_k: float = 1.345
+    reset_pos_sigma_m: float = 10.0
+    reset_vel_sigma_mps: float = 2.0
+    reset_att_sigma_rad: float = 0.1
+    earth_rotation: bool = False  # compensate Earth rate and Coriolis (good IMUs)
+    # Ground vehicles (cars: KITTI) do not slip sideways or jump: a prior that
+    # the body-frame velocity's lateral and vertical parts are zero, this sigma.
+    # None for aircraft.
+    nonholonomic_sigma_mps: Optional[float] = None
+    smoother: str = "isam2"  # or "batch" (Levenberg-Marquardt over the window each update)
+    factorization: str = "QR"
+    relinearize_threshold: float = 0.01
+    extra_iterations: int = 0  # more Gauss-Newton steps per keyframe (iSAM2 takes one)
+    output_every: int = 1  # a NavSolution every N IMU samples
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["imu"] = self.imu.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NavigatorConfig":
+        d = dict(d)
+        imu = d.pop("imu", None)
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown navigator settings: {sorted(unknown)}")
+        cfg = cls(**d)
+        if isinstance(imu, str):
+            if imu not in IMU_GRADES:
+                raise ValueError(f"unknown IMU grade {imu!r} (known: {sorted(IMU_GRADES)})")
+            cfg.imu = IMU_GRADES[imu]
+        elif isinstance(imu, dict):
+            cfg.imu = ImuNoise(**imu)
+        return cfg
+
+
+
+def gnss_sigmas(g: GnssFix, c: NavigatorConfig) -> tuple[float, float]:
+    """Horizontal and vertical 1-sigma (m) of a fix: the receiver's figures, defaults where absent, floors."""
+    h = g.h_acc_m if g.h_acc_m and math.isfinite(g.h_acc_m) else c.gnss_h_sigma_default_m
+    v = g.v_acc_m * c.gnss_v_sigma_scale if g.v_acc_m and math.isfinite(g.v_acc_m) else c.gnss_v_sigma_default_m
+    return max(h, c.gnss_h_sigma_floor_m), max(v, c.gnss_v_sigma_floor_m)

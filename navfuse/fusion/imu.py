@@ -1,0 +1,102 @@
+"""IMU noise models and GTSAM preintegration parameters.
+
+Noise is given as continuous-time densities, as IMU data sheets and GTSAM take
+them: accelerometer white noise ``accel_noise_mps2_rthz`` (m/s^2/sqrt(Hz)),
+gyro white noise ``gyro_noise_radps_rthz`` (rad/s/sqrt(Hz)), and bias random
+walks ``accel_bias_rw_mps3_rthz`` (m/s^3/sqrt(Hz)) and ``gyro_bias_rw_radps2_rthz``
+(rad/s^2/sqrt(Hz)). GTSAM's ``PreintegrationCombinedParams`` takes their squares
+as covariances and scales them by the real time between keyframes itself: the
+preintegrated covariance grows as ``sigma^2 * dt`` for the white noise and the
+bias random walk enters ``CombinedImuFactor`` as ``sigma_rw^2 * dt_ij``.
+
+The navigation frame is ENU with gravity along -U (``MakeSharedU``); the IMU
+sensor frame is FRD for autopilot IMUs (``ImuSample.accel_mps2`` is specific
+force, about ``(0, 0, -g)`` at rest).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+G0_MPS2 = 9.80665
+
+
+@dataclass
+class ImuNoise:
+    accel_noise_mps2_rthz: float = 2.0e-3
+    gyro_noise_radps_rthz: float = 1.7e-4
+    accel_bias_rw_mps3_rthz: float = 3.0e-4
+    gyro_bias_rw_radps2_rthz: float = 2.0e-5
+    integration_sigma: float = 1e-4
+    accel_bias_prior_mps2: float = 0.1
+    gyro_bias_prior_radps: float = 5e-3
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# Named grades. Values are typical data-sheet figures, not a particular part:
+# consumer MEMS (InvenSense MPU-6000/ICM-20602 class: ~150-300 ug/rtHz,
+# ~0.005-0.01 deg/s/rtHz), industrial MEMS (ADIS16470 class: ~0.1 deg/rtHr ARW,
+# ~8 deg/hr bias instability), and the KITTI OXTS RT3003 figures shipped with
+# GTSAM's KITTI example (KittiEquivBiasedImu_metadata.txt).
+IMU_GRADES = {
+    "consumer": ImuNoise(2.0e-3, 1.7e-4, 3.0e-4, 2.0e-5, 1e-4, 0.2, 1e-2),
+    "industrial": ImuNoise(6.0e-4, 3.0e-5, 5.0e-5, 2.0e-6, 1e-5, 0.05, 2e-3),
+    "kitti": ImuNoise(1.0e-2, 1.75e-4, 1.67e-4, 2.91e-6, 1e-4, 0.1, 5e-3),
+}
+
+
+EARTH_RATE_RADPS = 7.292115e-5
+
+
+def earth_rate_enu(lat_deg: float) -> np.ndarray:
+    """Earth's rotation in local ENU axes: ``Omega (0, cos lat, sin lat)``."""
+    lat = np.radians(lat_deg)
+    return EARTH_RATE_RADPS * np.array([0.0, np.cos(lat), np.sin(lat)])
+
+
+def preint_params(noise: ImuNoise, gravity_mps2: float = G0_MPS2, lat_deg: float | None = None):
+    """``PreintegrationCombinedParams`` for ENU (gravity -U) from a noise model.
+
+    With ``lat_deg``, Earth's rotation is removed from the gyros and the
+    Coriolis term applied (GTSAM's ``omegaCoriolis``); a tactical or
+    navigation-grade IMU senses it, a consumer MEMS is too noisy to care.
+    """
+    import gtsam
+
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(gravity_mps2)
+    if lat_deg is not None:
+        p.setOmegaCoriolis(earth_rate_enu(lat_deg))
+    I3 = np.eye(3)
+    p.setAccelerometerCovariance(I3 * noise.accel_noise_mps2_rthz**2)
+    p.setGyroscopeCovariance(I3 * noise.gyro_noise_radps_rthz**2)
+    p.setIntegrationCovariance(I3 * noise.integration_sigma**2)
+    p.setBiasAccCovariance(I3 * noise.accel_bias_rw_mps3_rthz**2)
+    p.setBiasOmegaCovariance(I3 * noise.gyro_bias_rw_radps2_rthz**2)
+    return p
+
+
+def static_window(accel_mps2: np.ndarray, gyro_radps: np.ndarray, accel_std_max_mps2: float = 0.3,
+                  gyro_max_radps: float = 0.03) -> bool:
+    """Is the vehicle still over these samples (``(N, 3)`` arrays)?
+
+    Still: the specific-force norm is ``g`` within 0.5 m/s^2 on average, it
+    varies less than ``accel_std_max_mps2``, and no rate exceeds ``gyro_max_radps``.
+    """
+    if len(accel_mps2) < 5:
+        return False
+    norms = np.linalg.norm(accel_mps2, axis=1)
+    return (abs(norms.mean() - G0_MPS2) < 0.5 and norms.std() < accel_std_max_mps2
+            and np.abs(gyro_radps).max() < gyro_max_radps)
+
+
+def roll_pitch_from_accel(f_frd_mps2: np.ndarray) -> tuple[float, float]:
+    """Roll and pitch (rad, MAVLink convention) from a still specific force in FRD.
+
+    At rest ``f = R_ned_frd^T (0, 0, -g)``, so ``roll = atan2(-f_y, -f_z)`` and
+    ``pitch = atan2(f_x, sqrt(f_y^2 + f_z^2))``.
+    """
+    fx, fy, fz = f_frd_mps2
+    return float(np.arctan2(-fy, -fz)), float(np.arctan2(fx, np.hypot(fy, fz)))

@@ -1,0 +1,595 @@
+"""The Navigator: a GTSAM fixed-lag smoother over IMU, GNSS, barometer and pose fixes.
+
+State and graph
+---------------
+Keyframes ``k`` carry ``X(k)`` (gtsam ``Pose3`` T_enu_body), ``V(k)`` (velocity,
+ENU, m/s) and ``B(k)`` (accelerometer and gyro biases), plus ``Z(k)`` (the
+barometer's offset, m) once the log has a barometer. Consecutive keyframes are
+tied by a ``CombinedImuFactor`` (IMU preintegrated between them; bias random
+walk scaled by the real interval, see :mod:`navfuse.fusion.imu`). A keyframe is
+made at every GNSS fix (at most ``keyframe_max_hz``), at every pose fix, and at
+least every ``1 / keyframe_min_hz`` seconds. A new keyframe's initial value is
+the IMU prediction from the previous one, never the measurement, so a robust
+kernel later sees the real residual.
+
+Measurements
+------------
+* GNSS position: ``GPSFactorArm`` (lever arm in the body frame) or ``GPSFactor``,
+  sigmas = the receiver's h/v accuracy with floors; GNSS velocity, when the
+  receiver gives it, as a prior on ``V(k)`` (a missing vertical component gets
+  a huge sigma).
+* Barometer: ``BarometricFactor`` on ``X(k).z`` and ``Z(k)``, the offset random-walking.
+* Pose fix (:class:`navfuse.types.PoseFix`): a Huber-robust ``PriorFactorPose3``.
+
+Smoother and output
+-------------------
+``IncrementalFixedLagSmoother`` (iSAM2 underneath) with lag ``lag_s``: keys older
+than the lag are marginalised, so memory is bounded. The online output at IMU
+rate is ``predict(t)``: the newest keyframe's estimate propagated by the running
+preintegration; its covariance is the keyframe's marginal ``P`` (pose and
+velocity marginals, cross terms dropped) propagated by the linearised
+preintegration, ``P_t = F P F^T + T Q T^T`` with::
+
+    F = [[dR^T,          0,  0   ],      state order: [attitude (body), p_enu, v_enu]
+         [-R [dP]x,      I,  I dt],
+         [-R [dV]x,      0,  I   ]]
+
+where ``dR, dP, dV`` are the preintegrated deltas, ``Q`` their covariance from
+GTSAM and ``T = diag(I, R, R)``.
+
+Initialisation
+--------------
+:mod:`navfuse.fusion.align` over the first ``align_window_s`` of GNSS and IMU:
+the full attitude without a magnetometer or stillness. If the yaw is not
+observable yet (straight, steady motion), it waits for more data up to
+``align_max_window_s`` and then falls back on the course over ground when moving.
+
+Never dies
+----------
+Non-finite or absurd IMU samples are dropped and counted; a sample that goes
+back in time is dropped; a gap longer than ``imu_gap_s`` re-initialises (the
+old state cannot be propagated through a gap); an exception from the smoother
+(an indeterminant system) resets it at the last good estimate with weak priors.
+Each of these leaves an event in :attr:`Navigator.events`.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from navfuse.fusion.align import AlignmentWindow, InitialState
+from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.imu import preint_params
+from navfuse.geo import LocalFrame, skew
+from navfuse.types import BaroSample, GnssFix, ImuSample, NavSolution, PoseFix
+
+
+def X(k):
+    import gtsam
+
+    return gtsam.symbol("x", k)
+
+
+def V(k):
+    import gtsam
+
+    return gtsam.symbol("v", k)
+
+
+def B(k):
+    import gtsam
+
+    return gtsam.symbol("b", k)
+
+
+def Z(k):
+    import gtsam
+
+    return gtsam.symbol("z", k)
+
+
+def pressure_kpa_for_height(h_m: float) -> float:
+    """Inverse of GTSAM BarometricFactor's height model, so the factor sees ``h_m`` exactly.
+
+    ``h = (288.08 (n / 101.29)^(1/5.256) - 273.1 - 15.04) / -0.00649`` (n in kPa).
+    """
+    return 101.29 * ((h_m * -0.00649 + 273.1 + 15.04) / 288.08) ** 5.256
+
+
+def propagate_covariance(R_kf: np.ndarray, P_kf: np.ndarray, snapshot: tuple) -> np.ndarray:
+    """``F P F^T + T Q T^T`` of the module docstring, from a keyframe's attitude and 9x9 P.
+
+    ``snapshot = (dR, dP, dV, dt, Q)``: the preintegrated deltas since the
+    keyframe and their 9x9 covariance (GTSAM order: rotation, position, velocity).
+    """
+    dR, dP, dV, dt, Q = snapshot
+    F = np.eye(9)
+    F[0:3, 0:3] = dR.T
+    F[3:6, 0:3] = -R_kf @ skew(dP)
+    F[6:9, 0:3] = -R_kf @ skew(dV)
+    F[3:6, 6:9] = np.eye(3) * dt
+    T = np.eye(9)
+    T[3:6, 3:6] = R_kf
+    T[6:9, 6:9] = R_kf
+    return F @ P_kf @ F.T + T @ Q @ T.T
+
+
+def nonholonomic_factor(pose_key: int, vel_key: int, sigma_mps: float):
+    """``e = S R^T v``, ``S`` picking body y and z: no sideways or vertical motion in the body frame.
+
+    Jacobians (right perturbation ``R Exp(d)``): ``de/dd = S [R^T v]x``, none for the
+    translation, ``de/dv = S R^T``.
+    """
+    import gtsam
+
+    def error(this, values, H):
+        pose = values.atPose3(this.keys()[0])
+        v = values.atVector(this.keys()[1])
+        R = pose.rotation().matrix()
+        vb = R.T @ v
+        if H is not None:
+            Hp = np.zeros((2, 6))
+            Hp[:, 0:3] = skew(vb)[1:3]
+            H[0] = Hp
+            H[1] = R.T[1:3]
+        return vb[1:3]
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(2, sigma_mps), [pose_key, vel_key], error)
+
+
+@dataclass
+class _Keyframe:
+    k: int
+    t: float
+    state: object  # gtsam.NavState
+    bias: object  # gtsam.imuBias.ConstantBias
+    P: np.ndarray  # 9x9 over [attitude body, p_enu, v_enu]
+    has_baro: bool = False
+
+
+class Navigator:
+    """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`."""
+
+    def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None):
+        import gtsam
+
+        self.gtsam = gtsam
+        self.cfg = config or NavigatorConfig()
+        self.frame = frame
+        self.events: list[dict] = []
+        self.counters = {"imu_bad": 0, "imu_backwards": 0, "gnss_unused": 0, "smoother_resets": 0,
+                         "reinitialisations": 0, "keyframes": 0}
+        self.smoothed: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.update_ms: list[float] = []
+        self._params = preint_params(self.cfg.imu)
+        self._params_have_earth = False
+        self._amax2 = self.cfg.imu_max_accel_mps2**2
+        self._wmax2 = self.cfg.imu_max_gyro_radps**2
+        self._lever = np.asarray(self.cfg.gnss_lever_arm_m, dtype=float)
+        self._reset_runtime()
+        self._k_next = 0
+
+    # ------------------------------------------------------------------ state
+    def _reset_runtime(self) -> None:
+        self.mode = "waiting"  # waiting -> aligning -> running
+        self._last_imu: Optional[tuple[float, np.ndarray, np.ndarray]] = None
+        c = self.cfg
+        self._aligner = AlignmentWindow(c.align_window_s, c.align_max_window_s,
+                                        math.radians(c.align_max_yaw_sigma_deg), c.align_min_speed_mps)
+        self._kf: Optional[_Keyframe] = None
+        self._t_last_gnss_kf = -math.inf
+        self._pim = None
+        self._smoother = None
+        self._window: deque = deque()
+        self._estimate_cache: dict = {}
+        self._baro: Optional[BaroSample] = None
+        self._imu_count = 0
+        self._bad_burst = False
+
+    def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
+        ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
+        ev.update(extra)
+        self.events.append(ev)
+
+    # ------------------------------------------------------------------ entry
+    def step(self, m) -> list[NavSolution]:
+        """Consume one measurement; return the NavSolutions it produced (IMU samples produce them)."""
+        if isinstance(m, ImuSample):
+            return self._on_imu(m)
+        if isinstance(m, GnssFix):
+            self._on_gnss(m)
+        elif isinstance(m, BaroSample):
+            if m.alt_m is not None and math.isfinite(m.alt_m):
+                self._baro = m
+        elif isinstance(m, PoseFix):
+            self._on_pose_fix(m)
+        return []
+
+    def finish(self) -> None:
+        """End of data: the keyframes still in the window become smoothed output."""
+        for k, t in list(self._window):
+            self._emit_smoothed(k, t)
+        self._window.clear()
+
+    # ------------------------------------------------------------------ IMU
+    def _imu_ok(self, m: ImuSample) -> bool:
+        a, w = m.accel_mps2, m.gyro_radps
+        # NaN and inf fail these comparisons too.
+        ok = (a.shape == (3,) and w.shape == (3,) and float(a @ a) < self._amax2 and float(w @ w) < self._wmax2
+              and math.isfinite(m.t))
+        if not ok:
+            self.counters["imu_bad"] += 1
+            if not self._bad_burst:
+                self._event(m.t if math.isfinite(m.t) else -1.0, "imu_rejected",
+                            "non-finite or out-of-range IMU sample(s) dropped")
+                self._bad_burst = True
+        else:
+            self._bad_burst = False
+        return ok
+
+    def _on_imu(self, m: ImuSample) -> list[NavSolution]:
+        if not self._imu_ok(m):
+            return []
+        if self._last_imu is not None:
+            dt = m.t - self._last_imu[0]
+            if dt <= 0:
+                self.counters["imu_backwards"] += 1
+                return []
+            if dt > self.cfg.imu_gap_s:
+                self._on_gap(m.t, dt)
+        if self.mode == "aligning":
+            self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps)
+            self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
+            return []
+        if self.mode != "running":
+            self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
+            return []
+        self._integrate_to(m.t, m.accel_mps2, m.gyro_radps)
+        self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
+        if m.t - self._kf.t >= 1.0 / self.cfg.keyframe_min_hz:
+            self._add_keyframe(m.t, [])
+        self._imu_count += 1
+        if self._imu_count % self.cfg.output_every:
+            return []
+        return [self._solution(m.t)]
+
+    def _integrate_to(self, t: float, acc: np.ndarray, gyr: np.ndarray) -> None:
+        """Preintegrate from the last integrated time to ``t`` holding the measurement given."""
+        t0 = self._t_integrated
+        if t > t0:
+            self._pim.integrateMeasurement(acc, gyr, t - t0)
+            self._t_integrated = t
+
+    def _on_gap(self, t: float, dt: float) -> None:
+        self._event(t, "imu_gap", f"no IMU for {dt:.2f} s; re-initialising")
+        self.counters["reinitialisations"] += 1
+        self.finish()
+        frame = self.frame
+        self._reset_runtime()
+        self.frame = frame
+
+    # ------------------------------------------------------------------ GNSS
+    def _gnss_usable(self, g: GnssFix) -> bool:
+        ok = (g.fix_type >= self.cfg.gnss_min_fix_type and math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)
+              and math.isfinite(g.alt_m) and not (g.lat_deg == 0.0 and g.lon_deg == 0.0))
+        if not ok:
+            self.counters["gnss_unused"] += 1
+        return ok
+
+    def _on_gnss(self, g: GnssFix) -> None:
+        if not self._gnss_usable(g):
+            return
+        if self.frame is None:
+            self.frame = LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
+            self._event(g.t, "origin", f"local ENU origin at {g.lat_deg:.7f}, {g.lon_deg:.7f}, {g.alt_m:.2f} m")
+        if self.cfg.earth_rotation and not self._params_have_earth:
+            self._params = preint_params(self.cfg.imu, lat_deg=self.frame.lat0_deg)
+            self._params_have_earth = True
+        if self.mode == "waiting":
+            if self._last_imu is None:
+                return
+            self.mode = "aligning"
+            self._aligner.add_imu(*self._last_imu)
+        if self.mode == "aligning":
+            init = self._aligner.add_fix(g.t, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
+                                         gnss_sigmas(g, self.cfg)[0])
+            if init is not None:
+                self._start_from(init, g)
+            return
+        if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.keyframe_max_hz - 1e-9 or g.t < self._kf.t - 1e-9:
+            self.counters["gnss_unused"] += 1  # faster than keyframe_max_hz (decimated), or late
+            return
+        if g.t <= self._kf.t + 1e-9:  # a keyframe exists at this very time: add to it
+            self._add_to_current(g.t, self._gnss_factors(g, self._kf.k))
+            self._t_last_gnss_kf = g.t
+            return
+        if g.t > self._last_imu[0] + 0.5:
+            self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
+            return
+        self._integrate_to(g.t, self._last_imu[1], self._last_imu[2])
+        self._add_keyframe(g.t, self._gnss_factors(g, self._k_next))
+        self._t_last_gnss_kf = g.t
+
+    def _gnss_factors(self, g: GnssFix, k: int) -> list:
+        """GNSS position (and velocity) factors on keyframe ``k``."""
+        gtsam = self.gtsam
+        p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
+        sh, sv = gnss_sigmas(g, self.cfg)
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sh, sh, sv]))
+        if np.any(self._lever != 0):
+            factors = [gtsam.GPSFactorArm(X(k), p, self._lever, noise)]
+        else:
+            factors = [gtsam.GPSFactor(X(k), p, noise)]
+        if self.cfg.use_gnss_velocity and g.vel_ned_mps is not None:
+            v_ned = np.asarray(g.vel_ned_mps, dtype=float)
+            if np.all(np.isfinite(v_ned[:2])):
+                s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps
+                s = max(s, self.cfg.gnss_vel_sigma_floor_mps)
+                su = s * 1.5 if math.isfinite(v_ned[2]) else 1e3
+                v_enu = np.array([v_ned[1], v_ned[0], -v_ned[2] if math.isfinite(v_ned[2]) else 0.0])
+                factors.append(gtsam.PriorFactorVector(V(k), v_enu, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
+        return factors
+
+    # ------------------------------------------------------------------ alignment
+    def _start_from(self, init: InitialState, last_fix: GnssFix) -> None:
+        self._start(init.t, init.R_enu_body, init.p_enu, init.v_enu, init.alignment, last_fix)
+        # Replay the IMU samples after the window's end so the output catches up.
+        for s in init.imu_after:
+            self._integrate_to(s[0], s[1], s[2])
+            self._last_imu = s
+
+    def _start(self, t, R, p, v, al, last_fix: GnssFix) -> None:
+        gtsam = self.gtsam
+        c = self.cfg
+        k = self._k_next
+        self._smoother = self._new_smoother()
+        att_sigma = np.array([0.02, 0.02, max(al.yaw_sigma_rad, 0.01)])
+        pos_sigma = max(al.residual_rms_m, c.init_pos_sigma_floor_m)
+        pose = gtsam.Pose3(gtsam.Rot3(R), gtsam.Point3(*p))
+        bias = gtsam.imuBias.ConstantBias()
+        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(np.r_[att_sigma, np.full(3, pos_sigma)])))
+        graph.add(gtsam.PriorFactorVector(V(k), v, gtsam.noiseModel.Isotropic.Sigma(3, c.init_vel_sigma_mps)))
+        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sigma)))
+        for f in self._gnss_factors(last_fix, k):
+            graph.add(f)
+        values = gtsam.Values()
+        values.insert(X(k), pose)
+        values.insert(V(k), v)
+        values.insert(B(k), bias)
+        stamps = {X(k): t, V(k): t, B(k): t}
+        has_baro = self._baro_start(graph, values, stamps, k, p[2])
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._params, bias)
+        self._t_integrated = t
+        P0 = np.diag(np.r_[att_sigma, np.full(3, pos_sigma), np.full(3, c.init_vel_sigma_mps)] ** 2)
+        self._kf = _Keyframe(k, t, gtsam.NavState(pose, v), bias, P0, has_baro)
+        self._k_next = k + 1
+        self.mode = "running"
+        if not self._update(graph, values, stamps, t):
+            return
+        self._window.append((k, t))
+        self._event(t, "initialised", f"alignment {al.method}: yaw sigma {math.degrees(al.yaw_sigma_rad):.2f} deg, "
+                                      f"residual {al.residual_rms_m:.2f} m")
+
+    def _baro_start(self, graph, values, stamps, k, z_enu) -> bool:
+        if self._baro is None:
+            return False
+        gtsam = self.gtsam
+        offset = float(self._baro.alt_m - (self.frame.alt0_m + z_enu)) if self.frame else 0.0
+        # The offset absorbs the weather and the MSL/ellipsoid difference; its prior is broad.
+        graph.add(gtsam.PriorFactorDouble(Z(k), offset, gtsam.noiseModel.Isotropic.Sigma(1, 50.0)))
+        values.insert(Z(k), offset)
+        stamps[Z(k)] = stamps[X(k)]
+        return True
+
+    def _new_smoother(self):
+        gtsam = self.gtsam
+        if self.cfg.smoother == "batch":
+            lm = gtsam.LevenbergMarquardtParams()
+            return gtsam.BatchFixedLagSmoother(self.cfg.lag_s, lm)
+        params = gtsam.ISAM2Params()
+        # QR: a navigation-grade gyro's bias random walk over a short keyframe
+        # interval has an information ~1e12 beside position's ~1e2; Cholesky
+        # of that normal matrix fails as "indeterminant" where QR does not.
+        params.setFactorization(self.cfg.factorization)
+        params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        params.relinearizeSkip = 1
+        return gtsam.IncrementalFixedLagSmoother(self.cfg.lag_s, params)
+
+    # ------------------------------------------------------------------ keyframes
+    def _add_keyframe(self, t: float, factors: list) -> None:
+        gtsam = self.gtsam
+        kf = self._kf
+        k = self._k_next
+        pred = self._pim.predict(kf.state, kf.bias)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.CombinedImuFactor(X(kf.k), V(kf.k), X(k), V(k), B(kf.k), B(k), self._pim))
+        for f in factors:
+            graph.add(f)
+        if self.cfg.nonholonomic_sigma_mps:
+            graph.add(nonholonomic_factor(X(k), V(k), self.cfg.nonholonomic_sigma_mps))
+        values = gtsam.Values()
+        values.insert(X(k), pred.pose())
+        values.insert(V(k), pred.velocity())
+        values.insert(B(k), kf.bias)
+        stamps = {X(k): t, V(k): t, B(k): t}
+        has_baro = kf.has_baro
+        if has_baro or self._baro is not None:
+            if not has_baro:
+                has_baro = self._baro_start(graph, values, stamps, k, pred.position()[2])
+            else:
+                dt = max(t - kf.t, 1e-3)
+                graph.add(gtsam.BetweenFactorDouble(Z(kf.k), Z(k), 0.0, gtsam.noiseModel.Isotropic.Sigma(
+                    1, self.cfg.baro_offset_rw_m_rts * math.sqrt(dt))))
+                values.insert(Z(k), self._estimate_cache.get(Z(kf.k), 0.0))
+                stamps[Z(k)] = t
+            if self._baro is not None and abs(self._baro.t - t) < 0.5:
+                graph.add(gtsam.BarometricFactor(X(k), Z(k), pressure_kpa_for_height(
+                    self._baro.alt_m - self.frame.alt0_m), gtsam.noiseModel.Isotropic.Sigma(1, self.cfg.baro_sigma_m)))
+        self._k_next = k + 1
+        P_pred = self._propagated_cov()
+        self._kf = _Keyframe(k, t, pred, kf.bias, P_pred, has_baro)
+        if self._update(graph, values, stamps, t):
+            self._window.append((k, t))
+            # Keys older than the lag at the *next* update (at most one keyframe
+            # interval away) are marginalised by it: read them out now, smoothed.
+            horizon = t + 1.0 / self.cfg.keyframe_min_hz - self.cfg.lag_s
+            while self._window and self._window[0][1] < horizon:
+                self._emit_smoothed(*self._window.popleft())
+
+    def _add_to_current(self, t: float, factors: list) -> None:
+        """Measurement factors on the newest keyframe (a measurement at its exact time)."""
+        gtsam = self.gtsam
+        graph = gtsam.NonlinearFactorGraph()
+        for f in factors:
+            graph.add(f)
+        self._update(graph, gtsam.Values(), {}, t)
+
+    def _update(self, graph, values, stamps, t) -> bool:
+        import time
+
+        gtsam = self.gtsam
+        k = self._kf.k
+        t0 = time.perf_counter()
+        try:
+            self._smoother.update(graph, values, stamps)
+            # iSAM2 takes one Gauss-Newton step per update; a fix after a long
+            # dead-reckoning stretch is far from the prediction, so iterate.
+            for _ in range(self.cfg.extra_iterations):
+                self._smoother.update()
+            pose = self._smoother.calculateEstimatePose3(X(k))
+            vel = self._smoother.calculateEstimateVector(V(k))
+            bias = self._smoother.calculateEstimateConstantBias(B(k))
+            Pp, Pv = self._marginals(k)
+            if self._kf.has_baro:
+                self._estimate_cache[Z(k)] = self._smoother.calculateEstimateDouble(Z(k))
+        except RuntimeError as e:
+            self._recover(t, f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else 'no message'}")
+            return False
+        finally:
+            self.update_ms.append((time.perf_counter() - t0) * 1e3)
+        if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
+            self._recover(t, "non-finite estimate")
+            return False
+        self.counters["keyframes"] += 1
+        R = pose.rotation().matrix()
+        P = np.zeros((9, 9))
+        P[0:3, 0:3] = Pp[0:3, 0:3]
+        P[3:6, 3:6] = R @ Pp[3:6, 3:6] @ R.T
+        P[0:3, 3:6] = Pp[0:3, 3:6] @ R.T
+        P[3:6, 0:3] = P[0:3, 3:6].T
+        P[6:9, 6:9] = Pv
+        self._kf = _Keyframe(k, t, gtsam.NavState(pose, vel), bias, P, self._kf.has_baro)
+        self._estimate_cache[k] = (t, pose, vel, P)
+        self._pim.resetIntegrationAndSetBias(bias)
+        self._t_integrated = t
+        return True
+
+    def _marginals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Marginal covariances of X(k) (6x6, gtsam tangent) and V(k) (3x3)."""
+        sm = self._smoother
+        if hasattr(sm, "marginalCovariance"):
+            return sm.marginalCovariance(X(k)), sm.marginalCovariance(V(k))
+        m = self.gtsam.Marginals(sm.getFactors(), sm.calculateEstimate())
+        return m.marginalCovariance(X(k)), m.marginalCovariance(V(k))
+
+    def _recover(self, t: float, why: str) -> None:
+        """The smoother failed: restart it at the last good state with weak priors."""
+        gtsam = self.gtsam
+        c = self.cfg
+        self.counters["smoother_resets"] += 1
+        self._event(t, "smoother_reset", why)
+        kf = self._kf
+        self.finish()
+        k = self._k_next
+        self._k_next = k + 1
+        self._smoother = self._new_smoother()
+        pose, vel, bias = kf.state.pose(), kf.state.velocity(), kf.bias
+        sig_pose = np.r_[np.full(3, c.reset_att_sigma_rad), np.full(3, c.reset_pos_sigma_m)]
+        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(sig_pose)))
+        graph.add(gtsam.PriorFactorVector(V(k), vel, gtsam.noiseModel.Isotropic.Sigma(3, c.reset_vel_sigma_mps)))
+        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sigma)))
+        values = gtsam.Values()
+        values.insert(X(k), pose)
+        values.insert(V(k), vel)
+        values.insert(B(k), bias)
+        stamps = {X(k): t, V(k): t, B(k): t}
+        has_baro = self._baro_start(graph, values, stamps, k, pose.translation()[2])
+        try:
+            self._smoother.update(graph, values, stamps)
+        except RuntimeError as e:  # nothing more to try: start over from GNSS
+            self._event(t, "reinitialise", f"reset failed too ({str(e).splitlines()[0][:120]})")
+            self.counters["reinitialisations"] += 1
+            frame, last = self.frame, self._last_imu
+            self._reset_runtime()
+            self.frame, self._last_imu = frame, last
+            return
+        P = np.diag(np.r_[sig_pose, np.full(3, c.reset_vel_sigma_mps)] ** 2)
+        self._kf = _Keyframe(k, t, kf.state, bias, P, has_baro)
+        self._pim.resetIntegrationAndSetBias(bias)
+        self._t_integrated = t
+        self._window.clear()
+        self._window.append((k, t))
+
+    def _emit_smoothed(self, k: int, t: float) -> None:
+        est = self._estimate_cache.pop(k, None)
+        if self._kf is not None and self._kf.has_baro:
+            self._estimate_cache.pop(Z(k), None)
+        if est is None:
+            return
+        _, pose, vel, P = est
+        try:
+            if self._smoother is not None:
+                pose = self._smoother.calculateEstimatePose3(X(k))
+                vel = self._smoother.calculateEstimateVector(V(k))
+        except (RuntimeError, IndexError):
+            pass  # already marginalised: the last estimate it had stands
+        self.smoothed.append((t, np.asarray(pose.translation()), np.asarray(vel), pose.rotation().matrix(), P))
+
+    # ------------------------------------------------------------------ pose fixes
+    def _on_pose_fix(self, fix: PoseFix) -> None:
+        if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t:
+            return
+        gtsam = self.gtsam
+        cov = np.asarray(fix.covariance, dtype=float)
+        if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+            return
+        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.cfg.pose_fix_huber_k),
+                                               gtsam.noiseModel.Gaussian.Covariance(cov))
+        self._integrate_to(fix.t, self._last_imu[1], self._last_imu[2])
+        self._add_keyframe(fix.t, [gtsam.PriorFactorPose3(X(self._k_next), fix.T_enu_body, noise)])
+
+    # ------------------------------------------------------------------ output
+    def _propagated_cov(self) -> np.ndarray:
+        return propagate_covariance(self._kf.state.attitude().matrix(), self._kf.P, self._pim_snapshot())
+
+    def _pim_snapshot(self) -> tuple:
+        pim = self._pim
+        return (pim.deltaRij().matrix(), np.asarray(pim.deltaPij()), np.asarray(pim.deltaVij()), pim.deltaTij(),
+                np.asarray(pim.preintMeasCov())[0:9, 0:9])
+
+    def predict(self, t: float) -> Optional[NavSolution]:
+        """The online estimate at ``t`` (not before the newest keyframe; held IMU beyond the last sample)."""
+        if self.mode != "running" or self._last_imu is None or t < self._kf.t:
+            return None
+        if t > self._t_integrated:
+            self._integrate_to(t, self._last_imu[1], self._last_imu[2])
+        return self._solution(t)
+
+    def _solution(self, t: float) -> NavSolution:
+        st = self._pim.predict(self._kf.state, self._kf.bias)
+        p = np.asarray(st.position())
+        frame, R_kf, P_kf, snap = self.frame, self._kf.state.attitude().matrix(), self._kf.P, self._pim_snapshot()
+
+        def derive():
+            return frame.enu_to_lla(p), propagate_covariance(R_kf, P_kf, snap)
+
+        flags = () if self._imu_count > 0 else ("initial",)
+        return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), "trusted", flags, derive=derive)
