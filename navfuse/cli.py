@@ -58,6 +58,54 @@ def cmd_inspect(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    from navfuse.replay import load_config, replay
+
+    config = load_config(args.config)
+    size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
+    with _progress_bar(size, "replay") as progress:
+        summary = replay(args.log, args.out, config, args.estimator, progress, args.config)
+    _print_replay(summary, args.out)
+    return 0
+
+
+def _print_replay(summary: dict, out) -> None:
+    print(f"{summary['log']}: {summary['duration_s']:.1f} s in {summary['wall_s']:.1f} s "
+          f"({summary['realtime_factor']}x real time), estimator {summary['estimator']}")
+    for key, label in (("truth", "truth"), ("vs_onboard_estimate", "onboard estimate")):
+        m = summary.get(key)
+        if m:
+            print(f"  horizontal error vs {label} ({m['source']}): RMSE {m['horizontal_rmse_m']:.2f} m, "
+                  f"median {m['horizontal_median_m']:.2f} m, max {m['horizontal_max_m']:.2f} m")
+    for w in summary["reader"]["warnings"]:
+        print(f"  warning: {w}")
+    if summary["events"]:
+        print("  events: " + ", ".join(f"{k} x{n}" for k, n in sorted(summary["events"].items())))
+    print(f"  run directory: {out}")
+
+
+def cmd_bench(args) -> int:
+    if args.what == "kitti":
+        from navfuse.bench.kitti import run_kitti
+
+        if args.spoof:
+            raise UsageError("--spoof needs the GNSS integrity issue (not built yet)")
+        result = run_kitti(args.gps_every)
+    elif args.what == "quadrotor":
+        from navfuse.bench.quadrotor import run_quadrotor
+
+        if not args.gt or not args.imu:
+            raise UsageError("bench quadrotor needs --gt GT.csv and --imu IMU.csv")
+        result = run_quadrotor(args.gt, args.imu, args.deny_after)
+    else:
+        raise UsageError(f"unknown benchmark {args.what!r}")
+    text = json.dumps(result, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
 def cmd_demo(args) -> int:
     """The whole chain on the bundled default. At this stage: the bundled log's summary."""
     from navfuse.io.inspect import format_summary, summarize
@@ -84,6 +132,23 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print JSON instead of text")
     sp.add_argument("--sysid", type=int, default=None, help="vehicle system id in a multi-vehicle tlog")
     sp.set_defaults(func=cmd_inspect)
+
+    sp = sub.add_parser("replay", help="run a log through the estimator into a run directory")
+    sp.add_argument("log")
+    sp.add_argument("--out", required=True, help="run directory to write")
+    sp.add_argument("--estimator", choices=["navfuse", "ekf"], default="navfuse")
+    sp.add_argument("--config", help="JSON file of navigator settings (see config.json of a run)")
+    sp.set_defaults(func=cmd_replay)
+
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor)")
+    sp.add_argument("what", choices=["kitti", "quadrotor"])
+    sp.add_argument("--gps-every", type=int, default=1, help="kitti: use 1 GPS fix in N")
+    sp.add_argument("--spoof", action="append", help="kitti: spoof scenario (GNSS integrity issue)")
+    sp.add_argument("--gt", help="quadrotor: truth CSV")
+    sp.add_argument("--imu", help="quadrotor: IMU CSV")
+    sp.add_argument("--deny-after", type=float, default=None, help="quadrotor: GNSS denied after S seconds")
+    sp.add_argument("--json", help="write the result here too")
+    sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("demo", help="the whole chain on the bundled default")
     sp.add_argument("--out", required=True, help="output directory")

@@ -112,3 +112,22 @@ def test_damaged_real_logs_never_raise(tmp_path_factory, data):
     for r in recs:
         if isinstance(r, ImuSample):
             assert r.accel_mps2.shape == (3,) and r.gyro_radps.shape == (3,)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(damaged())
+def test_navigator_survives_damaged_real_logs(tmp_path_factory, data):
+    """Whatever the reader lets through, the Navigator takes without an exception."""
+    from navfuse.fusion.navigator import Navigator
+
+    path = tmp_path_factory.mktemp("dmgnav") / "damaged.bin"
+    path.write_bytes(data)
+    try:
+        reader = LogReader(str(path))
+    except LogError:
+        return
+    nav = Navigator()
+    for rec in reader:
+        for sol in nav.step(rec):
+            assert np.all(np.isfinite(sol.p_enu))
+    nav.finish()

@@ -58,10 +58,17 @@ def _rows(t, dP, p_meas, g_enu):
     return A, b
 
 
+def _skew_stack(v: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` vectors to ``(N, 3, 3)`` cross-product matrices."""
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -v[:, 2], v[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = v[:, 2], -v[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -v[:, 1], v[:, 0]
+    return S
+
+
 def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8):
     """Refine ``(p0, v0, R0)``; returns them, the residuals (N, 3) and the 9x9 normal matrix."""
-    from navfuse.geo import skew
-
     p0 = np.zeros(3)
     v0 = np.zeros(3)
     n = len(t)
@@ -73,8 +80,7 @@ def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8):
     for it in range(iters):
         RdP = dP @ R0.T
         res = b - p0 - np.outer(t, v0) - RdP
-        for j in range(n):
-            J[3 * j:3 * j + 3, 6:9] = -skew(RdP[j])
+        J[:, 6:9] = -_skew_stack(RdP).reshape(3 * n, 3)
         dx, *_ = np.linalg.lstsq(J, res.reshape(-1), rcond=None)
         p0 = p0 + dx[0:3]
         v0 = v0 + dx[3:6]
@@ -170,6 +176,7 @@ class AlignmentWindow:
         self.gravity_mps2 = gravity_mps2
         self.imu: list = []
         self.fixes: list = []  # (t, p_enu, sigma_h)
+        self._last_try_t = -np.inf
 
     def add_imu(self, t: float, accel, gyro) -> None:
         if self.fixes or not self.imu:
@@ -183,6 +190,9 @@ class AlignmentWindow:
         self.fixes.append((t, np.asarray(p_enu, dtype=float), float(sigma_h_m)))
         if len(self.fixes) < 5 or self.fixes[-1][0] - self.fixes[0][0] < self.window_s:
             return None
+        if t - self._last_try_t < 1.0:  # a try costs a window's preintegration: once a second
+            return None
+        self._last_try_t = t
         return self._try()
 
     def _preintegrate(self):

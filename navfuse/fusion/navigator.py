@@ -303,16 +303,19 @@ class Navigator:
         if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.keyframe_max_hz - 1e-9 or g.t < self._kf.t - 1e-9:
             self.counters["gnss_unused"] += 1  # faster than keyframe_max_hz (decimated), or late
             return
-        if g.t <= self._kf.t + 1e-9:  # a keyframe exists at this very time: add to it
-            self._add_to_current(g.t, self._gnss_factors(g, self._kf.k))
-            self._t_last_gnss_kf = g.t
-            return
         if g.t > self._last_imu[0] + 0.5:
             self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
             return
-        self._integrate_to(g.t, self._last_imu[1], self._last_imu[2])
-        self._add_keyframe(g.t, self._gnss_factors(g, self._k_next))
+        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k))
         self._t_last_gnss_kf = g.t
+
+    def _measurement_at(self, t: float, make_factors) -> None:
+        """Factors ``make_factors(k)`` on a keyframe at ``t``: the newest if it is at ``t``, else a new one."""
+        if t <= self._kf.t + 1e-9:
+            self._add_to_current(t, make_factors(self._kf.k))
+        else:
+            self._integrate_to(t, self._last_imu[1], self._last_imu[2])
+            self._add_keyframe(t, make_factors(self._k_next))
 
     def _gnss_factors(self, g: GnssFix, k: int) -> list:
         """GNSS position (and velocity) factors on keyframe ``k``."""
@@ -555,7 +558,7 @@ class Navigator:
 
     # ------------------------------------------------------------------ pose fixes
     def _on_pose_fix(self, fix: PoseFix) -> None:
-        if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t:
+        if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t - 1e-9:
             return
         gtsam = self.gtsam
         cov = np.asarray(fix.covariance, dtype=float)
@@ -563,8 +566,7 @@ class Navigator:
             return
         noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.cfg.pose_fix_huber_k),
                                                gtsam.noiseModel.Gaussian.Covariance(cov))
-        self._integrate_to(fix.t, self._last_imu[1], self._last_imu[2])
-        self._add_keyframe(fix.t, [gtsam.PriorFactorPose3(X(self._k_next), fix.T_enu_body, noise)])
+        self._measurement_at(fix.t, lambda k: [gtsam.PriorFactorPose3(X(k), fix.T_enu_body, noise)])
 
     # ------------------------------------------------------------------ output
     def _propagated_cov(self) -> np.ndarray:

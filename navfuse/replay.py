@@ -1,0 +1,223 @@
+"""``navfuse replay``: a log through an estimator into a run directory.
+
+The run directory (DESIGN.md): ``trajectory.csv`` (the online estimate at IMU
+rate), ``smoothed.csv`` (the fixed-lag smoothed keyframes), ``events.jsonl``
+(the reader's and the estimator's events), ``fixes.csv`` (visual fixes; empty
+until a registration front end runs), ``config.json`` (everything needed to run
+it again) and ``summary.json`` (error against truth when the log has it, against
+the autopilot's own estimate otherwise; the realtime factor).
+
+Errors are *online*: each truth record is compared with the newest output at
+that moment, extrapolated by its velocity over the at most one IMU interval
+between them. No alignment of any kind: a navigation system must be right in
+the world.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from navfuse.fusion.config import NavigatorConfig
+from navfuse.geo import euler_from_R_enu_frd, wrap_pi
+from navfuse.io.mavlink import LogError, LogReader
+from navfuse.types import AttitudeRef, NavSolution, OnboardEstimate, StreamEvent, Truth
+
+TRAJECTORY_COLUMNS = ["t", "lat", "lon", "alt", "e", "n", "u", "ve", "vn", "vu", "roll", "pitch", "yaw",
+                      "sigma_e", "sigma_n", "sigma_u", "gnss_state"]
+FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h"]
+
+
+def state_row(t, lla, p_enu, v_enu, R_enu_body, sigma_enu, gnss_state) -> list:
+    """One row of trajectory.csv / smoothed.csv (angles in degrees at the file boundary)."""
+    roll, pitch, yaw = euler_from_R_enu_frd(R_enu_body)
+    lat, lon, alt = lla
+    return [f"{t:.6f}", f"{lat:.9f}", f"{lon:.9f}", f"{alt:.3f}",
+            *(f"{x:.4f}" for x in p_enu), *(f"{x:.4f}" for x in v_enu),
+            *(f"{math.degrees(a):.4f}" for a in (roll, pitch, yaw)), *(f"{x:.4f}" for x in sigma_enu), gnss_state]
+
+
+def solution_row(s: NavSolution) -> list:
+    return state_row(s.t, s.lla, s.p_enu, s.v_enu, s.R_enu_body, s.sigma_enu_m, s.gnss_state)
+
+
+@dataclass
+class _ErrorTrack:
+    """Online errors of the newest output against reference records (truth or the onboard estimate)."""
+
+    source: Optional[str] = None
+    t: list = field(default_factory=list)
+    err_h: list = field(default_factory=list)
+    err_v: list = field(default_factory=list)
+
+    def add(self, ref, sol: NavSolution, frame) -> None:
+        dt = ref.t - sol.t
+        if dt < -0.05 or dt > 0.5:
+            return
+        p_ref = frame.lla_to_enu(ref.lat_deg, ref.lon_deg, ref.alt_m if math.isfinite(ref.alt_m) else 0.0)
+        p = sol.p_enu + sol.v_enu * dt
+        self.source = ref.source
+        self.t.append(ref.t)
+        self.err_h.append(float(np.hypot(*(p - p_ref)[:2])))
+        self.err_v.append(float(abs(p[2] - p_ref[2])) if math.isfinite(ref.alt_m) else math.nan)
+
+    def summary(self) -> Optional[dict]:
+        if not self.err_h:
+            return None
+        h = np.array(self.err_h)
+        v = np.array(self.err_v)
+        v = v[np.isfinite(v)]
+        return {
+            "source": self.source, "n": int(len(h)),
+            "horizontal_rmse_m": round(float(np.sqrt(np.mean(h**2))), 3),
+            "horizontal_median_m": round(float(np.median(h)), 3),
+            "horizontal_p95_m": round(float(np.percentile(h, 95)), 3),
+            "horizontal_max_m": round(float(h.max()), 3),
+            "vertical_rmse_m": round(float(np.sqrt(np.mean(v**2))), 3) if len(v) else None,
+        }
+
+
+@dataclass
+class _AttitudeTrack:
+    """Attitude against the autopilot's own (ATTITUDE / ATT): a check of the alignment, not truth."""
+
+    source: Optional[str] = None
+    d_rpy_deg: list = field(default_factory=list)
+
+    def add(self, ref: AttitudeRef, sol: NavSolution) -> None:
+        if abs(ref.t - sol.t) > 0.05:
+            return
+        rpy = np.array(euler_from_R_enu_frd(sol.R_enu_body))
+        self.source = ref.source
+        self.d_rpy_deg.append(np.degrees(wrap_pi(rpy - ref.rpy_rad)))
+
+    def summary(self) -> Optional[dict]:
+        if not self.d_rpy_deg:
+            return None
+        d = np.array(self.d_rpy_deg)
+        rms = np.sqrt(np.mean(d**2, axis=0))
+        return {"source": self.source, "n": int(len(d)), "roll_rms_deg": round(float(rms[0]), 3),
+                "pitch_rms_deg": round(float(rms[1]), 3), "yaw_rms_deg": round(float(rms[2]), 3)}
+
+
+def make_estimator(kind: str, config: NavigatorConfig):
+    if kind == "navfuse":
+        from navfuse.fusion.navigator import Navigator
+
+        return Navigator(config)
+    if kind == "ekf":
+        from navfuse.fusion.ekf import Ekf
+
+        return Ekf(config)
+    raise ValueError(f"unknown estimator {kind!r} (navfuse or ekf)")
+
+
+def load_config(path: Optional[str]) -> NavigatorConfig:
+    if path is None:
+        return NavigatorConfig()
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise LogError(str(p), "no such file") from None
+    except json.JSONDecodeError as e:
+        raise LogError(str(p), f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    try:
+        return NavigatorConfig.from_dict(data.get("navigator", data))
+    except (TypeError, ValueError) as e:
+        raise LogError(str(p), f"bad navigator settings: {e}") from None
+
+
+def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, estimator: str = "navfuse",
+           progress: Optional[Callable[[int], None]] = None, config_path: Optional[str] = None) -> dict:
+    """Run ``log`` through the estimator; write the run directory; return the summary."""
+    config = config or NavigatorConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    reader = LogReader(log, progress=progress)
+    est = make_estimator(estimator, config)
+    truth, onboard, attitude = _ErrorTrack(), _ErrorTrack(), _AttitudeTrack()
+    reader_events = []
+    latest: Optional[NavSolution] = None
+    n_out = 0
+    t0 = time.perf_counter()
+    t_first = t_last = None
+    with open(out / "trajectory.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRAJECTORY_COLUMNS)
+        for rec in reader:
+            if t_first is None:
+                t_first = rec.t
+            t_last = rec.t
+            if isinstance(rec, StreamEvent):
+                reader_events.append({"t": round(rec.t, 6), "kind": rec.kind, "detail": rec.detail, "from": "reader"})
+                continue
+            if isinstance(rec, (Truth, OnboardEstimate)):
+                if latest is not None and est.frame is not None:
+                    (truth if isinstance(rec, Truth) else onboard).add(rec, latest, est.frame)
+                continue
+            if isinstance(rec, AttitudeRef):
+                if latest is not None and attitude.source in (None, rec.source):
+                    attitude.add(rec, latest)
+                continue
+            for sol in est.step(rec):
+                latest = sol
+                w.writerow(solution_row(sol))
+                n_out += 1
+        est.finish()
+    wall = time.perf_counter() - t0
+    _write_smoothed(out / "smoothed.csv", est)
+    with open(out / "fixes.csv", "w", newline="") as f:
+        csv.writer(f).writerow(FIXES_COLUMNS)
+    events = sorted(reader_events + [dict(e, **{"from": estimator}) for e in est.events], key=lambda e: e["t"])
+    with open(out / "events.jsonl", "w") as f:
+        for e in events:
+            f.write(json.dumps(e) + "\n")
+    stats = reader.stats
+    duration = (t_last - t_first) if t_first is not None else 0.0
+    summary = {
+        "log": str(log), "estimator": estimator,
+        "duration_s": round(duration, 3), "wall_s": round(wall, 3),
+        "realtime_factor": round(duration / wall, 1) if wall > 0 else None,
+        "outputs": n_out,
+        "origin": None if est.frame is None else {"lat": est.frame.lat0_deg, "lon": est.frame.lon0_deg,
+                                                   "alt": est.frame.alt0_m},
+        "reader": {"format": stats.format, "imu_source": stats.imu_source, "gnss_source": stats.gnss_source,
+                   "imu_rate_hz": round(reader.imu_rate_hz(), 2), "skipped_bytes": stats.skipped_bytes,
+                   "warnings": stats.warnings, "clock": stats.clock.as_dict()},
+        "estimator_counters": est.counters,
+        "events": _count_kinds(events),
+        "truth": truth.summary(),
+        "vs_onboard_estimate": onboard.summary(),
+        "attitude_vs_autopilot": attitude.summary(),
+    }
+    if est.update_ms:
+        u = np.asarray(est.update_ms)
+        summary["update_ms"] = {q: round(float(np.percentile(u, int(q[1:]))), 3) for q in ("p50", "p95", "p99")}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    cfg = {"log": str(Path(log).resolve()), "estimator": estimator, "config_file": config_path,
+           "navigator": config.to_dict(),
+           "reader": {"sysid": stats.sysid, "imu_source": stats.imu_source, "gnss_source": stats.gnss_source}}
+    (out / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
+    return summary
+
+
+def _write_smoothed(path: Path, est) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRAJECTORY_COLUMNS)
+        for t, p, v, R, P in sorted(est.smoothed, key=lambda s: s[0]):
+            w.writerow(state_row(t, est.frame.enu_to_lla(p), p, v, R, np.sqrt(np.diag(P)[3:6]), "trusted"))
+
+
+def _count_kinds(events: list) -> dict:
+    out: dict = {}
+    for e in events:
+        out[e["kind"]] = out.get(e["kind"], 0) + 1
+    return out

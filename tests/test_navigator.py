@@ -1,0 +1,160 @@
+"""The Navigator and the EKF baseline: accuracy and consistency on exact scenarios, survival on bad input."""
+import math
+
+import numpy as np
+import pytest
+
+from navfuse.fusion.align import align_from_positions
+from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.ekf import Ekf
+from navfuse.fusion.navigator import Navigator
+from navfuse.geo import R_NED_ENU, R_to_euler_zyx
+from navfuse.types import ImuSample
+from scenario import FRAME, circle_records
+
+
+def _run(est, recs, sc, t_min=20.0):
+    errs, nees = [], []
+    for r in recs:
+        for sol in est.step(r):
+            if sol.t >= t_min and int(round(sol.t * 200)) % 20 == 7:  # 10 Hz samples, off the fix times
+                e = sol.p_enu - np.asarray(sc.pose(sol.t).translation())
+                errs.append(np.hypot(e[0], e[1]))
+                P = sol.covariance[3:6, 3:6]
+                nees.append(float(e @ np.linalg.solve(P, e)))
+    est.finish()
+    return np.array(errs), np.array(nees)
+
+
+@pytest.mark.parametrize("kind", ["navfuse", "ekf"])
+def test_circle_accuracy_and_consistency(kind):
+    recs, sc = circle_records(duration_s=60.0)
+    est = Navigator(NavigatorConfig(), frame=FRAME) if kind == "navfuse" else Ekf(NavigatorConfig(), frame=FRAME)
+    errs, nees = _run(est, recs, sc)
+    assert len(errs) > 300
+    # GNSS sigma 0.5 m at 5 Hz with a consumer IMU: the online estimate is well inside that.
+    assert np.sqrt(np.mean(errs**2)) < 0.5
+    # Consistency: the 3-D position NEES is chi-square(3); 97% of it below 11.3 (99% point) is honest.
+    assert np.mean(nees < 11.34) > 0.90
+    assert any(e["kind"] == "initialised" for e in est.events)
+
+
+def test_alignment_recovers_attitude_from_a_turn():
+    recs, sc = circle_records(duration_s=12.0, imu_noise=False, gnss_sigma_m=0.0)
+    import gtsam
+
+    pim = gtsam.PreintegratedImuMeasurements(gtsam.PreintegrationParams.MakeSharedU(9.80665),
+                                             gtsam.imuBias.ConstantBias())
+    ts, ps, dPs, t_prev = [], [], [], 0.0
+    from navfuse.types import GnssFix
+
+    for r in recs:
+        if isinstance(r, ImuSample):
+            if r.t > t_prev:
+                pim.integrateMeasurement(r.accel_mps2, r.gyro_radps, r.t - t_prev)
+                t_prev = r.t
+        elif isinstance(r, GnssFix):
+            ts.append(r.t)
+            ps.append(FRAME.lla_to_enu(r.lat_deg, r.lon_deg, r.alt_m))
+            dPs.append(np.array(pim.deltaPij()))
+    # The sample at t holds over (t_prev, t]: the scenario's first step is not integrated; start there.
+    al = align_from_positions(np.array(ts), np.array(ps), np.array(dPs), sigma_m=0.1)
+    R_true = sc.pose(0.0).rotation().matrix()
+    d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ al.R_enu_body_0)) - np.array(R_to_euler_zyx(R_NED_ENU @ R_true)))
+    assert np.all(np.abs(d) < 0.3), d
+    assert al.yaw_sigma_rad < math.radians(5.0)
+
+
+def test_degenerate_input_is_survived_with_events():
+    """Minutes still, a NaN burst, a 30 s gap: the Navigator keeps going and says what happened."""
+    recs, _ = circle_records(duration_s=150.0, static=True, imu_hz=100, gnss_hz=5)
+    moving, _ = circle_records(duration_s=40.0, imu_hz=100, gnss_hz=5)
+    t_end = recs[-1].t
+    for r in moving:
+        r.t += t_end + 30.0  # a 30 s gap, then motion
+    for r in recs[5000:5050]:
+        if isinstance(r, ImuSample):
+            r.accel_mps2 = np.array([np.nan, 0.0, np.inf])
+    nav = Navigator(NavigatorConfig(align_max_window_s=20.0), frame=FRAME)
+    outputs = 0
+    for r in recs + moving:
+        for sol in nav.step(r):
+            outputs += 1
+            assert np.all(np.isfinite(sol.p_enu)) and np.all(np.isfinite(sol.covariance))
+    kinds = [e["kind"] for e in nav.events]
+    assert "imu_rejected" in kinds and "imu_gap" in kinds
+    assert kinds.count("initialised") >= 1
+    assert nav.counters["imu_bad"] > 0
+    assert outputs > 1000  # it navigated again after the gap
+    assert nav.mode == "running"
+
+
+class _FailOnce:
+    """The real smoother, whose next update raises as GTSAM does on an indeterminant system."""
+
+    def __init__(self, real):
+        self._real, self._armed = real, True
+
+    def update(self, *a, **k):
+        if self._armed:
+            self._armed = False
+            raise RuntimeError("Indeterminate linear system detected (injected)")
+        return self._real.update(*a, **k)
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
+def test_smoother_failure_resets_and_continues():
+    """A fault the real smoother cannot be made to produce on demand: its update raises once."""
+    recs, sc = circle_records(duration_s=40.0)
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    n = 0
+    armed = {"done": False}
+    for r in recs:
+        nav.step(r)
+        if nav.mode == "running" and not armed["done"] and r.t > 20.0:
+            nav._smoother = _FailOnce(nav._smoother)
+            armed["done"] = True
+        n += 1
+    assert nav.counters["smoother_resets"] == 1
+    assert any(e["kind"] == "smoother_reset" for e in nav.events)
+    sol = nav.predict(recs[-1].t)
+    err = np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2])
+    assert err < 1.0
+
+
+def test_pose_fix_factor_pulls_the_estimate():
+    """Without GNSS after 30 s, a pose fix at the true pose keeps the estimate on it."""
+    import gtsam
+
+    from navfuse.types import GnssFix, PoseFix
+
+    recs, sc = circle_records(duration_s=60.0)
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    for r in recs:
+        if isinstance(r, GnssFix) and r.t > 30.0:
+            if int(round(r.t * 5)) % 5 == 0:  # 1 Hz pose fixes instead
+                cov = np.diag([1e-4] * 3 + [0.25] * 3)
+                nav.step(PoseFix(r.t, sc.pose(r.t), cov, "test"))
+            continue
+        nav.step(r)
+    sol = nav.predict(recs[-1].t)
+    err = np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2])
+    assert err < 1.0
+    assert isinstance(sc.pose(0.0), gtsam.Pose3)
+
+
+def test_kitti_first_minutes_online_accuracy():
+    """Real KITTI IMU + 1 Hz GPS (the gtsam wheel), first 150 s: online error before each fix."""
+    from navfuse.bench.kitti import kitti_config
+    from navfuse.bench.online import run_online
+    from navfuse.io.datasets import read_kitti
+
+    ds = read_kitti()
+    t_stop = ds.imu[0].t + 150.0
+    stream = (r for r in ds.stream() if r.t < t_stop)
+    nav = Navigator(kitti_config(), frame=ds.frame)
+    res = run_online(nav, stream, lambda g: ds.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m), 1)
+    e = np.array(res.err_h_m)
+    assert len(e) > 120 and np.sqrt(np.mean(e**2)) < 0.35

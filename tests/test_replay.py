@@ -1,0 +1,63 @@
+"""``navfuse replay``: the run directory on real logs, against the truth or the autopilot they carry."""
+import csv
+import json
+
+import pytest
+
+from conftest import BUNDLED_PX4LOG
+from navfuse.cli import main
+from navfuse.replay import TRAJECTORY_COLUMNS, replay
+
+
+def test_px4log_run_directory(tmp_path):
+    out = tmp_path / "run"
+    s = replay(str(BUNDLED_PX4LOG), str(out))
+    for name in ("trajectory.csv", "smoothed.csv", "events.jsonl", "fixes.csv", "config.json", "summary.json"):
+        assert (out / name).is_file(), name
+    rows = list(csv.DictReader(open(out / "trajectory.csv")))
+    assert list(rows[0].keys()) == TRAJECTORY_COLUMNS
+    assert len(rows) > 3000  # IMU rate output after alignment
+    t = [float(r["t"]) for r in rows]
+    assert t == sorted(t)
+    # No truth in a real log: the autopilot's own estimate is the reference, and we agree with it.
+    assert s["truth"] is None
+    assert s["vs_onboard_estimate"]["source"] == "DF:GPOS"
+    assert s["vs_onboard_estimate"]["horizontal_rmse_m"] < 2.0
+    assert json.loads((out / "config.json").read_text())["navigator"]["lag_s"] == 10.0
+    kinds = [json.loads(line)["kind"] for line in open(out / "events.jsonl")]
+    assert "initialised" in kinds
+
+
+def test_replay_is_deterministic(tmp_path):
+    replay(str(BUNDLED_PX4LOG), str(tmp_path / "a"))
+    replay(str(BUNDLED_PX4LOG), str(tmp_path / "b"))
+    assert (tmp_path / "a" / "trajectory.csv").read_bytes() == (tmp_path / "b" / "trajectory.csv").read_bytes()
+
+
+def test_sitl_tlog_against_simstate(sitl_tlog, tmp_path):
+    s = replay(str(sitl_tlog), str(tmp_path / "run"))
+    assert s["truth"]["source"] == "SIMSTATE"
+    assert s["truth"]["horizontal_rmse_m"] <= 3.0
+    assert s["truth"]["n"] > 2000
+
+
+def test_ekf_replay(tmp_path):
+    s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "ekf"), estimator="ekf")
+    assert s["vs_onboard_estimate"]["horizontal_rmse_m"] < 3.0
+
+
+@pytest.mark.parametrize("content, problem", [("{not json", "not valid JSON"),
+                                              ('{"lag_s": 5, "bogus": 1}', "unknown navigator settings")])
+def test_bad_config_one_line(tmp_path, capsys, content, problem):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(content)
+    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(tmp_path / "r"), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and problem in err[0] and str(cfg) in err[0]
+
+
+def test_replay_of_unusable_log_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.tlog"
+    bad.write_bytes(b"\x00" * 100)
+    assert main(["replay", str(bad), "--out", str(tmp_path / "r")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
