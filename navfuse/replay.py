@@ -148,9 +148,11 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     n_out = 0
     t0 = time.perf_counter()
     t_first = t_last = None
-    with open(out / "trajectory.csv", "w", newline="") as f:
+    with open(out / "trajectory.csv", "w", newline="") as f, open(out / "smoothed.csv", "w", newline="") as fs:
         w = csv.writer(f)
         w.writerow(TRAJECTORY_COLUMNS)
+        ws = csv.writer(fs)
+        ws.writerow(TRAJECTORY_COLUMNS)
         for rec in reader:
             if t_first is None:
                 t_first = rec.t
@@ -170,9 +172,11 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
                 latest = sol
                 w.writerow(solution_row(sol))
                 n_out += 1
+            if est.smoothed:
+                _write_smoothed(ws, est)
         est.finish()
+        _write_smoothed(ws, est)
     wall = time.perf_counter() - t0
-    _write_smoothed(out / "smoothed.csv", est)
     with open(out / "fixes.csv", "w", newline="") as f:
         csv.writer(f).writerow(FIXES_COLUMNS)
     events = sorted(reader_events + [dict(e, **{"from": estimator}) for e in est.events], key=lambda e: e["t"])
@@ -208,12 +212,10 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     return summary
 
 
-def _write_smoothed(path: Path, est) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(TRAJECTORY_COLUMNS)
-        for t, p, v, R, P in sorted(est.smoothed, key=lambda s: s[0]):
-            w.writerow(state_row(t, est.frame.enu_to_lla(p), p, v, R, np.sqrt(np.diag(P)[3:6]), "trusted"))
+def _write_smoothed(writer, est) -> None:
+    """Stream the keyframes that left the smoothing window (memory stays bounded on long logs)."""
+    for t, p, v, R, P in sorted(est.drain_smoothed(), key=lambda s: s[0]):
+        writer.writerow(state_row(t, est.frame.enu_to_lla(p), p, v, R, np.sqrt(np.diag(P)[3:6]), "trusted"))
 
 
 def _count_kinds(events: list) -> dict:

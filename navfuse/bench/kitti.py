@@ -37,11 +37,11 @@ def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
     )
 
 
-def _smoothed_heldout(nav, ds, truth, gps_every) -> float | None:
-    if not nav.smoothed:
+def _smoothed_heldout(smoothed, ds, truth, gps_every) -> float | None:
+    if not smoothed:
         return None
-    ts = np.array([s[0] for s in nav.smoothed])
-    ps = np.array([s[1] for s in nav.smoothed])
+    ts = np.array([s[0] for s in smoothed])
+    ps = np.array([s[1] for s in smoothed])
     order = np.argsort(ts)
     ts, ps = ts[order], ps[order]
     errs = []
@@ -163,7 +163,7 @@ def run_kitti(gps_every: int = 1, estimators=("navfuse", "ekf", "gtsam_example")
         nav = Navigator(kitti_config(), frame=ds.frame)
         res = run_online(nav, ds.stream(), truth, gps_every)
         out.update(summarize_online(res, nav.update_ms))
-        out["smoothed_heldout_rmse_m"] = _smoothed_heldout(nav, ds, truth, gps_every)
+        out["smoothed_heldout_rmse_m"] = _smoothed_heldout(nav.drain_smoothed(), ds, truth, gps_every)
         out["events"] = nav.events
         out["counters"] = nav.counters
     out["baselines"] = {}

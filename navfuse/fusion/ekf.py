@@ -25,6 +25,7 @@ injected into the nominal state and reset to zero.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Optional
 
 import numpy as np
@@ -56,7 +57,7 @@ class Ekf:
         self.frame = frame
         self.events: list[dict] = []
         self.counters = {"imu_bad": 0, "gnss_unused": 0, "updates": 0}
-        self.update_ms: list[float] = []
+        self.update_ms: deque = deque(maxlen=100_000)
         self.smoothed: list = []  # a filter has no smoothed output
         self.kf = KalmanFilter(dim_x=15, dim_z=3)
         self.mode = "waiting"
@@ -82,6 +83,9 @@ class Ekf:
             return self._on_imu(m)
         if isinstance(m, GnssFix):
             self._on_gnss(m)
+        return []
+
+    def drain_smoothed(self) -> list:
         return []
 
     def finish(self) -> None:

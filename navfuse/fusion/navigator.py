@@ -163,8 +163,10 @@ class Navigator:
         self.events: list[dict] = []
         self.counters = {"imu_bad": 0, "imu_backwards": 0, "gnss_unused": 0, "smoother_resets": 0,
                          "reinitialisations": 0, "keyframes": 0}
+        # Keyframes that left the smoothing window: (t, p_enu, v_enu, R_enu_body, P). A
+        # long run drains them (drain_smoothed) so memory stays bounded.
         self.smoothed: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        self.update_ms: list[float] = []
+        self.update_ms: deque = deque(maxlen=100_000)  # the latest keyframe-update latencies
         self._params = preint_params(self.cfg.imu)
         self._params_have_earth = False
         self._amax2 = self.cfg.imu_max_accel_mps2**2
@@ -208,6 +210,11 @@ class Navigator:
         elif isinstance(m, PoseFix):
             self._on_pose_fix(m)
         return []
+
+    def drain_smoothed(self) -> list:
+        """Take the smoothed keyframes produced so far (they are not kept)."""
+        out, self.smoothed = self.smoothed, []
+        return out
 
     def finish(self) -> None:
         """End of data: the keyframes still in the window become smoothed output."""

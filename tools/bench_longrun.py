@@ -1,0 +1,104 @@
+#!/usr/bin/env python3
+"""Long-run benchmark: hours of 200 Hz IMU and 5 Hz GNSS through the Navigator; memory and latency per hour.
+
+The flight is GTSAM's ``ConstantTwistScenario`` (a 15 m/s circle), its IMU
+from ``ScenarioRunner`` with consumer-grade noise, GNSS with 0.5 m noise; the
+records are generated lazily so the generator holds nothing. Per simulated
+hour: resident memory at its end (``VmRSS``), keyframe-update latency
+percentiles, online horizontal error RMSE against the scenario.
+
+    python tools/bench_longrun.py --hours 3 --json docs/bench_longrun.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from navfuse.fusion.config import NavigatorConfig  # noqa: E402
+from navfuse.fusion.navigator import Navigator  # noqa: E402
+from navfuse.geo import R_ENU_NED, LocalFrame, euler_zyx_to_R  # noqa: E402
+from navfuse.types import GnssFix, ImuSample  # noqa: E402
+
+FRAME = LocalFrame(47.0, 8.0, 500.0)
+
+
+def rss_mb() -> float:
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def records(hours: float, imu_hz: int = 200, gnss_hz: int = 5, seed: int = 1):
+    import gtsam
+
+    R0 = R_ENU_NED @ euler_zyx_to_R(0.0, 0.0, 0.3)
+    sc = gtsam.ConstantTwistScenario(np.array([0, 0, -0.05]), np.array([15.0, 0, 0]),
+                                     gtsam.Pose3(gtsam.Rot3(R0), gtsam.Point3(0, 0, 100)))
+    p = gtsam.PreintegrationParams.MakeSharedU(9.80665)
+    p.setAccelerometerCovariance(np.eye(3) * 2e-3**2)
+    p.setGyroscopeCovariance(np.eye(3) * 1.7e-4**2)
+    dt = 1.0 / imu_hz
+    runner = gtsam.ScenarioRunner(sc, p, dt, gtsam.imuBias.ConstantBias())
+    rng = np.random.default_rng(seed)
+    every = imu_hz // gnss_hz
+    for k in range(int(hours * 3600 * imu_hz)):
+        t = k * dt
+        yield ImuSample(t, np.asarray(runner.measuredSpecificForce(t)), np.asarray(runner.measuredAngularVelocity(t)))
+        if k % every == 0:
+            lat, lon, alt = FRAME.enu_to_lla(sc.pose(t).translation() + rng.normal(0, 0.5, 3))
+            yield GnssFix(t, lat, lon, alt, None, 0.5, 0.75, 3, 12, "sim")
+        if k % (imu_hz * 10) == 0:
+            yield ("truth", t, np.asarray(sc.pose(t).translation()))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, default=3.0)
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    hours = []
+    err, latest = [], None
+    t_hour = 3600.0
+    wall0 = time.perf_counter()
+    for rec in records(args.hours):
+        if isinstance(rec, tuple):
+            if latest is not None and rec[1] - latest.t < 0.01:
+                err.append(float(np.hypot(*(latest.p_enu - rec[2])[:2])))
+            continue
+        for sol in nav.step(rec):
+            latest = sol
+        if len(nav.smoothed) > 1000:
+            nav.drain_smoothed()  # as a replay streams them to smoothed.csv
+        if rec.t >= t_hour:
+            u = np.asarray(nav.update_ms)
+            hours.append({"hour": len(hours) + 1, "rss_mb": round(rss_mb(), 1),
+                          "update_ms": {q: round(float(np.percentile(u, int(q[1:]))), 3) for q in ("p50", "p95", "p99")},
+                          "online_rmse_m": round(float(np.sqrt(np.mean(np.square(err)))), 3) if err else None,
+                          "keyframes": int(len(u)), "smoothed_drained": len(nav.drain_smoothed()),
+                          "wall_s": round(time.perf_counter() - wall0, 1)})
+            print(json.dumps(hours[-1]), flush=True)
+            err = []
+            nav.update_ms.clear()  # per-hour percentiles
+            t_hour += 3600.0
+    out = {"hours": hours, "events": nav.counters}
+    if len(hours) >= 3:
+        out["rss_ratio_h3_h1"] = round(hours[2]["rss_mb"] / hours[0]["rss_mb"], 3)
+        out["p99_ratio_h3_h1"] = round(hours[2]["update_ms"]["p99"] / hours[0]["update_ms"]["p99"], 3)
+    print(json.dumps({k: v for k, v in out.items() if k != "hours"}))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
