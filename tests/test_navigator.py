@@ -158,3 +158,17 @@ def test_kitti_first_minutes_online_accuracy():
     res = run_online(nav, stream, lambda g: ds.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m), 1)
     e = np.array(res.err_h_m)
     assert len(e) > 120 and np.sqrt(np.mean(e**2)) < 0.35
+
+
+def test_rebase_keeps_the_estimate():
+    """Rebuilding the smoother from its live factors changes nothing but memory and speed."""
+    recs, sc = circle_records(duration_s=90.0)
+    a = Navigator(NavigatorConfig(rebase_min_slots=300), frame=FRAME)
+    b = Navigator(NavigatorConfig(rebase_min_slots=10**9), frame=FRAME)
+    for r in recs:
+        a.step(r)
+        b.step(r)
+    assert a.counters.get("smoother_rebases", 0) >= 2 and "smoother_rebases" not in b.counters
+    pa, pb = a.predict(recs[-1].t), b.predict(recs[-1].t)
+    assert np.linalg.norm(pa.p_enu - pb.p_enu) < 0.02
+    assert np.allclose(np.sqrt(np.diag(pa.covariance)), np.sqrt(np.diag(pb.covariance)), rtol=0.05)

@@ -64,13 +64,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=3.0)
     ap.add_argument("--json")
+    ap.add_argument("--hour-s", type=float, default=3600.0, help="report every this many simulated seconds")
     args = ap.parse_args()
     nav = Navigator(NavigatorConfig(), frame=FRAME)
     hours = []
     err, latest = [], None
-    t_hour = 3600.0
+    t_hour = args.hour_s
     wall0 = time.perf_counter()
-    for rec in records(args.hours):
+    for rec in records(args.hours):  # noqa: C901
         if isinstance(rec, tuple):
             if latest is not None and rec[1] - latest.t < 0.01:
                 err.append(float(np.hypot(*(latest.p_enu - rec[2])[:2])))
@@ -89,7 +90,7 @@ def main() -> int:
             print(json.dumps(hours[-1]), flush=True)
             err = []
             nav.update_ms.clear()  # per-hour percentiles
-            t_hour += 3600.0
+            t_hour += args.hour_s
     out = {"hours": hours, "events": nav.counters}
     if len(hours) >= 3:
         out["rss_ratio_h3_h1"] = round(hours[2]["rss_mb"] / hours[0]["rss_mb"], 3)

@@ -34,6 +34,7 @@ def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
         gnss_h_sigma_default_m=0.05, gnss_v_sigma_default_m=0.1,
         gnss_h_sigma_floor_m=0.02, gnss_v_sigma_floor_m=0.02,
         nonholonomic_sigma_mps=0.05 if nonholonomic else None,
+        align_course_fallback=True, align_max_yaw_sigma_deg=5.0,  # a car: its course is its heading
     )
 
 

@@ -20,8 +20,11 @@ from __future__ import annotations
 import numpy as np
 
 from navfuse.fusion.calib import body_rates, mounting_rotation, time_offset
+from dataclasses import replace
+
 from navfuse.fusion.config import NavigatorConfig
-from navfuse.geo import R_ENU_NED, R_NED_ENU, R_to_euler_zyx, euler_zyx_to_R
+from navfuse.fusion.imu import IMU_GRADES
+from navfuse.geo import R_ENU_NED, R_to_euler_zyx, euler_zyx_to_R
 from navfuse.io.datasets import read_quadrotor
 from navfuse.types import GnssFix, ImuSample
 
@@ -124,9 +127,12 @@ def _score(est, recs, ds, deny_after: float) -> dict:
 
 
 def quadrotor_config() -> NavigatorConfig:
-    # The Xsens DOT is a consumer MEMS on a vibrating airframe; a short flight gives little time to align.
-    return NavigatorConfig(imu=__import__("navfuse.fusion.imu", fromlist=["IMU_GRADES"]).IMU_GRADES["consumer"],
-                           align_max_window_s=10.0)
+    """Consumer MEMS noise; a 1 m/s^2 accelerometer-bias prior: over this flight the Xsens DOTs'
+    mean specific-force norm is 10.5 and 11.0 m/s^2 where gravity is 9.8 (uncalibrated parts).
+    No course fallback (the default): a multirotor flies sideways."""
+    imu = replace(IMU_GRADES["consumer"], accel_bias_prior_mps2=1.0)
+    # A 56 s flight: start on a 15-degree yaw rather than wait for a 5-degree one.
+    return NavigatorConfig(imu=imu, align_max_yaw_sigma_deg=15.0)
 
 
 def run_quadrotor(gt_csv, imu_csv, deny_after=None, seed: int = 7) -> dict:
@@ -155,4 +161,4 @@ def run_quadrotor(gt_csv, imu_csv, deny_after=None, seed: int = 7) -> dict:
     return result
 
 
-__all__ = ["run_quadrotor", "calibrate", "build_records", "R_NED_ENU"]
+__all__ = ["run_quadrotor", "calibrate", "build_records"]

@@ -24,7 +24,7 @@ guess; on a straight, steady track it falls back on the course over ground
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -39,7 +39,8 @@ class Alignment:
     v_enu_0: np.ndarray
     yaw_sigma_rad: float
     residual_rms_m: float
-    method: str  # "wahba_ls" or "course"
+    method: str  # "wahba_ls", "wahba_ls+ba" (with the accelerometer bias) or "course"
+    accel_bias_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def _polar_so3(M: np.ndarray) -> np.ndarray:
@@ -67,28 +68,43 @@ def _skew_stack(v: np.ndarray) -> np.ndarray:
     return S
 
 
-def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8):
-    """Refine ``(p0, v0, R0)``; returns them, the residuals (N, 3) and the 9x9 normal matrix."""
+def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None):
+    """Refine ``(p0, v0, R0[, b_a])``; returns them, the residuals (N, 3) and the normal matrix.
+
+    With ``dP_dba`` (N, 3, 3), the accelerometer bias ``b_a`` is estimated too:
+    ``dP_j(b_a) = dP_j + dP_dba_j b_a`` to first order (the preintegration's own
+    bias Jacobian), which matters over long windows of sparse fixes.
+    """
     p0 = np.zeros(3)
     v0 = np.zeros(3)
+    ba = np.zeros(3)
     n = len(t)
+    m = 9 if dP_dba is None else 12
     b = p_meas - 0.5 * g_enu * t[:, None] ** 2
-    J = np.zeros((3 * n, 9))
+    J = np.zeros((3 * n, m))
     for j, tj in enumerate(t):
         J[3 * j:3 * j + 3, 0:3] = np.eye(3)
         J[3 * j:3 * j + 3, 3:6] = np.eye(3) * tj
+
+    def dP_of(ba_):
+        return dP if dP_dba is None else dP + np.einsum("nij,j->ni", dP_dba, ba_)
+
     for it in range(iters):
-        RdP = dP @ R0.T
+        RdP = dP_of(ba) @ R0.T
         res = b - p0 - np.outer(t, v0) - RdP
         J[:, 6:9] = -_skew_stack(RdP).reshape(3 * n, 3)
+        if dP_dba is not None:
+            J[:, 9:12] = np.einsum("ij,njk->nik", R0, dP_dba).reshape(3 * n, 3)
         dx, *_ = np.linalg.lstsq(J, res.reshape(-1), rcond=None)
         p0 = p0 + dx[0:3]
         v0 = v0 + dx[3:6]
         R0 = _exp_so3(dx[6:9]) @ R0
+        if dP_dba is not None:
+            ba = ba + dx[9:12]
         if np.linalg.norm(dx[6:9]) < 1e-10 and it > 0:
             break
-    res = b - p0 - np.outer(t, v0) - dP @ R0.T
-    return p0, v0, R0, res, J.T @ J
+    res = b - p0 - np.outer(t, v0) - dP_of(ba) @ R0.T
+    return p0, v0, R0, res, J.T @ J, ba
 
 
 def _exp_so3(w):
@@ -102,7 +118,7 @@ def _exp_so3(w):
 
 
 def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray, sigma_m: float = 1.0,
-                         gravity_mps2: float = 9.80665) -> Optional[Alignment]:
+                         gravity_mps2: float = 9.80665, dP_dba: Optional[np.ndarray] = None) -> Optional[Alignment]:
     """Align from ``N >= 5`` fixes: times from the window start (s), ENU positions, preintegrated ``dP``.
 
     Returns ``None`` when the problem is degenerate (too few fixes, no motion
@@ -122,13 +138,13 @@ def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray
     R_lin = _polar_so3(x[6:15].reshape(3, 3, order="F"))
     best = None
     for k in range(8):
-        p0, v0, R0, res, H = _gauss_newton(rot_z(k * np.pi / 4) @ R_lin, t, dP, p, g)
+        p0, v0, R0, res, H, ba = _gauss_newton(rot_z(k * np.pi / 4) @ R_lin, t, dP, p, g, dP_dba=dP_dba)
         cost = float(np.sum(res**2))
         if np.all(np.isfinite(res)) and (best is None or cost < best[0]):
-            best = (cost, p0, v0, R0, res, H)
+            best = (cost, p0, v0, R0, res, H, ba)
     if best is None:
         return None
-    _, p0, v0, R0, res, H = best
+    _, p0, v0, R0, res, H, ba = best
     rms = float(np.sqrt(np.mean(res**2)))
     sigma2 = max(sigma_m, rms) ** 2
     try:
@@ -136,7 +152,7 @@ def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray
         yaw_sigma = float(np.sqrt(max(cov[8, 8], 0.0)))
     except np.linalg.LinAlgError:
         yaw_sigma = float("inf")
-    return Alignment(R0, p0, v0, yaw_sigma, rms, "wahba_ls")
+    return Alignment(R0, p0, v0, yaw_sigma, rms, "wahba_ls" if dP_dba is None else "wahba_ls+ba", ba)
 
 
 def course_yaw(al: Alignment) -> Alignment:
@@ -144,7 +160,7 @@ def course_yaw(al: Alignment) -> Alignment:
     roll, pitch, _ = R_to_euler_zyx(R_NED_ENU @ al.R_enu_body_0)
     course = float(np.arctan2(al.v_enu_0[0], al.v_enu_0[1]))  # from north towards east
     R0 = R_ENU_NED @ euler_zyx_to_R(roll, pitch, course)
-    return Alignment(R0, al.p_enu_0, al.v_enu_0, np.radians(15.0), al.residual_rms_m, "course")
+    return Alignment(R0, al.p_enu_0, al.v_enu_0, np.radians(15.0), al.residual_rms_m, "course", al.accel_bias_mps2)
 
 
 @dataclass
@@ -164,16 +180,19 @@ class AlignmentWindow:
 
     Ready means: at least ``window_s`` and 5 fixes, and a yaw standard deviation
     below ``max_yaw_sigma_rad``. Past ``max_window_s`` a moving vehicle falls
-    back on the course over ground; a still one keeps a bounded window and waits.
+    back on the course over ground (``course_fallback``: cars, fixed wings; not
+    multirotors, which fly sideways); a still one keeps a bounded window and waits.
     """
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
-                 min_speed_mps: float = 2.0, gravity_mps2: float = 9.80665):
+                 min_speed_mps: float = 2.0, gravity_mps2: float = 9.80665, course_fallback: bool = True):
         self.window_s = window_s
         self.max_window_s = max_window_s
         self.max_yaw_sigma_rad = max_yaw_sigma_rad
         self.min_speed_mps = min_speed_mps
         self.gravity_mps2 = gravity_mps2
+        self.course_fallback = course_fallback
+        self.bias_window_s = 15.0
         self.imu: list = []
         self.fixes: list = []  # (t, p_enu, sigma_h)
         self._last_try_t = -np.inf
@@ -201,21 +220,31 @@ class AlignmentWindow:
         pim = gtsam.PreintegratedImuMeasurements(gtsam.PreintegrationParams.MakeSharedU(self.gravity_mps2),
                                                  gtsam.imuBias.ConstantBias())
         t0 = self.fixes[0][0]
-        rows = []  # (t - t0, p, sigma, dP, dV, dR)
+        rows = []  # (t - t0, p, sigma, dP, dV, dR, dP/dba, dV/dba)
         j, t_cur = 0, t0
+        # d(dP)/d(b_a) and d(dV)/d(b_a): dV += -dR dt, dP += dV_ba dt - dR dt^2 / 2 per step.
+        Jp, Jv = np.zeros((3, 3)), np.zeros((3, 3))
+
+        def step(acc, gyr, dt):
+            nonlocal Jp, Jv
+            dR = pim.deltaRij().matrix()
+            Jp = Jp + Jv * dt - 0.5 * dR * dt * dt
+            Jv = Jv - dR * dt
+            pim.integrateMeasurement(acc, gyr, dt)
+
         for t, acc, gyr in self.imu:  # each sample holds over (t_prev, t]
             if t <= t0:
                 continue
             while j < len(self.fixes) and self.fixes[j][0] <= t:
                 tf, p, s = self.fixes[j]
                 if tf > t_cur:
-                    pim.integrateMeasurement(acc, gyr, tf - t_cur)
+                    step(acc, gyr, tf - t_cur)
                     t_cur = tf
                 rows.append((tf - t0, p, s, np.array(pim.deltaPij()), np.array(pim.deltaVij()),
-                             pim.deltaRij().matrix()))
+                             pim.deltaRij().matrix(), Jp.copy(), Jv.copy()))
                 j += 1
             if t > t_cur:
-                pim.integrateMeasurement(acc, gyr, t - t_cur)
+                step(acc, gyr, t - t_cur)
                 t_cur = t
         return rows
 
@@ -224,20 +253,36 @@ class AlignmentWindow:
         if len(rows) < 5:
             return None
         ts = np.array([r[0] for r in rows])
-        al = align_from_positions(ts, np.array([r[1] for r in rows]), np.array([r[3] for r in rows]),
-                                  sigma_m=float(np.median([r[2] for r in rows])), gravity_mps2=self.gravity_mps2)
+        # Over a long window an accelerometer bias bends the track by b t^2 / 2: estimate it.
+        p = np.array([r[1] for r in rows])
+        dP_all = np.array([r[3] for r in rows])
+        sigma = float(np.median([r[2] for r in rows]))
+        al = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2)
+        # Over a long window an accelerometer bias bends the track by b t^2 / 2: when the
+        # plain fit does not explain the fixes (residual above 2 sigma), estimate the bias too.
+        if ts[-1] > self.bias_window_s and len(rows) >= 7 and (al is None or al.residual_rms_m > 2.0 * sigma):
+            al_b = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2,
+                                        dP_dba=np.array([r[6] for r in rows]))
+            if al_b is not None and (al is None or al_b.yaw_sigma_rad <= max(al.yaw_sigma_rad, self.max_yaw_sigma_rad)):
+                al = al_b
         if al is None:
             return None
         span = self.fixes[-1][0] - self.fixes[0][0]
         if al.yaw_sigma_rad > self.max_yaw_sigma_rad:
-            if span < self.max_window_s:
-                return None  # wait for a turn or a speed change
+            if span < self.max_window_s or not self.course_fallback:
+                # Wait for a turn or a speed change. A multirotor may fly sideways:
+                # its course says nothing of its heading, so it only ever waits.
+                if span > self.max_window_s:
+                    self.fixes = self.fixes[-int(max(5, len(self.fixes) // 2)):]
+                    self.imu = [s for s in self.imu if s[0] >= self.fixes[0][0] - 1.0]
+                return None
             if np.linalg.norm(al.v_enu_0[:2]) < self.min_speed_mps:
                 self.fixes = self.fixes[-5:]  # still: keep waiting, bounded
                 self.imu = [s for s in self.imu if s[0] >= self.fixes[0][0] - 1.0]
                 return None
             al = course_yaw(al)
-        tj, _, _, dP, dV, dR = rows[-1]
+        tj, _, _, dP, dV, dR, Jp, Jv = rows[-1]
+        dP, dV = dP + Jp @ al.accel_bias_mps2, dV + Jv @ al.accel_bias_mps2
         g = np.array([0.0, 0.0, -self.gravity_mps2])
         t_end = self.fixes[0][0] + tj
         state = InitialState(

@@ -34,6 +34,8 @@ def log_so3(R: np.ndarray) -> np.ndarray:
 def body_rates(t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(t_mid, w_body)`` from attitudes ``R`` (N, 3, 3) at times ``t``."""
     t = np.asarray(t, dtype=float)
+    keep = np.r_[True, np.diff(t) > 0]  # repeated time stamps (seen in real logs) carry no rate
+    t, R = t[keep], np.asarray(R)[keep]
     w = np.array([log_so3(R[k].T @ R[k + 1]) / (t[k + 1] - t[k]) for k in range(len(t) - 1)])
     return 0.5 * (t[1:] + t[:-1]), w
 

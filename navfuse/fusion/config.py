@@ -29,8 +29,12 @@ class NavigatorConfig:
     baro_offset_rw_m_rts: float = 0.05
     align_window_s: float = 5.0
     align_max_window_s: float = 60.0
-    align_max_yaw_sigma_deg: float = 5.0
+    align_max_yaw_sigma_deg: float = 5.0  # start once the yaw is this well known; the smoother refines it
     align_min_speed_mps: float = 2.0
+    # After align_max_window_s with the yaw still unobservable, take the course
+    # over ground as heading: right for cars and fixed wings, wrong for a
+    # multirotor (it flies sideways), so off unless a profile turns it on.
+    align_course_fallback: bool = False
     imu_gap_s: float = 1.0
     imu_max_accel_mps2: float = 16 * 9.81
     imu_max_gyro_radps: float = 35.0
@@ -48,6 +52,7 @@ class NavigatorConfig:
     smoother: str = "isam2"  # or "batch" (Levenberg-Marquardt over the window each update)
     factorization: str = "QR"
     relinearize_threshold: float = 0.01
+    rebase_min_slots: int = 2000  # rebuild the smoother when its factor container is this large and 75 % empty
     extra_iterations: int = 0  # more Gauss-Newton steps per keyframe (iSAM2 takes one)
     output_every: int = 1  # a NavSolution every N IMU samples
 

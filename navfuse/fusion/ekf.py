@@ -72,7 +72,7 @@ class Ekf:
     def _new_aligner(self) -> AlignmentWindow:
         c = self.cfg
         return AlignmentWindow(c.align_window_s, c.align_max_window_s, math.radians(c.align_max_yaw_sigma_deg),
-                               c.align_min_speed_mps)
+                               c.align_min_speed_mps, course_fallback=c.align_course_fallback)
 
     def _event(self, t, kind, detail=""):
         self.events.append({"t": round(float(t), 6), "kind": kind, "detail": detail})
@@ -185,7 +185,7 @@ class Ekf:
     def _start(self, init) -> None:
         c = self.cfg
         self.p, self.v, self.R = init.p_enu.copy(), init.v_enu.copy(), init.R_enu_body.copy()
-        self.ba, self.bg = np.zeros(3), np.zeros(3)
+        self.ba, self.bg = np.asarray(init.alignment.accel_bias_mps2, dtype=float).copy(), np.zeros(3)
         self._t = init.t
         pos = max(init.alignment.residual_rms_m, c.init_pos_sigma_floor_m)
         sig = np.r_[np.full(3, pos), np.full(3, c.init_vel_sigma_mps), 0.02, 0.02, max(init.alignment.yaw_sigma_rad, 0.01),
