@@ -107,8 +107,9 @@ def cmd_bench(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """The whole chain on the bundled default. At this stage: the bundled log's summary."""
+    """The whole chain on the bundled default. Now: inspect the bundled real log, replay it, summarise."""
     from navfuse.io.inspect import format_summary, summarize
+    from navfuse.replay import replay
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -119,7 +120,10 @@ def cmd_demo(args) -> int:
     text = format_summary(summary)
     (out / "summary.txt").write_text(text + "\n")
     print(text)
-    print(f"\nwritten: {out / 'inspect.json'}, {out / 'summary.txt'}")
+    print()
+    run = replay(str(BUNDLED_LOG), str(out / "run"))
+    _print_replay(run, out / "run")
+    print(f"\nwritten: {out / 'inspect.json'}, {out / 'summary.txt'}, {out / 'run'}/")
     return 0
 
 

@@ -65,14 +65,21 @@ class _ErrorTrack:
         self.source = ref.source
         self.t.append(ref.t)
         self.err_h.append(float(np.hypot(*(p - p_ref)[:2])))
-        self.err_v.append(float(abs(p[2] - p_ref[2])) if math.isfinite(ref.alt_m) else math.nan)
+        self.err_v.append(float(p[2] - p_ref[2]) if math.isfinite(ref.alt_m) else math.nan)
 
-    def summary(self) -> Optional[dict]:
+    def summary(self, remove_height_offset: bool = False) -> Optional[dict]:
+        """Error statistics; ``remove_height_offset`` for references on another height datum
+        (autopilots log heights above home, MSL or the ellipsoid): the median offset is reported
+        and the RMSE is of what is left."""
         if not self.err_h:
             return None
         h = np.array(self.err_h)
         v = np.array(self.err_v)
         v = v[np.isfinite(v)]
+        offset = None
+        if remove_height_offset and len(v):
+            offset = float(np.median(v))
+            v = v - offset
         return {
             "source": self.source, "n": int(len(h)),
             "horizontal_rmse_m": round(float(np.sqrt(np.mean(h**2))), 3),
@@ -80,6 +87,7 @@ class _ErrorTrack:
             "horizontal_p95_m": round(float(np.percentile(h, 95)), 3),
             "horizontal_max_m": round(float(h.max()), 3),
             "vertical_rmse_m": round(float(np.sqrt(np.mean(v**2))), 3) if len(v) else None,
+            **({"vertical_datum_offset_m": round(offset, 3)} if offset is not None else {}),
         }
 
 
@@ -87,22 +95,30 @@ class _ErrorTrack:
 class _AttitudeTrack:
     """Attitude against the autopilot's own (ATTITUDE / ATT): a check of the alignment, not truth."""
 
-    source: Optional[str] = None
-    d_rpy_deg: list = field(default_factory=list)
+    by_source: dict = field(default_factory=dict)  # source -> list of (d_roll, d_pitch, d_yaw) deg
+    PREFERRED = ("ATTITUDE", "DF:ATT")
 
-    def add(self, ref: AttitudeRef, sol: NavSolution) -> None:
-        if abs(ref.t - sol.t) > 0.05:
+    pending: list = field(default_factory=list)
+
+    def match(self, sol: NavSolution) -> None:
+        """Compare the pending references stamped at or just before ``sol`` (within 20 ms)."""
+        if not self.pending or self.pending[0].t > sol.t:
             return
-        rpy = np.array(euler_from_R_enu_frd(sol.R_enu_body))
-        self.source = ref.source
-        self.d_rpy_deg.append(np.degrees(wrap_pi(rpy - ref.rpy_rad)))
+        rpy = None
+        while self.pending and self.pending[0].t <= sol.t:
+            ref = self.pending.pop(0)
+            if sol.t - ref.t < 0.02:
+                if rpy is None:
+                    rpy = np.array(euler_from_R_enu_frd(sol.R_enu_body))
+                self.by_source.setdefault(ref.source, []).append(np.degrees(wrap_pi(rpy - ref.rpy_rad)))
 
     def summary(self) -> Optional[dict]:
-        if not self.d_rpy_deg:
+        if not self.by_source:
             return None
-        d = np.array(self.d_rpy_deg)
+        source = next((s for s in self.PREFERRED if s in self.by_source), next(iter(self.by_source)))
+        d = np.array(self.by_source[source])
         rms = np.sqrt(np.mean(d**2, axis=0))
-        return {"source": self.source, "n": int(len(d)), "roll_rms_deg": round(float(rms[0]), 3),
+        return {"source": source, "n": int(len(d)), "roll_rms_deg": round(float(rms[0]), 3),
                 "pitch_rms_deg": round(float(rms[1]), 3), "yaw_rms_deg": round(float(rms[2]), 3)}
 
 
@@ -165,11 +181,11 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
                     (truth if isinstance(rec, Truth) else onboard).add(rec, latest, est.frame)
                 continue
             if isinstance(rec, AttitudeRef):
-                if latest is not None and attitude.source in (None, rec.source):
-                    attitude.add(rec, latest)
+                attitude.pending.append(rec)  # compared with the first output at or after it
                 continue
             for sol in est.step(rec):
                 latest = sol
+                attitude.match(sol)
                 w.writerow(solution_row(sol))
                 n_out += 1
             if est.smoothed:
@@ -198,7 +214,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         "estimator_counters": est.counters,
         "events": _count_kinds(events),
         "truth": truth.summary(),
-        "vs_onboard_estimate": onboard.summary(),
+        "vs_onboard_estimate": onboard.summary(remove_height_offset=True),
         "attitude_vs_autopilot": attitude.summary(),
     }
     if est.update_ms:

@@ -86,3 +86,5 @@ def test_demo_writes_summary(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
     s = json.loads((tmp_path / "demo" / "inspect.json").read_text())
     assert s["sensors"]["imu"]["count"] == 5742
+    run = json.loads((tmp_path / "demo" / "run" / "summary.json").read_text())
+    assert run["vs_onboard_estimate"]["horizontal_rmse_m"] < 2.0

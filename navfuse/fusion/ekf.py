@@ -102,10 +102,8 @@ class Ekf:
             self._event(m.t, "imu_gap", f"no IMU for {m.t - self._last_imu[0]:.2f} s; re-initialising")
             self.mode, self._aligner = "waiting", self._new_aligner()
         self._last_imu = (m.t, a, w)
-        if self.mode == "aligning":
-            self._aligner.add_imu(m.t, a, w)
-            return []
         if self.mode != "running":
+            self._aligner.add_imu(m.t, a, w)
             return []
         self._propagate(m.t, a, w)
         return [self._solution(m.t)]
@@ -144,12 +142,8 @@ class Ekf:
             self.frame = LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
         p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
         sh, sv = gnss_sigmas(g, c)
-        if self.mode == "waiting":
-            if self._last_imu is None:
-                return
+        if self.mode != "running":
             self.mode = "aligning"
-            self._aligner.add_imu(*self._last_imu)
-        if self.mode == "aligning":
             init = self._aligner.add_fix(g.t, p, sh)
             if init is not None:
                 self._start(init)

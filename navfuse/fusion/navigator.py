@@ -249,11 +249,8 @@ class Navigator:
                 return []
             if dt > self.cfg.imu_gap_s:
                 self._on_gap(m.t, dt)
-        if self.mode == "aligning":
+        if self.mode != "running":  # the aligner keeps only the latest sample until a first fix
             self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps)
-            self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
-            return []
-        if self.mode != "running":
             self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
             return []
         self._integrate_to(m.t, m.accel_mps2, m.gyro_radps)
@@ -297,12 +294,8 @@ class Navigator:
         if self.cfg.earth_rotation and not self._params_have_earth:
             self._params = preint_params(self.cfg.imu, lat_deg=self.frame.lat0_deg)
             self._params_have_earth = True
-        if self.mode == "waiting":
-            if self._last_imu is None:
-                return
+        if self.mode != "running":
             self.mode = "aligning"
-            self._aligner.add_imu(*self._last_imu)
-        if self.mode == "aligning":
             init = self._aligner.add_fix(g.t, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
                                          gnss_sigmas(g, self.cfg)[0])
             if init is not None:
