@@ -71,7 +71,19 @@ def main() -> int:
     err, latest = [], None
     t_hour = args.hour_s
     wall0 = time.perf_counter()
-    for rec in records(args.hours):  # noqa: C901
+
+    def report(t_sim):
+        nonlocal err
+        u = np.asarray(nav.update_ms)
+        hours.append({"hour": len(hours) + 1, "sim_s": round(t_sim, 1), "rss_mb": round(rss_mb(), 1),
+                      "update_ms": {q: round(float(np.percentile(u, int(q[1:]))), 3) for q in ("p50", "p95", "p99")},
+                      "online_rmse_m": round(float(np.sqrt(np.mean(np.square(err)))), 3) if err else None,
+                      "keyframes": int(len(u)), "wall_s": round(time.perf_counter() - wall0, 1)})
+        print(json.dumps(hours[-1]), flush=True)
+        err = []
+        nav.update_ms.clear()  # per-period percentiles
+
+    for rec in records(args.hours):
         if isinstance(rec, tuple):
             if latest is not None and rec[1] - latest.t < 0.01:
                 err.append(float(np.hypot(*(latest.p_enu - rec[2])[:2])))
@@ -81,16 +93,10 @@ def main() -> int:
         if len(nav.smoothed) > 1000:
             nav.drain_smoothed()  # as a replay streams them to smoothed.csv
         if rec.t >= t_hour:
-            u = np.asarray(nav.update_ms)
-            hours.append({"hour": len(hours) + 1, "rss_mb": round(rss_mb(), 1),
-                          "update_ms": {q: round(float(np.percentile(u, int(q[1:]))), 3) for q in ("p50", "p95", "p99")},
-                          "online_rmse_m": round(float(np.sqrt(np.mean(np.square(err)))), 3) if err else None,
-                          "keyframes": int(len(u)), "smoothed_drained": len(nav.drain_smoothed()),
-                          "wall_s": round(time.perf_counter() - wall0, 1)})
-            print(json.dumps(hours[-1]), flush=True)
-            err = []
-            nav.update_ms.clear()  # per-hour percentiles
+            report(rec.t)
             t_hour += args.hour_s
+    if nav.update_ms:  # the last (partial) period
+        report(t_hour)
     out = {"hours": hours, "events": nav.counters}
     if len(hours) >= 3:
         out["rss_ratio_h3_h1"] = round(hours[2]["rss_mb"] / hours[0]["rss_mb"], 3)

@@ -68,17 +68,19 @@ def summarize_online(res: OnlineResult, update_ms) -> dict:
     e = np.array(res.err_h_m)
     held = np.array(res.held_out, dtype=bool)
     since = np.array(res.since_fix_s)
-    by_age = {}
+    by_age, by_age_median = {}, {}
     for age in range(1, 10):
         sel = np.abs(since - age) < 0.5
         if sel.any():
             by_age[str(age)] = round(rmse(e[sel]), 3)
+            by_age_median[str(age)] = round(float(np.median(e[sel])), 3)
     u = np.asarray(update_ms, dtype=float)
     return {
         "online_rmse_m": round(rmse(e), 3) if len(e) else None,
         "online_heldout_rmse_m": round(rmse(e[held]), 3) if held.any() else None,
         "online_heldout_median_m": round(float(np.median(e[held])), 3) if held.any() else None,
-        "online_error_vs_time_since_fix_m": by_age,
+        "online_error_vs_time_since_fix_m": by_age,  # RMSE per whole second since the last used fix
+        "online_error_vs_time_since_fix_median_m": by_age_median,
         "update_ms": ({"p50": round(float(np.percentile(u, 50)), 3), "p95": round(float(np.percentile(u, 95)), 3),
                        "p99": round(float(np.percentile(u, 99)), 3)} if len(u) else None),
         "realtime_factor": round(res.data_s / res.wall_s, 1) if res.wall_s > 0 else None,
