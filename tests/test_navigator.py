@@ -1,4 +1,5 @@
 """The Navigator and the EKF baseline: accuracy and consistency on exact scenarios, survival on bad input."""
+import json
 import math
 
 import numpy as np
@@ -172,3 +173,30 @@ def test_rebase_keeps_the_estimate():
     pa, pb = a.predict(recs[-1].t), b.predict(recs[-1].t)
     assert np.linalg.norm(pa.p_enu - pb.p_enu) < 0.02
     assert np.allclose(np.sqrt(np.diag(pa.covariance)), np.sqrt(np.diag(pb.covariance)), rtol=0.05)
+
+
+def test_still_period_gives_the_gyro_bias():
+    """A vehicle still for 20 s, then flying: the alignment starts from the still period's gyro mean."""
+    still, _ = circle_records(duration_s=20.0, static=True, imu_hz=100)
+    moving, sc = circle_records(duration_s=40.0, imu_hz=100)
+    bias = np.array([0.003, -0.002, 0.004])
+    for r in moving:
+        r.t += 20.0
+    recs = still + moving
+    for r in recs:
+        if isinstance(r, ImuSample):
+            r.gyro_radps = r.gyro_radps + bias
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    b0 = None
+    for r in recs:
+        nav.step(r)
+        if b0 is None and nav.mode == "running":
+            b0 = np.asarray(nav._kf.bias.gyroscope())
+    init = [e for e in nav.events if e["kind"] == "initialised"]
+    assert init and "still period" in init[0]["detail"]
+    measured = np.array(json.loads(init[0]["detail"].split("still period ")[1].split(" rad/s")[0]))
+    # The still estimate: ~19 s of a consumer gyro (1.7e-3 rad/s per 100 Hz sample) averages to ~4e-5.
+    assert np.abs(measured - bias).max() < 1.5e-4
+    # The estimator starts there, with that sigma as the prior.
+    assert np.abs(b0 - bias).max() < 2e-4
+    # (The synthetic flight jumps from rest to 15 m/s, which no IMU sees: later biases are not checked.)

@@ -24,6 +24,7 @@ guess; on a straight, steady track it falls back on the course over ground
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -173,10 +174,16 @@ class InitialState:
     v_enu: np.ndarray
     alignment: Alignment
     imu_after: list  # (t, accel, gyro) samples after ``t``, to be replayed
+    gyro_bias_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_bias_sigma_radps: Optional[float] = None  # known from a still period, else None
 
 
 class AlignmentWindow:
     """Collect IMU samples and fixes from the first fix on; :meth:`add_fix` returns an InitialState when ready.
+
+    While the vehicle is still (:func:`navfuse.fusion.imu.static_window` over
+    ``still_s``), the mean gyro reading is its bias (the Earth's rate included):
+    the alignment preintegrates with it removed, and the estimator starts from it.
 
     Ready means: at least ``window_s`` and 5 fixes, and a yaw standard deviation
     below ``max_yaw_sigma_rad``. Past ``max_window_s`` a moving vehicle falls
@@ -196,12 +203,49 @@ class AlignmentWindow:
         self.imu: list = []
         self.fixes: list = []  # (t, p_enu, sigma_h)
         self._last_try_t = -np.inf
+        self.still_s = 2.0
+        self._recent: deque = deque()
+        self._last_still_check_t = -np.inf
+        self.gyro_bias = np.zeros(3)
+        self.gyro_bias_sigma: Optional[float] = None
+        self._still_n = 0
+        self._still_sum = self._still_sq = 0.0
 
     def add_imu(self, t: float, accel, gyro) -> None:
         if self.fixes or not self.imu:
             self.imu.append((t, accel, gyro))
         else:
             self.imu[-1] = (t, accel, gyro)  # before the first fix only the latest sample matters
+        self._watch_stillness(t, accel, gyro)
+
+    def _watch_stillness(self, t: float, accel, gyro) -> None:
+        """Every 0.5 s: is the last ``still_s`` still? Average the gyro over the whole still period."""
+        from navfuse.fusion.imu import static_window
+
+        self._recent.append((t, accel, gyro))
+        while self._recent and self._recent[0][0] < t - self.still_s:
+            self._recent.popleft()
+        if t - self._last_still_check_t < 0.5 or t - self._recent[0][0] < 0.9 * self.still_s:
+            return
+        t_prev_check, self._last_still_check_t = self._last_still_check_t, t
+        acc = np.array([r[1] for r in self._recent])
+        gyr = np.array([r[2] for r in self._recent])
+        if not static_window(acc, gyr):
+            self._still_n = 0
+            return
+        if self._still_n == 0:  # a still period begins: its first window
+            new = gyr
+            self._still_sum = self._still_sq = 0.0
+        else:  # it goes on: the samples since the last check
+            new = np.array([r[2] for r in self._recent if r[0] > t_prev_check])
+        self._still_n += len(new)
+        self._still_sum = self._still_sum + new.sum(axis=0)
+        self._still_sq = self._still_sq + (new**2).sum(axis=0)
+        n = self._still_n
+        self.gyro_bias = self._still_sum / n
+        std = np.sqrt(np.maximum(self._still_sq / n - self.gyro_bias**2, 0.0))
+        # The mean's uncertainty, floored: a still period also holds slow bias drift.
+        self.gyro_bias_sigma = max(float(std.max()) / np.sqrt(n), 5e-5)
 
     def add_fix(self, t: float, p_enu, sigma_h_m: float) -> Optional[InitialState]:
         if not self.imu:
@@ -218,7 +262,7 @@ class AlignmentWindow:
         import gtsam
 
         pim = gtsam.PreintegratedImuMeasurements(gtsam.PreintegrationParams.MakeSharedU(self.gravity_mps2),
-                                                 gtsam.imuBias.ConstantBias())
+                                                 gtsam.imuBias.ConstantBias(np.zeros(3), self.gyro_bias))
         t0 = self.fixes[0][0]
         rows = []  # (t - t0, p, sigma, dP, dV, dR, dP/dba, dV/dba)
         j, t_cur = 0, t0
@@ -292,6 +336,8 @@ class AlignmentWindow:
             v_enu=al.v_enu_0 + g * tj + al.R_enu_body_0 @ dV,
             alignment=al,
             imu_after=[s for s in self.imu if s[0] > t_end],
+            gyro_bias_radps=self.gyro_bias.copy(),
+            gyro_bias_sigma_radps=self.gyro_bias_sigma,
         )
         self.imu, self.fixes = [], []
         return state

@@ -179,11 +179,15 @@ class Ekf:
     def _start(self, init) -> None:
         c = self.cfg
         self.p, self.v, self.R = init.p_enu.copy(), init.v_enu.copy(), init.R_enu_body.copy()
-        self.ba, self.bg = np.asarray(init.alignment.accel_bias_mps2, dtype=float).copy(), np.zeros(3)
+        self.ba = np.asarray(init.alignment.accel_bias_mps2, dtype=float).copy()
+        self.bg = np.asarray(init.gyro_bias_radps, dtype=float).copy()
         self._t = init.t
         pos = max(init.alignment.residual_rms_m, c.init_pos_sigma_floor_m)
+        sg = c.imu.gyro_bias_prior_radps
+        if init.gyro_bias_sigma_radps is not None:
+            sg = min(sg, init.gyro_bias_sigma_radps)
         sig = np.r_[np.full(3, pos), np.full(3, c.init_vel_sigma_mps), 0.02, 0.02, max(init.alignment.yaw_sigma_rad, 0.01),
-                    np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+                    np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)]
         self.kf.x = np.zeros((15, 1))
         self.kf.P = np.diag(sig**2)
         self.mode = "running"

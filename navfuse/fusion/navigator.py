@@ -340,13 +340,14 @@ class Navigator:
 
     # ------------------------------------------------------------------ alignment
     def _start_from(self, init: InitialState, last_fix: GnssFix) -> None:
-        self._start(init.t, init.R_enu_body, init.p_enu, init.v_enu, init.alignment, last_fix)
+        self._start(init.t, init.R_enu_body, init.p_enu, init.v_enu, init.alignment, last_fix,
+                    init.gyro_bias_radps, init.gyro_bias_sigma_radps)
         # Replay the IMU samples after the window's end so the output catches up.
         for s in init.imu_after:
             self._integrate_to(s[0], s[1], s[2])
             self._last_imu = s
 
-    def _start(self, t, R, p, v, al, last_fix: GnssFix) -> None:
+    def _start(self, t, R, p, v, al, last_fix: GnssFix, gyro_bias=None, gyro_bias_sigma=None) -> None:
         gtsam = self.gtsam
         c = self.cfg
         k = self._k_next
@@ -354,8 +355,10 @@ class Navigator:
         att_sigma = np.array([0.02, 0.02, max(al.yaw_sigma_rad, 0.01)])
         pos_sigma = max(al.residual_rms_m, c.init_pos_sigma_floor_m)
         pose = gtsam.Pose3(gtsam.Rot3(R), gtsam.Point3(*p))
-        bias = gtsam.imuBias.ConstantBias(np.asarray(al.accel_bias_mps2, dtype=float), np.zeros(3))
-        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+        bg = np.zeros(3) if gyro_bias is None else np.asarray(gyro_bias, dtype=float)
+        bias = gtsam.imuBias.ConstantBias(np.asarray(al.accel_bias_mps2, dtype=float), bg)
+        sg = c.imu.gyro_bias_prior_radps if gyro_bias_sigma is None else min(gyro_bias_sigma, c.imu.gyro_bias_prior_radps)
+        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(np.r_[att_sigma, np.full(3, pos_sigma)])))
         graph.add(gtsam.PriorFactorVector(V(k), v, gtsam.noiseModel.Isotropic.Sigma(3, c.init_vel_sigma_mps)))
@@ -377,8 +380,9 @@ class Navigator:
         if not self._update(graph, values, stamps, t):
             return
         self._window.append((k, t))
+        still = "" if gyro_bias_sigma is None else f"; gyro bias from a still period {np.round(bg, 5).tolist()} rad/s"
         self._event(t, "initialised", f"alignment {al.method}: yaw sigma {math.degrees(al.yaw_sigma_rad):.2f} deg, "
-                                      f"residual {al.residual_rms_m:.2f} m")
+                                      f"residual {al.residual_rms_m:.2f} m{still}")
 
     def _baro_start(self, graph, values, stamps, k, z_enu) -> bool:
         if self._baro is None:
