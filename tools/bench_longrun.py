@@ -24,10 +24,8 @@ sys.path.insert(0, str(REPO))
 
 from navfuse.fusion.config import NavigatorConfig  # noqa: E402
 from navfuse.fusion.navigator import Navigator  # noqa: E402
-from navfuse.geo import R_ENU_NED, LocalFrame, euler_zyx_to_R  # noqa: E402
-from navfuse.types import GnssFix, ImuSample  # noqa: E402
-
-FRAME = LocalFrame(47.0, 8.0, 500.0)
+from navfuse.sim.scenario import DEFAULT_FRAME as FRAME, iter_records, twist_scenario  # noqa: E402
+from navfuse.types import ImuSample  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -38,26 +36,12 @@ def rss_mb() -> float:
 
 
 def records(hours: float, imu_hz: int = 200, gnss_hz: int = 5, seed: int = 1):
-    import gtsam
-
-    R0 = R_ENU_NED @ euler_zyx_to_R(0.0, 0.0, 0.3)
-    sc = gtsam.ConstantTwistScenario(np.array([0, 0, -0.05]), np.array([15.0, 0, 0]),
-                                     gtsam.Pose3(gtsam.Rot3(R0), gtsam.Point3(0, 0, 100)))
-    p = gtsam.PreintegrationParams.MakeSharedU(9.80665)
-    p.setAccelerometerCovariance(np.eye(3) * 2e-3**2)
-    p.setGyroscopeCovariance(np.eye(3) * 1.7e-4**2)
-    dt = 1.0 / imu_hz
-    runner = gtsam.ScenarioRunner(sc, p, dt, gtsam.imuBias.ConstantBias())
-    rng = np.random.default_rng(seed)
-    every = imu_hz // gnss_hz
-    for k in range(int(hours * 3600 * imu_hz)):
-        t = k * dt
-        yield ImuSample(t, np.asarray(runner.measuredSpecificForce(t)), np.asarray(runner.measuredAngularVelocity(t)))
-        if k % every == 0:
-            lat, lon, alt = FRAME.enu_to_lla(sc.pose(t).translation() + rng.normal(0, 0.5, 3))
-            yield GnssFix(t, lat, lon, alt, None, 0.5, 0.75, 3, 12, "sim")
-        if k % (imu_hz * 10) == 0:
-            yield ("truth", t, np.asarray(sc.pose(t).translation()))
+    """The scenario's records, lazily, with a truth tuple every 10 s."""
+    sc, runner = twist_scenario(15.0, -0.05, rpy0_rad=(0.0, 0.0, 0.3), imu_hz=imu_hz)
+    for rec in iter_records(sc, runner, hours * 3600, imu_hz, gnss_hz, 0.5, True, seed, FRAME, gnss_velocity=False):
+        yield rec
+        if isinstance(rec, ImuSample) and int(round(rec.t * imu_hz)) % (imu_hz * 10) == 0:
+            yield ("truth", rec.t, np.asarray(sc.pose(rec.t).translation()))
 
 
 def main() -> int:
