@@ -173,10 +173,12 @@ class CameraFrame:
 
 @dataclass(slots=True)
 class PoseFix:
-    """An absolute 6-DoF pose fix from a registration front end.
+    """An absolute pose fix from a registration front end.
 
-    ``T_enu_body`` is a gtsam ``Pose3``; ``covariance`` 6x6 in gtsam's tangent
-    ordering (rotation first, then translation, in the body frame).
+    6-DoF: ``T_enu_body`` a gtsam ``Pose3``, ``covariance`` 6x6 in gtsam's
+    tangent ordering (rotation first, then translation, in the body frame).
+    Position-only: ``T_enu_body`` a ``Pose3`` or an ENU point, ``covariance``
+    3x3 of the ENU position.
     """
 
     t: float

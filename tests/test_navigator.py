@@ -125,8 +125,9 @@ def test_smoother_failure_resets_and_continues():
     assert err < 1.0
 
 
-def test_pose_fix_factor_pulls_the_estimate():
-    """Without GNSS after 30 s, a pose fix at the true pose keeps the estimate on it."""
+@pytest.mark.parametrize("kind", ["6dof", "position"])
+def test_pose_fix_factor_pulls_the_estimate(kind):
+    """Without GNSS after 30 s, pose fixes at the true pose keep the estimate on it."""
     import gtsam
 
     from navfuse.types import GnssFix, PoseFix
@@ -136,8 +137,10 @@ def test_pose_fix_factor_pulls_the_estimate():
     for r in recs:
         if isinstance(r, GnssFix) and r.t > 30.0:
             if int(round(r.t * 5)) % 5 == 0:  # 1 Hz pose fixes instead
-                cov = np.diag([1e-4] * 3 + [0.25] * 3)
-                nav.step(PoseFix(r.t, sc.pose(r.t), cov, "test"))
+                if kind == "6dof":
+                    nav.step(PoseFix(r.t, sc.pose(r.t), np.diag([1e-4] * 3 + [0.25] * 3), "test"))
+                else:
+                    nav.step(PoseFix(r.t, np.asarray(sc.pose(r.t).translation()), np.eye(3) * 0.25, "test"))
             continue
         nav.step(r)
     sol = nav.predict(recs[-1].t)
@@ -200,3 +203,28 @@ def test_still_period_gives_the_gyro_bias():
     # The estimator starts there, with that sigma as the prior.
     assert np.abs(b0 - bias).max() < 2e-4
     # (The synthetic flight jumps from rest to 15 m/s, which no IMU sees: later biases are not checked.)
+
+
+def test_barometer_holds_the_height_when_gnss_vertical_is_poor():
+    """GNSS vertical at 30 m sigma; a barometer with an unknown 37 m offset and 0.3 m noise holds the height."""
+    from navfuse.types import BaroSample, GnssFix
+
+    recs, sc = circle_records(duration_s=60.0)
+    rng = np.random.default_rng(5)
+
+    def run(with_baro):
+        nav = Navigator(NavigatorConfig(), frame=FRAME)
+        errs = []
+        for r in recs:
+            if isinstance(r, GnssFix):
+                r = GnssFix(r.t, r.lat_deg, r.lon_deg, r.alt_m + rng.normal(0, 30.0), None, r.h_acc_m, 30.0, 3, 12)
+                if with_baro:
+                    h = FRAME.alt0_m + float(sc.pose(r.t).translation()[2]) + 37.0 + rng.normal(0, 0.3)
+                    nav.step(BaroSample(r.t, h, None, "test"))
+            for sol in nav.step(r):
+                if sol.t > 30.0 and int(round(sol.t * 200)) % 100 == 3:
+                    errs.append(sol.p_enu[2] - float(sc.pose(sol.t).translation()[2]))
+        return np.sqrt(np.mean(np.square(errs)))
+
+    with_baro, without = run(True), run(False)
+    assert with_baro < 3.0 and with_baro < 0.5 * without, (with_baro, without)

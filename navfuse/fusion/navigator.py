@@ -20,6 +20,8 @@ Measurements
   a huge sigma).
 * Barometer: ``BarometricFactor`` on ``X(k).z`` and ``Z(k)``, the offset random-walking.
 * Pose fix (:class:`navfuse.types.PoseFix`): a Huber-robust ``PriorFactorPose3``.
+* Ground vehicles only (``nonholonomic_sigma_mps``): no sideways or vertical
+  body-frame velocity, a ``CustomFactor`` at each keyframe.
 
 Smoother and output
 -------------------
@@ -40,9 +42,19 @@ GTSAM and ``T = diag(I, R, R)``.
 Initialisation
 --------------
 :mod:`navfuse.fusion.align` over the first ``align_window_s`` of GNSS and IMU:
-the full attitude without a magnetometer or stillness. If the yaw is not
-observable yet (straight, steady motion), it waits for more data up to
-``align_max_window_s`` and then falls back on the course over ground when moving.
+the full attitude without a magnetometer or stillness (roll and pitch from
+gravity, yaw from horizontal accelerations; the accelerometer bias too over
+long windows). A still period before it gives the gyro bias (static
+alignment). If the yaw is not observable yet (straight, steady motion) it
+waits; past ``align_max_window_s`` a profile may allow the course over ground
+as heading (cars, fixed wings; never by default, since a multirotor flies
+sideways).
+
+Maintenance
+-----------
+iSAM2 keeps a null slot for every factor it marginalises: when the container is
+mostly empty the smoother is rebuilt from its live factors (same information),
+so update latency does not creep over hours.
 
 Never dies
 ----------
@@ -594,11 +606,18 @@ class Navigator:
             return
         gtsam = self.gtsam
         cov = np.asarray(fix.covariance, dtype=float)
-        if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+        if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):
+            self._event(fix.t, "pose_fix_rejected", f"covariance of shape {cov.shape} or not finite")
             return
+        # Huber, not a redescending kernel: a fix far from a drifted estimate still pulls.
         noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.cfg.pose_fix_huber_k),
                                                gtsam.noiseModel.Gaussian.Covariance(cov))
-        self._measurement_at(fix.t, lambda k: [gtsam.PriorFactorPose3(X(k), fix.T_enu_body, noise)])
+        if cov.shape == (3, 3):  # a position-only fix (covariance of the ENU position)
+            p = np.asarray(fix.T_enu_body.translation()) if hasattr(fix.T_enu_body, "translation") else \
+                np.asarray(fix.T_enu_body, dtype=float)
+            self._measurement_at(fix.t, lambda k: [gtsam.GPSFactor(X(k), p, noise)])
+        else:
+            self._measurement_at(fix.t, lambda k: [gtsam.PriorFactorPose3(X(k), fix.T_enu_body, noise)])
 
     # ------------------------------------------------------------------ output
     def _propagated_cov(self) -> np.ndarray:
