@@ -59,12 +59,17 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    from navfuse.gnss.attacks import SpecError, parse_spec
     from navfuse.replay import load_config, replay
 
+    try:
+        attacks = [parse_spec(s) for s in args.spoof or []]
+    except SpecError as e:
+        raise UsageError(str(e)) from None
     config = load_config(args.config)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with _progress_bar(size, "replay") as progress:
-        summary = replay(args.log, args.out, config, args.estimator, progress, args.config)
+        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks)
     _print_replay(summary, args.out)
     return 0
 
@@ -77,6 +82,11 @@ def _print_replay(summary: dict, out) -> None:
         if m:
             print(f"  horizontal error vs {label} ({m['source']}): RMSE {m['horizontal_rmse_m']:.2f} m, "
                   f"median {m['horizontal_median_m']:.2f} m, max {m['horizontal_max_m']:.2f} m")
+    for a in summary.get("attacks", []):
+        extra = ""
+        if "max_error_in_window_m" in a:
+            extra = f": max error in the window {a['max_error_in_window_m']:.1f} m"
+        print(f"  attack {a['spec']} from t = {a['start_t']:.1f} to {a['end_t']:.1f} s{extra}")
     for w in summary["reader"]["warnings"]:
         print(f"  warning: {w}")
     if summary["events"]:
@@ -89,7 +99,8 @@ def cmd_bench(args) -> int:
         from navfuse.bench.kitti import run_kitti
 
         if args.spoof:
-            raise UsageError("--spoof needs the GNSS integrity issue (not built yet)")
+            raise UsageError("bench kitti --spoof scores detection, which needs the integrity monitor "
+                             "(not built yet); navfuse replay LOG --spoof SPEC applies the scenario today")
         result = run_kitti(args.gps_every)
     elif args.what == "quadrotor":
         from navfuse.bench.quadrotor import run_quadrotor
@@ -142,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="run directory to write")
     sp.add_argument("--estimator", choices=["navfuse", "ekf"], default="navfuse")
     sp.add_argument("--config", help="JSON file of navigator settings (see config.json of a run)")
+    sp.add_argument("--spoof", action="append", metavar="SPEC",
+                    help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
     sp.set_defaults(func=cmd_replay)
 
     sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor)")

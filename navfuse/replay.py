@@ -67,6 +67,20 @@ class _ErrorTrack:
         self.err_h.append(float(np.hypot(*(p - p_ref)[:2])))
         self.err_v.append(float(p[2] - p_ref[2]) if math.isfinite(ref.alt_m) else math.nan)
 
+    def window_summary(self, t0: float, t1: float) -> dict:
+        """Horizontal error inside ``[t0, t1)`` and in the 30 s after it (empty without a reference)."""
+        t, h = np.array(self.t), np.array(self.err_h)
+        if not len(t):
+            return {}
+        inside, after = (t >= t0) & (t < t1), (t >= t1) & (t < t1 + 30.0)
+        out = {}
+        if inside.any():
+            out["max_error_in_window_m"] = round(float(h[inside].max()), 3)
+            out["rmse_in_window_m"] = round(float(np.sqrt(np.mean(h[inside] ** 2))), 3)
+        if after.any():
+            out["error_30s_after_end_m"] = round(float(h[after][-1]), 3)
+        return out
+
     def summary(self, remove_height_offset: bool = False) -> Optional[dict]:
         """Error statistics; ``remove_height_offset`` for references on another height datum
         (autopilots log heights above home, MSL or the ellipsoid): the median offset is reported
@@ -151,9 +165,18 @@ def load_config(path: Optional[str]) -> NavigatorConfig:
 
 
 def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, estimator: str = "navfuse",
-           progress: Optional[Callable[[int], None]] = None, config_path: Optional[str] = None) -> dict:
-    """Run ``log`` through the estimator; write the run directory; return the summary."""
+           progress: Optional[Callable[[int], None]] = None, config_path: Optional[str] = None,
+           attacks: Optional[list] = None) -> dict:
+    """Run ``log`` through the estimator; write the run directory; return the summary.
+
+    ``attacks`` (:mod:`navfuse.gnss.attacks`) transform the log's GNSS on the way
+    in; their windows go to events.jsonl and, with truth, the error inside each
+    window to summary.json.
+    """
+    from navfuse.gnss.attacks import apply_attacks, attack_windows
+
     config = config or NavigatorConfig()
+    attacks = list(attacks or [])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     reader = LogReader(log, progress=progress)
@@ -169,7 +192,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         w.writerow(TRAJECTORY_COLUMNS)
         ws = csv.writer(fs)
         ws.writerow(TRAJECTORY_COLUMNS)
-        for rec in reader:
+        for rec in apply_attacks(reader, attacks):
             if t_first is None:
                 t_first = rec.t
             t_last = rec.t
@@ -195,7 +218,12 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     wall = time.perf_counter() - t0
     with open(out / "fixes.csv", "w", newline="") as f:
         csv.writer(f).writerow(FIXES_COLUMNS)
-    events = sorted(reader_events + [dict(e, **{"from": estimator}) for e in est.events], key=lambda e: e["t"])
+    windows = attack_windows(attacks, t_first) if t_first is not None else []
+    scenario_events = [ev for w in windows for ev in (
+        {"t": round(w["start_t"], 6), "kind": "attack_start", "detail": w["spec"], "from": "scenario"},
+        {"t": round(w["end_t"], 6), "kind": "attack_end", "detail": w["spec"], "from": "scenario"})]
+    events = sorted(reader_events + scenario_events + [dict(e, **{"from": estimator}) for e in est.events],
+                    key=lambda e: e["t"])
     with open(out / "events.jsonl", "w") as f:
         for e in events:
             f.write(json.dumps(e) + "\n")
@@ -216,12 +244,14 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         "truth": truth.summary(),
         "vs_onboard_estimate": onboard.summary(remove_height_offset=True),
         "attitude_vs_autopilot": attitude.summary(),
+        "attacks": [dict(w, **truth.window_summary(w["start_t"], w["end_t"])) for w in windows],
     }
     if est.update_ms:
         u = np.asarray(est.update_ms)
         summary["update_ms"] = {q: round(float(np.percentile(u, int(q[1:]))), 3) for q in ("p50", "p95", "p99")}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     cfg = {"log": str(Path(log).resolve()), "estimator": estimator, "config_file": config_path,
+           "spoof": [a.spec for a in attacks],
            "navigator": config.to_dict(),
            "reader": {"sysid": stats.sysid, "imu_source": stats.imu_source, "gnss_source": stats.gnss_source}}
     (out / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")

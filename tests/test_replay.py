@@ -61,3 +61,23 @@ def test_replay_of_unusable_log_exits_2(tmp_path, capsys):
     bad.write_bytes(b"\x00" * 100)
     assert main(["replay", str(bad), "--out", str(tmp_path / "r")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_replay_with_a_spoof_scenario(tmp_path):
+    """Without the integrity monitor (the next issue) the estimate follows a step: the scenario is really applied."""
+    from navfuse.gnss.attacks import parse_spec
+
+    s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"), attacks=[parse_spec("step:start=40,dur=10,east=30")])
+    kinds = [json.loads(line)["kind"] for line in open(tmp_path / "run" / "events.jsonl")]
+    assert kinds.count("attack_start") == 1 and kinds.count("attack_end") == 1
+    (w,) = s["attacks"]
+    assert w["kind"] == "step" and w["end_t"] - w["start_t"] == pytest.approx(10.0)
+    assert s["vs_onboard_estimate"]["horizontal_max_m"] > 10.0  # it was pulled towards the fake fixes
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["spoof"] == ["step:start=40,dur=10,east=30"]
+
+
+def test_bad_spoof_spec_one_line(tmp_path, capsys):
+    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(tmp_path / "r"), "--spoof", "ramp:start=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ramp needs dur, rate" in err[0]

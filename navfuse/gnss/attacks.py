@@ -1,0 +1,215 @@
+"""Spoofing and jamming scenarios: seeded, composable transforms of a GNSS stream.
+
+A scenario is written ``KIND:key=value,...`` (the ``--spoof SPEC`` of the CLI),
+times in seconds from the start of the log (its first record), distances in
+metres, rates in m/s, bearings in degrees from north towards east::
+
+    step:start=200,dur=60,north=50[,east=0,up=0]      constant offset
+    ramp:start=200,dur=120,rate=1.0,bearing=90[,up_rate=0]
+                                                     carry-off: the offset grows at ``rate``
+    freeze:start=200,dur=30                          position and velocity held
+    denial:start=200,dur=60                          no fixes (jamming)
+    delay:start=200,dur=60,lag=2                     meaconing: the fix of ``lag`` s ago
+    noise:start=200,dur=60,sigma=20[,seed=0]         Gaussian noise added to the position
+
+Inside its window an attack reports the receiver's quality as a competent
+spoofer fakes it: a 3D fix, ``h_acc_m <= 1 m``, at least 12 satellites, no
+jamming or spoofing flag (``quality=keep`` leaves the receiver's fields alone).
+A ramp's reported velocity is made consistent with the fake track (the carry-off
+rate added along the bearing), so a velocity check alone does not see it.
+
+Several scenarios compose in the order given: each transforms the stream the
+previous one produced. The transform is deterministic for a given seed.
+Offsets are applied in the local ENU frame at the fix (exact, through ECEF).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Iterable, Iterator, Optional
+
+import numpy as np
+
+from navfuse.geo import LocalFrame
+from navfuse.types import GnssFix
+
+KINDS = {
+    "step": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0, "up": 0.0}},
+    "ramp": {"required": ("start", "dur", "rate"), "optional": {"bearing": 0.0, "up_rate": 0.0}},
+    "freeze": {"required": ("start", "dur"), "optional": {}},
+    "denial": {"required": ("start", "dur"), "optional": {}},
+    "delay": {"required": ("start", "dur", "lag"), "optional": {}},
+    "noise": {"required": ("start", "dur", "sigma"), "optional": {"seed": 0.0}},
+}
+COMMON_OPTIONAL = {"quality": "spoof"}  # "spoof" (fake good quality) or "keep"
+
+
+class SpecError(ValueError):
+    """A malformed ``--spoof`` specification; the text says which part and what was expected."""
+
+
+@dataclass
+class Attack:
+    """One scenario: its kind, window (s from the stream's start) and parameters."""
+
+    kind: str
+    start_s: float
+    dur_s: float
+    params: dict = field(default_factory=dict)
+    quality: str = "spoof"
+    spec: str = ""
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.dur_s
+
+    def active(self, t_rel: float) -> bool:
+        return self.start_s <= t_rel < self.end_s
+
+
+def parse_spec(spec: str) -> Attack:
+    """``"ramp:start=200,dur=60,rate=1,bearing=90"`` -> :class:`Attack` (or :class:`SpecError`)."""
+    kind, sep, rest = spec.partition(":")
+    kind = kind.strip().lower()
+    if kind not in KINDS:
+        raise SpecError(f"spoof spec {spec!r}: unknown kind {kind!r} (expected one of {', '.join(KINDS)})")
+    values: dict = {}
+    for item in filter(None, (s.strip() for s in rest.split(","))) if sep else ():
+        key, eq, val = item.partition("=")
+        key = key.strip().lower()
+        if not eq:
+            raise SpecError(f"spoof spec {spec!r}: {item!r} is not key=value")
+        allowed = set(KINDS[kind]["required"]) | set(KINDS[kind]["optional"]) | set(COMMON_OPTIONAL)
+        if key not in allowed:
+            raise SpecError(f"spoof spec {spec!r}: unknown key {key!r} for {kind} (expected {', '.join(sorted(allowed))})")
+        if key == "quality":
+            if val not in ("spoof", "keep"):
+                raise SpecError(f"spoof spec {spec!r}: quality must be spoof or keep, not {val!r}")
+            values[key] = val
+            continue
+        try:
+            values[key] = float(val)
+        except ValueError:
+            raise SpecError(f"spoof spec {spec!r}: {key}={val!r} is not a number") from None
+        if not math.isfinite(values[key]):
+            raise SpecError(f"spoof spec {spec!r}: {key}={val!r} is not finite")
+    missing = [k for k in KINDS[kind]["required"] if k not in values]
+    if missing:
+        raise SpecError(f"spoof spec {spec!r}: {kind} needs {', '.join(missing)}")
+    if values["dur"] <= 0 or values["start"] < 0:
+        raise SpecError(f"spoof spec {spec!r}: start must be >= 0 and dur > 0")
+    if kind == "delay" and values["lag"] <= 0:
+        raise SpecError(f"spoof spec {spec!r}: lag must be > 0")
+    if kind == "noise" and values["sigma"] < 0:
+        raise SpecError(f"spoof spec {spec!r}: sigma must be >= 0")
+    params = dict(KINDS[kind]["optional"])
+    params.update({k: v for k, v in values.items() if k not in ("start", "dur", "quality")})
+    return Attack(kind, values["start"], values["dur"], params, values.get("quality", "spoof"), spec)
+
+
+def offset_enu_m(attack: Attack, t_rel: float) -> np.ndarray:
+    """The position offset (ENU m) a step or ramp adds at ``t_rel`` s from the stream's start."""
+    p = attack.params
+    if attack.kind == "step":
+        return np.array([p["east"], p["north"], p["up"]])
+    if attack.kind == "ramp":
+        dt = t_rel - attack.start_s
+        b = math.radians(p["bearing"])
+        return np.array([p["rate"] * dt * math.sin(b), p["rate"] * dt * math.cos(b), p["up_rate"] * dt])
+    return np.zeros(3)
+
+
+def _shift(fix: GnssFix, d_enu: np.ndarray) -> tuple[float, float, float]:
+    frame = LocalFrame(fix.lat_deg, fix.lon_deg, fix.alt_m)
+    lat, lon, alt = frame.enu_to_lla(d_enu)
+    return float(lat), float(lon), float(alt)
+
+
+def _fake_quality(fix: GnssFix) -> GnssFix:
+    h = min(fix.h_acc_m, 1.0) if fix.h_acc_m else 0.8
+    v = min(fix.v_acc_m, 1.5) if fix.v_acc_m else 1.2
+    return replace(fix, fix_type=max(fix.fix_type, 3), n_sats=max(fix.n_sats, 12), h_acc_m=h, v_acc_m=v,
+                   jamming_state=1 if fix.jamming_state is not None else None,
+                   spoofing_state=1 if fix.spoofing_state is not None else None)
+
+
+class _AttackState:
+    """Per-attack memory across the stream: the frozen fix, the past fixes for a delay, the noise RNG."""
+
+    def __init__(self, attack: Attack, index: int):
+        self.attack = attack
+        self.frozen: Optional[GnssFix] = None
+        self.history: deque = deque()
+        seed = int(attack.params.get("seed", 0)) * 1000 + index
+        self.rng = np.random.default_rng(seed)
+
+    def transform(self, fix: GnssFix, t_rel: float) -> Optional[GnssFix]:
+        a = self.attack
+        if a.kind == "delay":
+            self.history.append(fix)
+            while len(self.history) > 1 and self.history[1].t <= fix.t - a.params["lag"] + 1e-6:
+                self.history.popleft()
+        if not a.active(t_rel):
+            if a.kind == "freeze":
+                self.frozen = None
+            return fix
+        out = self._apply(fix, t_rel)
+        if out is not None and a.quality == "spoof":
+            out = _fake_quality(out)
+        return out
+
+    def _apply(self, fix: GnssFix, t_rel: float) -> Optional[GnssFix]:
+        a = self.attack
+        if a.kind == "denial":
+            return None
+        if a.kind in ("step", "ramp"):
+            lat, lon, alt = _shift(fix, offset_enu_m(a, t_rel))
+            vel = fix.vel_ned_mps
+            if a.kind == "ramp" and vel is not None:
+                b = math.radians(a.params["bearing"])
+                r = a.params["rate"]
+                vel = np.asarray(vel, dtype=float) + [r * math.cos(b), r * math.sin(b), -a.params["up_rate"]]
+            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt, vel_ned_mps=vel)
+        if a.kind == "freeze":
+            if self.frozen is None:
+                self.frozen = fix
+            f = self.frozen
+            return replace(fix, lat_deg=f.lat_deg, lon_deg=f.lon_deg, alt_m=f.alt_m,
+                           vel_ned_mps=None if f.vel_ned_mps is None else np.asarray(f.vel_ned_mps).copy())
+        if a.kind == "delay":
+            old = self.history[0]
+            return replace(fix, lat_deg=old.lat_deg, lon_deg=old.lon_deg, alt_m=old.alt_m,
+                           vel_ned_mps=old.vel_ned_mps)
+        if a.kind == "noise":
+            lat, lon, alt = _shift(fix, self.rng.normal(0.0, a.params["sigma"], 3))
+            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+        raise AssertionError(a.kind)
+
+
+def apply_attacks(stream: Iterable, attacks: list[Attack], t0: Optional[float] = None) -> Iterator:
+    """The stream with every GnssFix passed through the attacks in order; other records untouched.
+
+    ``t0`` is the time the attack windows count from (default: the first record's).
+    """
+    states = [_AttackState(a, i) for i, a in enumerate(attacks)]
+    for rec in stream:
+        if t0 is None:
+            t0 = rec.t
+        if isinstance(rec, GnssFix) and states:
+            t_rel = rec.t - t0
+            out: Optional[GnssFix] = rec
+            for st in states:
+                out = st.transform(out, t_rel)
+                if out is None:
+                    break
+            if out is None:
+                continue
+            rec = out
+        yield rec
+
+
+def attack_windows(attacks: list[Attack], t0: float) -> list[dict]:
+    """The attacks' windows on the stream's clock, for events.jsonl and the report."""
+    return [{"spec": a.spec or a.kind, "kind": a.kind, "start_t": t0 + a.start_s, "end_t": t0 + a.end_s}
+            for a in attacks]
