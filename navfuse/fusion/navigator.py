@@ -181,6 +181,12 @@ class Navigator:
         self.update_ms: deque = deque(maxlen=100_000)  # the latest keyframe-update latencies
         self._params = preint_params(self.cfg.imu)
         self._params_have_earth = False
+        self._monitor = None
+        if self.cfg.integrity:
+            from navfuse.gnss.integrity import IntegrityMonitor
+
+            self._monitor = IntegrityMonitor()
+        self.rejected_fixes: list = []  # (t, state, NIS, reason) of every fix the monitor kept out
         self._amax2 = self.cfg.imu_max_accel_mps2**2
         self._wmax2 = self.cfg.imu_max_gyro_radps**2
         self._lever = np.asarray(self.cfg.gnss_lever_arm_m, dtype=float)
@@ -319,8 +325,25 @@ class Navigator:
         if g.t > self._last_imu[0] + 0.5:
             self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
             return
-        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k))
+        scale = 1.0
+        if self._monitor is not None:
+            decision = self._judge(g)
+            self.events.extend(self._monitor.events)
+            self._monitor.events.clear()
+            if not decision.use:
+                self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
+                self.rejected_fixes.append((g.t, decision.state, decision.nis, decision.reason))
+                return
+            scale = decision.sigma_scale
+        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale))
         self._t_last_gnss_kf = g.t
+
+    def _judge(self, g: GnssFix):
+        """The integrity monitor's verdict on a fix, from the IMU prediction at its time."""
+        sol = self.predict(g.t)
+        p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
+        return self._monitor.check(g.t, (p - sol.p_enu)[:2], sol.covariance[3:5, 3:5], gnss_sigmas(g, self.cfg)[0],
+                                   spoof_flag=g.spoofing_state == 3)
 
     def _measurement_at(self, t: float, make_factors) -> None:
         """Factors ``make_factors(k)`` on a keyframe at ``t``: the newest if it is at ``t``, else a new one."""
@@ -330,11 +353,11 @@ class Navigator:
             self._integrate_to(t, self._last_imu[1], self._last_imu[2])
             self._add_keyframe(t, make_factors(self._k_next))
 
-    def _gnss_factors(self, g: GnssFix, k: int) -> list:
-        """GNSS position (and velocity) factors on keyframe ``k``."""
+    def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0) -> list:
+        """GNSS position (and velocity) factors on keyframe ``k``, sigmas times ``scale``."""
         gtsam = self.gtsam
         p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
-        sh, sv = gnss_sigmas(g, self.cfg)
+        sh, sv = (s * scale for s in gnss_sigmas(g, self.cfg))
         noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sh, sh, sv]))
         if np.any(self._lever != 0):
             factors = [gtsam.GPSFactorArm(X(k), p, self._lever, noise)]
@@ -344,7 +367,7 @@ class Navigator:
             v_ned = np.asarray(g.vel_ned_mps, dtype=float)
             if np.all(np.isfinite(v_ned[:2])):
                 s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps
-                s = max(s, self.cfg.gnss_vel_sigma_floor_mps)
+                s = max(s, self.cfg.gnss_vel_sigma_floor_mps) * scale
                 su = s * 1.5 if math.isfinite(v_ned[2]) else 1e3
                 v_enu = np.array([v_ned[1], v_ned[0], -v_ned[2] if math.isfinite(v_ned[2]) else 0.0])
                 factors.append(gtsam.PriorFactorVector(V(k), v_enu, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
@@ -645,4 +668,5 @@ class Navigator:
             return frame.enu_to_lla(p), propagate_covariance(R_kf, P_kf, snap)
 
         flags = () if self._imu_count > 0 else ("initial",)
-        return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), "trusted", flags, derive=derive)
+        state = self._monitor.state if self._monitor is not None else "trusted"
+        return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), state, flags, derive=derive)

@@ -1,0 +1,130 @@
+"""GNSS integrity monitoring: is this fix consistent with where the IMU says we are?
+
+Per fix, the horizontal innovation against the estimator's prediction at the
+fix time, ``nu = p_gnss - p_pred`` (ENU, 2-D), with covariance
+``S = P_pred + R_fix`` (the prediction's position covariance and the fix's
+reported accuracy), gives the normalised innovation squared
+``NIS = nu^T S^-1 nu``, chi-square with 2 degrees of freedom when all is well.
+
+Two tests, one state machine:
+
+* a gate: ``NIS > chi2_2(1 - alpha)`` (``alpha = 1e-4``: 18.4) rejects the fix at
+  once: a step, a jump back, a meaconing lag;
+* a CUSUM for slow carry-off: ``g <- max(0, g + NIS - 2 - drift)``, alarm when
+  ``g > h``; a ramp that the gate lets through one fix at a time keeps its NIS
+  above the chi-square mean and accumulates.
+
+States ``trusted -> suspect -> rejected -> probation -> trusted`` with
+hysteresis: one inconsistent fix makes the GNSS *suspect* (not fused);
+``confirm_n`` in a row *reject* it (``spoof_confirmed``); ``probation_n``
+consistent fixes in a row start *probation*, in which fixes are fused with their
+sigma inflated ``probation_inflation`` times, and ``trust_n`` more make it
+*trusted* again (``gnss_readmitted``). A gap of ``lost_s`` without fixes is
+``gnss_lost``. The receiver's own jamming/spoofing flags count as evidence:
+a flag "detected" makes a borderline fix suspect, it does not reject a good one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+CHI2_2DOF = {1e-2: 9.21, 1e-3: 13.82, 1e-4: 18.42, 1e-5: 23.03}
+
+
+@dataclass
+class IntegrityConfig:
+    alpha: float = 1e-4  # per-fix false-rejection probability of the gate
+    cusum_drift: float = 2.0
+    cusum_h: float = 40.0
+    confirm_n: int = 3
+    probation_n: int = 5
+    trust_n: int = 10
+    probation_inflation: float = 3.0
+    lost_s: float = 3.0
+
+
+@dataclass
+class Decision:
+    use: bool
+    sigma_scale: float
+    state: str
+    nis: float
+    reason: str = ""
+
+
+@dataclass
+class IntegrityMonitor:
+    cfg: IntegrityConfig = field(default_factory=IntegrityConfig)
+    state: str = "trusted"
+    events: list = field(default_factory=list)
+    g: float = 0.0
+    n_bad: int = 0
+    n_good: int = 0
+    t_last: Optional[float] = None
+    stats: dict = field(default_factory=lambda: {"fixes": 0, "rejected": 0, "nis_sum": 0.0})
+
+    @property
+    def gate(self) -> float:
+        return CHI2_2DOF.get(self.cfg.alpha, -2.0 * np.log(self.cfg.alpha))
+
+    def _event(self, t: float, kind: str, reason: str) -> None:
+        self.events.append({"t": round(float(t), 6), "kind": kind, "detail": reason, "state": self.state})
+
+    def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
+              spoof_flag: bool = False) -> Decision:
+        """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance."""
+        c = self.cfg
+        if self.t_last is not None and t - self.t_last > c.lost_s:
+            self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
+        self.t_last = t
+        S = np.asarray(P_pred_en, dtype=float) + np.eye(2) * sigma_h_m**2
+        nu = np.asarray(nu_en, dtype=float)
+        try:
+            nis = float(nu @ np.linalg.solve(S, nu))
+        except np.linalg.LinAlgError:
+            nis = float("inf")
+        if not np.isfinite(nis):
+            nis = float("inf")
+        self.stats["fixes"] += 1
+        gate = self.gate
+        if self.state != "rejected":  # while rejected only the gate decides re-admission
+            self.g = max(0.0, self.g + min(nis, 10 * gate) - 2.0 - c.cusum_drift)
+        inconsistent = nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
+        why = (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
+               f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
+               "receiver spoofing flag with a borderline innovation" if inconsistent else "")
+        return self._advance(t, inconsistent, nis, why)
+
+    def _advance(self, t: float, inconsistent: bool, nis: float, why: str) -> Decision:
+        c = self.cfg
+        if inconsistent:
+            self.n_good = 0
+            self.n_bad += 1
+            self.stats["rejected"] += 1
+            if self.state in ("trusted", "probation"):
+                self.state = "suspect"
+                self._event(t, "spoof_suspected", why)
+            elif self.state == "suspect" and self.n_bad >= c.confirm_n:
+                self.state = "rejected"
+                self.g = 0.0
+                self._event(t, "spoof_confirmed", why)
+            return Decision(False, 1.0, self.state, nis, why)
+        self.n_bad = 0
+        self.n_good += 1
+        if self.state == "suspect":
+            self.state = "trusted"  # a lone outlier
+            self.g = 0.0
+        elif self.state == "rejected" and self.n_good >= c.probation_n:
+            self.state = "probation"
+            self.n_good = 0
+            self.g = 0.0
+            self._event(t, "gnss_probation", f"{c.probation_n} consistent fixes")
+        elif self.state == "probation" and self.n_good >= c.trust_n:
+            self.state = "trusted"
+            self._event(t, "gnss_readmitted", f"{c.trust_n} consistent fixes in probation")
+        if self.state == "rejected":
+            return Decision(False, 1.0, self.state, nis, "waiting for consistency")
+        self.stats["nis_sum"] += nis
+        return Decision(True, c.probation_inflation if self.state == "probation" else 1.0, self.state, nis)

@@ -1,0 +1,84 @@
+"""The integrity monitor's tests and state machine, on innovations made for the purpose."""
+import numpy as np
+
+from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
+
+P = np.eye(2) * 0.25  # prediction covariance: 0.5 m sigma
+SIG = 0.5
+
+
+def _feed(mon, nus, t0=0.0, dt=1.0):
+    return [mon.check(t0 + i * dt, nu, P, SIG) for i, nu in enumerate(nus)]
+
+
+def test_clean_innovations_pass():
+    rng = np.random.default_rng(0)
+    mon = IntegrityMonitor()
+    S = P + np.eye(2) * SIG**2
+    nus = rng.multivariate_normal([0, 0], S, 2000)
+    out = _feed(mon, nus)
+    assert sum(not d.use for d in out) <= 2  # alpha 1e-4 per fix, and the CUSUM's drift
+    assert mon.state == "trusted" and not [e for e in mon.events if e["kind"] == "spoof_confirmed"]
+    assert abs(np.mean([d.nis for d in out]) - 2.0) < 0.2  # chi-square(2) mean
+
+
+def test_step_is_rejected_at_once_and_confirmed():
+    mon = IntegrityMonitor()
+    out = _feed(mon, [np.zeros(2)] * 5 + [np.array([50.0, 0.0])] * 5)
+    assert [d.use for d in out] == [True] * 5 + [False] * 5
+    kinds = [(e["kind"], e["t"]) for e in mon.events]
+    assert kinds[0] == ("spoof_suspected", 5.0) and ("spoof_confirmed", 7.0) in kinds
+
+
+def test_slow_drift_is_caught_by_the_cusum():
+    """An offset growing 0.25 m a fix: below the gate for a long while, caught by the CUSUM first."""
+    mon = IntegrityMonitor()
+    nus = [np.array([0.25 * i, 0.0]) for i in range(40)]
+    out = _feed(mon, nus)
+    first = next(i for i, d in enumerate(out) if not d.use)
+    gate_alone = next(i for i, nu in enumerate(nus) if nu @ np.linalg.solve(P + np.eye(2) * SIG**2, nu) > mon.gate)
+    assert first < gate_alone and "CUSUM" in out[first].reason
+
+
+def test_readmission_through_probation():
+    cfg = IntegrityConfig(probation_n=3, trust_n=4)
+    mon = IntegrityMonitor(cfg)
+    out = _feed(mon, [np.array([40.0, 0])] * 4 + [np.zeros(2)] * 8)
+    states = [d.state for d in out]
+    assert states[3] == "rejected" and "probation" in states and states[-1] == "trusted"
+    prob = [d for d in out if d.state == "probation" and d.use]
+    assert prob and all(d.sigma_scale == cfg.probation_inflation for d in prob)
+    assert [e["kind"] for e in mon.events][-1] == "gnss_readmitted"
+
+
+def test_gap_is_reported():
+    mon = IntegrityMonitor()
+    mon.check(0.0, np.zeros(2), P, SIG)
+    mon.check(10.0, np.zeros(2), P, SIG)
+    assert mon.events[0]["kind"] == "gnss_lost"
+
+
+def test_navigator_with_the_monitor_does_not_follow_a_step():
+    """The policy end to end on an exact scenario: a 30 m step is kept out; without the monitor it is followed."""
+    from navfuse.fusion.config import NavigatorConfig
+    from navfuse.fusion.navigator import Navigator
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+    from scenario import FRAME, circle_records
+
+    recs, sc = circle_records(duration_s=60.0)
+
+    def max_err(integrity):
+        nav = Navigator(NavigatorConfig(integrity=integrity), frame=FRAME)
+        worst = 0.0
+        for r in apply_attacks(recs, [parse_spec("step:start=30,dur=10,north=30")], t0=0.0):
+            for sol in nav.step(r):
+                if 30.0 <= sol.t < 40.0:
+                    worst = max(worst, float(np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2])))
+        return worst, nav
+
+    guarded, nav = max_err(True)
+    naive, _ = max_err(False)
+    assert guarded < 2.0 and naive > 10.0, (guarded, naive)
+    kinds = [e["kind"] for e in nav.events]
+    assert "spoof_confirmed" in kinds and "gnss_readmitted" in kinds
+    assert nav.counters["gnss_rejected"] >= 45  # the window's 50 fixes, less none fused
