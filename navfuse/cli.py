@@ -52,10 +52,18 @@ def cmd_inspect(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(format_summary(summary))
+    _warn_damage(path, summary["warnings"], summary["skipped_bytes"])
     if summary["sensors"]["imu"] is None:
         print(f"navfuse: error: {path}: no IMU messages found; the log cannot be navigated", file=sys.stderr)
         return 2
     return 0
+
+
+def _warn_damage(path: str, warnings: list, skipped_bytes: int) -> None:
+    """Usable but damaged input: one line on stderr naming the file and what was skipped."""
+    if skipped_bytes:
+        damage = [w for w in warnings if "ends inside a message" in w or "damaged region" in w]
+        print(f"navfuse: warning: {path}: {'; '.join(damage) or f'{skipped_bytes} bytes skipped'}", file=sys.stderr)
 
 
 def cmd_replay(args) -> int:
@@ -71,6 +79,7 @@ def cmd_replay(args) -> int:
     with _progress_bar(size, "replay") as progress:
         summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks)
     _print_replay(summary, args.out)
+    _warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
 
 

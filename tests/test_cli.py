@@ -70,8 +70,11 @@ def test_cut_mid_message_is_usable_with_a_warning(tmp_path, capsys):
     cut = tmp_path / "cut.tlog"
     cut.write_bytes(good.read_bytes()[:-9])
     assert main(["inspect", str(cut), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
     assert out["skipped_bytes"] > 0 and any("ends inside a message" in w for w in out["warnings"])
+    err = captured.err.strip().splitlines()  # usable, so exit 0, but one line says what was lost
+    assert len(err) == 1 and str(cut) in err[0] and "ends inside a message" in err[0]
 
 
 def test_console_script_no_traceback(tmp_path):
