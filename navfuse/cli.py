@@ -111,6 +111,14 @@ def cmd_bench(args) -> int:
             raise UsageError("bench kitti --spoof scores detection, which needs the integrity monitor "
                              "(not built yet); navfuse replay LOG --spoof SPEC applies the scenario today")
         result = run_kitti(args.gps_every)
+    elif args.what == "ar":
+        from navfuse.bench.ar import run_ar_klv
+
+        if not args.klv:
+            raise UsageError("bench ar needs --klv FILE (a MISB ST 0601 stream)")
+        if not os.path.isfile(args.klv):
+            raise UsageError(f"{args.klv}: no such file")
+        result = run_ar_klv(args.klv)
     elif args.what == "quadrotor":
         from navfuse.bench.quadrotor import run_quadrotor
 
@@ -166,8 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
     sp.set_defaults(func=cmd_replay)
 
-    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor)")
-    sp.add_argument("what", choices=["kitti", "quadrotor"])
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar)")
+    sp.add_argument("what", choices=["kitti", "quadrotor", "ar"])
+    sp.add_argument("--klv", help="ar: MISB ST 0601 KLV file (frame centre and corners recomputed)")
     sp.add_argument("--gps-every", type=int, default=1, help="kitti: use 1 GPS fix in N")
     sp.add_argument("--spoof", action="append", help="kitti: spoof scenario (GNSS integrity issue)")
     sp.add_argument("--gt", help="quadrotor: truth CSV")
