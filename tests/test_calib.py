@@ -1,6 +1,5 @@
 """Calibration: a known time shift and a known mounting are recovered; the real quadrotor agrees with itself."""
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -48,7 +48,7 @@ def _cases(tmp_path):
         "no_imu": (tmp_path / "noimu.tlog", None, "no IMU"),
         "directory": (tmp_path, None, "is a directory"),
     }
-    for name, (path, content, _) in files.items():
+    for path, content, _ in files.values():
         if content is not None:
             path.write_bytes(content)
     _no_imu_tlog(files["no_imu"][0])

@@ -1,6 +1,5 @@
 """The log reader on logs written for the purpose: units, choices, clock handling, damage."""
 import math
-import struct
 
 import numpy as np
 import pytest

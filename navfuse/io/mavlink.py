@@ -1000,7 +1000,7 @@ class LogReader:
         alive: set = set()
         gnss_seen: Counter = Counter()
         with open(self.path, "rb") as f:
-            for arrival, sysid, compid, msgid, name, msg, _ in iter_tlog_frames(f, scratch, wanted, mavlink):
+            for _arrival, sysid, compid, _msgid, name, msg, _ in iter_tlog_frames(f, scratch, wanted, mavlink):
                 if msg is None or sysid == 255:
                     continue
                 if self._sysid is not None and sysid != self._sysid:
