@@ -1,0 +1,130 @@
+"""Navigation accuracy metrics: pure functions on arrays (no files, no plots).
+
+Conventions: positions ``(N, 3)`` in one local ENU frame (m), times ``(N,)`` s,
+covariances ``(N, 3, 3)`` of the ENU position. Errors are *absolute*: estimate
+minus reference, no alignment, because a navigation system must be right in
+the world. :func:`umeyama` alignment exists only to compare with tools (evo)
+that align by default.
+
+* horizontal / vertical error: ``e_h = |(p - p_ref)_EN|``, ``e_v = |(p - p_ref)_U|``;
+* CEP_q: the q-quantile of ``e_h`` (CEP50, CEP95);
+* ATE RMSE: ``sqrt(mean |p - p_ref|^2)`` (3-D), after an optional alignment;
+* RPE over a time step ``d``: ``|(p(t+d) - p(t)) - (p_ref(t+d) - p_ref(t))|``;
+* NEES: ``e^T P^-1 e`` per sample, chi-square(3) when honest; its *coverage* is
+  the fraction below the chi-square quantile (0.99 -> should be ~99 %);
+* error against time since the last trusted absolute fix: the GPS-denied drift curve.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+CHI2_3DOF = {0.95: 7.815, 0.99: 11.345, 0.997: 14.156}
+
+
+def interp_positions(t_src: np.ndarray, p_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``p_src`` at ``t_query``; NaN outside ``t_src``'s span."""
+    t_src = np.asarray(t_src, dtype=float)
+    p_src = np.asarray(p_src, dtype=float)
+    t_query = np.asarray(t_query, dtype=float)
+    out = np.stack([np.interp(t_query, t_src, p_src[:, i]) for i in range(p_src.shape[1])], axis=1)
+    out[(t_query < t_src[0]) | (t_query > t_src[-1])] = np.nan
+    return out
+
+
+def split_errors(p_est: np.ndarray, p_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(e_h, e_v)``: horizontal and vertical absolute errors."""
+    d = np.asarray(p_est, dtype=float) - np.asarray(p_ref, dtype=float)
+    return np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])
+
+
+def percentile_summary(e: np.ndarray) -> dict:
+    """RMSE, CEP50, CEP95 and max of an error series (NaNs ignored)."""
+    e = np.asarray(e, dtype=float)
+    e = e[np.isfinite(e)]
+    if not len(e):
+        return {"n": 0}
+    return {"n": int(len(e)), "rmse": float(np.sqrt(np.mean(e**2))), "cep50": float(np.percentile(e, 50)),
+            "cep95": float(np.percentile(e, 95)), "max": float(e.max())}
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(R, t, s)`` minimising ``sum |dst - (s R src + t)|^2`` (Umeyama 1991), det R = +1."""
+    src = np.asarray(src, dtype=float)
+    dst = np.asarray(dst, dtype=float)
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    U, D, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    s = float(np.trace(np.diag(D) @ S) / np.mean(np.sum(xs**2, axis=1))) if with_scale else 1.0
+    t = mu_d - s * R @ mu_s
+    return R, t, s
+
+
+def ate_rmse(p_est: np.ndarray, p_ref: np.ndarray, align: Optional[str] = None) -> float:
+    """3-D absolute trajectory error RMSE; ``align`` None, ``"se3"`` or ``"sim3"``."""
+    p_est = np.asarray(p_est, dtype=float)
+    if align in ("se3", "sim3"):
+        R, t, s = umeyama(p_est, p_ref, with_scale=(align == "sim3"))
+        p_est = (s * (R @ p_est.T)).T + t
+    d = p_est - np.asarray(p_ref, dtype=float)
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+
+
+def rpe_translation(t: np.ndarray, p_est: np.ndarray, p_ref: np.ndarray, delta_s: float) -> np.ndarray:
+    """Relative translation error over ``delta_s`` for each sample that has a partner ``delta_s`` later."""
+    t = np.asarray(t, dtype=float)
+    j = np.searchsorted(t, t + delta_s - 1e-9)
+    ok = j < len(t)
+    i, j = np.nonzero(ok)[0], j[ok]
+    d = (p_est[j] - p_est[i]) - (p_ref[j] - p_ref[i])
+    return np.linalg.norm(d, axis=1)
+
+
+def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """``e^T P^-1 e`` for each sample (``err (N, 3)``, ``cov (N, 3, 3)``)."""
+    err = np.asarray(err, dtype=float)
+    return np.einsum("ni,ni->n", err, np.linalg.solve(np.asarray(cov, dtype=float), err[:, :, None])[:, :, 0])
+
+
+def nees_coverage(nees_values: np.ndarray, q: float = 0.99) -> float:
+    """Fraction of samples below the chi-square(3) ``q`` quantile (honest covariance: about ``q``)."""
+    v = np.asarray(nees_values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.mean(v < CHI2_3DOF[q])) if len(v) else float("nan")
+
+
+def time_since_last_fix(t: np.ndarray, fix_times: np.ndarray) -> np.ndarray:
+    """Seconds from each ``t`` back to the latest fix at or before it (inf before the first)."""
+    fix_times = np.sort(np.asarray(fix_times, dtype=float))
+    k = np.searchsorted(fix_times, t, side="right") - 1
+    out = np.full(len(t), np.inf)
+    ok = k >= 0
+    out[ok] = np.asarray(t, dtype=float)[ok] - fix_times[k[ok]]
+    return out
+
+
+def error_vs_time_since_fix(t: np.ndarray, e: np.ndarray, fix_times: np.ndarray,
+                            edges_s=(0, 1, 2, 5, 10, 20, 30, 60, 120, 300)) -> list[dict]:
+    """The drift curve: error statistics per bin of time since the last trusted absolute fix."""
+    age = time_since_last_fix(t, fix_times)
+    out = []
+    for lo, hi in zip(edges_s[:-1], edges_s[1:]):
+        sel = (age >= lo) & (age < hi) & np.isfinite(e)
+        if sel.any():
+            out.append({"from_s": lo, "to_s": hi, **percentile_summary(np.asarray(e)[sel])})
+    return out
+
+
+def write_tum(path, t: np.ndarray, p_enu: np.ndarray, q_wxyz: Optional[np.ndarray] = None) -> None:
+    """TUM trajectory format (``t x y z qx qy qz qw``) for evo; identity attitude when none is given."""
+    p_enu = np.asarray(p_enu, dtype=float)
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(p_enu), 1)) if q_wxyz is None else np.asarray(q_wxyz, dtype=float)
+    with open(path, "w") as f:
+        for ti, p, qi in zip(t, p_enu, q):
+            f.write(f"{ti:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f} {qi[0]:.9f}\n")

@@ -1,0 +1,75 @@
+"""Report metrics: hand-computed cases, and ATE equal to evo's on the same TUM files."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from navfuse.geo import euler_zyx_to_R
+from navfuse.report import metrics as m
+
+
+def test_hand_computed_errors():
+    ref = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    est = ref + np.array([[3.0, 4, 0], [0, 0, 2], [0, 0, 0], [6, 8, 1]])
+    e_h, e_v = m.split_errors(est, ref)
+    np.testing.assert_allclose(e_h, [5, 0, 0, 10])
+    np.testing.assert_allclose(e_v, [0, 2, 0, 1])
+    s = m.percentile_summary(e_h)
+    assert s["rmse"] == pytest.approx(np.sqrt((25 + 100) / 4)) and s["max"] == 10 and s["cep50"] == pytest.approx(2.5)
+    assert m.ate_rmse(est, ref) == pytest.approx(np.sqrt((25 + 4 + 0 + 101) / 4))
+
+
+def test_rpe_and_drift_curve():
+    t = np.arange(0.0, 10.0, 1.0)
+    ref = np.stack([t, np.zeros(10), np.zeros(10)], axis=1)
+    est = ref + np.stack([0.1 * t, np.zeros(10), np.zeros(10)], axis=1)  # 0.1 m/s drift
+    np.testing.assert_allclose(m.rpe_translation(t, est, ref, 2.0), 0.2)
+    age = m.time_since_last_fix(t, [0.0, 5.0])
+    np.testing.assert_allclose(age, [0, 1, 2, 3, 4, 0, 1, 2, 3, 4])
+    curve = m.error_vs_time_since_fix(t, np.abs(age) * 0.5, [0.0, 5.0], edges_s=(0, 1, 2, 5))
+    assert [c["max"] for c in curve] == [0.0, 0.5, 2.0]
+
+
+def test_nees_coverage_of_an_honest_and_a_dishonest_covariance():
+    rng = np.random.default_rng(0)
+    P = np.diag([1.0, 4.0, 9.0])
+    err = rng.multivariate_normal(np.zeros(3), P, 20000)
+    covs = np.tile(P, (len(err), 1, 1))
+    v = m.nees(err, covs)
+    assert np.mean(v) == pytest.approx(3.0, rel=0.03)
+    assert m.nees_coverage(v, 0.99) == pytest.approx(0.99, abs=0.003)
+    assert m.nees_coverage(m.nees(err, covs / 4.0), 0.99) < 0.8  # overconfident by 2x in sigma
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.floats(-3, 3), st.floats(-1, 1), st.floats(-1, 1), st.floats(-50, 50))
+def test_umeyama_recovers_a_rigid_motion(y, p, r, tx):
+    rng = np.random.default_rng(1)
+    src = rng.normal(0, 10, (50, 3))
+    R = euler_zyx_to_R(r, p, y)
+    dst = src @ R.T + [tx, 2.0, -3.0]
+    R2, t2, s2 = m.umeyama(src, dst)
+    np.testing.assert_allclose(R2, R, atol=1e-9)
+    assert m.ate_rmse(src, dst, align="se3") < 1e-9
+
+
+def test_ate_equals_evo(tmp_path):
+    evo_file = pytest.importorskip("evo.tools.file_interface", reason="evo (dev extra) is the oracle")
+    from evo.core import metrics as evo_metrics, sync
+
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 60, 0.1)
+    ref = np.stack([10 * np.cos(t / 10), 10 * np.sin(t / 10), 0.1 * t], axis=1)
+    est = ref + rng.normal(0, 0.3, ref.shape) + [1.0, -0.5, 0.2]
+    m.write_tum(tmp_path / "ref.tum", t, ref)
+    m.write_tum(tmp_path / "est.tum", t, est)
+    traj_ref = evo_file.read_tum_trajectory_file(str(tmp_path / "ref.tum"))
+    traj_est = evo_file.read_tum_trajectory_file(str(tmp_path / "est.tum"))
+    traj_ref, traj_est = sync.associate_trajectories(traj_ref, traj_est)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((traj_ref, traj_est))
+    assert m.ate_rmse(est, ref) == pytest.approx(ape.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-6)
+    traj_est.align(traj_ref)
+    ape.process_data((traj_ref, traj_est))
+    assert m.ate_rmse(est, ref, align="se3") == pytest.approx(ape.get_statistic(evo_metrics.StatisticsType.rmse),
+                                                             abs=1e-6)
