@@ -134,6 +134,23 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from navfuse.report.build import build_report
+    from navfuse.report.runio import RunError
+
+    try:
+        result = build_report(args.run_dir, args.out, args.truth, tuple(args.vs or ()))
+    except RunError as e:
+        raise UsageError(str(e)) from None
+    print(f"reference: {result['reference']}")
+    for r in result["runs"]:
+        h = r.get("h_rmse")
+        print(f"  {r['run']:<24} {r['estimator']:<8} horizontal RMSE "
+              + (f"{h:.2f} m, CEP95 {r['cep95']:.2f} m" if h is not None else "-"))
+    print(f"written: {Path(args.out) / 'report.html'}, {Path(args.out) / 'report.json'}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     """The whole chain on the bundled default. Now: inspect the bundled real log, replay it, summarise."""
     from navfuse.io.inspect import format_summary, summarize
@@ -173,6 +190,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--spoof", action="append", metavar="SPEC",
                     help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
     sp.set_defaults(func=cmd_replay)
+
+    sp = sub.add_parser("report", help="accuracy report (HTML + JSON) of a run directory")
+    sp.add_argument("run_dir")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--truth", help="truth CSV (t,lat,lon,alt,...); default: the log's truth or onboard estimate")
+    sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
+    sp.set_defaults(func=cmd_report)
 
     sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar)")
     sp.add_argument("what", choices=["kitti", "quadrotor", "ar"])

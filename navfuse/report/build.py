@@ -1,0 +1,101 @@
+"""``navfuse report``: the numbers (:mod:`metrics`) and figures (:mod:`plots`) of one or more runs, as HTML + JSON."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from navfuse.report import metrics as m
+from navfuse.report import plots
+from navfuse.report.html import page
+from navfuse.report.runio import Run, Track, load_run, reference_from_csv, reference_from_log
+
+COLUMNS = [("run", "run"), ("estimator", "estimator"), ("h_rmse", "horizontal RMSE (m)"), ("cep50", "CEP50 (m)"),
+           ("cep95", "CEP95 (m)"), ("h_max", "max (m)"), ("v_rmse", "vertical RMSE (m)"),
+           ("nees99", "NEES coverage at 99 %"), ("smoothed_h_rmse", "smoothed horizontal RMSE (m)"),
+           ("max_in_attack", "max error in attack windows (m)")]
+
+
+def _errors(track: Track, ref: Track):
+    p = m.interp_positions(track.t, track.p_enu, ref.t)
+    ok = np.all(np.isfinite(p), axis=1)
+    e_h, e_v = m.split_errors(p[ok], ref.p_enu[ok])
+    return ref.t[ok], e_h, e_v, p[ok], ok
+
+
+def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional[tuple]]:
+    row = {"run": run.path.name, "estimator": run.config.get("estimator", "?")}
+    if ref is None:
+        return row, None
+    t, e_h, e_v, p, ok = _errors(run.online, ref)
+    s = m.percentile_summary(e_h)
+    row.update({"h_rmse": s.get("rmse"), "cep50": s.get("cep50"), "cep95": s.get("cep95"), "h_max": s.get("max")})
+    vertical_valid = label.startswith("truth") and ref.has_height  # onboard estimates use other height datums
+    row["v_rmse"] = m.percentile_summary(e_v)["rmse"] if vertical_valid and len(e_v) else None
+    sigma3 = None
+    if run.online.sigma_enu is not None:
+        sig = m.interp_positions(run.online.t, run.online.sigma_enu, t)
+        cov = np.zeros((len(t), 3, 3))
+        for i in range(3):
+            cov[:, i, i] = np.maximum(sig[:, i], 1e-6) ** 2
+        err = p - ref.p_enu[ok]
+        if not vertical_valid:
+            cov[:, 2, 2], err[:, 2] = 1.0, 0.0  # only the horizontal part is referenced
+        row["nees99"] = m.nees_coverage(m.nees(err, cov), 0.99)
+        sigma3 = 3.0 * np.hypot(sig[:, 0], sig[:, 1]) / np.sqrt(2.0)
+    if run.smoothed is not None and len(run.smoothed.t) > 1:
+        _, sh, _, _, _ = _errors(run.smoothed, ref)
+        row["smoothed_h_rmse"] = m.percentile_summary(sh).get("rmse")
+    worst = [float(e_h[(t >= w["start_t"]) & (t < w["end_t"])].max()) for w in run.attacks
+             if ((t >= w["start_t"]) & (t < w["end_t"])).any()]
+    row["max_in_attack"] = max(worst) if worst else None
+    return row, (run.online.name, t, e_h, sigma3)
+
+
+def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) -> dict:
+    """Write ``out_dir/report.html`` and ``report.json``; return the JSON."""
+    run = load_run(run_dir)
+    if truth:
+        ref, gnss, label = reference_from_csv(truth, run.frame), None, f"truth file {truth}"
+        _, gnss, _ = reference_from_log(run)
+    else:
+        ref, gnss, label = reference_from_log(run)
+    runs = [run] + [load_run(v) for v in vs]
+    rows, series = [], []
+    for r in runs:
+        row, ser = _run_row(r, ref, label)
+        rows.append(row)
+        if ser:
+            series.append(ser)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fixes = gnss.t if gnss is not None else np.array([])
+    attack_free = fixes
+    for w in run.attacks:
+        attack_free = attack_free[(attack_free < w["start_t"]) | (attack_free >= w["end_t"])]
+    drift = m.error_vs_time_since_fix(series[0][1], series[0][2], attack_free) if series and len(attack_free) else []
+    figures = [("map: estimate, reference and GNSS as received",
+                plots.map_png([run.online] + [r.online for r in runs[1:]] + [ref, gnss], run.attacks))]
+    if series:
+        figures.append(("horizontal error against time, with the 3-sigma envelope; attack windows shaded",
+                        plots.error_time_png(series, run.attacks)))
+        figures.append(("error distribution", plots.cdf_png([(s[0], s[2]) for s in series])))
+    if run.events:
+        t_ev = [e["t"] for e in run.events]
+        figures.append(("events", plots.timeline_png(run.events, min(t_ev + [float(run.online.t[0])]) - 1.0,
+                                                     max(t_ev + [float(run.online.t[-1])]) + 1.0)))
+    notes = [f"{run.summary.get('duration_s', 0):.1f} s of log in {run.summary.get('wall_s', 0):.1f} s "
+             f"({run.summary.get('realtime_factor')}x real time)"]
+    notes += [f"warning from the reader: {w}" for w in run.summary.get("reader", {}).get("warnings", [])]
+    notes += [f"attack {w['spec']} from {w['start_t']:.1f} to {w['end_t']:.1f} s" for w in run.attacks]
+    result = {"reference": label, "runs": rows, "drift_curve": drift, "attacks": run.attacks,
+              "events": {k: sum(1 for e in run.events if e["kind"] == k) for k in {e["kind"] for e in run.events}}}
+    (out / "report.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    (out / "report.html").write_text(page(f"navfuse report: {run.path.name}", label, rows, COLUMNS, figures, notes))
+    for r in runs:
+        m.write_tum(out / f"{r.path.name}.tum", r.online.t, r.online.p_enu)
+    if ref is not None:
+        m.write_tum(out / "reference.tum", ref.t, ref.p_enu)
+    return result

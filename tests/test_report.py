@@ -1,0 +1,46 @@
+"""``navfuse report``: the page and its numbers from real replays; the reference is stated."""
+import json
+
+import pytest
+
+from conftest import BUNDLED_PX4LOG
+from navfuse.cli import main
+from navfuse.replay import replay
+
+
+@pytest.fixture(scope="module")
+def px4_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("px4") / "run"
+    replay(str(BUNDLED_PX4LOG), str(d))
+    return d
+
+
+def test_report_without_truth_states_its_reference(px4_run, tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["report", str(px4_run), "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert "no truth in this log" in rep["reference"] and "DF:GPOS" in rep["reference"]
+    (row,) = rep["runs"]
+    # The same figure the replay's own summary gives, computed the other way (interpolating the estimate).
+    s = json.loads((px4_run / "summary.json").read_text())
+    assert row["h_rmse"] == pytest.approx(s["vs_onboard_estimate"]["horizontal_rmse_m"], abs=0.15)
+    assert row["v_rmse"] is None  # another height datum: not compared
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 3 and "no truth in this log" in html
+    assert "<script src" not in html and "<link" not in html  # self-contained: no external resources
+    assert (out / "reference.tum").is_file() and (out / f"{px4_run.name}.tum").is_file()
+
+
+def test_report_compares_runs(px4_run, tmp_path):
+    ekf = tmp_path / "ekf"
+    replay(str(BUNDLED_PX4LOG), str(ekf), estimator="ekf")
+    out = tmp_path / "rep"
+    assert main(["report", str(px4_run), "--vs", str(ekf), "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert [r["estimator"] for r in rep["runs"]] == ["navfuse", "ekf"]
+
+
+def test_report_on_a_non_run_is_one_line(tmp_path, capsys):
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "summary.json" in err[0]
