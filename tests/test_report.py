@@ -44,3 +44,29 @@ def test_report_on_a_non_run_is_one_line(tmp_path, capsys):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "summary.json" in err[0]
+
+
+def test_page_renders_in_headless_chromium(px4_run, tmp_path):
+    """A real browser draws the page: the screenshot holds the plots (many coloured pixels), not a blank page."""
+    import shutil
+    import subprocess
+
+    import numpy as np
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    out = tmp_path / "rep"
+    assert main(["report", str(px4_run), "--out", str(out)]) == 0
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1000,1800",
+                    f"--screenshot={shot}", (out / "report.html").as_uri()],
+                   capture_output=True, timeout=120, check=False)
+    assert shot.is_file()
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(str(shot))[:, :, :3]
+    coloured = np.mean((img.max(axis=2) - img.min(axis=2)) > 0.2)  # saturated pixels: plot lines, not text
+    assert coloured > 0.002, coloured
