@@ -94,16 +94,27 @@ def damaged(draw):
     return bytes(data)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-@given(damaged())
-def test_damaged_real_logs_never_raise(tmp_path_factory, data):
+def _open_damaged(tmp_path_factory, data):
+    """A LogReader on the damaged bytes, or None when the whole file is (clearly) unusable."""
     path = tmp_path_factory.mktemp("dmg") / "damaged.bin"
     path.write_bytes(data)
     try:
-        reader = LogReader(str(path))
-        recs = list(reader)
+        return LogReader(str(path))
     except LogError as e:
         assert str(path) in str(e)  # unusable as a whole: a clear error, nothing else
+        return None
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(damaged())
+def test_damaged_real_logs_never_raise(tmp_path_factory, data):
+    reader = _open_damaged(tmp_path_factory, data)
+    if reader is None:
+        return
+    try:
+        recs = list(reader)
+    except LogError as e:
+        assert reader.path in str(e)
         return
     t = [r.t for r in recs]
     assert t == sorted(t)
@@ -119,11 +130,8 @@ def test_navigator_survives_damaged_real_logs(tmp_path_factory, data):
     """Whatever the reader lets through, the Navigator takes without an exception."""
     from navfuse.fusion.navigator import Navigator
 
-    path = tmp_path_factory.mktemp("dmgnav") / "damaged.bin"
-    path.write_bytes(data)
-    try:
-        reader = LogReader(str(path))
-    except LogError:
+    reader = _open_damaged(tmp_path_factory, data)
+    if reader is None:
         return
     nav = Navigator()
     for rec in reader:

@@ -26,6 +26,7 @@ from navfuse.bench.online import OnlineResult, rmse, run_online, summarize_onlin
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.imu import ImuNoise
 from navfuse.io.datasets import read_kitti
+from navfuse.report.metrics import interp_positions
 
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
@@ -45,12 +46,11 @@ def _smoothed_heldout(smoothed, ds, truth, gps_every) -> float | None:
     ps = np.array([s[1] for s in smoothed])
     order = np.argsort(ts)
     ts, ps = ts[order], ps[order]
-    errs = []
-    for i, g in enumerate(ds.gnss):
-        if i % gps_every == 0 or g.t < ts[0] or g.t > ts[-1]:
-            continue
-        p = np.array([np.interp(g.t, ts, ps[:, d]) for d in range(3)])
-        errs.append(np.hypot(*(p - truth(g))[:2]))
+    held = [g for i, g in enumerate(ds.gnss) if i % gps_every and ts[0] <= g.t <= ts[-1]]
+    if not held:
+        return None
+    p = interp_positions(ts, ps, np.array([g.t for g in held]))
+    errs = [np.hypot(*(pi - truth(g))[:2]) for pi, g in zip(p, held)]
     return round(rmse(errs), 3) if errs else None
 
 

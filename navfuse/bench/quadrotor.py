@@ -17,15 +17,16 @@ Steps, all in one run:
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from navfuse.fusion.calib import body_rates, mounting_rotation, time_offset
-from dataclasses import replace
-
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.imu import IMU_GRADES
 from navfuse.geo import R_ENU_NED, R_to_euler_zyx, euler_zyx_to_R
 from navfuse.io.datasets import read_quadrotor
+from navfuse.report.metrics import interp_positions
 from navfuse.types import GnssFix, ImuSample
 
 GNSS_HZ = 5.0
@@ -102,7 +103,7 @@ def _score(est, recs, ds, deny_after: float) -> dict:
     out_t = np.array(out_t)
     out_p = np.array(out_p)
     ok = (t_gt >= out_t[0]) & (t_gt <= out_t[-1])
-    est_at = np.stack([np.interp(t_gt[ok], out_t, out_p[:, i]) for i in range(2)], axis=1)
+    est_at = interp_positions(out_t, out_p, t_gt[ok])[:, :2]
     err = np.hypot(*(est_at - p_gt[ok, :2]).T)
     tt = t_gt[ok]
     before = err[tt <= deny_after]
@@ -116,7 +117,7 @@ def _score(est, recs, ds, deny_after: float) -> dict:
     for sol in out_s[::12]:
         k = np.searchsorted(t_gt, sol.t)
         if 0 < k < len(t_gt):
-            e = sol.p_enu[:2] - np.array([np.interp(sol.t, t_gt, p_gt[:, i]) for i in range(2)])
+            e = sol.p_enu[:2] - interp_positions(t_gt, p_gt, np.array([sol.t]))[0, :2]
             P = sol.covariance[3:5, 3:5]
             inside.append(float(e @ np.linalg.solve(P, e)) < 11.83)  # chi2(2) at 3 sigma
     return {"final_horizontal_error_m": round(float(err[-1]), 3),

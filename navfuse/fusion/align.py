@@ -30,7 +30,14 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.geo import R_ENU_NED, R_NED_ENU, R_to_euler_zyx, euler_zyx_to_R, rot_z
+from navfuse.geo import (
+    R_ENU_NED,
+    R_NED_ENU,
+    R_to_euler_zyx,
+    euler_zyx_to_R,
+    rot_z,
+    skew,
+)
 
 
 @dataclass
@@ -110,8 +117,6 @@ def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None):
 
 def _exp_so3(w):
     th = np.linalg.norm(w)
-    from navfuse.geo import skew
-
     K = skew(w)
     if th < 1e-12:
         return np.eye(3) + K

@@ -25,6 +25,7 @@ injected into the nominal state and reset to zero.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from typing import Optional
 
@@ -150,8 +151,6 @@ class Ekf:
             return
         if self._last_imu is not None and g.t > self._t:
             self._propagate(g.t, self._last_imu[1], self._last_imu[2])
-        import time
-
         t0 = time.perf_counter()
         H = np.zeros((3, 15))
         H[:, 0:3] = np.eye(3)

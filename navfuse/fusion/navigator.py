@@ -67,6 +67,7 @@ Each of these leaves an event in :attr:`Navigator.events`.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Optional
@@ -494,8 +495,6 @@ class Navigator:
         self._update(graph, gtsam.Values(), {}, t)
 
     def _update(self, graph, values, stamps, t) -> bool:
-        import time
-
         gtsam = self.gtsam
         k = self._kf.k
         t0 = time.perf_counter()

@@ -32,9 +32,20 @@ from typing import Any, Callable, Iterator, Optional
 
 import numpy as np
 
+from navfuse.geo import R_to_quat, euler_zyx_to_R
 from navfuse.io.clock import BootClock, ClockStats, ReorderBuffer
-from navfuse.types import (AttitudeRef, BaroSample, CameraEvent, GimbalAttitude, GnssFix, ImuSample,
-                           MissionItem, OnboardEstimate, StreamEvent, Truth)
+from navfuse.types import (
+    AttitudeRef,
+    BaroSample,
+    CameraEvent,
+    GimbalAttitude,
+    GnssFix,
+    ImuSample,
+    MissionItem,
+    OnboardEstimate,
+    StreamEvent,
+    Truth,
+)
 
 G0_MPS2 = 9.80665
 UINT16_MAX = 65535
@@ -693,8 +704,6 @@ def _m_gimbal_device(m, v, a):
 
 
 def _m_mount_status(m, v, a):
-    from navfuse.geo import R_to_quat, euler_zyx_to_R
-
     t = v.clock.now()
     if t is None:
         return None
@@ -904,8 +913,6 @@ def _df_cmd(dft, f, v):
 
 
 def _df_mnt(dft, f, v):
-    from navfuse.geo import R_to_quat, euler_zyx_to_R
-
     if _df_instance(f) != 0:
         return None
     t = _df_t(v, dft, f)

@@ -87,13 +87,18 @@ def _nav_item(route: Route, path, where: str, seq: int, frame: int, command: int
     route.waypoints.append(Waypoint(seq, float(lat), float(lon), float(alt), FRAME_NAMES.get(frame, "amsl"), command))
 
 
-def read_qgc_plan(path) -> Route:
+def _load_json(path):
+    """The file's JSON, or a RouteError naming the file and where the JSON breaks."""
     try:
-        doc = json.loads(Path(path).read_text())
+        return json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise RouteError(f"{path}: no such file") from None
     except json.JSONDecodeError as e:
         raise RouteError(f"{path}: line {e.lineno}, column {e.colno}: not JSON ({e.msg})") from None
+
+
+def read_qgc_plan(path) -> Route:
+    doc = _load_json(path)
     mission = doc.get("mission") if isinstance(doc, dict) else None
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
         raise RouteError(f"{path}: not a QGroundControl plan (expected a mission.items list)")
@@ -145,12 +150,7 @@ def read_wpl(path) -> Route:
 
 
 def read_json_list(path) -> Route:
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RouteError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
-        raise RouteError(f"{path}: line {e.lineno}, column {e.colno}: not JSON ({e.msg})") from None
+    doc = _load_json(path)
     items = doc.get("waypoints") if isinstance(doc, dict) else doc
     if not isinstance(items, list):
         raise RouteError(f"{path}: expected a list of waypoints or {{\"waypoints\": [...]}}")
@@ -196,12 +196,7 @@ def route_from_mission_items(items) -> Route:
 
 
 def read_targets(path) -> list[Target]:
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RouteError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
-        raise RouteError(f"{path}: line {e.lineno}, column {e.colno}: not JSON ({e.msg})") from None
+    doc = _load_json(path)
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         raise RouteError(f"{path}: expected a GeoJSON FeatureCollection")
     out = []
