@@ -15,6 +15,7 @@ force, about ``(0, 0, -g)`` at rest).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -100,3 +101,31 @@ def roll_pitch_from_accel(f_frd_mps2: np.ndarray) -> tuple[float, float]:
     """
     fx, fy, fz = f_frd_mps2
     return float(np.arctan2(-fy, -fz)), float(np.arctan2(fx, np.hypot(fy, fz)))
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues: ``Exp(phi) = I + sin(a)/a [phi]x + (1 - cos(a))/a^2 [phi]x^2`` with ``a = |phi|``."""
+    a = float(np.linalg.norm(phi))
+    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    if a < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + math.sin(a) / a * K + (1.0 - math.cos(a)) / (a * a) * K @ K
+
+
+def strapdown(R0: np.ndarray, p0: np.ndarray, v0: np.ndarray, dt_s: np.ndarray, accel_mps2: np.ndarray,
+              gyro_radps: np.ndarray, gravity_mps2: float = G0_MPS2):
+    """Dead reckoning in ENU with each sample held over its interval (the integrating-IMU model).
+
+    Per sample: ``a = R_k f_k + g``, ``p += v dt + a dt^2 / 2``, ``v += a dt``,
+    ``R_k+1 = R_k Exp(w_k dt)``; exact when rate and body specific force are
+    constant over the interval (what GTSAM's preintegration approximates to
+    first order in the rotation). Returns the final ``(R, p, v)``.
+    """
+    R, p, v = np.array(R0, float), np.array(p0, float), np.array(v0, float)
+    g = np.array([0.0, 0.0, -gravity_mps2])
+    for dt, f, w in zip(dt_s, accel_mps2, gyro_radps):
+        a = R @ f + g
+        p = p + v * dt + 0.5 * a * dt * dt
+        v = v + a * dt
+        R = R @ so3_exp(w * dt)
+    return R, p, v
