@@ -111,6 +111,16 @@ def cmd_bench(args) -> int:
             raise UsageError("bench kitti --spoof scores detection, which needs the integrity monitor "
                              "(not built yet); navfuse replay LOG --spoof SPEC applies the scenario today")
         result = run_kitti(args.gps_every)
+    elif args.what == "register":
+        from navfuse.bench.register import run_register_bench
+
+        def show(cell):
+            if _interactive():
+                print(f"  {cell['image']:<10} {cell['photometric']:<8} sigma {cell['sigma']:>2} "
+                      f"{cell['method']:<12} mce {cell['mce_px']:.4f} px success {cell['success']:.2f} "
+                      f"{cell['time_ms']:.0f} ms", file=sys.stderr)
+
+        result = run_register_bench(trials=args.trials, progress=show)
     elif args.what == "ar":
         from navfuse.bench.ar import run_ar_klv
 
@@ -230,8 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
     sp.set_defaults(func=cmd_report)
 
-    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar)")
-    sp.add_argument("what", choices=["kitti", "quadrotor", "ar"])
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register)")
+    sp.add_argument("what", choices=["kitti", "quadrotor", "ar", "register"])
+    sp.add_argument("--trials", type=int, default=8, help="register: trials per cell")
     sp.add_argument("--klv", help="ar: MISB ST 0601 KLV file (frame centre and corners recomputed)")
     sp.add_argument("--gps-every", type=int, default=1, help="kitti: use 1 GPS fix in N")
     sp.add_argument("--spoof", action="append", help="kitti: spoof scenario (GNSS integrity issue)")

@@ -19,7 +19,7 @@ from navfuse.sim.simulate import SimConfig, Simulation, simulate
 from navfuse.sim.world import load_world
 from navfuse.sim.writer import BOOT_OFFSET_S
 from navfuse.terrain.dem import Dem, GeoGrid
-from navfuse.terrain.render import project
+from navfuse.sim.checks import frame_map_agreement, ncc as _ncc
 from navfuse.types import BaroSample, GnssFix, ImuSample, MissionItem, Truth
 
 from conftest import SHARED_DATA, need_shared
@@ -182,61 +182,18 @@ def test_simulation_is_deterministic(world, tmp_path):
     assert fa and all(f.read_bytes() == (b / "frames" / f.name).read_bytes() for f in fa)
 
 
-def _ncc(x: np.ndarray, y: np.ndarray) -> float:
-    x, y = x - x.mean(), y - y.mean()
-    return float((x * y).sum() / math.sqrt((x * x).sum() * (y * y).sum()))
-
-
 @pytest.mark.parametrize("pitch_deg", [-90.0, -35.0])
 def test_frame_rendered_at_the_truth_pose_matches_the_map(world, pitch_deg):
-    """Map points projected by the AR camera model land where the frame shows them (<= 0.5 px)."""
-    dem = world.dem_truth
+    """Map points projected by the camera model land where the frame shows them (<= 0.5 px), NCC >= 0.9."""
     e0, n0 = -600.0, -2500.0
-    u0 = float(world.height_truth(e0, n0)) + 350.0
+    p_cam = np.array([e0, n0, float(world.height_truth(e0, n0)) + 350.0])
     cam = CameraModel()
-    # ST 0601 chain (independent of the renderer): platform level facing north-east, sensor pitched.
-    R_ned_sensor = R_ned_sensor_st0601(40.0, 0.0, 0.0, 0.0, pitch_deg, 0.0)
-    R_enu_cam = R_ENU_NED @ R_ned_sensor @ R_SENSOR_CV
-    p_cam = np.array([e0, n0, u0])
-    r = world.renderer.render(R_enu_cam, p_cam, cam.K, cam.width, cam.height)
-    assert r.valid.mean() > 0.95
-    # DEM nodes (exact mesh vertices) in view: their map position and their pixel.
-    lat_c, lon_c, _ = world.frame.enu_to_lla(p_cam)
-    c, rr = dem.grid.colrow(lat_c, lon_c)
-    rng = np.random.default_rng(0)
-    cols = np.round(c + rng.uniform(-150, 150, 3000)).astype(int)
-    rows = np.round(rr + rng.uniform(-150, 150, 3000)).astype(int)
-    lat, lon = dem.grid.latlon(cols, rows)
-    X = world.frame.lla_to_enu(lat, lon, dem.h_m[rows, cols])
-    uv, z = project(cam.K, R_enu_cam, p_cam, X)
-    inside = (z > 0) & (uv[:, 0] > 2) & (uv[:, 0] < cam.width - 3) & (uv[:, 1] > 2) & (uv[:, 1] < cam.height - 3)
-    assert inside.sum() > 30
-    uv, lat, lon = uv[inside], lat[inside], lon[inside]
-    # Where did the renderer read the map at those pixels? (bilinear in the per-pixel map coordinates)
-    import cv2
-
-    mx = cv2.remap(r.map_colrow, uv[:, 0:1].astype(np.float32), uv[:, 1:2].astype(np.float32),
-                   cv2.INTER_LINEAR)[:, 0, :]
-    mc, mr = world.ortho.grid.colrow(lat, lon)
-    d_map = np.stack([mc - mx[:, 0], mr - mx[:, 1]], axis=1)
-    # Map pixels -> frame pixels through the local Jacobian d(map)/d(u, v) of the rendering.
-    def at(du, dv):
-        return cv2.remap(r.map_colrow, (uv[:, 0:1] + du).astype(np.float32), (uv[:, 1:2] + dv).astype(np.float32),
-                         cv2.INTER_LINEAR)[:, 0, :]
-    J = np.stack([(at(1, 0) - at(-1, 0)) / 2, (at(0, 1) - at(0, -1)) / 2], axis=2)  # (N, 2 map, 2 frame)
-    occluded = np.hypot(*d_map.T) > 5.0  # a ridge in front hides the point (oblique views)
-    ok = ~occluded
-    err_frame_px = np.linalg.norm(np.linalg.solve(J[ok], d_map[ok][:, :, None])[:, :, 0], axis=1)
-    assert ok.sum() > 30
-    assert np.percentile(err_frame_px, 95) <= 0.5
-    # NCC of the frame (before the sensor look) and the map, sampled at the projected map pixel centres.
-    gray_map = world.ortho.gray()
-    frame_gray = cv2.cvtColor(r.rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    g_frame = cv2.remap(frame_gray, uv[ok, 0:1].astype(np.float32), uv[ok, 1:2].astype(np.float32),
-                        cv2.INTER_LINEAR)[:, 0]
-    g_map = cv2.remap(gray_map, mc[ok].astype(np.float32)[:, None], mr[ok].astype(np.float32)[:, None],
-                      cv2.INTER_LINEAR)[:, 0]
-    assert _ncc(g_frame, g_map) >= 0.9
+    # The ST 0601 chain of the AR stage: platform level facing north-east, the sensor pitched down.
+    R_enu_cam = R_ENU_NED @ R_ned_sensor_st0601(40.0, 0.0, 0.0, 0.0, pitch_deg, 0.0) @ R_SENSOR_CV
+    a = frame_map_agreement(world, R_enu_cam, p_cam, cam.K, cam.width, cam.height)
+    assert a["valid_fraction"] > 0.95 and a["points"] > 30
+    assert a["error_px_p95"] <= 0.5
+    assert a["ncc"] >= 0.9
 
 
 def test_sensor_look_changes_the_photometry_not_the_geometry(world):

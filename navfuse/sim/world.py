@@ -81,9 +81,11 @@ class World:
         dem, ortho = self.dem_truth, self.ortho
         vertices, triangles, _ = dem.mesh(self.frame)
 
+        sx, tx, sy, ty = dem.grid.affine_to(ortho.grid)
+
         def hit_texcoord(ids, uvs):
-            lat, lon = dem.grid.latlon(*dem.mesh_hit_colrow(ids, uvs))
-            return ortho.grid.colrow(lat, lon)
+            col, row = dem.mesh_hit_colrow(ids, uvs)
+            return col * np.float32(sx) + np.float32(tx), row * np.float32(sy) + np.float32(ty)
 
         return TerrainRenderer(vertices, triangles, hit_texcoord, ortho)
 

@@ -58,6 +58,16 @@ class GeoGrid:
         lat = self.lat0_deg - (np.asarray(row) + 0.5) * self.dlat_deg
         return lat, lon
 
+    def affine_to(self, other: "GeoGrid") -> tuple[float, float, float, float]:
+        """``(sx, tx, sy, ty)``: ``col' = sx col + tx``, ``row' = sy row + ty`` in ``other``'s pixels.
+
+        Two north-up geographic grids are related by a scale and a shift per axis.
+        """
+        sx, sy = self.dlon_deg / other.dlon_deg, self.dlat_deg / other.dlat_deg
+        tx = (self.lon0_deg + 0.5 * self.dlon_deg - other.lon0_deg) / other.dlon_deg - 0.5
+        ty = (other.lat0_deg - self.lat0_deg + 0.5 * self.dlat_deg) / other.dlat_deg - 0.5
+        return sx, tx, sy, ty
+
     @property
     def bounds(self) -> tuple[float, float, float, float]:
         """(west, south, east, north) in degrees, outer edges."""
@@ -181,14 +191,14 @@ class Dem:
         nc = len(range(0, self.grid.width, stride)) - 1
         nr = len(range(0, self.grid.height, stride)) - 1
         ncell = nr * nc
-        k = np.asarray(triangle_ids, np.int64)
+        k = np.asarray(triangle_ids).astype(np.int64, copy=False)
         second = k >= ncell
-        cell = np.where(second, k - ncell, k)
-        r, c = np.divmod(cell, nc)
-        b1 = barycentric[:, 0].astype(np.float64)
-        b2 = barycentric[:, 1].astype(np.float64)
-        row = np.where(second, r + b1 + b2, r + b1)
-        col = np.where(second, c + 1.0 - b1, c + b2)
+        r, c = np.divmod(k - second * ncell, nc)
+        b1 = barycentric[:, 0]
+        b2 = barycentric[:, 1]
+        s = second.astype(np.float32)
+        row = r.astype(np.float32) + b1 + s * b2
+        col = c.astype(np.float32) + b2 + s * (1.0 - b1 - b2)
         return col * stride, row * stride
 
 

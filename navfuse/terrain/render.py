@@ -82,20 +82,18 @@ class TerrainRenderer:
         if key not in self._bundles:
             u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
             d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
-            self._bundles = {key: d.reshape(-1, 3)}  # one camera at a time: keep memory flat
+            # One camera at a time (memory stays flat): the bundle and a ray buffer for it.
+            self._bundles = {key: (d.reshape(-1, 3).astype(np.float32), np.empty((width * height, 6), np.float32))}
         return self._bundles[key]
 
     def cast(self, R_enu_cam: np.ndarray, p_enu_cam: np.ndarray, K: np.ndarray, width: int, height: int):
         """Raw hits: ``(depth (H*W,), triangle ids (H*W,), barycentric (H*W, 2), rays_enu)``."""
-        d_enu = (self._bundle(K, width, height) @ np.asarray(R_enu_cam, float).T).astype(np.float32)
-        rays = np.empty((d_enu.shape[0], 6), np.float32)
+        bundle, rays = self._bundle(K, width, height)
+        d_enu = bundle @ np.asarray(R_enu_cam, np.float32).T
         rays[:, :3] = np.asarray(p_enu_cam, np.float32)
         rays[:, 3:] = d_enu
-        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))
-        t = hit["t_hit"].numpy()
-        ids = hit["primitive_ids"].numpy()
-        uvs = hit["primitive_uvs"].numpy()
-        return t, ids, uvs, d_enu
+        hit = self.scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays))
+        return hit["t_hit"].numpy(), hit["primitive_ids"].numpy(), hit["primitive_uvs"].numpy(), d_enu
 
     def render(self, R_enu_cam: np.ndarray, p_enu_cam: np.ndarray, K: np.ndarray, width: int,
                height: int) -> Rendering:
@@ -104,9 +102,12 @@ class TerrainRenderer:
 
         t, ids, uvs, d_enu = self.cast(R_enu_cam, p_enu_cam, K, width, height)
         hit = np.isfinite(t)
-        depth = np.where(hit, t, np.nan).astype(np.float32).reshape(height, width)
+        all_hit = bool(hit.all())
+        depth = (t if all_hit else np.where(hit, t, np.float32(np.nan))).reshape(height, width)
         map_xy = np.full((t.shape[0], 2), -1.0, np.float32)
-        if hit.any():
+        if all_hit:
+            map_xy[:, 0], map_xy[:, 1] = self.hit_texcoord(ids, uvs)
+        elif hit.any():
             col, row = self.hit_texcoord(ids[hit], uvs[hit])
             map_xy[hit, 0], map_xy[hit, 1] = col, row
         map_xy = map_xy.reshape(height, width, 2)
@@ -118,5 +119,6 @@ class TerrainRenderer:
             inside = cv2.remap(self._ortho_valid, map_xy, None, cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_CONSTANT) > 0
             valid &= inside
-            rgb[~valid] = 0
+            if not valid.all():
+                rgb[~valid] = 0
         return Rendering(rgb, depth, valid, d_enu, np.asarray(p_enu_cam, float), map_xy)
