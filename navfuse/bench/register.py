@@ -176,3 +176,24 @@ def run_register_bench(trials: int = 8, seed: int = 1, methods=METHODS, sigmas=S
                         progress(cells[-1])
     return {"protocol": {"size": SIZE, "sigmas": list(sigmas), "photometric": list(kinds), "noise": 0.01,
                          "trials": trials, "seed": seed, "images": list(images)}, "cells": cells}
+
+
+def markdown_table(result: dict, max_sigma_for_error: float = 24) -> str:
+    """Per image and photometric change: each method's mean corner error of the converged trials
+    (sigma <= ``max_sigma_for_error``), its lowest success rate over all sigmas, its median time."""
+    cells = result["cells"]
+    rows = ["| image | photometric | " + " | ".join(METHODS) + " |", "|---|---|" + "---|" * len(METHODS)]
+    for img in result["protocol"]["images"]:
+        for kind in result["protocol"]["photometric"]:
+            out = []
+            for m in METHODS:
+                cs = [c for c in cells if c["image"] == img and c["photometric"] == kind and c["method"] == m]
+                if not cs:
+                    out.append("-")
+                    continue
+                errs = [c["mce_px_converged"] for c in cs if c["sigma"] <= max_sigma_for_error
+                        and c["mce_px_converged"] is not None]
+                mce = f"{np.mean(errs):.4f}" if errs else "-"
+                out.append(f"{mce} / {min(c['success'] for c in cs):.2f} / {np.median([c['time_ms'] for c in cs]):.0f}")
+            rows.append(f"| {img} | {kind} | " + " | ".join(out) + " |")
+    return "\n".join(rows)

@@ -153,6 +153,17 @@ def apply_photometric(phi: np.ndarray, i_vals: np.ndarray) -> np.ndarray:
 # Geometry
 # --------------------------------------------------------------------------
 
+# Motion models as subspaces of the homography increment (p1..p8 of ``warp_from_params``):
+# ``p = B q``. Similarity: q = (a, b, tx, ty), W = [[1 + a, -b, tx], [b, 1 + a, ty]].
+MOTION_BASES = {
+    "homography": np.eye(8),
+    "affine": np.eye(8)[:, :6],
+    "similarity": np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 1, 0], [0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1],
+                            [0, 0, 0, 0], [0, 0, 0, 0]], float),
+    "translation": np.eye(8)[:, [2, 5]],
+}
+
+
 def warp_from_params(p: np.ndarray) -> np.ndarray:
     return np.array([[1.0 + p[0], p[1], p[2]], [p[3], 1.0 + p[4], p[5]], [p[6], p[7], 1.0]])
 
@@ -175,12 +186,14 @@ class Registration:
     hessian: np.ndarray = field(repr=False, default=None)  # J^T W J at the end (normalised parameters)
     residual_scale: float = math.nan  # robust sigma of the residual (1.4826 MAD)
     reason: str = ""
+    last_step_px: float = math.nan  # corner motion of the last iteration at full resolution
 
 
 @dataclass
 class RegisterConfig:
     photometric: str = "monotone"
     norm: str = "l1"  # "l1" (IRLS) or "l2"
+    motion: str = "homography"  # or "affine", "similarity", "translation" (a subspace of the increment)
     levels: int = 5
     max_iter: tuple = (40, 30, 20, 12, 8, 8)  # coarsest level first
     tol_px: float = 2e-3  # finest level: stop when the corners move less than this (pixels)
@@ -260,6 +273,8 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
 
     if cfg.photometric not in PHOTOMETRIC:
         raise ValueError(f"photometric model must be one of {PHOTOMETRIC}, not {cfg.photometric!r}")
+    if cfg.motion not in MOTION_BASES:
+        raise ValueError(f"motion model must be one of {tuple(MOTION_BASES)}, not {cfg.motion!r}")
     T0 = np.ascontiguousarray(template, np.float32)
     I0 = np.ascontiguousarray(image, np.float32)
     tm0 = np.ones(T0.shape, bool) if template_mask is None else template_mask.astype(bool)
@@ -292,8 +307,8 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
         if reg is None:
             return Registration(H, np.linspace(0, 1, cfg.n_levels_i), math.nan, 0.0, total_iter, False,
                                 reason=f"too little overlap at pyramid level {lvl}")
-    phi, cost, overlap, hess, scale = reg
-    return Registration(H / H[2, 2], phi, cost, overlap, total_iter, converged, hess, scale)
+    phi, cost, overlap, hess, scale, last_step = reg
+    return Registration(H / H[2, 2], phi, cost, overlap, total_iter, converged, hess, scale, "", last_step)
 
 
 def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, cfg: RegisterConfig):
@@ -310,6 +325,7 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
     corners = np.array([[0, 0, 1], [L.shape[1] - 1, 0, 1], [L.shape[1] - 1, L.shape[0] - 1, 1],
                         [0, L.shape[0] - 1, 1]], float).T
     Ninv = np.linalg.inv(L.N)
+    B = None if cfg.motion == "homography" else MOTION_BASES[cfg.motion].astype(np.float32)
     ys, xs = L.idx
     xn, yn = L.xn, L.yn
     conv = False
@@ -334,6 +350,8 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
         tx, ty = gx * d, gy * d
         J = np.stack([tx * xn, tx * yn, tx, ty * xn, ty * yn, ty,
                       -(tx * xn + ty * yn) * xn, -(tx * xn + ty * yn) * yn], axis=1)
+        if B is not None:
+            J = J @ B
         if cfg.norm == "l1":
             delta = cfg.delta
             if cfg.huber_k > 0:
@@ -351,6 +369,8 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
             dp = -np.linalg.solve(A, b)
         except np.linalg.LinAlgError:
             return H, it, False, None
+        if B is not None:
+            dp = B @ dp
         state = (phi, r, ok, n_ok / L.n_all, A)
         H_new = H @ Ninv @ warp_from_params(dp) @ L.N
         H_new /= H_new[2, 2]
@@ -365,5 +385,5 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
     if state is not None:
         phi, r, ok, overlap, A = state
         abs_r = np.abs(r[ok])
-        state = (phi, float(abs_r.mean()), overlap, A, 1.4826 * float(np.median(abs_r)))
+        state = (phi, float(abs_r.mean()), overlap, A, 1.4826 * float(np.median(abs_r)), step)
     return H, it, conv, state

@@ -1,0 +1,273 @@
+"""Absolute position fixes from a frame registered to the orthophoto (the 2D front end).
+
+``OrthoFrontEnd.register(frame, prior) -> FixResult`` (a ``PoseFix`` or None
+with a reason, and quality figures either way):
+
+1. **Prediction.** The camera attitude is the gimbal's (``R_enu_cam =
+   R_ENU_NED R_ned_gimbal R_SENSOR_CV``), its position the prior's. Rays of a
+   grid of frame pixels meet the *reference* DEM (terrain.los): their map
+   pixels give the predicted homography frame -> map (least squares).
+2. **Registration.** The frame, reduced to about the map's ground resolution,
+   is registered to a crop of the map around the predicted footprint
+   (register.ortho: L1, monotone photometric map, coarse to fine).
+3. **Pose.** A grid of frame pixels is carried to the map by the registered
+   homography, to 3-D by the reference DEM's heights, and the camera pose
+   solved by PnP (SQPnP, then Levenberg-Marquardt). The fix is the camera
+   position (the camera is at the vehicle: no lever arm). The PnP carries the
+   gimbal's attitude as a prior (``pnp_with_attitude_prior``): over flat ground
+   tilt and shift are nearly interchangeable. The covariance is that of the
+   whitened Gauss-Newton problem (``sigma_px`` the larger of the reprojection
+   RMS and the registration's expected error, ``reg_sigma_map_px`` map pixels
+   seen in the frame), attitude marginalised, plus floors for the map's and
+   the DEM's own errors.
+4. **Gates** (a confident wrong fix is the worst outcome): the view is not
+   nadir enough or misses the ground; too little texture; registration not
+   converged, small overlap, low correlation after the photometric map;
+   implausible scale change against the prediction; PnP attitude far from the
+   gimbal's; Mahalanobis distance to the prior beyond ``chi2_gate``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from navfuse.ar.camera import R_SENSOR_CV
+from navfuse.geo import R_ENU_NED
+from navfuse.register.ortho import RegisterConfig, apply_photometric, register
+from navfuse.terrain.los import ray_terrain
+from navfuse.types import PoseFix
+
+SOURCE = "ortho"
+
+
+@dataclass
+class FixConfig:
+    max_off_nadir_deg: float = 35.0
+    min_texture: float = 0.004  # mean |grad| of the template (intensity per pixel)
+    min_overlap: float = 0.7
+    min_ncc: float = 0.4
+    max_scale_change: float = 0.25  # registered vs predicted footprint size
+    max_attitude_deg: float = 3.0
+    gimbal_sigma_deg: float = 0.5  # the prior on the camera attitude from the gimbal's report
+    chi2_gate: float = 30.7  # chi-square(3) at 1e-6: only a gross disagreement is refused
+    max_last_step_px: float = 0.5  # a registration still moving this much (template px) is not settled
+    reg_sigma_map_px: float = 0.3
+    map_floor_m: float = 1.0  # the map's own georeferencing error (1 sigma, horizontal)
+    dem_sigma_m: float = 3.0  # the reference DEM's height error (1 sigma)
+    template_min_side: int = 96
+    search_margin: float = 0.5  # map crop: the footprint's box grown by this fraction ...
+    search_sigmas: float = 3.0  # ... and by this many prior sigmas
+    # Nadir with the gimbal's attitude: a position error moves and scales the image (a similarity);
+    # the full homography's perspective terms are poorly held by a small, low-texture footprint.
+    register: RegisterConfig = field(default_factory=lambda: RegisterConfig(levels=4, max_pixels=40_000,
+                                                                            motion="similarity"))
+
+
+@dataclass
+class FixResult:
+    t: float
+    fix: Optional[PoseFix]
+    reason: str
+    quality: dict
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a - a.mean(), b - b.mean()
+    d = math.sqrt(float((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / d) if d > 0 else 0.0
+
+
+class OrthoFrontEnd:
+    """Registers frames to the world's orthophoto with its reference DEM; never uses the truth terrain."""
+
+    def __init__(self, world, cfg: FixConfig = FixConfig()):
+        self.world = world
+        self.cfg = cfg
+        self.map_gray = world.ortho.gray().astype(np.float32)
+        self.map_valid = world.ortho.valid
+        self.gsd_m = float(np.mean(world.ortho.grid.metres_per_pixel()))
+
+    # -- geometry helpers --------------------------------------------------------------------------
+    def _map_px(self, p_enu: np.ndarray) -> np.ndarray:
+        lat, lon, _ = self.world.frame.enu_to_lla(p_enu)
+        c, r = self.world.ortho.grid.colrow(lat, lon)
+        return np.stack([c, r], axis=-1)
+
+    def _enu_of_map_px(self, px: np.ndarray) -> np.ndarray:
+        lat, lon = self.world.ortho.grid.latlon(px[:, 0], px[:, 1])
+        h = self.world.dem_reference.height(lat, lon)
+        return self.world.frame.lla_to_enu(lat, lon, h)
+
+    def register(self, frame, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray] = None) -> FixResult:
+        import cv2
+
+        cfg = self.cfg
+        q: dict = {}
+        K, width, height = frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height
+        R_enu_cam = R_ENU_NED @ frame.gimbal @ R_SENSOR_CV
+        off_nadir = math.degrees(math.acos(np.clip(-R_enu_cam[2, 2], -1, 1)))
+        q["off_nadir_deg"] = round(off_nadir, 2)
+        if off_nadir > cfg.max_off_nadir_deg:
+            return FixResult(frame.t, None, f"view {off_nadir:.0f} deg off nadir (the rendering front end's case)", q)
+        # 1. predicted footprint and homography
+        gu, gv = np.meshgrid(np.linspace(0.05, 0.95, 6) * (width - 1), np.linspace(0.05, 0.95, 5) * (height - 1))
+        uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
+        rays_cam = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
+        ground = ray_terrain(self.world.frame, self.world.dem_reference, prior_p_enu, rays_cam @ R_enu_cam.T)
+        if not np.isfinite(ground).all():
+            return FixResult(frame.t, None, "part of the view misses the terrain model", q)
+        map_pts = self._map_px(ground)
+        H_pred, _ = cv2.findHomography(uv, map_pts, 0)
+        if H_pred is None:
+            return FixResult(frame.t, None, "no predicted homography (degenerate footprint)", q)
+        # 2. template at about the map's resolution, map crop around the footprint
+        footprint_m = np.linalg.norm(ground[0] - ground[5])  # across the top row of the grid
+        frame_gsd = footprint_m / (0.9 * (width - 1))
+        scale = min(1.0, frame_gsd / self.gsd_m)  # template px per frame px
+        scale = max(scale, cfg.template_min_side / min(width, height))
+        tw, th = int(round(width * scale)), int(round(height * scale))
+        img = frame.image if frame.image is not None else cv2.imread(frame.path, cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            return FixResult(frame.t, None, f"cannot read the frame {frame.path}", q)
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        T = cv2.resize(img.astype(np.float32) / 255.0, (tw, th), interpolation=cv2.INTER_AREA)
+        gx, gy = cv2.Sobel(T, cv2.CV_32F, 1, 0, ksize=3, scale=0.125), cv2.Sobel(T, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+        q["texture"] = round(float(np.mean(np.hypot(gx, gy))), 5)
+        if q["texture"] < cfg.min_texture:
+            return FixResult(frame.t, None, "too little texture in the frame", q)
+        sx, sy = width / tw, height / th
+        S_inv = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])  # template px -> frame px
+        sigma_px = 0.0 if prior_cov_p is None else math.sqrt(max(float(np.trace(prior_cov_p[:2, :2])) / 2, 0.0))
+        margin = cfg.search_margin * np.ptp(map_pts, axis=0) + cfg.search_sigmas * sigma_px / self.gsd_m + 8
+        lo = np.floor(map_pts.min(axis=0) - margin).astype(int)
+        hi = np.ceil(map_pts.max(axis=0) + margin).astype(int)
+        mh, mw = self.map_gray.shape
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, [mw - 1, mh - 1])
+        if np.any(hi - lo < 16):
+            return FixResult(frame.t, None, "the predicted footprint is outside the map", q)
+        crop = self.map_gray[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+        crop_valid = self.map_valid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+        shift = np.array([[1, 0, -lo[0]], [0, 1, -lo[1]], [0, 0, 1.0]])
+        H0 = shift @ H_pred @ S_inv
+        rc = cfg.register
+        levels = max(1, min(rc.levels, int(math.floor(math.log2(min(tw, th) / 20.0))) + 1))
+        reg = register(T, crop, H0, image_mask=crop_valid, cfg=RegisterConfig(**{**rc.__dict__, "levels": levels}))
+        q.update(registration_iterations=reg.iterations, overlap=round(reg.overlap, 3),
+                 residual=round(reg.residual_scale, 4) if np.isfinite(reg.residual_scale) else None)
+        if reg.reason:
+            return FixResult(frame.t, None, f"registration failed: {reg.reason}", q)
+        q["last_step_px"] = round(reg.last_step_px, 4) if np.isfinite(reg.last_step_px) else None
+        if not reg.converged and not reg.last_step_px < cfg.max_last_step_px:
+            return FixResult(frame.t, None, "registration did not converge", q)
+        if reg.overlap < cfg.min_overlap:
+            return FixResult(frame.t, None, f"overlap {reg.overlap:.2f} too small", q)
+        Iw = cv2.warpPerspective(crop, reg.H, (tw, th), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        ncc = _ncc(apply_photometric(reg.phi, Iw), T)
+        q["ncc"] = round(ncc, 3)
+        if ncc < cfg.min_ncc:
+            return FixResult(frame.t, None, f"correlation {ncc:.2f} after the photometric map is too low", q)
+        H_frame_map = np.linalg.inv(shift) @ reg.H @ np.linalg.inv(S_inv)  # frame px -> map px
+        # 3. 2-D/3-D correspondences and PnP
+        gu, gv = np.meshgrid(np.linspace(0.08, 0.92, 8) * (width - 1), np.linspace(0.08, 0.92, 6) * (height - 1))
+        uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
+        mp = cv2.perspectiveTransform(uv[None].astype(np.float64), H_frame_map)[0]
+        X = self._enu_of_map_px(mp)
+        corners = np.array([[[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]]], np.float64)
+        area_reg = _quad_area(cv2.perspectiveTransform(corners, H_frame_map)[0])
+        area_pred = _quad_area(cv2.perspectiveTransform(corners, H_pred)[0])
+        q["scale_change"] = round(math.sqrt(area_reg / area_pred) - 1.0, 4)
+        if abs(q["scale_change"]) > cfg.max_scale_change:
+            return FixResult(frame.t, None, f"implausible scale change {q['scale_change']:+.2f} against the prediction", q)
+        frame_px_per_map_px = math.sqrt((width - 1) * (height - 1) / area_reg)
+        origin = X.mean(axis=0)
+        obj = (X - origin).astype(np.float64)
+        R_cam_enu0 = R_enu_cam.T
+        rvec0, _ = cv2.Rodrigues(R_cam_enu0)
+        tvec0 = -R_cam_enu0 @ (prior_p_enu - origin)
+        rvec, tvec, cov_pose, rms = pnp_with_attitude_prior(obj, uv, K, rvec0.ravel(), tvec0.ravel(),
+                                                             math.radians(cfg.gimbal_sigma_deg),
+                                                             cfg.reg_sigma_map_px * frame_px_per_map_px)
+        if rvec is None:
+            return FixResult(frame.t, None, "PnP failed", q)
+        R_cam_enu = cv2.Rodrigues(rvec)[0]
+        C = -R_cam_enu.T @ tvec + origin
+        dR = R_cam_enu @ R_enu_cam
+        att_err = math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+        q["attitude_vs_gimbal_deg"] = round(att_err, 3)
+        q["reprojection_rms_px"] = round(rms, 4)
+        if att_err > cfg.max_attitude_deg:
+            return FixResult(frame.t, None, f"PnP attitude {att_err:.1f} deg from the gimbal's", q)
+        cov_C = _camera_position_covariance(cov_pose, R_cam_enu, tvec)
+        cov_C[:2, :2] += np.eye(2) * cfg.map_floor_m ** 2
+        cov_C[2, 2] += cfg.dem_sigma_m ** 2
+        q["sigma_h_m"] = round(math.sqrt(0.5 * (cov_C[0, 0] + cov_C[1, 1])), 3)
+        if prior_cov_p is not None:
+            d = C - prior_p_enu
+            m2 = float(d @ np.linalg.solve(cov_C + prior_cov_p, d))
+            q["mahalanobis2"] = round(m2, 3)
+            if m2 > cfg.chi2_gate:
+                return FixResult(frame.t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q)
+        return FixResult(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), "accepted", q)
+
+
+def _quad_area(pts: np.ndarray) -> float:
+    x, y = pts[:, 0], pts[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def pnp_with_attitude_prior(obj: np.ndarray, uv: np.ndarray, K: np.ndarray, rvec0: np.ndarray, tvec0: np.ndarray,
+                            sigma_att_rad: float, sigma_px_floor: float, iterations: int = 10):
+    """MAP camera pose: reprojection errors plus a prior on the attitude (the gimbal's), Gauss-Newton.
+
+    Minimises ``sum |pi(R X + t) - uv|^2 / s^2 + |rvec - rvec0|^2 / sigma_att^2``
+    over ``(rvec, tvec)`` (OpenCV's camera-from-world), ``s`` the larger of the
+    reprojection RMS and ``sigma_px_floor``. Over flat ground a homography
+    leaves tilt and shift nearly interchangeable (``h dtheta``); the prior
+    resolves it. Returns ``(rvec, tvec, covariance 6x6, rms)``, covariance
+    ``(J^T J)^-1`` of the whitened problem.
+    """
+    import cv2
+
+    x = np.concatenate([rvec0, tvec0]).astype(np.float64)
+    prior_w = 1.0 / sigma_att_rad
+    s_px = sigma_px_floor
+    rms = math.inf
+    for _ in range(iterations):
+        proj, J = cv2.projectPoints(obj, x[:3], x[3:], K, None)
+        r = (proj[:, 0, :] - uv).ravel()
+        rms = float(np.sqrt(np.mean(r.reshape(-1, 2) ** 2) * 2))
+        s_px = max(rms, sigma_px_floor)
+        Jp = J[:, :6] / s_px
+        Jall = np.vstack([Jp, np.hstack([np.eye(3) * prior_w, np.zeros((3, 3))])])
+        rall = np.concatenate([r / s_px, (x[:3] - rvec0) * prior_w])
+        try:
+            dx = -np.linalg.solve(Jall.T @ Jall, Jall.T @ rall)
+        except np.linalg.LinAlgError:
+            return None, None, None, rms
+        x += dx
+        if np.linalg.norm(dx) < 1e-9:
+            break
+    proj, J = cv2.projectPoints(obj, x[:3], x[3:], K, None)
+    Jall = np.vstack([J[:, :6] / s_px, np.hstack([np.eye(3) * prior_w, np.zeros((3, 3))])])
+    return x[:3], x[3:], np.linalg.pinv(Jall.T @ Jall), rms
+
+
+def _camera_position_covariance(cov_pose: np.ndarray, R_cam_enu: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """Covariance of the camera position ``C = -R^T t`` from that of OpenCV's (rvec, tvec)."""
+    import cv2
+
+    rvec = cv2.Rodrigues(R_cam_enu)[0].ravel()
+    eps = 1e-6
+    dC_dr = np.zeros((3, 3))
+    for k in range(3):
+        dr = np.zeros(3)
+        dr[k] = eps
+        Rp = cv2.Rodrigues(rvec + dr)[0]
+        Rm = cv2.Rodrigues(rvec - dr)[0]
+        dC_dr[:, k] = (-Rp.T @ tvec + Rm.T @ tvec) / (2 * eps)
+    G = np.hstack([dC_dr, -R_cam_enu.T])
+    return G @ cov_pose @ G.T
