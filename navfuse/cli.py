@@ -75,12 +75,34 @@ def cmd_replay(args) -> int:
     except SpecError as e:
         raise UsageError(str(e)) from None
     config = load_config(args.config)
+    frames, world = _frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with _progress_bar(size, "replay") as progress:
-        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks)
+        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world)
     _print_replay(summary, args.out)
     _warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
+
+
+def _frames_and_world(args):
+    """``--frames DIR`` (a frames.csv) and ``--world DIR``; the world defaults to the frames' directory."""
+    if not args.frames:
+        if args.world:
+            raise UsageError("--world is used with --frames (the frames to register against it)")
+        return None, None
+    from navfuse.io.frames import FramesError, read_frames_csv
+    from navfuse.sim.world import load_world
+    from navfuse.terrain.dem import TerrainError
+
+    try:
+        frames, warnings = read_frames_csv(args.frames)
+        fdir = Path(args.frames) if Path(args.frames).is_dir() else Path(args.frames).parent
+        world = load_world(args.world or fdir)
+    except (FramesError, TerrainError) as e:
+        raise UsageError(str(e)) from None
+    for w in warnings[:5]:
+        print(f"navfuse: warning: {w}", file=sys.stderr)
+    return frames, world
 
 
 def _print_replay(summary: dict, out) -> None:
@@ -91,6 +113,10 @@ def _print_replay(summary: dict, out) -> None:
         if m:
             print(f"  horizontal error vs {label} ({m['source']}): RMSE {m['horizontal_rmse_m']:.2f} m, "
                   f"median {m['horizontal_median_m']:.2f} m, max {m['horizontal_max_m']:.2f} m")
+    vf = summary.get("visual_fixes")
+    if vf:
+        print(f"  visual fixes: {vf['fixes']} of {vf['frames']} frames; "
+              + ", ".join(f"{k} x{n}" for k, n in sorted(vf["reasons"].items(), key=lambda kv: -kv[1])[:4]))
     for a in summary.get("attacks", []):
         extra = ""
         if "max_error_in_window_m" in a:
@@ -231,6 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--config", help="JSON file of navigator settings (see config.json of a run)")
     sp.add_argument("--spoof", action="append", metavar="SPEC",
                     help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
+    sp.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
+    sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
     sp.set_defaults(func=cmd_replay)
 
     sp = sub.add_parser("report", help="accuracy report (HTML + JSON) of a run directory")

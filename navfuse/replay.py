@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,89 @@ from navfuse.types import AttitudeRef, NavSolution, OnboardEstimate, StreamEvent
 
 TRAJECTORY_COLUMNS = ["t", "lat", "lon", "alt", "e", "n", "u", "ve", "vn", "vu", "roll", "pitch", "yaw",
                       "sigma_e", "sigma_n", "sigma_u", "gnss_state"]
-FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h"]
+FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h", "prior_e", "prior_n", "prior_u",
+                 "quality"]
+
+
+class _FrameFeed:
+    """Camera frames in time order, registered against the world when the replay reaches their time.
+
+    fixes.csv positions (fix and prior) are in the *world's* ENU frame.
+
+    The prior is the estimator's own prediction at the frame's time (so a
+    drifted or spoofed estimate is what the front end must correct); every
+    frame gives a row in fixes.csv, a fix or the reason there is none.
+    """
+
+    def __init__(self, frames, world, writer):
+        from navfuse.register.fix import OrthoFrontEnd
+
+        self.frames = list(frames)
+        self.k = 0
+        self.front = OrthoFrontEnd(world)
+        self.w = writer
+        self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0}
+        self.reasons: dict[str, int] = {}
+        self._last_offset = None  # (t, candidate - prior) of the last fix refused for disagreeing
+
+    def due(self, t: float):
+        while self.k < len(self.frames) and self.frames[self.k].t <= t:
+            self.k += 1
+            yield self.frames[self.k - 1]
+
+    def process(self, est, frame) -> None:
+        self.counts["frames"] += 1
+        prior = est.predict(frame.t)
+        if prior is None or est.frame is None:
+            self.counts["no_prior"] += 1
+            self._row(frame.t, None, "the estimator is not initialised", None, {})
+            return
+        # The navigator's ENU frame (its first fix) and the world's differ: go through ECEF.
+        wf, nf = self.front.world.frame, est.frame
+        R_w_n = wf.R_enu_ecef @ nf.R_enu_ecef.T
+        p_world = wf.ecef_to_enu(nf.enu_to_ecef(prior.p_enu))
+        P = R_w_n @ np.asarray(prior.covariance)[3:6, 3:6] @ R_w_n.T
+        # With the GNSS in doubt the prior is too: no Mahalanobis gate, the navigator's robust factor decides.
+        in_doubt = getattr(est, "gnss_state", "trusted") in ("suspect", "rejected")
+        res = self.front.register(frame, p_world, P, gate=not in_doubt)
+
+        def to_nav(f):
+            p_nav = nf.ecef_to_enu(wf.enu_to_ecef(f.T_enu_body))
+            return type(f)(f.t, p_nav, R_w_n.T @ f.covariance @ R_w_n, f.source, f.quality)
+
+        if res.fix is not None:
+            est.step(to_nav(res.fix))
+            self.counts["fixes"] += 1
+            self._last_offset = None
+        elif res.candidate is not None:
+            offset = res.candidate.T_enu_body - p_world
+            sig = math.sqrt(float(np.trace(res.candidate.covariance[:2, :2])))
+            last = self._last_offset
+            self._last_offset = (frame.t, offset)
+            if last is not None and frame.t - last[0] < 3.0 and np.linalg.norm(offset[:2] - last[1][:2]) < 3 * sig:
+                # Two good registrations in a row that agree with each other and not with the prior:
+                # the prior is the one that is wrong (an overconfident drift). Loosen it, take the fix.
+                if hasattr(est, "soften"):
+                    est.soften(frame.t, f"camera fixes {np.linalg.norm(offset[:2]):.0f} m from the prediction, "
+                                        f"twice in a row")
+                est.step(to_nav(res.candidate))
+                self.counts["fixes"] += 1
+                self.counts["prior_overruled"] += 1
+                self._last_offset = None
+                res = type(res)(res.t, res.candidate, "accepted: overruled the prior", res.quality)
+            elif hasattr(est, "observe_fix"):
+                est.observe_fix(to_nav(res.candidate))  # evidence for the integrity monitor, not fused
+        key = re.sub(r"[-+]?\d+(\.\d+)?", "N", res.reason.split(" (")[0]) if res.fix is None else res.reason
+        self.reasons[key] = self.reasons.get(key, 0) + 1
+        self._row(frame.t, res.fix, res.reason, p_world, res.quality)
+
+    def _row(self, t, fix, reason, prior_p, quality) -> None:
+        p = fix.T_enu_body if fix is not None else [math.nan] * 3
+        pp = prior_p if prior_p is not None else [math.nan] * 3
+        sig = math.sqrt(0.5 * (fix.covariance[0, 0] + fix.covariance[1, 1])) if fix is not None else math.nan
+        self.w.writerow([f"{t:.4f}", "ortho", int(fix is not None), reason, *(f"{x:.3f}" for x in p), f"{sig:.3f}",
+                         *(f"{x:.3f}" for x in pp), json.dumps(quality, sort_keys=True)])
+
 
 
 def state_row(t, lla, p_enu, v_enu, R_enu_body, sigma_enu, gnss_state) -> list:
@@ -166,7 +249,7 @@ def load_config(path: Optional[str]) -> NavigatorConfig:
 
 def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, estimator: str = "navfuse",
            progress: Optional[Callable[[int], None]] = None, config_path: Optional[str] = None,
-           attacks: Optional[list] = None) -> dict:
+           attacks: Optional[list] = None, frames: Optional[list] = None, world=None) -> dict:
     """Run ``log`` through the estimator; write the run directory; return the summary.
 
     ``attacks`` (:mod:`navfuse.gnss.attacks`) transform the log's GNSS on the way
@@ -187,7 +270,11 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     n_out = 0
     t0 = time.perf_counter()
     t_first = t_last = None
-    with open(out / "trajectory.csv", "w", newline="") as f, open(out / "smoothed.csv", "w", newline="") as fs:
+    with open(out / "trajectory.csv", "w", newline="") as f, open(out / "smoothed.csv", "w", newline="") as fs, \
+            open(out / "fixes.csv", "w", newline="") as ff:
+        wf = csv.writer(ff)
+        wf.writerow(FIXES_COLUMNS)
+        feed = _FrameFeed(frames, world, wf) if frames and world is not None else None
         w = csv.writer(f)
         w.writerow(TRAJECTORY_COLUMNS)
         ws = csv.writer(fs)
@@ -206,6 +293,9 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
             if isinstance(rec, AttitudeRef):
                 attitude.pending.append(rec)  # compared with the first output at or after it
                 continue
+            if feed is not None:
+                for fr in feed.due(rec.t):
+                    feed.process(est, fr)
             for sol in est.step(rec):
                 latest = sol
                 attitude.match(sol)
@@ -216,8 +306,6 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         est.finish()
         _write_smoothed(ws, est)
     wall = time.perf_counter() - t0
-    with open(out / "fixes.csv", "w", newline="") as f:
-        csv.writer(f).writerow(FIXES_COLUMNS)
     windows = attack_windows(attacks, t_first) if t_first is not None else []
     scenario_events = [ev for w in windows for ev in (
         {"t": round(w["start_t"], 6), "kind": "attack_start", "detail": w["spec"], "from": "scenario"},
@@ -245,6 +333,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         "vs_onboard_estimate": onboard.summary(remove_height_offset=True),
         "attitude_vs_autopilot": attitude.summary(),
         "attacks": [dict(w, **truth.window_summary(w["start_t"], w["end_t"])) for w in windows],
+        "visual_fixes": None if feed is None else dict(feed.counts, reasons=feed.reasons),
     }
     if est.update_ms:
         u = np.asarray(est.update_ms)
@@ -252,6 +341,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     cfg = {"log": str(Path(log).resolve()), "estimator": estimator, "config_file": config_path,
            "spoof": [a.spec for a in attacks],
+           "world": None if world is None else world.describe(), "frames": len(frames or []),
            "navigator": config.to_dict(),
            "reader": {"sysid": stats.sysid, "imu_source": stats.imu_source, "gnss_source": stats.gnss_source}}
     (out / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")

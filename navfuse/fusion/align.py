@@ -76,12 +76,15 @@ def _skew_stack(v: np.ndarray) -> np.ndarray:
     return S
 
 
-def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None):
+def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None, ba_prior_weight=0.0):
     """Refine ``(p0, v0, R0[, b_a])``; returns them, the residuals (N, 3) and the normal matrix.
 
     With ``dP_dba`` (N, 3, 3), the accelerometer bias ``b_a`` is estimated too:
     ``dP_j(b_a) = dP_j + dP_dba_j b_a`` to first order (the preintegration's own
-    bias Jacobian), which matters over long windows of sparse fixes.
+    bias Jacobian), which matters over long windows of sparse fixes. The bias
+    carries a zero-mean prior, rows ``w b_a = 0`` with ``w = sigma_fix / sigma_b``:
+    in unaccelerated flight a bias and a tilt bend the track alike, and without
+    the prior the fit trades one for the other (we saw a 40 deg pitch error).
     """
     p0 = np.zeros(3)
     v0 = np.zeros(3)
@@ -89,7 +92,10 @@ def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None):
     n = len(t)
     m = 9 if dP_dba is None else 12
     b = p_meas - 0.5 * g_enu * t[:, None] ** 2
-    J = np.zeros((3 * n, m))
+    n_prior = 3 if (dP_dba is not None and ba_prior_weight > 0) else 0
+    J = np.zeros((3 * n + n_prior, m))
+    if n_prior:
+        J[3 * n:, 9:12] = np.eye(3) * ba_prior_weight
     for j, tj in enumerate(t):
         J[3 * j:3 * j + 3, 0:3] = np.eye(3)
         J[3 * j:3 * j + 3, 3:6] = np.eye(3) * tj
@@ -100,10 +106,11 @@ def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None):
     for it in range(iters):
         RdP = dP_of(ba) @ R0.T
         res = b - p0 - np.outer(t, v0) - RdP
-        J[:, 6:9] = -_skew_stack(RdP).reshape(3 * n, 3)
+        J[:3 * n, 6:9] = -_skew_stack(RdP).reshape(3 * n, 3)
         if dP_dba is not None:
-            J[:, 9:12] = np.einsum("ij,njk->nik", R0, dP_dba).reshape(3 * n, 3)
-        dx, *_ = np.linalg.lstsq(J, res.reshape(-1), rcond=None)
+            J[:3 * n, 9:12] = np.einsum("ij,njk->nik", R0, dP_dba).reshape(3 * n, 3)
+        rhs = res.reshape(-1) if not n_prior else np.concatenate([res.reshape(-1), -ba_prior_weight * ba])
+        dx, *_ = np.linalg.lstsq(J, rhs, rcond=None)
         p0 = p0 + dx[0:3]
         v0 = v0 + dx[3:6]
         R0 = _exp_so3(dx[6:9]) @ R0
@@ -124,7 +131,8 @@ def _exp_so3(w):
 
 
 def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray, sigma_m: float = 1.0,
-                         gravity_mps2: float = 9.80665, dP_dba: Optional[np.ndarray] = None) -> Optional[Alignment]:
+                         gravity_mps2: float = 9.80665, dP_dba: Optional[np.ndarray] = None,
+                         accel_bias_prior_mps2: Optional[float] = None) -> Optional[Alignment]:
     """Align from ``N >= 5`` fixes: times from the window start (s), ENU positions, preintegrated ``dP``.
 
     Returns ``None`` when the problem is degenerate (too few fixes, no motion
@@ -144,7 +152,9 @@ def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray
     R_lin = _polar_so3(x[6:15].reshape(3, 3, order="F"))
     best = None
     for k in range(8):
-        p0, v0, R0, res, H, ba = _gauss_newton(rot_z(k * np.pi / 4) @ R_lin, t, dP, p, g, dP_dba=dP_dba)
+        w = sigma_m / accel_bias_prior_mps2 if accel_bias_prior_mps2 else 0.0
+        p0, v0, R0, res, H, ba = _gauss_newton(rot_z(k * np.pi / 4) @ R_lin, t, dP, p, g, dP_dba=dP_dba,
+                                               ba_prior_weight=w)
         cost = float(np.sum(res**2))
         if np.all(np.isfinite(res)) and (best is None or cost < best[0]):
             best = (cost, p0, v0, R0, res, H, ba)
@@ -197,8 +207,10 @@ class AlignmentWindow:
     """
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
-                 min_speed_mps: float = 2.0, gravity_mps2: float = 9.80665, course_fallback: bool = True):
+                 min_speed_mps: float = 2.0, gravity_mps2: float = 9.80665, course_fallback: bool = True,
+                 accel_bias_prior_mps2: Optional[float] = None):
         self.window_s = window_s
+        self.accel_bias_prior_mps2 = accel_bias_prior_mps2
         self.max_window_s = max_window_s
         self.max_yaw_sigma_rad = max_yaw_sigma_rad
         self.min_speed_mps = min_speed_mps
@@ -311,7 +323,8 @@ class AlignmentWindow:
         # plain fit does not explain the fixes (residual above 2 sigma), estimate the bias too.
         if ts[-1] > self.bias_window_s and len(rows) >= 7 and (al is None or al.residual_rms_m > 2.0 * sigma):
             al_b = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2,
-                                        dP_dba=np.array([r[6] for r in rows]))
+                                        dP_dba=np.array([r[6] for r in rows]),
+                                        accel_bias_prior_mps2=self.accel_bias_prior_mps2)
             if al_b is not None and (al is None or al_b.yaw_sigma_rad <= max(al.yaw_sigma_rad, self.max_yaw_sigma_rad)):
                 al = al_b
         if al is None:

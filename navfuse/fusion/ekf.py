@@ -73,7 +73,8 @@ class Ekf:
     def _new_aligner(self) -> AlignmentWindow:
         c = self.cfg
         return AlignmentWindow(c.align_window_s, c.align_max_window_s, math.radians(c.align_max_yaw_sigma_deg),
-                               c.align_min_speed_mps, course_fallback=c.align_course_fallback)
+                               c.align_min_speed_mps, course_fallback=c.align_course_fallback,
+                               accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
 
     def _event(self, t, kind, detail=""):
         self.events.append({"t": round(float(t), 6), "kind": kind, "detail": detail})

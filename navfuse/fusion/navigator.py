@@ -201,7 +201,8 @@ class Navigator:
         c = self.cfg
         self._aligner = AlignmentWindow(c.align_window_s, c.align_max_window_s,
                                         math.radians(c.align_max_yaw_sigma_deg), c.align_min_speed_mps,
-                                        course_fallback=c.align_course_fallback)
+                                        course_fallback=c.align_course_fallback,
+                                        accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
         self._kf: Optional[_Keyframe] = None
         self._t_last_gnss_kf = -math.inf
         self._pim = None
@@ -328,9 +329,11 @@ class Navigator:
             return
         scale = 1.0
         if self._monitor is not None:
+            p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
+            v_g = None if g.vel_ned_mps is None else np.asarray(g.vel_ned_mps, float)[[1, 0, 2]] * [1, 1, -1]
+            self._monitor.observe_gnss(g.t, p_g, v_g, gnss_sigmas(g, self.cfg)[0])
             decision = self._judge(g)
-            self.events.extend(self._monitor.events)
-            self._monitor.events.clear()
+            self._absorb_monitor_events(g.t)
             if not decision.use:
                 self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
                 self.rejected_fixes.append((g.t, decision.state, decision.nis, decision.reason))
@@ -623,9 +626,44 @@ class Navigator:
         self.smoothed.append((t, np.asarray(pose.translation()), np.asarray(vel), pose.rotation().matrix(), P))
 
     # ------------------------------------------------------------------ pose fixes
+    def observe_fix(self, fix: PoseFix) -> None:
+        """An absolute fix used as integrity evidence only (the front end would not have it fused)."""
+        if self._monitor is None or self.mode != "running":
+            return
+        p = np.asarray(fix.T_enu_body.translation()) if hasattr(fix.T_enu_body, "translation") else \
+            np.asarray(fix.T_enu_body, dtype=float)
+        cov = np.asarray(fix.covariance, float)
+        self._monitor.check_fix(fix.t, p, cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
+        self._absorb_monitor_events(fix.t)
+
+    def _absorb_monitor_events(self, t: float) -> None:
+        """Pass the monitor's events on; a spoof confirmed by the camera restarts the smoother weakly.
+
+        A spoof the camera caught has been pulling the estimate until then: its
+        position, velocity and their tight covariance are not to be trusted, and
+        a Huber factor against a confident wrong estimate pulls only weakly. (A
+        spoof the GNSS gate caught at once has not: no restart, or the loosened
+        prediction would let the spoofer straight back in.)
+        """
+        confirmed = any(e["kind"] == "spoof_confirmed" and e.get("by") == "camera" for e in self._monitor.events)
+        self.events.extend(self._monitor.events)
+        self._monitor.events.clear()
+        if confirmed and self.mode == "running":
+            self._recover(t, "GNSS rejected as spoofed: restarting with weak priors")
+
+    def soften(self, t: float, why: str) -> None:
+        """Restart the smoother at the current state with weak priors (an estimate found overconfident)."""
+        if self.mode == "running":
+            self._recover(t, why)
+
+    @property
+    def gnss_state(self) -> str:
+        return self._monitor.state if self._monitor is not None else "trusted"
+
     def _on_pose_fix(self, fix: PoseFix) -> None:
         if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t - 1e-9:
             return
+        self.observe_fix(fix)
         gtsam = self.gtsam
         cov = np.asarray(fix.covariance, dtype=float)
         if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):

@@ -22,6 +22,15 @@ sigma inflated ``probation_inflation`` times, and ``trust_n`` more make it
 *trusted* again (``gnss_readmitted``). A gap of ``lost_s`` without fixes is
 ``gnss_lost``. The receiver's own jamming/spoofing flags count as evidence:
 a flag "detected" makes a borderline fix suspect, it does not reject a good one.
+
+Cross-check with independent absolute fixes (the camera's, ``check_fix``): the
+GNSS track, carried to the fix time with its own velocity, against the fix,
+``d = p_gnss(t) - p_fix``, ``NIS_x = d^T (P_fix + sigma_gnss^2 I)^-1 d``. The
+same gate and a CUSUM of its own; ``confirm_n`` disagreeing fixes in a row
+(or the CUSUM) *reject* the GNSS at once (``spoof_confirmed``): two
+independent sensors that agree with each other and not with the GNSS are
+stronger evidence than the GNSS's innovation against an estimate it has itself
+been pulling. Re-admission then follows the usual probation path.
 """
 from __future__ import annotations
 
@@ -63,14 +72,47 @@ class IntegrityMonitor:
     n_bad: int = 0
     n_good: int = 0
     t_last: Optional[float] = None
-    stats: dict = field(default_factory=lambda: {"fixes": 0, "rejected": 0, "nis_sum": 0.0})
+    stats: dict = field(default_factory=lambda: {"fixes": 0, "rejected": 0, "nis_sum": 0.0, "cross_checks": 0})
+    last_gnss: Optional[tuple] = None  # (t, p_en, v_en, sigma_h)
+    gx: float = 0.0
+    n_fix_bad: int = 0
+
+    def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float) -> None:
+        """The latest GNSS fix as received (fused or not), for cross-checks with other fixes."""
+        self.last_gnss = (t, np.asarray(p_en, float)[:2], None if v_en is None else np.asarray(v_en, float)[:2],
+                          sigma_h_m)
+
+    def check_fix(self, t: float, p_fix_en: np.ndarray, P_fix_en: np.ndarray, max_age_s: float = 1.0) -> Optional[float]:
+        """Cross-check the GNSS with an independent fix; returns its NIS (None without a recent GNSS fix)."""
+        if self.last_gnss is None or t - self.last_gnss[0] > max_age_s or t < self.last_gnss[0] - max_age_s:
+            return None
+        tg, pg, vg, sg = self.last_gnss
+        p_g = pg + (vg * (t - tg) if vg is not None else 0.0)
+        d = p_g - np.asarray(p_fix_en, float)[:2]
+        S = np.asarray(P_fix_en, float)[:2, :2] + np.eye(2) * sg ** 2
+        try:
+            nis = float(d @ np.linalg.solve(S, d))
+        except np.linalg.LinAlgError:
+            return None
+        c = self.cfg
+        self.stats["cross_checks"] += 1
+        self.gx = max(0.0, self.gx + min(nis, 10 * self.gate) - 2.0 - c.cusum_drift)
+        bad = nis > self.gate or self.gx > c.cusum_h
+        self.n_fix_bad = self.n_fix_bad + 1 if bad else 0
+        if self.state in ("trusted", "suspect", "probation") and (self.n_fix_bad >= c.confirm_n or self.gx > c.cusum_h):
+            self.state = "rejected"
+            self.n_good = 0
+            self.g = self.gx = 0.0
+            self._event(t, "spoof_confirmed", f"camera fixes disagree with the GNSS by {np.linalg.norm(d):.1f} m "
+                                              f"(NIS {nis:.1f}, {self.n_fix_bad} in a row)", by="camera")
+        return nis
 
     @property
     def gate(self) -> float:
         return CHI2_2DOF.get(self.cfg.alpha, -2.0 * np.log(self.cfg.alpha))
 
-    def _event(self, t: float, kind: str, reason: str) -> None:
-        self.events.append({"t": round(float(t), 6), "kind": kind, "detail": reason, "state": self.state})
+    def _event(self, t: float, kind: str, reason: str, **extra) -> None:
+        self.events.append({"t": round(float(t), 6), "kind": kind, "detail": reason, "state": self.state, **extra})
 
     def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               spoof_flag: bool = False) -> Decision:
@@ -91,9 +133,14 @@ class IntegrityMonitor:
         gate = self.gate
         if self.state != "rejected":  # while rejected only the gate decides re-admission
             self.g = max(0.0, self.g + min(nis, 10 * gate) - 2.0 - c.cusum_drift)
-        inconsistent = nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
+        # A slow carry-off passes the per-fix test against an estimate it drags along; while the
+        # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
+        camera_disagrees = self.n_fix_bad > 0 and self.state in ("rejected", "probation")
+        inconsistent = (nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
+                        or camera_disagrees)
         why = (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
                f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
+               "camera fixes still disagree" if camera_disagrees else
                "receiver spoofing flag with a borderline innovation" if inconsistent else "")
         return self._advance(t, inconsistent, nis, why)
 

@@ -72,6 +72,7 @@ class FixResult:
     fix: Optional[PoseFix]
     reason: str
     quality: dict
+    candidate: Optional[PoseFix] = None  # a good registration refused only for disagreeing with the prior
 
 
 def _ncc(a: np.ndarray, b: np.ndarray) -> float:
@@ -101,7 +102,9 @@ class OrthoFrontEnd:
         h = self.world.dem_reference.height(lat, lon)
         return self.world.frame.lla_to_enu(lat, lon, h)
 
-    def register(self, frame, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray] = None) -> FixResult:
+    def register(self, frame, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray] = None,
+                 gate: bool = True) -> FixResult:
+        """``gate=False`` skips the Mahalanobis test (when the prior itself is in doubt: GNSS suspect)."""
         import cv2
 
         cfg = self.cfg
@@ -205,13 +208,14 @@ class OrthoFrontEnd:
         cov_C[:2, :2] += np.eye(2) * cfg.map_floor_m ** 2
         cov_C[2, 2] += cfg.dem_sigma_m ** 2
         q["sigma_h_m"] = round(math.sqrt(0.5 * (cov_C[0, 0] + cov_C[1, 1])), 3)
+        fix = PoseFix(frame.t, C, cov_C, SOURCE, q)
         if prior_cov_p is not None:
             d = C - prior_p_enu
             m2 = float(d @ np.linalg.solve(cov_C + prior_cov_p, d))
             q["mahalanobis2"] = round(m2, 3)
-            if m2 > cfg.chi2_gate:
-                return FixResult(frame.t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q)
-        return FixResult(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), "accepted", q)
+            if gate and m2 > cfg.chi2_gate:
+                return FixResult(frame.t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q, fix)
+        return FixResult(frame.t, fix, "accepted", q)
 
 
 def _quad_area(pts: np.ndarray) -> float:
