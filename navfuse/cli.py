@@ -219,10 +219,30 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def demo_spoof(duration_s: float) -> tuple[str, str]:
+    """A 2 m/s ramp over the middle half of the flight, then a denial to the end (240 s: 60-180, 180-240)."""
+    q = duration_s / 4.0
+    return f"ramp:start={q:g},dur={2 * q:g},rate=2", f"denial:start={3 * q:g},dur={q:g}"
+
+
 def cmd_demo(args) -> int:
-    """The whole chain on the bundled default. Now: inspect the bundled real log, replay it, summarise."""
+    """The whole chain on the bundled default.
+
+    1. The bundled real PX4 log: inspect and replay (what a user's own log gets).
+    2. A simulated flight (240 s by default) over the bundled world, nadir camera at 2 Hz.
+    3. The same flight replayed three times under a 2 m/s GNSS ramp (the middle
+       half) then a denial (the last quarter): navfuse with the camera fixes and
+       the integrity monitor, the EKF baseline, and the GNSS alone.
+    4. The comparison report against the simulator's truth.
+    """
+    from navfuse.gnss.attacks import parse_spec
+    from navfuse.io.frames import read_frames_csv
     from navfuse.io.inspect import format_summary, summarize
     from navfuse.replay import replay
+    from navfuse.report.build import build_report
+    from navfuse.sim.simulate import SimConfig, simulate
+    from navfuse.sim.world import load_world
+    from navfuse.fusion.config import NavigatorConfig
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -230,14 +250,45 @@ def cmd_demo(args) -> int:
         raise UsageError(f"{BUNDLED_LOG}: the bundled sample log is missing (is this a full checkout?)")
     summary = summarize(str(BUNDLED_LOG))
     (out / "inspect.json").write_text(json.dumps(summary, indent=2) + "\n")
-    text = format_summary(summary)
-    (out / "summary.txt").write_text(text + "\n")
-    print(text)
-    print()
-    run = replay(str(BUNDLED_LOG), str(out / "run"))
-    _print_replay(run, out / "run")
-    print(f"\nwritten: {out / 'inspect.json'}, {out / 'summary.txt'}, {out / 'run'}/")
+    (out / "summary.txt").write_text(format_summary(summary) + "\n")
+    print(format_summary(summary))
+    _print_replay(replay(str(BUNDLED_LOG), str(out / "real_run")), out / "real_run")
+    if args.duration < 120:
+        raise UsageError("--duration must be at least 120 s (the alignment takes about 30 s)")
+    spoof = demo_spoof(args.duration)
+    print(f"\nsimulating {args.duration:.0f} s over the bundled Swellendam world ...")
+    s = simulate(SimConfig(duration_s=args.duration, gimbal="nadir", seed=1), out / "sim", progress=_interactive())
+    print(f"  {s['distance_m'] / 1000:.1f} km, {s['frames']} frames in {s['timings']['total_s']:.0f} s")
+    sim = out / "sim"
+    frames, _ = read_frames_csv(sim)
+    world = load_world(sim)
+    attacks = [parse_spec(x) for x in spoof]
+    runs = {}
+    for name, kw in (("navfuse", dict(config=NavigatorConfig(integrity=True), frames=frames, world=world)),
+                     ("ekf", dict(estimator="ekf")), ("gnss_only", dict(estimator="gnss"))):
+        print(f"replaying with {name} under {' then '.join(spoof)} ...")
+        runs[name] = replay(str(sim / "flight.tlog"), str(out / name), attacks=attacks, **kw)
+    build_report(out / "navfuse", out, str(sim / "truth.csv"), (out / "ekf", out / "gnss_only"))
+    print("\nheadline (horizontal error against the simulator's truth):")
+    print(f"  {'run':<10} {'whole flight RMSE':>18} {'ramp window RMSE / max':>24} {'denial window RMSE / max':>26}")
+    for name, r in runs.items():
+        w = r["attacks"]
+        print(f"  {name:<10} {r['truth']['horizontal_rmse_m']:>16.1f} m "
+              f"{w[0]['rmse_in_window_m']:>14.1f} / {w[0]['max_error_in_window_m']:.1f} m "
+              f"{w[1]['rmse_in_window_m']:>16.1f} / {w[1]['max_error_in_window_m']:.1f} m")
+    conf = _first_event(out / "navfuse", "spoof_confirmed")
+    if conf:
+        print(f"  navfuse confirmed the spoof at t = {conf['t']:.1f} s ({conf['detail']})")
+    print(f"\nwritten: {out / 'report.html'}, {out / 'report.json'}, runs in {out}/")
     return 0
+
+
+def _first_event(run_dir: Path, kind: str):
+    for line in (run_dir / "events.jsonl").read_text().splitlines():
+        e = json.loads(line)
+        if e["kind"] == kind:
+            return e
+    return None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -253,7 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("replay", help="run a log through the estimator into a run directory")
     sp.add_argument("log")
     sp.add_argument("--out", required=True, help="run directory to write")
-    sp.add_argument("--estimator", choices=["navfuse", "ekf"], default="navfuse")
+    sp.add_argument("--estimator", choices=["navfuse", "ekf", "gnss"], default="navfuse",
+                    help="navfuse (default), the EKF baseline, or the GNSS fixes alone")
     sp.add_argument("--config", help="JSON file of navigator settings (see config.json of a run)")
     sp.add_argument("--spoof", action="append", metavar="SPEC",
                     help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
@@ -299,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("demo", help="the whole chain on the bundled default")
     sp.add_argument("--out", required=True, help="output directory")
+    sp.add_argument("--duration", type=float, default=240.0, help="seconds of simulated flight (default 240)")
     sp.set_defaults(func=cmd_demo)
     return p
 

@@ -228,7 +228,11 @@ def make_estimator(kind: str, config: NavigatorConfig):
         from navfuse.fusion.ekf import Ekf
 
         return Ekf(config)
-    raise ValueError(f"unknown estimator {kind!r} (navfuse or ekf)")
+    if kind == "gnss":
+        from navfuse.fusion.gnss_only import GnssOnly
+
+        return GnssOnly(config)
+    raise ValueError(f"unknown estimator {kind!r} (navfuse, ekf or gnss)")
 
 
 def load_config(path: Optional[str]) -> NavigatorConfig:

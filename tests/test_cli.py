@@ -85,9 +85,16 @@ def test_console_script_no_traceback(tmp_path):
     assert r.stderr.strip().count("\n") == 0 and "no such file" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_demo_writes_summary(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
-    s = json.loads((tmp_path / "demo" / "inspect.json").read_text())
+def test_demo_writes_the_report_and_navfuse_resists_the_spoof(tmp_path, capsys):
+    d = tmp_path / "demo"
+    assert main(["demo", "--out", str(d), "--duration", "120"]) == 0
+    s = json.loads((d / "inspect.json").read_text())
     assert s["sensors"]["imu"]["count"] == 5742
-    run = json.loads((tmp_path / "demo" / "run" / "summary.json").read_text())
-    assert run["vs_onboard_estimate"]["horizontal_rmse_m"] < 2.0
+    real = json.loads((d / "real_run" / "summary.json").read_text())
+    assert real["vs_onboard_estimate"]["horizontal_rmse_m"] < 2.0
+    assert (d / "report.html").is_file() and json.loads((d / "report.json").read_text())
+    ramp = {k: json.loads((d / k / "summary.json").read_text())["attacks"][0] for k in ("navfuse", "gnss_only")}
+    # The GNSS alone follows the 2 m/s ramp for 60 s; navfuse, with the camera, does not.
+    assert ramp["gnss_only"]["max_error_in_window_m"] > 100.0
+    assert ramp["navfuse"]["rmse_in_window_m"] < 10.0
+    assert "headline" in capsys.readouterr().out

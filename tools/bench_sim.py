@@ -47,7 +47,7 @@ def main():
         ours.append(time.perf_counter() - t0)
         rays = np.empty((cam.width * cam.height, 6), np.float32)
         rays[:, :3] = p
-        rays[:, 3:] = rend._bundle(cam.K, cam.width, cam.height) @ R.T
+        rays[:, 3:] = rend._bundle(cam.K, cam.width, cam.height)[0] @ R.T.astype(np.float32)
         t0 = time.perf_counter()
         rend.scene.cast_rays(o3d.core.Tensor(rays))
         plain.append(time.perf_counter() - t0)
