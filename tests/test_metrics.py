@@ -73,3 +73,29 @@ def test_ate_equals_evo(tmp_path):
     ape.process_data((traj_ref, traj_est))
     assert m.ate_rmse(est, ref, align="se3") == pytest.approx(ape.get_statistic(evo_metrics.StatisticsType.rmse),
                                                              abs=1e-6)
+
+
+def test_integrity_figures_by_hand():
+    from navfuse.report.metrics import integrity_figures
+
+    windows = [{"spec": "ramp", "start_t": 10.0, "end_t": 20.0}]
+    events = [{"t": 5.0, "kind": "spoof_suspected"}, {"t": 12.5, "kind": "spoof_suspected"},
+              {"t": 13.0, "kind": "spoof_confirmed"}, {"t": 25.0, "kind": "spoof_suspected"},
+              {"t": 40.0, "kind": "spoof_confirmed"}]
+    t = np.arange(0.0, 50.0, 0.5)
+    e = np.where((t >= 10) & (t < 23), 20.0, 1.0)  # back under 5 m at 23 s, and it stays
+    f = integrity_figures(windows, events, t, e, recover_m=5.0, hold_s=5.0, grace_s=10.0)
+    w = f["windows"][0]
+    assert w["suspected_after_s"] == 2.5 and w["confirmed_after_s"] == 3.0
+    assert w["recovered_after_end_s"] == 3.0
+    assert f["false_alarms"] == 2 and f["false_alarm_times"] == [5.0, 40.0]  # 25 s is inside the grace
+    never = integrity_figures(windows, [], t, np.full_like(t, 20.0))
+    assert never["windows"][0]["confirmed_after_s"] is None and never["windows"][0]["recovered_after_end_s"] is None
+
+
+def test_fix_figures_by_hand():
+    from navfuse.report.metrics import fix_figures
+
+    f = fix_figures(np.array([1, 0, 1, 1]), np.array([1.0, np.nan, 3.0, 2.0]))
+    assert f["availability"] == 0.75 and f["fixes"] == 3
+    assert f["h_err_median_m"] == 2.0 and f["h_err_max_m"] == 3.0

@@ -10,7 +10,7 @@ import numpy as np
 from navfuse.report import metrics as m
 from navfuse.report import plots
 from navfuse.report.html import page
-from navfuse.report.runio import Run, Track, load_run, reference_from_csv, reference_from_log
+from navfuse.report.runio import Run, Track, load_fixes, load_run, reference_from_csv, reference_from_log
 
 COLUMNS = [("run", "run"), ("estimator", "estimator"), ("h_rmse", "horizontal RMSE (m)"), ("cep50", "CEP50 (m)"),
            ("cep95", "CEP95 (m)"), ("h_max", "max (m)"), ("v_rmse", "vertical RMSE (m)"),
@@ -51,7 +51,44 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     worst = [float(e_h[(t >= w["start_t"]) & (t < w["end_t"])].max()) for w in run.attacks
              if ((t >= w["start_t"]) & (t < w["end_t"])).any()]
     row["max_in_attack"] = max(worst) if worst else None
+    row["integrity"] = m.integrity_figures(run.attacks, run.events, t, e_h) if run.attacks else None
+    row["visual_fixes"] = _fix_rows(run, ref)
     return row, (run.online.name, t, e_h, sigma3)
+
+
+def _fmt_s(x) -> str:
+    return "never" if x is None else f"{x:.1f} s"
+
+
+def _integrity_notes(row: dict) -> list[str]:
+    ig = row.get("integrity")
+    if not ig:
+        return []
+    out = [f"{row['run']}: {w['spec']}: suspected after {_fmt_s(w['suspected_after_s'])}, confirmed after "
+           f"{_fmt_s(w['confirmed_after_s'])}, error back under 5 m {_fmt_s(w['recovered_after_end_s'])} after its end"
+           for w in ig["windows"]]
+    return out + [f"{row['run']}: {ig['false_alarms']} false alarm(s) outside the attack windows"]
+
+
+def _fix_notes(row: dict) -> list[str]:
+    vf = row.get("visual_fixes") or {}
+    return [f"{row['run']}: {src} fixes for {f['fixes']} of {f['frames']} frames ({100 * f['availability']:.0f} %)"
+            + (f", horizontal error median {f['h_err_median_m']:.2f} m, p90 {f['h_err_p90_m']:.2f} m"
+               if "h_err_median_m" in f else "") for src, f in vf.items()]
+
+
+def _fix_rows(run: Run, ref: Track) -> Optional[dict]:
+    """Per front end: availability and the horizontal error of the accepted fixes against the reference."""
+    fx = load_fixes(run, run.frame)
+    if fx is None:
+        return None
+    out = {}
+    for src in sorted(set(fx["source"])):
+        sel = np.array([s == src for s in fx["source"]])
+        p_ref = m.interp_positions(ref.t, ref.p_enu, fx["t"][sel])
+        err = np.hypot(*(fx["p_enu"][sel][:, :2] - p_ref[:, :2]).T)
+        out[src] = m.fix_figures(fx["accepted"][sel], err)
+    return out
 
 
 def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) -> dict:
@@ -90,6 +127,8 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) 
              f"({run.summary.get('realtime_factor')}x real time)"]
     notes += [f"warning from the reader: {w}" for w in run.summary.get("reader", {}).get("warnings", [])]
     notes += [f"attack {w['spec']} from {w['start_t']:.1f} to {w['end_t']:.1f} s" for w in run.attacks]
+    for row in rows:
+        notes += _integrity_notes(row) + _fix_notes(row)
     result = {"reference": label, "runs": rows, "drift_curve": drift, "attacks": run.attacks,
               "events": {k: sum(1 for e in run.events if e["kind"] == k) for k in {e["kind"] for e in run.events}}}
     (out / "report.json").write_text(json.dumps(result, indent=2, default=float) + "\n")

@@ -128,3 +128,54 @@ def write_tum(path, t: np.ndarray, p_enu: np.ndarray, q_wxyz: Optional[np.ndarra
     with open(path, "w") as f:
         for ti, p, qi in zip(t, p_enu, q):
             f.write(f"{ti:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f} {qi[0]:.9f}\n")
+
+
+ALARM_KINDS = ("spoof_suspected", "spoof_confirmed")
+
+
+def integrity_figures(windows: list, events: list, t: np.ndarray, e_h: np.ndarray, recover_m: float = 5.0,
+                      hold_s: float = 5.0, grace_s: float = 10.0) -> dict:
+    """Detection delay, false alarms and time to recover for attack windows.
+
+    Per window ``[start, end)``: the delay from ``start`` to the first
+    ``spoof_suspected`` and to the first ``spoof_confirmed`` event inside it
+    (None if never); the time from ``end`` until the horizontal error ``e_h``
+    (at times ``t``) is below ``recover_m`` and stays there for ``hold_s``
+    (0 if it never left; None if it never comes back). False alarms: alarm
+    events outside every window and its ``grace_s`` after the end.
+    """
+    out = []
+    for w in windows:
+        s, e = w["start_t"], w["end_t"]
+        inside = [ev for ev in events if s <= ev["t"] < e]
+        first = {k: next((ev["t"] - s for ev in inside if ev["kind"] == k), None) for k in ALARM_KINDS}
+        after = t >= e
+        rec = None
+        if after.any():
+            ta, ea = t[after], e_h[after]
+            bad = ea > recover_m
+            if not bad.any():
+                rec = 0.0
+            else:
+                for i in range(len(ta)):
+                    good = (ta >= ta[i]) & (ta < ta[i] + hold_s)
+                    if ta[-1] - ta[i] >= hold_s and not bad[good].any():
+                        rec = float(ta[i] - e)
+                        break
+        out.append({"spec": w.get("spec"), "suspected_after_s": first["spoof_suspected"],
+                    "confirmed_after_s": first["spoof_confirmed"], "recovered_after_end_s": rec})
+    def covered(x):
+        return any(w["start_t"] <= x < w["end_t"] + grace_s for w in windows)
+    false_alarms = [ev for ev in events if ev["kind"] in ALARM_KINDS and not covered(ev["t"])]
+    return {"windows": out, "false_alarms": len(false_alarms),
+            "false_alarm_times": [round(ev["t"], 3) for ev in false_alarms]}
+
+
+def fix_figures(accepted: np.ndarray, err_h: np.ndarray) -> dict:
+    """Availability of a front end's fixes and the horizontal error of those accepted (NaN-free ``err_h``)."""
+    n = len(accepted)
+    ok = accepted.astype(bool)
+    e = err_h[ok & np.isfinite(err_h)]
+    return {"frames": int(n), "fixes": int(ok.sum()), "availability": float(ok.mean()) if n else None,
+            **({f"h_err_{k}_m": float(v) for k, v in (("median", np.median(e)), ("p90", np.percentile(e, 90)),
+                                                     ("max", e.max()))} if len(e) else {})}
