@@ -93,30 +93,10 @@ def run_ecc(T, I, H0, levels: int = 3):
     return H.astype(np.float64)
 
 
-def _features(kind: str):
-    import cv2
-
-    if kind == "sift":
-        return cv2.SIFT_create(nfeatures=4000), cv2.NORM_L2
-    return cv2.ORB_create(nfeatures=4000), cv2.NORM_HAMMING
-
-
 def run_features(T, I, H0, kind: str):
-    import cv2
+    from navfuse.register.features import feature_homography
 
-    det, norm = _features(kind)
-    t8, i8 = (np.clip(T * 255, 0, 255).astype(np.uint8), np.clip(I * 255, 0, 255).astype(np.uint8))
-    kt, dt = det.detectAndCompute(t8, None)
-    ki, di = det.detectAndCompute(i8, None)
-    if dt is None or di is None or len(kt) < 4 or len(ki) < 4:
-        return H0
-    matches = cv2.BFMatcher(norm).knnMatch(dt, di, k=2)
-    good = [m[0] for m in matches if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
-    if len(good) < 4:
-        return H0
-    src = np.float32([kt[m.queryIdx].pt for m in good])
-    dst = np.float32([ki[m.trainIdx].pt for m in good])
-    H, _ = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, 1.0)
+    H, _ = feature_homography(T, I, kind)
     return H0 if H is None else H
 
 

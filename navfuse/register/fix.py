@@ -36,6 +36,7 @@ import numpy as np
 
 from navfuse.ar.camera import R_SENSOR_CV
 from navfuse.geo import R_ENU_NED
+from navfuse.register.features import feature_homography
 from navfuse.register.ortho import RegisterConfig, apply_photometric, register
 from navfuse.terrain.los import ray_terrain
 from navfuse.types import PoseFix
@@ -58,6 +59,8 @@ class FixConfig:
     map_floor_m: float = 1.0  # the map's own georeferencing error (1 sigma, horizontal)
     dem_sigma_m: float = 3.0  # the reference DEM's height error (1 sigma)
     template_min_side: int = 96
+    feature_seed: bool = True  # SIFT + MAGSAC when the direct registration does not settle
+    min_feature_inliers: int = 15
     search_margin: float = 0.5  # map crop: the footprint's box grown by this fraction ...
     search_sigmas: float = 3.0  # ... and by this many prior sigmas
     # Nadir with the gimbal's attitude: a position error moves and scales the image (a similarity);
@@ -158,13 +161,21 @@ class OrthoFrontEnd:
         H0 = shift @ H_pred @ S_inv
         rc = cfg.register
         levels = max(1, min(rc.levels, int(math.floor(math.log2(min(tw, th) / 20.0))) + 1))
-        reg = register(T, crop, H0, image_mask=crop_valid, cfg=RegisterConfig(**{**rc.__dict__, "levels": levels}))
+        reg_cfg = RegisterConfig(**{**rc.__dict__, "levels": levels})
+        reg = register(T, crop, H0, image_mask=crop_valid, cfg=reg_cfg)
+        if cfg.feature_seed and not _settled(reg, cfg):
+            # Beyond the direct basin (a prior far off): seed with features, then refine directly.
+            H_seed, inliers = feature_homography(T, crop, "sift")
+            q["feature_inliers"] = inliers
+            if H_seed is not None and inliers >= cfg.min_feature_inliers:
+                reg = register(T, crop, H_seed, image_mask=crop_valid, cfg=reg_cfg)
+                q["seeded"] = True
         q.update(registration_iterations=reg.iterations, overlap=round(reg.overlap, 3),
                  residual=round(reg.residual_scale, 4) if np.isfinite(reg.residual_scale) else None)
         if reg.reason:
             return FixResult(frame.t, None, f"registration failed: {reg.reason}", q)
         q["last_step_px"] = round(reg.last_step_px, 4) if np.isfinite(reg.last_step_px) else None
-        if not reg.converged and not reg.last_step_px < cfg.max_last_step_px:
+        if not _settled(reg, cfg):
             return FixResult(frame.t, None, "registration did not converge", q)
         if reg.overlap < cfg.min_overlap:
             return FixResult(frame.t, None, f"overlap {reg.overlap:.2f} too small", q)
@@ -216,6 +227,10 @@ class OrthoFrontEnd:
             if gate and m2 > cfg.chi2_gate:
                 return FixResult(frame.t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q, fix)
         return FixResult(frame.t, fix, "accepted", q)
+
+
+def _settled(reg, cfg: FixConfig) -> bool:
+    return not reg.reason and (reg.converged or reg.last_step_px < cfg.max_last_step_px)
 
 
 def _quad_area(pts: np.ndarray) -> float:
