@@ -19,7 +19,8 @@ from navfuse.sim.simulate import SimConfig, Simulation, simulate
 from navfuse.sim.world import load_world
 from navfuse.sim.writer import BOOT_OFFSET_S
 from navfuse.terrain.dem import Dem, GeoGrid
-from navfuse.sim.checks import frame_map_agreement, ncc as _ncc
+from navfuse.register.ortho import ncc as _ncc
+from navfuse.sim.checks import frame_map_agreement
 from navfuse.types import BaroSample, GnssFix, ImuSample, MissionItem, Truth
 
 from conftest import SHARED_DATA, need_shared

@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from navfuse.geo import R_ENU_NED, euler_zyx_to_R
+from navfuse.geo import euler_zyx_to_R
 from navfuse.sim.camera import CameraModel, R_enu_cam_from_gimbal, SensorLook, SensorLookState
 from navfuse.sim.world import load_world, world_from_manifest
 

@@ -37,7 +37,7 @@ import numpy as np
 from navfuse.ar.camera import R_SENSOR_CV
 from navfuse.geo import R_ENU_NED
 from navfuse.register.features import feature_homography
-from navfuse.register.ortho import RegisterConfig, apply_photometric, register
+from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
 from navfuse.terrain.los import ray_terrain
 from navfuse.types import PoseFix
 
@@ -76,12 +76,6 @@ class FixResult:
     reason: str
     quality: dict
     candidate: Optional[PoseFix] = None  # a good registration refused only for disagreeing with the prior
-
-
-def _ncc(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    d = math.sqrt(float((a * a).sum() * (b * b).sum()))
-    return float((a * b).sum() / d) if d > 0 else 0.0
 
 
 class OrthoFrontEnd:
@@ -180,10 +174,10 @@ class OrthoFrontEnd:
         if reg.overlap < cfg.min_overlap:
             return FixResult(frame.t, None, f"overlap {reg.overlap:.2f} too small", q)
         Iw = cv2.warpPerspective(crop, reg.H, (tw, th), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-        ncc = _ncc(apply_photometric(reg.phi, Iw), T)
-        q["ncc"] = round(ncc, 3)
-        if ncc < cfg.min_ncc:
-            return FixResult(frame.t, None, f"correlation {ncc:.2f} after the photometric map is too low", q)
+        corr = ncc(apply_photometric(reg.phi, Iw), T)
+        q["ncc"] = round(corr, 3)
+        if corr < cfg.min_ncc:
+            return FixResult(frame.t, None, f"correlation {corr:.2f} after the photometric map is too low", q)
         H_frame_map = np.linalg.inv(shift) @ reg.H @ np.linalg.inv(S_inv)  # frame px -> map px
         # 3. 2-D/3-D correspondences and PnP
         gu, gv = np.meshgrid(np.linspace(0.08, 0.92, 8) * (width - 1), np.linspace(0.08, 0.92, 6) * (height - 1))

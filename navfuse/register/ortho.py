@@ -168,6 +168,14 @@ def warp_from_params(p: np.ndarray) -> np.ndarray:
     return np.array([[1.0 + p[0], p[1], p[2]], [p[3], 1.0 + p[4], p[5]], [p[6], p[7], 1.0]])
 
 
+def ncc(a: np.ndarray, b: np.ndarray) -> float:
+    """Normalised cross-correlation of two equally shaped arrays (0 when either is constant)."""
+    a = np.asarray(a, np.float64) - np.mean(a)
+    b = np.asarray(b, np.float64) - np.mean(b)
+    d = math.sqrt(float((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / d) if d > 0 else 0.0
+
+
 def corner_error(H_est: np.ndarray, H_true: np.ndarray, width: int, height: int) -> float:
     """Mean distance (image px) between the template's four corners mapped by the two homographies."""
     c = np.array([[0, 0, 1], [width - 1, 0, 1], [width - 1, height - 1, 1], [0, height - 1, 1]], float).T

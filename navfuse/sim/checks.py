@@ -11,16 +11,10 @@ at the projected nodes.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from navfuse.register.ortho import ncc
 from navfuse.terrain.render import project
-
-
-def ncc(x: np.ndarray, y: np.ndarray) -> float:
-    x, y = x - x.mean(), y - y.mean()
-    return float((x * y).sum() / math.sqrt((x * x).sum() * (y * y).sum()))
 
 
 def frame_map_agreement(world, R_enu_cam: np.ndarray, p_enu_cam: np.ndarray, K: np.ndarray, width: int,

@@ -52,7 +52,7 @@ and white noise.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -561,6 +561,3 @@ class GimbalProgramme:
             x -= d
         return self.cycle[-1][0]
 
-
-def with_errors_off(grade: ImuGrade) -> ImuGrade:
-    return replace(IMU_GRADES["perfect"], name=f"{grade.name} (errors off)")
