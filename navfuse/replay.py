@@ -32,6 +32,7 @@ from navfuse.types import AttitudeRef, NavSolution, OnboardEstimate, StreamEvent
 
 TRAJECTORY_COLUMNS = ["t", "lat", "lon", "alt", "e", "n", "u", "ve", "vn", "vu", "roll", "pitch", "yaw",
                       "sigma_e", "sigma_n", "sigma_u", "gnss_state"]
+INNOVATION_COLUMNS = ["t", "source", "nis", "dof", "used"]
 FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h", "prior_e", "prior_n", "prior_u",
                  "quality"]
 
@@ -275,9 +276,11 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     t0 = time.perf_counter()
     t_first = t_last = None
     with open(out / "trajectory.csv", "w", newline="") as f, open(out / "smoothed.csv", "w", newline="") as fs, \
-            open(out / "fixes.csv", "w", newline="") as ff:
+            open(out / "fixes.csv", "w", newline="") as ff, open(out / "innovations.csv", "w", newline="") as fi:
         wf = csv.writer(ff)
         wf.writerow(FIXES_COLUMNS)
+        wi = csv.writer(fi)
+        wi.writerow(INNOVATION_COLUMNS)
         feed = _FrameFeed(frames, world, wf) if frames and world is not None else None
         w = csv.writer(f)
         w.writerow(TRAJECTORY_COLUMNS)
@@ -307,8 +310,12 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
                 n_out += 1
             if est.smoothed:
                 _write_smoothed(ws, est)
+            if getattr(est, "innovations", None):
+                _write_innovations(wi, est)
         est.finish()
         _write_smoothed(ws, est)
+        if hasattr(est, "drain_innovations"):
+            _write_innovations(wi, est)
     wall = time.perf_counter() - t0
     windows = attack_windows(attacks, t_first) if t_first is not None else []
     scenario_events = [ev for w in windows for ev in (
@@ -356,6 +363,11 @@ def _write_smoothed(writer, est) -> None:
     """Stream the keyframes that left the smoothing window (memory stays bounded on long logs)."""
     for t, p, v, R, P in sorted(est.drain_smoothed(), key=lambda s: s[0]):
         writer.writerow(state_row(t, est.frame.enu_to_lla(p), p, v, R, np.sqrt(np.diag(P)[3:6]), "trusted"))
+
+
+def _write_innovations(writer, est) -> None:
+    for t, source, nis, dof, used in est.drain_innovations():
+        writer.writerow([f"{t:.4f}", source, f"{nis:.4f}", dof, int(used)])
 
 
 def _count_kinds(events: list) -> dict:

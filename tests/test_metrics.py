@@ -99,3 +99,23 @@ def test_fix_figures_by_hand():
     f = fix_figures(np.array([1, 0, 1, 1]), np.array([1.0, np.nan, 3.0, 2.0]))
     assert f["availability"] == 0.75 and f["fixes"] == 3
     assert f["h_err_median_m"] == 2.0 and f["h_err_max_m"] == 3.0
+
+
+def test_rpe_per_distance_by_hand():
+    from navfuse.report.metrics import rpe_per_distance
+
+    ref = np.stack([np.arange(0.0, 500.0, 10.0), np.zeros(50)], axis=1)  # straight east, 10 m steps
+    est = ref * [1.01, 0.0]  # 1 % scale error: 1 m per 100 m
+    e = rpe_per_distance(est, ref, 100.0)
+    assert len(e) == 40 and np.allclose(e, 1.0)
+    assert np.allclose(rpe_per_distance(ref + 7.0, ref, 100.0), 0.0)  # a constant offset is not relative error
+
+
+def test_nis_summary_of_chi_square_samples():
+    from navfuse.report.metrics import nis_summary
+
+    rng = np.random.default_rng(0)
+    x = rng.chisquare(3, 20000)
+    s = nis_summary(x, 3)
+    assert abs(s["mean"] - 3.0) < 0.05 and abs(s["within"] - 0.95) < 0.01
+    assert nis_summary(x * 4, 3)["within"] < 0.6  # an overconfident filter

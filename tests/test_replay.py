@@ -2,6 +2,8 @@
 import csv
 import json
 
+import numpy as np
+
 import pytest
 
 from conftest import BUNDLED_PX4LOG
@@ -26,6 +28,12 @@ def test_px4log_run_directory(tmp_path):
     assert json.loads((out / "config.json").read_text())["navigator"]["lag_s"] == 10.0
     kinds = [json.loads(line)["kind"] for line in open(out / "events.jsonl")]
     assert "initialised" in kinds
+    inn = list(csv.DictReader(open(out / "innovations.csv")))
+    nis = np.array([float(r["nis"]) for r in inn if r["source"] == "gnss"])
+    assert len(nis) > 200 and np.isfinite(nis).all()
+    # chi-square(2) has median 1.39; measured 0.16: the receiver's EPH (1.6 m) is pessimistic for the
+    # fix-to-fix innovation, its error being slow (correlated). Below 5: nothing is grossly inconsistent.
+    assert 0.05 < np.median(nis) < 5.0
 
 
 def test_replay_is_deterministic(tmp_path):

@@ -188,6 +188,7 @@ class Navigator:
 
             self._monitor = IntegrityMonitor()
         self.rejected_fixes: list = []  # (t, state, NIS, reason) of every fix the monitor kept out
+        self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
         self._amax2 = self.cfg.imu_max_accel_mps2**2
         self._wmax2 = self.cfg.imu_max_gyro_radps**2
         self._lever = np.asarray(self.cfg.gnss_lever_arm_m, dtype=float)
@@ -236,6 +237,23 @@ class Navigator:
         """Take the smoothed keyframes produced so far (they are not kept)."""
         out, self.smoothed = self.smoothed, []
         return out
+
+    def drain_innovations(self) -> list:
+        """Take the normalised innovations recorded so far (they are not kept)."""
+        out, self.innovations = self.innovations, []
+        return out
+
+    def _nis(self, t: float, p_meas: np.ndarray, R_meas: np.ndarray, dims: slice) -> float:
+        """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction at ``t``."""
+        sol = self.predict(t)
+        if sol is None:
+            return math.nan
+        nu = (np.asarray(p_meas, float) - sol.p_enu)[dims]
+        S = sol.covariance[3:6, 3:6][dims, dims] + np.asarray(R_meas, float)
+        try:
+            return float(nu @ np.linalg.solve(S, nu))
+        except np.linalg.LinAlgError:
+            return math.nan
 
     def finish(self) -> None:
         """End of data: the keyframes still in the window become smoothed output."""
@@ -328,11 +346,15 @@ class Navigator:
             self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
             return
         scale = 1.0
+        p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
+        sh = gnss_sigmas(g, self.cfg)[0]
+        if self._monitor is None:
+            self.innovations.append((g.t, "gnss", self._nis(g.t, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
         if self._monitor is not None:
-            p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
             v_g = None if g.vel_ned_mps is None else np.asarray(g.vel_ned_mps, float)[[1, 0, 2]] * [1, 1, -1]
             self._monitor.observe_gnss(g.t, p_g, v_g, gnss_sigmas(g, self.cfg)[0])
             decision = self._judge(g)
+            self.innovations.append((g.t, "gnss", decision.nis, 2, bool(decision.use)))
             self._absorb_monitor_events(g.t)
             if not decision.use:
                 self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
@@ -664,6 +686,10 @@ class Navigator:
         if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t - 1e-9:
             return
         self.observe_fix(fix)
+        if np.asarray(fix.covariance).shape == (3, 3):
+            p_fix = np.asarray(fix.T_enu_body, float) if not hasattr(fix.T_enu_body, "translation") else \
+                np.asarray(fix.T_enu_body.translation())
+            self.innovations.append((fix.t, fix.source, self._nis(fix.t, p_fix, fix.covariance, slice(0, 3)), 3, True))
         gtsam = self.gtsam
         cov = np.asarray(fix.covariance, dtype=float)
         if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):

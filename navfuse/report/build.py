@@ -10,11 +10,13 @@ import numpy as np
 from navfuse.report import metrics as m
 from navfuse.report import plots
 from navfuse.report.html import page
-from navfuse.report.runio import Run, Track, load_fixes, load_run, reference_from_csv, reference_from_log
+from navfuse.report.runio import (Run, Track, load_fixes, load_innovations, load_run, reference_from_csv,
+                                  reference_from_log)
 
 COLUMNS = [("run", "run"), ("estimator", "estimator"), ("h_rmse", "horizontal RMSE (m)"), ("cep50", "CEP50 (m)"),
            ("cep95", "CEP95 (m)"), ("h_max", "max (m)"), ("v_rmse", "vertical RMSE (m)"),
-           ("nees99", "NEES coverage at 99 %"), ("smoothed_h_rmse", "smoothed horizontal RMSE (m)"),
+           ("rpe100", "RPE per 100 m, RMSE (m)"), ("nees99", "NEES coverage at 99 %"),
+           ("smoothed_h_rmse", "smoothed horizontal RMSE (m)"),
            ("max_in_attack", "max error in attack windows (m)")]
 
 
@@ -34,6 +36,8 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     row.update({"h_rmse": s.get("rmse"), "cep50": s.get("cep50"), "cep95": s.get("cep95"), "h_max": s.get("max")})
     vertical_valid = label.startswith("truth") and ref.has_height  # onboard estimates use other height datums
     row["v_rmse"] = m.percentile_summary(e_v)["rmse"] if vertical_valid and len(e_v) else None
+    rpe = m.rpe_per_distance(p[:, :2], ref.p_enu[ok][:, :2], 100.0)
+    row["rpe100"] = float(np.sqrt(np.mean(rpe ** 2))) if len(rpe) else None
     sigma3 = None
     if run.online.sigma_enu is not None:
         sig = m.interp_positions(run.online.t, run.online.sigma_enu, t)
@@ -53,7 +57,32 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     row["max_in_attack"] = max(worst) if worst else None
     row["integrity"] = m.integrity_figures(run.attacks, run.events, t, e_h) if run.attacks else None
     row["visual_fixes"] = _fix_rows(run, ref)
+    inn = load_innovations(run)
+    row["nis"] = None if inn is None else {src: m.nis_summary(v[1], int(v[2][0])) for src, v in inn.items()}
     return row, (run.online.name, t, e_h, sigma3)
+
+
+def _background(run: Run, ref: Optional[Track] = None):
+    """The run's orthophoto (from the world it was replayed with) around its track and the reference."""
+    w = run.config.get("world")
+    if not w or not w.get("manifest") or not Path(w["manifest"]).is_file():
+        return None
+    from navfuse.sim.world import load_world
+
+    try:
+        world = load_world(w["manifest"])
+    except ValueError:
+        return None
+    p = run.online.p_enu[:, :2] if ref is None else np.vstack([run.online.p_enu[:, :2], ref.p_enu[:, :2]])
+    lo, hi = p.min(axis=0) - 300.0, p.max(axis=0) + 300.0
+    lat, lon, _ = run.frame.enu_to_lla(np.array([[lo[0], lo[1], 0.0], [hi[0], hi[1], 0.0]]))
+    crop = world.ortho.crop(float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max()))
+    if crop.rgb.size == 0:
+        return None
+    west, south, east, north = crop.grid.bounds
+    c = run.frame.lla_to_enu(np.array([south, north]), np.array([west, east]), np.zeros(2))
+    step = max(1, int(max(crop.rgb.shape[:2]) / 1500))  # keep the embedded figure small
+    return crop.rgb[::step, ::step], (c[0, 0], c[1, 0], c[0, 1], c[1, 1])
 
 
 def _fmt_s(x) -> str:
@@ -75,6 +104,11 @@ def _fix_notes(row: dict) -> list[str]:
     return [f"{row['run']}: {src} fixes for {f['fixes']} of {f['frames']} frames ({100 * f['availability']:.0f} %)"
             + (f", horizontal error median {f['h_err_median_m']:.2f} m, p90 {f['h_err_p90_m']:.2f} m"
                if "h_err_median_m" in f else "") for src, f in vf.items()]
+
+
+def _nis_notes(row: dict) -> list[str]:
+    return [f"{row['run']}: {src} NIS mean {v['mean']:.2f} for {v['dof']} dof, {100 * v['within']:.0f} % under the "
+            f"95 % bound ({v['n']} measurements)" for src, v in (row.get("nis") or {}).items() if v["n"]]
 
 
 def _fix_rows(run: Run, ref: Track) -> Optional[dict]:
@@ -113,12 +147,20 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) 
     for w in run.attacks:
         attack_free = attack_free[(attack_free < w["start_t"]) | (attack_free >= w["end_t"])]
     drift = m.error_vs_time_since_fix(series[0][1], series[0][2], attack_free) if series and len(attack_free) else []
-    figures = [("map: estimate, reference and GNSS as received",
-                plots.map_png([run.online] + [r.online for r in runs[1:]] + [ref, gnss], run.attacks))]
+    fx = load_fixes(run, run.frame)
+    fixes_en = fx["p_enu"][fx["accepted"] == 1][:, :2] if fx is not None else None
+    figures = [("map: estimate, reference, GNSS as received and the camera fixes" +
+                (", over the run's orthophoto" if run.config.get("world") else ""),
+                plots.map_png([run.online] + [r.online for r in runs[1:]] + [ref, gnss], run.attacks,
+                              _background(run, ref), fixes_en))]
     if series:
         figures.append(("horizontal error against time, with the 3-sigma envelope; attack windows shaded",
                         plots.error_time_png(series, run.attacks)))
         figures.append(("error distribution", plots.cdf_png([(s[0], s[2]) for s in series])))
+    inn = load_innovations(run)
+    if inn:
+        figures.append(("normalised innovations of the absolute measurements against the chi-square 95 % bound",
+                        plots.nis_png(inn, run.attacks)))
     if run.events:
         t_ev = [e["t"] for e in run.events]
         figures.append(("events", plots.timeline_png(run.events, min(t_ev + [float(run.online.t[0])]) - 1.0,
@@ -128,7 +170,7 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) 
     notes += [f"warning from the reader: {w}" for w in run.summary.get("reader", {}).get("warnings", [])]
     notes += [f"attack {w['spec']} from {w['start_t']:.1f} to {w['end_t']:.1f} s" for w in run.attacks]
     for row in rows:
-        notes += _integrity_notes(row) + _fix_notes(row)
+        notes += _integrity_notes(row) + _fix_notes(row) + _nis_notes(row)
     result = {"reference": label, "runs": rows, "drift_curve": drift, "attacks": run.attacks,
               "events": {k: sum(1 for e in run.events if e["kind"] == k) for k in {e["kind"] for e in run.events}}}
     (out / "report.json").write_text(json.dumps(result, indent=2, default=float) + "\n")

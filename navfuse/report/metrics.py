@@ -179,3 +179,29 @@ def fix_figures(accepted: np.ndarray, err_h: np.ndarray) -> dict:
     return {"frames": int(n), "fixes": int(ok.sum()), "availability": float(ok.mean()) if n else None,
             **({f"h_err_{k}_m": float(v) for k, v in (("median", np.median(e)), ("p90", np.percentile(e, 90)),
                                                      ("max", e.max()))} if len(e) else {})}
+
+
+def nis_summary(nis: np.ndarray, dof: int, q: float = 0.95) -> dict:
+    """Mean NIS (``dof`` when consistent) and the share under the chi-square(``dof``) ``q`` bound."""
+    from scipy.stats import chi2
+
+    x = np.asarray(nis, float)
+    x = x[np.isfinite(x)]
+    bound = float(chi2.ppf(q, dof))
+    return {"n": int(len(x)), "dof": int(dof), "mean": float(x.mean()) if len(x) else None,
+            "bound": bound, "within": float(np.mean(x <= bound)) if len(x) else None}
+
+
+def rpe_per_distance(p_est: np.ndarray, p_ref: np.ndarray, delta_m: float) -> np.ndarray:
+    """Relative position error over path segments of ``delta_m`` metres of reference travel.
+
+    For each sample ``i``, ``j`` is the first later sample at which the
+    reference has travelled ``delta_m`` along its path; the error is
+    ``|(p_est[j] - p_est[i]) - (p_ref[j] - p_ref[i])|``.
+    """
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))])
+    j = np.searchsorted(s, s + delta_m)
+    ok = j < len(s)
+    i = np.nonzero(ok)[0]
+    j = j[ok]
+    return np.linalg.norm((p_est[j] - p_est[i]) - (p_ref[j] - p_ref[i]), axis=1)

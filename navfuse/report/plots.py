@@ -31,9 +31,19 @@ def _shade(ax, windows):
         ax.text(w["start_t"], ax.get_ylim()[1], " " + w["kind"], va="top", fontsize=8, color="tab:red")
 
 
-def map_png(tracks: list, windows=()) -> bytes:
-    """East/North of every track (the first is drawn on top); GNSS as received as dots."""
+def map_png(tracks: list, windows=(), background=None, fixes=None) -> bytes:
+    """East/North of every track (the first is drawn on top); GNSS as received as dots.
+
+    ``background``: ``(rgb, (e_min, e_max, n_min, n_max))``, an orthophoto crop
+    in the run's ENU; ``fixes``: (N, 2) ENU of the accepted camera fixes.
+    """
     fig, ax = _fig(6.5, 6.0)
+    if background is not None:
+        rgb, extent = background
+        ax.imshow(rgb, extent=extent, origin="upper", alpha=0.85, zorder=0)
+    if fixes is not None and len(fixes):
+        ax.plot(fixes[:, 0], fixes[:, 1], "+", ms=4, color="tab:cyan", alpha=0.8, label="camera fixes (accepted)",
+                zorder=3)
     for tr in reversed(tracks):
         if tr is None:
             continue
@@ -46,6 +56,24 @@ def map_png(tracks: list, windows=()) -> bytes:
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def nis_png(sources: dict, windows=()) -> bytes:
+    """NIS against time per source ``{name: (t, nis, dof, used)}``, with each chi-square 95 % bound."""
+    from scipy.stats import chi2
+
+    fig, ax = _fig()
+    for name, (t, nis, dof, used) in sources.items():
+        pts, = ax.plot(t, np.maximum(nis, 1e-3), ".", ms=2, alpha=0.6, label=f"{name} NIS ({int(dof[0])} dof)")
+        ax.axhline(chi2.ppf(0.95, int(dof[0])), color=pts.get_color(), lw=1, ls="--",
+                   label=f"{name} chi-square 95 %")
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("normalised innovation squared")
+    ax.grid(alpha=0.3)
+    _shade(ax, windows)
+    ax.legend(fontsize=8)
     return _png(fig)
 
 

@@ -172,3 +172,19 @@ def load_fixes(run: Run, frame: LocalFrame) -> Optional[dict]:
     if ok.any():
         p[ok] = frame.ecef_to_enu(wf.enu_to_ecef(p_w[ok]))
     return {"t": t, "accepted": acc, "source": [r["source"] for r in rows], "p_enu": p}
+
+
+def load_innovations(run: Run) -> Optional[dict]:
+    """innovations.csv as ``{source: (t, nis, dof, used)}``, or None when the run has none."""
+    path = run.path / "innovations.csv"
+    if not path.is_file():
+        return None
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out: dict = {}
+    for r in rows:
+        try:
+            out.setdefault(r["source"], []).append((float(r["t"]), float(r["nis"]), int(r["dof"]), int(r["used"])))
+        except (KeyError, ValueError) as e:
+            raise RunError(f"{path}: not an innovations.csv written by navfuse replay ({e})") from None
+    return {k: tuple(np.array(c) for c in zip(*v)) for k, v in out.items()} or None

@@ -103,7 +103,7 @@ class World:
 
     def describe(self) -> dict:
         """What a run directory records about the world (the navigator's reference, the truth's recipe)."""
-        return {"name": self.name, "manifest": str(self.manifest_path) if self.manifest_path else None,
+        return {"name": self.name, "manifest": str(self.manifest_path.resolve()) if self.manifest_path else None,
                 "origin": {"lat": self.frame.lat0_deg, "lon": self.frame.lon0_deg, "alt": self.frame.alt0_m},
                 "reference_dem": self.dem_reference.source, "orthophotos": list(self.ortho.sources),
                 "truth_terrain": dict(self.truth_terrain)}
