@@ -246,8 +246,12 @@ class _Level:
         self.n_all = len(ys)
 
 
-def _warp_to_template(image: np.ndarray, image_mask: Optional[np.ndarray], H: np.ndarray, shape):
-    """``I(Hx)`` on the template grid and where it is defined (inside the image and unmasked)."""
+def _warp_to_template(image: np.ndarray, image_mask: Optional[np.ndarray], H: np.ndarray, shape,
+                      src_ok: Optional[np.ndarray] = None):
+    """``I(Hx)`` on the template grid and where it is defined (inside the image and unmasked).
+
+    ``src_ok``: the image's validity as uint8 (made once per level by the caller).
+    """
     import cv2
 
     h, w = shape
@@ -259,7 +263,8 @@ def _warp_to_template(image: np.ndarray, image_mask: Optional[np.ndarray], H: np
         if (c[2] > 0).all() and (u >= 0).all() and (u <= image.shape[1] - 1).all() and (v >= 0).all() \
                 and (v <= image.shape[0] - 1).all():
             return Iw, None  # the template's quadrilateral lies inside the image: every pixel is defined
-    src_ok = np.ones(image.shape, np.uint8) if image_mask is None else image_mask.astype(np.uint8)
+    if src_ok is None:
+        src_ok = np.ones(image.shape, np.uint8) if image_mask is None else image_mask.astype(np.uint8)
     ok = cv2.warpPerspective(src_ok, H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
     return Iw, ok
@@ -339,8 +344,9 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
     conv = False
     it = 0
     state = None
+    src_ok = np.ones(image.shape, np.uint8) if image_mask is None else image_mask.astype(np.uint8)
     for it in range(1, max_iter + 1):
-        Iw, okw = _warp_to_template(image, image_mask, H, L.shape)
+        Iw, okw = _warp_to_template(image, image_mask, H, L.shape, src_ok)
         vals = Iw[ys, xs]
         ok = vals < cfg.saturation
         if okw is not None:

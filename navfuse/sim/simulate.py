@@ -109,8 +109,14 @@ class Simulation:
 
     @cached_property
     def truth_lla(self):
-        lat, lon, alt = self.world.frame.enu_to_lla(self.traj.p_enu)
-        return np.asarray(lat), np.asarray(lon), np.asarray(alt)
+        from navfuse.sim.writer import enu_to_lla_arrays
+
+        return enu_to_lla_arrays(self.world.frame, self.traj.p_enu)
+
+    def synthesize(self) -> None:
+        """Compute the flight and every sensor now (they are otherwise computed on first use)."""
+        for name in ("traj", "imu", "gnss", "baro", "truth_lla"):
+            getattr(self, name)
 
     @property
     def home_alt_m(self) -> float:
@@ -221,7 +227,7 @@ def simulate(cfg: SimConfig, out_dir, world: Optional[World] = None, progress: O
     sim = Simulation(cfg, world)
     timings = {}
     t0 = time.perf_counter()
-    sim.traj, sim.imu, sim.gnss, sim.baro, sim.truth_lla  # noqa: B018 (compute now, to time it)
+    sim.synthesize()
     timings["flight_and_sensors_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if cfg.frames:

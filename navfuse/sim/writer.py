@@ -51,7 +51,8 @@ def _every(traj_dt: float, rate_hz: float) -> int:
     return max(int(round(1.0 / (rate_hz * traj_dt))), 1)
 
 
-def truth_lla(frame, p_enu: np.ndarray):
+def enu_to_lla_arrays(frame, p_enu: np.ndarray):
+    """``(lat_deg, lon_deg, alt_m)`` arrays of ENU points in ``frame``."""
     lat, lon, alt = frame.enu_to_lla(p_enu)
     return np.asarray(lat), np.asarray(lon), np.asarray(alt)
 
@@ -99,7 +100,7 @@ def write_tlog(path, sim) -> dict:
 
     def gnss():
         g = sim.gnss
-        glat, glon, galt = truth_lla(frame, g.p_enu)
+        glat, glon, galt = enu_to_lla_arrays(frame, g.p_enu)
         for k in range(len(g.t)):
             vn, ve = g.v_enu[k, 1], g.v_enu[k, 0]
             course = math.degrees(math.atan2(ve, vn)) % 360.0
