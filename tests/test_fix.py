@@ -98,9 +98,10 @@ def test_replay_with_frames_holds_the_position_without_gnss(sim500, tmp_path):
     alone = replay(str(d / "flight.tlog"), str(tmp_path / "b"), attacks=denial)
     w_a, w_b = with_fixes["attacks"][0], alone["attacks"][0]
     assert with_fixes["visual_fixes"]["fixes"] >= 60
-    # The denial starts 15 s after the alignment here (measured 6.1 m; dead reckoning 79 m); the issue's
-    # 5 m is for a denial from 60 s of a longer flight, measured by tools/bench_fixes.py (3.3 m).
-    assert w_a["rmse_in_window_m"] <= 8.0
-    assert w_b["rmse_in_window_m"] > 5 * w_a["rmse_in_window_m"]  # dead reckoning alone drifts
+    # The denial starts 15 s after the alignment here (measured 2.9 m; dead reckoning 5.0 m over these
+    # 35 s, 79 m before the aligner stopped taking a gentle turn for a still period); the 5 m is
+    # for a denial from 60 s of a longer flight, measured by tools/bench_fixes.py.
+    assert w_a["rmse_in_window_m"] <= 5.0
+    assert w_b["rmse_in_window_m"] > 1.5 * w_a["rmse_in_window_m"]  # dead reckoning alone drifts
     rows = (tmp_path / "a" / "fixes.csv").read_text().splitlines()
     assert len(rows) == 1 + len(frames) and rows[0].startswith("t,source,accepted,reason")

@@ -24,6 +24,8 @@ guess; on a straight, steady track it falls back on the course over ground
 """
 from __future__ import annotations
 
+import math
+
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
@@ -227,6 +229,7 @@ class AlignmentWindow:
         self.gyro_bias_sigma: Optional[float] = None
         self._still_n = 0
         self._still_sum = self._still_sq = 0.0
+        self._moving = False  # the fixes show the vehicle moving (over at least 1 s)
 
     def add_imu(self, t: float, accel, gyro) -> None:
         if self.fixes or not self.imu:
@@ -247,7 +250,9 @@ class AlignmentWindow:
         t_prev_check, self._last_still_check_t = self._last_still_check_t, t
         acc = np.array([r[1] for r in self._recent])
         gyr = np.array([r[2] for r in self._recent])
-        if not static_window(acc, gyr):
+        # Steady flight in a gentle turn looks still to an IMU (the rotation hides in the noise); the fixes
+        # say otherwise, and a "bias" averaged there would be the turn rate.
+        if self._moving or not static_window(acc, gyr):
             self._still_n = 0
             return
         if self._still_n == 0:  # a still period begins: its first window
@@ -268,12 +273,29 @@ class AlignmentWindow:
         if not self.imu:
             return None
         self.fixes.append((t, np.asarray(p_enu, dtype=float), float(sigma_h_m)))
+        self._note_motion()
         if len(self.fixes) < 5 or self.fixes[-1][0] - self.fixes[0][0] < self.window_s:
             return None
         if t - self._last_try_t < 1.0:  # a try costs a window's preintegration: once a second
             return None
         self._last_try_t = t
         return self._try()
+
+    def _note_motion(self) -> None:
+        """Moving: the newest fix and the latest one at least 1 s before it are ``min_speed_mps`` apart or more.
+
+        A still period that is going on when motion shows was no still period: its bias is dropped.
+        """
+        t, p, s = self.fixes[-1]
+        for t0, p0, s0 in reversed(self.fixes[:-1]):
+            if t - t0 >= 1.0:
+                d = float(np.linalg.norm((p - p0)[:2])) - 3.0 * math.hypot(s, s0)
+                self._moving = d / (t - t0) > self.min_speed_mps
+                break
+        if self._moving and self._still_n > 0:
+            self._still_n = 0
+            self.gyro_bias = np.zeros(3)
+            self.gyro_bias_sigma = None
 
     def _preintegrate(self):
         import gtsam

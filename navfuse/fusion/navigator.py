@@ -93,6 +93,9 @@ def V(k):
     return gtsam.symbol("v", k)
 
 
+VELOCITY_GATE = {2: 18.4, 3: 21.1}  # chi-square(dof) at 1e-4
+
+
 def B(k):
     import gtsam
 
@@ -361,8 +364,44 @@ class Navigator:
                 self.rejected_fixes.append((g.t, decision.state, decision.nis, decision.reason))
                 return
             scale = decision.sigma_scale
-        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale))
+        use_vel = self._velocity_consistent(g, scale) if self._monitor is not None else True
+        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, use_vel))
         self._t_last_gnss_kf = g.t
+
+    def _velocity_consistent(self, g: GnssFix, scale: float) -> bool:
+        """Gate the receiver's velocity on the IMU prediction: chi-square NIS under ``VELOCITY_GATE`` (2 or 3 dof).
+
+        A spoofer's velocity jumps where the inertial one cannot (the onset of a
+        carry-off: 2 m/s in one fix); fused as a tight factor against the camera's
+        positions, that conflict is cheapest to explain by turning the attitude,
+        tens of degrees in a second. The velocity is left out, not the position.
+        """
+        v_g = self._gnss_velocity_enu(g)
+        sol = self.predict(g.t)
+        if v_g is None or sol is None:
+            return True
+        s = (g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps)
+        s = max(s, self.cfg.gnss_vel_sigma_floor_mps) * scale
+        n = 3 if np.isfinite(v_g[2]) else 2  # GPS_RAW_INT has no vertical velocity
+        d = (v_g - sol.v_enu)[:n]
+        S = (np.asarray(sol.covariance)[6:9, 6:9] + np.diag([s * s, s * s, (1.5 * s) ** 2]))[:n, :n]
+        try:
+            nis = float(d @ np.linalg.solve(S, d))
+        except np.linalg.LinAlgError:
+            return True
+        ok = nis <= VELOCITY_GATE[n]
+        self.innovations.append((g.t, "gnss_velocity", nis, n, ok))
+        if not ok:
+            self.counters["gnss_velocity_rejected"] = self.counters.get("gnss_velocity_rejected", 0) + 1
+        return ok
+
+    def _gnss_velocity_enu(self, g: GnssFix) -> Optional[np.ndarray]:
+        if not self.cfg.use_gnss_velocity or g.vel_ned_mps is None:
+            return None
+        v_ned = np.asarray(g.vel_ned_mps, dtype=float)
+        if not np.all(np.isfinite(v_ned[:2])):
+            return None
+        return np.array([v_ned[1], v_ned[0], -v_ned[2]])
 
     def _judge(self, g: GnssFix):
         """The integrity monitor's verdict on a fix, from the IMU prediction at its time."""
@@ -379,7 +418,7 @@ class Navigator:
             self._integrate_to(t, self._last_imu[1], self._last_imu[2])
             self._add_keyframe(t, make_factors(self._k_next))
 
-    def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0) -> list:
+    def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0, use_velocity: bool = True) -> list:
         """GNSS position (and velocity) factors on keyframe ``k``, sigmas times ``scale``."""
         gtsam = self.gtsam
         p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
@@ -389,7 +428,7 @@ class Navigator:
             factors = [gtsam.GPSFactorArm(X(k), p, self._lever, noise)]
         else:
             factors = [gtsam.GPSFactor(X(k), p, noise)]
-        if self.cfg.use_gnss_velocity and g.vel_ned_mps is not None:
+        if use_velocity and self.cfg.use_gnss_velocity and g.vel_ned_mps is not None:
             v_ned = np.asarray(g.vel_ned_mps, dtype=float)
             if np.all(np.isfinite(v_ned[:2])):
                 s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps
@@ -592,20 +631,38 @@ class Navigator:
         m = self.gtsam.Marginals(sm.getFactors(), sm.calculateEstimate())
         return m.marginalCovariance(X(k)), m.marginalCovariance(V(k))
 
-    def _recover(self, t: float, why: str) -> None:
-        """The smoother failed: restart it at the last good state with weak priors."""
+    def _recover(self, t: float, why: str, keep_attitude_bias: bool = False) -> None:
+        """Restart the smoother at the last good state with weak priors.
+
+        ``keep_attitude_bias``: only position and velocity are in doubt (a
+        spoof pulled them, or camera fixes found them off): attitude and IMU
+        bias keep their own uncertainty, twice their marginal sigmas, instead
+        of the a-priori ones. After a weak restart with position fixes only,
+        yaw and the gyro's z bias are unobservable in straight flight: a
+        gyro-bias prior of 0.6 deg/s lets the yaw wander by 180 deg in minutes.
+        """
         gtsam = self.gtsam
         c = self.cfg
         self.counters["smoother_resets"] += 1
         self._event(t, "smoother_reset", why)
         kf = self._kf
+        att_sigma = np.full(3, c.reset_att_sigma_rad)
+        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+        if keep_attitude_bias:
+            try:
+                cov_b = self._smoother.marginalCovariance(B(kf.k)) if hasattr(self._smoother, "marginalCovariance") \
+                    else self.gtsam.Marginals(self._smoother.getFactors(),
+                                              self._smoother.calculateEstimate()).marginalCovariance(B(kf.k))
+                bias_sigma = np.minimum(bias_sigma, 2.0 * np.sqrt(np.maximum(np.diag(cov_b), 0.0)))
+                att_sigma = np.minimum(att_sigma, 2.0 * np.sqrt(np.maximum(np.diag(kf.P)[:3], 0.0)))
+            except (RuntimeError, IndexError):
+                pass  # the a-priori sigmas, as for a failure
         self.finish()
         k = self._k_next
         self._k_next = k + 1
         self._smoother = self._new_smoother()
         pose, vel, bias = kf.state.pose(), kf.state.velocity(), kf.bias
-        sig_pose = np.r_[np.full(3, c.reset_att_sigma_rad), np.full(3, c.reset_pos_sigma_m)]
-        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+        sig_pose = np.r_[att_sigma, np.full(3, c.reset_pos_sigma_m)]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(sig_pose)))
         graph.add(gtsam.PriorFactorVector(V(k), vel, gtsam.noiseModel.Isotropic.Sigma(3, c.reset_vel_sigma_mps)))
@@ -671,12 +728,13 @@ class Navigator:
         self.events.extend(self._monitor.events)
         self._monitor.events.clear()
         if confirmed and self.mode == "running":
-            self._recover(t, "GNSS rejected as spoofed: restarting with weak priors")
+            self._recover(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
+                          keep_attitude_bias=True)
 
     def soften(self, t: float, why: str) -> None:
         """Restart the smoother at the current state with weak priors (an estimate found overconfident)."""
         if self.mode == "running":
-            self._recover(t, why)
+            self._recover(t, why, keep_attitude_bias=True)
 
     @property
     def gnss_state(self) -> str:
