@@ -105,6 +105,17 @@ def _frames_and_world(args):
     return frames, world
 
 
+def _world_or_none(path):
+    """The world at ``path`` (None: the bundled default), a user's mistake as a UsageError."""
+    from navfuse.sim.world import load_world
+    from navfuse.terrain.dem import TerrainError
+
+    try:
+        return load_world(path)
+    except TerrainError as e:
+        raise UsageError(str(e)) from None
+
+
 def _print_replay(summary: dict, out) -> None:
     print(f"{summary['log']}: {summary['duration_s']:.1f} s in {summary['wall_s']:.1f} s "
           f"({summary['realtime_factor']}x real time), estimator {summary['estimator']}")
@@ -146,7 +157,12 @@ def cmd_bench(args) -> int:
                       f"{cell['method']:<12} mce {cell['mce_px']:.4f} px success {cell['success']:.2f} "
                       f"{cell['time_ms']:.0f} ms", file=sys.stderr)
 
-        result = run_register_bench(trials=args.trials, progress=show)
+        result = run_register_bench(trials=args.trials or 8, progress=show)
+    elif args.what == "render":
+        from navfuse.bench.render import run as run_render_bench
+
+        result = run_render_bench(trials=args.trials or 100, seed=args.seed, world=_world_or_none(args.world),
+                                  progress=_interactive())
     elif args.what == "ar":
         from navfuse.bench.ar import run_ar_klv
 
@@ -229,7 +245,8 @@ def cmd_demo(args) -> int:
     """The whole chain on the bundled default.
 
     1. The bundled real PX4 log: inspect and replay (what a user's own log gets).
-    2. A simulated flight (240 s by default) over the bundled world, nadir camera at 2 Hz.
+    2. A simulated flight (240 s by default) over the bundled world, camera at 2 Hz on the gimbal
+       programme (nadir 60 s, oblique 30 s, target tracking 30 s): both front ends are used.
     3. The same flight replayed three times under a 2 m/s GNSS ramp (the middle
        half) then a denial (the last quarter): navfuse with the camera fixes and
        the integrity monitor, the EKF baseline, and the GNSS alone.
@@ -257,7 +274,8 @@ def cmd_demo(args) -> int:
         raise UsageError("--duration must be at least 120 s (the alignment takes about 30 s)")
     spoof = demo_spoof(args.duration)
     print(f"\nsimulating {args.duration:.0f} s over the bundled Swellendam world ...")
-    s = simulate(SimConfig(duration_s=args.duration, gimbal="nadir", seed=1), out / "sim", progress=_interactive())
+    # The gimbal programme (nadir, oblique, target tracking): both camera front ends get their views.
+    s = simulate(SimConfig(duration_s=args.duration, gimbal="auto", seed=1), out / "sim", progress=_interactive())
     print(f"  {s['distance_m'] / 1000:.1f} km, {s['frames']} frames in {s['timings']['total_s']:.0f} s")
     sim = out / "sim"
     frames, _ = read_frames_csv(sim)
@@ -320,9 +338,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
     sp.set_defaults(func=cmd_report)
 
-    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register)")
-    sp.add_argument("what", choices=["kitti", "quadrotor", "ar", "register"])
-    sp.add_argument("--trials", type=int, default=8, help="register: trials per cell")
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register, render)")
+    sp.add_argument("what", choices=["kitti", "quadrotor", "ar", "register", "render"])
+    sp.add_argument("--trials", type=int, default=None,
+                    help="register: trials per cell (default 8); render: poses (default 100)")
+    sp.add_argument("--seed", type=int, default=0, help="render: seed of the poses and prior errors")
+    sp.add_argument("--world", help="render: world directory (default: the bundled Swellendam world)")
     sp.add_argument("--klv", help="ar: MISB ST 0601 KLV file (frame centre and corners recomputed)")
     sp.add_argument("--gps-every", type=int, default=1, help="kitti: use 1 GPS fix in N")
     sp.add_argument("--spoof", action="append", help="kitti: spoof scenario (GNSS integrity issue)")

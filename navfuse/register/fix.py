@@ -76,6 +76,24 @@ class FixResult:
     reason: str
     quality: dict
     candidate: Optional[PoseFix] = None  # a good registration refused only for disagreeing with the prior
+    camera_fix: Optional[PoseFix] = None  # the 6-DoF camera pose, when the front end solves it fully
+
+
+def R_enu_cam_of(frame) -> np.ndarray:
+    """The camera attitude of a frame from its gimbal report: ``R_ENU_NED R_ned_gimbal R_SENSOR_CV``."""
+    return R_ENU_NED @ frame.gimbal @ R_SENSOR_CV
+
+
+def frame_gray(frame) -> Optional[np.ndarray]:
+    """The frame as float32 gray in [0, 1] (its pixels in memory, else read from its file); None if unreadable."""
+    import cv2
+
+    img = frame.image if frame.image is not None else cv2.imread(frame.path, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        return None
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return img.astype(np.float32) / 255.0
 
 
 class OrthoFrontEnd:
@@ -107,7 +125,7 @@ class OrthoFrontEnd:
         cfg = self.cfg
         q: dict = {}
         K, width, height = frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height
-        R_enu_cam = R_ENU_NED @ frame.gimbal @ R_SENSOR_CV
+        R_enu_cam = R_enu_cam_of(frame)
         off_nadir = math.degrees(math.acos(np.clip(-R_enu_cam[2, 2], -1, 1)))
         q["off_nadir_deg"] = round(off_nadir, 2)
         if off_nadir > cfg.max_off_nadir_deg:
@@ -129,12 +147,10 @@ class OrthoFrontEnd:
         scale = min(1.0, frame_gsd / self.gsd_m)  # template px per frame px
         scale = max(scale, cfg.template_min_side / min(width, height))
         tw, th = int(round(width * scale)), int(round(height * scale))
-        img = frame.image if frame.image is not None else cv2.imread(frame.path, cv2.IMREAD_GRAYSCALE)
+        img = frame_gray(frame)
         if img is None:
             return FixResult(frame.t, None, f"cannot read the frame {frame.path}", q)
-        if img.ndim == 3:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        T = cv2.resize(img.astype(np.float32) / 255.0, (tw, th), interpolation=cv2.INTER_AREA)
+        T = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
         gx, gy = cv2.Sobel(T, cv2.CV_32F, 1, 0, ksize=3, scale=0.125), cv2.Sobel(T, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
         q["texture"] = round(float(np.mean(np.hypot(gx, gy))), 5)
         if q["texture"] < cfg.min_texture:
@@ -209,7 +225,7 @@ class OrthoFrontEnd:
         q["reprojection_rms_px"] = round(rms, 4)
         if att_err > cfg.max_attitude_deg:
             return FixResult(frame.t, None, f"PnP attitude {att_err:.1f} deg from the gimbal's", q)
-        cov_C = _camera_position_covariance(cov_pose, R_cam_enu, tvec)
+        cov_C = camera_position_covariance(cov_pose, R_cam_enu, tvec)
         cov_C[:2, :2] += np.eye(2) * cfg.map_floor_m ** 2
         cov_C[2, 2] += cfg.dem_sigma_m ** 2
         q["sigma_h_m"] = round(math.sqrt(0.5 * (cov_C[0, 0] + cov_C[1, 1])), 3)
@@ -233,7 +249,8 @@ def _quad_area(pts: np.ndarray) -> float:
 
 
 def pnp_with_attitude_prior(obj: np.ndarray, uv: np.ndarray, K: np.ndarray, rvec0: np.ndarray, tvec0: np.ndarray,
-                            sigma_att_rad: float, sigma_px_floor: float, iterations: int = 10):
+                            sigma_att_rad: float, sigma_px_floor: float, iterations: int = 10,
+                            rvec_start: Optional[np.ndarray] = None):
     """MAP camera pose: reprojection errors plus a prior on the attitude (the gimbal's), Gauss-Newton.
 
     Minimises ``sum |pi(R X + t) - uv|^2 / s^2 + |rvec - rvec0|^2 / sigma_att^2``
@@ -241,11 +258,12 @@ def pnp_with_attitude_prior(obj: np.ndarray, uv: np.ndarray, K: np.ndarray, rvec
     reprojection RMS and ``sigma_px_floor``. Over flat ground a homography
     leaves tilt and shift nearly interchangeable (``h dtheta``); the prior
     resolves it. Returns ``(rvec, tvec, covariance 6x6, rms)``, covariance
-    ``(J^T J)^-1`` of the whitened problem.
+    ``(J^T J)^-1`` of the whitened problem. The iteration starts at
+    ``(rvec_start or rvec0, tvec0)``.
     """
     import cv2
 
-    x = np.concatenate([rvec0, tvec0]).astype(np.float64)
+    x = np.concatenate([rvec0 if rvec_start is None else rvec_start, tvec0]).astype(np.float64)
     prior_w = 1.0 / sigma_att_rad
     s_px = sigma_px_floor
     rms = math.inf
@@ -269,7 +287,7 @@ def pnp_with_attitude_prior(obj: np.ndarray, uv: np.ndarray, K: np.ndarray, rvec
     return x[:3], x[3:], np.linalg.pinv(Jall.T @ Jall), rms
 
 
-def _camera_position_covariance(cov_pose: np.ndarray, R_cam_enu: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+def camera_position_covariance(cov_pose: np.ndarray, R_cam_enu: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     """Covariance of the camera position ``C = -R^T t`` from that of OpenCV's (rvec, tvec)."""
     import cv2
 

@@ -38,6 +38,8 @@ from navfuse.terrain.dem import Dem, GeoGrid, TerrainError, fractal_detail, read
 from navfuse.terrain.ortho import Orthophoto, mosaic, read_geotiff_rgb, read_tiles_csv
 
 DEFAULT_WORLD_DIR = Path(__file__).resolve().parents[2] / "logs" / "world_swellendam"
+REFERENCE_MESH_STEP_M = 15.0
+MAX_MESH_NODES = 4_000_000
 DEFAULT_TRUTH_TERRAIN = {"step_m": 5.0, "detail_rms_m": 1.5, "detail_longest_m": 150.0, "seed": 7}
 
 
@@ -63,9 +65,7 @@ class World:
         """The rendering terrain: the reference on a fine grid plus seeded fractal detail."""
         tt = self.truth_terrain
         step = float(tt["step_m"])
-        lat_c = math.radians(self.frame.lat0_deg)
-        m_per_deg = math.pi / 180.0 * 6378137.0
-        fine = self.dem_reference.resampled(step / (m_per_deg * math.cos(lat_c)), step / m_per_deg)
+        fine = self._fine(self.dem_reference, step)
         rms = float(tt.get("detail_rms_m", 0.0))
         if rms > 0:
             fine.h_m = fine.h_m + fractal_detail(fine.h_m.shape, step, rms, int(tt.get("seed", 0)),
@@ -76,18 +76,30 @@ class World:
     @cached_property
     def renderer(self):
         """The ray-casting scene of the truth terrain, textured by the map (built once)."""
-        from navfuse.terrain.render import TerrainRenderer
+        return textured_renderer(self.dem_truth, self.frame, self.ortho)
 
-        dem, ortho = self.dem_truth, self.ortho
-        vertices, triangles, _ = dem.mesh(self.frame)
+    @cached_property
+    def reference_renderer(self):
+        """The navigator's view of the world: the reference DEM textured by the map (built once).
 
-        sx, tx, sy, ty = dem.grid.affine_to(ortho.grid)
+        The mesh samples the DEM's bilinear surface every ``REFERENCE_MESH_STEP_M``
+        (the surface ``Dem.height`` and the line-of-sight code use): two flat
+        triangles per 90 m cell would differ from it by up to a quarter of the
+        cell's twist, tens of metres in mountains.
+        """
+        return textured_renderer(self._fine(self.dem_reference, REFERENCE_MESH_STEP_M), self.frame, self.ortho)
 
-        def hit_texcoord(ids, uvs):
-            col, row = dem.mesh_hit_colrow(ids, uvs)
-            return col * np.float32(sx) + np.float32(tx), row * np.float32(sy) + np.float32(ty)
-
-        return TerrainRenderer(vertices, triangles, hit_texcoord, ortho)
+    def _fine(self, dem: Dem, step_m: float) -> Dem:
+        """``dem`` resampled bilinearly to about ``step_m`` (itself if it is already that fine)."""
+        m_per_deg = math.pi / 180.0 * 6378137.0
+        dlon = step_m / (m_per_deg * math.cos(math.radians(self.frame.lat0_deg)))
+        dlat = step_m / m_per_deg
+        # A large DEM stays a mesh Open3D builds in seconds: at most MAX_MESH_NODES nodes.
+        grow = math.sqrt(dem.grid.width * dem.grid.height * (dem.grid.dlat_deg / dlat) * (dem.grid.dlon_deg / dlon)
+                         / MAX_MESH_NODES)
+        if grow > 1.0:
+            dlon, dlat = dlon * grow, dlat * grow
+        return dem if dlat >= dem.grid.dlat_deg else dem.resampled(dlon, dlat)
 
     def height_truth(self, e_m, n_m) -> np.ndarray:
         return self.dem_truth.height_enu(self.frame, e_m, n_m)
@@ -107,6 +119,23 @@ class World:
                 "origin": {"lat": self.frame.lat0_deg, "lon": self.frame.lon0_deg, "alt": self.frame.alt0_m},
                 "reference_dem": self.dem_reference.source, "orthophotos": list(self.ortho.sources),
                 "truth_terrain": dict(self.truth_terrain)}
+
+
+def textured_renderer(dem: Dem, frame: LocalFrame, ortho: Optional[Orthophoto]):
+    """A ``TerrainRenderer`` of a DEM's mesh, texture read from ``ortho``, void cells never hit as terrain."""
+    from navfuse.terrain.render import TerrainRenderer
+
+    vertices, triangles, _ = dem.mesh(frame)
+    grid = ortho.grid if ortho is not None else dem.grid
+    sx, tx, sy, ty = dem.grid.affine_to(grid)
+
+    def hit_texcoord(ids, uvs):
+        col, row = dem.mesh_hit_colrow(ids, uvs)
+        return col * np.float32(sx) + np.float32(tx), row * np.float32(sy) + np.float32(ty)
+
+    node_valid = dem.valid.ravel()
+    triangle_valid = None if node_valid.all() else node_valid[triangles].all(axis=1)
+    return TerrainRenderer(vertices, triangles, hit_texcoord, ortho, triangle_valid)
 
 
 def _flat_dem(grid: GeoGrid, height_m: float) -> Dem:

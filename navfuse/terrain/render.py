@@ -48,7 +48,7 @@ def project(K: np.ndarray, R_enu_cam: np.ndarray, p_enu_cam: np.ndarray, p_enu: 
 class Rendering:
     rgb: np.ndarray  # (H, W, 3) uint8, zero where invalid
     depth_m: np.ndarray  # (H, W) float32, NaN where no terrain
-    valid: np.ndarray  # (H, W) bool: terrain hit and inside the map
+    valid: np.ndarray  # (H, W) bool: measured terrain hit (not a DEM void) and inside the map
     rays_enu: np.ndarray  # (H*W, 3) float32, z_cam = 1 scaling
     p_enu_cam: np.ndarray
     map_colrow: np.ndarray  # (H, W, 2) float32: where in the map each pixel was read (-1 where no terrain)
@@ -64,7 +64,8 @@ class TerrainRenderer:
 
     def __init__(self, vertices_enu: np.ndarray, triangles: np.ndarray,
                  hit_texcoord: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
-                 ortho: Optional[Orthophoto]):
+                 ortho: Optional[Orthophoto], triangle_valid: Optional[np.ndarray] = None):
+        """``triangle_valid`` (M,) marks triangles of measured terrain; a hit elsewhere (a DEM void) is not valid."""
         import open3d as o3d
 
         self._o3d = o3d
@@ -75,6 +76,7 @@ class TerrainRenderer:
         self.hit_texcoord = hit_texcoord
         self.ortho = ortho
         self._ortho_valid = None if ortho is None else ortho.valid.astype(np.uint8)
+        self.triangle_valid = None if triangle_valid is None else np.asarray(triangle_valid, bool)
         self._bundles: dict = {}
 
     def _bundle(self, K: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -112,6 +114,10 @@ class TerrainRenderer:
             map_xy[hit, 0], map_xy[hit, 1] = col, row
         map_xy = map_xy.reshape(height, width, 2)
         valid = hit.reshape(height, width)
+        if self.triangle_valid is not None and hit.any():
+            measured = np.zeros(t.shape[0], bool)
+            measured[hit] = self.triangle_valid[ids[hit]]
+            valid &= measured.reshape(height, width)
         if self.ortho is None:
             rgb = np.zeros((height, width, 3), np.uint8)
         else:
