@@ -49,12 +49,15 @@ class _FrameFeed:
 
     def __init__(self, frames, world, writer):
         from navfuse.register.fix import OrthoFrontEnd
+        from navfuse.register.render3d2d import RenderFrontEnd
 
         self.frames = list(frames)
         self.k = 0
-        self.front = OrthoFrontEnd(world)
+        self.world = world
+        self.fronts = {"ortho": OrthoFrontEnd(world), "render": RenderFrontEnd(world)}
         self.w = writer
-        self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0}
+        self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0,
+                       "by_source": {k: {"frames": 0, "fixes": 0} for k in self.fronts}}
         self.reasons: dict[str, int] = {}
         self._last_offset = None  # (t, candidate - prior) of the last fix refused for disagreeing
 
@@ -68,54 +71,88 @@ class _FrameFeed:
         prior = est.predict(frame.t)
         if prior is None or est.frame is None:
             self.counts["no_prior"] += 1
-            self._row(frame.t, None, "the estimator is not initialised", None, {})
+            self._row(frame.t, "-", None, "the estimator is not initialised", None, {})
             return
         # The navigator's ENU frame (its first fix) and the world's differ: go through ECEF.
-        wf, nf = self.front.world.frame, est.frame
+        wf, nf = self.world.frame, est.frame
         R_w_n = wf.R_enu_ecef @ nf.R_enu_ecef.T
         p_world = wf.ecef_to_enu(nf.enu_to_ecef(prior.p_enu))
         P = R_w_n @ np.asarray(prior.covariance)[3:6, 3:6] @ R_w_n.T
         # With the GNSS in doubt the prior is too: no Mahalanobis gate, the navigator's robust factor decides.
         in_doubt = getattr(est, "gnss_state", "trusted") in ("suspect", "rejected")
-        res = self.front.register(frame, p_world, P, gate=not in_doubt)
+        source, why = choose_front_end(self.world, frame, p_world)
+        self.counts["by_source"][source]["frames"] += 1
+        res = self.fronts[source].register(frame, p_world, P, gate=not in_doubt)
+        res.quality["front_end_choice"] = why
 
         def to_nav(f):
             p_nav = nf.ecef_to_enu(wf.enu_to_ecef(f.T_enu_body))
             return type(f)(f.t, p_nav, R_w_n.T @ f.covariance @ R_w_n, f.source, f.quality)
 
-        if res.fix is not None:
-            est.step(to_nav(res.fix))
-            self.counts["fixes"] += 1
-            self._last_offset = None
-        elif res.candidate is not None:
-            offset = res.candidate.T_enu_body - p_world
-            sig = math.sqrt(float(np.trace(res.candidate.covariance[:2, :2])))
+        good = res.fix if res.fix is not None else res.candidate
+        chi2_gate = self.fronts[source].cfg.chi2_gate
+        far = good is not None and res.quality.get("mahalanobis2", 0.0) > chi2_gate
+        overrule = False
+        if far:
+            # Two good registrations in a row that agree with each other and not with the prior: the
+            # prior is the one that is wrong (an overconfident drift). Loosen it, take the fix.
+            offset = good.T_enu_body - p_world
+            sig = math.sqrt(float(np.trace(good.covariance[:2, :2])))
             last = self._last_offset
             self._last_offset = (frame.t, offset)
-            if last is not None and frame.t - last[0] < 3.0 and np.linalg.norm(offset[:2] - last[1][:2]) < 3 * sig:
-                # Two good registrations in a row that agree with each other and not with the prior:
-                # the prior is the one that is wrong (an overconfident drift). Loosen it, take the fix.
+            overrule = last is not None and frame.t - last[0] < 3.0 and \
+                np.linalg.norm(offset[:2] - last[1][:2]) < 3 * sig
+            if overrule:
                 if hasattr(est, "soften"):
                     est.soften(frame.t, f"camera fixes {np.linalg.norm(offset[:2]):.0f} m from the prediction, "
                                         f"twice in a row")
-                est.step(to_nav(res.candidate))
-                self.counts["fixes"] += 1
                 self.counts["prior_overruled"] += 1
                 self._last_offset = None
-                res = type(res)(res.t, res.candidate, "accepted: overruled the prior", res.quality)
-            elif hasattr(est, "observe_fix"):
-                est.observe_fix(to_nav(res.candidate))  # evidence for the integrity monitor, not fused
+                if res.fix is None:
+                    res = type(res)(res.t, res.candidate, "accepted: overruled the prior", res.quality)
+        else:
+            self._last_offset = None
+        if res.fix is not None:
+            est.step(to_nav(res.fix))
+            self.counts["fixes"] += 1
+            self.counts["by_source"][source]["fixes"] += 1
+        elif res.candidate is not None and hasattr(est, "observe_fix"):
+            est.observe_fix(to_nav(res.candidate))  # evidence for the integrity monitor, not fused
         key = re.sub(r"[-+]?\d+(\.\d+)?", "N", res.reason.split(" (")[0]) if res.fix is None else res.reason
         self.reasons[key] = self.reasons.get(key, 0) + 1
-        self._row(frame.t, res.fix, res.reason, p_world, res.quality)
+        self._row(frame.t, source, res.fix, res.reason, p_world, res.quality)
 
-    def _row(self, t, fix, reason, prior_p, quality) -> None:
+    def _row(self, t, source, fix, reason, prior_p, quality) -> None:
         p = fix.T_enu_body if fix is not None else [math.nan] * 3
         pp = prior_p if prior_p is not None else [math.nan] * 3
         sig = math.sqrt(0.5 * (fix.covariance[0, 0] + fix.covariance[1, 1])) if fix is not None else math.nan
-        self.w.writerow([f"{t:.4f}", "ortho", int(fix is not None), reason, *(f"{x:.3f}" for x in p), f"{sig:.3f}",
+        self.w.writerow([f"{t:.4f}", source, int(fix is not None), reason, *(f"{x:.3f}" for x in p), f"{sig:.3f}",
                          *(f"{x:.3f}" for x in pp), json.dumps(quality, sort_keys=True)])
 
+
+def choose_front_end(world, frame, p_enu: np.ndarray, max_off_nadir_deg: float = 30.0,
+                     max_relief_ratio: float = 0.02) -> tuple[str, str]:
+    """``("ortho" | "render", why)``: one homography for a near-nadir view over gentle ground, else the rendering.
+
+    Gentle: the reference terrain's height spread (standard deviation) under
+    the view, within one height above ground of the nadir point, is at most
+    ``max_relief_ratio`` of that height; beyond it, relief displacement
+    (``dh r / H``) breaks the single homography between frame and map.
+    """
+    from navfuse.register.fix import R_enu_cam_of
+
+    R = R_enu_cam_of(frame)
+    off_nadir = math.degrees(math.acos(float(np.clip(-R[2, 2], -1.0, 1.0))))
+    if off_nadir > max_off_nadir_deg:
+        return "render", f"oblique ({off_nadir:.0f} deg off nadir)"
+    h0 = float(world.height_reference(p_enu[0], p_enu[1]))
+    agl = max(p_enu[2] - h0, 1.0)
+    g = np.linspace(-agl, agl, 5)
+    ge, gn = np.meshgrid(p_enu[0] + g, p_enu[1] + g)
+    ratio = float(np.std(world.height_reference(ge, gn))) / agl
+    if ratio > max_relief_ratio:
+        return "render", f"relief {100 * ratio:.1f} % of the height above ground"
+    return "ortho", f"nadir over gentle ground ({100 * ratio:.1f} % relief)"
 
 
 def state_row(t, lla, p_enu, v_enu, R_enu_body, sigma_enu, gnss_state) -> list:

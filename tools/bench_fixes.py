@@ -19,6 +19,7 @@ from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
 from navfuse.register.fix import OrthoFrontEnd
 from navfuse.replay import replay
+from navfuse.report.metrics import spoof_detection_timing
 from navfuse.sim.simulate import SimConfig, simulate
 from navfuse.sim.world import load_world
 
@@ -72,14 +73,10 @@ def main():
     r_sp = replay(tlog, str(out / "ramp_fixes"), NavigatorConfig(integrity=True), attacks=ramp, frames=frames,
                   world=world)
     events = [json.loads(x) for x in (out / "ramp_fixes" / "events.jsonl").read_text().splitlines()]
-    start = r_sp["attacks"][0]["start_t"]
-    confirmed = [e["t"] for e in events if e["kind"] == "spoof_confirmed"]
-    sigma_fix = result["front_end"]["sigma_h_median_m"]
-    t_3sigma = start + 3 * sigma_fix / 2.0  # the ramp's offset grows at 2 m/s
-    result["ramp"] = {"window": r_sp["attacks"][0], "confirmed_t": confirmed[0] if confirmed else None,
-                      "offset_3sigma_t": t_3sigma,
-                      "delay_after_3sigma_s": (confirmed[0] - t_3sigma) if confirmed else None,
-                      "events": r_sp["events"], "visual_fixes": r_sp["visual_fixes"]}
+    timing = spoof_detection_timing(events, r_sp["attacks"][0]["start_t"], result["front_end"]["sigma_h_median_m"],
+                                    2.0)
+    result["ramp"] = {"window": r_sp["attacks"][0], **timing, "events": r_sp["events"],
+                      "visual_fixes": r_sp["visual_fixes"]}
     print("ramp", result["ramp"])
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2) + "\n")

@@ -101,7 +101,8 @@ def _integrity_notes(row: dict) -> list[str]:
 
 def _fix_notes(row: dict) -> list[str]:
     vf = row.get("visual_fixes") or {}
-    return [f"{row['run']}: {src} fixes for {f['fixes']} of {f['frames']} frames ({100 * f['availability']:.0f} %)"
+    return [f"{row['run']}: {src} front end took {100 * f['share']:.0f} % of the frames; "
+            f"fixes for {f['fixes']} of its {f['frames']} frames ({100 * f['availability']:.0f} %)"
             + (f", horizontal error median {f['h_err_median_m']:.2f} m, p90 {f['h_err_p90_m']:.2f} m"
                if "h_err_median_m" in f else "") for src, f in vf.items()]
 
@@ -117,11 +118,12 @@ def _fix_rows(run: Run, ref: Track) -> Optional[dict]:
     if fx is None:
         return None
     out = {}
-    for src in sorted(set(fx["source"])):
+    n_all = len(fx["source"])
+    for src in sorted(set(fx["source"]) - {"-"}):  # "-": frames before the estimator had a prior
         sel = np.array([s == src for s in fx["source"]])
         p_ref = m.interp_positions(ref.t, ref.p_enu, fx["t"][sel])
         err = np.hypot(*(fx["p_enu"][sel][:, :2] - p_ref[:, :2]).T)
-        out[src] = m.fix_figures(fx["accepted"][sel], err)
+        out[src] = dict(m.fix_figures(fx["accepted"][sel], err), share=float(sel.sum()) / n_all)
     return out
 
 

@@ -205,3 +205,15 @@ def rpe_per_distance(p_est: np.ndarray, p_ref: np.ndarray, delta_m: float) -> np
     i = np.nonzero(ok)[0]
     j = j[ok]
     return np.linalg.norm((p_est[j] - p_est[i]) - (p_ref[j] - p_ref[i]), axis=1)
+
+
+def spoof_detection_timing(events: list, start_t: float, sigma_fix_m: float, rate_mps: float) -> dict:
+    """When a ramp spoof was confirmed against when its offset first exceeded 3 sigma of the camera fixes.
+
+    The ramp's offset is ``rate (t - start)``, so it reaches ``3 sigma`` at
+    ``start + 3 sigma / rate``; a negative delay means confirmed before that.
+    """
+    confirmed = [e["t"] for e in events if e["kind"] == "spoof_confirmed"]
+    t_3sigma = start_t + 3.0 * sigma_fix_m / rate_mps
+    return {"confirmed_t": confirmed[0] if confirmed else None, "offset_3sigma_t": t_3sigma,
+            "delay_after_3sigma_s": (confirmed[0] - t_3sigma) if confirmed else None}
