@@ -78,7 +78,8 @@ def cmd_replay(args) -> int:
     frames, world = _frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with _progress_bar(size, "replay") as progress:
-        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world)
+        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world,
+                         frames_source=args.frames)
     _print_replay(summary, args.out)
     _warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
@@ -186,6 +187,20 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_overlay(args) -> int:
+    from navfuse.ar.run_overlay import OverlayError, overlay_run
+    from navfuse.io.frames import FramesError
+    from navfuse.terrain.dem import TerrainError
+
+    try:
+        result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=_interactive())
+    except (OverlayError, FramesError, TerrainError) as e:
+        raise UsageError(str(e)) from None
+    print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
+          f"per frame; primitives in {result['primitives']}; stills: {', '.join(result['stills'])}")
+    return 0
+
+
 def cmd_report(args) -> int:
     from navfuse.report.build import build_report
     from navfuse.report.runio import RunError
@@ -282,7 +297,8 @@ def cmd_demo(args) -> int:
     world = load_world(sim)
     attacks = [parse_spec(x) for x in spoof]
     runs = {}
-    for name, kw in (("navfuse", dict(config=NavigatorConfig(integrity=True), frames=frames, world=world)),
+    for name, kw in (("navfuse", dict(config=NavigatorConfig(integrity=True), frames=frames, world=world,
+                                      frames_source=str(sim))),
                      ("ekf", dict(estimator="ekf")), ("gnss_only", dict(estimator="gnss"))):
         print(f"replaying with {name} under {' then '.join(spoof)} ...")
         runs[name] = replay(str(sim / "flight.tlog"), str(out / name), attacks=attacks, **kw)
@@ -337,6 +353,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--truth", help="truth CSV (t,lat,lon,alt,...); default: the log's truth or onboard estimate")
     sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
     sp.set_defaults(func=cmd_report)
+
+    sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)")
+    sp.add_argument("run_dir")
+    sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
+    sp.add_argument("--frames", help="frames.csv or its directory (default: the run's own)")
+    sp.add_argument("--stills", type=int, default=4, help="PNG stills to write (default 4)")
+    sp.set_defaults(func=cmd_overlay)
 
     sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register, render)")
     sp.add_argument("what", choices=["kitti", "quadrotor", "ar", "register", "render"])

@@ -291,8 +291,12 @@ def load_config(path: Optional[str]) -> NavigatorConfig:
 
 def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, estimator: str = "navfuse",
            progress: Optional[Callable[[int], None]] = None, config_path: Optional[str] = None,
-           attacks: Optional[list] = None, frames: Optional[list] = None, world=None) -> dict:
+           attacks: Optional[list] = None, frames: Optional[list] = None, world=None,
+           frames_source: Optional[str] = None) -> dict:
     """Run ``log`` through the estimator; write the run directory; return the summary.
+
+    ``frames_source``: where the frames came from (a frames.csv or its
+    directory), recorded in config.json for the overlay video.
 
     ``attacks`` (:mod:`navfuse.gnss.attacks`) transform the log's GNSS on the way
     in; their windows go to events.jsonl and, with truth, the error inside each
@@ -390,6 +394,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
     cfg = {"log": str(Path(log).resolve()), "estimator": estimator, "config_file": config_path,
            "spoof": [a.spec for a in attacks],
            "world": None if world is None else world.describe(), "frames": len(frames or []),
+           "frames_source": None if frames_source is None else str(Path(frames_source).resolve()),
            "navigator": config.to_dict(),
            "reader": {"sysid": stats.sysid, "imu_source": stats.imu_source, "gnss_source": stats.gnss_source}}
     (out / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")

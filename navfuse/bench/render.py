@@ -124,6 +124,7 @@ def run(trials: int = 60, seed: int = 0, world=None, progress: Optional[bool] = 
             row["position_error_m"] = float(np.linalg.norm(res.fix.T_enu_body - p))
             row["rotation_error_deg"] = rotation_error_deg(res.camera_fix.T_enu_body.rotation().matrix(), R)
             row["sigma_h_m"] = res.quality.get("sigma_h_m")
+        row["reprojection_rms_px"] = res.quality.get("reprojection_rms_px")
         rows.append(row)
     return summarise(rows)
 

@@ -38,7 +38,9 @@ says nothing the navigator can use about the body's.
 Gates (each with a reason): no texture in the map or the frame; the predicted
 view shows too little measured, mapped terrain (voids, outside the map, sky);
 registration not settled, small overlap, low correlation; too few RANSAC
-inliers; attitude far from the prior; Mahalanobis distance to the prior.
+inliers; a reprojection RMS beyond what the registration explains (relief one
+homography cannot follow); attitude far from the prior; Mahalanobis distance to
+the prior.
 """
 from __future__ import annotations
 
@@ -64,7 +66,10 @@ class RenderFixConfig:
     passes: int = 3  # render-register-PnP passes
     converged_m: float = 0.3  # stop early once a pass moves the camera less than this
     min_valid: float = 0.4  # fraction of the predicted view that is measured, mapped terrain
-    min_texture: float = 0.004  # mean |grad| of the template (intensity per pixel)
+    # Mean |grad| of the frame (intensity per pixel). Lower than the orthophoto front end's 0.004: after the
+    # local contrast normalisation hazy oblique frames at 0.003 still gave fixes within 1.5 m (measured on
+    # the mountain flight of tools/bench_render_flight.py); the correlation and reprojection gates stay.
+    min_texture: float = 0.002
     min_overlap: float = 0.4
     min_ncc: float = 0.5
     max_last_step_px: float = 0.5
@@ -77,6 +82,7 @@ class RenderFixConfig:
     template_margin_px: int = 4  # frame pixels this close to the predicted terrain's border are not used
     ransac_px: float = 3.0  # full-resolution pixels
     min_inliers: int = 40
+    max_reprojection_px: float = 0.5  # full-resolution px; bench seed 0: fixes beyond it were 7-13 m off
     attitude_sigma_deg: float = 0.5  # prior on the camera attitude (the gimbal report), 1 sigma
     max_attitude_deg: float = 6.0
     reg_sigma_px: float = 0.3  # registration error, template pixels
@@ -285,6 +291,11 @@ class RenderFrontEnd:
                 break
         q["ms"] = {k: round(v, 2) for k, v in ms.items()}
         q["reprojection_rms_px"] = round(sol.rms_px, 4)
+        if sol.rms_px > cfg.max_reprojection_px:
+            # Relief the homography between the frame and the prediction cannot follow (a steep valley
+            # seen from close): the pose it gives is biased, and its covariance does not know it.
+            return FixResult(frame.t, None, f"reprojection RMS {sol.rms_px:.1f} px: more relief than one warp "
+                                             f"follows", q)
         dR = R0.T @ R_cur
         att = math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
         q["attitude_vs_prior_deg"] = round(att, 3)

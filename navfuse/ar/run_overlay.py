@@ -1,0 +1,153 @@
+"""`navfuse overlay RUN_DIR --out FILE.mp4`: the augmented video of a replay run, its primitives and stills.
+
+Per frame of the run (config.json's ``frames_source``, or ``--frames``): the
+estimated position at the frame's time (trajectory.csv, the online output, in
+the world's ENU), the camera attitude from the frame's gimbal report (an
+earth-frame gimbal: the vehicle's attitude does not enter), the position
+sigmas as the uncertainty; the route and targets from the run's world. Writes
+the MP4, ``overlay.jsonl`` beside it (one primitives dict per frame) and a few
+PNG stills (the frames showing the most targets, spread over the flight).
+"""
+from __future__ import annotations
+
+import bisect
+import csv
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from navfuse.ar.overlay import LineOfSight, View, draw, primitives
+from navfuse.ar.scene import RouteProgress, scene_from_files
+
+HUD_STATE = {"trusted": "trusted", "probation": "probation", "suspect": "SUSPECT", "rejected": "SPOOFED"}
+
+
+class OverlayError(ValueError):
+    pass
+
+
+def _track_world_enu(run_dir: Path, world):
+    """(t, p_enu world, sigma_enu, gnss_state) of trajectory.csv."""
+    with open(run_dir / "trajectory.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise OverlayError(f"{run_dir / 'trajectory.csv'}: no rows")
+    t = np.array([float(r["t"]) for r in rows])
+    p = world.frame.lla_to_enu(np.array([float(r["lat"]) for r in rows]), np.array([float(r["lon"]) for r in rows]),
+                               np.array([float(r["alt"]) for r in rows]))
+    s = np.array([[float(r[c]) for c in ("sigma_e", "sigma_n", "sigma_u")] for r in rows])
+    return t, p, s, [r["gnss_state"] for r in rows]
+
+
+def _gnss_times(run_dir: Path) -> np.ndarray:
+    path = run_dir / "innovations.csv"
+    if not path.is_file():
+        return np.zeros(0)
+    with open(path, newline="") as f:
+        return np.array([float(r["t"]) for r in csv.DictReader(f) if r["source"] == "gnss"])
+
+
+def _fixes(run_dir: Path) -> list:
+    path = run_dir / "fixes.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [(float(r["t"]), r["source"]) for r in csv.DictReader(f) if r["accepted"] == "1"]
+
+
+def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: int = 4,
+                progress: Optional[bool] = None) -> dict:
+    import cv2
+
+    from navfuse.io.frames import read_frames_csv
+    from navfuse.register.fix import R_enu_cam_of
+    from navfuse.sim.route import read_route, read_targets
+    from navfuse.sim.world import load_world
+
+    run_dir = Path(run_dir)
+    try:
+        config = json.loads((run_dir / "config.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise OverlayError(f"{run_dir}: not a run directory of navfuse replay ({e})") from None
+    src = frames_dir or config.get("frames_source")
+    if not src:
+        raise OverlayError(f"{run_dir}: the run has no frames (replay it with --frames, or give --frames DIR)")
+    manifest = (config.get("world") or {}).get("manifest")
+    world = load_world(Path(manifest).parent if manifest else src)
+    frames, _ = read_frames_csv(src)
+    route = read_route(world.route_path) if world.route_path else None
+    targets = read_targets(world.targets_path) if world.targets_path else []
+    scene = scene_from_files(world, route, targets)
+    prog = RouteProgress(scene)
+    los = LineOfSight(world.reference_renderer.scene)
+    t_tr, p_tr, s_tr, states = _track_world_enu(run_dir, world)
+    t_gnss = _gnss_times(run_dir)
+    fixes = _fixes(run_dir)
+    t_fix = [f[0] for f in fixes]
+    out_mp4 = Path(out_mp4)
+    out_mp4.parent.mkdir(parents=True, exist_ok=True)
+    writer = None
+    prims_all, ms = [], []
+    it = frames
+    if progress is None:
+        import sys
+
+        progress = sys.stderr.isatty()
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frames, desc="overlay", unit="frame", leave=False)
+    for fr in it:
+        k = int(np.searchsorted(t_tr, fr.t, side="right")) - 1
+        img = cv2.imread(fr.path, cv2.IMREAD_COLOR) if fr.image is None else fr.image
+        if k < 0 or img is None:
+            continue
+        view = View(fr.intrinsics.K, fr.intrinsics.width, fr.intrinsics.height, R_enu_cam_of(fr), p_tr[k],
+                    np.diag(s_tr[k] ** 2))
+        prog.update(p_tr[k])
+        j = bisect.bisect_right(t_fix, fr.t) - 1
+        denied = len(t_gnss) == 0 or not np.any((t_gnss <= fr.t) & (t_gnss > fr.t - 2.0))
+        hud = {"GNSS": "denied" if denied else HUD_STATE.get(states[k], states[k]),
+               "fix": f"{fixes[j][1]} {fr.t - fixes[j][0]:.1f} s ago" if j >= 0 else "none",
+               "est. error": f"{2.45 * float(np.hypot(s_tr[k][0], s_tr[k][1]) / np.sqrt(2)):.1f} m (95 %)"}
+        t0 = time.perf_counter()
+        prims = primitives(view, scene, prog, los, hud, t=fr.t)
+        drawn = draw(img, prims)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        if writer is None:
+            writer = cv2.VideoWriter(str(out_mp4), cv2.VideoWriter_fourcc(*"mp4v"),
+                                     max(1.0, 1.0 / max(np.median(np.diff([f.t for f in frames[:20]])), 1e-3)),
+                                     (drawn.shape[1], drawn.shape[0]))
+        writer.write(drawn)
+        prims_all.append(prims)
+    if writer is None:
+        raise OverlayError(f"{run_dir}: no frame overlaps the run's trajectory")
+    writer.release()
+    (out_mp4.with_suffix(".jsonl")).write_text("".join(json.dumps(p) + "\n" for p in prims_all))
+    stills = _stills(prims_all, frames, n_stills)
+    still_paths = []
+    for i in stills:
+        fr = next(f for f in frames if f.t == prims_all[i]["t"])
+        img = cv2.imread(fr.path, cv2.IMREAD_COLOR) if fr.image is None else fr.image
+        path = out_mp4.parent / f"{out_mp4.stem}_still_{i:04d}.png"
+        cv2.imwrite(str(path), draw(img, prims_all[i]))
+        still_paths.append(str(path))
+    return {"video": str(out_mp4), "primitives": str(out_mp4.with_suffix(".jsonl")), "frames": len(prims_all),
+            "stills": still_paths, "overlay_ms": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}}
+
+
+def _stills(prims_all: list, frames, n: int) -> list:
+    """Frames spread over the flight, each the one showing the most targets (then legs) in its part."""
+    if not prims_all:
+        return []
+    parts = np.array_split(np.arange(len(prims_all)), max(1, n))
+    out = []
+    for part in parts:
+        if len(part):
+            score = [len(prims_all[i]["targets"]) * 10 + len(prims_all[i]["legs"]) + len(prims_all[i]["arrows"])
+                     for i in part]
+            out.append(int(part[int(np.argmax(score))]))
+    return out
