@@ -172,6 +172,14 @@ def cmd_bench(args) -> int:
         if not os.path.isfile(args.klv):
             raise UsageError(f"{args.klv}: no such file")
         result = run_ar_klv(args.klv)
+        if not args.no_sim:
+            import tempfile
+
+            from navfuse.bench.ar_sim import run_ar_sim
+
+            work = args.work or tempfile.mkdtemp(prefix="navfuse-bench-ar-")
+            result.update(run_ar_sim(work, args.duration or 180.0))
+            result["sim_work_dir"] = str(work)
     elif args.what == "quadrotor":
         from navfuse.bench.quadrotor import run_quadrotor
 
@@ -197,7 +205,7 @@ def cmd_overlay(args) -> int:
     except (OverlayError, FramesError, TerrainError) as e:
         raise UsageError(str(e)) from None
     print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
-          f"per frame; primitives in {result['primitives']}; stills: {', '.join(result['stills'])}")
+          f"per frame; primitives in {result['primitives']}; stills: {', '.join(st['path'] for st in result['stills'])}")
     return 0
 
 
@@ -302,7 +310,14 @@ def cmd_demo(args) -> int:
                      ("ekf", dict(estimator="ekf")), ("gnss_only", dict(estimator="gnss"))):
         print(f"replaying with {name} under {' then '.join(spoof)} ...")
         runs[name] = replay(str(sim / "flight.tlog"), str(out / name), attacks=attacks, **kw)
-    build_report(out / "navfuse", out, str(sim / "truth.csv"), (out / "ekf", out / "gnss_only"))
+    from navfuse.ar.run_overlay import overlay_run
+
+    print("drawing the overlay video of the navfuse run ...")
+    ov = overlay_run(out / "navfuse", out / "overlay.mp4", n_stills=4, progress=_interactive())
+    stills = [(f"AR overlay with navfuse's pose, frame at t = {st['t']:.1f} s: route (current leg green), "
+               f"target beacons, arrows to targets off screen, 95 % uncertainty ellipses, HUD", st["path"])
+              for st in ov["stills"]]
+    build_report(out / "navfuse", out, str(sim / "truth.csv"), (out / "ekf", out / "gnss_only"), stills)
     print("\nheadline (horizontal error against the simulator's truth):")
     print(f"  {'run':<10} {'whole flight RMSE':>18} {'ramp window RMSE / max':>24} {'denial window RMSE / max':>26}")
     for name, r in runs.items():
@@ -313,7 +328,8 @@ def cmd_demo(args) -> int:
     conf = _first_event(out / "navfuse", "spoof_confirmed")
     if conf:
         print(f"  navfuse confirmed the spoof at t = {conf['t']:.1f} s ({conf['detail']})")
-    print(f"\nwritten: {out / 'report.html'}, {out / 'report.json'}, runs in {out}/")
+    print(f"  overlay: {ov['video']} ({ov['frames']} frames, {ov['overlay_ms']['median']:.1f} ms per frame median)")
+    print(f"\nwritten: {out / 'report.html'}, {out / 'report.json'}, {out / 'overlay.mp4'}, runs in {out}/")
     return 0
 
 
@@ -368,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0, help="render: seed of the poses and prior errors")
     sp.add_argument("--world", help="render: world directory (default: the bundled Swellendam world)")
     sp.add_argument("--klv", help="ar: MISB ST 0601 KLV file (frame centre and corners recomputed)")
+    sp.add_argument("--no-sim", action="store_true", help="ar: the KLV check only, not the simulated flight")
+    sp.add_argument("--duration", type=float, default=None, help="ar: seconds of simulated flight (default 180)")
+    sp.add_argument("--work", help="ar: directory for the simulated flight and its runs (default: a temp dir)")
     sp.add_argument("--gps-every", type=int, default=1, help="kitti: use 1 GPS fix in N")
     sp.add_argument("--spoof", action="append", help="kitti: spoof scenario (GNSS integrity issue)")
     sp.add_argument("--gt", help="quadrotor: truth CSV")

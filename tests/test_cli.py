@@ -97,4 +97,15 @@ def test_demo_writes_the_report_and_navfuse_resists_the_spoof(tmp_path, capsys):
     # The GNSS alone follows the 2 m/s ramp for 60 s; navfuse, with the camera, does not.
     assert ramp["gnss_only"]["max_error_in_window_m"] > 100.0
     assert ramp["navfuse"]["rmse_in_window_m"] < 10.0
+    # Both camera front ends had frames (the gimbal programme has nadir and oblique views).
+    fixes = (d / "navfuse" / "fixes.csv").read_text()
+    assert ",ortho," in fixes and ",render," in fixes
+    # The overlay video is real MP4 frames, and its stills are in the report.
+    import cv2
+
+    cap = cv2.VideoCapture(str(d / "overlay.mp4"))
+    ok, img = cap.read()
+    assert ok and img.shape == (480, 640, 3)
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) > 100
+    assert (d / "report.html").read_text().count("<figcaption>AR overlay with navfuse") == 4
     assert "headline" in capsys.readouterr().out

@@ -46,6 +46,21 @@ def test_nadir_and_forward_pixels_by_hand():
     assert pr["targets"][0]["ground"] == pytest.approx([K[0, 2], K[1, 2]], abs=0.06)
 
 
+def test_banked_airframe_with_a_body_fixed_nadir_camera():
+    """ST 0601 chain: airframe rolled 20 deg right, sensor at elevation -90 (straight down in the body).
+
+    The body's down axis, and the camera with it, tilts 20 deg to the left of the vertical (towards
+    the raised left wing), so the point straight below appears f tan(20 deg) right of the image centre.
+    """
+    from navfuse.ar.camera import R_ned_sensor_st0601
+
+    R = R_ENU_NED @ R_ned_sensor_st0601(0.0, 0.0, 20.0, 0.0, -90.0, 0.0) @ R_SENSOR_CV
+    v = View(K, W, H, R, np.array([0.0, 0.0, 300.0]))
+    pr = primitives(v, _scene([[0.0, 0.0, 0.0]]), None, None, target_height_m=0.0)
+    assert pr["targets"][0]["ground"] == pytest.approx([K[0, 2] + K[0, 0] * math.tan(math.radians(20.0)), K[1, 2]],
+                                                       abs=0.06)
+
+
 def test_a_point_behind_the_camera_is_never_drawn():
     v = View(K, W, H, R_cam(0.0), np.array([0.0, 0.0, 100.0]))
     # A leg from 500 m behind to 500 m ahead, 20 m to the right: only the part ahead is drawn, inside the image.

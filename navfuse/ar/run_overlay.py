@@ -29,7 +29,7 @@ class OverlayError(ValueError):
     pass
 
 
-def _track_world_enu(run_dir: Path, world):
+def track_world_enu(run_dir: Path, world):
     """(t, p_enu world, sigma_enu, gnss_state) of trajectory.csv."""
     with open(run_dir / "trajectory.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -83,7 +83,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     scene = scene_from_files(world, route, targets)
     prog = RouteProgress(scene)
     los = LineOfSight(world.reference_renderer.scene)
-    t_tr, p_tr, s_tr, states = _track_world_enu(run_dir, world)
+    t_tr, p_tr, s_tr, states = track_world_enu(run_dir, world)
     t_gnss = _gnss_times(run_dir)
     fixes = _fixes(run_dir)
     t_fix = [f[0] for f in fixes]
@@ -134,7 +134,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         img = cv2.imread(fr.path, cv2.IMREAD_COLOR) if fr.image is None else fr.image
         path = out_mp4.parent / f"{out_mp4.stem}_still_{i:04d}.png"
         cv2.imwrite(str(path), draw(img, prims_all[i]))
-        still_paths.append(str(path))
+        still_paths.append({"path": str(path), "t": prims_all[i]["t"]})
     return {"video": str(out_mp4), "primitives": str(out_mp4.with_suffix(".jsonl")), "frames": len(prims_all),
             "stills": still_paths, "overlay_ms": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}}
 

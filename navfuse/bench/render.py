@@ -54,7 +54,6 @@ def sample_pose(world, cam, rng: np.random.Generator, min_relief_m: float = 300.
         off_nadir = rng.uniform(20.0, 60.0)
         R_ned_gimbal = euler_zyx_to_R(0.0, math.radians(off_nadir - 90.0), math.radians(heading))
         R = R_ENU_NED @ R_ned_gimbal @ R_SENSOR_CV
-        r = world.renderer.render(R, p, cam.K, cam.width // 4, cam.height // 4) if False else None
         rr = world.renderer.render(R, p, _quarter(cam.K), cam.width // 4, cam.height // 4)
         if rr.valid.mean() >= 0.6:
             return p, R, agl, off_nadir, float(rr.valid.mean())

@@ -127,8 +127,11 @@ def _fix_rows(run: Run, ref: Track) -> Optional[dict]:
     return out
 
 
-def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) -> dict:
-    """Write ``out_dir/report.html`` and ``report.json``; return the JSON."""
+def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = (), extra_figures: tuple = ()) -> dict:
+    """Write ``out_dir/report.html`` and ``report.json``; return the JSON.
+
+    ``extra_figures``: ``(caption, PNG file)`` pairs appended to the page (the overlay's stills).
+    """
     run = load_run(run_dir)
     if truth:
         ref, gnss, label = reference_from_csv(truth, run.frame), None, f"truth file {truth}"
@@ -167,6 +170,7 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = ()) 
         t_ev = [e["t"] for e in run.events]
         figures.append(("events", plots.timeline_png(run.events, min(t_ev + [float(run.online.t[0])]) - 1.0,
                                                      max(t_ev + [float(run.online.t[-1])]) + 1.0)))
+    figures += [(cap, Path(png).read_bytes()) for cap, png in extra_figures]
     notes = [f"{run.summary.get('duration_s', 0):.1f} s of log in {run.summary.get('wall_s', 0):.1f} s "
              f"({run.summary.get('realtime_factor')}x real time)"]
     notes += [f"warning from the reader: {w}" for w in run.summary.get("reader", {}).get("warnings", [])]
