@@ -63,3 +63,24 @@ def test_cheyenne_frame_centre_recomputed():
     # At 3.1 km slant range; a flat-earth ray gives 5.0 m median / 14.5 m p90 (the issue's figure).
     assert fc["n"] == 407 and fc["median"] <= 5.0 and fc["p90"] <= 14.5
     assert r["corner_error_m"]["n"] == 4 * 407
+
+
+def test_range_and_height_fix_the_depression():
+    """A line of sight 0.5 deg too steep: the range and the ground height put the point back where it is."""
+    from navfuse.ar.camera import range_height_point
+    from navfuse.geo import LocalFrame
+
+    lat, lon, alt = 41.1, -104.8, 3000.0
+    f = LocalFrame(lat, lon, alt)
+    g_enu = np.array([1800.0, 2100.0, -1100.0])  # the ground point, in the sensor's ENU
+    g_lat, g_lon, g_h = f.enu_to_lla(g_enu)
+    rng_m = float(np.linalg.norm(g_enu))
+    d = g_enu / rng_m
+    d_ned = np.array([d[1], d[0], -d[2]])
+    dep = math.asin(d_ned[2]) + math.radians(0.5)
+    az = math.atan2(d_ned[1], d_ned[0])
+    wrong = np.array([math.cos(dep) * math.cos(az), math.cos(dep) * math.sin(az), math.sin(dep)])
+    la, lo, h = range_height_point(lat, lon, alt, wrong, rng_m, float(g_h))
+    e = f.lla_to_enu(la, lo, h) - g_enu
+    assert np.linalg.norm(e) < 0.01 and abs(h - g_h) < 1e-3
+    assert range_height_point(lat, lon, alt, wrong, 500.0, float(g_h)) is None  # too short to reach the ground

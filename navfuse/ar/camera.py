@@ -82,3 +82,33 @@ def ground_point(lat_deg: float, lon_deg: float, alt_m: float, R_ned_sensor: np.
         return None
     la, lo, h = ecef_to_lla(hit)
     return float(la), float(lo), float(h)
+
+
+def range_height_point(lat_deg: float, lon_deg: float, alt_m: float, d_ned: np.ndarray, slant_m: float,
+                       ground_h_m: float) -> Optional[tuple[float, float, float]]:
+    """The point at ``slant_m`` from the sensor, in the vertical plane of ``d_ned``, at height ``ground_h_m``.
+
+    Range and height fix the depression; the line of sight gives the azimuth
+    only. At a 3 km slant range a 0.1 deg error of the sensor's elevation moves
+    the point along the range by 5 m / sin(depression); this reads the
+    depression off the packet's own range and frame-centre elevation instead.
+    Solved by bisection on the depression (height falls monotonically with it);
+    None when no depression in (0, 90] deg reaches the height.
+    """
+    d = np.asarray(d_ned, dtype=float)
+    az = math.atan2(d[1], d[0])
+    p = lla_to_ecef(lat_deg, lon_deg, alt_m)
+
+    def height(dep: float) -> float:
+        v = np.array([math.cos(dep) * math.cos(az), math.cos(dep) * math.sin(az), math.sin(dep)])
+        return float(ecef_to_lla(p + slant_m * ned_to_ecef_vec(v, lat_deg, lon_deg))[2])
+
+    lo, hi = 1e-4, math.pi / 2
+    if not (height(lo) >= ground_h_m >= height(hi)):
+        return None
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if height(mid) > ground_h_m else (lo, mid)
+    v = np.array([math.cos(lo) * math.cos(az), math.cos(lo) * math.sin(az), math.sin(lo)])
+    la, lo_, h = ecef_to_lla(p + slant_m * ned_to_ecef_vec(v, lat_deg, lon_deg))
+    return float(la), float(lo_), float(h)

@@ -2,8 +2,10 @@
 
 For each packet (omitted values carried over from earlier ones), the line of
 sight from the platform and sensor angles (:mod:`navfuse.ar.camera`) meets the
-ground three ways, and is compared with the frame centre the packet reports
-(tags 23-25): along the slant range (tag 21); on the ellipsoid raised to the
+ground four ways, and is compared with the frame centre the packet reports
+(tags 23-25): at the slant range (tag 21) and the frame-centre elevation (tag
+25) in the line of sight's vertical plane (the angles give the azimuth, range
+and height the depression: the headline figure); along the slant range; on the
 reported frame-centre elevation; on a flat plane at that elevation (the
 baseline the issue quotes: 5.0 m median / 14.5 m p90). The four image corners
 (rays through the corners of the HFOV x VFOV image) on the raised ellipsoid are
@@ -18,7 +20,7 @@ import time
 
 import numpy as np
 
-from navfuse.ar.camera import R_ned_sensor_st0601, ground_point, pixel_ray_sensor
+from navfuse.ar.camera import R_ned_sensor_st0601, ground_point, pixel_ray_sensor, range_height_point
 from navfuse.geo import LocalFrame
 from navfuse.io.klv import KlvState, read_klv
 
@@ -63,7 +65,7 @@ def _stats(x) -> dict:
 def run_ar_klv(path: str) -> dict:
     pkts, stats = read_klv(path)
     state = KlvState()
-    fc = {"slant": [], "ellipsoid": [], "flat": []}
+    fc = {"slant": [], "range_height": [], "ellipsoid": [], "flat": []}
     corners = []
     slant_ranges = []
     t0 = time.perf_counter()
@@ -83,6 +85,9 @@ def run_ar_klv(path: str) -> dict:
             q = ground_point(lat, lon, alt, R, bore, fch, slant_m=v["slant_range_m"])
             fc["slant"].append(_err_m(q, fclat, fclon))
             slant_ranges.append(v["slant_range_m"])
+            q = range_height_point(lat, lon, alt, R @ bore, v["slant_range_m"], fch)
+            if q is not None:
+                fc["range_height"].append(_err_m(q, fclat, fclon))
         q = ground_point(lat, lon, alt, R, bore, fch)
         if q is not None:
             fc["ellipsoid"].append(_err_m(q, fclat, fclon))
@@ -107,12 +112,13 @@ def run_ar_klv(path: str) -> dict:
         "klv_file": path, "klv_packets": len(pkts), "skipped_bytes": stats.skipped_bytes,
         "bad_checksums": stats.bad_checksum,
         "slant_range_m": _stats(slant_ranges),
-        "frame_centre_error_m": _stats(fc["slant"] if fc["slant"] else fc["ellipsoid"]),
+        "frame_centre_error_m": _stats(fc["range_height"] or fc["slant"] or fc["ellipsoid"]),
         "frame_centre_error_by_method_m": {k: _stats(x) for k, x in fc.items()},
         "corner_error_m": _stats(corners),
         "ms_per_packet": round(ms, 3),
-        "method": "frame centre along the slant range (tag 21); corners on the ellipsoid raised to the "
-                  "frame-centre elevation",
+        "method": "frame centre at the slant range (tag 21) and the frame-centre elevation (tag 25), in the "
+                  "vertical plane of the line of sight (its azimuth from the angles); corners on the ellipsoid "
+                  "raised to the frame-centre elevation",
     }
 
 
