@@ -198,11 +198,13 @@ def cmd_bench(args) -> int:
 def cmd_overlay(args) -> int:
     from navfuse.ar.run_overlay import OverlayError, overlay_run
     from navfuse.io.frames import FramesError
+    from navfuse.sim.route import RouteError
     from navfuse.terrain.dem import TerrainError
 
     try:
-        result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=_interactive())
-    except (OverlayError, FramesError, TerrainError) as e:
+        result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=_interactive(),
+                             route_file=args.route, targets_file=args.targets)
+    except (OverlayError, FramesError, TerrainError, RouteError) as e:
         raise UsageError(str(e)) from None
     print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
           f"per frame; primitives in {result['primitives']}; stills: {', '.join(st['path'] for st in result['stills'])}")
@@ -375,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
     sp.add_argument("--frames", help="frames.csv or its directory (default: the run's own)")
     sp.add_argument("--stills", type=int, default=4, help="PNG stills to write (default 4)")
+    sp.add_argument("--route", help="QGC .plan, WPL 110 or JSON waypoints (default: the world's, else the log's)")
+    sp.add_argument("--targets", help="GeoJSON targets (default: the world's)")
     sp.set_defaults(func=cmd_overlay)
 
     sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register, render)")

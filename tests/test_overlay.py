@@ -164,3 +164,13 @@ def test_draw_returns_a_new_image_with_the_overlay():
     out = draw(img, pr)
     assert out is not img and img.max() == 0 and out.max() > 0
     assert pr["targets"][0]["id"] == "T0" and pr["arrows"][0]["id"] == "T1"
+
+
+def test_overlay_command_names_what_is_missing(tmp_path, capsys):
+    from navfuse.cli import main
+
+    assert main(["overlay", str(tmp_path), "--out", str(tmp_path / "o.mp4")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    (tmp_path / "config.json").write_text('{"log": "x.tlog", "frames_source": null}')
+    assert main(["overlay", str(tmp_path), "--out", str(tmp_path / "o.mp4")]) == 2
+    assert "has no frames" in capsys.readouterr().err

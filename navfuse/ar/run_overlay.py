@@ -58,13 +58,31 @@ def _fixes(run_dir: Path) -> list:
         return [(float(r["t"]), r["source"]) for r in csv.DictReader(f) if r["accepted"] == "1"]
 
 
+def _route(world, config: dict, route_file: Optional[str]):
+    """The route to draw: ``route_file``, else the world's, else the MISSION_ITEM_INT the run's log carries."""
+    from navfuse.sim.route import read_route, route_from_mission_items
+
+    if route_file:
+        return read_route(route_file)
+    if world.route_path:
+        return read_route(world.route_path)
+    if config.get("log"):
+        from navfuse.io.mavlink import LogReader
+        from navfuse.types import MissionItem
+
+        items = [r for r in LogReader(config["log"]) if isinstance(r, MissionItem)]
+        return route_from_mission_items(items) if items else None
+    return None
+
+
 def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: int = 4,
-                progress: Optional[bool] = None) -> dict:
+                progress: Optional[bool] = None, route_file: Optional[str] = None,
+                targets_file: Optional[str] = None) -> dict:
     import cv2
 
     from navfuse.io.frames import read_frames_csv
     from navfuse.register.fix import R_enu_cam_of
-    from navfuse.sim.route import read_route, read_targets
+    from navfuse.sim.route import read_targets
     from navfuse.sim.world import load_world
 
     run_dir = Path(run_dir)
@@ -78,8 +96,9 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     manifest = (config.get("world") or {}).get("manifest")
     world = load_world(Path(manifest).parent if manifest else src)
     frames, _ = read_frames_csv(src)
-    route = read_route(world.route_path) if world.route_path else None
-    targets = read_targets(world.targets_path) if world.targets_path else []
+    route = _route(world, config, route_file)
+    targets_path = targets_file or world.targets_path
+    targets = read_targets(targets_path) if targets_path else []
     scene = scene_from_files(world, route, targets)
     prog = RouteProgress(scene)
     los = LineOfSight(world.reference_renderer.scene)
