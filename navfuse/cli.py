@@ -203,11 +203,37 @@ def cmd_overlay(args) -> int:
 
     try:
         result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=_interactive(),
-                             route_file=args.route, targets_file=args.targets)
+                             route_file=args.route, targets_file=args.targets, klv_out=args.klv_out)
     except (OverlayError, FramesError, TerrainError, RouteError) as e:
         raise UsageError(str(e)) from None
     print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
           f"per frame; primitives in {result['primitives']}; stills: {', '.join(st['path'] for st in result['stills'])}")
+    return 0
+
+
+def cmd_serve(args) -> int:
+    import asyncio
+
+    from navfuse.feed.server import ServeError, check_bind, serve
+    from navfuse.gnss.attacks import SpecError, parse_spec
+    from navfuse.replay import load_config
+
+    try:
+        attacks = [parse_spec(s) for s in args.spoof or []]
+        check_bind(args.bind, args.token)
+    except (SpecError, ServeError) as e:
+        raise UsageError(str(e)) from None
+    if not os.path.isfile(args.log):
+        raise UsageError(f"{args.log}: no such file (serve replays a log; live links come with the live feed issue)")
+    config = load_config(args.config)
+    print(f"navfuse: feed on ws://{args.bind}:{args.port}/ ({args.speed:g}x real time"
+          f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}); Ctrl-C stops", file=sys.stderr)
+    try:
+        stats = asyncio.run(serve(args.log, args.bind, args.port, args.speed, args.token, config, attacks,
+                                  args.mavlink_out, exit_at_end=not args.forever))
+    except ServeError as e:
+        raise UsageError(str(e)) from None
+    print(json.dumps(stats))
     return 0
 
 
@@ -315,7 +341,8 @@ def cmd_demo(args) -> int:
     from navfuse.ar.run_overlay import overlay_run
 
     print("drawing the overlay video of the navfuse run ...")
-    ov = overlay_run(out / "navfuse", out / "overlay.mp4", n_stills=4, progress=_interactive())
+    ov = overlay_run(out / "navfuse", out / "overlay.mp4", n_stills=4, progress=_interactive(),
+                     klv_out=str(out / "overlay.klv"))
     stills = [(f"AR overlay with navfuse's pose, frame at t = {st['t']:.1f} s: route (current leg green), "
                f"target beacons, arrows to targets off screen, 95 % uncertainty ellipses, HUD", st["path"])
               for st in ov["stills"]]
@@ -330,7 +357,8 @@ def cmd_demo(args) -> int:
     conf = _first_event(out / "navfuse", "spoof_confirmed")
     if conf:
         print(f"  navfuse confirmed the spoof at t = {conf['t']:.1f} s ({conf['detail']})")
-    print(f"  overlay: {ov['video']} ({ov['frames']} frames, {ov['overlay_ms']['median']:.1f} ms per frame median)")
+    print(f"  overlay: {ov['video']} ({ov['frames']} frames, {ov['overlay_ms']['median']:.1f} ms per frame median), "
+          f"MISB ST 0601 KLV of navfuse's pose: {ov['klv']}")
     print(f"\nwritten: {out / 'report.html'}, {out / 'report.json'}, {out / 'overlay.mp4'}, runs in {out}/")
     return 0
 
@@ -372,6 +400,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
     sp.set_defaults(func=cmd_report)
 
+    sp = sub.add_parser("serve", help="a log replayed in real time through the Navigator, as a live WebSocket feed")
+    sp.add_argument("log")
+    sp.add_argument("--speed", type=float, default=1.0, help="times real time (0: as fast as it goes)")
+    sp.add_argument("--port", type=int, default=8765)
+    sp.add_argument("--bind", default="127.0.0.1", help="address to listen on (other than loopback: needs --token)")
+    sp.add_argument("--token", help="clients must connect with ?token=TOKEN")
+    sp.add_argument("--mavlink-out", help="send ODOMETRY here, e.g. udpout:127.0.0.1:14550")
+    sp.add_argument("--config", help="NavigatorConfig JSON, as for replay")
+    sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")
+    sp.add_argument("--forever", action="store_true", help="keep serving after the log ends")
+    sp.set_defaults(func=cmd_serve)
+
     sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)")
     sp.add_argument("run_dir")
     sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
@@ -379,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--stills", type=int, default=4, help="PNG stills to write (default 4)")
     sp.add_argument("--route", help="QGC .plan, WPL 110 or JSON waypoints (default: the world's, else the log's)")
     sp.add_argument("--targets", help="GeoJSON targets (default: the world's)")
+    sp.add_argument("--klv-out", help="also write one MISB ST 0601 KLV packet per frame to this file")
     sp.set_defaults(func=cmd_overlay)
 
     sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register, render)")

@@ -108,4 +108,10 @@ def test_demo_writes_the_report_and_navfuse_resists_the_spoof(tmp_path, capsys):
     assert ok and img.shape == (480, 640, 3)
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) > 100
     assert (d / "report.html").read_text().count("<figcaption>AR overlay with navfuse") == 4
+    # One ST 0601 packet per overlay frame; recomputed through the ST 0601 chain, its frame centre is its own.
+    from navfuse.bench.ar import run_ar_klv
+
+    klv = run_ar_klv(str(d / "overlay.klv"))
+    assert klv["klv_packets"] == int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) and klv["bad_checksums"] == 0
+    assert klv["frame_centre_error_by_method_m"]["slant"]["max"] < 0.5
     assert "headline" in capsys.readouterr().out

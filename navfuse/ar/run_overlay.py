@@ -13,6 +13,7 @@ from __future__ import annotations
 import bisect
 import csv
 import json
+import math
 import time
 from pathlib import Path
 from typing import Optional
@@ -40,6 +41,15 @@ def track_world_enu(run_dir: Path, world):
                                np.array([float(r["alt"]) for r in rows]))
     s = np.array([[float(r[c]) for c in ("sigma_e", "sigma_n", "sigma_u")] for r in rows])
     return t, p, s, [r["gnss_state"] for r in rows]
+
+
+def track_attitudes(run_dir: Path) -> np.ndarray:
+    """(N, 3, 3) ``R_ned_body`` of trajectory.csv (its roll, pitch, yaw: ZYX in NED, degrees)."""
+    from navfuse.geo import euler_zyx_to_R
+
+    with open(run_dir / "trajectory.csv", newline="") as f:
+        return np.array([euler_zyx_to_R(*(np.radians(float(r[c])) for c in ("roll", "pitch", "yaw")))
+                         for r in csv.DictReader(f)])
 
 
 def _gnss_times(run_dir: Path) -> np.ndarray:
@@ -77,7 +87,9 @@ def _route(world, config: dict, route_file: Optional[str]):
 
 def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: int = 4,
                 progress: Optional[bool] = None, route_file: Optional[str] = None,
-                targets_file: Optional[str] = None) -> dict:
+                targets_file: Optional[str] = None, klv_out: Optional[str] = None) -> dict:
+    """``klv_out``: also write one MISB ST 0601 packet per frame there (navfuse's pose, the gimbal's
+    attitude, the frame centre and corners on the reference DEM; time stamps on the log's clock)."""
     import cv2
 
     from navfuse.io.frames import read_frames_csv
@@ -103,6 +115,13 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     prog = RouteProgress(scene)
     los = LineOfSight(world.reference_renderer.scene)
     t_tr, p_tr, s_tr, states = track_world_enu(run_dir, world)
+    klv_file = None
+    if klv_out:
+        from navfuse.feed.klv_out import encode_packet, pose_fields, terrain_ground
+
+        R_body = track_attitudes(run_dir)
+        Path(klv_out).parent.mkdir(parents=True, exist_ok=True)
+        klv_file = open(klv_out, "wb")
     t_gnss = _gnss_times(run_dir)
     fixes = _fixes(run_dir)
     t_fix = [f[0] for f in fixes]
@@ -142,9 +161,18 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
                                      (drawn.shape[1], drawn.shape[0]))
         writer.write(drawn)
         prims_all.append(prims)
+        if klv_file is not None:
+            lla = tuple(float(x) for x in world.frame.enu_to_lla(p_tr[k]))
+            K = fr.intrinsics.K
+            hfov = math.degrees(2 * math.atan(fr.intrinsics.width / (2 * K[0, 0])))
+            vfov = math.degrees(2 * math.atan(fr.intrinsics.height / (2 * K[1, 1])))
+            klv_file.write(encode_packet(pose_fields(int(round(fr.t * 1e6)), lla, R_body[k], fr.gimbal, hfov, vfov,
+                                                     terrain_ground(world, lla))))
     if writer is None:
         raise OverlayError(f"{run_dir}: no frame overlaps the run's trajectory")
     writer.release()
+    if klv_file is not None:
+        klv_file.close()
     (out_mp4.with_suffix(".jsonl")).write_text("".join(json.dumps(p) + "\n" for p in prims_all))
     stills = _stills(prims_all, frames, n_stills)
     still_paths = []
@@ -155,6 +183,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         cv2.imwrite(str(path), draw(img, prims_all[i]))
         still_paths.append({"path": str(path), "t": prims_all[i]["t"]})
     return {"video": str(out_mp4), "primitives": str(out_mp4.with_suffix(".jsonl")), "frames": len(prims_all),
+            "klv": klv_out,
             "stills": still_paths, "overlay_ms": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}}
 
 

@@ -1,0 +1,120 @@
+"""The live feed's fan-out: messages from the estimator to every client, never waiting on any of them.
+
+A :class:`Hub` holds one :class:`ClientState` per connected client: the kinds it
+subscribed to, the rate it wants of each (``pose`` decimated by message time:
+a pose goes out when at least ``1 / rate`` seconds of *log* time passed since
+the last one sent to that client), and a bounded queue. ``publish`` is plain
+synchronous code called by the producer: when a client's queue is full the
+oldest message is dropped and counted, so a client that stops reading costs
+the others nothing.
+
+Messages (JSON objects, ``"v": SCHEMA_VERSION``; the schemas are in
+``navfuse/feed/schema/``): ``pose``, ``event``, ``fix``, ``frame`` from the
+server; ``subscribe`` from clients (``{"type": "subscribe", "kinds": [...],
+"rate_hz": {"pose": 10}}``); ``error`` back for a malformed one.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+SCHEMA_VERSION = 1
+KINDS = ("pose", "event", "fix", "frame")
+DEFAULT_RATE_HZ = {"pose": 50.0}
+SCHEMA_DIR = Path(__file__).with_name("schema")
+
+
+def pose_message(sol, lla: Optional[tuple] = None) -> dict:
+    """The ``pose`` message of a :class:`navfuse.types.NavSolution` (angles in degrees, as trajectory.csv)."""
+    from navfuse.geo import euler_from_R_enu_frd
+
+    roll, pitch, yaw = euler_from_R_enu_frd(sol.R_enu_body)
+    lat, lon, alt = sol.lla if lla is None else lla
+    return {"type": "pose", "v": SCHEMA_VERSION, "t": float(sol.t), "lat": float(lat), "lon": float(lon),
+            "alt": float(alt), "enu": [float(x) for x in sol.p_enu], "vel_enu": [float(x) for x in sol.v_enu],
+            "rpy_deg": [math.degrees(roll), math.degrees(pitch), math.degrees(yaw)],
+            "sigma_enu": [float(x) for x in sol.sigma_enu_m], "gnss_state": sol.gnss_state}
+
+
+@dataclass(eq=False)  # identity: one per connection, a dict key of the server's
+class ClientState:
+    kinds: set = field(default_factory=lambda: set(KINDS))
+    rate_hz: dict = field(default_factory=lambda: dict(DEFAULT_RATE_HZ))
+    max_queue: int = 256
+    queue: deque = field(default_factory=deque)
+    last_t: dict = field(default_factory=dict)  # kind -> log time of the last message queued
+    dropped: int = 0
+    sent: int = 0
+    bad_messages: int = 0
+
+    def offer(self, msg: dict) -> bool:
+        """Queue ``msg`` if subscribed and due; drop the oldest when full. True if queued."""
+        kind = msg["type"]
+        if kind not in self.kinds:
+            return False
+        rate = self.rate_hz.get(kind)
+        t = msg.get("t")
+        if rate and t is not None:
+            last = self.last_t.get(kind)
+            if last is not None and t - last < 1.0 / rate - 1e-9:
+                return False
+            self.last_t[kind] = t
+        if len(self.queue) >= self.max_queue:
+            self.queue.popleft()
+            self.dropped += 1
+        self.queue.append(msg)
+        return True
+
+
+class SubscribeError(ValueError):
+    pass
+
+
+def parse_client_message(text) -> dict:
+    """A client's message as a dict, or :class:`SubscribeError` saying what is wrong with it."""
+    try:
+        m = json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise SubscribeError(f"not JSON ({e})") from None
+    if not isinstance(m, dict) or m.get("type") != "subscribe":
+        raise SubscribeError('expected {"type": "subscribe", "kinds": [...], "rate_hz": {...}}')
+    kinds = m.get("kinds", list(KINDS))
+    if not isinstance(kinds, list) or any(k not in KINDS for k in kinds):
+        raise SubscribeError(f"kinds must be a list of {', '.join(KINDS)}")
+    rates = m.get("rate_hz", {})
+    if not isinstance(rates, dict) or any(k not in KINDS or not isinstance(v, (int, float)) or not 0 < v <= 1000
+                                          for k, v in rates.items()):
+        raise SubscribeError("rate_hz must map kinds to rates in (0, 1000] Hz")
+    return {"kinds": kinds, "rate_hz": {k: float(v) for k, v in rates.items()}}
+
+
+class Hub:
+    def __init__(self, max_queue: int = 256):
+        self.max_queue = max_queue
+        self.clients: list[ClientState] = []
+        self.published = 0
+        self._gone = {"dropped": 0, "bad_messages": 0, "sent": 0}  # counts of clients that left
+
+    def add(self) -> ClientState:
+        c = ClientState(max_queue=self.max_queue)
+        self.clients.append(c)
+        return c
+
+    def remove(self, c: ClientState) -> None:
+        if c in self.clients:
+            self.clients.remove(c)
+            for k in self._gone:
+                self._gone[k] += getattr(c, k)
+
+    def publish(self, msg: dict) -> int:
+        """Offer ``msg`` to every client; returns how many queued it."""
+        self.published += 1
+        return sum(c.offer(msg) for c in self.clients)
+
+    def stats(self) -> dict:
+        return {"clients": len(self.clients), "published": self.published,
+                **{k: v + sum(getattr(c, k) for c in self.clients) for k, v in self._gone.items()}}
