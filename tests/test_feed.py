@@ -27,7 +27,7 @@ def test_decimation_and_drop_oldest():
     queued = [c.offer({"type": "pose", "t": 0.01 * k}) for k in range(100)]  # 1 s at 100 Hz
     assert sum(queued) == 10  # one per 0.1 s of message time
     assert len(c.queue) == 3 and c.dropped == 7  # nobody read: the oldest went, counted
-    assert [m["t"] for m in c.queue] == pytest.approx([0.7, 0.8, 0.9])
+    assert [m["t"] for m, _ in c.queue] == pytest.approx([0.7, 0.8, 0.9])  # offered unserialised: dicts
     c.kinds = {"event"}
     assert not c.offer({"type": "pose", "t": 5.0})
 

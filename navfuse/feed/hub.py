@@ -50,9 +50,15 @@ class ClientState:
     dropped: int = 0
     sent: int = 0
     bad_messages: int = 0
+    latency_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))  # entered -> left, per message
 
-    def offer(self, msg: dict) -> bool:
-        """Queue ``msg`` if subscribed and due; drop the oldest when full. True if queued."""
+    def offer(self, msg: dict, t_in: Optional[float] = None, text: Optional[str] = None) -> bool:
+        """Queue ``msg`` if subscribed and due; drop the oldest when full. True if queued.
+
+        ``t_in``: the wall time (``time.perf_counter``) its input entered the
+        estimator; the writer turns it into a latency once the message is sent.
+        ``text``: ``msg`` already serialised (once for every client).
+        """
         kind = msg["type"]
         if kind not in self.kinds:
             return False
@@ -66,7 +72,7 @@ class ClientState:
         if len(self.queue) >= self.max_queue:
             self.queue.popleft()
             self.dropped += 1
-        self.queue.append(msg)
+        self.queue.append((msg if text is None else text, t_in))
         return True
 
 
@@ -98,6 +104,7 @@ class Hub:
         self.clients: list[ClientState] = []
         self.published = 0
         self._gone = {"dropped": 0, "bad_messages": 0, "sent": 0}  # counts of clients that left
+        self.latencies_ms: list = []  # per client that left: its message latencies
 
     def add(self) -> ClientState:
         c = ClientState(max_queue=self.max_queue)
@@ -109,11 +116,13 @@ class Hub:
             self.clients.remove(c)
             for k in self._gone:
                 self._gone[k] += getattr(c, k)
+            self.latencies_ms.append(list(c.latency_ms))
 
-    def publish(self, msg: dict) -> int:
+    def publish(self, msg: dict, t_in: Optional[float] = None) -> int:
         """Offer ``msg`` to every client; returns how many queued it."""
         self.published += 1
-        return sum(c.offer(msg) for c in self.clients)
+        text = json.dumps(msg)
+        return sum(c.offer(msg, t_in, text) for c in self.clients)
 
     def stats(self) -> dict:
         return {"clients": len(self.clients), "published": self.published,

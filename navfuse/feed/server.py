@@ -21,6 +21,8 @@ import time
 from typing import Optional
 from urllib.parse import parse_qs, urlparse
 
+import numpy as np
+
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -63,7 +65,7 @@ class FeedServer:
                     sub = parse_client_message(text)
                 except SubscribeError as e:
                     c.bad_messages += 1
-                    c.queue.append({"type": "error", "v": SCHEMA_VERSION, "detail": str(e)})
+                    c.queue.append(({"type": "error", "v": SCHEMA_VERSION, "detail": str(e)}, None))
                     wake.set()
                     continue
                 c.kinds = set(sub["kinds"])
@@ -72,8 +74,11 @@ class FeedServer:
         async def write() -> None:
             while True:
                 while c.queue:
-                    await ws.send(json.dumps(c.queue.popleft()))
+                    msg, t_in = c.queue.popleft()
+                    await ws.send(msg if isinstance(msg, str) else json.dumps(msg))
                     c.sent += 1
+                    if t_in is not None:
+                        c.latency_ms.append((time.perf_counter() - t_in) * 1e3)
                 if self.done.is_set():
                     return
                 await wake.wait()
@@ -112,23 +117,28 @@ async def produce(log: str, hub: Hub, server: FeedServer, speed: float, config=N
             t0_log = rec.t
         if speed > 0:
             delay = (rec.t - t0_log) / speed - (loop.time() - wall0)
-            if delay > 0.002:
+            if delay > 0:
                 await asyncio.sleep(delay)
         elif time.perf_counter() - last_yield > 0.005:
-            await asyncio.sleep(0)  # let the writers run
+            await asyncio.sleep(0)  # as fast as it goes: let the writers run now and then
             last_yield = time.perf_counter()
         if isinstance(rec, StreamEvent):
             continue
+        t_in = time.perf_counter()
+        produced = False
         for sol in est.step(rec):
-            hub.publish(pose_message(sol))
+            hub.publish(pose_message(sol), t_in)
             poses += 1
+            produced = True
             if odometry is not None:
                 odometry.offer(sol)
         while n_events < len(est.events):
             e = est.events[n_events]
-            hub.publish({"type": "event", "v": SCHEMA_VERSION, **e})
+            hub.publish({"type": "event", "v": SCHEMA_VERSION, **e}, t_in)
             n_events += 1
         server.wake_all()
+        if produced and speed > 0:
+            await asyncio.sleep(0)  # in real time the writers send each pose before the next record
     est.finish()
     server.wake_all()
     return {"poses": poses, "events": n_events}
@@ -164,5 +174,9 @@ async def serve(log: str, bind: str = "127.0.0.1", port: int = 8765, speed: floa
         while any(c.queue for c in hub.clients):  # let the writers flush
             await asyncio.sleep(0.01)
         ws_server.close()
-    return {**counts, **hub.stats(), "refused": server.refused,
+    lat = [x for per in hub.latencies_ms for x in per]
+    latency = {"p50": float(np.percentile(lat, 50)), "p95": float(np.percentile(lat, 95)),
+               "per_client_p95": [float(np.percentile(per, 95)) if per else None for per in hub.latencies_ms]} \
+        if lat else {}
+    return {**counts, **hub.stats(), "latency_ms": latency, "refused": server.refused,
             "odometry_sent": odometry.sent if odometry is not None else 0}
