@@ -198,13 +198,14 @@ def cmd_bench(args) -> int:
 def cmd_overlay(args) -> int:
     from navfuse.ar.run_overlay import OverlayError, overlay_run
     from navfuse.io.frames import FramesError
+    from navfuse.report.runio import RunError
     from navfuse.sim.route import RouteError
     from navfuse.terrain.dem import TerrainError
 
     try:
         result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=_interactive(),
                              route_file=args.route, targets_file=args.targets, klv_out=args.klv_out)
-    except (OverlayError, FramesError, TerrainError, RouteError) as e:
+    except (OverlayError, FramesError, TerrainError, RouteError, RunError) as e:
         raise UsageError(str(e)) from None
     print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
           f"per frame; primitives in {result['primitives']}; stills: {', '.join(st['path'] for st in result['stills'])}")

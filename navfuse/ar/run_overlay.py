@@ -22,6 +22,7 @@ import numpy as np
 
 from navfuse.ar.overlay import LineOfSight, View, draw, primitives
 from navfuse.ar.scene import RouteProgress, scene_from_files
+from navfuse.report.runio import load_fixes, load_innovations, load_run
 
 HUD_STATE = {"trusted": "trusted", "probation": "probation", "suspect": "SUSPECT", "rejected": "SPOOFED"}
 
@@ -52,23 +53,7 @@ def track_attitudes(run_dir: Path) -> np.ndarray:
                          for r in csv.DictReader(f)])
 
 
-def _gnss_times(run_dir: Path) -> np.ndarray:
-    path = run_dir / "innovations.csv"
-    if not path.is_file():
-        return np.zeros(0)
-    with open(path, newline="") as f:
-        return np.array([float(r["t"]) for r in csv.DictReader(f) if r["source"] == "gnss"])
-
-
-def _fixes(run_dir: Path) -> list:
-    path = run_dir / "fixes.csv"
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return [(float(r["t"]), r["source"]) for r in csv.DictReader(f) if r["accepted"] == "1"]
-
-
-def _route(world, config: dict, route_file: Optional[str]):
+def route_for(world, config: dict, route_file: Optional[str] = None):
     """The route to draw: ``route_file``, else the world's, else the MISSION_ITEM_INT the run's log carries."""
     from navfuse.sim.route import read_route, route_from_mission_items
 
@@ -108,7 +93,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     manifest = (config.get("world") or {}).get("manifest")
     world = load_world(Path(manifest).parent if manifest else src)
     frames, _ = read_frames_csv(src)
-    route = _route(world, config, route_file)
+    route = route_for(world, config, route_file)
     targets_path = targets_file or world.targets_path
     targets = read_targets(targets_path) if targets_path else []
     scene = scene_from_files(world, route, targets)
@@ -122,8 +107,11 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         R_body = track_attitudes(run_dir)
         Path(klv_out).parent.mkdir(parents=True, exist_ok=True)
         klv_file = open(klv_out, "wb")
-    t_gnss = _gnss_times(run_dir)
-    fixes = _fixes(run_dir)
+    run = load_run(run_dir)
+    inn = load_innovations(run) or {}
+    t_gnss = inn["gnss"][0] if "gnss" in inn else np.zeros(0)
+    fx = load_fixes(run, world.frame)
+    fixes = [] if fx is None else [(t, src) for t, a, src in zip(fx["t"], fx["accepted"], fx["source"]) if a == 1]
     t_fix = [f[0] for f in fixes]
     out_mp4 = Path(out_mp4)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)

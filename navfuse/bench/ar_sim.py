@@ -83,14 +83,14 @@ def run_ar_sim(out_dir, duration_s: float = 180.0, seed: int = 1) -> dict:
     import open3d as o3d
 
     from navfuse.ar.overlay import LineOfSight, View, draw, primitives
-    from navfuse.ar.run_overlay import track_world_enu
+    from navfuse.ar.run_overlay import route_for, track_world_enu
     from navfuse.ar.scene import RouteProgress, scene_from_files
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.gnss.attacks import parse_spec
     from navfuse.io.frames import read_frames_csv
     from navfuse.register.fix import R_enu_cam_of
     from navfuse.replay import replay
-    from navfuse.sim.route import read_route, read_targets
+    from navfuse.sim.route import read_targets
     from navfuse.sim.simulate import SimConfig, simulate
     from navfuse.sim.world import load_world
 
@@ -103,8 +103,7 @@ def run_ar_sim(out_dir, duration_s: float = 180.0, seed: int = 1) -> dict:
     runs = {"clean": dict(config=NavigatorConfig(integrity=True), frames=frames, world=world),
             "spoofed": dict(config=NavigatorConfig(integrity=True), frames=frames, world=world, attacks=ramp),
             "spoofed_gps_only": dict(estimator="gnss", attacks=ramp)}
-    scene = scene_from_files(world, read_route(world.route_path) if world.route_path else None,
-                             read_targets(world.targets_path) if world.targets_path else [])
+    scene = scene_from_files(world, route_for(world, {}), read_targets(world.targets_path) if world.targets_path else [])
     t_true, p_true = _truth(sim, world)
     result = {"sim_flight": {"duration_s": duration_s, "frames": len(frames), "targets": len(scene.beacons)},
               "sim_target_px_error": {}}

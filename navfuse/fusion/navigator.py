@@ -380,8 +380,7 @@ class Navigator:
         sol = self.predict(g.t)
         if v_g is None or sol is None:
             return True
-        s = (g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps)
-        s = max(s, self.cfg.gnss_vel_sigma_floor_mps) * scale
+        s = self._gnss_velocity_sigma(g, scale)
         n = 3 if np.isfinite(v_g[2]) else 2  # GPS_RAW_INT has no vertical velocity
         d = (v_g - sol.v_enu)[:n]
         S = (np.asarray(sol.covariance)[6:9, 6:9] + np.diag([s * s, s * s, (1.5 * s) ** 2]))[:n, :n]
@@ -395,7 +394,13 @@ class Navigator:
             self.counters["gnss_velocity_rejected"] = self.counters.get("gnss_velocity_rejected", 0) + 1
         return ok
 
+    def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
+        """Horizontal 1-sigma of the receiver's velocity: its own figure, else the default, floored, times ``scale``."""
+        s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps
+        return max(s, self.cfg.gnss_vel_sigma_floor_mps) * scale
+
     def _gnss_velocity_enu(self, g: GnssFix) -> Optional[np.ndarray]:
+        """The receiver's velocity in ENU (vertical NaN when it gives none); None when not used or not given."""
         if not self.cfg.use_gnss_velocity or g.vel_ned_mps is None:
             return None
         v_ned = np.asarray(g.vel_ned_mps, dtype=float)
@@ -428,14 +433,12 @@ class Navigator:
             factors = [gtsam.GPSFactorArm(X(k), p, self._lever, noise)]
         else:
             factors = [gtsam.GPSFactor(X(k), p, noise)]
-        if use_velocity and self.cfg.use_gnss_velocity and g.vel_ned_mps is not None:
-            v_ned = np.asarray(g.vel_ned_mps, dtype=float)
-            if np.all(np.isfinite(v_ned[:2])):
-                s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps
-                s = max(s, self.cfg.gnss_vel_sigma_floor_mps) * scale
-                su = s * 1.5 if math.isfinite(v_ned[2]) else 1e3
-                v_enu = np.array([v_ned[1], v_ned[0], -v_ned[2] if math.isfinite(v_ned[2]) else 0.0])
-                factors.append(gtsam.PriorFactorVector(V(k), v_enu, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
+        v_enu = self._gnss_velocity_enu(g) if use_velocity else None
+        if v_enu is not None:
+            s = self._gnss_velocity_sigma(g, scale)
+            su = s * 1.5 if math.isfinite(v_enu[2]) else 1e3
+            v_enu = np.array([v_enu[0], v_enu[1], v_enu[2] if math.isfinite(v_enu[2]) else 0.0])
+            factors.append(gtsam.PriorFactorVector(V(k), v_enu, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
         return factors
 
     # ------------------------------------------------------------------ alignment
