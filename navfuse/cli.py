@@ -217,6 +217,7 @@ def cmd_serve(args) -> int:
 
     from navfuse.feed.server import ServeError, check_bind, serve
     from navfuse.gnss.attacks import SpecError, parse_spec
+    from navfuse.io.live import is_live_url
     from navfuse.replay import load_config
 
     try:
@@ -224,18 +225,45 @@ def cmd_serve(args) -> int:
         check_bind(args.bind, args.token)
     except (SpecError, ServeError) as e:
         raise UsageError(str(e)) from None
-    if not os.path.isfile(args.log):
-        raise UsageError(f"{args.log}: no such file (serve replays a log; live links come with the live feed issue)")
+    live = is_live_url(args.source)
+    if not live and not os.path.isfile(args.source):
+        raise UsageError(f"{args.source}: no such file (SOURCE is a log, or a live link such as udpin:0.0.0.0:14550)")
+    if args.klv_out and not args.frames:
+        raise UsageError("--klv-out needs --frames (one ST 0601 packet per camera frame)")
     config = load_config(args.config)
-    print(f"navfuse: feed on ws://{args.bind}:{args.port}/ ({args.speed:g}x real time"
-          f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}); Ctrl-C stops", file=sys.stderr)
+    frames = _frame_outputs(args, None if live else args.source)
+    print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if args.token else ''}, "
+          f"feed ws://{args.bind}:{args.port}/feed; "
+          f"{'live link ' + args.source if live else f'{args.speed:g}x real time'}"
+          f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}"
+          f"{', KLV to ' + args.klv_out if args.klv_out else ''}; Ctrl-C stops", file=sys.stderr)
     try:
-        stats = asyncio.run(serve(args.log, args.bind, args.port, args.speed, args.token, config, attacks,
-                                  args.mavlink_out, exit_at_end=not args.forever))
-    except ServeError as e:
-        raise UsageError(str(e)) from None
+        stats = asyncio.run(serve(args.source, args.bind, args.port, args.speed, args.token, config, attacks,
+                                  args.mavlink_out, exit_at_end=not args.forever, frames=frames,
+                                  idle_timeout_s=args.idle_timeout))
+    except (ServeError, OSError) as e:
+        raise UsageError(f"serve: {e}") from None
     print(json.dumps(stats))
     return 0
+
+
+def _frame_outputs(args, log: Optional[str]):
+    """``--frames``/``--world``/``--route``/``--targets``/``--klv-out`` of serve as a FrameOutputs (None: no frames)."""
+    frames, world = _frames_and_world(args)
+    if frames is None:
+        return None
+    from navfuse.ar.run_overlay import route_for
+    from navfuse.feed.frames import FrameOutputs, KlvSink
+    from navfuse.sim.route import RouteError, read_targets
+
+    try:
+        route = route_for(world, {"log": log}, args.route)
+        targets_path = args.targets or world.targets_path
+        targets = read_targets(targets_path) if targets_path else []
+        klv = KlvSink(args.klv_out) if args.klv_out else None
+    except (RouteError, ValueError, OSError) as e:
+        raise UsageError(str(e)) from None
+    return FrameOutputs(frames, world, route, targets, klv)
 
 
 def cmd_report(args) -> int:
@@ -401,16 +429,23 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
     sp.set_defaults(func=cmd_report)
 
-    sp = sub.add_parser("serve", help="a log replayed in real time through the Navigator, as a live WebSocket feed")
-    sp.add_argument("log")
-    sp.add_argument("--speed", type=float, default=1.0, help="times real time (0: as fast as it goes)")
+    sp = sub.add_parser("serve", help="a log replayed in real time, or a live MAVLink link, through the Navigator: "
+                                      "a WebSocket feed and the browser overlay page")
+    sp.add_argument("source", metavar="SOURCE", help="a log, or a live link as pymavlink names it (udpin:HOST:PORT)")
+    sp.add_argument("--frames", help="frames.csv or its directory: visual fixes, overlay primitives, the page's video")
+    sp.add_argument("--world", help="world directory (default: the frames' directory)")
+    sp.add_argument("--route", help="route file to draw (default: the world's, else the log's mission)")
+    sp.add_argument("--targets", help="GeoJSON targets to draw (default: the world's)")
+    sp.add_argument("--speed", type=float, default=1.0, help="times real time for a log (0: as fast as it goes)")
     sp.add_argument("--port", type=int, default=8765)
     sp.add_argument("--bind", default="127.0.0.1", help="address to listen on (other than loopback: needs --token)")
     sp.add_argument("--token", help="clients must connect with ?token=TOKEN")
     sp.add_argument("--mavlink-out", help="send ODOMETRY here, e.g. udpout:127.0.0.1:14550")
+    sp.add_argument("--klv-out", help="one ST 0601 packet per frame: udp://HOST:PORT or a file")
     sp.add_argument("--config", help="NavigatorConfig JSON, as for replay")
     sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")
-    sp.add_argument("--forever", action="store_true", help="keep serving after the log ends")
+    sp.add_argument("--idle-timeout", type=float, help="a live link ends after this many seconds of silence")
+    sp.add_argument("--forever", action="store_true", help="keep serving after the source ends")
     sp.set_defaults(func=cmd_serve)
 
     sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)")

@@ -37,17 +37,19 @@ FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h", 
                  "quality"]
 
 
-class _FrameFeed:
+class FrameFeed:
     """Camera frames in time order, registered against the world when the replay reaches their time.
 
     fixes.csv positions (fix and prior) are in the *world's* ENU frame.
 
     The prior is the estimator's own prediction at the frame's time (so a
     drifted or spoofed estimate is what the front end must correct); every
-    frame gives a row in fixes.csv, a fix or the reason there is none.
+    frame gives a row in fixes.csv, a fix or the reason there is none
+    (``on_row``: called with each row; ``process`` also returns it as a dict,
+    the live feed's ``fix`` message).
     """
 
-    def __init__(self, frames, world, writer):
+    def __init__(self, frames, world, on_row: Optional[Callable[[list], None]] = None):
         from navfuse.register.fix import OrthoFrontEnd
         from navfuse.register.render3d2d import RenderFrontEnd
 
@@ -55,7 +57,7 @@ class _FrameFeed:
         self.k = 0
         self.world = world
         self.fronts = {"ortho": OrthoFrontEnd(world), "render": RenderFrontEnd(world)}
-        self.w = writer
+        self.on_row = on_row
         self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0,
                        "by_source": {k: {"frames": 0, "fixes": 0} for k in self.fronts}}
         self.reasons: dict[str, int] = {}
@@ -66,13 +68,13 @@ class _FrameFeed:
             self.k += 1
             yield self.frames[self.k - 1]
 
-    def process(self, est, frame) -> None:
+    def process(self, est, frame) -> dict:
+        """Register ``frame`` at the estimator's prediction, fuse the fix if it passes; the fixes.csv row."""
         self.counts["frames"] += 1
         prior = est.predict(frame.t)
         if prior is None or est.frame is None:
             self.counts["no_prior"] += 1
-            self._row(frame.t, "-", None, "the estimator is not initialised", None, {})
-            return
+            return self._row(frame.t, "-", None, "the estimator is not initialised", None, {})
         # The navigator's ENU frame (its first fix) and the world's differ: go through ECEF.
         wf, nf = self.world.frame, est.frame
         R_w_n = wf.R_enu_ecef @ nf.R_enu_ecef.T
@@ -120,14 +122,19 @@ class _FrameFeed:
             est.observe_fix(to_nav(res.candidate))  # evidence for the integrity monitor, not fused
         key = re.sub(r"[-+]?\d+(\.\d+)?", "N", res.reason.split(" (")[0]) if res.fix is None else res.reason
         self.reasons[key] = self.reasons.get(key, 0) + 1
-        self._row(frame.t, source, res.fix, res.reason, p_world, res.quality)
+        return self._row(frame.t, source, res.fix, res.reason, p_world, res.quality)
 
-    def _row(self, t, source, fix, reason, prior_p, quality) -> None:
+    def _row(self, t, source, fix, reason, prior_p, quality) -> dict:
         p = fix.T_enu_body if fix is not None else [math.nan] * 3
         pp = prior_p if prior_p is not None else [math.nan] * 3
         sig = math.sqrt(0.5 * (fix.covariance[0, 0] + fix.covariance[1, 1])) if fix is not None else math.nan
-        self.w.writerow([f"{t:.4f}", source, int(fix is not None), reason, *(f"{x:.3f}" for x in p), f"{sig:.3f}",
+        if self.on_row is not None:
+            self.on_row([f"{t:.4f}", source, int(fix is not None), reason, *(f"{x:.3f}" for x in p), f"{sig:.3f}",
                          *(f"{x:.3f}" for x in pp), json.dumps(quality, sort_keys=True)])
+        return {"t": float(t), "source": source, "accepted": fix is not None, "reason": reason,
+                "enu": None if fix is None else [float(x) for x in p],
+                "sigma_h_m": None if fix is None else float(sig),
+                "prior_enu": None if prior_p is None else [float(x) for x in pp]}
 
 
 def choose_front_end(world, frame, p_enu: np.ndarray, max_off_nadir_deg: float = 30.0,
@@ -322,7 +329,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         wf.writerow(FIXES_COLUMNS)
         wi = csv.writer(fi)
         wi.writerow(INNOVATION_COLUMNS)
-        feed = _FrameFeed(frames, world, wf) if frames and world is not None else None
+        feed = FrameFeed(frames, world, wf.writerow) if frames and world is not None else None
         w = csv.writer(f)
         w.writerow(TRAJECTORY_COLUMNS)
         ws = csv.writer(fs)

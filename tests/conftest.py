@@ -27,3 +27,24 @@ def sitl_tlog() -> Path:
 @pytest.fixture
 def quad_dir() -> Path:
     return need_shared(QUAD_DIR)
+
+
+@pytest.fixture(scope="session")
+def nadir_flight(tmp_path_factory):
+    """40 s over the bundled world, nadir camera at 2 Hz (320x240), and a route drawn on the ground along its
+    track (``ground_route.json``: a waypoint every 8 s, 5 m above the terrain, so a nadir view shows its legs)."""
+    import csv
+    import json
+
+    from navfuse.sim.camera import CameraModel
+    from navfuse.sim.simulate import SimConfig, simulate
+
+    out = tmp_path_factory.mktemp("nadir_flight")
+    cfg = SimConfig(duration_s=40.0, gimbal="nadir", seed=11, camera=CameraModel(width=320, height=240))
+    simulate(cfg, out, progress=False)
+    with open(out / "truth.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    wps = [{"lat": float(r["lat"]), "lon": float(r["lon"]), "alt": 5.0, "frame": "terrain"}
+           for r in rows[::int(8.0 / (float(rows[1]["t"]) - float(rows[0]["t"])))]]
+    (out / "ground_route.json").write_text(json.dumps(wps))
+    return out

@@ -147,3 +147,235 @@ def test_serve_end_to_end_matches_the_offline_replay(tmp_path):
 
     stats2 = asyncio.run(with_token())
     assert refused == [4001] and stats2["refused"] == 1
+
+
+def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_flight, tmp_path):
+    """Poses as `navfuse replay --frames` wrote them; frames keyed to the replay's frame times with the
+    primitives `navfuse overlay` drew; fixes with their verdicts; one KLV datagram per frame, decoded by our
+    decoder and the stanag4609 oracle, at the served pose."""
+    import websockets
+
+    from navfuse.ar.run_overlay import overlay_run
+    from navfuse.io.klv import decode_packet
+    from navfuse.replay import replay
+    from test_web import _frame_outputs
+
+    st = pytest.importorskip("stanag4609", reason="stanag4609 (dev extra) is the KLV oracle")
+    log, route = nadir_flight / "flight.tlog", str(nadir_flight / "ground_route.json")
+    fo = _frame_outputs(nadir_flight)
+    from navfuse.feed.frames import KlvSink
+
+    klv_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    klv_rx.bind(("127.0.0.1", 0))
+    klv_rx.settimeout(0.2)
+    fo.klv = KlvSink(f"udp://127.0.0.1:{klv_rx.getsockname()[1]}")
+    port = _free_port()
+    msgs = []
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(str(log), port=port, speed=10.0, frames=fo, max_queue=100_000,
+                                         wait_for_clients=1, ready=ready))
+        await ready.wait()
+        async with websockets.connect(f"ws://127.0.0.1:{port}/feed", max_size=None) as ws:
+            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose", "fix", "frame"],
+                                      "rate_hz": {"pose": 1000}}))
+            async for text in ws:
+                msgs.append(json.loads(text))
+        return await task
+
+    t0 = time.perf_counter()
+    stats = asyncio.run(main())
+    wall = time.perf_counter() - t0
+    datagrams = []
+    while True:
+        try:
+            datagrams.append(klv_rx.recv(65536))
+        except socket.timeout:
+            break
+    klv_rx.close()
+
+    frames, world = fo.feed.frames, fo.world
+    replay(str(log), str(tmp_path / "run"), frames=frames, world=world, frames_source=str(nadir_flight))
+    ov = overlay_run(tmp_path / "run", tmp_path / "ov.mp4", n_stills=0, progress=False, route_file=route)
+    with open(tmp_path / "run" / "trajectory.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(tmp_path / "run" / "fixes.csv", newline="") as f:
+        fix_rows = list(csv.DictReader(f))
+    offline_prims = [json.loads(x) for x in open(ov["primitives"])]
+
+    poses = [m for m in msgs if m["type"] == "pose"]
+    assert stats["dropped"] == 0 and len(poses) == len(rows) == stats["poses"]
+    assert wall < 40.0 / 10.0 * 3  # 40 s of flight at 10x, with the registration of every frame inline
+    half_ulp = 0.5e-4 + 1e-9  # the CSV keeps 4 decimals of metres, 9 of degrees
+    for m, r in zip(poses, rows):
+        assert abs(m["t"] - float(r["t"])) <= 0.5e-6 + 1e-9
+        assert abs(m["lat"] - float(r["lat"])) <= 0.5e-9 + 1e-12 and abs(m["lon"] - float(r["lon"])) <= 0.5e-9 + 1e-12
+        assert np.all(np.abs(np.array(m["enu"]) - [float(r[c]) for c in "enu"]) <= half_ulp)
+        assert m["gnss_state"] == r["gnss_state"]
+    fixes = [m for m in msgs if m["type"] == "fix"]
+    assert [round(m["t"], 4) for m in fixes] == [float(r["t"]) for r in fix_rows]
+    assert [int(m["accepted"]) for m in fixes] == [int(r["accepted"]) for r in fix_rows]
+    assert sum(m["accepted"] for m in fixes) >= 20  # the poses compared above had visual fixes fused
+    served = [m for m in msgs if m["type"] == "frame"]
+    assert [m["t"] for m in served] == [p["t"] for p in offline_prims] and len(served) >= 40  # from the first output
+    for m, p in zip(served, offline_prims):
+        q = m["prims"]
+        assert [(leg["index"], leg["state"]) for leg in q["legs"]] == [(leg["index"], leg["state"]) for leg in p["legs"]]
+        for la, lb in zip(q["legs"], p["legs"]):
+            # a segment a pixel long at the image border may be in one and not the other (sub-mm apart)
+            long_a, long_b = ([s for s in leg["segments"] if np.hypot(*np.subtract(s["a"], s["b"])) > 2.0]
+                              for leg in (la, lb))
+            assert len(long_a) == len(long_b)
+            for sa, sb in zip(long_a, long_b):
+                assert np.allclose(sa["a"] + sa["b"], sb["a"] + sb["b"], atol=1.0) and sa["hidden"] == sb["hidden"]
+        assert [(t["id"], t["hidden"]) for t in q["targets"]] == [(t["id"], t["hidden"]) for t in p["targets"]]
+        for ta, tb in zip(q["targets"], p["targets"]):
+            assert np.allclose(ta["ground"], tb["ground"], atol=0.11)
+        assert {k: q["hud"][k] for k in ("GNSS", "fix")} == {k: p["hud"][k] for k in ("GNSS", "fix")}
+        err = [float(h["est. error"].split()[0]) for h in (q["hud"], p["hud"])]
+        assert abs(err[0] - err[1]) <= 0.1 + 1e-9  # one rounding step: the CSV keeps 4 decimals of sigma
+    assert any(leg["segments"] for m in served for leg in m["prims"]["legs"])
+    from jsonschema import Draft202012Validator
+
+    from navfuse.feed.hub import SCHEMA_DIR
+
+    for kind, items in (("frame", served), ("fix", fixes)):
+        v = Draft202012Validator(json.loads((SCHEMA_DIR / f"{kind}.v1.json").read_text()))
+        for m in items:
+            v.validate(m)
+    # KLV: one datagram per frame, checksummed, at the frame's time and the served pose
+    assert len(datagrams) == len(served) == stats["klv_sent"]
+    by_t = {m["t"]: m for m in poses}
+    for d, fr in zip(datagrams, served):
+        pkt, end = decode_packet(d)
+        assert end == len(d) and pkt.checksum_ok
+        oracle = {f.definition.tag: f.value for f in st.decode_uas_local_set(d).fields}
+        assert pkt.values["precision_time_stamp_us"] == round(fr["t"] * 1e6)
+        pose = by_t[fr["pose_t"]]
+        assert oracle[13] == pytest.approx(pose["lat"], abs=1e-6) and oracle[14] == pytest.approx(pose["lon"], abs=1e-6)
+        assert pkt.values["sensor_latitude_deg"] == pytest.approx(oracle[13], abs=1e-12)
+
+
+def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
+    """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink (as a vehicle's
+    telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost."""
+    import websockets
+    from pymavlink import mavutil
+
+    from navfuse.replay import replay
+
+    log = nadir_flight / "flight.tlog"
+    mav_port, ws_port = _free_port(socket.SOCK_DGRAM), _free_port()
+    sent = []
+
+    def vehicle():
+        src = mavutil.mavlink_connection(str(log), dialect="all", robust_parsing=True)
+        out = mavutil.mavlink_connection(f"udpout:127.0.0.1:{mav_port}", dialect="all")
+        t0 = w0 = None
+        while (m := src.recv_msg()) is not None:
+            if m.get_type() == "BAD_DATA":
+                continue
+            if t0 is None:
+                t0, w0 = m._timestamp, time.monotonic()
+            delay = (m._timestamp - t0) / 10.0 - (time.monotonic() - w0)
+            if delay > 0:
+                time.sleep(delay)
+            out.write(m.get_msgbuf())
+            sent.append(m.get_type())
+
+    poses = []
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(f"udpin:127.0.0.1:{mav_port}", port=ws_port, idle_timeout_s=1.5,
+                                         max_queue=100_000, wait_for_clients=1, ready=ready))
+        await ready.wait()
+        async with websockets.connect(f"ws://127.0.0.1:{ws_port}/feed") as ws:
+            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose"], "rate_hz": {"pose": 1000}}))
+            threading.Thread(target=vehicle, daemon=True).start()
+            async for text in ws:
+                poses.append(json.loads(text))
+        return await task
+
+    stats = asyncio.run(main())
+    replay(str(log), str(tmp_path / "offline"))
+    with open(tmp_path / "offline" / "trajectory.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert stats["live"] == {"decode_errors": 0, "lost": 0, "imu_source": "HIGHRES_IMU", "gnss_source": "GPS_RAW_INT"}
+    assert len(sent) > 10_000 and len(poses) == len(rows) == stats["poses"]
+    for m, r in zip(poses, rows):
+        assert abs(m["t"] - float(r["t"])) <= 0.5e-6 + 1e-9
+        assert abs(m["lat"] - float(r["lat"])) <= 0.5e-9 + 1e-12 and abs(m["lon"] - float(r["lon"])) <= 0.5e-9 + 1e-12
+        assert m["gnss_state"] == r["gnss_state"]
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["serve", "/nonexistent/flight.tlog"], "no such file"),
+    (["serve", str(BUNDLED_PX4LOG), "--bind", "0.0.0.0"], "--token"),
+    (["serve", str(BUNDLED_PX4LOG), "--klv-out", "udp://127.0.0.1:5000"], "--klv-out needs --frames"),
+    (["serve", str(BUNDLED_PX4LOG), "--spoof", "step:start=oops"], "step"),
+])
+def test_serve_names_the_mistake_and_exits_2(argv, expected, capsys):
+    from navfuse.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0] and "Traceback" not in err[0]
+
+
+def test_a_bad_klv_destination_is_named(nadir_flight, capsys):
+    from navfuse.cli import main
+
+    assert main(["serve", str(nadir_flight / "flight.tlog"), "--frames", str(nadir_flight),
+                 "--klv-out", "udp://127.0.0.1"]) == 2
+    assert "expected udp://HOST:PORT" in capsys.readouterr().err
+
+
+def test_http_side_of_the_feed_port(nadir_flight):
+    """The page, the colours and the frames over plain HTTP; a token guards them as it guards the feed."""
+    import urllib.error
+    import urllib.request
+
+    from test_web import _frame_outputs
+
+    port = _free_port()
+    got = {}
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(str(nadir_flight / "flight.tlog"), port=port, speed=0.0, token="s3cret",
+                                         frames=_frame_outputs(nadir_flight), ready=ready, wait_for_clients=1))
+        await ready.wait()
+
+        def fetch(path):
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=10) as r:
+                    return r.status, r.headers["Content-Type"], r.read()
+            except urllib.error.HTTPError as e:
+                return e.code, None, b""
+
+        for path in ("/?token=s3cret", "/overlay.js?token=s3cret", "/colours.json?token=s3cret", "/",
+                     "/nothing?token=s3cret"):
+            got[path] = await asyncio.to_thread(fetch, path)
+        import websockets
+
+        async with websockets.connect(f"ws://127.0.0.1:{port}/feed?token=s3cret", max_size=None) as ws:
+            await ws.send(json.dumps({"type": "subscribe", "kinds": ["frame"]}))
+            first = json.loads(await ws.recv())
+            got["frame"] = await asyncio.to_thread(fetch, first["image"] + "?token=s3cret")
+            got["frame_no_token"] = await asyncio.to_thread(fetch, first["image"])
+            async for _ in ws:
+                pass
+        return await task
+
+    asyncio.run(main())
+    assert got["/?token=s3cret"][0] == 200 and b"<canvas" in got["/?token=s3cret"][2]
+    assert got["/overlay.js?token=s3cret"][1].startswith("text/javascript")
+    from navfuse.ar.scene import COLOURS
+
+    assert json.loads(got["/colours.json?token=s3cret"][2])["current"] == list(COLOURS["current"][::-1])  # RGB
+    assert got["/"][0] == 403 and got["/nothing?token=s3cret"][0] == 404
+    status, ctype, jpeg = got["frame"]
+    assert status == 200 and ctype == "image/jpeg" and jpeg[:2] == b"\xff\xd8"
+    assert got["frame_no_token"][0] == 403

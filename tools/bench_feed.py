@@ -1,13 +1,20 @@
 """Latency of the live feed: an IMU sample entering the Navigator to its pose leaving on the socket.
 
-    python tools/bench_feed.py --json docs/bench_feed.json [--speed 5] [--clients 10]
+    python tools/bench_feed.py --json docs/bench_feed.json [--speed 5] [--clients 10] [--flight DIR]
 
 The bundled real PX4 log served at ``--speed`` times real time on loopback to
 ``--clients`` WebSocket clients that each subscribe to poses at 50 Hz and read
 everything, first alone, then with one more client that connects, subscribes
 at 1000 Hz and never reads (its socket buffers fill, then its queue drops the
 oldest). Latency is taken by the server per message: from the wall time the
-IMU record entered ``Navigator.step`` to the return of that client's send.
+IMU record was due (its log time over the speed) to the return of that
+client's send, so a record taken late counts its lateness.
+
+``--flight DIR`` (a ``navfuse simulate`` output with frames): that flight
+served in real time with its frames (each registered, fused and drawn inline,
+as ``navfuse replay`` does), and the same flight sent over UDP by pymavlink in
+real time to ``serve udpin:`` (the live link; its 50 ms re-ordering window
+comes before the latency taken here).
 """
 import argparse
 import asyncio
@@ -32,11 +39,15 @@ async def reader(port: int, rate: float, read: bool) -> int:
     return n
 
 
-async def run(port: int, speed: float, clients: int, stalled: bool) -> dict:
+async def run(port: int, speed: float, clients: int, stalled: bool, source=str(LOG), frames=None,
+              on_ready=None) -> dict:
     ready = asyncio.Event()
     n_wait = clients + (1 if stalled else 0)
-    task = asyncio.create_task(serve(str(LOG), port=port, speed=speed, wait_for_clients=n_wait, ready=ready))
+    task = asyncio.create_task(serve(source, port=port, speed=speed, wait_for_clients=n_wait, ready=ready,
+                                     frames=frames, idle_timeout_s=2.0))
     await ready.wait()
+    if on_ready is not None:
+        on_ready()
     readers = [asyncio.create_task(reader(port, 50.0, True)) for _ in range(clients)]
     slow = asyncio.create_task(reader(port, 1000.0, False)) if stalled else None
     stats = await task
@@ -46,17 +57,65 @@ async def run(port: int, speed: float, clients: int, stalled: bool) -> dict:
     return {"clients": clients, "stalled_client": stalled, "poses_received_per_client": counts, **stats}
 
 
+def _frame_outputs(flight: Path):
+    from navfuse.ar.run_overlay import route_for
+    from navfuse.feed.frames import FrameOutputs
+    from navfuse.io.frames import read_frames_csv
+    from navfuse.sim.route import read_targets
+    from navfuse.sim.world import load_world
+
+    world = load_world(flight)
+    frames, _ = read_frames_csv(flight)
+    return FrameOutputs(frames, world, route_for(world, {"log": str(flight / "flight.tlog")}),
+                        read_targets(world.targets_path))
+
+
+def _send_tlog(log: Path, port: int, speed: float) -> None:
+    """The tlog's messages over UDP, each at its recorded arrival time over ``speed`` (a vehicle's link)."""
+    import threading
+    import time
+
+    from pymavlink import mavutil
+
+    def run():
+        src = mavutil.mavlink_connection(str(log), dialect="all", robust_parsing=True)
+        out = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="all")
+        t0 = w0 = None
+        while (m := src.recv_msg()) is not None:
+            if m.get_type() == "BAD_DATA":
+                continue
+            if t0 is None:
+                t0, w0 = m._timestamp, time.monotonic()
+            delay = (m._timestamp - t0) / speed - (time.monotonic() - w0)
+            if delay > 0:
+                time.sleep(delay)
+            out.write(m.get_msgbuf())
+
+    threading.Thread(target=run, daemon=True).start()
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--json")
     ap.add_argument("--speed", type=float, default=5.0)
     ap.add_argument("--clients", type=int, default=10)
     ap.add_argument("--port", type=int, default=8877)
+    ap.add_argument("--flight", help="a simulated flight directory: also serve it with frames, and as a live link")
     a = ap.parse_args()
     out = {"log": LOG.name, "speed": a.speed}
     out["readers_only"] = asyncio.run(run(a.port, a.speed, a.clients, False))
     out["with_a_stalled_client"] = asyncio.run(run(a.port + 1, a.speed, a.clients, True))
-    for k in ("readers_only", "with_a_stalled_client"):
+    kinds = ["readers_only", "with_a_stalled_client"]
+    if a.flight:
+        flight = Path(a.flight)
+        out["flight"] = str(flight)
+        out["flight_with_frames_1x"] = asyncio.run(run(a.port + 2, 1.0, a.clients, False, str(flight / "flight.tlog"),
+                                                       _frame_outputs(flight)))
+        udp = a.port + 3
+        out["live_udp_1x"] = asyncio.run(run(a.port + 4, 1.0, a.clients, False, f"udpin:127.0.0.1:{udp}",
+                                             on_ready=lambda: _send_tlog(flight / "flight.tlog", udp, 1.0)))
+        kinds += ["flight_with_frames_1x", "live_udp_1x"]
+    for k in kinds:
         r = out[k]
         print(k, "latency", r["latency_ms"].get("p50"), r["latency_ms"].get("p95"), "dropped", r["dropped"],
               "per-client p95", r["latency_ms"].get("per_client_p95"))

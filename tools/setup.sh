@@ -13,13 +13,16 @@ for i in "${!need_libs[@]}"; do
     missing+=("${need_pkgs[$i]}")
   fi
 done
+# The browser overlay page's test drives Debian's chromium through chromedriver (selenium).
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)
+command -v chromedriver >/dev/null 2>&1 || missing+=(chromium-driver)
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
-    echo "setup: installing system libraries: ${missing[*]}"
+    echo "setup: installing system packages: ${missing[*]}"
     apt-get update -qq >/dev/null
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
   else
-    echo "setup: warning: missing system libraries ${missing[*]} (install them with your package manager; Open3D needs them)" >&2
+    echo "setup: warning: missing system packages ${missing[*]} (install them with your package manager; Open3D needs the libraries, the web page's test the browser)" >&2
   fi
 fi
 

@@ -160,7 +160,7 @@ def primitives(view: View, scene: Scene, progress: Optional[RouteProgress], los:
             if not np.all(np.isfinite(uv)) or np.abs(uv).max() > 1e6:
                 continue
             ok, p0, p1 = cv2.clipLine(rect, tuple(int(round(x)) for x in uv[0]), tuple(int(round(x)) for x in uv[1]))
-            if ok:
+            if ok and p0 != p1:  # a segment that only touches the border is not drawn
                 segs.append({"a": list(p0), "b": list(p1), "hidden": bool(not (vis[j] and vis[j + 1]))})
         if segs:
             out["legs"].append({"index": i, "state": leg_states[i], "segments": segs})

@@ -13,7 +13,6 @@ from __future__ import annotations
 import bisect
 import csv
 import json
-import math
 import time
 from pathlib import Path
 from typing import Optional
@@ -29,6 +28,39 @@ HUD_STATE = {"trusted": "trusted", "probation": "probation", "suspect": "SUSPECT
 
 class OverlayError(ValueError):
     pass
+
+
+class OverlayStage:
+    """The AR stage of one world: a camera frame and the estimate at its time -> the primitives to draw.
+
+    The camera pose is the estimated position (world ENU) with the attitude of
+    the frame's own gimbal report (an earth-frame gimbal); the position sigmas
+    are the uncertainty. The route's progress advances with each call, so
+    frames go in time order. Used by the overlay video and by the live feed.
+    """
+
+    def __init__(self, world, route=None, targets=()):
+        self.scene = scene_from_files(world, route, list(targets))
+        self.progress = RouteProgress(self.scene)
+        self.los = LineOfSight(world.reference_renderer.scene)
+
+    def primitives(self, frame, p_enu: np.ndarray, sigma_enu: np.ndarray, hud: Optional[dict] = None) -> dict:
+        from navfuse.register.fix import R_enu_cam_of
+
+        p_enu, sigma_enu = np.asarray(p_enu, float), np.asarray(sigma_enu, float)
+        view = View(frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height, R_enu_cam_of(frame), p_enu,
+                    np.diag(sigma_enu ** 2))
+        self.progress.update(p_enu)
+        return primitives(view, self.scene, self.progress, self.los, hud, t=frame.t)
+
+
+def hud_of(t: float, gnss_state: str, gnss_denied: bool, last_fix: Optional[tuple], sigma_enu) -> dict:
+    """The HUD lines: GNSS integrity (or denied: no fix in 2 s), the last accepted visual fix
+    ``(t, front end)``, and the 95 % horizontal error radius of the estimate (``2.45 sigma_h``)."""
+    s = np.asarray(sigma_enu, float)
+    return {"GNSS": "denied" if gnss_denied else HUD_STATE.get(gnss_state, gnss_state),
+            "fix": f"{last_fix[1]} {t - last_fix[0]:.1f} s ago" if last_fix is not None else "none",
+            "est. error": f"{2.45 * float(np.hypot(s[0], s[1]) / np.sqrt(2)):.1f} m (95 %)"}
 
 
 def track_world_enu(run_dir: Path, world):
@@ -78,7 +110,6 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     import cv2
 
     from navfuse.io.frames import read_frames_csv
-    from navfuse.register.fix import R_enu_cam_of
     from navfuse.sim.route import read_targets
     from navfuse.sim.world import load_world
 
@@ -96,13 +127,11 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     route = route_for(world, config, route_file)
     targets_path = targets_file or world.targets_path
     targets = read_targets(targets_path) if targets_path else []
-    scene = scene_from_files(world, route, targets)
-    prog = RouteProgress(scene)
-    los = LineOfSight(world.reference_renderer.scene)
+    stage = OverlayStage(world, route, targets)
     t_tr, p_tr, s_tr, states = track_world_enu(run_dir, world)
     klv_file = None
     if klv_out:
-        from navfuse.feed.klv_out import encode_packet, pose_fields, terrain_ground
+        from navfuse.feed.klv_out import frame_packet
 
         R_body = track_attitudes(run_dir)
         Path(klv_out).parent.mkdir(parents=True, exist_ok=True)
@@ -131,16 +160,11 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         img = cv2.imread(fr.path, cv2.IMREAD_COLOR) if fr.image is None else fr.image
         if k < 0 or img is None:
             continue
-        view = View(fr.intrinsics.K, fr.intrinsics.width, fr.intrinsics.height, R_enu_cam_of(fr), p_tr[k],
-                    np.diag(s_tr[k] ** 2))
-        prog.update(p_tr[k])
         j = bisect.bisect_right(t_fix, fr.t) - 1
         denied = len(t_gnss) == 0 or not np.any((t_gnss <= fr.t) & (t_gnss > fr.t - 2.0))
-        hud = {"GNSS": "denied" if denied else HUD_STATE.get(states[k], states[k]),
-               "fix": f"{fixes[j][1]} {fr.t - fixes[j][0]:.1f} s ago" if j >= 0 else "none",
-               "est. error": f"{2.45 * float(np.hypot(s_tr[k][0], s_tr[k][1]) / np.sqrt(2)):.1f} m (95 %)"}
+        hud = hud_of(fr.t, states[k], denied, fixes[j] if j >= 0 else None, s_tr[k])
         t0 = time.perf_counter()
-        prims = primitives(view, scene, prog, los, hud, t=fr.t)
+        prims = stage.primitives(fr, p_tr[k], s_tr[k], hud)
         drawn = draw(img, prims)
         ms.append((time.perf_counter() - t0) * 1e3)
         if writer is None:
@@ -150,12 +174,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         writer.write(drawn)
         prims_all.append(prims)
         if klv_file is not None:
-            lla = tuple(float(x) for x in world.frame.enu_to_lla(p_tr[k]))
-            K = fr.intrinsics.K
-            hfov = math.degrees(2 * math.atan(fr.intrinsics.width / (2 * K[0, 0])))
-            vfov = math.degrees(2 * math.atan(fr.intrinsics.height / (2 * K[1, 1])))
-            klv_file.write(encode_packet(pose_fields(int(round(fr.t * 1e6)), lla, R_body[k], fr.gimbal, hfov, vfov,
-                                                     terrain_ground(world, lla))))
+            klv_file.write(frame_packet(world, fr, tuple(float(x) for x in world.frame.enu_to_lla(p_tr[k])), R_body[k]))
     if writer is None:
         raise OverlayError(f"{run_dir}: no frame overlaps the run's trajectory")
     writer.release()

@@ -143,3 +143,13 @@ def terrain_ground(world, lla_sensor: tuple):
         return float(la), float(lo), float(h)
 
     return ground
+
+
+def frame_packet(world, frame, lla: tuple, R_ned_body: np.ndarray) -> bytes:
+    """The ST 0601 packet of one camera frame at the estimated ``lla``: FOV from the frame's intrinsics,
+    sensor attitude from its gimbal report, footprint on the world's reference DEM; time on the log's clock."""
+    K, intr = frame.intrinsics.K, frame.intrinsics
+    hfov = math.degrees(2 * math.atan(intr.width / (2 * K[0, 0])))
+    vfov = math.degrees(2 * math.atan(intr.height / (2 * K[1, 1])))
+    return encode_packet(pose_fields(int(round(frame.t * 1e6)), lla, R_ned_body, frame.gimbal, hfov, vfov,
+                                     terrain_ground(world, lla)))

@@ -1,15 +1,22 @@
-"""`navfuse serve LOG`: a log replayed in (scaled) real time through the Navigator, published live.
+"""`navfuse serve SOURCE`: a log replayed in (scaled) real time, or a live MAVLink link, through the
+Navigator, published live.
 
-One asyncio process: the producer reads the log, paces it to ``speed`` times
-real time (0: as fast as it goes), steps the estimator and publishes every
-output (``pose``) and every new estimator event (``event``) to the
-:class:`~navfuse.feed.hub.Hub`, and optionally ODOMETRY over MAVLink. Each
-WebSocket client has its own writer task that drains its own bounded queue:
-the producer never awaits a client.
+One asyncio process: the producer takes records from the source (a log paced
+to ``speed`` times real time, 0: as fast as it goes; or a live link read by a
+thread), steps the estimator and publishes every output (``pose``), every new
+estimator event (``event``) and, with camera frames, each frame's visual fix
+(``fix``) and overlay primitives (``frame``) to the :class:`~navfuse.feed.hub.Hub`;
+optionally ODOMETRY over MAVLink and ST 0601 KLV per frame. Each WebSocket
+client has its own writer task that drains its own bounded queue: the
+producer never awaits a client.
+
+The same port serves the browser overlay page (``/``, from ``web/``), the
+drawing colours (``/colours.json``) and the frames' images
+(``/frames/SEQ.jpg``); the feed itself is the WebSocket at ``/feed``.
 
 Security: binds to 127.0.0.1 by default; another address needs a token, and
 clients present it as ``?token=...`` in the URL (a wrong or missing one closes
-the connection with code 4001). The feed is output-only: the only message a
+the connection with code 4001; an HTTP request without it gets 403). The feed is output-only: the only message a
 client may send is ``subscribe``; anything else is answered with an ``error``
 message and counted.
 """
@@ -18,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from pathlib import Path
 from typing import Optional
 from urllib.parse import parse_qs, urlparse
 
@@ -26,6 +34,9 @@ import numpy as np
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+WEB_DIR = Path(__file__).with_name("web")
+STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/index.html": ("index.html", "text/html; charset=utf-8"),
+          "/overlay.js": ("overlay.js", "text/javascript; charset=utf-8")}
 
 
 class ServeError(ValueError):
@@ -39,9 +50,11 @@ def check_bind(bind: str, token: Optional[str]) -> None:
 
 
 class FeedServer:
-    def __init__(self, hub: Hub, token: Optional[str] = None):
+    def __init__(self, hub: Hub, token: Optional[str] = None, frames=None):
         self.hub = hub
         self.token = token
+        self.frames = frames  # FrameOutputs: the images of the frames published so far
+        self.http_requests = 0
         self.wakes: dict = {}
         self.refused = 0
         self.done = asyncio.Event()
@@ -49,6 +62,45 @@ class FeedServer:
     def wake_all(self) -> None:
         for w in self.wakes.values():
             w.set()
+
+    async def http(self, connection, request):
+        """Plain HTTP on the feed's port: the page, its colours, the frames' images; None lets a WebSocket in."""
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        url = urlparse(request.path)
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            return None  # the feed (the page asks for /feed; older clients for /)
+        self.http_requests += 1
+        if self.token is not None and parse_qs(url.query).get("token", [None])[0] != self.token:
+            return connection.respond(403, "bad or missing token\n")
+        body, ctype = None, None
+        if url.path in STATIC:
+            name, ctype = STATIC[url.path]
+            body = (WEB_DIR / name).read_bytes()
+        elif url.path == "/colours.json":
+            from navfuse.ar.scene import COLOURS
+
+            body, ctype = json.dumps({k: list(v[::-1]) for k, v in COLOURS.items()}).encode(), "application/json"
+        elif url.path.startswith("/frames/") and url.path.endswith(".jpg") and self.frames is not None:
+            body, ctype = await asyncio.to_thread(self._frame_jpeg, url.path[len("/frames/"):-len(".jpg")]), \
+                "image/jpeg"
+        if body is None:
+            return connection.respond(404, f"{url.path}: not here (the page is /, the feed /feed)\n")
+        return Response(200, "OK", Headers([("Content-Type", ctype), ("Content-Length", str(len(body))),
+                                            ("Cache-Control", "no-store")]), body)
+
+    def _frame_jpeg(self, seq: str) -> Optional[bytes]:
+        paths = self.frames.image_paths
+        if not seq.isdigit() or int(seq) >= len(paths):
+            return None
+        path = paths[int(seq)]
+        if path.lower().endswith((".jpg", ".jpeg")):
+            return Path(path).read_bytes()
+        import cv2
+
+        img = cv2.imread(path, cv2.IMREAD_COLOR)
+        return None if img is None else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
 
     async def handler(self, ws) -> None:
         query = parse_qs(urlparse(ws.request.path).query)
@@ -96,38 +148,88 @@ class FeedServer:
         await ws.close()
 
 
-async def produce(log: str, hub: Hub, server: FeedServer, speed: float, config=None, attacks=(),
-                  odometry=None) -> dict:
-    """Replay ``log`` through the Navigator into ``hub``; returns counts."""
-    from navfuse.fusion.config import NavigatorConfig
+async def log_records(log: str, attacks, speed: float):
+    """``(record, t_in)`` of the log (spoof scenarios applied) paced to ``speed`` times real time (0: as fast
+    as it goes). ``t_in`` (``time.perf_counter``) is when the record was due: a record the producer takes late
+    (after a frame's registration, say) counts its lateness in the latency."""
     from navfuse.gnss.attacks import apply_attacks
     from navfuse.io.mavlink import LogReader
-    from navfuse.replay import make_estimator
-    from navfuse.types import StreamEvent
 
-    est = make_estimator("navfuse", config or NavigatorConfig())
-    loop = asyncio.get_running_loop()
     t0_log = None
-    wall0 = loop.time()
-    n_events = 0
-    poses = 0
-    last_yield = time.perf_counter()
+    wall0 = time.perf_counter()
+    last_yield = wall0
     for rec in apply_attacks(LogReader(log), list(attacks)):
         if t0_log is None:
             t0_log = rec.t
         if speed > 0:
-            delay = (rec.t - t0_log) / speed - (loop.time() - wall0)
+            due = wall0 + (rec.t - t0_log) / speed
+            delay = due - time.perf_counter()
             if delay > 0:
                 await asyncio.sleep(delay)
-        elif time.perf_counter() - last_yield > 0.005:
+            yield rec, min(due, time.perf_counter())
+            continue
+        if time.perf_counter() - last_yield > 0.005:
             await asyncio.sleep(0)  # as fast as it goes: let the writers run now and then
             last_yield = time.perf_counter()
+        yield rec, time.perf_counter()
+
+
+async def live_records(reader, attacks):
+    """``(record, t_in)`` of a :class:`~navfuse.io.live.LiveReader`, read by a thread (its reads block), as they
+    come out of its re-ordering window (``t_in``: then; the window's own delay comes before it)."""
+    from navfuse.gnss.attacks import apply_attacks
+
+    loop = asyncio.get_running_loop()
+    q: asyncio.Queue = asyncio.Queue()
+    end = object()
+
+    def pump() -> None:
+        try:
+            for rec in apply_attacks(reader, list(attacks)):
+                loop.call_soon_threadsafe(q.put_nowait, (rec, time.perf_counter()))
+        finally:
+            loop.call_soon_threadsafe(q.put_nowait, end)
+
+    reader.open()
+    thread = asyncio.get_running_loop().run_in_executor(None, pump)
+    try:
+        while (item := await q.get()) is not end:
+            yield item
+    finally:
+        reader.stop()
+        await thread
+
+
+async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=None, frames=None,
+                  paced: bool = True) -> dict:
+    """Step the Navigator with ``records`` (async ``(record, t_in)``) and publish what it gives; returns counts.
+
+    ``frames``: a :class:`~navfuse.feed.frames.FrameOutputs`; each frame is
+    handled when the stream reaches its time, before the record that got there
+    (as ``navfuse replay`` does). ``paced``: yield to the writers after each
+    pose (a real-time source leaves the time for it).
+    """
+    from navfuse.fusion.config import NavigatorConfig
+    from navfuse.replay import make_estimator
+    from navfuse.types import GnssFix, StreamEvent
+
+    est = make_estimator("navfuse", config or NavigatorConfig())
+    n_events = poses = n_frames = 0
+    latest = None
+    async for rec, t_in in records:
         if isinstance(rec, StreamEvent):
             continue
-        t_in = time.perf_counter()
+        if frames is not None:
+            for fr in frames.due(rec.t):
+                for msg in frames.on_frame(est, fr, latest):
+                    hub.publish(msg, t_in)
+                    n_frames += msg["type"] == "frame"
+            if isinstance(rec, GnssFix):
+                frames.t_gnss = rec.t
         produced = False
         for sol in est.step(rec):
             hub.publish(pose_message(sol), t_in)
+            latest = sol
             poses += 1
             produced = True
             if odometry is not None:
@@ -137,38 +239,52 @@ async def produce(log: str, hub: Hub, server: FeedServer, speed: float, config=N
             hub.publish({"type": "event", "v": SCHEMA_VERSION, **e}, t_in)
             n_events += 1
         server.wake_all()
-        if produced and speed > 0:
+        if produced and paced:
             await asyncio.sleep(0)  # in real time the writers send each pose before the next record
     est.finish()
     server.wake_all()
-    return {"poses": poses, "events": n_events}
+    return {"poses": poses, "events": n_events, "frames": n_frames,
+            "fixes": 0 if frames is None else frames.feed.counts["fixes"]}
 
 
-async def serve(log: str, bind: str = "127.0.0.1", port: int = 8765, speed: float = 1.0,
+async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: float = 1.0,
                 token: Optional[str] = None, config=None, attacks=(), mavlink_out: Optional[str] = None,
                 max_queue: int = 256, wait_for_clients: int = 0, exit_at_end: bool = True,
-                ready: Optional[asyncio.Event] = None) -> dict:
-    """Serve until the log ends (``exit_at_end``) or forever; ``wait_for_clients``: start when that many joined."""
+                ready: Optional[asyncio.Event] = None, frames=None, idle_timeout_s: Optional[float] = None) -> dict:
+    """Serve until the source ends (``exit_at_end``) or forever; ``wait_for_clients``: start when that many joined.
+
+    ``source``: a log file, or a live link URL (``udpin:HOST:PORT``; it ends
+    after ``idle_timeout_s`` of silence, None: never). ``frames``: a
+    :class:`~navfuse.feed.frames.FrameOutputs` (frames, world, AR stage, KLV).
+    """
     import websockets
+
+    from navfuse.io.live import LiveReader, is_live_url
 
     check_bind(bind, token)
     hub = Hub(max_queue)
-    server = FeedServer(hub, token)
+    server = FeedServer(hub, token, frames)
     odometry = None
     if mavlink_out:
         from navfuse.feed.mavlink_out import OdometrySender
 
         odometry = OdometrySender(mavlink_out)
-    async with websockets.serve(server.handler, bind, port) as ws_server:
+    live = LiveReader(source, idle_timeout_s=idle_timeout_s) if is_live_url(source) else None
+    async with websockets.serve(server.handler, bind, port, process_request=server.http) as ws_server:
+        if live is not None:
+            live.open()  # bound before anyone is told we are ready
         if ready is not None:
             ready.set()
         while len(hub.clients) < wait_for_clients:
             await asyncio.sleep(0.01)
+        records = live_records(live, attacks) if live is not None else log_records(source, attacks, speed)
         try:
-            counts = await produce(log, hub, server, speed, config, attacks, odometry)
+            counts = await produce(records, hub, server, config, odometry, frames, paced=live is not None or speed > 0)
         finally:
             server.done.set()  # the writers finish their queues and close, also when the producer failed
             server.wake_all()
+            if frames is not None and frames.klv is not None:
+                frames.klv.close()
         if not exit_at_end:
             await asyncio.Future()
         while any(c.queue for c in hub.clients):  # let the writers flush
@@ -179,4 +295,8 @@ async def serve(log: str, bind: str = "127.0.0.1", port: int = 8765, speed: floa
                "per_client_p95": [float(np.percentile(per, 95)) if per else None for per in hub.latencies_ms]} \
         if lat else {}
     return {**counts, **hub.stats(), "latency_ms": latency, "refused": server.refused,
-            "odometry_sent": odometry.sent if odometry is not None else 0}
+            "http_requests": server.http_requests, "odometry_sent": odometry.sent if odometry is not None else 0,
+            "klv_sent": frames.klv.sent if frames is not None and frames.klv is not None else 0,
+            "live": None if live is None else {"decode_errors": live.stats.decode_errors, "lost": live.lost,
+                                               "imu_source": live.stats.imu_source,
+                                               "gnss_source": live.stats.gnss_source}}

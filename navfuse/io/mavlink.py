@@ -959,6 +959,109 @@ PRESCAN_IMU_FRAMES = 50
 PRESCAN_MAX_BYTES = 4 << 20
 
 
+def choose_mav_sources(imu_count: Counter, alive: set, gnss_seen: Counter, sysid: Optional[int] = None,
+                       imu_source: Optional[str] = None, gnss_source: Optional[str] = None) -> tuple:
+    """``(sysid, compid, imu_source, gnss_source)`` from the first messages of a MAVLink stream.
+
+    ``imu_count[(sysid, compid, name)]``: IMU messages seen; ``alive``: the
+    streams among them with a non-zero acceleration; ``gnss_seen[(sysid,
+    name)]``. The vehicle is the system with the most IMU messages (else the
+    one sending GNSS); its IMU the first type of ``MAV_IMU_TYPES`` it sends
+    alive (lowest component id); its GNSS the first type of ``MAV_GNSS_TYPES``.
+    Choices given by the caller are kept.
+    """
+    if sysid is None:
+        by_sys: Counter = Counter()
+        for (sid, _, _), n in imu_count.items():
+            by_sys[sid] += n
+        sysid = by_sys.most_common(1)[0][0] if by_sys else (gnss_seen.most_common(1)[0][0][0] if gnss_seen else None)
+    present = {(c, n) for (sid, c, n) in alive if sid == sysid}
+    compid = None
+    if imu_source is None:
+        for name in MAV_IMU_TYPES:
+            hits = [c for (c, n) in present if n == name]
+            if hits:
+                imu_source, compid = name, min(hits)
+                break
+    else:
+        hits = [c for (sid, c, n) in imu_count if sid == sysid and n == imu_source]
+        compid = min(hits) if hits else None
+    if gnss_source is None:
+        for name in MAV_GNSS_TYPES:
+            if gnss_seen.get((sysid, name)):
+                gnss_source = name
+                break
+    return sysid, compid, imu_source, gnss_source
+
+
+class MavDecoder:
+    """One MAVLink message of the chosen vehicle -> ``(t, record)`` or None (another system, a duplicate, ...).
+
+    Messages addressed to the vehicle (its mission) are kept whoever sends them;
+    a message repeated byte for byte (a link that forwards twice) is counted
+    and dropped; a mapper's failure on a malformed field is counted
+    (``stats.decode_errors``), never raised.
+    """
+
+    def __init__(self, vehicle: "_Vehicle", stats: "ReaderStats", sysid, compid, imu_source, gnss_source):
+        self.mappers: dict[str, MavMapper] = dict(MAV_OTHER_MAPPERS)
+        if imu_source:
+            self.mappers[imu_source] = MAV_IMU_MAPPERS[imu_source]
+        if gnss_source:
+            self.mappers[gnss_source] = MAV_GNSS_MAPPERS[gnss_source]
+        self.vehicle, self.stats = vehicle, stats
+        self.sysid, self.compid, self.imu_name = sysid, compid, imu_source
+        self._recent: dict = {}
+
+    def decode(self, arrival, sid, cid, msgid, name, msg, payload):
+        stats, vehicle = self.stats, self.vehicle
+        # Rates on the vehicle's clock: arrival stamps run at another rate
+        # when a simulator runs faster than real time.
+        stats.count_message(name, vehicle.clock.now())
+        stats.systems[sid] += 1
+        if msg is None:
+            return None
+        if sid != self.sysid:
+            if not (name in MAV_ADDRESSED_TO_VEHICLE and getattr(msg, "target_system", None) == self.sysid):
+                return None
+        elif name == self.imu_name and self.compid is not None and cid != self.compid:
+            return None
+        recent = self._recent
+        key = (msgid, sid, cid, bytes(payload))
+        if key in recent:
+            stats.clock.duplicates += 1
+            return None
+        recent[key] = None
+        if len(recent) > 512:
+            del recent[next(iter(recent))]
+        mapper = self.mappers.get(name)
+        if mapper is None:
+            return None
+        try:
+            return mapper(msg, vehicle, arrival)
+        except (AttributeError, TypeError, ValueError, OverflowError, ZeroDivisionError):
+            stats.decode_errors += 1
+            return None
+
+
+def order_records(records, clock: "BootClock", reorder: "ReorderBuffer", stats: "ReaderStats") -> Iterator[Any]:
+    """``(t, record)`` pairs -> records in time order, with the clock's events (resets, jumps) among them."""
+    for t, rec in records:
+        for ev_t, kind, detail in clock.pop_events():
+            for out in reorder.push(ev_t, StreamEvent(ev_t, kind, detail)):
+                stats.count_record(_record_key(out), out.t)
+                yield out
+        if not math.isfinite(t):
+            stats.decode_errors += 1
+            continue
+        for out in reorder.push(t, rec):
+            stats.count_record(_record_key(out), out.t)
+            yield out
+    for out in reorder.flush():
+        stats.count_record(_record_key(out), out.t)
+        yield out
+
+
 class LogReader:
     """Iterate a log's typed records in time order (see the module docstring).
 
@@ -1022,28 +1125,8 @@ class LogReader:
                     gnss_seen[(sysid, name)] += 1
                 if f.tell() > PRESCAN_MAX_BYTES and imu_count and alive:
                     break
-        if self._sysid is None:
-            by_sys = Counter()
-            for (sysid, _, _), n in imu_count.items():
-                by_sys[sysid] += n
-            self._sysid = by_sys.most_common(1)[0][0] if by_sys else (
-                gnss_seen.most_common(1)[0][0][0] if gnss_seen else None)
-        present = {(c, n) for (s, c, n) in alive if s == self._sysid}
-        self._compid = None
-        if self._imu_source is None:
-            for name in MAV_IMU_TYPES:
-                hits = [c for (c, n) in present if n == name]
-                if hits:
-                    self._imu_source, self._compid = name, min(hits)
-                    break
-        else:
-            hits = [c for (s, c, n) in imu_count if s == self._sysid and n == self._imu_source]
-            self._compid = min(hits) if hits else None
-        if self._gnss_source is None:
-            for name in MAV_GNSS_TYPES:
-                if gnss_seen.get((self._sysid, name)):
-                    self._gnss_source = name
-                    break
+        self._sysid, self._compid, self._imu_source, self._gnss_source = choose_mav_sources(
+            imu_count, alive, gnss_seen, self._sysid, self._imu_source, self._gnss_source)
 
     def _prescan_dataflash(self) -> None:
         scratch = ReaderStats()
@@ -1076,64 +1159,19 @@ class LogReader:
             records = self._iter_tlog(vehicle)
         else:
             records = self._iter_dataflash(vehicle)
-        stats = self.stats
-        for t, rec in records:
-            for ev_t, kind, detail in clock.pop_events():
-                for out in reorder.push(ev_t, StreamEvent(ev_t, kind, detail)):
-                    stats.count_record(_record_key(out), out.t)
-                    yield out
-            if not math.isfinite(t):
-                stats.decode_errors += 1
-                continue
-            for out in reorder.push(t, rec):
-                stats.count_record(_record_key(out), out.t)
-                yield out
-        for out in reorder.flush():
-            stats.count_record(_record_key(out), out.t)
-            yield out
+        yield from order_records(records, clock, reorder, self.stats)
         self._finish_warnings()
 
     def _iter_tlog(self, vehicle: _Vehicle) -> Iterator[tuple[float, Any]]:
         mavlink = _dialect()
+        dec = MavDecoder(vehicle, self.stats, self._sysid, self._compid, self._imu_source, self._gnss_source)
         ids = {v.msgname: k for k, v in mavlink.mavlink_map.items()}
-        mappers: dict[str, MavMapper] = dict(MAV_OTHER_MAPPERS)
-        if self._imu_source:
-            mappers[self._imu_source] = MAV_IMU_MAPPERS[self._imu_source]
-        if self._gnss_source:
-            mappers[self._gnss_source] = MAV_GNSS_MAPPERS[self._gnss_source]
-        wanted = {ids[n] for n in mappers if n in ids}
-        sysid, compid, stats = self._sysid, self._compid, self.stats
-        imu_name = self._imu_source
-        recent: dict = {}
+        wanted = {ids[n] for n in dec.mappers if n in ids}
         with open(self.path, "rb") as f:
-            for arrival, sid, cid, msgid, name, msg, payload in iter_tlog_frames(f, stats, wanted, mavlink,
-                                                                                 self._progress):
-                # Rates on the vehicle's clock: arrival stamps run at another rate
-                # when a simulator runs faster than real time.
-                stats.count_message(name, vehicle.clock.now())
-                stats.systems[sid] += 1
-                if msg is None:
-                    continue
-                if sid != sysid:
-                    if not (name in MAV_ADDRESSED_TO_VEHICLE and getattr(msg, "target_system", None) == sysid):
-                        continue
-                elif name == imu_name and compid is not None and cid != compid:
-                    continue
-                key = (msgid, sid, cid, bytes(payload))
-                if key in recent:
-                    stats.clock.duplicates += 1
-                    continue
-                recent[key] = None
-                if len(recent) > 512:
-                    del recent[next(iter(recent))]
-                try:
-                    out = mappers[name](msg, vehicle, arrival)
-                except (AttributeError, TypeError, ValueError, OverflowError, ZeroDivisionError):
-                    stats.decode_errors += 1
-                    continue
-                if out is None:
-                    continue
-                yield out
+            for frame in iter_tlog_frames(f, self.stats, wanted, mavlink, self._progress):
+                out = dec.decode(*frame)
+                if out is not None:
+                    yield out
 
     def _iter_dataflash(self, vehicle: _Vehicle) -> Iterator[tuple[float, Any]]:
         mappers: dict[str, DfMapper] = dict(DF_OTHER_MAPPERS)

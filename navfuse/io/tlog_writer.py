@@ -33,6 +33,7 @@ class TlogWriter:
         """Pack ``msg`` (from ``*_encode``) and append it; returns the record's bytes."""
         mav = sender if sender is not None else self.mav
         frame = msg.pack(mav, force_mavlink1=mavlink1)
+        mav.seq = (mav.seq + 1) % 256  # as MAVLink.send does: receivers count losses from the gaps
         record = struct.pack(">Q", int(round(arrival_s * 1e6))) + frame
         self._f.write(record)
         return record

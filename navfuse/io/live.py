@@ -1,0 +1,149 @@
+"""A live MAVLink link as a record stream: the same typed records as :class:`navfuse.io.mavlink.LogReader`.
+
+``LiveReader("udpin:0.0.0.0:14550")`` (any pymavlink URL: ``udpin:``, ``tcp:``,
+a serial device) opens the link and yields records as the vehicle sends them.
+The first messages are held back until the sources can be chosen as a log's
+prescan chooses them (:func:`~navfuse.io.mavlink.choose_mav_sources`: the
+first ``warmup_imu`` IMU messages of a stream that is alive, or ``warmup_s``
+of wall time), then decoded by the same :class:`~navfuse.io.mavlink.MavDecoder`
+and ordered by the same clock and re-ordering buffer, with a short window
+(a link does not deliver minutes late; the window is latency).
+
+A message that fails its CRC is counted (``stats.decode_errors``) and skipped.
+The stream ends when :meth:`stop` is called or after ``idle_timeout_s``
+without a message (None: never).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from typing import Any, Iterator, Optional
+
+from navfuse.io.clock import BootClock, ReorderBuffer
+from navfuse.io.mavlink import (MAV_GNSS_TYPES, MAV_IMU_TYPES, PRESCAN_IMU_FRAMES, MavDecoder, ReaderStats, _dialect,
+                                _Vehicle, choose_mav_sources, order_records)
+
+FORMAT_LIVE = "mavlink-live"
+
+
+def is_live_url(source: str) -> bool:
+    """True for a pymavlink link URL (``udpin:``, ``udp:``, ``tcp:``, ``tcpin:``, ``serial:``), not a file."""
+    return source.split(":", 1)[0] in ("udpin", "udp", "udpout", "tcp", "tcpin", "serial")
+
+
+def _enlarge_receive_buffer(sock, n_bytes: int = 8 << 20) -> None:
+    """A UDP socket's receive buffer of ``n_bytes``: an IMU burst while the estimator holds the
+    interpreter must wait in the kernel, not be dropped (the kernel's default holds ~0.1 s at 200 Hz)."""
+    import socket
+
+    if not isinstance(sock, socket.socket) or sock.type != socket.SOCK_DGRAM:
+        return
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):  # FORCE: past rmem_max, as root
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, n_bytes)
+            return
+        except OSError:
+            continue
+
+
+class LiveReader:
+    def __init__(self, url: str, sysid: Optional[int] = None, imu_source: Optional[str] = None,
+                 gnss_source: Optional[str] = None, reorder_window_s: float = 0.05,
+                 idle_timeout_s: Optional[float] = None, warmup_imu: int = PRESCAN_IMU_FRAMES, warmup_s: float = 5.0,
+                 raw_imu_scale: float = 1.0):
+        self.url = url
+        self.stats = ReaderStats(format=FORMAT_LIVE)
+        self._sysid, self._imu_source, self._gnss_source = sysid, imu_source, gnss_source
+        self._reorder_window_s = reorder_window_s
+        self._idle_timeout_s = idle_timeout_s
+        self._warmup_imu, self._warmup_s = warmup_imu, warmup_s
+        self._raw_imu_scale = raw_imu_scale
+        self._stop = threading.Event()
+        self._conn = None
+        self.bad_frames = 0
+
+    def open(self) -> None:
+        """Open the link now (a ``udpin:`` socket is bound when this returns)."""
+        from pymavlink import mavutil
+
+        if self._conn is None:
+            self._conn = mavutil.mavlink_connection(self.url)
+            self._conn.mav = _dialect().MAVLink(self._conn)  # MAVLink 1 and 2, every message we know
+            self._conn.mav.robust_parsing = True
+            _enlarge_receive_buffer(getattr(self._conn, "port", None))
+
+    @property
+    def lost(self) -> int:
+        """Messages the link lost, from the gaps in MAVLink's per-sender sequence numbers."""
+        return int(getattr(self._conn, "mav_loss", 0) or 0)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _frames(self) -> Iterator[tuple]:
+        """``(arrival_s, sysid, compid, msgid, name, msg, payload)`` as the link delivers them."""
+        self.open()
+        conn = self._conn
+        last = time.monotonic()
+        while not self._stop.is_set():
+            msg = conn.recv_match(blocking=True, timeout=0.05)
+            now = time.monotonic()
+            if msg is None:
+                if self._idle_timeout_s is not None and now - last > self._idle_timeout_s:
+                    return
+                continue
+            last = now
+            name = msg.get_type()
+            if name == "BAD_DATA":
+                self.bad_frames += 1
+                self.stats.decode_errors += 1
+                continue
+            yield time.time(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_msgId(), name, msg, \
+                msg.get_payload() or b""
+
+    def _choose(self, held: list) -> None:
+        imu_count: Counter = Counter()
+        alive: set = set()
+        gnss_seen: Counter = Counter()
+        for _a, sid, cid, _id, name, msg, _p in held:
+            if name in MAV_IMU_TYPES:
+                imu_count[(sid, cid, name)] += 1
+                if (msg.xacc ** 2 + msg.yacc ** 2 + msg.zacc ** 2) > 0:
+                    alive.add((sid, cid, name))
+            elif name in MAV_GNSS_TYPES:
+                gnss_seen[(sid, name)] += 1
+        self._sysid, self._compid, self._imu_source, self._gnss_source = choose_mav_sources(
+            imu_count, alive, gnss_seen, self._sysid, self._imu_source, self._gnss_source)
+        s = self.stats
+        s.sysid, s.imu_source, s.gnss_source = self._sysid, self._imu_source, self._gnss_source
+
+    def __iter__(self) -> Iterator[Any]:
+        clock = BootClock()
+        self.stats.clock = clock.stats
+        vehicle = _Vehicle(clock, self._raw_imu_scale)
+        reorder = ReorderBuffer(clock.stats, self._reorder_window_s)
+        yield from order_records(self._decoded(vehicle), clock, reorder, self.stats)
+
+    def _decoded(self, vehicle) -> Iterator[tuple]:
+        frames = self._frames()
+        held, t0, alive_n = [], time.monotonic(), Counter()
+        for fr in frames:
+            held.append(fr)
+            name, msg = fr[4], fr[5]
+            if name in MAV_IMU_TYPES and (msg.xacc ** 2 + msg.yacc ** 2 + msg.zacc ** 2) > 0:
+                alive_n[(fr[1], fr[2], name)] += 1
+            if max(alive_n.values(), default=0) >= self._warmup_imu or time.monotonic() - t0 > self._warmup_s:
+                break
+        self._choose(held)
+        dec = MavDecoder(vehicle, self.stats, self._sysid, self._compid, self._imu_source, self._gnss_source)
+        for fr in held:
+            out = dec.decode(*fr)
+            if out is not None:
+                yield out
+        for fr in frames:
+            out = dec.decode(*fr)
+            if out is not None:
+                yield out

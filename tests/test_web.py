@@ -1,0 +1,169 @@
+"""The browser overlay page in a real browser: Debian's chromium, headless, driven by selenium and chromedriver.
+
+`navfuse serve` replays a simulated nadir flight with its frames; the page
+loads from the server, takes the feed, draws each frame with its primitives.
+The screenshot of the canvas must show every visible route leg in its state's
+colour at the pixels the primitives give (where the frame itself does not
+have that colour), and the HUD in its place.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+
+
+def _browser():
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.options import Options
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        pytest.skip("selenium is not installed (make test installs it with the dev extras)")
+    if not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()):
+        pytest.skip("chromium and chromedriver are not installed (tools/setup.sh installs them when run as root "
+                    "on Debian: apt-get install chromium chromium-driver)")
+    o = Options()
+    o.binary_location = CHROMIUM
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+              "--disable-background-networking", "--disable-component-update", "--disable-sync",
+              "--window-size=1200,800", "--force-device-scale-factor=1"):
+        o.add_argument(a)
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=o)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _ServeThread(threading.Thread):
+    """`serve` in its own event loop, with a Python client beside the browser that records every frame message."""
+
+    def __init__(self, log, frames, port, token=None):
+        super().__init__(daemon=True)
+        self.log, self.frames, self.port, self.token = log, frames, port, token
+        self.ready = threading.Event()
+        self.frame_msgs: list = []
+        self.client_done = threading.Event()
+        self.loop = None
+        self.task = None
+
+    def run(self):
+        from navfuse.feed.server import serve
+
+        async def client():
+            import websockets
+
+            q = f"?token={self.token}" if self.token else ""
+            try:
+                async with websockets.connect(f"ws://127.0.0.1:{self.port}/feed{q}", max_size=None) as ws:
+                    await ws.send(json.dumps({"type": "subscribe", "kinds": ["frame"]}))
+                    async for text in ws:  # the server closes the feed when the log ends
+                        self.frame_msgs.append(json.loads(text))
+            finally:
+                self.client_done.set()
+
+        async def main():
+            self.loop = asyncio.get_running_loop()
+            ready = asyncio.Event()
+            self.task = asyncio.create_task(serve(str(self.log), port=self.port, speed=0.0, token=self.token,
+                                                  frames=self.frames, wait_for_clients=2, exit_at_end=False,
+                                                  ready=ready))
+            await ready.wait()
+            self.ready.set()
+            asyncio.create_task(client())
+            try:
+                await self.task
+            except asyncio.CancelledError:
+                pass
+
+        asyncio.run(main())
+
+    def stop(self):
+        if self.loop is not None and self.task is not None:
+            self.loop.call_soon_threadsafe(self.task.cancel)
+        self.join(timeout=10)
+
+
+def _frame_outputs(flight):
+    from navfuse.ar.run_overlay import route_for
+    from navfuse.feed.frames import FrameOutputs
+    from navfuse.io.frames import read_frames_csv
+    from navfuse.sim.route import read_targets
+    from navfuse.sim.world import load_world
+
+    world = load_world(flight)
+    frames, _ = read_frames_csv(flight)
+    route = route_for(world, {}, str(flight / "ground_route.json"))
+    return FrameOutputs(frames, world, route, read_targets(world.targets_path))
+
+
+def _near(img: np.ndarray, uv, bgr, radius: int = 2, tol: int = 40) -> bool:
+    u, v = int(round(uv[0])), int(round(uv[1]))
+    patch = img[max(v - radius, 0):v + radius + 1, max(u - radius, 0):u + radius + 1].astype(int)
+    return bool(patch.size) and bool(np.any(np.abs(patch - np.array(bgr)).max(axis=2) <= tol))
+
+
+def test_the_page_draws_the_route_in_its_state_colours(nadir_flight, tmp_path):
+    import cv2
+
+    from navfuse.ar.scene import COLOURS
+
+    driver = _browser()
+    port = _free_port()
+    server = _ServeThread(nadir_flight / "flight.tlog", _frame_outputs(nadir_flight), port)
+    server.start()
+    try:
+        assert server.ready.wait(60)
+        driver.get(f"http://127.0.0.1:{port}/")
+        assert server.client_done.wait(240), "the feed did not end"
+        last = server.frame_msgs[-1]
+        deadline = time.time() + 60
+        state = None
+        while time.time() < deadline:
+            state = driver.execute_script("return window.navfuse")
+            if state and state["lastFrame"] and state["lastFrame"]["seq"] == last["seq"]:
+                break
+            time.sleep(0.2)
+        assert state["lastFrame"]["seq"] == last["seq"], state
+        assert state["lastFrame"]["t"] == last["t"] and not state["errors"]
+        assert state["poses"] > 0 and state["fixes"] > 0
+        png = driver.find_element("id", "overlay").screenshot_as_png
+        driver.save_screenshot(str(tmp_path / "page.png"))  # for a person looking into a failure
+        shot = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        raw = cv2.imread(str(nadir_flight / "frames" / Path(server.frames.image_paths[last["seq"]]).name))
+    finally:
+        driver.quit()
+        server.stop()
+    prims = last["prims"]
+    assert shot.shape[:2] == (prims["height"], prims["width"]) == raw.shape[:2]
+    hud_box = (0, 0, 260, 12 + 18 * len(prims["hud"]))
+    checked, drawn, in_raw, states = 0, 0, 0, set()
+    for leg in prims["legs"]:
+        for s in leg["segments"]:
+            a, b = np.array(s["a"], float), np.array(s["b"], float)
+            mid = (a + b) / 2
+            if s["hidden"] or np.linalg.norm(b - a) < 12 or (mid[0] < hud_box[2] and mid[1] < hud_box[3]):
+                continue
+            checked += 1
+            drawn += _near(shot, mid, COLOURS[leg["state"]])
+            in_raw += _near(raw, mid, COLOURS[leg["state"]])
+            states.add(leg["state"])
+    assert checked >= 3 and "current" in states, (checked, states)
+    assert drawn >= 0.9 * checked, f"{drawn} of {checked} leg midpoints in their state colour"
+    assert in_raw <= 0.2 * checked  # the colours are the page's drawing, not the terrain's
+    # the HUD: a black box with white text in the top-left corner
+    box = shot[6:8 + 18 * len(prims["hud"]), 6:240]
+    assert (box.max(axis=2) < 30).mean() > 0.6 and (box.min(axis=2) > 200).sum() > 50
