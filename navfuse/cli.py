@@ -249,21 +249,20 @@ def cmd_serve(args) -> int:
 
 def _frame_outputs(args, log: Optional[str]):
     """``--frames``/``--world``/``--route``/``--targets``/``--klv-out`` of serve as a FrameOutputs (None: no frames)."""
-    frames, world = _frames_and_world(args)
-    if frames is None:
+    if not args.frames:
+        if args.world:
+            raise UsageError("--world is used with --frames (the frames to register against it)")
         return None
-    from navfuse.ar.run_overlay import route_for
     from navfuse.feed.frames import FrameOutputs, KlvSink
-    from navfuse.sim.route import RouteError, read_targets
+    from navfuse.io.frames import FramesError
+    from navfuse.sim.route import RouteError
+    from navfuse.terrain.dem import TerrainError
 
     try:
-        route = route_for(world, {"log": log}, args.route)
-        targets_path = args.targets or world.targets_path
-        targets = read_targets(targets_path) if targets_path else []
         klv = KlvSink(args.klv_out) if args.klv_out else None
-    except (RouteError, ValueError, OSError) as e:
+        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv)
+    except (FramesError, TerrainError, RouteError, ValueError, OSError) as e:
         raise UsageError(str(e)) from None
-    return FrameOutputs(frames, world, route, targets, klv)
 
 
 def cmd_report(args) -> int:

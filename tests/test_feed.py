@@ -261,8 +261,8 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink (as a vehicle's
     telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost."""
     import websockets
-    from pymavlink import mavutil
 
+    from navfuse.io.live import play_tlog
     from navfuse.replay import replay
 
     log = nadir_flight / "flight.tlog"
@@ -270,19 +270,7 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     sent = []
 
     def vehicle():
-        src = mavutil.mavlink_connection(str(log), dialect="all", robust_parsing=True)
-        out = mavutil.mavlink_connection(f"udpout:127.0.0.1:{mav_port}", dialect="all")
-        t0 = w0 = None
-        while (m := src.recv_msg()) is not None:
-            if m.get_type() == "BAD_DATA":
-                continue
-            if t0 is None:
-                t0, w0 = m._timestamp, time.monotonic()
-            delay = (m._timestamp - t0) / 10.0 - (time.monotonic() - w0)
-            if delay > 0:
-                time.sleep(delay)
-            out.write(m.get_msgbuf())
-            sent.append(m.get_type())
+        sent.append(play_tlog(log, f"udpout:127.0.0.1:{mav_port}", speed=10.0))
 
     poses = []
 
@@ -303,7 +291,7 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     with open(tmp_path / "offline" / "trajectory.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert stats["live"] == {"decode_errors": 0, "lost": 0, "imu_source": "HIGHRES_IMU", "gnss_source": "GPS_RAW_INT"}
-    assert len(sent) > 10_000 and len(poses) == len(rows) == stats["poses"]
+    assert sent[0] > 10_000 and len(poses) == len(rows) == stats["poses"]
     for m, r in zip(poses, rows):
         assert abs(m["t"] - float(r["t"])) <= 0.5e-6 + 1e-9
         assert abs(m["lat"] - float(r["lat"])) <= 0.5e-9 + 1e-12 and abs(m["lon"] - float(r["lon"])) <= 0.5e-9 + 1e-12

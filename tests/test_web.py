@@ -98,16 +98,9 @@ class _ServeThread(threading.Thread):
 
 
 def _frame_outputs(flight):
-    from navfuse.ar.run_overlay import route_for
     from navfuse.feed.frames import FrameOutputs
-    from navfuse.io.frames import read_frames_csv
-    from navfuse.sim.route import read_targets
-    from navfuse.sim.world import load_world
 
-    world = load_world(flight)
-    frames, _ = read_frames_csv(flight)
-    route = route_for(world, {}, str(flight / "ground_route.json"))
-    return FrameOutputs(frames, world, route, read_targets(world.targets_path))
+    return FrameOutputs.open(flight, route_file=str(flight / "ground_route.json"))
 
 
 def _near(img: np.ndarray, uv, bgr, radius: int = 2, tol: int = 40) -> bool:

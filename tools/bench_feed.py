@@ -23,6 +23,7 @@ from pathlib import Path
 
 import websockets
 
+from navfuse.feed.frames import FrameOutputs
 from navfuse.feed.server import serve
 
 LOG = Path(__file__).resolve().parents[1] / "logs" / "px4_octo_2015-06-11.px4log"
@@ -57,41 +58,13 @@ async def run(port: int, speed: float, clients: int, stalled: bool, source=str(L
     return {"clients": clients, "stalled_client": stalled, "poses_received_per_client": counts, **stats}
 
 
-def _frame_outputs(flight: Path):
-    from navfuse.ar.run_overlay import route_for
-    from navfuse.feed.frames import FrameOutputs
-    from navfuse.io.frames import read_frames_csv
-    from navfuse.sim.route import read_targets
-    from navfuse.sim.world import load_world
-
-    world = load_world(flight)
-    frames, _ = read_frames_csv(flight)
-    return FrameOutputs(frames, world, route_for(world, {"log": str(flight / "flight.tlog")}),
-                        read_targets(world.targets_path))
-
-
 def _send_tlog(log: Path, port: int, speed: float) -> None:
-    """The tlog's messages over UDP, each at its recorded arrival time over ``speed`` (a vehicle's link)."""
+    """The tlog's messages over UDP in (scaled) real time, from a thread (a vehicle's link)."""
     import threading
-    import time
 
-    from pymavlink import mavutil
+    from navfuse.io.live import play_tlog
 
-    def run():
-        src = mavutil.mavlink_connection(str(log), dialect="all", robust_parsing=True)
-        out = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="all")
-        t0 = w0 = None
-        while (m := src.recv_msg()) is not None:
-            if m.get_type() == "BAD_DATA":
-                continue
-            if t0 is None:
-                t0, w0 = m._timestamp, time.monotonic()
-            delay = (m._timestamp - t0) / speed - (time.monotonic() - w0)
-            if delay > 0:
-                time.sleep(delay)
-            out.write(m.get_msgbuf())
-
-    threading.Thread(target=run, daemon=True).start()
+    threading.Thread(target=play_tlog, args=(log, f"udpout:127.0.0.1:{port}", speed), daemon=True).start()
 
 
 def main():
@@ -110,7 +83,7 @@ def main():
         flight = Path(a.flight)
         out["flight"] = str(flight)
         out["flight_with_frames_1x"] = asyncio.run(run(a.port + 2, 1.0, a.clients, False, str(flight / "flight.tlog"),
-                                                       _frame_outputs(flight)))
+                                                       FrameOutputs.open(flight, log=str(flight / "flight.tlog"))))
         udp = a.port + 3
         out["live_udp_1x"] = asyncio.run(run(a.port + 4, 1.0, a.clients, False, f"udpin:127.0.0.1:{udp}",
                                              on_ready=lambda: _send_tlog(flight / "flight.tlog", udp, 1.0)))

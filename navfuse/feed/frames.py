@@ -67,6 +67,24 @@ class FrameOutputs:
         self.last_fix: Optional[tuple] = None  # (t, front end) of the newest accepted fix
         self.t_gnss: Optional[float] = None  # time of the newest GNSS fix offered to the estimator
 
+    @classmethod
+    def open(cls, frames_source, world_dir=None, route_file: Optional[str] = None,
+             targets_file: Optional[str] = None, log: Optional[str] = None, klv: Optional[KlvSink] = None):
+        """From a frames.csv (or its directory) and the world (default: the frames' directory); the route to
+        draw is ``route_file``, else the world's, else ``log``'s mission; the targets ``targets_file`` or the
+        world's. Raises FramesError, TerrainError or RouteError naming the file."""
+        from navfuse.ar.run_overlay import route_for
+        from navfuse.io.frames import read_frames_csv
+        from navfuse.sim.route import read_targets
+        from navfuse.sim.world import load_world
+
+        frames, _ = read_frames_csv(frames_source)
+        fdir = Path(frames_source) if Path(frames_source).is_dir() else Path(frames_source).parent
+        world = load_world(world_dir or fdir)
+        targets_path = targets_file or world.targets_path
+        return cls(frames, world, route_for(world, {"log": log}, route_file),
+                   read_targets(targets_path) if targets_path else [], klv)
+
     def due(self, t: float):
         return self.feed.due(t)
 

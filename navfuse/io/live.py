@@ -147,3 +147,26 @@ class LiveReader:
             out = dec.decode(*fr)
             if out is not None:
                 yield out
+
+
+def play_tlog(path, url: str, speed: float = 1.0) -> int:
+    """Send a tlog's messages to ``url`` (``udpout:HOST:PORT``), each at its recorded arrival time over
+    ``speed``: a recorded vehicle as a live link, for a ground station or ``serve udpin:``. Returns the count."""
+    from pymavlink import mavutil
+
+    src = mavutil.mavlink_connection(str(path), dialect="all", robust_parsing=True)
+    out = mavutil.mavlink_connection(url, dialect="all")
+    t0 = w0 = None
+    n = 0
+    while (m := src.recv_msg()) is not None:
+        if m.get_type() == "BAD_DATA":
+            continue
+        if t0 is None:
+            t0, w0 = m._timestamp, time.monotonic()
+        delay = (m._timestamp - t0) / speed - (time.monotonic() - w0)
+        if delay > 0:
+            time.sleep(delay)
+        out.write(m.get_msgbuf())
+        n += 1
+    out.close()
+    return n
