@@ -4,9 +4,12 @@ A :class:`Hub` holds one :class:`ClientState` per connected client: the kinds it
 subscribed to, the rate it wants of each (``pose`` decimated by message time:
 a pose goes out when at least ``1 / rate`` seconds of *log* time passed since
 the last one sent to that client), and a bounded queue. ``publish`` is plain
-synchronous code called by the producer: when a client's queue is full the
-oldest message is dropped and counted, so a client that stops reading costs
-the others nothing.
+synchronous code called by the producer. A message a client wants is written
+to its socket at once when nothing of that client's is waiting (its ``direct``
+writer, given by the server, says whether it could); otherwise it joins the
+client's queue, which the client's own writer task drains. When a queue is
+full the oldest message is dropped and counted, so a client that stops
+reading costs the others nothing.
 
 Messages (JSON objects, ``"v": SCHEMA_VERSION``; the schemas are in
 ``navfuse/feed/schema/``): ``pose``, ``event``, ``fix``, ``frame`` from the
@@ -17,10 +20,11 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 SCHEMA_VERSION = 1
 KINDS = ("pose", "event", "fix", "frame")
@@ -51,14 +55,10 @@ class ClientState:
     sent: int = 0
     bad_messages: int = 0
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))  # entered -> left, per message
+    direct: Optional[Callable[[str], bool]] = None  # write now if nothing waits; False: it could not
 
-    def offer(self, msg: dict, t_in: Optional[float] = None, text: Optional[str] = None) -> bool:
-        """Queue ``msg`` if subscribed and due; drop the oldest when full. True if queued.
-
-        ``t_in``: the wall time (``time.perf_counter``) its input entered the
-        estimator; the writer turns it into a latency once the message is sent.
-        ``text``: ``msg`` already serialised (once for every client).
-        """
+    def wants(self, msg: dict) -> bool:
+        """Subscribed to ``msg``'s kind and due at that kind's rate (then it counts as the last one sent)."""
         kind = msg["type"]
         if kind not in self.kinds:
             return False
@@ -69,6 +69,22 @@ class ClientState:
             if last is not None and t - last < 1.0 / rate - 1e-9:
                 return False
             self.last_t[kind] = t
+        return True
+
+    def offer(self, msg: dict, t_in: Optional[float] = None, text: Optional[str] = None) -> bool:
+        """Send or queue ``msg`` if subscribed and due; drop the oldest when full. True if taken.
+
+        ``t_in``: the wall time (``time.perf_counter``) its input entered the
+        estimator; it becomes a latency once the message is sent.
+        ``text``: ``msg`` already serialised (once for every client).
+        """
+        if not self.wants(msg):
+            return False
+        if not self.queue and self.direct is not None and text is not None and self.direct(text):
+            self.sent += 1
+            if t_in is not None:
+                self.latency_ms.append((time.perf_counter() - t_in) * 1e3)
+            return True
         if len(self.queue) >= self.max_queue:
             self.queue.popleft()
             self.dropped += 1

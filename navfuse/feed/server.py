@@ -30,6 +30,7 @@ from typing import Optional
 from urllib.parse import parse_qs, urlparse
 
 import numpy as np
+from websockets.protocol import State
 
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
 
@@ -110,6 +111,23 @@ class FeedServer:
             return
         c = self.hub.add()
         wake = self.wakes[c] = asyncio.Event()
+        busy = [False]  # the writer task is inside a send
+
+        def direct(text: str) -> bool:
+            # What websockets' broadcast() does for one connection, only when nothing of this client's waits
+            # in its socket buffer or its writer (so the order holds and a slow reader gets the queue instead).
+            transport = ws.transport
+            if busy[0] or ws.protocol.state is not State.OPEN or transport is None or \
+                    transport.get_write_buffer_size() > 0:
+                return False
+            try:
+                ws.protocol.send_text(text.encode())
+                ws.send_data()
+            except Exception:  # the connection is going away: its handler cleans up
+                pass
+            return True
+
+        c.direct = direct
 
         async def read() -> None:
             async for text in ws:
@@ -127,7 +145,11 @@ class FeedServer:
             while True:
                 while c.queue:
                     msg, t_in = c.queue.popleft()
-                    await ws.send(msg if isinstance(msg, str) else json.dumps(msg))
+                    busy[0] = True
+                    try:
+                        await ws.send(msg if isinstance(msg, str) else json.dumps(msg))
+                    finally:
+                        busy[0] = False
                     c.sent += 1
                     if t_in is not None:
                         c.latency_ms.append((time.perf_counter() - t_in) * 1e3)
@@ -142,6 +164,7 @@ class FeedServer:
         except Exception:  # the client went away mid-send: its queue goes with it
             pass
         finally:
+            c.direct = None
             reader.cancel()
             self.hub.remove(c)
             self.wakes.pop(c, None)
