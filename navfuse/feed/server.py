@@ -36,6 +36,7 @@ from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_m
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 WEB_DIR = Path(__file__).with_name("web")
+SPIN_S = 0.0015  # a paced record is awaited by timer up to this much before it is due, then by yielding
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/index.html": ("index.html", "text/html; charset=utf-8"),
           "/overlay.js": ("overlay.js", "text/javascript; charset=utf-8")}
 
@@ -187,9 +188,11 @@ async def log_records(log: str, attacks, speed: float):
         if speed > 0:
             due = wall0 + (rec.t - t0_log) / speed
             delay = due - time.perf_counter()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            yield rec, min(due, time.perf_counter())
+            if delay > SPIN_S:
+                await asyncio.sleep(delay - SPIN_S)
+            while time.perf_counter() < due:  # the loop's timers wake up to 1 ms late: yield until due
+                await asyncio.sleep(0)
+            yield rec, due
             continue
         if time.perf_counter() - last_yield > 0.005:
             await asyncio.sleep(0)  # as fast as it goes: let the writers run now and then

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import heapq
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Optional
+from typing import Any, Callable, Iterator, Optional
 
 UINT32_MS_RANGE_S = 2**32 * 1e-3
 
@@ -135,6 +135,7 @@ class BootClock:
 @dataclass(order=True)
 class _Item:
     t: float
+    rank: int
     seq: int
     record: Any = field(compare=False)
 
@@ -145,11 +146,15 @@ class ReorderBuffer:
     A record older than the last one emitted cannot be placed any more: it is
     dropped and counted (``stats.out_of_order_dropped``). Memory is bounded by the
     number of records inside one window.
+
+    Records at the same time come out by ``rank(record)`` (lower first), then in
+    arrival order.
     """
 
-    def __init__(self, stats: ClockStats, window_s: float = 0.5):
+    def __init__(self, stats: ClockStats, window_s: float = 0.5, rank: Optional[Callable[[Any], int]] = None):
         self.window_s = window_s
         self.stats = stats
+        self._rank = rank
         self._heap: list[_Item] = []
         self._seq = 0
         self._newest = float("-inf")
@@ -159,7 +164,7 @@ class ReorderBuffer:
         if t < self._last_out:
             self.stats.out_of_order_dropped += 1
             return
-        heapq.heappush(self._heap, _Item(t, self._seq, record))
+        heapq.heappush(self._heap, _Item(t, self._rank(record) if self._rank else 0, self._seq, record))
         self._seq += 1
         if t > self._newest:
             self._newest = t

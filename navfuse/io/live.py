@@ -22,7 +22,7 @@ from typing import Any, Iterator, Optional
 
 from navfuse.io.clock import BootClock, ReorderBuffer
 from navfuse.io.mavlink import (MAV_GNSS_TYPES, MAV_IMU_TYPES, PRESCAN_IMU_FRAMES, MavDecoder, ReaderStats, _dialect,
-                                _Vehicle, choose_mav_sources, order_records)
+                                _Vehicle, choose_mav_sources, imu_first, order_records)
 
 FORMAT_LIVE = "mavlink-live"
 
@@ -124,7 +124,7 @@ class LiveReader:
         clock = BootClock()
         self.stats.clock = clock.stats
         vehicle = _Vehicle(clock, self._raw_imu_scale)
-        reorder = ReorderBuffer(clock.stats, self._reorder_window_s)
+        reorder = ReorderBuffer(clock.stats, self._reorder_window_s, rank=imu_first)
         yield from order_records(self._decoded(vehicle), clock, reorder, self.stats)
 
     def _decoded(self, vehicle) -> Iterator[tuple]:

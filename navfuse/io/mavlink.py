@@ -1044,6 +1044,17 @@ class MavDecoder:
             return None
 
 
+def imu_first(record) -> int:
+    """Tie order of the re-ordering buffer: an IMU sample before the other records of its time.
+
+    The Navigator integrates the interval up to an IMU sample's time with that
+    sample; a fix at the same time, taken first, would integrate it with the
+    previous sample instead. IMU first also sends that sample's output before
+    the smoother's update for the fix (a live feed's latency).
+    """
+    return 0 if isinstance(record, ImuSample) else 1
+
+
 def order_records(records, clock: "BootClock", reorder: "ReorderBuffer", stats: "ReaderStats") -> Iterator[Any]:
     """``(t, record)`` pairs -> records in time order, with the clock's events (resets, jumps) among them."""
     for t, rec in records:
@@ -1154,7 +1165,7 @@ class LogReader:
         clock = BootClock()
         self.stats.clock = clock.stats
         vehicle = _Vehicle(clock, self._raw_imu_scale)
-        reorder = ReorderBuffer(clock.stats, self._reorder_window_s)
+        reorder = ReorderBuffer(clock.stats, self._reorder_window_s, rank=imu_first)
         if self.format == FORMAT_TLOG:
             records = self._iter_tlog(vehicle)
         else:
