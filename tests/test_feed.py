@@ -347,7 +347,9 @@ def test_http_side_of_the_feed_port(nadir_flight):
 
         async with websockets.connect(f"ws://127.0.0.1:{port}/feed?token=s3cret", max_size=None) as ws:
             await ws.send(json.dumps({"type": "subscribe", "kinds": ["frame"]}))
-            first = json.loads(await ws.recv())
+            first = {"type": None}
+            while first["type"] != "frame":  # what went out before the subscription took effect
+                first = json.loads(await ws.recv())
             got["frame"] = await asyncio.to_thread(fetch, first["image"] + "?token=s3cret")
             got["frame_no_token"] = await asyncio.to_thread(fetch, first["image"])
             async for _ in ws:
