@@ -82,3 +82,48 @@ def test_navigator_with_the_monitor_does_not_follow_a_step():
     kinds = [e["kind"] for e in nav.events]
     assert "spoof_confirmed" in kinds and "gnss_readmitted" in kinds
     assert nav.counters["gnss_rejected"] >= 45  # the window's 50 fixes, less none fused
+
+
+def test_ekf_gate_resets_to_a_step_after_its_timeout():
+    """The EKF3-style baseline: a 30 m step is gated out, then adopted after reset_after_s (10 s) of rejections."""
+    from navfuse.fusion.config import NavigatorConfig
+    from navfuse.fusion.ekf import Ekf
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+    from scenario import FRAME, circle_records
+
+    recs, sc = circle_records(duration_s=60.0)
+    ekf = Ekf(NavigatorConfig(), frame=FRAME, gate_nis=18.4, reset_after_s=10.0)
+    err = {}
+    for r in apply_attacks(recs, [parse_spec("step:start=30,dur=25,north=30")], t0=0.0):
+        for sol in ekf.step(r):
+            err[round(sol.t, 3)] = float(np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2]))
+    resets = [e for e in ekf.events if e["kind"] == "gnss_reset"]
+    assert resets and 39.9 <= resets[0]["t"] <= 41.0, resets  # first rejected fix at 30.0 s, plus 10 s
+    before = max(v for t, v in err.items() if 30.0 <= t < 39.9)
+    after = np.median([v for t, v in err.items() if 42.0 <= t < 55.0])
+    assert before < 3.0 and abs(after - 30.0) < 3.0, (before, after)  # kept out, then followed
+
+
+def test_recovery_between_keyframes_keeps_the_motion_since_the_last_one():
+    """A restart called between keyframes starts from the state at that time, not the keyframe's (15 m/s: no jump)."""
+    from navfuse.fusion.config import NavigatorConfig
+    from navfuse.fusion.navigator import Navigator
+    from navfuse.types import GnssFix
+    from scenario import FRAME, circle_records
+
+    recs, sc = circle_records(duration_s=30.0, gnss_hz=1)
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    t_reset = None
+    for r in recs:
+        nav.step(r)
+        if t_reset is None and not isinstance(r, GnssFix) and r.t > 20.5:
+            before = nav.predict(r.t)
+            assert r.t - nav._kf.t > 0.4  # half a keyframe interval travelled: 7 m
+            nav.soften(r.t, "test")
+            after = nav.predict(r.t)
+            t_reset = r.t
+            assert np.linalg.norm(after.p_enu - before.p_enu) < 1e-6
+            assert np.linalg.norm(after.v_enu - before.v_enu) < 1e-6
+    assert t_reset is not None
+    sol = nav.predict(recs[-1].t)
+    assert np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2]) < 1.5

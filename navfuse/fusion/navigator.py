@@ -187,9 +187,9 @@ class Navigator:
         self._params_have_earth = False
         self._monitor = None
         if self.cfg.integrity:
-            from navfuse.gnss.integrity import IntegrityMonitor
+            from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
 
-            self._monitor = IntegrityMonitor()
+            self._monitor = IntegrityMonitor(IntegrityConfig(alpha=self.cfg.integrity_alpha))
         self.rejected_fixes: list = []  # (t, state, NIS, reason) of every fix the monitor kept out
         self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
         self._amax2 = self.cfg.imu_max_accel_mps2**2
@@ -634,9 +634,24 @@ class Navigator:
         m = self.gtsam.Marginals(sm.getFactors(), sm.calculateEstimate())
         return m.marginalCovariance(X(k)), m.marginalCovariance(V(k))
 
-    def _recover(self, t: float, why: str, keep_attitude_bias: bool = False) -> None:
-        """Restart the smoother at the last good state with weak priors.
+    def _bias_sigma(self, k: int) -> np.ndarray:
+        """1-sigma of B(k) (accelerometer, gyro) from the smoother's marginal, at most the a-priori sigmas."""
+        c = self.cfg
+        prior = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
+        try:
+            sm = self._smoother
+            cov_b = sm.marginalCovariance(B(k)) if hasattr(sm, "marginalCovariance") else \
+                self.gtsam.Marginals(sm.getFactors(), sm.calculateEstimate()).marginalCovariance(B(k))
+        except (RuntimeError, IndexError):
+            return prior
+        return np.minimum(prior, np.sqrt(np.maximum(np.diag(cov_b), 0.0)))
 
+    def _recover(self, t: float, why: str, keep_attitude_bias: bool = False) -> None:
+        """Restart the smoother at ``t`` from the latest good state with weak priors.
+
+        The state is the newest keyframe's propagated to ``t`` by the IMU
+        integrated since (a restart called between keyframes, at a fix, must
+        not throw that motion away: up to a second of it).
         ``keep_attitude_bias``: only position and velocity are in doubt (a
         spoof pulled them, or camera fixes found them off): attitude and IMU
         bias keep their own uncertainty, twice their marginal sigmas, instead
@@ -649,22 +664,20 @@ class Navigator:
         self.counters["smoother_resets"] += 1
         self._event(t, "smoother_reset", why)
         kf = self._kf
+        # After a failed keyframe update the keyframe is already the prediction at t.
+        moved = self._t_integrated > kf.t + 1e-9
+        state = self._pim.predict(kf.state, kf.bias) if moved else kf.state
+        P_t = self._propagated_cov() if moved else kf.P
         att_sigma = np.full(3, c.reset_att_sigma_rad)
         bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
         if keep_attitude_bias:
-            try:
-                cov_b = self._smoother.marginalCovariance(B(kf.k)) if hasattr(self._smoother, "marginalCovariance") \
-                    else self.gtsam.Marginals(self._smoother.getFactors(),
-                                              self._smoother.calculateEstimate()).marginalCovariance(B(kf.k))
-                bias_sigma = np.minimum(bias_sigma, 2.0 * np.sqrt(np.maximum(np.diag(cov_b), 0.0)))
-                att_sigma = np.minimum(att_sigma, 2.0 * np.sqrt(np.maximum(np.diag(kf.P)[:3], 0.0)))
-            except (RuntimeError, IndexError):
-                pass  # the a-priori sigmas, as for a failure
+            bias_sigma = np.minimum(bias_sigma, 2.0 * self._bias_sigma(kf.k))
+            att_sigma = np.minimum(att_sigma, 2.0 * np.sqrt(np.maximum(np.diag(P_t)[:3], 0.0)))
         self.finish()
         k = self._k_next
         self._k_next = k + 1
         self._smoother = self._new_smoother()
-        pose, vel, bias = kf.state.pose(), kf.state.velocity(), kf.bias
+        pose, vel, bias = state.pose(), state.velocity(), kf.bias
         sig_pose = np.r_[att_sigma, np.full(3, c.reset_pos_sigma_m)]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(sig_pose)))
@@ -686,7 +699,7 @@ class Navigator:
             self.frame, self._last_imu = frame, last
             return
         P = np.diag(np.r_[sig_pose, np.full(3, c.reset_vel_sigma_mps)] ** 2)
-        self._kf = _Keyframe(k, t, kf.state, bias, P, has_baro)
+        self._kf = _Keyframe(k, t, state, bias, P, has_baro)
         self._pim.resetIntegrationAndSetBias(bias)
         self._t_integrated = t
         self._window.clear()
