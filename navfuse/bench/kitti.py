@@ -11,10 +11,17 @@ with an indeterminant system).
 The data set's profile (:func:`kitti_config`), and why:
 
 * GPS sigma 0.05 m: KITTI's OXTS RT3003 is an RTK-grade GNSS/INS (about 2 cm);
-* IMU noise inflated over the metadata file's figures (accel 0.05 m/s^2/rtHz,
-  gyro 5e-3 rad/s/rtHz, bias walks 1e-3 and 1e-5): the metadata figures give
-  0.82 m online at 1 Hz, these 0.21 m (the sweep is in docs/BENCHMARKS.md);
-  a car's vibration and unmodelled errors are not white sensor noise;
+* IMU noise inflated over the metadata file's figures (accel 0.3 m/s^2/rtHz,
+  gyro 5e-3 rad/s/rtHz, bias walks 1e-3 and 1e-5): a car's vibration and
+  unmodelled errors (turns above all) are not white sensor noise. The
+  metadata figures give 0.82 m online at 1 Hz. An accelerometer density of
+  0.05 gives the best online error (0.212 m against 0.222 m) but an
+  overconfident dead reckoning: over 60 s without GNSS from t = 200 s its
+  3-sigma ellipse holds the truth at 53 % of the fixes, against 100 % with
+  0.3 (the same or better from every start tried, 100 to 350 s; at 300 s
+  neither holds: 15 % and 18 %); 4.1 % of its clean fixes fail a 1e-4
+  chi-square gate, against 1.3 %. An integrity monitor needs the honest
+  covariance (docs/BENCHMARKS.md, GNSS integrity on KITTI);
 * a non-holonomic prior (no sideways or vertical body velocity, 0.05 m/s):
   KITTI is a car. Aircraft profiles leave it off.
 """
@@ -31,7 +38,7 @@ from navfuse.report.metrics import interp_positions
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
     return NavigatorConfig(
-        imu=ImuNoise(0.05, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3),
+        imu=ImuNoise(0.3, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3),
         gnss_h_sigma_default_m=0.05, gnss_v_sigma_default_m=0.1,
         gnss_h_sigma_floor_m=0.02, gnss_v_sigma_floor_m=0.02,
         nonholonomic_sigma_mps=0.05 if nonholonomic else None,
