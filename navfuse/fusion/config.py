@@ -28,6 +28,7 @@ class NavigatorConfig:
     # yet tuned (on clean KITTI it rejects 234 of 470 fixes and locks out for 170 s;
     # see the GNSS integrity issue's note).
     integrity: bool = False
+    integrity_alpha: float = 1e-4  # the monitor's per-fix false-rejection probability (its gate)
     gnss_lever_arm_m: tuple = (0.0, 0.0, 0.0)
     baro_sigma_m: float = 1.0
     baro_offset_rw_m_rts: float = 0.05

@@ -296,6 +296,10 @@ class Navigator:
             return []
         self._integrate_to(m.t, m.accel_mps2, m.gyro_radps)
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
+        if self._monitor is not None and not self._monitor.lost_reported:
+            self._monitor.tick(m.t)
+            if self._monitor.events:
+                self._absorb_monitor_events(m.t)
         if m.t - self._kf.t >= 1.0 / self.cfg.keyframe_min_hz:
             self._add_keyframe(m.t, [])
         self._imu_count += 1

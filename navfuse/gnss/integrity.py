@@ -20,7 +20,8 @@ hysteresis: one inconsistent fix makes the GNSS *suspect* (not fused);
 consistent fixes in a row start *probation*, in which fixes are fused with their
 sigma inflated ``probation_inflation`` times, and ``trust_n`` more make it
 *trusted* again (``gnss_readmitted``). A gap of ``lost_s`` without fixes is
-``gnss_lost``. The receiver's own jamming/spoofing flags count as evidence:
+``gnss_lost``, reported when the gap reaches ``lost_s`` (:meth:`IntegrityMonitor.tick`,
+called at every IMU sample) or, failing that, at the next fix. The receiver's own jamming/spoofing flags count as evidence:
 a flag "detected" makes a borderline fix suspect, it does not reject a good one.
 
 Cross-check with independent absolute fixes (the camera's, ``check_fix``): the
@@ -72,6 +73,7 @@ class IntegrityMonitor:
     n_bad: int = 0
     n_good: int = 0
     t_last: Optional[float] = None
+    lost_reported: bool = False
     stats: dict = field(default_factory=lambda: {"fixes": 0, "rejected": 0, "nis_sum": 0.0, "cross_checks": 0})
     last_gnss: Optional[tuple] = None  # (t, p_en, v_en, sigma_h)
     gx: float = 0.0
@@ -107,6 +109,12 @@ class IntegrityMonitor:
                                               f"(NIS {nis:.1f}, {self.n_fix_bad} in a row)", by="camera")
         return nis
 
+    def tick(self, t: float) -> None:
+        """The clock without a fix: ``gnss_lost`` once the gap since the last fix passes ``lost_s``."""
+        if self.t_last is not None and not self.lost_reported and t - self.t_last > self.cfg.lost_s:
+            self.lost_reported = True
+            self._event(t, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
+
     @property
     def gate(self) -> float:
         return CHI2_2DOF.get(self.cfg.alpha, -2.0 * np.log(self.cfg.alpha))
@@ -118,9 +126,10 @@ class IntegrityMonitor:
               spoof_flag: bool = False) -> Decision:
         """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance."""
         c = self.cfg
-        if self.t_last is not None and t - self.t_last > c.lost_s:
+        if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
         self.t_last = t
+        self.lost_reported = False
         S = np.asarray(P_pred_en, dtype=float) + np.eye(2) * sigma_h_m**2
         nu = np.asarray(nu_en, dtype=float)
         try:
