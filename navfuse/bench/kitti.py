@@ -22,6 +22,12 @@ The data set's profile (:func:`kitti_config`), and why:
   neither holds: 15 % and 18 %); 4.1 % of its clean fixes fail a 1e-4
   chi-square gate, against 1.3 %. An integrity monitor needs the honest
   covariance (docs/BENCHMARKS.md, GNSS integrity on KITTI);
+* gyro noise growing with the turn rate, 0.1 /rtHz (``gyro_rate_noise_rthz``):
+  KITTI's 1 s predictions miss by up to 1.1 m in turns (heading errors of a
+  degree or two per turn: scale factor, misalignment), against 0.2 m on
+  straights. With it the 300 s dead reckoning's 3-sigma holds the truth at
+  100 % (was 18 %), 0.65 % of clean fixes fail the gate (was 1.3 %), and the
+  online error is 0.217 m (was 0.222);
 * a non-holonomic prior (no sideways or vertical body velocity, 0.05 m/s):
   KITTI is a car. Aircraft profiles leave it off.
 """
@@ -38,7 +44,7 @@ from navfuse.report.metrics import interp_positions
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
     return NavigatorConfig(
-        imu=ImuNoise(0.3, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3),
+        imu=ImuNoise(0.3, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3, gyro_rate_noise_rthz=0.1),
         gnss_h_sigma_default_m=0.05, gnss_v_sigma_default_m=0.1,
         gnss_h_sigma_floor_m=0.02, gnss_v_sigma_floor_m=0.02,
         nonholonomic_sigma_mps=0.05 if nonholonomic else None,

@@ -16,7 +16,7 @@ force, about ``(0, 0, -g)`` at rest).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -32,9 +32,20 @@ class ImuNoise:
     integration_sigma: float = 1e-4
     accel_bias_prior_mps2: float = 0.1
     gyro_bias_prior_radps: float = 5e-3
+    # Gyro noise that grows with the rate (scale-factor and axis-misalignment
+    # errors): density sqrt(gyro_noise^2 + (gyro_rate_noise_rthz |w|)^2) over a
+    # keyframe interval, |w| the largest rate in it. 0: constant density.
+    gyro_rate_noise_rthz: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def at_rate(self, rate_radps: float) -> "ImuNoise":
+        """This model with the gyro density of an interval turning at up to ``rate_radps``."""
+        if self.gyro_rate_noise_rthz <= 0.0:
+            return self
+        g = math.hypot(self.gyro_noise_radps_rthz, self.gyro_rate_noise_rthz * rate_radps)
+        return replace(self, gyro_noise_radps_rthz=g, gyro_rate_noise_rthz=0.0)
 
 
 # Named grades. Values are typical data-sheet figures, not a particular part:

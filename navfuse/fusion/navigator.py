@@ -185,6 +185,7 @@ class Navigator:
         self.update_ms: deque = deque(maxlen=100_000)  # the latest keyframe-update latencies
         self._params = preint_params(self.cfg.imu)
         self._params_have_earth = False
+        self._rate_params: dict = {}  # preintegration parameters per turn-rate level (gyro_rate_noise_rthz)
         self._monitor = None
         if self.cfg.integrity:
             from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
@@ -216,6 +217,8 @@ class Navigator:
         self._baro: Optional[BaroSample] = None
         self._imu_count = 0
         self._bad_burst = False
+        self._rate_max = 0.0  # the largest body rate (rad/s) since the newest keyframe
+        self._gyro_bias = np.zeros(3)
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
         ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
@@ -296,6 +299,9 @@ class Navigator:
             return []
         self._integrate_to(m.t, m.accel_mps2, m.gyro_radps)
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
+        if self.cfg.imu.gyro_rate_noise_rthz > 0.0:
+            w = m.gyro_radps - self._gyro_bias
+            self._rate_max = max(self._rate_max, math.sqrt(float(w @ w)))
         if self._monitor is not None and not self._monitor.lost_reported:
             self._monitor.tick(m.t)
             if self._monitor.events:
@@ -339,6 +345,7 @@ class Navigator:
         if self.cfg.earth_rotation and not self._params_have_earth:
             self._params = preint_params(self.cfg.imu, lat_deg=self.frame.lat0_deg)
             self._params_have_earth = True
+            self._rate_params = {}
         if self.mode != "running":
             self.mode = "aligning"
             init = self._aligner.add_fix(g.t, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
@@ -600,9 +607,29 @@ class Navigator:
         P[6:9, 6:9] = Pv
         self._kf = _Keyframe(k, t, gtsam.NavState(pose, vel), bias, P, self._kf.has_baro)
         self._estimate_cache[k] = (t, pose, vel, P)
-        self._pim.resetIntegrationAndSetBias(bias)
+        self._reset_pim(bias)
         self._t_integrated = t
         return True
+
+    def _reset_pim(self, bias) -> None:
+        """A fresh preintegration from the newest keyframe, its gyro noise for the rate now.
+
+        With ``gyro_rate_noise_rthz`` the interval's gyro density is that of
+        the largest rate over the interval just closed and now (a turn goes on
+        for seconds); parameters are cached per 0.02 rad/s.
+        """
+        rate_noise = self.cfg.imu.gyro_rate_noise_rthz
+        self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float)
+        if rate_noise <= 0.0:
+            self._pim.resetIntegrationAndSetBias(bias)
+            return
+        w_now = np.asarray(self._last_imu[2], float) - self._gyro_bias if self._last_imu is not None else np.zeros(3)
+        level = math.ceil(max(self._rate_max, float(np.linalg.norm(w_now))) / 0.02)
+        self._rate_max = 0.0
+        if level not in self._rate_params:
+            lat = self.frame.lat0_deg if self._params_have_earth else None
+            self._rate_params[level] = preint_params(self.cfg.imu.at_rate(level * 0.02), lat_deg=lat)
+        self._pim = self.gtsam.PreintegratedCombinedMeasurements(self._rate_params[level], bias)
 
     def _maybe_rebase(self) -> None:
         """Rebuild the smoother from its live factors when its factor container is mostly (75 %) empty slots.
@@ -704,7 +731,7 @@ class Navigator:
             return
         P = np.diag(np.r_[sig_pose, np.full(3, c.reset_vel_sigma_mps)] ** 2)
         self._kf = _Keyframe(k, t, state, bias, P, has_baro)
-        self._pim.resetIntegrationAndSetBias(bias)
+        self._reset_pim(bias)
         self._t_integrated = t
         self._window.clear()
         self._window.append((k, t))
