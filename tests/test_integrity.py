@@ -58,6 +58,20 @@ def test_gap_is_reported():
     assert mon.events[0]["kind"] == "gnss_lost"
 
 
+def test_gap_is_reported_when_it_happens_not_at_the_next_fix():
+    """tick() at IMU rate: gnss_lost once the gap passes lost_s (3 s), once per gap; the next gap again."""
+    mon = IntegrityMonitor()
+    mon.check(0.0, np.zeros(2), P, SIG)
+    for k in range(1, 1001):  # 10 s of IMU at 100 Hz, no fix
+        mon.tick(k * 0.01)
+    assert [e["kind"] for e in mon.events] == ["gnss_lost"] and abs(mon.events[0]["t"] - 3.01) < 1e-9
+    mon.check(10.0, np.zeros(2), P, SIG)
+    assert len(mon.events) == 1  # not reported again at the fix that ends it
+    for k in range(1, 500):
+        mon.tick(10.0 + k * 0.01)
+    assert [e["kind"] for e in mon.events] == ["gnss_lost", "gnss_lost"]
+
+
 def test_navigator_with_the_monitor_does_not_follow_a_step():
     """The policy end to end on an exact scenario: a 30 m step is kept out; without the monitor it is followed."""
     from navfuse.fusion.config import NavigatorConfig
@@ -127,3 +141,41 @@ def test_recovery_between_keyframes_keeps_the_motion_since_the_last_one():
     assert t_reset is not None
     sol = nav.predict(recs[-1].t)
     assert np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2]) < 1.5
+
+
+def test_a_lone_borderline_fix_is_down_weighted_not_dropped():
+    """gate < NIS <= 2 gate, while trusted: fused with its sigma scaled to bring its NIS to the gate."""
+    mon = IntegrityMonitor()
+    S = P + np.eye(2) * SIG**2  # 0.5 m^2 per axis
+    nu = np.array([np.sqrt(25.0 * 0.5), 0.0])  # NIS 25, gate 18.42
+    d = _feed(mon, [np.zeros(2)] * 3 + [nu])[-1]
+    assert d.use and d.state == "trusted" and abs(d.sigma_scale - np.sqrt(25.0 / mon.gate)) < 1e-9
+    assert abs(float(nu @ np.linalg.solve(S * d.sigma_scale**2, nu)) - mon.gate) < 1e-6
+    far = _feed(IntegrityMonitor(), [np.zeros(2)] * 3 + [nu * 1.5])[-1]  # NIS 56 > 2 gate
+    assert not far.use and far.state == "suspect"
+
+
+def test_a_step_stays_rejected_while_the_dead_reckoning_covariance_grows_over_it():
+    """A 50 m jump opens the episode; later the prediction's sigma grows to 15 m, so 50 m alone would pass the
+    gate (NIS 11): the jump explains it better, no credit. When the GNSS jumps back, credit and re-admission."""
+    mon = IntegrityMonitor()
+    J = np.array([0.0, 50.0])
+    for i in range(5):
+        mon.check(float(i), np.zeros(2), P, SIG)
+    for i in range(5, 30):  # the step; the dead reckoning's covariance grows to (15 m)^2
+        grow = np.eye(2) * min(0.25 + (i - 5) ** 2, 225.0)
+        d = mon.check(float(i), J + 0.3 * (i - 5) * np.array([1.0, 0.0]), grow, SIG)
+        assert not d.use, i
+    assert mon.state == "rejected"
+    for i in range(30, 50):  # the step ends: what is left is the dead reckoning's own drift
+        d = mon.check(float(i), 0.3 * 25 * np.array([1.0, 0.0]), np.eye(2) * 225.0, SIG)
+    assert mon.state == "trusted" and [e["kind"] for e in mon.events][-1] == "gnss_readmitted"
+
+
+def test_gyro_noise_grows_with_the_rate():
+    from navfuse.fusion.imu import ImuNoise
+
+    n = ImuNoise(gyro_noise_radps_rthz=1e-3, gyro_rate_noise_rthz=0.1)
+    assert abs(n.at_rate(0.5).gyro_noise_radps_rthz - np.hypot(1e-3, 0.05)) < 1e-12
+    assert n.at_rate(0.0).gyro_noise_radps_rthz == 1e-3
+    assert ImuNoise().at_rate(1.0) == ImuNoise()  # no rate term: the model itself

@@ -53,6 +53,8 @@ class IntegrityConfig:
     trust_n: int = 10
     probation_inflation: float = 3.0
     lost_s: float = 3.0
+    jump_factor: float = 10.0  # an episode opened by NIS > jump_factor * gate is a jump, remembered
+    soft_band: float = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
 
 
 @dataclass
@@ -78,6 +80,7 @@ class IntegrityMonitor:
     last_gnss: Optional[tuple] = None  # (t, p_en, v_en, sigma_h)
     gx: float = 0.0
     n_fix_bad: int = 0
+    jump_en: Optional[np.ndarray] = None  # the innovation that opened the episode, when it was a jump
 
     def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float) -> None:
         """The latest GNSS fix as received (fused or not), for cross-checks with other fixes."""
@@ -145,11 +148,31 @@ class IntegrityMonitor:
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
         camera_disagrees = self.n_fix_bad > 0 and self.state in ("rejected", "probation")
+        # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
+        # cover it: the fix is credited only if "no offset" explains it better than "the jump persists".
+        still_jumped = False
+        if self.jump_en is not None and self.state != "trusted":
+            d = nu - self.jump_en
+            try:
+                still_jumped = float(d @ np.linalg.solve(S, d)) <= nis
+            except np.linalg.LinAlgError:
+                still_jumped = True
         inconsistent = (nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
-                        or camera_disagrees)
+                        or camera_disagrees or still_jumped)
+        if inconsistent and self.state == "trusted":
+            self.jump_en = nu.copy() if nis > c.jump_factor * gate else None
+        if (inconsistent and self.state == "trusted" and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
+                and not spoof_flag):
+            # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
+            # (a Huber weight). Dropping it would leave two seconds of dead reckoning, which in a
+            # turn costs more than the fix's excess.
+            self.stats["downweighted"] = self.stats.get("downweighted", 0) + 1
+            self.n_good = 0
+            return Decision(True, float(np.sqrt(nis / gate)), self.state, nis, "borderline: down-weighted")
         why = (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
                f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
                "camera fixes still disagree" if camera_disagrees else
+               f"the jump of {np.hypot(*self.jump_en):.1f} m explains the fix better than none" if still_jumped else
                "receiver spoofing flag with a borderline innovation" if inconsistent else "")
         return self._advance(t, inconsistent, nis, why)
 
@@ -172,6 +195,7 @@ class IntegrityMonitor:
         if self.state == "suspect":
             self.state = "trusted"  # a lone outlier
             self.g = 0.0
+            self.jump_en = None
         elif self.state == "rejected" and self.n_good >= c.probation_n:
             self.state = "probation"
             self.n_good = 0
@@ -179,6 +203,7 @@ class IntegrityMonitor:
             self._event(t, "gnss_probation", f"{c.probation_n} consistent fixes")
         elif self.state == "probation" and self.n_good >= c.trust_n:
             self.state = "trusted"
+            self.jump_en = None
             self._event(t, "gnss_readmitted", f"{c.trust_n} consistent fixes in probation")
         if self.state == "rejected":
             return Decision(False, 1.0, self.state, nis, "waiting for consistency")
