@@ -51,9 +51,16 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 class Ekf:
     """Same interface as :class:`navfuse.fusion.navigator.Navigator`: ``step``, ``predict``, ``events``."""
 
-    def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None):
+    def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None,
+                 gate_nis: Optional[float] = None, reset_after_s: float = 10.0):
+        """``gate_nis``: reject a fix whose horizontal NIS exceeds it; after ``reset_after_s`` of rejections
+        reset the position (and velocity) to the GNSS, as ArduPilot's EKF3 does after a GPS glitch.
+        """
         from filterpy.kalman import KalmanFilter
 
+        self.gate_nis = gate_nis
+        self.reset_after_s = reset_after_s
+        self._t_rejecting: Optional[float] = None
         self.cfg = config or NavigatorConfig()
         self.frame = frame
         self.events: list[dict] = []
@@ -153,6 +160,8 @@ class Ekf:
         if self._last_imu is not None and g.t > self._t:
             self._propagate(g.t, self._last_imu[1], self._last_imu[2])
         t0 = time.perf_counter()
+        if self.gate_nis is not None and not self._gate(g.t, p, sh, sv):
+            return
         H = np.zeros((3, 15))
         H[:, 0:3] = np.eye(3)
         # filterpy does not reshape z when H is given: it must be a column.
@@ -166,6 +175,26 @@ class Ekf:
         self._inject()
         self.update_ms.append((time.perf_counter() - t0) * 1e3)
         self.counters["updates"] += 1
+
+    def _gate(self, t: float, p: np.ndarray, sh: float, sv: float) -> bool:
+        """Chi-square gate on the horizontal innovation; True to fuse. A long rejection resets to the GNSS."""
+        nu = (p - self.p)[:2]
+        S = self.kf.P[0:2, 0:2] + np.eye(2) * sh**2
+        if float(nu @ np.linalg.solve(S, nu)) <= self.gate_nis:
+            self._t_rejecting = None
+            return True
+        self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
+        if self._t_rejecting is None:
+            self._t_rejecting = t
+        elif t - self._t_rejecting >= self.reset_after_s:
+            self.p = p.copy()
+            P = self.kf.P
+            P[0:3, :] = 0.0
+            P[:, 0:3] = 0.0
+            P[0:3, 0:3] = np.diag([sh**2, sh**2, sv**2])
+            self._t_rejecting = None
+            self._event(t, "gnss_reset", f"GNSS rejected for {self.reset_after_s:.0f} s: position reset to it")
+        return False
 
     def _inject(self) -> None:
         dx = self.kf.x.reshape(-1)

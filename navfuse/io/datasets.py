@@ -63,6 +63,10 @@ class Dataset:
         for _, _, _, rec in keyed:
             yield rec
 
+    def stream_start(self) -> float:
+        """The first record's time: what ``--spoof`` windows count from."""
+        return min(lst[0].t for lst in (self.imu, self.gnss, self.truth, self.attitude) if lst)
+
     def rate_hz(self, kind: str) -> float:
         recs = getattr(self, kind)
         if len(recs) < 2:
