@@ -179,3 +179,16 @@ def test_gyro_noise_grows_with_the_rate():
     assert abs(n.at_rate(0.5).gyro_noise_radps_rthz - np.hypot(1e-3, 0.05)) < 1e-12
     assert n.at_rate(0.0).gyro_noise_radps_rthz == 1e-3
     assert ImuNoise().at_rate(1.0) == ImuNoise()  # no rate term: the model itself
+
+
+def test_the_jump_memory_expires():
+    """After jump_memory_s a persisting offset is judged by the plain test alone: once the prediction's
+    covariance covers it, it is re-admitted (a GNSS back at the truth after an undetected carry-off looks so)."""
+    mon = IntegrityMonitor(IntegrityConfig(jump_memory_s=20.0))
+    J = np.array([0.0, 50.0])
+    for i in range(5):
+        mon.check(float(i), np.zeros(2), P, SIG)
+    wide = np.eye(2) * 30.0**2  # 50 m is NIS 2.8 against it
+    uses = [mon.check(float(i), J, wide if i > 8 else P, SIG).use for i in range(5, 60)]
+    first = 5 + uses.index(True)
+    assert 5 + 20 < first <= 5 + 20 + IntegrityConfig().probation_n + 1, first

@@ -21,8 +21,25 @@ consistent fixes in a row start *probation*, in which fixes are fused with their
 sigma inflated ``probation_inflation`` times, and ``trust_n`` more make it
 *trusted* again (``gnss_readmitted``). A gap of ``lost_s`` without fixes is
 ``gnss_lost``, reported when the gap reaches ``lost_s`` (:meth:`IntegrityMonitor.tick`,
-called at every IMU sample) or, failing that, at the next fix. The receiver's own jamming/spoofing flags count as evidence:
-a flag "detected" makes a borderline fix suspect, it does not reject a good one.
+called at every IMU sample) or, failing that, at the next fix. The receiver's
+own jamming/spoofing flags count as evidence: a flag "detected" makes a
+borderline fix suspect, it does not reject a good one.
+
+A lone borderline fix (``gate < NIS <= soft_band * gate`` while trusted) is
+fused with its sigma scaled by ``sqrt(NIS / gate)``, a Huber weight, instead of
+dropped: a turn's model error reaches that band, and two seconds of dead
+reckoning in a turn cost more than the fix's excess (KITTI: one such drop
+took the clean run's online error from 0.22 to 0.29 m).
+
+Jumps: an episode opened by ``NIS > jump_factor * gate`` (a step, a meaconing
+lag) remembers its innovation ``J``. While rejected, the dead reckoning's
+covariance grows and would soon cover the step (a 50 m step passes the gate
+against 12 m of sigma); so a fix earns credit only if "no offset" explains it
+at least as well as "the jump persists": ``nu^T S^-1 nu < (nu - J)^T S^-1 (nu - J)``.
+The jump back at the step's end passes that test at once. The memory lasts
+``jump_memory_s`` at most: after a carry-off that was never detected, the
+GNSS's return to the truth also looks like a jump, and remembering it forever
+would lock the GNSS out for good.
 
 Cross-check with independent absolute fixes (the camera's, ``check_fix``): the
 GNSS track, carried to the fix time with its own velocity, against the fix,
@@ -54,6 +71,7 @@ class IntegrityConfig:
     probation_inflation: float = 3.0
     lost_s: float = 3.0
     jump_factor: float = 10.0  # an episode opened by NIS > jump_factor * gate is a jump, remembered
+    jump_memory_s: float = 60.0  # for this long at most: a jump back to the truth after an undetected carry-off
     soft_band: float = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
 
 
@@ -81,6 +99,7 @@ class IntegrityMonitor:
     gx: float = 0.0
     n_fix_bad: int = 0
     jump_en: Optional[np.ndarray] = None  # the innovation that opened the episode, when it was a jump
+    t_jump: float = 0.0
 
     def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float) -> None:
         """The latest GNSS fix as received (fused or not), for cross-checks with other fixes."""
@@ -151,6 +170,8 @@ class IntegrityMonitor:
         # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
         # cover it: the fix is credited only if "no offset" explains it better than "the jump persists".
         still_jumped = False
+        if self.jump_en is not None and t - self.t_jump > c.jump_memory_s:
+            self.jump_en = None  # the GNSS may have jumped back to the truth after fooling us: do not lock out
         if self.jump_en is not None and self.state != "trusted":
             d = nu - self.jump_en
             try:
@@ -161,6 +182,7 @@ class IntegrityMonitor:
                         or camera_disagrees or still_jumped)
         if inconsistent and self.state == "trusted":
             self.jump_en = nu.copy() if nis > c.jump_factor * gate else None
+            self.t_jump = t
         if (inconsistent and self.state == "trusted" and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not spoof_flag):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
