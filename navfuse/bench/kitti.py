@@ -22,12 +22,13 @@ The data set's profile (:func:`kitti_config`), and why:
   neither holds: 15 % and 18 %); 4.1 % of its clean fixes fail a 1e-4
   chi-square gate, against 1.3 %. An integrity monitor needs the honest
   covariance (docs/BENCHMARKS.md, GNSS integrity on KITTI);
-* gyro noise growing with the turn rate, 0.1 /rtHz (``gyro_rate_noise_rthz``):
+* gyro noise growing with the turn rate, 0.07 /rtHz (``gyro_rate_noise_rthz``):
   KITTI's 1 s predictions miss by up to 1.1 m in turns (heading errors of a
   degree or two per turn: scale factor, misalignment), against 0.2 m on
   straights. With it the 300 s dead reckoning's 3-sigma holds the truth at
-  100 % (was 18 %), 0.65 % of clean fixes fail the gate (was 1.3 %), and the
-  online error is 0.217 m (was 0.222);
+  100 % (was 18 %; 0.03 gives 73 %, 0.05 93 %), 0.65 % of clean fixes fail
+  the gate (was 1.3 %), and the online error is 0.208 m (was 0.222; 0.1
+  gives 0.217);
 * a non-holonomic prior (no sideways or vertical body velocity, 0.05 m/s):
   KITTI is a car. Aircraft profiles leave it off.
 """
@@ -44,7 +45,7 @@ from navfuse.report.metrics import interp_positions
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
     return NavigatorConfig(
-        imu=ImuNoise(0.3, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3, gyro_rate_noise_rthz=0.1),
+        imu=ImuNoise(0.3, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3, gyro_rate_noise_rthz=0.07),
         gnss_h_sigma_default_m=0.05, gnss_v_sigma_default_m=0.1,
         gnss_h_sigma_floor_m=0.02, gnss_v_sigma_floor_m=0.02,
         nonholonomic_sigma_mps=0.05 if nonholonomic else None,
@@ -160,6 +161,33 @@ def gtsam_example(ds, gps_every: int) -> dict:
         errs = [np.hypot(*(est.atPose3(X(i)).translation() - gps_p[i])[:2])
                 for i in range(first + 1, len(gps_t)) if i % gps_every != 0 and est.exists(X(i))]
     out["smoothed_heldout_rmse_m"] = round(rmse(errs), 3) if errs else None
+    return out
+
+
+def run_kitti_spoof(specs: list[str], gate_nis: float = 18.4, progress=None) -> dict:
+    """``bench kitti --spoof SPEC ...``: each attack scored with every estimator (:mod:`navfuse.bench.spoof`)."""
+    from navfuse.bench.spoof import clean_run, run_attack
+    from navfuse.fusion.ekf import Ekf
+    from navfuse.fusion.navigator import Navigator
+
+    ds = read_kitti()
+
+    def make_nav(integrity: bool) -> Navigator:
+        cfg = kitti_config()
+        cfg.integrity = integrity
+        return Navigator(cfg, frame=ds.frame)
+
+    def make_ekf() -> Ekf:
+        return Ekf(kitti_config(nonholonomic=False), frame=ds.frame, gate_nis=gate_nis)
+
+    truth = list(ds.gnss)
+    out: dict = {"gps_every": 1, "data": "KITTI (gtsam wheel): IMU 100 Hz, GPS 1 Hz, 470 s; truth = the clean GPS"}
+    out.update(clean_run(ds, make_nav, truth))
+    out["attacks"] = []
+    for spec in specs:
+        out["attacks"].append(run_attack(ds, spec, make_nav, make_ekf, truth))
+        if progress is not None:
+            progress(out["attacks"][-1])
     return out
 
 
