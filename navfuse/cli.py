@@ -146,9 +146,26 @@ def cmd_bench(args) -> int:
         from navfuse.bench.kitti import run_kitti
 
         if args.spoof:
-            raise UsageError("bench kitti --spoof scores detection, which needs the integrity monitor "
-                             "(not built yet); navfuse replay LOG --spoof SPEC applies the scenario today")
-        result = run_kitti(args.gps_every)
+            from navfuse.bench.kitti import run_kitti_spoof
+            from navfuse.gnss.attacks import SpecError, parse_spec
+
+            try:
+                for spec in args.spoof:
+                    parse_spec(spec)  # a malformed spec fails before minutes of work
+            except SpecError as e:
+                raise UsageError(str(e)) from None
+            if args.gps_every != 1:
+                raise UsageError("bench kitti --spoof scores 1 Hz GPS (the issue's setting): drop --gps-every")
+
+            def show(a):
+                if _interactive():
+                    d = "not detected" if a["detect_delay_s"] is None else f"detected after {a['detect_delay_s']:.1f} s"
+                    print(f"  {a['spec']}: {d}, max error in window {a['max_error_in_window_m']:.1f} m "
+                          f"(dead reckoning {a['dr_max_error_in_window_m']:.1f} m)", file=sys.stderr)
+
+            result = run_kitti_spoof(args.spoof, progress=show)
+        else:
+            result = run_kitti(args.gps_every)
     elif args.what == "register":
         from navfuse.bench.register import run_register_bench
 

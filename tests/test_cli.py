@@ -115,3 +115,11 @@ def test_demo_writes_the_report_and_navfuse_resists_the_spoof(tmp_path, capsys):
     assert klv["klv_packets"] == int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) and klv["bad_checksums"] == 0
     assert klv["frame_centre_error_by_method_m"]["slant"]["max"] < 0.5
     assert "headline" in capsys.readouterr().out
+
+
+def test_bench_kitti_spoof_bad_spec_is_one_line_exit_2(capsys):
+    assert main(["bench", "kitti", "--spoof", "ramp:start=200,rate=x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ramp:start=200,rate=x" in err[0] and "Traceback" not in err[0]
+    assert main(["bench", "kitti", "--spoof", "step:start=1,dur=2,north=3", "--gps-every", "10"]) == 2
+    assert "--gps-every" in capsys.readouterr().err

@@ -1,0 +1,168 @@
+"""``navfuse bench kitti --spoof SPEC``: detection, error in the window, recovery, and the baselines, in one run.
+
+Truth is the clean GNSS track (KITTI's OXTS RT3003, about 2 cm). Every
+estimator is scored at every clean fix time, attacked or not, denied or not:
+the horizontal error of its online prediction *before* it is given the (attacked)
+fix of that time, and the prediction's horizontal covariance.
+
+For each attack, in the same process on the same data:
+
+* ``navfuse``: the Navigator with the integrity monitor;
+* ``dead_reckoning``: the Navigator given no GNSS from the attack's start to
+  its end (IMU and the profile's vehicle constraint; ``dr_max_error_in_window_m``
+  is the bound the issue sets), and ``pure_imu``: strapdown of the raw IMU from
+  the Navigator's state at the start, no constraint at all;
+* ``naive``: the Navigator without the monitor (a Gaussian GNSS factor);
+* ``ekf_gate_reset``: the EKF with a chi-square gate that resets to the GNSS
+  after ``reset_after_s`` of rejections, as ArduPilot's EKF3 does.
+
+Detection is the first ``spoof_suspected`` or ``spoof_confirmed`` (``gnss_lost``
+for a denial) inside the window (the GNSS snapping back at its end is not a detection).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navfuse.fusion.imu import strapdown
+from navfuse.gnss.attacks import Attack, apply_attacks, parse_spec
+from navfuse.types import GnssFix, ImuSample
+
+CHI2_2DOF_3SIGMA = 11.83  # P(chi2_2 <= x) = 0.9973, the 2-D equivalent of |e| <= 3 sigma
+DETECT_KINDS = {"denial": ("gnss_lost",)}
+
+
+@dataclass
+class Trace:
+    """An estimator's online prediction at every clean fix time (s on the stream's clock)."""
+
+    t: list = field(default_factory=list)
+    err_h_m: list = field(default_factory=list)
+    nees_h: list = field(default_factory=list)  # e^T P^-1 e over the horizontal 2x2
+    sigma_h_m: list = field(default_factory=list)  # sqrt of the largest eigenvalue of P_h
+
+    def arrays(self):
+        return np.array(self.t), np.array(self.err_h_m), np.array(self.nees_h), np.array(self.sigma_h_m)
+
+
+def trace_online(estimator, stream, truth: list[GnssFix], frame) -> Trace:
+    """Feed ``stream``; before any record at or past a truth fix's time, score the prediction at that time."""
+    tr = Trace()
+    truth_p = frame.lla_to_enu([g.lat_deg for g in truth], [g.lon_deg for g in truth], [g.alt_m for g in truth])
+    i = 0
+    for rec in stream:
+        while i < len(truth) and truth[i].t <= rec.t:
+            sol = estimator.predict(truth[i].t)
+            if sol is not None:
+                e = (truth_p[i] - sol.p_enu)[:2]
+                P = np.asarray(sol.covariance)[3:5, 3:5]
+                tr.t.append(truth[i].t)
+                tr.err_h_m.append(float(np.hypot(*e)))
+                try:
+                    tr.nees_h.append(float(e @ np.linalg.solve(P, e)))
+                except np.linalg.LinAlgError:
+                    tr.nees_h.append(float("inf"))
+                tr.sigma_h_m.append(float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0))))
+            i += 1
+        estimator.step(rec)
+    estimator.finish()
+    return tr
+
+
+def pure_imu_errors(ds, nav_trace_state, start_t: float, end_t: float, truth: list[GnssFix]) -> list[float]:
+    """Strapdown of the raw IMU from ``nav_trace_state = (t, R, p, v)``; horizontal error at truth fixes in the window."""
+    t0, R, p, v = nav_trace_state
+    imu = [s for s in ds.imu if t0 < s.t <= end_t]
+    truth_in = [g for g in truth if start_t <= g.t < end_t]
+    errs = []
+    t_prev, k = t0, 0
+    for g in truth_in:
+        seg = []
+        while k < len(imu) and imu[k].t <= g.t:
+            seg.append(imu[k])
+            k += 1
+        if seg:
+            dt = np.diff([t_prev] + [s.t for s in seg])
+            R, p, v = strapdown(R, p, v, dt, np.array([s.accel_mps2 for s in seg]), np.array([s.gyro_radps for s in seg]))
+            t_prev = seg[-1].t
+        q = ds.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
+        errs.append(float(np.hypot(*(q - (p + v * (g.t - t_prev)))[:2])))
+    return errs
+
+
+def _state_at(estimator, stream, t_stop: float):
+    """Run ``estimator`` on ``stream`` up to ``t_stop``; its (t, R, p, v) there."""
+    for rec in stream:
+        if rec.t > t_stop:
+            break
+        estimator.step(rec)
+    sol = estimator.predict(t_stop)
+    return t_stop, sol.R_enu_body, sol.p_enu, sol.v_enu
+
+
+def window_figures(trace: Trace, start_t: float, end_t: float) -> dict:
+    t, e, nees, _ = trace.arrays()
+    w = (t >= start_t) & (t < end_t)
+    after = (t >= end_t + 29.5) & (t < end_t + 30.5)
+    return {
+        "max_error_in_window_m": round(float(e[w].max()), 3) if w.any() else None,
+        "rmse_in_window_m": round(float(np.sqrt(np.mean(e[w] ** 2))), 3) if w.any() else None,
+        "error_30s_after_end_m": round(float(e[after][0]), 3) if after.any() else None,
+        "max_error_after_end_m": round(float(e[t >= end_t + 30.0].max()), 3) if (t >= end_t + 30.0).any() else None,
+        "contained_3sigma_in_window": round(float(np.mean(nees[w] <= CHI2_2DOF_3SIGMA)), 4) if w.any() else None,
+    }
+
+
+def detection(events: list[dict], attack: Attack, start_t: float, end_t: float):
+    kinds = DETECT_KINDS.get(attack.kind, ("spoof_suspected", "spoof_confirmed"))
+    hits = [e["t"] for e in events if e["kind"] in kinds and start_t - 1e-6 <= e["t"] < end_t]
+    return min(hits) if hits else None
+
+
+def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix]) -> dict:
+    """One attack scenario, every estimator, in this process."""
+    attack = parse_spec(spec)
+    t0 = ds.stream_start()
+    start_t, end_t = t0 + attack.start_s, t0 + attack.end_s
+    out: dict = {"spec": spec, "start_s": attack.start_s, "end_s": attack.end_s}
+    nav = make_nav(True)
+    tr = trace_online(nav, apply_attacks(ds.stream(), [attack], t0), truth, ds.frame)
+    det = detection(nav.events, attack, start_t, end_t)
+    out["detected_at_s"] = round(det - t0, 3) if det is not None else None
+    out["detect_delay_s"] = round(det - start_t, 3) if det is not None else None
+    out.update(window_figures(tr, start_t, end_t))
+    out["events"] = [e for e in nav.events if start_t - 30 <= e["t"] <= end_t + 60]
+    dr = make_nav(False)
+    trd = trace_online(dr, apply_attacks(ds.stream(), [parse_spec(f"denial:start={attack.start_s},dur={attack.dur_s}")], t0),
+                       truth, ds.frame)
+    out["dr_max_error_in_window_m"] = window_figures(trd, start_t, end_t)["max_error_in_window_m"]
+    pure = pure_imu_errors(ds, _state_at(make_nav(False), ds.stream(), start_t), start_t, end_t, truth)
+    out["pure_imu_max_error_in_window_m"] = round(max(pure), 3) if pure else None
+    base = {}
+    naive = make_nav(False)
+    base["naive"] = window_figures(trace_online(naive, apply_attacks(ds.stream(), [attack], t0), truth, ds.frame),
+                                   start_t, end_t)
+    ekf = make_ekf()
+    base["ekf_gate_reset"] = window_figures(trace_online(ekf, apply_attacks(ds.stream(), [attack], t0), truth, ds.frame),
+                                            start_t, end_t)
+    base["ekf_gate_reset"]["resets"] = sum(1 for e in ekf.events if e["kind"] == "gnss_reset")
+    out["baselines"] = base
+    return out
+
+
+def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
+    """The monitor on clean data: false rejections and the online error against the monitor-free Navigator."""
+    nav = make_nav(True)
+    tr = trace_online(nav, ds.stream(), truth, ds.frame)
+    ref = trace_online(make_nav(False), ds.stream(), truth, ds.frame)
+    n_fix = nav._monitor.stats["fixes"] if nav._monitor is not None else 0
+    rejected = len(nav.rejected_fixes)
+
+    def rmse(x):
+        return round(float(np.sqrt(np.mean(np.square(x)))), 3)
+
+    return {"false_rejection_rate": round(rejected / n_fix, 4) if n_fix else None,
+            "false_rejections": rejected, "fixes_judged": n_fix,
+            "clean_online_rmse_m": rmse(tr.err_h_m), "clean_online_rmse_no_monitor_m": rmse(ref.err_h_m),
+            "clean_events": [e for e in nav.events if e["kind"].startswith(("spoof", "gnss"))]}
