@@ -105,23 +105,33 @@ def table(rows: list[dict]) -> str:
 
 
 def plot(rows: list[dict], path: str) -> None:
+    """Per ramp rate: the fraction detected and the median delay, against the gate level (its clean false
+    rejections written on top)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    far = [100 * r["false_rejection_rate"] for r in rows]
+    alphas = [r["alpha"] for r in rows]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.2), sharex=True)
     for rate in RATES:
-        d = [r[f"{rate:g}"]["median_delay_s"] for r in rows]
-        d = [DUR_S if x is None else x for x in d]
-        ax.plot(far, d, "o-", label=f"{rate:g} m/s")
-    ax.set_xscale("symlog", linthresh=1.0)
-    ax.set_xlabel("false rejections on the clean run (% of fixes)")
-    ax.set_ylabel(f"median detection delay (s; {DUR_S:.0f} = missed)")
-    ax.set_title("KITTI, 1 Hz GPS: ramp spoofing, one point per gate level alpha")
-    ax.legend(title="ramp rate", fontsize=8)
-    ax.grid(True, alpha=0.3)
+        cells = [r[f"{rate:g}"] for r in rows]
+        frac = [int(c["detected"].split("/")[0]) / int(c["detected"].split("/")[1]) for c in cells]
+        delay = [np.nan if c["median_delay_s"] is None else c["median_delay_s"] for c in cells]
+        ax1.plot(alphas, frac, "o-", label=f"{rate:g} m/s")
+        ax2.plot(alphas, delay, "o-", label=f"{rate:g} m/s")
+    for ax in (ax1, ax2):
+        ax.set_xscale("log")
+        ax.set_xlabel("gate level alpha (per-fix false-rejection probability)")
+        ax.grid(True, alpha=0.3)
+    ax1.set_ylabel(f"ramps detected within {DUR_S:.0f} s (fraction)")
+    ax2.set_ylabel("median detection delay of those detected (s)")
+    top = ax1.secondary_xaxis("top")
+    top.set_xticks(alphas)
+    top.set_xticklabels([f"{100 * r['false_rejection_rate']:.1f} %" for r in rows], fontsize=7)
+    top.set_xlabel("clean-run false rejections", fontsize=8)
+    ax1.legend(title="ramp rate", fontsize=8)
+    fig.suptitle("KITTI, 1 Hz GPS, no camera: carry-off (ramp) detection against the gate level")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -132,7 +142,15 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", help="write the ROC plot (PNG) here")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bearings")
     ap.add_argument("--alphas", type=float, nargs="+", default=list(ALPHAS))
+    ap.add_argument("--replot", metavar="JSON", help="only draw --plot from an earlier --json")
     args = ap.parse_args(argv)
+    if args.replot:
+        with open(args.replot) as f:
+            rows = json.load(f)["rows"]
+        print(table(rows))
+        if args.plot:
+            plot(rows, args.plot)
+        return 0
     rng = np.random.default_rng(args.seed)
     bearings = {onset: float(rng.uniform(0.0, 360.0)) for onset in ONSETS}
     jobs = [(a, r, o, bearings[o]) for a in args.alphas for r in RATES for o in ONSETS]
