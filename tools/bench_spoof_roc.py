@@ -53,7 +53,7 @@ def clean_job(alpha: float) -> dict:
     nav = _nav(alpha)
     for rec in _ds().stream():
         nav.step(rec)
-    m = nav._monitor.stats
+    m = nav.integrity_stats
     hours = (_ds().gnss[-1].t - _ds().gnss[0].t) / 3600.0
     episodes = sum(1 for e in nav.events if e["kind"] == "spoof_suspected")
     return {"alpha": alpha, "false_rejection_rate": round(len(nav.rejected_fixes) / max(m["fixes"], 1), 4),

@@ -27,7 +27,7 @@ import numpy as np
 
 from navfuse.fusion.imu import strapdown
 from navfuse.gnss.attacks import Attack, apply_attacks, parse_spec
-from navfuse.types import GnssFix, ImuSample
+from navfuse.types import GnssFix
 
 CHI2_2DOF_3SIGMA = 11.83  # P(chi2_2 <= x) = 0.9973, the 2-D equivalent of |e| <= 3 sigma
 DETECT_KINDS = {"denial": ("gnss_lost",)}
@@ -156,7 +156,7 @@ def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
     nav = make_nav(True)
     tr = trace_online(nav, ds.stream(), truth, ds.frame)
     ref = trace_online(make_nav(False), ds.stream(), truth, ds.frame)
-    n_fix = nav._monitor.stats["fixes"] if nav._monitor is not None else 0
+    n_fix = nav.integrity_stats["fixes"] if nav.integrity_stats else 0
     rejected = len(nav.rejected_fixes)
 
     def rmse(x):

@@ -784,6 +784,11 @@ class Navigator:
             self._recover(t, why, keep_attitude_bias=True)
 
     @property
+    def integrity_stats(self) -> Optional[dict]:
+        """The integrity monitor's counters (fixes judged, rejected, ...); None without a monitor."""
+        return None if self._monitor is None else dict(self._monitor.stats)
+
+    @property
     def gnss_state(self) -> str:
         return self._monitor.state if self._monitor is not None else "trusted"
 
