@@ -106,3 +106,21 @@ def test_masks_and_hopeless_input_are_handled(base):
     flat = np.full_like(I, 0.5)
     r = register(T, flat, H0)  # no texture in the map: no crash, no confident answer
     assert not r.converged or r.reason
+
+
+def test_the_huber_polish_reaches_ecc_accuracy_under_gaussian_noise(base):
+    """No photometric change, Gaussian noise: the L1 pyramid alone is ~1.3x ECC's corner error (64 % efficiency,
+    50 000 pixels); the full-resolution Huber polish brings it within 10 % of ECC's (L2 on every pixel)."""
+    from navfuse.bench.register import run_ecc
+
+    rng = np.random.default_rng(11)
+    errs = {"polish": [], "no_polish": [], "ecc": []}
+    for _ in range(6):
+        T, I, H_true, H0 = make_trial(base, 8, "none", rng)
+        errs["polish"].append(corner_error(register(T, I, H0).H, H_true, 512, 512))
+        errs["no_polish"].append(corner_error(register(T, I, H0, cfg=RegisterConfig(polish_pixels=0, tol_px=2e-3)).H,
+                                              H_true, 512, 512))
+        errs["ecc"].append(corner_error(run_ecc(T, I, H0), H_true, 512, 512))
+    m = {k: float(np.mean(v)) for k, v in errs.items()}
+    assert max(errs["ecc"]) < 0.1, m  # ECC converged in every trial: a fair reference
+    assert m["polish"] <= 1.1 * m["ecc"] and m["no_polish"] > 1.15 * m["ecc"], m
