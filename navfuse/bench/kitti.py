@@ -15,8 +15,8 @@ The data set's profile (:func:`kitti_config`), and why:
   gyro 5e-3 rad/s/rtHz, bias walks 1e-3 and 1e-5): a car's vibration and
   unmodelled errors (turns above all) are not white sensor noise. The
   metadata figures give 0.82 m online at 1 Hz. An accelerometer density of
-  0.05 gives the best online error (0.212 m against 0.222 m) but an
-  overconfident dead reckoning: over 60 s without GNSS from t = 200 s its
+  0.05 (this profile until 2026-12-14) gives 0.212 m online, against 0.222 m
+  for 0.3 alone, but an overconfident dead reckoning: over 60 s without GNSS from t = 200 s its
   3-sigma ellipse holds the truth at 53 % of the fixes, against 100 % with
   0.3 (the same or better from every start tried, 100 to 350 s; at 300 s
   neither holds: 15 % and 18 %); 4.1 % of its clean fixes fail a 1e-4
@@ -33,6 +33,8 @@ The data set's profile (:func:`kitti_config`), and why:
   KITTI is a car. Aircraft profiles leave it off.
 """
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 
@@ -164,13 +166,19 @@ def gtsam_example(ds, gps_every: int) -> dict:
     return out
 
 
-def run_kitti_spoof(specs: list[str], gate_nis: float = 18.4, progress=None) -> dict:
-    """``bench kitti --spoof SPEC ...``: each attack scored with every estimator (:mod:`navfuse.bench.spoof`)."""
+def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress=None) -> dict:
+    """``bench kitti --spoof SPEC ...``: each attack scored with every estimator (:mod:`navfuse.bench.spoof`).
+
+    ``gate_nis``: the EKF baseline's gate, by default the monitor's (chi-square 2 dof at 1e-4).
+    """
     from navfuse.bench.spoof import clean_run, run_attack
     from navfuse.fusion.ekf import Ekf
     from navfuse.fusion.navigator import Navigator
+    from navfuse.gnss.integrity import CHI2_2DOF
 
     ds = read_kitti()
+    if gate_nis is None:
+        gate_nis = CHI2_2DOF[1e-4]
 
     def make_nav(integrity: bool) -> Navigator:
         cfg = kitti_config()

@@ -54,7 +54,7 @@ class Ekf:
     def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None,
                  gate_nis: Optional[float] = None, reset_after_s: float = 10.0):
         """``gate_nis``: reject a fix whose horizontal NIS exceeds it; after ``reset_after_s`` of rejections
-        reset the position (and velocity) to the GNSS, as ArduPilot's EKF3 does after a GPS glitch.
+        reset the position to the GNSS, as ArduPilot's EKF3 does after a GPS glitch.
         """
         from filterpy.kalman import KalmanFilter
 

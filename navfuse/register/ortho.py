@@ -54,8 +54,10 @@ resolution on ``polish_pixels`` pixels with Huber weights
 (``w = 1 / max(|r|, k s)``, ``s = 1.4826 MAD(r)``, ``k = 1.345``). The L1 data term
 keeps the basin robust; at the end, under noise that is near Gaussian, its
 64 % efficiency and the 50 000-pixel subset cost accuracy that Huber (95 %)
-on three times the pixels wins back: on the thesis's protocol the error goes
-from 1.3-1.5x ECC's (L2 on every pixel) to 0.8-1.1x, for about 20 ms.
+on three times the pixels wins back: on the thesis's protocol, with no or an
+affine photometric change, the error goes from 1.3-1.4x ECC's (L2 on every
+pixel) to 0.76-1.09x, the time from 1.0-1.4x ECC's to 0.94-1.43x (the
+pyramid now stops at 0.02 px, the polish refines).
 
 Masks: pixels outside the image, masked in either image, or saturated (>= 0.98)
 are left out; ``overlap`` reports the fraction used.
@@ -220,7 +222,7 @@ class RegisterConfig:
     saturation: float = 0.98
     min_overlap: float = 0.3
     max_pixels: int = 50_000  # per level: the strongest-gradient template pixels
-    # Polish at full resolution once converged: up to polish_iter iterations on polish_pixels
+    # Polish at full resolution after the pyramid: up to polish_iter iterations on polish_pixels
     # pixels with Huber weights (k robust sigmas). 0: none.
     polish_pixels: int = 150_000
     polish_iter: int = 1
@@ -335,8 +337,8 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
                                 reason=f"too little overlap at pyramid level {lvl}")
     if cfg.polish_pixels > cfg.max_pixels and cfg.polish_iter > 0 and cfg.norm == "l1":
         # L1 costs a third of the efficiency of L2 under Gaussian noise (64 %), and the strongest
-        # pixels are not all of them: a few Huber iterations on more pixels, from the converged
-        # estimate, take the error to ECC's (L2 on all pixels) where the noise is Gaussian.
+        # pixels are not all of them: a Huber iteration on more pixels, from the pyramid's
+        # estimate, takes the error to ECC's (L2 on all pixels) where the noise is Gaussian.
         L = _Level(pyr_t[0], pyr_tm[0], cfg.saturation, cfg.polish_pixels)
         fine = replace(cfg, huber_k=cfg.polish_huber_k)
         Hp, it, conv, rp = _solve_level(L, pyr_i[0], pyr_im[0], H, cfg.polish_iter, cfg.tol_px, fine)
