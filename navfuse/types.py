@@ -28,6 +28,10 @@ class ImuSample:
     accel_mps2: np.ndarray
     gyro_radps: np.ndarray
     source: str = ""
+    # Not a measurement: the source filled a dropout with it (KITTI's files
+    # interpolate linearly over gaps of 1.5 s). The Navigator integrates it with
+    # the fill noise of its config, so a made-up turn does not pass as sensed.
+    filled: bool = False
 
 
 @dataclass(slots=True)

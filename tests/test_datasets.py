@@ -1,8 +1,10 @@
 """The KITTI and quadrotor readers: counts, rates and frames as the data sets state them."""
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from navfuse.io.datasets import DatasetError, read_kitti, read_quadrotor, speed_from_truth
+from navfuse.io.datasets import DatasetError, filled_mask, read_kitti, read_quadrotor, speed_from_truth
 
 
 def test_kitti_counts_and_rates():
@@ -15,6 +17,33 @@ def test_kitti_counts_and_rates():
     acc = np.array([r.accel_mps2 for r in ds.imu[:2000]])
     assert -10.2 < acc[:, 2].mean() < -9.4
     assert ds.meta["GyroscopeSigma"] == pytest.approx(0.000175)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), start=st.integers(1, 150), length=st.integers(6, 200))
+def test_filled_mask_marks_exactly_an_interpolated_dropout(seed, start, length):
+    rng = np.random.default_rng(seed)
+    n = start + length + 20
+    t = np.cumsum(rng.uniform(0.008, 0.012, n))  # a jittery 100 Hz clock
+    x = rng.normal(0.0, 0.05, (n, 6)) + np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.1])
+    assert not filled_mask(t, x).any()  # sensor noise is never on a line
+    a, b = start, start + length  # real samples at both ends, the interior made up
+    w = ((t[a + 1:b] - t[a]) / (t[b] - t[a]))[:, None]
+    x[a + 1:b] = (1 - w) * x[a] + w * x[b]
+    mask = filled_mask(t, x)
+    assert mask[a + 1:b].all() and mask.sum() == length - 1
+
+
+def test_kitti_marks_its_interpolated_dropouts():
+    ds = read_kitti()
+    f = np.array([m.filled for m in ds.imu])
+    t = np.array([m.t for m in ds.imu])
+    edges = np.flatnonzero(np.diff(f.astype(int)))
+    starts, ends = t[edges[0::2] + 1], t[edges[1::2]]
+    # The file's eight dropouts of about 1.5 s (a second-difference scan of all six channels finds the same).
+    assert len(starts) == len(ends) == 8
+    assert np.all((ends - starts > 1.4) & (ends - starts < 1.7))
+    assert ds.meta["imu_filled"] == int(f.sum())
 
 
 def test_kitti_gps_round_trips_to_local_metres():

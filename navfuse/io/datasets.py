@@ -101,8 +101,46 @@ def kitti_paths() -> dict[str, Path]:
     return paths
 
 
+def filled_mask(t_s: np.ndarray, values: np.ndarray, min_samples: int = 5, tol: float = 1e-6) -> np.ndarray:
+    """Which samples a source made up by linear interpolation over a dropout.
+
+    Sample ``i`` lies on the line through its neighbours when the slopes
+    either side agree, ``|(x_i+1 - x_i)/dt_i+1 - (x_i - x_i-1)/dt_i| dt < tol``
+    in every channel of ``values`` (``(N, C)``). Sensor noise never does that
+    for ``min_samples`` samples in a row; an interpolated gap does it for all
+    of its interior samples (the two real samples at its ends are kept).
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(values, dtype=float)
+    on_line = np.zeros(len(t), dtype=bool)
+    if len(t) >= 3:
+        dt = np.diff(t)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slope = np.diff(x, axis=0) / dt
+            bend = np.abs(np.diff(slope, axis=0)) * np.minimum(dt[1:], dt[:-1])
+        on_line[1:-1] = np.all(bend < tol, axis=1)
+    mask = np.zeros(len(t), dtype=bool)
+    i = 0
+    while i < len(t):
+        if not on_line[i]:
+            i += 1
+            continue
+        j = i
+        while j < len(t) and on_line[j]:
+            j += 1
+        if j - i >= min_samples:
+            mask[i:j] = True
+        i = j
+    return mask
+
+
 def read_kitti(frame: LocalFrame = KITTI_ORIGIN) -> Dataset:
-    """KITTI IMU (100 Hz) and GPS (1 Hz) from the gtsam wheel."""
+    """KITTI IMU (100 Hz) and GPS (1 Hz) from the gtsam wheel.
+
+    The IMU file fills the OXTS unit's dropouts (eight, of 1.5 s each, three
+    of them in turns) by linear interpolation; those samples are marked
+    ``filled`` (:func:`filled_mask`) and counted in ``meta["imu_filled"]``.
+    """
     paths = kitti_paths()
     _, imu = _load_table(paths["KittiEquivBiasedImu.txt"], None, 8)
     meta_names, meta = _load_table(paths["KittiEquivBiasedImu_metadata.txt"], None, 12)
@@ -111,7 +149,9 @@ def read_kitti(frame: LocalFrame = KITTI_ORIGIN) -> Dataset:
     acc = imu[:, 2:5] * flu_to_frd
     gyr = imu[:, 5:8] * flu_to_frd
     ds = Dataset("kitti", frame, meta=dict(zip(meta_names, meta[0].tolist())))
-    ds.imu = [ImuSample(float(t), a, g, "kitti") for t, a, g in zip(imu[:, 0], acc, gyr)]
+    filled = filled_mask(imu[:, 0], imu[:, 2:8])
+    ds.imu = [ImuSample(float(t), a, g, "kitti", bool(f)) for t, a, g, f in zip(imu[:, 0], acc, gyr, filled)]
+    ds.meta["imu_filled"] = int(filled.sum())
     lat, lon, alt = frame.enu_to_lla(gps[:, 1:4])
     ds.gnss = [GnssFix(float(t), float(la), float(lo), float(h), None, None, None, 3, 0, "kitti")
                for t, la, lo, h in zip(gps[:, 0], lat, lon, alt)]
