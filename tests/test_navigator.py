@@ -1,4 +1,5 @@
 """The Navigator and the EKF baseline: accuracy and consistency on exact scenarios, survival on bad input."""
+import dataclasses
 import json
 import math
 
@@ -64,6 +65,56 @@ def test_alignment_recovers_attitude_from_a_turn():
     d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ al.R_enu_body_0)) - np.array(R_to_euler_zyx(R_NED_ENU @ R_true)))
     assert np.all(np.abs(d) < 0.3), d
     assert al.yaw_sigma_rad < math.radians(5.0)
+
+
+def _made_up_stretch(recs, a, b, filled, deny_s=0.0):
+    """IMU samples in (a, b] replaced by a straight-ahead fill while the truth turns; no GNSS for ``deny_s`` after."""
+    out = []
+    for r in recs:
+        if isinstance(r, ImuSample) and a < r.t <= b:
+            r = dataclasses.replace(r, gyro_radps=np.zeros(3), filled=filled)
+        elif not isinstance(r, ImuSample) and b < r.t < b + deny_s:
+            continue
+        out.append(r)
+    return out
+
+
+def test_filled_imu_is_not_passed_as_sensed():
+    """1.5 s of made-up samples say "straight on" while the vehicle turns (-0.1 rad/s, 8.6 deg), then 20 s without GNSS.
+
+    Integrated as sensed, the covariance is a lie: the horizontal NEES passes
+    the 3-sigma point (11.83, chi-square 2) within seconds. Marked ``filled``,
+    the fill noise covers it for the whole dead-reckoning stretch.
+    """
+    recs, sc = circle_records(duration_s=62.0)
+    worst = {}
+    for filled in (False, True):
+        nav = Navigator(NavigatorConfig(), frame=FRAME)
+        nees = []
+        for r in _made_up_stretch(recs, 38.5, 40.0, filled, deny_s=20.0):
+            for sol in nav.step(r):
+                if 41.0 <= sol.t <= 60.0 and int(round(sol.t * 200)) % 100 == 0:
+                    e = (sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2]
+                    nees.append(float(e @ np.linalg.solve(sol.covariance[3:5, 3:5], e)))
+        worst[filled] = max(nees)
+        assert nav.counters["imu_filled"] == int(filled)
+    assert worst[False] > 11.83 and worst[True] < 11.83, worst
+
+
+def test_alignment_window_never_spans_made_up_samples():
+    """2 s of fill saying "straight on" in a turn (11.5 deg missing) must not enter the alignment's noise-free model."""
+    recs, sc = circle_records(duration_s=20.0, imu_noise=False, gnss_sigma_m=0.05)
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    sols = [sol for r in _made_up_stretch(recs, 1.0, 3.0, True) for sol in nav.step(r)]
+    init = [e for e in nav.events if e["kind"] == "initialised"]
+    assert len(init) == 1
+    # Five fixes and window_s (5 s) after the fill, not before it.
+    assert init[0]["t"] >= 3.0 + NavigatorConfig().align_window_s
+    first = sols[0]
+    d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ first.R_enu_body))
+                   - np.array(R_to_euler_zyx(R_NED_ENU @ sc.pose(first.t).rotation().matrix())))
+    # A window spanning the fill starts 1.8 deg off in yaw.
+    assert np.all(np.abs((d + 180) % 360 - 180) < 0.5), d
 
 
 def test_degenerate_input_is_survived_with_events():

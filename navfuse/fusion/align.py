@@ -231,7 +231,18 @@ class AlignmentWindow:
         self._still_sum = self._still_sq = 0.0
         self._moving = False  # the fixes show the vehicle moving (over at least 1 s)
 
-    def add_imu(self, t: float, accel, gyro) -> None:
+    def add_imu(self, t: float, accel, gyro, filled: bool = False) -> None:
+        """One IMU sample. ``filled``: made up by the source (``ImuSample.filled``).
+
+        The window's model is noise-free preintegration between fixes, so it
+        never spans made-up samples: one drops the window, and it starts again
+        at the first fix after them.
+        """
+        if filled:
+            self.imu, self.fixes = [], []
+            self._recent.clear()
+            self._still_n = 0
+            return
         if self.fixes or not self.imu:
             self.imu.append((t, accel, gyro))
         else:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
 from navfuse.fusion.imu import IMU_GRADES, ImuNoise
@@ -41,6 +41,10 @@ class NavigatorConfig:
     # multirotor (it flies sideways), so off unless a profile turns it on.
     align_course_fallback: bool = False
     imu_gap_s: float = 1.0
+    # Samples a source made up over a dropout (ImuSample.filled) are integrated
+    # with these densities: what the vehicle did there is unknown, not sensed.
+    imu_fill_accel_noise_mps2_rthz: float = 1.0
+    imu_fill_gyro_noise_radps_rthz: float = 0.1
     imu_max_accel_mps2: float = 16 * 9.81
     imu_max_gyro_radps: float = 35.0
     init_vel_sigma_mps: float = 0.5
@@ -89,3 +93,16 @@ def gnss_sigmas(g: GnssFix, c: NavigatorConfig) -> tuple[float, float]:
     h = g.h_acc_m if g.h_acc_m and math.isfinite(g.h_acc_m) else c.gnss_h_sigma_default_m
     v = g.v_acc_m * c.gnss_v_sigma_scale if g.v_acc_m and math.isfinite(g.v_acc_m) else c.gnss_v_sigma_default_m
     return max(h, c.gnss_h_sigma_floor_m), max(v, c.gnss_v_sigma_floor_m)
+
+
+def fill_noise(c: NavigatorConfig) -> ImuNoise:
+    """The IMU model for samples a source made up (``ImuSample.filled``): the fill densities, or the sensor's if larger.
+
+    Measured on KITTI's eight interpolated dropouts (1.5 s each) against the
+    batch-smoothed track: the fill misses the rotation by 2-12 deg and the
+    velocity by 0.5-1.1 m/s, i.e. about 0.1 rad/s/rtHz and 0.4-0.7 m/s^2/rtHz
+    per axis, which the defaults cover.
+    """
+    return replace(c.imu, accel_noise_mps2_rthz=max(c.imu.accel_noise_mps2_rthz, c.imu_fill_accel_noise_mps2_rthz),
+                   gyro_noise_radps_rthz=max(c.imu.gyro_noise_radps_rthz, c.imu_fill_gyro_noise_radps_rthz),
+                   gyro_rate_noise_rthz=0.0)

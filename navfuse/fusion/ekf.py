@@ -32,7 +32,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.align import AlignmentWindow
-from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
 from navfuse.geo import LocalFrame, skew
 from navfuse.types import GnssFix, ImuSample, NavSolution
 
@@ -71,6 +71,7 @@ class Ekf:
         self.mode = "waiting"
         self._aligner = self._new_aligner()
         self._last_imu: Optional[tuple] = None
+        self._last_filled = False  # the latest sample was made up by the source (ImuSample.filled)
         self.p = self.v = None
         self.R = np.eye(3)
         self.ba = np.zeros(3)
@@ -111,8 +112,9 @@ class Ekf:
             self._event(m.t, "imu_gap", f"no IMU for {m.t - self._last_imu[0]:.2f} s; re-initialising")
             self.mode, self._aligner = "waiting", self._new_aligner()
         self._last_imu = (m.t, a, w)
+        self._last_filled = m.filled
         if self.mode != "running":
-            self._aligner.add_imu(m.t, a, w)
+            self._aligner.add_imu(m.t, a, w, m.filled)
             return []
         self._propagate(m.t, a, w)
         return [self._solution(m.t)]
@@ -121,7 +123,7 @@ class Ekf:
         dt = t - self._t
         if dt <= 0:
             return
-        c = self.cfg.imu
+        c = fill_noise(self.cfg) if self._last_filled else self.cfg.imu
         fb = f - self.ba
         wb = w - self.bg
         a_n = self.R @ fb + GRAVITY_ENU

@@ -75,7 +75,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.align import AlignmentWindow, InitialState
-from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
 from navfuse.fusion.imu import preint_params
 from navfuse.geo import LocalFrame, skew
 from navfuse.types import BaroSample, GnssFix, ImuSample, NavSolution, PoseFix
@@ -178,7 +178,7 @@ class Navigator:
         self.frame = frame
         self.events: list[dict] = []
         self.counters = {"imu_bad": 0, "imu_backwards": 0, "gnss_unused": 0, "smoother_resets": 0,
-                         "reinitialisations": 0, "keyframes": 0}
+                         "reinitialisations": 0, "keyframes": 0, "imu_filled": 0}
         # Keyframes that left the smoothing window: (t, p_enu, v_enu, R_enu_body, P). A
         # long run drains them (drain_smoothed) so memory stays bounded.
         self.smoothed: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -186,6 +186,7 @@ class Navigator:
         self._params = preint_params(self.cfg.imu)
         self._params_have_earth = False
         self._rate_params: dict = {}  # preintegration parameters per turn-rate level (gyro_rate_noise_rthz)
+        self._fill_params = None  # and for made-up samples (imu_fill_*)
         self._monitor = None
         if self.cfg.integrity:
             from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
@@ -218,6 +219,7 @@ class Navigator:
         self._imu_count = 0
         self._bad_burst = False
         self._rate_max = 0.0  # the largest body rate (rad/s) since the newest keyframe
+        self._filling = False  # integrating samples the source made up (ImuSample.filled)
         self._gyro_bias = np.zeros(3)
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
@@ -294,9 +296,11 @@ class Navigator:
             if dt > self.cfg.imu_gap_s:
                 self._on_gap(m.t, dt)
         if self.mode != "running":  # the aligner keeps only the latest sample until a first fix
-            self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps)
+            self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps, m.filled)
             self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
             return []
+        if m.filled != self._filling:
+            self._switch_fill(m.filled)
         self._integrate_to(m.t, m.accel_mps2, m.gyro_radps)
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
         if self.cfg.imu.gyro_rate_noise_rthz > 0.0:
@@ -319,6 +323,20 @@ class Navigator:
         if t > t0:
             self._pim.integrateMeasurement(acc, gyr, t - t0)
             self._t_integrated = t
+
+    def _switch_fill(self, filled: bool) -> None:
+        """Made-up samples start or stop: a keyframe at the switch, the interval after it with its own noise.
+
+        A preintegration has one noise model, so an interval is either sensed
+        or filled; the keyframe at the switch closes the one before.
+        """
+        if filled:
+            self.counters["imu_filled"] += 1
+        self._filling = filled
+        if self._t_integrated > self._kf.t + 1e-6:
+            self._add_keyframe(self._t_integrated, [])
+        else:
+            self._reset_pim(self._kf.bias)
 
     def _on_gap(self, t: float, dt: float) -> None:
         self._event(t, "imu_gap", f"no IMU for {dt:.2f} s; re-initialising")
@@ -346,6 +364,7 @@ class Navigator:
             self._params = preint_params(self.cfg.imu, lat_deg=self.frame.lat0_deg)
             self._params_have_earth = True
             self._rate_params = {}
+            self._fill_params = None
         if self.mode != "running":
             self.mode = "aligning"
             init = self._aligner.add_fix(g.t, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
@@ -620,6 +639,13 @@ class Navigator:
         """
         rate_noise = self.cfg.imu.gyro_rate_noise_rthz
         self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float)
+        if self._filling:
+            if self._fill_params is None:
+                lat = self.frame.lat0_deg if self._params_have_earth else None
+                self._fill_params = preint_params(fill_noise(self.cfg), lat_deg=lat)
+            self._rate_max = 0.0
+            self._pim = self.gtsam.PreintegratedCombinedMeasurements(self._fill_params, bias)
+            return
         if rate_noise <= 0.0:
             self._pim.resetIntegrationAndSetBias(bias)
             return
