@@ -31,6 +31,14 @@ The data set's profile (:func:`kitti_config`), and why:
   gives 0.217);
 * a non-holonomic prior (no sideways or vertical body velocity, 0.05 m/s):
   KITTI is a car. Aircraft profiles leave it off.
+
+The IMU file papers over eight dropouts of the OXTS unit (1.5 s each, three
+of them in turns) with linear interpolation. The reader marks those samples
+``filled`` and both estimators integrate them with the fill noise of
+:class:`NavigatorConfig` (its defaults; measured on these eight, see
+:func:`navfuse.fusion.config.fill_noise`); the alignment window never spans
+them. Unmarked, the twin dropouts at 305-309 s alone cost 27 m in the
+following 10 s at GPS every 10.
 """
 from __future__ import annotations
 
@@ -38,7 +46,7 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.bench.online import OnlineResult, rmse, run_online, summarize_online
+from navfuse.bench.online import OnlineResult, heldout_rmse_at, rmse, run_online, summarize_online
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.imu import ImuNoise
 from navfuse.io.datasets import read_kitti
@@ -70,8 +78,11 @@ def _smoothed_heldout(smoothed, ds, truth, gps_every) -> float | None:
     return round(rmse(errs), 3) if errs else None
 
 
-def gtsam_example(ds, gps_every: int) -> dict:
-    """GTSAM's IMUKittiExampleGPS logic, scored online like the others (prediction before each fix)."""
+def gtsam_example(ds, gps_every: int, score_times=None) -> dict:
+    """GTSAM's IMUKittiExampleGPS logic, scored online like the others (prediction before each fix).
+
+    ``score_times``: also score it on these fixes only (navfuse's, which starts later).
+    """
     import time
 
     import gtsam
@@ -156,6 +167,8 @@ def gtsam_example(ds, gps_every: int) -> dict:
     res.wall_s = time.perf_counter() - t0
     res.data_s = float(gps_t[-1] - gps_t[first])
     out = summarize_online(res, update_ms)
+    if score_times is not None:
+        out["online_heldout_rmse_on_navfuse_fixes_m"] = heldout_rmse_at(res, score_times)
     out["failed"] = failure
     errs = []
     if failure is None:
@@ -208,11 +221,15 @@ def run_kitti(gps_every: int = 1, estimators=("navfuse", "ekf", "gtsam_example")
     def truth(g):
         return ds.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
 
-    out: dict = {"gps_every": gps_every, "data": "KITTI (gtsam wheel): IMU 100 Hz, GPS 1 Hz, 470 s"}
+    out: dict = {"gps_every": gps_every, "data": "KITTI (gtsam wheel): IMU 100 Hz, GPS 1 Hz, 470 s",
+                 "imu_filled_samples": ds.meta["imu_filled"]}
+    scored = None
     if "navfuse" in estimators:
         nav = Navigator(kitti_config(), frame=ds.frame)
         res = run_online(nav, ds.stream(), truth, gps_every)
         out.update(summarize_online(res, nav.update_ms))
+        out["first_scored_s"] = round(res.t[0] - ds.stream_start(), 2) if res.t else None
+        scored = res.t
         out["smoothed_heldout_rmse_m"] = _smoothed_heldout(nav.drain_smoothed(), ds, truth, gps_every)
         out["events"] = nav.events
         out["counters"] = nav.counters
@@ -221,6 +238,8 @@ def run_kitti(gps_every: int = 1, estimators=("navfuse", "ekf", "gtsam_example")
         ekf = Ekf(kitti_config(nonholonomic=False), frame=ds.frame)
         res = run_online(ekf, ds.stream(), truth, gps_every)
         out["baselines"]["ekf"] = summarize_online(res, ekf.update_ms)
+        if scored is not None:
+            out["baselines"]["ekf"]["online_heldout_rmse_on_navfuse_fixes_m"] = heldout_rmse_at(res, scored)
     if "gtsam_example" in estimators:
-        out["baselines"]["gtsam_example"] = gtsam_example(ds, gps_every)
+        out["baselines"]["gtsam_example"] = gtsam_example(ds, gps_every, scored)
     return out

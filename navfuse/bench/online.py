@@ -64,6 +64,13 @@ def rmse(x) -> float | None:
     return float(np.sqrt(np.mean(x**2))) if len(x) else None
 
 
+def heldout_rmse_at(res: OnlineResult, times) -> float | None:
+    """The held-out RMSE over the fixes of ``res`` scored at ``times`` (another estimator's scored fixes)."""
+    keep = {round(t, 6) for t in times}
+    e = [err for t, err, held in zip(res.t, res.err_h_m, res.held_out) if held and round(t, 6) in keep]
+    return round(rmse(e), 3) if e else None
+
+
 def summarize_online(res: OnlineResult, update_ms) -> dict:
     e = np.array(res.err_h_m)
     held = np.array(res.held_out, dtype=bool)
