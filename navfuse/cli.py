@@ -75,6 +75,7 @@ def cmd_replay(args) -> int:
     except SpecError as e:
         raise UsageError(str(e)) from None
     config = load_config(args.config)
+    _video_as_frames(args)
     frames, world = _frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with _progress_bar(size, "replay") as progress:
@@ -85,18 +86,29 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def _video_as_frames(args) -> None:
+    """``--video FILE`` is a frames source like ``--frames`` (its camera data in the sidecar ``FILE.csv``)."""
+    from navfuse.io.frames import VIDEO_SUFFIXES, is_video
+
+    if getattr(args, "video", None):
+        if not is_video(args.video):
+            raise UsageError(f"--video {args.video}: expected a video file ({', '.join(VIDEO_SUFFIXES)})")
+        args.frames = args.video
+
+
 def _frames_and_world(args):
-    """``--frames DIR`` (a frames.csv) and ``--world DIR``; the world defaults to the frames' directory."""
+    """``--frames DIR`` (a frames.csv) or ``--video FILE``, and ``--world DIR``; the world defaults to the
+    frames' directory."""
     if not args.frames:
         if args.world:
-            raise UsageError("--world is used with --frames (the frames to register against it)")
+            raise UsageError("--world is used with --frames or --video (the frames to register against it)")
         return None, None
-    from navfuse.io.frames import FramesError, read_frames_csv
+    from navfuse.io.frames import FramesError, read_frames
     from navfuse.sim.world import load_world
     from navfuse.terrain.dem import TerrainError
 
     try:
-        frames, warnings = read_frames_csv(args.frames)
+        frames, warnings = read_frames(args.frames)
         fdir = Path(args.frames) if Path(args.frames).is_dir() else Path(args.frames).parent
         world = load_world(args.world or fdir)
     except (FramesError, TerrainError) as e:
@@ -245,8 +257,11 @@ def cmd_serve(args) -> int:
     live = is_live_url(args.source)
     if not live and not os.path.isfile(args.source):
         raise UsageError(f"{args.source}: no such file (SOURCE is a log, or a live link such as udpin:0.0.0.0:14550)")
+    _video_as_frames(args)
     if args.klv_out and not args.frames:
-        raise UsageError("--klv-out needs --frames (one ST 0601 packet per camera frame)")
+        raise UsageError("--klv-out needs --frames or --video (one ST 0601 packet per camera frame)")
+    if not (0.0 <= args.reorder_window <= 5.0):
+        raise UsageError(f"--reorder-window {args.reorder_window:g}: expected seconds from 0 to 5")
     config = load_config(args.config)
     frames = _frame_outputs(args, None if live else args.source)
     print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if args.token else ''}, "
@@ -257,7 +272,7 @@ def cmd_serve(args) -> int:
     try:
         stats = asyncio.run(serve(args.source, args.bind, args.port, args.speed, args.token, config, attacks,
                                   args.mavlink_out, exit_at_end=not args.forever, frames=frames,
-                                  idle_timeout_s=args.idle_timeout))
+                                  idle_timeout_s=args.idle_timeout, reorder_window_s=args.reorder_window))
     except (ServeError, OSError) as e:
         raise UsageError(f"serve: {e}") from None
     print(json.dumps(stats))
@@ -268,7 +283,7 @@ def _frame_outputs(args, log: Optional[str]):
     """``--frames``/``--world``/``--route``/``--targets``/``--klv-out`` of serve as a FrameOutputs (None: no frames)."""
     if not args.frames:
         if args.world:
-            raise UsageError("--world is used with --frames (the frames to register against it)")
+            raise UsageError("--world is used with --frames or --video (the frames to register against it)")
         return None
     from navfuse.feed.frames import FrameOutputs, KlvSink
     from navfuse.io.frames import FramesError
@@ -434,7 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--config", help="JSON file of navigator settings (see config.json of a run)")
     sp.add_argument("--spoof", action="append", metavar="SPEC",
                     help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
-    sp.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
+    g.add_argument("--video", metavar="FILE", help="a video whose frames to register; camera data per frame in the "
+                                                   "sidecar FILE.csv (frames.csv's columns, 'frame' for 'file')")
     sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
     sp.set_defaults(func=cmd_replay)
 
@@ -448,7 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("serve", help="a log replayed in real time, or a live MAVLink link, through the Navigator: "
                                       "a WebSocket feed and the browser overlay page")
     sp.add_argument("source", metavar="SOURCE", help="a log, or a live link as pymavlink names it (udpin:HOST:PORT)")
-    sp.add_argument("--frames", help="frames.csv or its directory: visual fixes, overlay primitives, the page's video")
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--frames", help="frames.csv or its directory: visual fixes, overlay primitives, the page's video")
+    g.add_argument("--video", metavar="FILE", help="a video instead of --frames; camera data in the sidecar FILE.csv")
     sp.add_argument("--world", help="world directory (default: the frames' directory)")
     sp.add_argument("--route", help="route file to draw (default: the world's, else the log's mission)")
     sp.add_argument("--targets", help="GeoJSON targets to draw (default: the world's)")
@@ -461,13 +481,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--config", help="NavigatorConfig JSON, as for replay")
     sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")
     sp.add_argument("--idle-timeout", type=float, help="a live link ends after this many seconds of silence")
+    sp.add_argument("--reorder-window", type=float, default=0.05, metavar="S",
+                    help="a live link's records are put in time order over this window (s), which each waits "
+                         "(default 0.05; 0: as they come)")
     sp.add_argument("--forever", action="store_true", help="keep serving after the source ends")
     sp.set_defaults(func=cmd_serve)
 
     sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)")
     sp.add_argument("run_dir")
     sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
-    sp.add_argument("--frames", help="frames.csv or its directory (default: the run's own)")
+    sp.add_argument("--frames", help="frames.csv or its directory, or a video with its sidecar (default: the run's own)")
     sp.add_argument("--stills", type=int, default=4, help="PNG stills to write (default 4)")
     sp.add_argument("--route", help="QGC .plan, WPL 110 or JSON waypoints (default: the world's, else the log's)")
     sp.add_argument("--targets", help="GeoJSON targets (default: the world's)")

@@ -166,13 +166,15 @@ class StreamEvent:
 
 @dataclass(slots=True)
 class CameraFrame:
-    """A video frame: pixels in memory or a path, with the gimbal and intrinsics at ``t``."""
+    """A video frame: pixels in memory, an image file, or frame ``index`` of the video file ``path``;
+    with the gimbal and intrinsics at ``t``. :func:`navfuse.io.frames.load_image` reads any of them."""
 
     t: float
     image: Optional[np.ndarray] = None
     path: Optional[str] = None
     gimbal: Any = None
     intrinsics: Any = None
+    index: Optional[int] = None  # frame number in the video ``path`` (0 first); None: ``path`` is an image
 
 
 @dataclass(slots=True)

@@ -136,7 +136,7 @@ def test_the_page_draws_the_route_in_its_state_colours(nadir_flight, tmp_path):
         png = driver.find_element("id", "overlay").screenshot_as_png
         driver.save_screenshot(str(tmp_path / "page.png"))  # for a person looking into a failure
         shot = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-        raw = cv2.imread(str(nadir_flight / "frames" / Path(server.frames.image_paths[last["seq"]]).name))
+        raw = cv2.imread(str(nadir_flight / "frames" / Path(server.frames.served[last["seq"]].path).name))
     finally:
         driver.quit()
         server.stop()

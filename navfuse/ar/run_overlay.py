@@ -109,7 +109,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     attitude, the frame centre and corners on the reference DEM; time stamps on the log's clock)."""
     import cv2
 
-    from navfuse.io.frames import read_frames_csv
+    from navfuse.io.frames import load_image, read_frames
     from navfuse.sim.route import read_targets
     from navfuse.sim.world import load_world
 
@@ -123,7 +123,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         raise OverlayError(f"{run_dir}: the run has no frames (replay it with --frames, or give --frames DIR)")
     manifest = (config.get("world") or {}).get("manifest")
     world = load_world(Path(manifest).parent if manifest else src)
-    frames, _ = read_frames_csv(src)
+    frames, _ = read_frames(src)
     route = route_for(world, config, route_file)
     targets_path = targets_file or world.targets_path
     targets = read_targets(targets_path) if targets_path else []
@@ -157,7 +157,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         it = tqdm(frames, desc="overlay", unit="frame", leave=False)
     for fr in it:
         k = int(np.searchsorted(t_tr, fr.t, side="right")) - 1
-        img = cv2.imread(fr.path, cv2.IMREAD_COLOR) if fr.image is None else fr.image
+        img = load_image(fr)
         if k < 0 or img is None:
             continue
         j = bisect.bisect_right(t_fix, fr.t) - 1
@@ -185,7 +185,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     still_paths = []
     for i in stills:
         fr = next(f for f in frames if f.t == prims_all[i]["t"])
-        img = cv2.imread(fr.path, cv2.IMREAD_COLOR) if fr.image is None else fr.image
+        img = load_image(fr)
         path = out_mp4.parent / f"{out_mp4.stem}_still_{i:04d}.png"
         cv2.imwrite(str(path), draw(img, prims_all[i]))
         still_paths.append({"path": str(path), "t": prims_all[i]["t"]})

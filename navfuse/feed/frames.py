@@ -63,7 +63,7 @@ class FrameOutputs:
         self.feed = FrameFeed(frames, world)
         self.stage = OverlayStage(world, route, targets)
         self.klv = klv
-        self.image_paths: list[str] = []  # by frame sequence number, for the page's image requests
+        self.served: list = []  # the CameraFrames sent, by sequence number, for the page's image requests
         self.last_fix: Optional[tuple] = None  # (t, front end) of the newest accepted fix
         self.t_gnss: Optional[float] = None  # time of the newest GNSS fix offered to the estimator
 
@@ -74,11 +74,11 @@ class FrameOutputs:
         draw is ``route_file``, else the world's, else ``log``'s mission; the targets ``targets_file`` or the
         world's. Raises FramesError, TerrainError or RouteError naming the file."""
         from navfuse.ar.run_overlay import route_for
-        from navfuse.io.frames import read_frames_csv
+        from navfuse.io.frames import read_frames
         from navfuse.sim.route import read_targets
         from navfuse.sim.world import load_world
 
-        frames, _ = read_frames_csv(frames_source)
+        frames, _ = read_frames(frames_source)
         fdir = Path(frames_source) if Path(frames_source).is_dir() else Path(frames_source).parent
         world = load_world(world_dir or fdir)
         targets_path = targets_file or world.targets_path
@@ -103,8 +103,8 @@ class FrameOutputs:
         denied = self.t_gnss is None or not (frame.t - 2.0 < self.t_gnss <= frame.t)
         hud = hud_of(frame.t, latest.gnss_state, denied, self.last_fix, sigma)
         prims = self.stage.primitives(frame, p_enu, sigma, hud)
-        seq = len(self.image_paths)
-        self.image_paths.append(frame.path)
+        seq = len(self.served)
+        self.served.append(frame)
         out.append({"type": "frame", "v": SCHEMA_VERSION, "t": float(frame.t), "seq": seq,
                     "image": f"/frames/{seq}.jpg", "pose_t": float(latest.t), "prims": prims})
         if self.klv is not None:

@@ -93,15 +93,17 @@ class FeedServer:
                                             ("Cache-Control", "no-store")]), body)
 
     def _frame_jpeg(self, seq: str) -> Optional[bytes]:
-        paths = self.frames.image_paths
-        if not seq.isdigit() or int(seq) >= len(paths):
+        served = self.frames.served
+        if not seq.isdigit() or int(seq) >= len(served):
             return None
-        path = paths[int(seq)]
-        if path.lower().endswith((".jpg", ".jpeg")):
-            return Path(path).read_bytes()
+        frame = served[int(seq)]
+        if frame.index is None and frame.path and frame.path.lower().endswith((".jpg", ".jpeg")):
+            return Path(frame.path).read_bytes()
         import cv2
 
-        img = cv2.imread(path, cv2.IMREAD_COLOR)
+        from navfuse.io.frames import load_image
+
+        img = load_image(frame)
         return None if img is None else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
 
     async def handler(self, ws) -> None:
@@ -276,11 +278,13 @@ async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=N
 async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: float = 1.0,
                 token: Optional[str] = None, config=None, attacks=(), mavlink_out: Optional[str] = None,
                 max_queue: int = 256, wait_for_clients: int = 0, exit_at_end: bool = True,
-                ready: Optional[asyncio.Event] = None, frames=None, idle_timeout_s: Optional[float] = None) -> dict:
+                ready: Optional[asyncio.Event] = None, frames=None, idle_timeout_s: Optional[float] = None,
+                reorder_window_s: float = 0.05) -> dict:
     """Serve until the source ends (``exit_at_end``) or forever; ``wait_for_clients``: start when that many joined.
 
     ``source``: a log file, or a live link URL (``udpin:HOST:PORT``; it ends
-    after ``idle_timeout_s`` of silence, None: never). ``frames``: a
+    after ``idle_timeout_s`` of silence, None: never; its records are put in
+    time order over ``reorder_window_s``, which every record waits). ``frames``: a
     :class:`~navfuse.feed.frames.FrameOutputs` (frames, world, AR stage, KLV).
     """
     import websockets
@@ -295,7 +299,8 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
         from navfuse.feed.mavlink_out import OdometrySender
 
         odometry = OdometrySender(mavlink_out)
-    live = LiveReader(source, idle_timeout_s=idle_timeout_s) if is_live_url(source) else None
+    live = LiveReader(source, idle_timeout_s=idle_timeout_s, reorder_window_s=reorder_window_s) \
+        if is_live_url(source) else None
     async with websockets.serve(server.handler, bind, port, process_request=server.http) as ws_server:
         if live is not None:
             live.open()  # bound before anyone is told we are ready

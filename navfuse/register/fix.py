@@ -85,15 +85,11 @@ def R_enu_cam_of(frame) -> np.ndarray:
 
 
 def frame_gray(frame) -> Optional[np.ndarray]:
-    """The frame as float32 gray in [0, 1] (its pixels in memory, else read from its file); None if unreadable."""
-    import cv2
+    """The frame as float32 gray in [0, 1] (in memory, from its file or its video); None if unreadable."""
+    from navfuse.io.frames import load_image
 
-    img = frame.image if frame.image is not None else cv2.imread(frame.path, cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        return None
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    return img.astype(np.float32) / 255.0
+    img = load_image(frame, color=False)
+    return None if img is None else img.astype(np.float32) / 255.0
 
 
 class OrthoFrontEnd:
