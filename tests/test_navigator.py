@@ -279,3 +279,35 @@ def test_barometer_holds_the_height_when_gnss_vertical_is_poor():
 
     with_baro, without = run(True), run(False)
     assert with_baro < 3.0 and with_baro < 0.5 * without, (with_baro, without)
+
+
+@pytest.mark.parametrize("restart_between", [False, True])
+def test_a_late_pose_fix_corrects_the_state_it_was_taken_at(restart_between):
+    """A fix taken at 30 s, given at 30.5 s (a frame registered in a worker) after 10 s without GNSS: it pulls the
+    estimate to the truth. On the keyframe anchored at 30 s; or, the smoother restarted meanwhile, moved by the
+    predicted motion onto the newest keyframe."""
+    from navfuse.types import GnssFix, PoseFix
+
+    recs, sc = circle_records(duration_s=32.0)
+    errs = {}
+    for fused in (False, True):
+        nav = Navigator(NavigatorConfig(), frame=FRAME)
+        handle = prior = None
+        for r in recs:
+            if isinstance(r, GnssFix) and r.t > 20.0:
+                continue
+            if fused and handle is None and r.t >= 30.0:
+                prior, handle = nav.predict(30.0), nav.anchor(30.0)
+            if fused and handle is not None and r.t >= 30.5 and prior is not None:
+                if restart_between:
+                    nav.soften(r.t, "test: a restart between the frame and its fix")
+                p_true = np.asarray(sc.pose(30.0).translation())
+                assert nav.fuse_late(PoseFix(30.0, p_true, np.eye(3) * 0.2**2, "camera"), handle, prior)
+                prior = None
+            for sol in nav.step(r):
+                if abs(sol.t - 31.5) < 1e-6:
+                    errs[fused] = float(np.hypot(*(sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2]))
+        if fused:
+            assert nav.counters["pose_fix_late_moved"] == int(restart_between)
+    # Measured: 3.9 m without the fix; 0.24 m anchored; 0.96 m moved (the restart's weak priors).
+    assert errs[False] > 1.0 and errs[True] < (0.35 if restart_between else 0.1) * errs[False], errs

@@ -178,7 +178,9 @@ class Navigator:
         self.frame = frame
         self.events: list[dict] = []
         self.counters = {"imu_bad": 0, "imu_backwards": 0, "gnss_unused": 0, "smoother_resets": 0,
-                         "reinitialisations": 0, "keyframes": 0, "imu_filled": 0}
+                         "reinitialisations": 0, "keyframes": 0, "imu_filled": 0, "pose_fix_late_dropped": 0,
+                         "pose_fix_late_moved": 0}
+        self._epoch = 0  # which smoother: a restart or a re-initialisation takes a new one (anchor handles)
         # Keyframes that left the smoothing window: (t, p_enu, v_enu, R_enu_body, P). A
         # long run drains them (drain_smoothed) so memory stays bounded.
         self.smoothed: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -202,6 +204,7 @@ class Navigator:
 
     # ------------------------------------------------------------------ state
     def _reset_runtime(self) -> None:
+        self._epoch += 1
         self.mode = "waiting"  # waiting -> aligning -> running
         self._last_imu: Optional[tuple[float, np.ndarray, np.ndarray]] = None
         c = self.cfg
@@ -219,6 +222,8 @@ class Navigator:
         self._imu_count = 0
         self._bad_burst = False
         self._rate_max = 0.0  # the largest body rate (rad/s) since the newest keyframe
+        self._queued = None  # (graph, values, stamps) waiting for the next smoother update (an anchored keyframe)
+        self._t_updated = -math.inf  # the newest smoother update's time
         self._filling = False  # integrating samples the source made up (ImuSample.filled)
         self._gyro_bias = np.zeros(3)
 
@@ -254,17 +259,12 @@ class Navigator:
     def _nis(self, t: float, p_meas: np.ndarray, R_meas: np.ndarray, dims: slice) -> float:
         """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction at ``t``."""
         sol = self.predict(t)
-        if sol is None:
-            return math.nan
-        nu = (np.asarray(p_meas, float) - sol.p_enu)[dims]
-        S = sol.covariance[3:6, 3:6][dims, dims] + np.asarray(R_meas, float)
-        try:
-            return float(nu @ np.linalg.solve(S, nu))
-        except np.linalg.LinAlgError:
-            return math.nan
+        return math.nan if sol is None else _nis_against(sol, p_meas, R_meas, dims)
 
     def finish(self) -> None:
-        """End of data: the keyframes still in the window become smoothed output."""
+        """End of data: what waited is fused; the keyframes still in the window become smoothed output."""
+        if self._queued is not None and self.mode == "running":
+            self._update(self.gtsam.NonlinearFactorGraph(), self.gtsam.Values(), {}, self._t_integrated)
         for k, t in list(self._window):
             self._emit_smoothed(k, t)
         self._window.clear()
@@ -310,7 +310,8 @@ class Navigator:
             self._monitor.tick(m.t)
             if self._monitor.events:
                 self._absorb_monitor_events(m.t)
-        if m.t - self._kf.t >= 1.0 / self.cfg.keyframe_min_hz:
+        # At least keyframe_min_hz smoother updates (an anchored keyframe waits for one: it does not count).
+        if m.t - self._t_updated >= 1.0 / self.cfg.keyframe_min_hz and m.t > self._kf.t + 1e-9:
             self._add_keyframe(m.t, [])
         self._imu_count += 1
         if self._imu_count % self.cfg.output_every:
@@ -505,7 +506,7 @@ class Navigator:
         stamps = {X(k): t, V(k): t, B(k): t}
         has_baro = self._baro_start(graph, values, stamps, k, p[2])
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._params, bias)
-        self._t_integrated = t
+        self._t_integrated = self._t_updated = t
         P0 = np.diag(np.r_[att_sigma, np.full(3, pos_sigma), np.full(3, c.init_vel_sigma_mps)] ** 2)
         self._kf = _Keyframe(k, t, gtsam.NavState(pose, v), bias, P0, has_baro)
         self._k_next = k + 1
@@ -543,7 +544,9 @@ class Navigator:
         return gtsam.IncrementalFixedLagSmoother(self.cfg.lag_s, params)
 
     # ------------------------------------------------------------------ keyframes
-    def _add_keyframe(self, t: float, factors: list) -> None:
+    def _add_keyframe(self, t: float, factors: list, defer: bool = False) -> None:
+        """A keyframe at ``t`` (the IMU integrated to it) with ``factors``; ``defer``: its update waits for the next
+        one (:meth:`_queue`), the keyframe holding its predicted state and covariance until then."""
         gtsam = self.gtsam
         kf = self._kf
         k = self._k_next
@@ -575,6 +578,13 @@ class Navigator:
         self._k_next = k + 1
         P_pred = self._propagated_cov()
         self._kf = _Keyframe(k, t, pred, kf.bias, P_pred, has_baro)
+        if defer:
+            self._queue(graph, values, stamps)
+            self._window.append((k, t))
+            self._estimate_cache[k] = (t, pred.pose(), pred.velocity(), P_pred)
+            self._reset_pim(kf.bias)
+            self._t_integrated = t
+            return
         if self._update(graph, values, stamps, t):
             self._window.append((k, t))
             # Keys older than the lag at the *next* update (at most one keyframe
@@ -591,8 +601,24 @@ class Navigator:
             graph.add(f)
         self._update(graph, gtsam.Values(), {}, t)
 
+    def _queue(self, graph, values=None, stamps=None) -> None:
+        """Factors (and new keys) for the next smoother update: one update instead of two on the output's path."""
+        if self._queued is None:
+            self._queued = (self.gtsam.NonlinearFactorGraph(), self.gtsam.Values(), {})
+        qg, qv, qs = self._queued
+        qg.push_back(graph)
+        if values is not None:
+            qv.insert(values)
+        qs.update(stamps or {})
+
     def _update(self, graph, values, stamps, t) -> bool:
         gtsam = self.gtsam
+        if self._queued is not None:  # what waited goes first, in the same update
+            qg, qv, qs = self._queued
+            self._queued = None
+            qg.push_back(graph)
+            qv.insert(values)
+            graph, values, stamps = qg, qv, {**qs, **stamps}
         k = self._kf.k
         t0 = time.perf_counter()
         try:
@@ -627,7 +653,7 @@ class Navigator:
         self._kf = _Keyframe(k, t, gtsam.NavState(pose, vel), bias, P, self._kf.has_baro)
         self._estimate_cache[k] = (t, pose, vel, P)
         self._reset_pim(bias)
-        self._t_integrated = t
+        self._t_integrated = self._t_updated = t
         return True
 
     def _reset_pim(self, bias) -> None:
@@ -719,6 +745,8 @@ class Navigator:
         gtsam = self.gtsam
         c = self.cfg
         self.counters["smoother_resets"] += 1
+        self._epoch += 1
+        self._queued = None  # what waited for the old smoother goes with it (a late fix then moves, see fuse_late)
         self._event(t, "smoother_reset", why)
         kf = self._kf
         # After a failed keyframe update the keyframe is already the prediction at t.
@@ -758,7 +786,7 @@ class Navigator:
         P = np.diag(np.r_[sig_pose, np.full(3, c.reset_vel_sigma_mps)] ** 2)
         self._kf = _Keyframe(k, t, state, bias, P, has_baro)
         self._reset_pim(bias)
-        self._t_integrated = t
+        self._t_integrated = self._t_updated = t
         self._window.clear()
         self._window.append((k, t))
 
@@ -823,23 +851,95 @@ class Navigator:
             return
         self.observe_fix(fix)
         if np.asarray(fix.covariance).shape == (3, 3):
-            p_fix = np.asarray(fix.T_enu_body, float) if not hasattr(fix.T_enu_body, "translation") else \
-                np.asarray(fix.T_enu_body.translation())
-            self.innovations.append((fix.t, fix.source, self._nis(fix.t, p_fix, fix.covariance, slice(0, 3)), 3, True))
+            self.innovations.append((fix.t, fix.source, self._nis(fix.t, _fix_position(fix), fix.covariance,
+                                                                  slice(0, 3)), 3, True))
+        make = self._pose_fix_factors(fix)
+        if make is not None:
+            self._measurement_at(fix.t, make)
+
+    def _pose_fix_factors(self, fix: PoseFix, shift_enu=None):
+        """``k -> [factor]`` of a fix (position-only or 6-DoF, Huber), or None with an event if it is malformed.
+
+        ``shift_enu``: moved by this much (m), for a fix fused at a later keyframe.
+        """
         gtsam = self.gtsam
         cov = np.asarray(fix.covariance, dtype=float)
         if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):
             self._event(fix.t, "pose_fix_rejected", f"covariance of shape {cov.shape} or not finite")
-            return
+            return None
         # Huber, not a redescending kernel: a fix far from a drifted estimate still pulls.
         noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.cfg.pose_fix_huber_k),
                                                gtsam.noiseModel.Gaussian.Covariance(cov))
+        shift = np.zeros(3) if shift_enu is None else np.asarray(shift_enu, float)
         if cov.shape == (3, 3):  # a position-only fix (covariance of the ENU position)
-            p = np.asarray(fix.T_enu_body.translation()) if hasattr(fix.T_enu_body, "translation") else \
-                np.asarray(fix.T_enu_body, dtype=float)
-            self._measurement_at(fix.t, lambda k: [gtsam.GPSFactor(X(k), p, noise)])
+            p = _fix_position(fix) + shift
+            return lambda k: [gtsam.GPSFactor(X(k), p, noise)]
+        T = fix.T_enu_body if shift_enu is None else \
+            gtsam.Pose3(fix.T_enu_body.rotation(), np.asarray(fix.T_enu_body.translation()) + shift)
+        return lambda k: [gtsam.PriorFactorPose3(X(k), T, noise)]
+
+    # ------------------------------------------------------------------ late pose fixes
+    def anchor(self, t: float) -> Optional[tuple]:
+        """A keyframe at ``t`` (now, or the newest) for a fix that will come later: a handle for :meth:`fuse_late`.
+
+        A frame registered in a worker gives its fix some time after the frame:
+        the fix belongs to the state at the frame's time, which this keyframe
+        holds in the smoothing window until then. The keyframe goes into the
+        smoother with the next update (no update of its own on the output's
+        path). None when not running.
+        """
+        if self.mode != "running" or self._last_imu is None or t < self._kf.t - 1e-9:
+            return None
+        if t > self._kf.t + 1e-9:
+            self._integrate_to(t, self._last_imu[1], self._last_imu[2])
+            self._add_keyframe(t, [], defer=True)
+        return self._epoch, self._kf.k, self._kf.t
+
+    def fuse_late(self, fix: PoseFix, handle: Optional[tuple], prior: Optional[NavSolution]) -> bool:
+        """Fuse ``fix`` (taken at ``handle``'s keyframe, ``prior`` the prediction then) into the smoother now.
+
+        The factor goes on the anchored keyframe: with the next GNSS update
+        when the GNSS is trusted and updating (within 0.5 s), else in an update
+        now (waiting for a keyframe at 1 Hz costs accuracy without GNSS: 2.08
+        against 1.81 m in tests/test_feed.py's denial). If that keyframe has left the smoother (a
+        restart, or older than the lag), the fix is moved by the predicted
+        motion since (``p_kf - prior.p``) onto the newest keyframe, its
+        covariance grown by the velocity's over that time. Returns whether it was taken.
+        """
+        if self.mode != "running" or prior is None or handle is None:
+            self.counters["pose_fix_late_dropped"] += 1
+            return False
+        self.observe_fix(fix)
+        cov = np.asarray(fix.covariance)
+        if cov.shape == (3, 3):  # its innovation against the prediction the registration started from
+            self.innovations.append((fix.t, fix.source, _nis_against(prior, _fix_position(fix), cov, slice(0, 3)),
+                                     3, True))
+        epoch, k, t_k = handle
+        if self.mode != "running":  # the monitor's verdict on the fix restarted nothing usable
+            self.counters["pose_fix_late_dropped"] += 1
+            return False
+        if epoch == self._epoch and self._t_integrated - t_k < self.cfg.lag_s - 1.0 / self.cfg.keyframe_min_hz:
+            make = self._pose_fix_factors(fix)
         else:
-            self._measurement_at(fix.t, lambda k: [gtsam.PriorFactorPose3(X(k), fix.T_enu_body, noise)])
+            kf = self._kf
+            k, dt = kf.k, abs(kf.t - fix.t)
+            Pv = kf.P[6:9, 6:9] * dt * dt
+            if cov.shape != (3, 3):  # a Pose3 fix's translation block is in its body frame
+                R = fix.T_enu_body.rotation().matrix()
+                Pv = _pad6(R.T @ Pv @ R)
+            grown = PoseFix(fix.t, fix.T_enu_body, cov + Pv, fix.source, fix.quality)
+            make = self._pose_fix_factors(grown, np.asarray(kf.state.position()) - prior.p_enu)
+            self.counters["pose_fix_late_moved"] += make is not None
+        if make is None:
+            return False
+        if self.gnss_state == "trusted" and self._t_integrated - self._t_last_gnss_kf < 0.5:
+            graph = self.gtsam.NonlinearFactorGraph()  # a GNSS update is due within its interval: ride on it
+            for f in make(k):
+                graph.add(f)
+            self._queue(graph)
+        else:
+            self._measurement_at(self._t_integrated, lambda _newest: make(k))  # on keyframe k, now
+        return True
 
     # ------------------------------------------------------------------ output
     def _propagated_cov(self) -> np.ndarray:
@@ -869,3 +969,26 @@ class Navigator:
         flags = () if self._imu_count > 0 else ("initial",)
         state = self._monitor.state if self._monitor is not None else "trusted"
         return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), state, flags, derive=derive)
+
+
+def _fix_position(fix: PoseFix) -> np.ndarray:
+    """A fix's ENU position: a Pose3's translation, or the position vector of a position-only fix."""
+    T = fix.T_enu_body
+    return np.asarray(T.translation()) if hasattr(T, "translation") else np.asarray(T, dtype=float)
+
+
+def _nis_against(sol: NavSolution, p_meas: np.ndarray, R_meas: np.ndarray, dims: slice) -> float:
+    """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction ``sol``."""
+    nu = (np.asarray(p_meas, float) - sol.p_enu)[dims]
+    S = sol.covariance[3:6, 3:6][dims, dims] + np.asarray(R_meas, float)
+    try:
+        return float(nu @ np.linalg.solve(S, nu))
+    except np.linalg.LinAlgError:
+        return math.nan
+
+
+def _pad6(P_pos: np.ndarray) -> np.ndarray:
+    """A 3x3 position covariance in a 6x6 ``(rotation, translation)`` block, as Pose3 factors order them."""
+    P = np.zeros((6, 6))
+    P[3:6, 3:6] = P_pos
+    return P
