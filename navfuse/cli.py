@@ -76,11 +76,12 @@ def cmd_replay(args) -> int:
         raise UsageError(str(e)) from None
     config = load_config(args.config)
     _video_as_frames(args)
+    _check_fix_delay(args.fix_delay)
     frames, world = _frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with _progress_bar(size, "replay") as progress:
         summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world,
-                         frames_source=args.frames)
+                         frames_source=args.frames, fix_delay_s=args.fix_delay)
     _print_replay(summary, args.out)
     _warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
@@ -94,6 +95,11 @@ def _video_as_frames(args) -> None:
         if not is_video(args.video):
             raise UsageError(f"--video {args.video}: expected a video file ({', '.join(VIDEO_SUFFIXES)})")
         args.frames = args.video
+
+
+def _check_fix_delay(delay_s: float) -> None:
+    if not (0.0 <= delay_s <= 5.0):  # the anchored keyframe must still be in the smoothing window then
+        raise UsageError(f"--fix-delay {delay_s:g}: expected seconds from 0 to 5")
 
 
 def _frames_and_world(args):
@@ -262,6 +268,7 @@ def cmd_serve(args) -> int:
         raise UsageError("--klv-out needs --frames or --video (one ST 0601 packet per camera frame)")
     if not (0.0 <= args.reorder_window <= 5.0):
         raise UsageError(f"--reorder-window {args.reorder_window:g}: expected seconds from 0 to 5")
+    _check_fix_delay(args.fix_delay)
     config = load_config(args.config)
     frames = _frame_outputs(args, None if live else args.source)
     print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if args.token else ''}, "
@@ -292,7 +299,7 @@ def _frame_outputs(args, log: Optional[str]):
 
     try:
         klv = KlvSink(args.klv_out) if args.klv_out else None
-        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv)
+        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv, args.fix_delay)
     except (FramesError, TerrainError, RouteError, ValueError, OSError) as e:
         raise UsageError(str(e)) from None
 
@@ -453,6 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
     g.add_argument("--video", metavar="FILE", help="a video whose frames to register; camera data per frame in the "
                                                    "sidecar FILE.csv (frames.csv's columns, 'frame' for 'file')")
+    sp.add_argument("--fix-delay", type=float, default=0.0, metavar="S",
+                    help="fuse each frame's fix S seconds (log time) after the frame, as serve does (default 0)")
     sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
     sp.set_defaults(func=cmd_replay)
 
@@ -469,6 +478,10 @@ def build_parser() -> argparse.ArgumentParser:
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--frames", help="frames.csv or its directory: visual fixes, overlay primitives, the page's video")
     g.add_argument("--video", metavar="FILE", help="a video instead of --frames; camera data in the sidecar FILE.csv")
+    sp.add_argument("--fix-delay", type=float, default=0.5, metavar="S",
+                    help="register frames in a worker and fuse each fix S seconds (log time) after its frame, so "
+                         "poses never wait on a registration; the poses are replay --fix-delay S's (default 0.5; "
+                         "0: inline, as plain replay)")
     sp.add_argument("--world", help="world directory (default: the frames' directory)")
     sp.add_argument("--route", help="route file to draw (default: the world's, else the log's mission)")
     sp.add_argument("--targets", help="GeoJSON targets to draw (default: the world's)")

@@ -37,6 +37,59 @@ FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h", 
                  "quality"]
 
 
+@dataclass
+class FrameJob:
+    """A frame to register: what the estimator said at its time (the prior, world ENU) and the front end chosen."""
+
+    frame: object
+    prior: NavSolution
+    p_world: np.ndarray
+    P_world: np.ndarray
+    gate: bool
+    source: str
+    why: str
+    R_w_n: np.ndarray  # navigator ENU -> world ENU
+    anchor: Optional[tuple] = None  # the estimator's keyframe handle for a late fix
+
+
+def register_job(fronts: dict, job: FrameJob):
+    """The registration itself (pure work on the job's inputs; a worker process may run it): a FixResult."""
+    res = fronts[job.source].register(job.frame, job.p_world, job.P_world, gate=job.gate)
+    res.quality["front_end_choice"] = job.why
+    return res
+
+
+class LateFixes:
+    """Frames registered off the estimator's path: each fix fused ``delay_s`` of log time after its frame.
+
+    The delay is fixed in log time, not "when the worker is done", so a replay
+    and a live feed fuse every fix at the same record and give the same poses.
+    ``start`` takes what the frame's time decides (:meth:`FrameFeed.begin`, an
+    anchored keyframe) and the handle of its registration (a value, or a
+    future the caller awaits); ``due(t)`` gives back the jobs whose time came.
+    """
+
+    def __init__(self, feed: "FrameFeed", delay_s: float):
+        from collections import deque
+
+        self.feed, self.delay_s = feed, float(delay_s)
+        self._pending = deque()
+
+    def start(self, est, frame, submit: Callable) -> Optional[dict]:
+        """``submit(job)`` starts the registration; the row now when there is nothing to register."""
+        job = self.feed.begin(est, frame, anchor=True)
+        if isinstance(job, dict):
+            return job
+        self._pending.append((frame.t + self.delay_s, job, submit(job)))
+        return None
+
+    def due(self, t: float):
+        """``(job, handle)`` of every fix due at or before ``t`` (``inf``: all that are left)."""
+        while self._pending and self._pending[0][0] <= t:
+            _, job, handle = self._pending.popleft()
+            yield job, handle
+
+
 class FrameFeed:
     """Camera frames in time order, registered against the world when the replay reaches their time.
 
@@ -70,6 +123,13 @@ class FrameFeed:
 
     def process(self, est, frame) -> dict:
         """Register ``frame`` at the estimator's prediction, fuse the fix if it passes; the fixes.csv row."""
+        job = self.begin(est, frame)
+        return job if isinstance(job, dict) else self.finish(est, job, register_job(self.fronts, job))
+
+    def begin(self, est, frame, anchor: bool = False):
+        """What happens at the frame's time: the prior (the prediction) and the front end, as a :class:`FrameJob`
+        for :func:`register_job`; or the row, when there is no prior. ``anchor``: the fix will be fused later
+        (:meth:`finish` with ``late``), so the estimator keeps a keyframe at the frame's time for it."""
         self.counts["frames"] += 1
         prior = est.predict(frame.t)
         if prior is None or est.frame is None:
@@ -84,8 +144,13 @@ class FrameFeed:
         in_doubt = getattr(est, "gnss_state", "trusted") in ("suspect", "rejected")
         source, why = choose_front_end(self.world, frame, p_world)
         self.counts["by_source"][source]["frames"] += 1
-        res = self.fronts[source].register(frame, p_world, P, gate=not in_doubt)
-        res.quality["front_end_choice"] = why
+        handle = est.anchor(frame.t) if anchor and hasattr(est, "anchor") else None
+        return FrameJob(frame, prior, p_world, P, not in_doubt, source, why, R_w_n, handle)
+
+    def finish(self, est, job: "FrameJob", res, late: bool = False) -> dict:
+        """Judge the registration ``res`` of ``job`` and fuse its fix (``late``: into the keyframe anchored then)."""
+        frame, p_world, source = job.frame, job.p_world, job.source
+        wf, nf, R_w_n = self.world.frame, est.frame, job.R_w_n
 
         def to_nav(f):
             p_nav = nf.ecef_to_enu(wf.enu_to_ecef(f.T_enu_body))
@@ -115,7 +180,10 @@ class FrameFeed:
         else:
             self._last_offset = None
         if res.fix is not None:
-            est.step(to_nav(res.fix))
+            if late and hasattr(est, "fuse_late"):
+                est.fuse_late(to_nav(res.fix), job.anchor, job.prior)
+            else:
+                est.step(to_nav(res.fix))
             self.counts["fixes"] += 1
             self.counts["by_source"][source]["fixes"] += 1
         elif res.candidate is not None and hasattr(est, "observe_fix"):
@@ -299,11 +367,14 @@ def load_config(path: Optional[str]) -> NavigatorConfig:
 def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, estimator: str = "navfuse",
            progress: Optional[Callable[[int], None]] = None, config_path: Optional[str] = None,
            attacks: Optional[list] = None, frames: Optional[list] = None, world=None,
-           frames_source: Optional[str] = None) -> dict:
+           frames_source: Optional[str] = None, fix_delay_s: float = 0.0) -> dict:
     """Run ``log`` through the estimator; write the run directory; return the summary.
 
     ``frames_source``: where the frames came from (a frames.csv or its
-    directory), recorded in config.json for the overlay video.
+    directory), recorded in config.json for the overlay video. ``fix_delay_s``:
+    each frame's fix is fused that long (log time) after the frame, as
+    ``navfuse serve --fix-delay`` does with the registration in a worker (0: at
+    the frame's time).
 
     ``attacks`` (:mod:`navfuse.gnss.attacks`) transform the log's GNSS on the way
     in; their windows go to events.jsonl and, with truth, the error inside each
@@ -330,6 +401,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
         wi = csv.writer(fi)
         wi.writerow(INNOVATION_COLUMNS)
         feed = FrameFeed(frames, world, wf.writerow) if frames and world is not None else None
+        late = LateFixes(feed, fix_delay_s) if feed is not None and fix_delay_s > 0 else None
         w = csv.writer(f)
         w.writerow(TRAJECTORY_COLUMNS)
         ws = csv.writer(fs)
@@ -350,7 +422,12 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
                 continue
             if feed is not None:
                 for fr in feed.due(rec.t):
-                    feed.process(est, fr)
+                    if late is None:
+                        feed.process(est, fr)
+                    else:
+                        late.start(est, fr, lambda job: register_job(feed.fronts, job))
+                for job, res in late.due(rec.t) if late is not None else ():
+                    feed.finish(est, job, res, late=True)
             for sol in est.step(rec):
                 latest = sol
                 attitude.match(sol)
@@ -360,6 +437,8 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
                 _write_smoothed(ws, est)
             if getattr(est, "innovations", None):
                 _write_innovations(wi, est)
+        for job, res in late.due(math.inf) if late is not None else ():
+            feed.finish(est, job, res, late=True)
         est.finish()
         _write_smoothed(ws, est)
         if hasattr(est, "drain_innovations"):
@@ -402,6 +481,7 @@ def replay(log: str, out_dir: str, config: Optional[NavigatorConfig] = None, est
            "spoof": [a.spec for a in attacks],
            "world": None if world is None else world.describe(), "frames": len(frames or []),
            "frames_source": None if frames_source is None else str(Path(frames_source).resolve()),
+           "fix_delay_s": fix_delay_s,
            "navigator": config.to_dict(),
            "reader": {"sysid": stats.sysid, "imu_source": stats.imu_source, "gnss_source": stats.gnss_source}}
     (out / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")

@@ -254,6 +254,87 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
         assert pkt.values["sensor_latitude_deg"] == pytest.approx(oracle[13], abs=1e-12)
 
 
+def test_frames_registered_in_a_worker_give_replay_fix_delay_poses(nadir_flight, tmp_path):
+    """`serve --fix-delay 0.5` (the registration in a worker process, each fix fused 0.5 s of log time after its
+    frame), GNSS denied for the last 20 s: the poses and fix verdicts of `navfuse replay --fix-delay 0.5`,
+    whatever the worker's speed; and the late fixes hold the track as well as inline ones."""
+    import websockets
+
+    from navfuse.feed.frames import FrameOutputs
+    from navfuse.gnss.attacks import parse_spec
+    from navfuse.replay import replay
+
+    log = nadir_flight / "flight.tlog"
+    denial = [parse_spec("denial:start=20,dur=20")]
+    fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"), fix_delay_s=0.5)
+    port = _free_port()
+    msgs = []
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(str(log), port=port, speed=0, frames=fo, max_queue=100_000, attacks=denial,
+                                         wait_for_clients=1, ready=ready))
+        await ready.wait()
+        async with websockets.connect(f"ws://127.0.0.1:{port}/feed", max_size=None) as ws:
+            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose", "fix"], "rate_hz": {"pose": 1000}}))
+            async for text in ws:
+                msgs.append(json.loads(text))
+        return await task
+
+    stats = asyncio.run(main())
+    frames, world = fo.feed.frames, fo.world
+    late = replay(str(log), str(tmp_path / "late"), frames=frames, world=world, attacks=denial, fix_delay_s=0.5)
+    inline = replay(str(log), str(tmp_path / "inline"), frames=frames, world=world, attacks=denial)
+    alone = replay(str(log), str(tmp_path / "alone"), attacks=denial)
+    rows = list(csv.DictReader(open(tmp_path / "late" / "trajectory.csv")))
+    fix_rows = list(csv.DictReader(open(tmp_path / "late" / "fixes.csv")))
+    poses = [m for m in msgs if m["type"] == "pose"]
+    assert stats["dropped"] == 0 and len(poses) == len(rows)
+    for m, r in zip(poses, rows):
+        assert abs(m["lat"] - float(r["lat"])) <= 0.5e-9 + 1e-12 and abs(m["lon"] - float(r["lon"])) <= 0.5e-9 + 1e-12
+    fixes = [m for m in msgs if m["type"] == "fix"]
+    assert [int(m["accepted"]) for m in fixes] == [int(r["accepted"]) for r in fix_rows]
+    assert sum(m["accepted"] for m in fixes) >= 20
+    # Without GNSS, fixes fused 0.5 s late hold the track within 10 % of inline ones (measured 1.81 and 1.75 m);
+    # dead reckoning alone: 10.8 m.
+    e_late, e_inline, e_alone = (s["attacks"][0]["rmse_in_window_m"] for s in (late, inline, alone))
+    assert e_late <= 1.1 * e_inline and e_late < 0.3 * e_alone, (e_late, e_inline, e_alone)
+    assert late["estimator_counters"]["pose_fix_late_dropped"] == 0
+
+
+def test_a_registration_worker_that_dies_costs_fixes_not_the_feed(nadir_flight):
+    """The worker process killed once it is ready: every pose is still served, the frames say why they have no fix."""
+    import os
+    import signal
+
+    import websockets
+
+    from navfuse.feed.frames import FrameOutputs
+
+    fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"), fix_delay_s=0.5)
+    port = _free_port()
+    msgs = []
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(str(nadir_flight / "flight.tlog"), port=port, speed=0, frames=fo,
+                                         max_queue=100_000, wait_for_clients=1, ready=ready))
+        await ready.wait()
+        for pid in list(fo._pool._processes):
+            os.kill(pid, signal.SIGKILL)
+        async with websockets.connect(f"ws://127.0.0.1:{port}/feed", max_size=None) as ws:
+            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose", "fix"], "rate_hz": {"pose": 1000}}))
+            async for text in ws:
+                msgs.append(json.loads(text))
+        return await task
+
+    stats = asyncio.run(main())
+    fixes = [m for m in msgs if m["type"] == "fix"]
+    assert stats["poses"] > 5000 and len([m for m in msgs if m["type"] == "pose"]) == stats["poses"]
+    failed = [m for m in fixes if m["reason"].startswith("registration failed in the worker")]
+    assert fo.worker_failures == len(failed) >= 40 and not any(m["accepted"] for m in failed)
+
+
 def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink (as a vehicle's
     telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import time
 from pathlib import Path
 from typing import Optional
@@ -248,10 +249,11 @@ async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=N
         if isinstance(rec, StreamEvent):
             continue
         if frames is not None:
-            for fr in frames.due(rec.t):
-                for msg in frames.on_frame(est, fr, latest):
-                    hub.publish(msg, t_in)
-                    n_frames += msg["type"] == "frame"
+            msgs = [m for fr in frames.due(rec.t) for m in frames.on_frame(est, fr, latest)]
+            msgs += await frames.due_frames(est, rec.t)
+            for msg in msgs:
+                hub.publish(msg, t_in)
+                n_frames += msg["type"] == "frame"
             if isinstance(rec, GnssFix):
                 frames.t_gnss = rec.t
         produced = False
@@ -269,6 +271,10 @@ async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=N
         server.wake_all()
         if produced and paced:
             await asyncio.sleep(0)  # in real time the writers send each pose before the next record
+    if frames is not None:
+        for msg in await frames.due_frames(est, math.inf):
+            hub.publish(msg)
+            n_frames += msg["type"] == "frame"
     est.finish()
     server.wake_all()
     return {"poses": poses, "events": n_events, "frames": n_frames,
@@ -301,6 +307,8 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
         odometry = OdometrySender(mavlink_out)
     live = LiveReader(source, idle_timeout_s=idle_timeout_s, reorder_window_s=reorder_window_s) \
         if is_live_url(source) else None
+    if frames is not None:  # the registration worker loads its world before anyone is told we are ready
+        await asyncio.get_running_loop().run_in_executor(None, frames.start_worker)
     async with websockets.serve(server.handler, bind, port, process_request=server.http) as ws_server:
         if live is not None:
             live.open()  # bound before anyone is told we are ready
@@ -314,8 +322,10 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
         finally:
             server.done.set()  # the writers finish their queues and close, also when the producer failed
             server.wake_all()
-            if frames is not None and frames.klv is not None:
-                frames.klv.close()
+            if frames is not None:
+                frames.stop_worker()
+                if frames.klv is not None:
+                    frames.klv.close()
         if not exit_at_end:
             await asyncio.Future()
         while any(c.queue for c in hub.clients):  # let the writers flush
@@ -328,6 +338,7 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
     return {**counts, **hub.stats(), "latency_ms": latency, "refused": server.refused,
             "http_requests": server.http_requests, "odometry_sent": odometry.sent if odometry is not None else 0,
             "klv_sent": frames.klv.sent if frames is not None and frames.klv is not None else 0,
+            "frame_worker_failures": frames.worker_failures if frames is not None else 0,
             "live": None if live is None else {"decode_errors": live.stats.decode_errors, "lost": live.lost,
                                                "imu_source": live.stats.imu_source,
                                                "gnss_source": live.stats.gnss_source}}
