@@ -19,6 +19,7 @@ import json
 import math
 import re
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -28,7 +29,7 @@ import numpy as np
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.geo import euler_from_R_enu_frd, wrap_pi
 from navfuse.io.mavlink import LogError, LogReader
-from navfuse.types import AttitudeRef, NavSolution, OnboardEstimate, StreamEvent, Truth
+from navfuse.types import AttitudeRef, CameraFrame, NavSolution, OnboardEstimate, StreamEvent, Truth
 
 TRAJECTORY_COLUMNS = ["t", "lat", "lon", "alt", "e", "n", "u", "ve", "vn", "vu", "roll", "pitch", "yaw",
                       "sigma_e", "sigma_n", "sigma_u", "gnss_state"]
@@ -41,7 +42,7 @@ FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h", 
 class FrameJob:
     """A frame to register: what the estimator said at its time (the prior, world ENU) and the front end chosen."""
 
-    frame: object
+    frame: CameraFrame
     prior: NavSolution
     p_world: np.ndarray
     P_world: np.ndarray
@@ -70,8 +71,6 @@ class LateFixes:
     """
 
     def __init__(self, feed: "FrameFeed", delay_s: float):
-        from collections import deque
-
         self.feed, self.delay_s = feed, float(delay_s)
         self._pending = deque()
 

@@ -254,12 +254,33 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
         assert pkt.values["sensor_latitude_deg"] == pytest.approx(oracle[13], abs=1e-12)
 
 
+def _served_poses_and_fixes(log, fo, on_ready=None, **serve_kw):
+    """``serve`` of ``log`` with frames ``fo`` as fast as it goes, one client taking every pose and fix."""
+    import websockets
+
+    port = _free_port()
+    msgs = []
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(str(log), port=port, speed=0, frames=fo, max_queue=100_000,
+                                         wait_for_clients=1, ready=ready, **serve_kw))
+        await ready.wait()
+        if on_ready is not None:
+            on_ready()
+        async with websockets.connect(f"ws://127.0.0.1:{port}/feed", max_size=None) as ws:
+            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose", "fix"], "rate_hz": {"pose": 1000}}))
+            async for text in ws:
+                msgs.append(json.loads(text))
+        return await task
+
+    return asyncio.run(main()), msgs
+
+
 def test_frames_registered_in_a_worker_give_replay_fix_delay_poses(nadir_flight, tmp_path):
     """`serve --fix-delay 0.5` (the registration in a worker process, each fix fused 0.5 s of log time after its
     frame), GNSS denied for the last 20 s: the poses and fix verdicts of `navfuse replay --fix-delay 0.5`,
     whatever the worker's speed; and the late fixes hold the track as well as inline ones."""
-    import websockets
-
     from navfuse.feed.frames import FrameOutputs
     from navfuse.gnss.attacks import parse_spec
     from navfuse.replay import replay
@@ -267,21 +288,7 @@ def test_frames_registered_in_a_worker_give_replay_fix_delay_poses(nadir_flight,
     log = nadir_flight / "flight.tlog"
     denial = [parse_spec("denial:start=20,dur=20")]
     fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"), fix_delay_s=0.5)
-    port = _free_port()
-    msgs = []
-
-    async def main():
-        ready = asyncio.Event()
-        task = asyncio.create_task(serve(str(log), port=port, speed=0, frames=fo, max_queue=100_000, attacks=denial,
-                                         wait_for_clients=1, ready=ready))
-        await ready.wait()
-        async with websockets.connect(f"ws://127.0.0.1:{port}/feed", max_size=None) as ws:
-            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose", "fix"], "rate_hz": {"pose": 1000}}))
-            async for text in ws:
-                msgs.append(json.loads(text))
-        return await task
-
-    stats = asyncio.run(main())
+    stats, msgs = _served_poses_and_fixes(log, fo, attacks=denial)
     frames, world = fo.feed.frames, fo.world
     late = replay(str(log), str(tmp_path / "late"), frames=frames, world=world, attacks=denial, fix_delay_s=0.5)
     inline = replay(str(log), str(tmp_path / "inline"), frames=frames, world=world, attacks=denial)
@@ -307,28 +314,15 @@ def test_a_registration_worker_that_dies_costs_fixes_not_the_feed(nadir_flight):
     import os
     import signal
 
-    import websockets
-
     from navfuse.feed.frames import FrameOutputs
 
     fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"), fix_delay_s=0.5)
-    port = _free_port()
-    msgs = []
 
-    async def main():
-        ready = asyncio.Event()
-        task = asyncio.create_task(serve(str(nadir_flight / "flight.tlog"), port=port, speed=0, frames=fo,
-                                         max_queue=100_000, wait_for_clients=1, ready=ready))
-        await ready.wait()
+    def kill_the_worker():
         for pid in list(fo._pool._processes):
             os.kill(pid, signal.SIGKILL)
-        async with websockets.connect(f"ws://127.0.0.1:{port}/feed", max_size=None) as ws:
-            await ws.send(json.dumps({"type": "subscribe", "kinds": ["pose", "fix"], "rate_hz": {"pose": 1000}}))
-            async for text in ws:
-                msgs.append(json.loads(text))
-        return await task
 
-    stats = asyncio.run(main())
+    stats, msgs = _served_poses_and_fixes(nadir_flight / "flight.tlog", fo, on_ready=kill_the_worker)
     fixes = [m for m in msgs if m["type"] == "fix"]
     assert stats["poses"] > 5000 and len([m for m in msgs if m["type"] == "pose"]) == stats["poses"]
     failed = [m for m in fixes if m["reason"].startswith("registration failed in the worker")]

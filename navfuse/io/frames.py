@@ -82,18 +82,24 @@ def read_frames_csv(path) -> tuple[list[CameraFrame], list[str]]:
     if not p.is_file():
         raise FramesError(f"{p}: no frames.csv here")
     frames, warnings = [], []
-    with open(p, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in REQUIRED if c not in (reader.fieldnames or [])]
-        if missing:
-            raise FramesError(f"{p}: missing columns {', '.join(missing)} (expected {', '.join(REQUIRED)})")
-        for line, row in enumerate(reader, start=2):
-            frame = parse_camera_row(row, f"{p}:{line}", warnings)
-            if frame is not None:
-                frame.path = str(p.parent / row["file"])
-                frames.append(frame)
+    for where, row in csv_rows(p, REQUIRED):
+        frame = parse_camera_row(row, where, warnings)
+        if frame is not None:
+            frame.path = str(p.parent / row["file"])
+            frames.append(frame)
     frames.sort(key=lambda fr: fr.t)
     return frames, warnings
+
+
+def csv_rows(path: Path, required: tuple):
+    """``("FILE:LINE", row)`` of a CSV with a header, FramesError naming the file if a required column is missing."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in required if c not in (reader.fieldnames or [])]
+        if missing:
+            raise FramesError(f"{path}: missing columns {', '.join(missing)} (expected {', '.join(required)})")
+        for line, row in enumerate(reader, start=2):
+            yield f"{path}:{line}", row
 
 
 def parse_camera_row(row: dict, where: str, warnings: list) -> Optional[CameraFrame]:

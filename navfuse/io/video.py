@@ -15,14 +15,13 @@ which is exact where container seeking is not.
 """
 from __future__ import annotations
 
-import csv
 from collections import OrderedDict
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from navfuse.io.frames import CAMERA_COLUMNS, FramesError, parse_camera_row
+from navfuse.io.frames import CAMERA_COLUMNS, FramesError, csv_rows, parse_camera_row
 from navfuse.types import CameraFrame
 
 SIDECAR_REQUIRED = ("frame",) + CAMERA_COLUMNS
@@ -56,30 +55,24 @@ def read_video_frames(video, sidecar=None) -> tuple[list[CameraFrame], list[str]
     if not side.is_file():
         raise FramesError(f"{v}: no camera sidecar {side} (frames.csv's columns, with 'frame' instead of 'file')")
     frames, warnings = [], []
-    with open(side, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in SIDECAR_REQUIRED if c not in (reader.fieldnames or [])]
-        if missing:
-            raise FramesError(f"{side}: missing columns {', '.join(missing)} (expected {', '.join(SIDECAR_REQUIRED)})")
-        for line, row in enumerate(reader, start=2):
-            where = f"{side}:{line}"
-            frame = parse_camera_row(row, where, warnings)
-            if frame is None:
-                continue
-            try:
-                index = int(row["frame"])
-            except (TypeError, ValueError):
-                warnings.append(f"{where}: frame {row['frame']!r} is not a frame number; skipped")
-                continue
-            if index < 0 or (n > 0 and index >= n):
-                warnings.append(f"{where}: frame {index} is not in the video ({n} frames); skipped")
-                continue
-            if (frame.intrinsics.width, frame.intrinsics.height) != (width, height):
-                warnings.append(f"{where}: {frame.intrinsics.width}x{frame.intrinsics.height} is not the video's "
-                                f"{width}x{height}; skipped")
-                continue
-            frame.path, frame.index = str(v), index
-            frames.append(frame)
+    for where, row in csv_rows(side, SIDECAR_REQUIRED):
+        frame = parse_camera_row(row, where, warnings)
+        if frame is None:
+            continue
+        try:
+            index = int(row["frame"])
+        except (TypeError, ValueError):
+            warnings.append(f"{where}: frame {row['frame']!r} is not a frame number; skipped")
+            continue
+        if index < 0 or (n > 0 and index >= n):
+            warnings.append(f"{where}: frame {index} is not in the video ({n} frames); skipped")
+            continue
+        if (frame.intrinsics.width, frame.intrinsics.height) != (width, height):
+            warnings.append(f"{where}: {frame.intrinsics.width}x{frame.intrinsics.height} is not the video's "
+                            f"{width}x{height}; skipped")
+            continue
+        frame.path, frame.index = str(v), index
+        frames.append(frame)
     frames.sort(key=lambda fr: fr.t)
     return frames, warnings
 
