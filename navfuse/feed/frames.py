@@ -126,7 +126,7 @@ class FrameOutputs:
     def due(self, t: float):
         return self.feed.due(t)
 
-    def start_worker(self) -> None:
+    def warm_up(self) -> None:
         """Warm up before the feed starts: the occlusion rays' scene (Open3D builds it at its first cast,
         0.2 s), and with a fix delay the registration worker, its world loaded, when this returns."""
         self.stage.los.visible(np.zeros(3), np.array([[0.0, 0.0, -1.0]]))

@@ -307,8 +307,8 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
         odometry = OdometrySender(mavlink_out)
     live = LiveReader(source, idle_timeout_s=idle_timeout_s, reorder_window_s=reorder_window_s) \
         if is_live_url(source) else None
-    if frames is not None:  # the registration worker loads its world before anyone is told we are ready
-        await asyncio.get_running_loop().run_in_executor(None, frames.start_worker)
+    if frames is not None:  # warm (and the registration worker's world loaded) before anyone is told we are ready
+        await asyncio.get_running_loop().run_in_executor(None, frames.warm_up)
     async with websockets.serve(server.handler, bind, port, process_request=server.http) as ws_server:
         if live is not None:
             live.open()  # bound before anyone is told we are ready

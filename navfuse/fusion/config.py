@@ -99,9 +99,9 @@ def fill_noise(c: NavigatorConfig) -> ImuNoise:
     """The IMU model for samples a source made up (``ImuSample.filled``): the fill densities, or the sensor's if larger.
 
     Measured on KITTI's eight interpolated dropouts (1.5 s each) against the
-    batch-smoothed track: the fill misses the rotation by 2-12 deg and the
-    velocity by 0.5-1.1 m/s, i.e. about 0.1 rad/s/rtHz and 0.4-0.7 m/s^2/rtHz
-    per axis, which the defaults cover.
+    batch-smoothed track: the fill misses the rotation by 0.5-11 deg (10-20 %
+    of the turn made in it) and the velocity by 0.5-1.1 m/s, i.e. about
+    0.09 rad/s/rtHz in yaw and 0.4 m/s^2/rtHz per axis, which the defaults cover.
     """
     return replace(c.imu, accel_noise_mps2_rthz=max(c.imu.accel_noise_mps2_rthz, c.imu_fill_accel_noise_mps2_rthz),
                    gyro_noise_radps_rthz=max(c.imu.gyro_noise_radps_rthz, c.imu_fill_gyro_noise_radps_rthz),

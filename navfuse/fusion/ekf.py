@@ -72,6 +72,7 @@ class Ekf:
         self._aligner = self._new_aligner()
         self._last_imu: Optional[tuple] = None
         self._last_filled = False  # the latest sample was made up by the source (ImuSample.filled)
+        self._fill_imu = fill_noise(self.cfg)
         self.p = self.v = None
         self.R = np.eye(3)
         self.ba = np.zeros(3)
@@ -123,7 +124,7 @@ class Ekf:
         dt = t - self._t
         if dt <= 0:
             return
-        c = fill_noise(self.cfg) if self._last_filled else self.cfg.imu
+        c = self._fill_imu if self._last_filled else self.cfg.imu
         fb = f - self.ba
         wb = w - self.bg
         a_n = self.R @ fb + GRAVITY_ENU
