@@ -192,3 +192,50 @@ def test_the_jump_memory_expires():
     uses = [mon.check(float(i), J, wide if i > 8 else P, SIG).use for i in range(5, 60)]
     first = 5 + uses.index(True)
     assert 5 + 20 < first <= 5 + 20 + IntegrityConfig().probation_n + 1, first
+
+
+def _circle(t):
+    """A vehicle on a 50 m circle at 10 m/s (ENU m)."""
+    w = 10.0 / 50.0
+    return 50.0 * np.array([np.cos(w * t), np.sin(w * t)])
+
+
+def _meaconing_run(with_track: bool):
+    """Clean fixes to 10 s, then fixes 2 s late (meaconing) to 40 s, then clean again; the prediction is the
+    truth, its covariance grows to (15 m)^2 while the GNSS is out, so the 20 m lag offset alone passes the gate."""
+    mon = IntegrityMonitor()
+    out = []
+    for k in range(0, 600):
+        t = k * 0.1
+        if with_track:
+            mon.record(t, _circle(t))
+        if k % 10 == 0 and t >= 1.0:
+            late = 10.0 <= t < 40.0
+            nu = _circle(t - 2.0) - _circle(t) if late else np.zeros(2)
+            cov = P if mon.state == "trusted" else np.eye(2) * 15.0 ** 2
+            out.append((t, mon.check(t, nu, cov, SIG, p_pred_en=_circle(t))))
+    return mon, out
+
+
+def test_meaconing_is_remembered_as_a_lag_not_a_jump():
+    """The opening fix is where the track was 2 s ago: that lag, not the opening offset, explains the later ones
+    as the vehicle turns. Remembered as a jump only, the offset turns away from it and the replayed fixes are
+    re-admitted; remembered as a lag they stay out until the GNSS is back at the truth."""
+    mon, out = _meaconing_run(with_track=True)
+    opened = next(e for e in mon.events if e["kind"] == "spoof_suspected")
+    assert opened["t"] == 10.0 and "2.00 s ago" in opened["detail"], opened
+    assert not any(d.use for t, d in out if 10.0 <= t < 40.0)
+    assert mon.state == "trusted" and [e["kind"] for e in mon.events][-1] == "gnss_readmitted"
+    _, blind = _meaconing_run(with_track=False)  # no track: the jump memory alone
+    assert any(d.use for t, d in blind if 10.0 <= t < 40.0)
+
+
+def test_the_track_is_interpolated_and_bounded():
+    mon = IntegrityMonitor()
+    assert mon._track_at(0.0) is None
+    for k in range(300):
+        mon.record(k * 0.05, np.array([k * 0.05, 0.0]))  # every 0.05 s: kept every track_dt_s (0.1 s)
+    ts = [r[0] for r in mon.track]
+    assert np.all(np.diff(ts) >= mon.cfg.track_dt_s - 1e-9) and len(ts) <= mon.track.maxlen
+    assert abs(mon._track_at(12.33)[0] - 12.33) < 1e-9
+    assert mon._track_at(ts[0] - 1.0) is None and mon._track_at(ts[-1] + 0.1) is None

@@ -50,10 +50,12 @@ def test_kitti_step_denial_and_clean_run():
     """Real KITTI, 1 Hz GPS. Clean: no more than 1 % of fixes rejected, the online error within 10 % of the
     monitor-free Navigator's. A 50 m step from 200 s: detected within a second, the error within the
     dead-reckoning bound + 10 %, 5 m 30 s after its end; the naive Gaussian factor follows it. A 60 s denial:
-    the 3-sigma ellipse holds the truth at >= 99 % of the fixes (the issue's "done when" items that hold)."""
+    the 3-sigma ellipse holds the truth at >= 99 % of the fixes (the issue's "done when" items that hold).
+    Meaconing (fixes 2 s late) is kept out for its whole window, within the same bound."""
     from navfuse.bench.kitti import run_kitti_spoof
 
-    out = run_kitti_spoof(["step:start=200,dur=30,north=50", "denial:start=200,dur=60"])
+    out = run_kitti_spoof(["step:start=200,dur=30,north=50", "denial:start=200,dur=60",
+                           "delay:start=200,dur=60,lag=2"])
     assert out["false_rejection_rate"] <= 0.01, out["false_rejection_rate"]
     assert out["clean_online_rmse_m"] <= 1.1 * out["clean_online_rmse_no_monitor_m"], out
     d = out["attacks"][1]
@@ -65,5 +67,9 @@ def test_kitti_step_denial_and_clean_run():
     assert a["error_30s_after_end_m"] <= 5.0, a
     assert a["baselines"]["naive"]["max_error_in_window_m"] > 45.0  # follows the 50 m offset
     assert a["pure_imu_max_error_in_window_m"] > a["dr_max_error_in_window_m"]  # the car prior is worth it
+    m = out["attacks"][2]  # meaconing: rejected at once and kept out as a lag (it was re-admitted as a jump: 97 m)
+    assert m["detect_delay_s"] is not None and m["detect_delay_s"] <= 1.0, m["detect_delay_s"]
+    assert m["max_error_in_window_m"] <= 1.1 * m["dr_max_error_in_window_m"], m
+    assert m["contained_3sigma_in_window"] >= 0.99 and m["error_30s_after_end_m"] <= 5.0, m
     for key in ("false_rejection_rate", "clean_online_rmse_m", "attacks"):
         assert key in out

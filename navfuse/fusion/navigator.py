@@ -226,6 +226,7 @@ class Navigator:
         self._t_updated = -math.inf  # the newest smoother update's time
         self._filling = False  # integrating samples the source made up (ImuSample.filled)
         self._gyro_bias = np.zeros(3)
+        self._t_tracked = -math.inf  # when the monitor's track was last recorded
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
         ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
@@ -306,6 +307,10 @@ class Navigator:
         if self.cfg.imu.gyro_rate_noise_rthz > 0.0:
             w = m.gyro_radps - self._gyro_bias
             self._rate_max = max(self._rate_max, math.sqrt(float(w @ w)))
+        if self._monitor is not None:
+            if m.t >= self._t_tracked + self._monitor.cfg.track_dt_s:  # the recent track, for the lag test
+                self._t_tracked = m.t
+                self._monitor.record(m.t, np.asarray(self._pim.predict(self._kf.state, self._kf.bias).position()))
         if self._monitor is not None and not self._monitor.lost_reported:
             self._monitor.tick(m.t)
             if self._monitor.events:
@@ -444,7 +449,7 @@ class Navigator:
         sol = self.predict(g.t)
         p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
         return self._monitor.check(g.t, (p - sol.p_enu)[:2], sol.covariance[3:5, 3:5], gnss_sigmas(g, self.cfg)[0],
-                                   spoof_flag=g.spoofing_state == 3)
+                                   spoof_flag=g.spoofing_state == 3, p_pred_en=sol.p_enu[:2])
 
     def _measurement_at(self, t: float, make_factors) -> None:
         """Factors ``make_factors(k)`` on a keyframe at ``t``: the newest if it is at ``t``, else a new one."""

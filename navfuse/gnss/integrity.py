@@ -36,8 +36,14 @@ lag) remembers its innovation ``J``. While rejected, the dead reckoning's
 covariance grows and would soon cover the step (a 50 m step passes the gate
 against 12 m of sigma); so a fix earns credit only if "no offset" explains it
 at least as well as "the jump persists": ``nu^T S^-1 nu < (nu - J)^T S^-1 (nu - J)``.
-The jump back at the step's end passes that test at once. The memory lasts
-``jump_memory_s`` at most: after a carry-off that was never detected, the
+The jump back at the step's end passes that test at once. A meaconer (a replayed
+signal) looks like a jump at its onset too, but its offset follows the
+vehicle: the fix is where the vehicle was ``lag`` seconds ago. When the
+estimator's own recent track (:meth:`IntegrityMonitor.record`) explains the
+opening fix at some lag in ``[lag_min_s, lag_max_s]``, that lag is remembered
+as well, and a later fix is credited only if "no offset" explains it at least
+as well as each remembered fault: ``p_track(t - lag) - p_pred(t)`` for the lag.
+The memory lasts ``jump_memory_s`` at most: after a carry-off that was never detected, the
 GNSS's return to the truth also looks like a jump, and remembering it forever
 would lock the GNSS out for good.
 
@@ -52,6 +58,7 @@ been pulling. Re-admission then follows the usual probation path.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -73,6 +80,9 @@ class IntegrityConfig:
     jump_factor: float = 10.0  # an episode opened by NIS > jump_factor * gate is a jump, remembered
     jump_memory_s: float = 60.0  # for this long at most: a jump back to the truth after an undetected carry-off
     soft_band: float = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
+    lag_min_s: float = 0.2  # a jump is also tried as meaconing: the fix where the track was this long ago ...
+    lag_max_s: float = 5.0  # ... up to this long
+    track_dt_s: float = 0.1  # the recent track is kept at this spacing (record)
 
 
 @dataclass
@@ -82,6 +92,33 @@ class Decision:
     state: str
     nis: float
     reason: str = ""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """What opened an episode, kept to judge the fixes after it: does it explain them better than no fault?
+
+    ``jump``: the GNSS moved by ``offset_en`` at once (a step); its innovation stays that offset.
+    ``lag``: the fix is where the vehicle was ``lag_s`` ago (meaconing); its innovation at ``t`` is
+    ``p_track(t - lag_s) - p_pred(t)``, from the estimator's own recent track.
+    """
+
+    kind: str
+    offset_en: Optional[np.ndarray] = None
+    lag_s: float = 0.0
+
+    def describe(self) -> str:
+        return (f"the jump of {np.hypot(*self.offset_en):.1f} m" if self.kind == "jump" else
+                f"a lag of {self.lag_s:.2f} s (meaconing)")
+
+
+def nis_of(d: np.ndarray, S: np.ndarray) -> float:
+    """``d^T S^-1 d``; infinite when ``S`` is singular or the result is not finite."""
+    try:
+        v = float(d @ np.linalg.solve(S, d))
+    except np.linalg.LinAlgError:
+        return float("inf")
+    return v if np.isfinite(v) else float("inf")
 
 
 @dataclass
@@ -98,8 +135,48 @@ class IntegrityMonitor:
     last_gnss: Optional[tuple] = None  # (t, p_en, v_en, sigma_h)
     gx: float = 0.0
     n_fix_bad: int = 0
-    jump_en: Optional[np.ndarray] = None  # the innovation that opened the episode, when it was a jump
+    faults: tuple = ()  # the Faults that opened the episode, when it opened with a jump
     t_jump: float = 0.0
+    track: deque = field(default_factory=lambda: deque(maxlen=128))  # (t, p_en) of the estimate, recent
+
+    def record(self, t: float, p_en: np.ndarray) -> None:
+        """The estimator's position at ``t`` (called as it runs): the recent track that a lag is tried against."""
+        if not self.track or t >= self.track[-1][0] + self.cfg.track_dt_s:
+            self.track.append((float(t), np.asarray(p_en, float)[:2].copy()))
+
+    def _track_at(self, t: float) -> Optional[np.ndarray]:
+        """The recorded track at ``t``, linearly interpolated; None outside it."""
+        if len(self.track) < 2 or not self.track[0][0] <= t <= self.track[-1][0]:
+            return None
+        ts = np.fromiter((r[0] for r in self.track), float, len(self.track))
+        i = min(int(np.searchsorted(ts, t, side="right")), len(ts) - 1)
+        (t0, p0), (t1, p1) = self.track[i - 1], self.track[i]
+        w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+        return p0 + w * (p1 - p0)
+
+    def _fault_nu(self, f: Fault, t: float, p_pred_en: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """The innovation fault ``f`` predicts for a fix at ``t``; None when the track does not reach back."""
+        if f.kind == "jump":
+            return f.offset_en
+        past = self._track_at(t - f.lag_s) if p_pred_en is not None else None
+        return None if past is None else past - p_pred_en
+
+    def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray]) -> tuple:
+        """An episode opened by a jump: the jump itself, and the lag that best explains the fix if one does."""
+        faults = [Fault("jump", nu.copy())]
+        c = self.cfg
+        if p_pred_en is not None:
+            best = None
+            for lag in np.arange(c.lag_min_s, c.lag_max_s + 1e-9, c.track_dt_s / 2):
+                f = Fault("lag", lag_s=round(float(lag), 3))
+                j = self._fault_nu(f, t, p_pred_en)
+                if j is not None:
+                    n = nis_of(nu - j, S)
+                    if best is None or n < best[0]:
+                        best = (n, f)
+            if best is not None and best[0] <= self.gate:
+                faults.append(best[1])
+        return tuple(faults)
 
     def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float) -> None:
         """The latest GNSS fix as received (fused or not), for cross-checks with other fixes."""
@@ -145,8 +222,9 @@ class IntegrityMonitor:
         self.events.append({"t": round(float(t), 6), "kind": kind, "detail": reason, "state": self.state, **extra})
 
     def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
-              spoof_flag: bool = False) -> Decision:
-        """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance."""
+              spoof_flag: bool = False, p_pred_en: Optional[np.ndarray] = None) -> Decision:
+        """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance,
+        ``p_pred_en`` the prediction itself (for the lag test; without it a jump is only a jump)."""
         c = self.cfg
         if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
@@ -154,12 +232,9 @@ class IntegrityMonitor:
         self.lost_reported = False
         S = np.asarray(P_pred_en, dtype=float) + np.eye(2) * sigma_h_m**2
         nu = np.asarray(nu_en, dtype=float)
-        try:
-            nis = float(nu @ np.linalg.solve(S, nu))
-        except np.linalg.LinAlgError:
-            nis = float("inf")
-        if not np.isfinite(nis):
-            nis = float("inf")
+        nis = nis_of(nu, S)
+        if p_pred_en is not None:
+            p_pred_en = np.asarray(p_pred_en, float)[:2]
         self.stats["fixes"] += 1
         gate = self.gate
         if self.state != "rejected":  # while rejected only the gate decides re-admission
@@ -168,20 +243,20 @@ class IntegrityMonitor:
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
         camera_disagrees = self.n_fix_bad > 0 and self.state in ("rejected", "probation")
         # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
-        # cover it: the fix is credited only if "no offset" explains it better than "the jump persists".
-        still_jumped = False
-        if self.jump_en is not None and t - self.t_jump > c.jump_memory_s:
-            self.jump_en = None  # the GNSS may have jumped back to the truth after fooling us: do not lock out
-        if self.jump_en is not None and self.state != "trusted":
-            d = nu - self.jump_en
-            try:
-                still_jumped = float(d @ np.linalg.solve(S, d)) <= nis
-            except np.linalg.LinAlgError:
-                still_jumped = True
+        # cover it: the fix is credited only if "no offset" explains it better than each remembered fault.
+        persists = None
+        if self.faults and t - self.t_jump > c.jump_memory_s:
+            self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
+        if self.faults and self.state != "trusted":
+            for f in self.faults:
+                j = self._fault_nu(f, t, p_pred_en)
+                if j is None or nis_of(nu - j, S) <= nis:
+                    persists = f
+                    break
         inconsistent = (nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
-                        or camera_disagrees or still_jumped)
+                        or camera_disagrees or persists is not None)
         if inconsistent and self.state == "trusted":
-            self.jump_en = nu.copy() if nis > c.jump_factor * gate else None
+            self.faults = self._open_faults(t, nu, S, p_pred_en) if nis > c.jump_factor * gate else ()
             self.t_jump = t
         if (inconsistent and self.state == "trusted" and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not spoof_flag):
@@ -194,8 +269,11 @@ class IntegrityMonitor:
         why = (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
                f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
                "camera fixes still disagree" if camera_disagrees else
-               f"the jump of {np.hypot(*self.jump_en):.1f} m explains the fix better than none" if still_jumped else
+               f"{persists.describe()} explains the fix better than none" if persists is not None else
                "receiver spoofing flag with a borderline innovation" if inconsistent else "")
+        opened_lag = [f for f in self.faults if f.kind == "lag"] if self.t_jump == t and self.state == "trusted" else []
+        if opened_lag:
+            why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why)
 
     def _advance(self, t: float, inconsistent: bool, nis: float, why: str) -> Decision:
@@ -217,7 +295,7 @@ class IntegrityMonitor:
         if self.state == "suspect":
             self.state = "trusted"  # a lone outlier
             self.g = 0.0
-            self.jump_en = None
+            self.faults = ()
         elif self.state == "rejected" and self.n_good >= c.probation_n:
             self.state = "probation"
             self.n_good = 0
@@ -225,7 +303,7 @@ class IntegrityMonitor:
             self._event(t, "gnss_probation", f"{c.probation_n} consistent fixes")
         elif self.state == "probation" and self.n_good >= c.trust_n:
             self.state = "trusted"
-            self.jump_en = None
+            self.faults = ()
             self._event(t, "gnss_readmitted", f"{c.trust_n} consistent fixes in probation")
         if self.state == "rejected":
             return Decision(False, 1.0, self.state, nis, "waiting for consistency")
