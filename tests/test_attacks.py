@@ -41,6 +41,18 @@ def test_step_offsets_exactly_inside_the_window():
             assert b.h_acc_m == a.h_acc_m
 
 
+def test_a_spoofer_does_not_make_up_accuracy_fields_the_receiver_never_reported():
+    """KITTI's fixes carry no h_acc/v_acc (the estimator takes its 5 cm default): an attacked fix carries none
+    either. It used to claim 0.8 m, which made every attack on KITTI 16 times less precise than the clean
+    fixes and so that much harder to see."""
+    from dataclasses import replace
+
+    bare = [replace(r, h_acc_m=None, v_acc_m=None) if isinstance(r, GnssFix) else r for r in RECS]
+    out = [r for r in apply_attacks(bare, [parse_spec("ramp:start=10,dur=5,rate=1")]) if isinstance(r, GnssFix)]
+    assert all(r.h_acc_m is None and r.v_acc_m is None for r in out)
+    assert any(r.n_sats >= 12 for r in out if 10 <= r.t < 15)
+
+
 @settings(max_examples=20, deadline=None)
 @given(st.floats(0.1, 5.0), st.floats(-180, 180))
 def test_ramp_grows_at_its_rate_and_its_velocity_agrees(rate, bearing):

@@ -239,3 +239,26 @@ def test_the_track_is_interpolated_and_bounded():
     assert np.all(np.diff(ts) >= mon.cfg.track_dt_s - 1e-9) and len(ts) <= mon.track.maxlen
     assert abs(mon._track_at(12.33)[0] - 12.33) < 1e-9
     assert mon._track_at(ts[0] - 1.0) is None and mon._track_at(ts[-1] + 0.1) is None
+
+
+def test_a_freeze_is_told_from_the_lag_it_first_looks_like():
+    """A receiver frozen from 10 s while the vehicle drives on at 10 m/s: its first stale fix is where the track
+    was 1 s ago (a lag) and 10 m back (a jump), but only "the fix holds" explains the later ones, so the lag and
+    the jump are forgotten. When it thaws, the dead reckoning has drifted 8 m backwards: remembered, the 10 m
+    jump and the 1 s lag would explain that better than none and keep the GNSS out for the memory's 60 s."""
+    mon = IntegrityMonitor()
+    uses = {}
+    for k in range(0, 900):
+        t = k * 0.1
+        p = np.array([10.0 * t, 0.0])
+        mon.record(t, p)
+        if k % 10 or t < 1.0:
+            continue
+        frozen = 10.0 <= t < 40.0
+        fix = np.array([10.0 * 9.0, 0.0]) if frozen else p + (np.array([-8.0, 0.0]) if t >= 40.0 else 0.0)
+        cov = P if t < 10.0 else np.eye(2) * min(0.5 + (t - 10.0), 15.0) ** 2  # dead reckoning from 10 s
+        uses[round(t, 1)] = mon.check(t, fix - p, cov, SIG, p_pred_en=p).use
+    assert not any(u for t, u in uses.items() if 10.0 <= t < 40.0)
+    assert [f.kind for f in mon.faults] in (["hold"], [])
+    back = [t for t, u in uses.items() if t >= 40.0 and u]
+    assert back and back[0] <= 40.0 + IntegrityConfig().probation_n + 1, back[:3]

@@ -101,15 +101,21 @@ class Fault:
     ``jump``: the GNSS moved by ``offset_en`` at once (a step); its innovation stays that offset.
     ``lag``: the fix is where the vehicle was ``lag_s`` ago (meaconing); its innovation at ``t`` is
     ``p_track(t - lag_s) - p_pred(t)``, from the estimator's own recent track.
+    ``hold``: the fix stays at ``fix_en``, the fix that opened the episode (a frozen receiver); its
+    innovation is ``fix_en - p_pred(t)``. It is evidence only once the prediction has moved away from
+    where it was at the opening, ``pred_en``, by more than the gate (a vehicle at rest holds still too).
     """
 
     kind: str
     offset_en: Optional[np.ndarray] = None
     lag_s: float = 0.0
+    fix_en: Optional[np.ndarray] = None
+    pred_en: Optional[np.ndarray] = None
 
     def describe(self) -> str:
-        return (f"the jump of {np.hypot(*self.offset_en):.1f} m" if self.kind == "jump" else
-                f"a lag of {self.lag_s:.2f} s (meaconing)")
+        return {"jump": lambda: f"the jump of {np.hypot(*self.offset_en):.1f} m",
+                "lag": lambda: f"a lag of {self.lag_s:.2f} s (meaconing)",
+                "hold": lambda: "the fix held where it was (a frozen receiver)"}[self.kind]()
 
 
 def nis_of(d: np.ndarray, S: np.ndarray) -> float:
@@ -158,12 +164,44 @@ class IntegrityMonitor:
         """The innovation fault ``f`` predicts for a fix at ``t``; None when the track does not reach back."""
         if f.kind == "jump":
             return f.offset_en
+        if f.kind == "hold":
+            return None if p_pred_en is None else f.fix_en - p_pred_en
         past = self._track_at(t - f.lag_s) if p_pred_en is not None else None
         return None if past is None else past - p_pred_en
 
-    def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray]) -> tuple:
-        """An episode opened by a jump: the jump itself, and the lag that best explains the fix if one does."""
-        faults = [Fault("jump", nu.copy())]
+    def _persisting(self, t: float, nu: np.ndarray, S: np.ndarray, nis: float,
+                    p_pred_en: Optional[np.ndarray]) -> Optional[Fault]:
+        """The remembered fault that explains this fix at least as well as no fault does, if any.
+
+        Faults that explain it worse than the best one by more than the gate are forgotten: they were the
+        wrong reading of the opening (a freeze first looks like a lag of one second, then like none).
+        A fault whose innovation cannot be formed here (the track does not reach back) persists.
+        """
+        keep, scored = [], []
+        for f in self.faults:
+            if f.kind == "hold" and (p_pred_en is None or nis_of(p_pred_en - f.pred_en, S) <= self.gate):
+                keep.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
+                continue
+            j = self._fault_nu(f, t, p_pred_en)
+            if j is None:
+                keep.append(f)
+                scored.append((f, -1.0))
+            else:
+                scored.append((f, nis_of(nu - j, S)))
+        if not scored:
+            return None
+        best_f, best = min(scored, key=lambda x: x[1])
+        self.faults = tuple(keep) + tuple(f for f, n in scored if n <= best + self.gate and n >= 0.0)
+        return best_f if best <= nis else None
+
+    def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray],
+                     jump: bool) -> tuple:
+        """The faults an episode opens with: a hold (with the prediction); for a jump, the jump itself and the lag
+        that best explains the fix, if one does."""
+        faults = [] if p_pred_en is None else [Fault("hold", fix_en=p_pred_en + nu, pred_en=p_pred_en.copy())]
+        if not jump:
+            return tuple(faults)
+        faults.append(Fault("jump", nu.copy()))
         c = self.cfg
         if p_pred_en is not None:
             best = None
@@ -244,19 +282,13 @@ class IntegrityMonitor:
         camera_disagrees = self.n_fix_bad > 0 and self.state in ("rejected", "probation")
         # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
         # cover it: the fix is credited only if "no offset" explains it better than each remembered fault.
-        persists = None
         if self.faults and t - self.t_jump > c.jump_memory_s:
             self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
-        if self.faults and self.state != "trusted":
-            for f in self.faults:
-                j = self._fault_nu(f, t, p_pred_en)
-                if j is None or nis_of(nu - j, S) <= nis:
-                    persists = f
-                    break
+        persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != "trusted" else None
         inconsistent = (nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
                         or camera_disagrees or persists is not None)
         if inconsistent and self.state == "trusted":
-            self.faults = self._open_faults(t, nu, S, p_pred_en) if nis > c.jump_factor * gate else ()
+            self.faults = self._open_faults(t, nu, S, p_pred_en, jump=nis > c.jump_factor * gate)
             self.t_jump = t
         if (inconsistent and self.state == "trusted" and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not spoof_flag):
