@@ -24,10 +24,10 @@ class NavigatorConfig:
     gnss_vel_sigma_floor_mps: float = 0.1
     gnss_vel_sigma_default_mps: float = 0.5
     use_gnss_velocity: bool = True
-    # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix. Off: not
-    # yet tuned (on clean KITTI it rejects 234 of 470 fixes and locks out for 170 s;
-    # see the GNSS integrity issue's note).
-    integrity: bool = False
+    # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix: on, as
+    # the design wants it (clean, it rejects none of KITTI's 462 fixes, the SITL
+    # log's 1272 or the PX4 log's 244). Off gives the plain Gaussian GNSS factor.
+    integrity: bool = True
     integrity_alpha: float = 1e-4  # the monitor's per-fix false-rejection probability (its gate)
     gnss_lever_arm_m: tuple = (0.0, 0.0, 0.0)
     baro_sigma_m: float = 1.0

@@ -94,6 +94,7 @@ def V(k):
 
 
 VELOCITY_GATE = {2: 18.4, 3: 21.1}  # chi-square(dof) at 1e-4
+VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
 
 
 def B(k):
@@ -227,6 +228,7 @@ class Navigator:
         self._filling = False  # integrating samples the source made up (ImuSample.filled)
         self._gyro_bias = np.zeros(3)
         self._t_tracked = -math.inf  # when the monitor's track was last recorded
+        self._vel_bad_run = 0  # receiver velocities in a row that disagreed with the prediction
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
         ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
@@ -400,22 +402,28 @@ class Navigator:
                 self.rejected_fixes.append((g.t, decision.state, decision.nis, decision.reason))
                 return
             scale = decision.sigma_scale
-        use_vel = self._velocity_consistent(g, scale) if self._monitor is not None else True
-        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, use_vel))
+        vel_scale = self._velocity_weight(g, scale) if self._monitor is not None else 1.0
+        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale))
         self._t_last_gnss_kf = g.t
 
-    def _velocity_consistent(self, g: GnssFix, scale: float) -> bool:
-        """Gate the receiver's velocity on the IMU prediction: chi-square NIS under ``VELOCITY_GATE`` (2 or 3 dof).
+    def _velocity_weight(self, g: GnssFix, scale: float) -> Optional[float]:
+        """Gate the receiver's velocity on the IMU prediction (chi-square NIS under ``VELOCITY_GATE``, 2 or 3 dof):
+        None leaves it out, a number scales its sigma.
 
         A spoofer's velocity jumps where the inertial one cannot (the onset of a
         carry-off: 2 m/s in one fix); fused as a tight factor against the camera's
         positions, that conflict is cheapest to explain by turning the attitude,
         tens of degrees in a second. The velocity is left out, not the position.
+        A jump is one fix, though: when the velocity disagrees ``VELOCITY_RUN`` times
+        in a row while the positions are admitted, it is the prediction that is
+        off (the real PX4 log: a yaw error in a turn, eight fixes at NIS 25-63, and
+        0.66 -> 0.96 m against the autopilot with them all left out), so it is fused
+        with its sigma scaled to bring its NIS to the gate (a Huber weight).
         """
         v_g = self._gnss_velocity_enu(g)
         sol = self.predict(g.t)
         if v_g is None or sol is None:
-            return True
+            return 1.0
         s = self._gnss_velocity_sigma(g, scale)
         n = 3 if np.isfinite(v_g[2]) else 2  # GPS_RAW_INT has no vertical velocity
         d = (v_g - sol.v_enu)[:n]
@@ -423,12 +431,16 @@ class Navigator:
         try:
             nis = float(d @ np.linalg.solve(S, d))
         except np.linalg.LinAlgError:
-            return True
+            return 1.0
         ok = nis <= VELOCITY_GATE[n]
-        self.innovations.append((g.t, "gnss_velocity", nis, n, ok))
-        if not ok:
+        self._vel_bad_run = 0 if ok else self._vel_bad_run + 1
+        weight = 1.0 if ok else math.sqrt(nis / VELOCITY_GATE[n]) if self._vel_bad_run >= VELOCITY_RUN else None
+        self.innovations.append((g.t, "gnss_velocity", nis, n, weight is not None))
+        if weight is None:
             self.counters["gnss_velocity_rejected"] = self.counters.get("gnss_velocity_rejected", 0) + 1
-        return ok
+        elif not ok:
+            self.counters["gnss_velocity_downweighted"] = self.counters.get("gnss_velocity_downweighted", 0) + 1
+        return weight
 
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
         """Horizontal 1-sigma of the receiver's velocity: its own figure, else the default, floored, times ``scale``."""
@@ -459,8 +471,9 @@ class Navigator:
             self._integrate_to(t, self._last_imu[1], self._last_imu[2])
             self._add_keyframe(t, make_factors(self._k_next))
 
-    def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0, use_velocity: bool = True) -> list:
-        """GNSS position (and velocity) factors on keyframe ``k``, sigmas times ``scale``."""
+    def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0, velocity_scale: Optional[float] = 1.0) -> list:
+        """GNSS position (and velocity) factors on keyframe ``k``, sigmas times ``scale`` (the velocity's also times
+        ``velocity_scale``; None: no velocity factor)."""
         gtsam = self.gtsam
         p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
         sh, sv = (s * scale for s in gnss_sigmas(g, self.cfg))
@@ -469,9 +482,9 @@ class Navigator:
             factors = [gtsam.GPSFactorArm(X(k), p, self._lever, noise)]
         else:
             factors = [gtsam.GPSFactor(X(k), p, noise)]
-        v_enu = self._gnss_velocity_enu(g) if use_velocity else None
+        v_enu = self._gnss_velocity_enu(g) if velocity_scale is not None else None
         if v_enu is not None:
-            s = self._gnss_velocity_sigma(g, scale)
+            s = self._gnss_velocity_sigma(g, scale * velocity_scale)
             su = s * 1.5 if math.isfinite(v_enu[2]) else 1e3
             v_enu = np.array([v_enu[0], v_enu[1], v_enu[2] if math.isfinite(v_enu[2]) else 0.0])
             factors.append(gtsam.PriorFactorVector(V(k), v_enu, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
