@@ -36,6 +36,20 @@ def test_px4log_run_directory(tmp_path):
     assert 0.05 < np.median(nis) < 5.0
 
 
+def test_px4log_with_the_monitor_rejects_nothing_and_keeps_the_velocity(tmp_path):
+    """The monitor is on by default. On this real flight it rejects no position fix. In a turn the receiver's
+    velocity disagrees with the IMU prediction eight fixes in a row (NIS 25-63: the prediction's yaw is off);
+    from the third on it is fused Huber-weighted. Dropping them all took the run from 0.66 m (no monitor) to
+    0.96 m against the autopilot's estimate; weighted: 0.74 m."""
+    from navfuse.fusion.config import NavigatorConfig
+
+    s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"))
+    c = s["estimator_counters"]
+    assert "gnss_rejected" not in c and c.get("gnss_velocity_downweighted", 0) >= 1, c
+    plain = replay(str(BUNDLED_PX4LOG), str(tmp_path / "plain"), NavigatorConfig(integrity=False))
+    assert s["vs_onboard_estimate"]["horizontal_rmse_m"] <= 1.15 * plain["vs_onboard_estimate"]["horizontal_rmse_m"]
+
+
 def test_replay_is_deterministic(tmp_path):
     replay(str(BUNDLED_PX4LOG), str(tmp_path / "a"))
     replay(str(BUNDLED_PX4LOG), str(tmp_path / "b"))
