@@ -44,12 +44,33 @@ def records(hours: float, imu_hz: int = 200, gnss_hz: int = 5, seed: int = 1):
             yield ("truth", rec.t, np.asarray(sc.pose(rec.t).translation()))
 
 
+def compare_monitor(n: int) -> int:
+    """The monitor's cost on the update latency, in this process: the same records, off and on, interleaved."""
+    recs = [r for r in records(0.1) if not isinstance(r, tuple)]
+    p50 = {False: [], True: []}
+    for _ in range(n):
+        for integrity in (False, True):
+            nav = Navigator(NavigatorConfig(integrity=integrity), frame=FRAME)
+            for r in recs:
+                nav.step(r)
+            p50[integrity].append(round(float(np.percentile(np.asarray(nav.update_ms), 50)), 3))
+    out = {"update_p50_ms_off": p50[False], "update_p50_ms_on": p50[True],
+           "ratio_on_off": round(float(np.median(p50[True]) / np.median(p50[False])), 3)}
+    print(json.dumps(out))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=3.0)
     ap.add_argument("--json")
     ap.add_argument("--hour-s", type=float, default=3600.0, help="report every this many simulated seconds")
+    ap.add_argument("--compare-monitor", type=int, metavar="N",
+                    help="instead: N interleaved 6-minute runs each with the integrity monitor off and on, "
+                         "the update p50 of each and the ratio of their medians")
     args = ap.parse_args()
+    if args.compare_monitor:
+        return compare_monitor(args.compare_monitor)
     nav = Navigator(NavigatorConfig(), frame=FRAME)
     hours = []
     err, latest = [], None
@@ -76,6 +97,7 @@ def main() -> int:
             latest = sol
         if len(nav.smoothed) > 1000:
             nav.drain_smoothed()  # as a replay streams them to smoothed.csv
+            nav.drain_innovations()  # and these to innovations.csv
         if rec.t >= t_hour:
             report(rec.t)
             t_hour += args.hour_s

@@ -43,9 +43,14 @@ estimator's own recent track (:meth:`IntegrityMonitor.record`) explains the
 opening fix at some lag in ``[lag_min_s, lag_max_s]``, that lag is remembered
 as well, and a later fix is credited only if "no offset" explains it at least
 as well as each remembered fault: ``p_track(t - lag) - p_pred(t)`` for the lag.
-The memory lasts ``jump_memory_s`` at most: after a carry-off that was never detected, the
-GNSS's return to the truth also looks like a jump, and remembering it forever
-would lock the GNSS out for good.
+Every episode also remembers "the fix holds" (a frozen receiver), judged once
+the prediction has moved away from where it was at the opening. A fault that
+explains a fix worse than the best one by more than the gate is forgotten: a
+freeze's first stale fix also reads as a one-second lag, and that reading,
+kept, would hold out the truth when the receiver thaws.
+The memory lasts ``jump_memory_s`` at most: after a carry-off that was never
+detected, the GNSS's return to the truth also looks like a jump, and
+remembering it forever would lock the GNSS out for good.
 
 Cross-check with independent absolute fixes (the camera's, ``check_fix``): the
 GNSS track, carried to the fix time with its own velocity, against the fix,
@@ -141,7 +146,7 @@ class IntegrityMonitor:
     last_gnss: Optional[tuple] = None  # (t, p_en, v_en, sigma_h)
     gx: float = 0.0
     n_fix_bad: int = 0
-    faults: tuple = ()  # the Faults that opened the episode, when it opened with a jump
+    faults: tuple = ()  # the Faults the episode opened with, less those its fixes ruled out
     t_jump: float = 0.0
     track: deque = field(default_factory=lambda: deque(maxlen=128))  # (t, p_en) of the estimate, recent
 
@@ -177,22 +182,21 @@ class IntegrityMonitor:
         wrong reading of the opening (a freeze first looks like a lag of one second, then like none).
         A fault whose innovation cannot be formed here (the track does not reach back) persists.
         """
-        keep, scored = [], []
+        unjudged, untold, scored = [], [], []
         for f in self.faults:
             if f.kind == "hold" and (p_pred_en is None or nis_of(p_pred_en - f.pred_en, S) <= self.gate):
-                keep.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
+                untold.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
                 continue
             j = self._fault_nu(f, t, p_pred_en)
             if j is None:
-                keep.append(f)
-                scored.append((f, -1.0))
+                unjudged.append(f)
             else:
                 scored.append((f, nis_of(nu - j, S)))
-        if not scored:
-            return None
-        best_f, best = min(scored, key=lambda x: x[1])
-        self.faults = tuple(keep) + tuple(f for f, n in scored if n <= best + self.gate and n >= 0.0)
-        return best_f if best <= nis else None
+        best = min((n for _, n in scored), default=None)
+        self.faults = tuple(unjudged + untold + [f for f, n in scored if n <= best + self.gate])
+        if unjudged:
+            return unjudged[0]
+        return next((f for f, n in scored if n == best), None) if best is not None and best <= nis else None
 
     def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray],
                      jump: bool) -> tuple:
