@@ -51,11 +51,12 @@ def test_kitti_step_denial_and_clean_run():
     monitor-free Navigator's. A 50 m step from 200 s: detected within a second, the error within the
     dead-reckoning bound + 10 %, 5 m 30 s after its end; the naive Gaussian factor follows it. A 60 s denial:
     the 3-sigma ellipse holds the truth at >= 99 % of the fixes (the issue's "done when" items that hold).
-    Meaconing (fixes 2 s late) is kept out for its whole window, within the same bound."""
+    Meaconing (fixes 2 s late) is kept out for its whole window, within the same bound, and so is a receiver
+    frozen from 300 s."""
     from navfuse.bench.kitti import run_kitti_spoof
 
     out = run_kitti_spoof(["step:start=200,dur=30,north=50", "denial:start=200,dur=60",
-                           "delay:start=200,dur=60,lag=2"])
+                           "delay:start=200,dur=60,lag=2", "freeze:start=300,dur=30"])
     assert out["false_rejection_rate"] <= 0.01, out["false_rejection_rate"]
     assert out["clean_online_rmse_m"] <= 1.1 * out["clean_online_rmse_no_monitor_m"], out
     d = out["attacks"][1]
@@ -71,5 +72,8 @@ def test_kitti_step_denial_and_clean_run():
     assert m["detect_delay_s"] is not None and m["detect_delay_s"] <= 1.0, m["detect_delay_s"]
     assert m["max_error_in_window_m"] <= 1.1 * m["dr_max_error_in_window_m"], m
     assert m["contained_3sigma_in_window"] >= 0.99 and m["error_30s_after_end_m"] <= 5.0, m
+    f = out["attacks"][3]  # a frozen receiver: kept out as a hold, re-admitted when it thaws (a 1 s lag kept: 37 m)
+    assert f["max_error_in_window_m"] <= 1.1 * f["dr_max_error_in_window_m"], f
+    assert f["error_30s_after_end_m"] <= 5.0 and f["baselines"]["naive"]["max_error_in_window_m"] > 100.0, f
     for key in ("false_rejection_rate", "clean_online_rmse_m", "attacks"):
         assert key in out
