@@ -29,6 +29,11 @@ class NavigatorConfig:
     # log's 1272 or the PX4 log's 244). Off gives the plain Gaussian GNSS factor.
     integrity: bool = True
     integrity_alpha: float = 1e-4  # the monitor's per-fix false-rejection probability (its gate)
+    # The first GNSS fix fused after this long without one (a denial, a rejection) moves the
+    # estimate by the dead reckoning's error at once; the published output glides there over
+    # readmit_blend_s instead of jumping (0: it jumps). The estimate itself (predict) is not blended.
+    readmit_gap_s: float = 3.0
+    readmit_blend_s: float = 5.0
     gnss_lever_arm_m: tuple = (0.0, 0.0, 0.0)
     baro_sigma_m: float = 1.0
     baro_offset_rw_m_rts: float = 0.05

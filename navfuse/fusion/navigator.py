@@ -95,6 +95,8 @@ def V(k):
 
 VELOCITY_GATE = {2: 18.4, 3: 21.1}  # chi-square(dof) at 1e-4
 VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
+BLEND_MIN_M = 0.5  # a re-admission moving the estimate less than this is not glided
+READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
 def B(k):
@@ -229,6 +231,10 @@ class Navigator:
         self._gyro_bias = np.zeros(3)
         self._t_tracked = -math.inf  # when the monitor's track was last recorded
         self._vel_bad_run = 0  # receiver velocities in a row that disagreed with the prediction
+        self._t_gnss_fused = -math.inf  # the newest fused GNSS fix
+        self._blend: Optional[tuple] = None  # (t0, dp_enu, t_end): the output's offset at t0, gliding to 0 at t_end
+        self._after_gap = False  # the newest fused fix came after readmit_gap_s without one
+        self._raw_prev: Optional[tuple] = None  # (t, p_enu, v_enu) of the latest output, before any glide
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
         ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
@@ -323,7 +329,7 @@ class Navigator:
         self._imu_count += 1
         if self._imu_count % self.cfg.output_every:
             return []
-        return [self._solution(m.t)]
+        return [self._publish(self._solution(m.t))]
 
     def _integrate_to(self, t: float, acc: np.ndarray, gyr: np.ndarray) -> None:
         """Preintegrate from the last integrated time to ``t`` holding the measurement given."""
@@ -403,8 +409,10 @@ class Navigator:
                 return
             scale = decision.sigma_scale
         vel_scale = self._velocity_weight(g, scale) if self._monitor is not None else 1.0
+        # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
+        self._after_gap = g.t - self._t_gnss_fused >= self.cfg.readmit_gap_s
         self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale))
-        self._t_last_gnss_kf = g.t
+        self._t_last_gnss_kf = self._t_gnss_fused = g.t
 
     def _velocity_weight(self, g: GnssFix, scale: float) -> Optional[float]:
         """Gate the receiver's velocity on the IMU prediction (chi-square NIS under ``VELOCITY_GATE``, 2 or 3 dof):
@@ -529,6 +537,7 @@ class Navigator:
         self._kf = _Keyframe(k, t, gtsam.NavState(pose, v), bias, P0, has_baro)
         self._k_next = k + 1
         self.mode = "running"
+        self._t_gnss_fused = last_fix.t
         if not self._update(graph, values, stamps, t):
             return
         self._window.append((k, t))
@@ -643,7 +652,7 @@ class Navigator:
             self._smoother.update(graph, values, stamps)
             # iSAM2 takes one Gauss-Newton step per update; a fix after a long
             # dead-reckoning stretch is far from the prediction, so iterate.
-            for _ in range(self.cfg.extra_iterations):
+            for _ in range(self.cfg.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0)):
                 self._smoother.update()
             pose = self._smoother.calculateEstimatePose3(X(k))
             vel = self._smoother.calculateEstimateVector(V(k))
@@ -976,15 +985,61 @@ class Navigator:
             self._integrate_to(t, self._last_imu[1], self._last_imu[2])
         return self._solution(t)
 
-    def _solution(self, t: float) -> NavSolution:
+    def _publish(self, sol: NavSolution) -> NavSolution:
+        """The estimate as published: after a re-admission, gliding to the estimate instead of jumping.
+
+        A fix fused after ``readmit_gap_s`` without one (a denial, a rejection)
+        arms the glide. The next output that jumps off the estimate's own motion
+        (``p - (p_prev + v_prev dt)``) by more than ``BLEND_MIN_M`` starts it: the
+        published position is ``p + dp (t_end - t) / (t_end - t0)`` until
+        ``t_end = t0 + readmit_blend_s``, ``dp`` making the output continuous at
+        ``t0``. A jump during a glide (the next fixes, the smoother converging
+        after a long dead reckoning) re-anchors it the same way, ending no sooner
+        than ``readmit_blend_s / 2`` later. The published covariance grows by
+        ``dp dp^T`` so it still covers the estimate; the estimate (``predict``)
+        is not blended.
+        """
+        prev, self._raw_prev = self._raw_prev, (sol.t, sol.p_enu, sol.v_enu)
+        if prev is not None and self.cfg.readmit_blend_s > 0 and (self._after_gap or self._blend is not None):
+            jump = sol.p_enu - (prev[1] + prev[2] * (sol.t - prev[0]))
+            if float(np.linalg.norm(jump)) > BLEND_MIN_M:
+                off = self._blend_offset(sol.t)
+                dp = (np.zeros(3) if off is None else off) - jump
+                T = self.cfg.readmit_blend_s
+                if self._blend is None:
+                    self._event(sol.t, "gnss_blend", f"the output glides {np.linalg.norm(dp):.1f} m to the estimate "
+                                                     f"over {T:g} s")
+                t_end = sol.t + T if self._blend is None else max(self._blend[2], sol.t + T / 2)
+                self._blend = (sol.t, dp, t_end)
+        self._after_gap = False
+        dp = self._blend_offset(sol.t)
+        return sol if dp is None else self._solution(sol.t, dp)
+
+    def _blend_offset(self, t: float) -> Optional[np.ndarray]:
+        """The published position's offset from the estimate at ``t`` (None outside a glide)."""
+        if self._blend is None:
+            return None
+        t0, dp, t_end = self._blend
+        if t >= t_end:
+            self._blend = None
+            return None
+        return dp * min((t_end - t) / (t_end - t0), 1.0)
+
+    def _solution(self, t: float, dp: Optional[np.ndarray] = None) -> NavSolution:
+        """The estimate at ``t``; ``dp``: published that far off it (:meth:`_publish`), its covariance grown by it."""
         st = self._pim.predict(self._kf.state, self._kf.bias)
         p = np.asarray(st.position())
         frame, R_kf, P_kf, snap = self.frame, self._kf.state.attitude().matrix(), self._kf.P, self._pim_snapshot()
+        if dp is not None:
+            p = p + dp
 
         def derive():
-            return frame.enu_to_lla(p), propagate_covariance(R_kf, P_kf, snap)
+            P = propagate_covariance(R_kf, P_kf, snap)
+            if dp is not None:
+                P[3:6, 3:6] += np.outer(dp, dp)
+            return frame.enu_to_lla(p), P
 
-        flags = () if self._imu_count > 0 else ("initial",)
+        flags = (() if self._imu_count > 0 else ("initial",)) + (() if dp is None else ("blending",))
         state = self._monitor.state if self._monitor is not None else "trusted"
         return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), state, flags, derive=derive)
 
