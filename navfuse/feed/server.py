@@ -38,6 +38,7 @@ from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_m
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 WEB_DIR = Path(__file__).with_name("web")
 SPIN_S = 0.0015  # a paced record is awaited by timer up to this much before it is due, then by yielding
+KEEP_MAX = 1000  # smoothed keyframes and innovations held before they are dropped (serve writes no run directory)
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/index.html": ("index.html", "text/html; charset=utf-8"),
           "/overlay.js": ("overlay.js", "text/javascript; charset=utf-8")}
 
@@ -264,6 +265,9 @@ async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=N
             produced = True
             if odometry is not None:
                 odometry.offer(sol)
+        if len(est.smoothed) > KEEP_MAX or len(est.innovations) > KEEP_MAX:
+            est.drain_smoothed()  # a replay writes these to its run directory; live, nobody reads them:
+            est.drain_innovations()  # left to grow, hours of serving would hold them all
         while n_events < len(est.events):
             e = est.events[n_events]
             hub.publish({"type": "event", "v": SCHEMA_VERSION, **e}, t_in)

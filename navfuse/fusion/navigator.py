@@ -197,7 +197,8 @@ class Navigator:
             from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
 
             self._monitor = IntegrityMonitor(IntegrityConfig(alpha=self.cfg.integrity_alpha))
-        self.rejected_fixes: list = []  # (t, state, NIS, reason) of every fix the monitor kept out
+        # (t, state, NIS, reason) of the fixes the monitor kept out, the latest 10 000 (counters: all of them)
+        self.rejected_fixes: deque = deque(maxlen=10_000)
         self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
         self._amax2 = self.cfg.imu_max_accel_mps2**2
         self._wmax2 = self.cfg.imu_max_gyro_radps**2
