@@ -41,7 +41,7 @@ def test_step_offsets_exactly_inside_the_window():
             assert b.h_acc_m == a.h_acc_m
 
 
-def test_a_spoofer_does_not_make_up_accuracy_fields_the_receiver_never_reported():
+def test_a_spoofer_does_not_make_up_quality_fields_the_receiver_never_reported():
     """KITTI's fixes carry no h_acc/v_acc (the estimator takes its 5 cm default): an attacked fix carries none
     either. It used to claim 0.8 m, which made every attack on KITTI 16 times less precise than the clean
     fixes and so that much harder to see."""
@@ -51,6 +51,9 @@ def test_a_spoofer_does_not_make_up_accuracy_fields_the_receiver_never_reported(
     out = [r for r in apply_attacks(bare, [parse_spec("ramp:start=10,dur=5,rate=1")]) if isinstance(r, GnssFix)]
     assert all(r.h_acc_m is None and r.v_acc_m is None for r in out)
     assert any(r.n_sats >= 12 for r in out if 10 <= r.t < 15)
+    unknown = [replace(r, n_sats=0) if isinstance(r, GnssFix) else r for r in RECS]  # KITTI reports no count
+    out = [r for r in apply_attacks(unknown, [parse_spec("step:start=10,dur=5,north=5")]) if isinstance(r, GnssFix)]
+    assert all(r.n_sats == 0 for r in out)
 
 
 @settings(max_examples=20, deadline=None)

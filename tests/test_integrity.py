@@ -304,3 +304,25 @@ def test_the_output_glides_after_a_denial_instead_of_jumping():
     tj = np.array([o[0] for o in jumpy])
     pj, vj = np.array([o[1] for o in jumpy]), np.array([o[2] for o in jumpy])
     assert (np.linalg.norm(np.diff(pj, axis=0) - vj[:-1] * np.diff(tj)[:, None], axis=1)).max() > 50.0
+
+
+def test_a_sudden_change_in_the_receivers_quality_is_evidence_not_a_verdict():
+    """A borderline fix (NIS 12: inside the 1e-4 gate, over the 1e-2 quantile) is fused, unless the receiver
+    has just claimed 8 -> 12 satellites or twice its accuracy: then it is suspect. A good fix stays good with the
+    same change, and the evidence fades after quality_memory_s. Unreported figures (0 satellites) never count."""
+    nu = np.array([np.sqrt(12.0 * 0.5), 0.0])  # NIS 12 against S = 0.5 I
+
+    def run(q_before, q_after, nu_last, dt_last=1.0):
+        mon = IntegrityMonitor()
+        for i in range(5):
+            mon.check(float(i), np.zeros(2), P, SIG, quality=q_before)
+        mon.check(5.0, np.zeros(2), P, SIG, quality=q_after)
+        return mon.check(5.0 + dt_last, nu_last, P, SIG, quality=q_after)
+
+    assert run((2.5, 8), (2.5, 8), nu).use  # no change: NIS 12 is inside the gate
+    d = run((2.5, 8), (2.5, 12), nu)
+    assert not d.use and "satellites 8 -> 12" in d.reason, d.reason
+    assert not run((2.5, 8), (1.0, 8), nu).use  # accuracy 2.5 -> 1.0 m
+    assert run((2.5, 8), (2.5, 12), np.zeros(2)).use  # evidence, not a verdict
+    assert run((2.5, 8), (2.5, 12), nu, dt_last=20.0).use  # faded
+    assert run((None, 0), (None, 0), nu).use and run((2.5, 0), (2.5, 12), nu).use  # 0: not reported

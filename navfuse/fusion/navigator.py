@@ -470,7 +470,8 @@ class Navigator:
         sol = self.predict(g.t)
         p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
         return self._monitor.check(g.t, (p - sol.p_enu)[:2], sol.covariance[3:5, 3:5], gnss_sigmas(g, self.cfg)[0],
-                                   spoof_flag=g.spoofing_state == 3, p_pred_en=sol.p_enu[:2])
+                                   spoof_flag=g.spoofing_state == 3 or g.jamming_state == 3, p_pred_en=sol.p_enu[:2],
+                                   quality=(g.h_acc_m, g.n_sats))
 
     def _measurement_at(self, t: float, make_factors) -> None:
         """Factors ``make_factors(k)`` on a keyframe at ``t``: the newest if it is at ``t``, else a new one."""

@@ -13,9 +13,9 @@ metres, rates in m/s, bearings in degrees from north towards east::
     noise:start=200,dur=60,sigma=20[,seed=0]         Gaussian noise added to the position
 
 Inside its window an attack reports the receiver's quality as a competent
-spoofer fakes it: a 3D fix, ``h_acc_m <= 1 m`` and ``v_acc_m <= 1.5 m`` (where the
-receiver reports them: a field it never sends stays absent), at least 12
-satellites, no jamming or spoofing flag (``quality=keep`` leaves the receiver's
+spoofer fakes it: a 3D fix, ``h_acc_m <= 1 m``, ``v_acc_m <= 1.5 m`` and at least 12
+satellites (where the receiver reports them: a field it never sends stays
+absent), no jamming or spoofing flag (``quality=keep`` leaves the receiver's
 fields alone).
 A ramp's reported velocity is made consistent with the fake track (the carry-off
 rate added along the bearing), so a velocity check alone does not see it.
@@ -131,7 +131,8 @@ def _shift(fix: GnssFix, d_enu: np.ndarray) -> tuple[float, float, float]:
 def _fake_quality(fix: GnssFix) -> GnssFix:
     h = min(fix.h_acc_m, 1.0) if fix.h_acc_m else fix.h_acc_m
     v = min(fix.v_acc_m, 1.5) if fix.v_acc_m else fix.v_acc_m
-    return replace(fix, fix_type=max(fix.fix_type, 3), n_sats=max(fix.n_sats, 12), h_acc_m=h, v_acc_m=v,
+    n = max(fix.n_sats, 12) if fix.n_sats else fix.n_sats  # 0: the receiver does not report it (KITTI)
+    return replace(fix, fix_type=max(fix.fix_type, 3), n_sats=n, h_acc_m=h, v_acc_m=v,
                    jamming_state=1 if fix.jamming_state is not None else None,
                    spoofing_state=1 if fix.spoofing_state is not None else None)
 

@@ -23,7 +23,11 @@ sigma inflated ``probation_inflation`` times, and ``trust_n`` more make it
 ``gnss_lost``, reported when the gap reaches ``lost_s`` (:meth:`IntegrityMonitor.tick`,
 called at every IMU sample) or, failing that, at the next fix. The receiver's
 own jamming/spoofing flags count as evidence: a flag "detected" makes a
-borderline fix suspect, it does not reject a good one.
+borderline fix suspect, it does not reject a good one. So does a sudden change
+in what the receiver says of itself, for ``quality_memory_s`` after it: its
+accuracy (``h_acc``) halved or doubled from one fix to the next, or its
+satellite count changed by ``quality_sats_jump`` or more (a spoofer's strong
+signals lock more satellites at once; a jammer loses them).
 
 A lone borderline fix (``gate < NIS <= soft_band * gate`` while trusted) is
 fused with its sigma scaled by ``sqrt(NIS / gate)``, a Huber weight, instead of
@@ -88,6 +92,9 @@ class IntegrityConfig:
     lag_min_s: float = 0.2  # a jump is also tried as meaconing: the fix where the track was this long ago ...
     lag_max_s: float = 5.0  # ... up to this long
     track_dt_s: float = 0.1  # the recent track is kept at this spacing (record)
+    quality_h_ratio: float = 2.0  # h_acc changing by this factor from one fix to the next is evidence ...
+    quality_sats_jump: int = 4  # ... and so is the satellite count changing by this many
+    quality_memory_s: float = 10.0  # ... for this long
 
 
 @dataclass
@@ -149,6 +156,30 @@ class IntegrityMonitor:
     faults: tuple = ()  # the Faults the episode opened with, less those its fixes ruled out
     t_jump: float = 0.0
     track: deque = field(default_factory=lambda: deque(maxlen=128))  # (t, p_en) of the estimate, recent
+    last_quality: Optional[tuple] = None  # (h_acc_m, n_sats) of the previous fix, None where not reported
+    quality_change: Optional[tuple] = None  # (t, what changed) of the newest sudden change
+
+    def _quality_evidence(self, t: float, h_acc_m: Optional[float], n_sats: Optional[int]) -> str:
+        """What changed suddenly in the receiver's own figures within ``quality_memory_s`` ("" if nothing).
+
+        Unreported figures (None, or 0 satellites on a fix: KITTI's) are not compared.
+        """
+        c = self.cfg
+        h = h_acc_m if h_acc_m and np.isfinite(h_acc_m) and h_acc_m > 0 else None
+        n = n_sats if n_sats else None
+        if self.last_quality is not None:
+            h0, n0 = self.last_quality
+            what = []
+            if h is not None and h0 is not None and max(h / h0, h0 / h) >= c.quality_h_ratio:
+                what.append(f"h_acc {h0:.2f} -> {h:.2f} m")
+            if n is not None and n0 is not None and abs(n - n0) >= c.quality_sats_jump:
+                what.append(f"satellites {n0} -> {n}")
+            if what:
+                self.quality_change = (t, ", ".join(what))
+        self.last_quality = (h, n)
+        if self.quality_change is not None and t - self.quality_change[0] <= c.quality_memory_s:
+            return self.quality_change[1]
+        return ""
 
     def record(self, t: float, p_en: np.ndarray) -> None:
         """The estimator's position at ``t`` (called as it runs): the recent track that a lag is tried against."""
@@ -264,9 +295,11 @@ class IntegrityMonitor:
         self.events.append({"t": round(float(t), 6), "kind": kind, "detail": reason, "state": self.state, **extra})
 
     def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
-              spoof_flag: bool = False, p_pred_en: Optional[np.ndarray] = None) -> Decision:
+              spoof_flag: bool = False, p_pred_en: Optional[np.ndarray] = None,
+              quality: Optional[tuple] = None) -> Decision:
         """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance,
-        ``p_pred_en`` the prediction itself (for the lag test; without it a jump is only a jump)."""
+        ``p_pred_en`` the prediction itself (for the lag test; without it a jump is only a jump), ``quality``
+        the receiver's ``(h_acc_m, n_sats)`` as reported (for the sudden-change evidence)."""
         c = self.cfg
         if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
@@ -279,6 +312,8 @@ class IntegrityMonitor:
             p_pred_en = np.asarray(p_pred_en, float)[:2]
         self.stats["fixes"] += 1
         gate = self.gate
+        changed = self._quality_evidence(t, *quality) if quality is not None else ""
+        evidence = spoof_flag or bool(changed)
         if self.state != "rejected":  # while rejected only the gate decides re-admission
             self.g = max(0.0, self.g + min(nis, 10 * gate) - 2.0 - c.cusum_drift)
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
@@ -289,13 +324,13 @@ class IntegrityMonitor:
         if self.faults and t - self.t_jump > c.jump_memory_s:
             self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
         persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != "trusted" else None
-        inconsistent = (nis > gate or self.g > c.cusum_h or (spoof_flag and nis > CHI2_2DOF[1e-2])
+        inconsistent = (nis > gate or self.g > c.cusum_h or (evidence and nis > CHI2_2DOF[1e-2])
                         or camera_disagrees or persists is not None)
         if inconsistent and self.state == "trusted":
             self.faults = self._open_faults(t, nu, S, p_pred_en, jump=nis > c.jump_factor * gate)
             self.t_jump = t
         if (inconsistent and self.state == "trusted" and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
-                and not spoof_flag):
+                and not evidence):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
             # (a Huber weight). Dropping it would leave two seconds of dead reckoning, which in a
             # turn costs more than the fix's excess.
@@ -306,7 +341,8 @@ class IntegrityMonitor:
                f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
                "camera fixes still disagree" if camera_disagrees else
                f"{persists.describe()} explains the fix better than none" if persists is not None else
-               "receiver spoofing flag with a borderline innovation" if inconsistent else "")
+               "receiver jamming/spoofing flag with a borderline innovation" if inconsistent and spoof_flag else
+               f"receiver quality changed ({changed}) with a borderline innovation" if inconsistent else "")
         opened_lag = [f for f in self.faults if f.kind == "lag"] if self.t_jump == t and self.state == "trusted" else []
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
