@@ -407,6 +407,7 @@ class Navigator:
             if not decision.use:
                 self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
                 self.rejected_fixes.append((g.t, decision.state, decision.nis, decision.reason))
+                self._vel_bad_run = 0  # "in a row" counts admitted fixes
                 return
             scale = decision.sigma_scale
         vel_scale = self._velocity_weight(g, scale) if self._monitor is not None else 1.0
