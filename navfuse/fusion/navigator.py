@@ -95,6 +95,7 @@ def V(k):
 
 VELOCITY_GATE = {2: 18.4, 3: 21.1}  # chi-square(dof) at 1e-4
 VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
+VELOCITY_SOFT_BAND = 4.0  # ... if they are within this many times the gate
 BLEND_MIN_M = 0.5  # a re-admission moving the estimate less than this is not glided
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
@@ -425,10 +426,14 @@ class Navigator:
         positions, that conflict is cheapest to explain by turning the attitude,
         tens of degrees in a second. The velocity is left out, not the position.
         A jump is one fix, though: when the velocity disagrees ``VELOCITY_RUN`` times
-        in a row while the positions are admitted, it is the prediction that is
-        off (the real PX4 log: a yaw error in a turn, eight fixes at NIS 25-63, and
-        0.66 -> 0.96 m against the autopilot with them all left out), so it is fused
-        with its sigma scaled to bring its NIS to the gate (a Huber weight).
+        in a row, within ``VELOCITY_SOFT_BAND`` times the gate, while the positions
+        are admitted and the monitor has nothing else against the GNSS
+        (:attr:`IntegrityMonitor.quiet`), it is the prediction that is off (the real
+        PX4 log: a yaw error in a turn, eight fixes at NIS 25-63, 3 times the gate,
+        and 0.66 -> 0.96 m against the autopilot with them all left out), so it is
+        fused with its sigma scaled to bring its NIS to the gate (a Huber weight).
+        A spoofer's velocity step is far outside that band (the demo's 2 m/s
+        carry-off: NIS 330-400, ten fixes in a row, all left out).
         """
         v_g = self._gnss_velocity_enu(g)
         sol = self.predict(g.t)
@@ -444,7 +449,9 @@ class Navigator:
             return 1.0
         ok = nis <= VELOCITY_GATE[n]
         self._vel_bad_run = 0 if ok else self._vel_bad_run + 1
-        weight = 1.0 if ok else math.sqrt(nis / VELOCITY_GATE[n]) if self._vel_bad_run >= VELOCITY_RUN else None
+        run = (self._vel_bad_run >= VELOCITY_RUN and nis <= VELOCITY_SOFT_BAND * VELOCITY_GATE[n]
+               and self._monitor.quiet)  # no other evidence against the GNSS
+        weight = 1.0 if ok else math.sqrt(nis / VELOCITY_GATE[n]) if run else None
         self.innovations.append((g.t, "gnss_velocity", nis, n, weight is not None))
         if weight is None:
             self.counters["gnss_velocity_rejected"] = self.counters.get("gnss_velocity_rejected", 0) + 1

@@ -288,6 +288,13 @@ class IntegrityMonitor:
             self._event(t, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
 
     @property
+    def quiet(self) -> bool:
+        """Trusted with nothing building up against the GNSS: both CUSUMs under half their threshold, no camera
+        fix disagreeing."""
+        h = self.cfg.cusum_h / 2
+        return self.state == "trusted" and self.g < h and self.gx < h and self.n_fix_bad == 0
+
+    @property
     def gate(self) -> float:
         return CHI2_2DOF.get(self.cfg.alpha, -2.0 * np.log(self.cfg.alpha))
 
