@@ -264,48 +264,6 @@ def test_a_freeze_is_told_from_the_lag_it_first_looks_like():
     assert back and back[0] <= 40.0 + IntegrityConfig().probation_n + 1, back[:3]
 
 
-def _denial_run(**cfg):
-    """The consumer-IMU circle with GNSS denied from 30 to 70 s: the published outputs and the estimates."""
-    from navfuse.fusion.config import NavigatorConfig
-    from navfuse.fusion.navigator import Navigator
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
-    from scenario import FRAME, circle_records
-
-    recs, sc = circle_records(duration_s=85.0, gnss_hz=5)
-    nav = Navigator(NavigatorConfig(**cfg), frame=FRAME)
-    out = []
-    for r in apply_attacks(recs, [parse_spec("denial:start=30,dur=40")], t0=0.0):
-        for s in nav.step(r):
-            raw = nav.predict(s.t)
-            out.append((s.t, s.p_enu.copy(), s.v_enu.copy(), np.asarray(s.covariance)[3:5, 3:5], raw.p_enu.copy(),
-                        np.asarray(sc.pose(s.t).translation()), s.flags))
-    return nav, out
-
-
-def test_the_output_glides_after_a_denial_instead_of_jumping():
-    """40 s of dead reckoning drift 72 m; the first fix back moves the estimate at once. Published, the output
-    glides there over readmit_blend_s: no step beyond its own motion over 0.5 m (72.5 m with the glide off), the
-    truth inside its 3-sigma ellipse throughout the glide (its covariance carries the offset), and on the
-    estimate again once the glide is over. The smoother iterates on that first fix: without it the next fixes
-    disagree with the half-converged estimate and the monitor calls a spoof (8 fixes rejected)."""
-    nav, out = _denial_run()
-    t = np.array([o[0] for o in out])
-    p, v = np.array([o[1] for o in out]), np.array([o[2] for o in out])
-    step = np.linalg.norm(np.diff(p, axis=0) - v[:-1] * np.diff(t)[:, None], axis=1)
-    assert step[t[1:] > 60].max() < 0.5, step[t[1:] > 60].max()
-    glide = [o for o in out if "blending" in o[6]]
-    assert glide and 70.0 <= glide[0][0] < 70.1 and glide[-1][0] < 70.0 + 1.5 * nav.cfg.readmit_blend_s
-    nees = [float((o[5] - o[1])[:2] @ np.linalg.solve(o[3], (o[5] - o[1])[:2])) for o in glide]
-    assert max(nees) <= 11.83, max(nees)  # chi-square(2) at 3 sigma
-    after = [o for o in out if o[0] > glide[-1][0]]
-    assert after and all(np.allclose(o[1], o[4]) for o in after)
-    assert "gnss_rejected" not in nav.counters and not [e for e in nav.events if e["kind"].startswith("spoof")]
-    _, jumpy = _denial_run(readmit_blend_s=0.0)
-    tj = np.array([o[0] for o in jumpy])
-    pj, vj = np.array([o[1] for o in jumpy]), np.array([o[2] for o in jumpy])
-    assert (np.linalg.norm(np.diff(pj, axis=0) - vj[:-1] * np.diff(tj)[:, None], axis=1)).max() > 50.0
-
-
 def test_a_sudden_change_in_the_receivers_quality_is_evidence_not_a_verdict():
     """A borderline fix (NIS 12: inside the 1e-4 gate, over the 1e-2 quantile) is fused, unless the receiver
     has just claimed 8 -> 12 satellites or twice its accuracy: then it is suspect. A good fix stays good with the

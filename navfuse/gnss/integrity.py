@@ -67,6 +67,7 @@ been pulling. Re-admission then follows the usual probation path.
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
@@ -190,8 +191,7 @@ class IntegrityMonitor:
         """The recorded track at ``t``, linearly interpolated; None outside it."""
         if len(self.track) < 2 or not self.track[0][0] <= t <= self.track[-1][0]:
             return None
-        ts = np.fromiter((r[0] for r in self.track), float, len(self.track))
-        i = min(int(np.searchsorted(ts, t, side="right")), len(ts) - 1)
+        i = min(bisect_right(self.track, t, key=lambda r: r[0]), len(self.track) - 1)
         (t0, p0), (t1, p1) = self.track[i - 1], self.track[i]
         w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
         return p0 + w * (p1 - p0)
