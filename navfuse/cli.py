@@ -67,16 +67,13 @@ def _warn_damage(path: str, warnings: list, skipped_bytes: int) -> None:
 
 
 def cmd_replay(args) -> int:
-    from navfuse.gnss.attacks import SpecError, parse_spec
-    from navfuse.replay import load_config, replay
+    from navfuse.apps.replay import replay
 
-    try:
-        attacks = [parse_spec(s) for s in args.spoof or []]
-    except SpecError as e:
-        raise UsageError(str(e)) from None
-    config = load_config(args.config)
+    config = _run_config(args.config)
+    attacks = _attacks(args.spoof) if args.spoof else None  # else the config's
     _video_as_frames(args)
-    _check_fix_delay(args.fix_delay)
+    if args.fix_delay is not None:
+        _check_fix_delay(args.fix_delay)
     frames, world = _frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with _progress_bar(size, "replay") as progress:
@@ -85,6 +82,27 @@ def cmd_replay(args) -> int:
     _print_replay(summary, args.out)
     _warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
+
+
+def _run_config(path: Optional[str]):
+    """``--config FILE`` as a RunConfig (defaults without one); a mistake in it is a UsageError."""
+    from navfuse.config import ConfigError
+    from navfuse.pipeline.config import load_run_config
+
+    try:
+        return load_run_config(path)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def _attacks(specs) -> list:
+    """``--spoof SPEC``s parsed; a malformed one is a UsageError."""
+    from navfuse.gnss.attacks import SpecError, parse_spec
+
+    try:
+        return [parse_spec(s) for s in specs or []]
+    except SpecError as e:
+        raise UsageError(str(e)) from None
 
 
 def _video_as_frames(args) -> None:
@@ -110,7 +128,7 @@ def _frames_and_world(args):
             raise UsageError("--world is used with --frames or --video (the frames to register against it)")
         return None, None
     from navfuse.io.frames import FramesError, read_frames
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
     from navfuse.terrain.dem import TerrainError
 
     try:
@@ -126,7 +144,7 @@ def _frames_and_world(args):
 
 def _world_or_none(path):
     """The world at ``path`` (None: the bundled default), a user's mistake as a UsageError."""
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
     from navfuse.terrain.dem import TerrainError
 
     try:
@@ -165,13 +183,8 @@ def cmd_bench(args) -> int:
 
         if args.spoof:
             from navfuse.bench.kitti import run_kitti_spoof
-            from navfuse.gnss.attacks import SpecError, parse_spec
 
-            try:
-                for spec in args.spoof:
-                    parse_spec(spec)  # a malformed spec fails before minutes of work
-            except SpecError as e:
-                raise UsageError(str(e)) from None
+            _attacks(args.spoof)  # a malformed spec fails before minutes of work
             if args.gps_every != 1:
                 raise UsageError("bench kitti --spoof scores 1 Hz GPS (the issue's setting): drop --gps-every")
 
@@ -234,7 +247,7 @@ def cmd_overlay(args) -> int:
     from navfuse.ar.run_overlay import OverlayError, overlay_run
     from navfuse.io.frames import FramesError
     from navfuse.report.runio import RunError
-    from navfuse.sim.route import RouteError
+    from navfuse.io.route import RouteError
     from navfuse.terrain.dem import TerrainError
 
     try:
@@ -251,14 +264,15 @@ def cmd_serve(args) -> int:
     import asyncio
 
     from navfuse.feed.server import ServeError, check_bind, serve
-    from navfuse.gnss.attacks import SpecError, parse_spec
     from navfuse.io.live import is_live_url
-    from navfuse.replay import load_config
 
+    config = _run_config(args.config)
+    if args.spoof:
+        config.spoof = tuple(a.spec for a in _attacks(args.spoof))
+    attacks = _attacks(config.spoof)
     try:
-        attacks = [parse_spec(s) for s in args.spoof or []]
         check_bind(args.bind, args.token)
-    except (SpecError, ServeError) as e:
+    except ServeError as e:
         raise UsageError(str(e)) from None
     live = is_live_url(args.source)
     if not live and not os.path.isfile(args.source):
@@ -269,8 +283,8 @@ def cmd_serve(args) -> int:
     if not (0.0 <= args.reorder_window <= 5.0):
         raise UsageError(f"--reorder-window {args.reorder_window:g}: expected seconds from 0 to 5")
     _check_fix_delay(args.fix_delay)
-    config = load_config(args.config)
-    frames = _frame_outputs(args, None if live else args.source)
+    config.fixes.delay_s = args.fix_delay
+    frames = _frame_outputs(args, None if live else args.source, config)
     print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if args.token else ''}, "
           f"feed ws://{args.bind}:{args.port}/feed; "
           f"{'live link ' + args.source if live else f'{args.speed:g}x real time'}"
@@ -286,7 +300,7 @@ def cmd_serve(args) -> int:
     return 0
 
 
-def _frame_outputs(args, log: Optional[str]):
+def _frame_outputs(args, log: Optional[str], config):
     """``--frames``/``--world``/``--route``/``--targets``/``--klv-out`` of serve as a FrameOutputs (None: no frames)."""
     if not args.frames:
         if args.world:
@@ -294,12 +308,12 @@ def _frame_outputs(args, log: Optional[str]):
         return None
     from navfuse.feed.frames import FrameOutputs, KlvSink
     from navfuse.io.frames import FramesError
-    from navfuse.sim.route import RouteError
+    from navfuse.io.route import RouteError
     from navfuse.terrain.dem import TerrainError
 
     try:
         klv = KlvSink(args.klv_out) if args.klv_out else None
-        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv, args.fix_delay)
+        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv, config.fixes)
     except (FramesError, TerrainError, RouteError, ValueError, OSError) as e:
         raise UsageError(str(e)) from None
 
@@ -325,7 +339,7 @@ def cmd_simulate(args) -> int:
     from dataclasses import replace
 
     from navfuse.sim.camera import CameraModel
-    from navfuse.sim.route import RouteError
+    from navfuse.io.route import RouteError
     from navfuse.sim.simulate import SimConfig, SimError, simulate
     from navfuse.terrain.dem import TerrainError
 
@@ -373,10 +387,10 @@ def cmd_demo(args) -> int:
     from navfuse.gnss.attacks import parse_spec
     from navfuse.io.frames import read_frames_csv
     from navfuse.io.inspect import format_summary, summarize
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
     from navfuse.report.build import build_report
     from navfuse.sim.simulate import SimConfig, simulate
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
     from navfuse.fusion.config import NavigatorConfig
 
     out = Path(args.out)
@@ -451,17 +465,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("replay", help="run a log through the estimator into a run directory")
     sp.add_argument("log")
     sp.add_argument("--out", required=True, help="run directory to write")
-    sp.add_argument("--estimator", choices=["navfuse", "ekf", "gnss"], default="navfuse",
-                    help="navfuse (default), the EKF baseline, or the GNSS fixes alone")
-    sp.add_argument("--config", help="JSON file of navigator settings (see config.json of a run)")
+    sp.add_argument("--estimator", choices=["navfuse", "ekf", "gnss"], default=None,
+                    help="navfuse (default), the EKF baseline, or the GNSS fixes alone (default: the config's)")
+    sp.add_argument("--config", help="JSON or TOML settings (a run's config.json reruns it; see README)")
     sp.add_argument("--spoof", action="append", metavar="SPEC",
                     help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
     g.add_argument("--video", metavar="FILE", help="a video whose frames to register; camera data per frame in the "
                                                    "sidecar FILE.csv (frames.csv's columns, 'frame' for 'file')")
-    sp.add_argument("--fix-delay", type=float, default=0.0, metavar="S",
-                    help="fuse each frame's fix S seconds (log time) after the frame, as serve does (default 0)")
+    sp.add_argument("--fix-delay", type=float, default=None, metavar="S",
+                    help="fuse each frame's fix S seconds (log time) after the frame, as serve does "
+                         "(default: the config's fixes.delay_s, 0)")
     sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
     sp.set_defaults(func=cmd_replay)
 
@@ -491,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--token", help="clients must connect with ?token=TOKEN")
     sp.add_argument("--mavlink-out", help="send ODOMETRY here, e.g. udpout:127.0.0.1:14550")
     sp.add_argument("--klv-out", help="one ST 0601 packet per frame: udp://HOST:PORT or a file")
-    sp.add_argument("--config", help="NavigatorConfig JSON, as for replay")
+    sp.add_argument("--config", help="JSON or TOML settings, as for replay")
     sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")
     sp.add_argument("--idle-timeout", type=float, help="a live link ends after this many seconds of silence")
     sp.add_argument("--reorder-window", type=float, default=0.05, metavar="S",

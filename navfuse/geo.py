@@ -53,7 +53,16 @@ Euler angles
     navigation frame is ``R_enu_frd = R_ENU_NED @ R_ned_frd``.
 
 Camera frame
-    OpenCV: x right, y down, z forward (the boresight).
+    OpenCV: x right, y down, z forward (the boresight). A gimbal (or sensor)
+    frame is FRD-like with the boresight along x (MAVLink gimbal, MISB ST
+    0601): ``R_gimbal_cam = R_SENSOR_CV``, so a frame's camera attitude from its
+    gimbal report is ``R_enu_cam = R_ENU_NED @ R_ned_gimbal @ R_SENSOR_CV``
+    (:func:`R_enu_cam_of_gimbal`).
+
+Gravity
+    Standard gravity ``G0_MPS2`` = 9.80665 m/s^2 (the IMU models, the unit
+    conversion of milli-g, the EKF); the navigation frame's gravity is
+    ``(0, 0, -G0_MPS2)`` in ENU.
 """
 from __future__ import annotations
 
@@ -74,6 +83,13 @@ R_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 R_ENU_NED = R_NED_ENU  # a swap of N/E and a flip of U/D is its own inverse
 R_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 R_FRD_FLU = R_FLU_FRD
+R_SENSOR_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # OpenCV axes in the sensor frame
+G0_MPS2 = 9.80665  # standard gravity
+
+
+def R_enu_cam_of_gimbal(R_ned_gimbal) -> np.ndarray:
+    """The OpenCV camera's attitude in ENU from the gimbal's in NED: ``R_ENU_NED R_ned_gimbal R_SENSOR_CV``."""
+    return R_ENU_NED @ np.asarray(R_ned_gimbal, dtype=float) @ R_SENSOR_CV
 
 
 # --------------------------------------------------------------------------

@@ -15,9 +15,71 @@ what was used.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any, Optional, Union
 
 import numpy as np
+
+
+class GnssState(str, Enum):
+    """The integrity monitor's verdict on the GNSS: trusted -> suspect -> rejected -> probation -> trusted.
+
+    A ``str`` whose value is the name written in trajectory.csv and the feed.
+    """
+
+    TRUSTED = "trusted"
+    SUSPECT = "suspect"
+    REJECTED = "rejected"
+    PROBATION = "probation"
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+
+
+class EventKind(str, Enum):
+    """What an event in events.jsonl (and the feed's ``event`` messages) reports."""
+
+    ORIGIN = "origin"
+    INITIALISED = "initialised"
+    REINITIALISE = "reinitialise"
+    SMOOTHER_RESET = "smoother_reset"
+    IMU_GAP = "imu_gap"
+    IMU_REJECTED = "imu_rejected"
+    POSE_FIX_REJECTED = "pose_fix_rejected"
+    GNSS_LOST = "gnss_lost"
+    GNSS_RESET = "gnss_reset"
+    GNSS_BLEND = "gnss_blend"
+    GNSS_PROBATION = "gnss_probation"
+    GNSS_READMITTED = "gnss_readmitted"
+    SPOOF_SUSPECTED = "spoof_suspected"
+    SPOOF_CONFIRMED = "spoof_confirmed"
+    ATTACK_START = "attack_start"
+    ATTACK_END = "attack_end"
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+
+
+@dataclass(frozen=True)
+class Event:
+    """One event: ``t`` on the run's clock, its ``kind``, a sentence for a person (``detail``), who said it
+    (``origin``: ``"reader"``, ``"scenario"`` or the estimator's name) and any figures (``extra``)."""
+
+    t: float
+    kind: str
+    detail: str = ""
+    origin: str = ""
+    extra: tuple = ()
+
+    @classmethod
+    def of(cls, d: dict, origin: str = "") -> "Event":
+        """From the dict an estimator appends (``{"t", "kind", "detail", ...}``)."""
+        extra = tuple((k, v) for k, v in d.items() if k not in ("t", "kind", "detail", "from"))
+        return cls(float(d["t"]), d["kind"], d.get("detail", ""), origin or d.get("from", ""), extra)
+
+    def as_dict(self) -> dict:
+        """The events.jsonl form: ``{"t", "kind", "detail", ..., "from"}``."""
+        return {"t": self.t, "kind": self.kind, "detail": self.detail, **dict(self.extra), "from": self.origin}
 
 
 @dataclass(slots=True)
@@ -200,7 +262,7 @@ class NavSolution:
 
     ``covariance`` is 9x9 over (attitude [rad, body], position [m, ENU],
     velocity [m/s, ENU]); ``lla`` is (lat_deg, lon_deg, alt_m); ``gnss_state``
-    is the integrity monitor's state name. An estimator emitting at IMU rate
+    is the integrity monitor's state (:class:`GnssState`). An estimator emitting at IMU rate
     may pass ``derive`` instead of ``lla``/``covariance``: a function giving
     both, called on first access (most outputs of a replay are never read).
     """

@@ -14,6 +14,7 @@ import pytest
 from conftest import BUNDLED_PX4LOG
 from navfuse.feed.hub import ClientState, SubscribeError, parse_client_message
 from navfuse.feed.server import ServeError, check_bind, serve
+from navfuse.pipeline.config import FixesConfig
 
 
 def _free_port(kind=socket.SOCK_STREAM) -> int:
@@ -49,7 +50,7 @@ def test_a_network_bind_needs_a_token():
 
 
 def _offline_rows(tmp_path):
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
 
     replay(str(BUNDLED_PX4LOG), str(tmp_path / "offline"))
     with open(tmp_path / "offline" / "trajectory.csv", newline="") as f:
@@ -157,7 +158,7 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
 
     from navfuse.ar.run_overlay import overlay_run
     from navfuse.io.klv import decode_packet
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
     from test_web import _frame_outputs
 
     st = pytest.importorskip("stanag4609", reason="stanag4609 (dev extra) is the KLV oracle")
@@ -193,7 +194,7 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
             break
     klv_rx.close()
 
-    frames, world = fo.feed.frames, fo.world
+    frames, world = fo.frames, fo.world
     replay(str(log), str(tmp_path / "run"), frames=frames, world=world, frames_source=str(nadir_flight))
     ov = overlay_run(tmp_path / "run", tmp_path / "ov.mp4", n_stills=0, progress=False, route_file=route)
     with open(tmp_path / "run" / "trajectory.csv", newline="") as f:
@@ -283,13 +284,14 @@ def test_frames_registered_in_a_worker_give_replay_fix_delay_poses(nadir_flight,
     whatever the worker's speed; and the late fixes hold the track as well as inline ones."""
     from navfuse.feed.frames import FrameOutputs
     from navfuse.gnss.attacks import parse_spec
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
 
     log = nadir_flight / "flight.tlog"
     denial = [parse_spec("denial:start=20,dur=20")]
-    fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"), fix_delay_s=0.5)
+    fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"),
+                           fixes=FixesConfig(delay_s=0.5))
     stats, msgs = _served_poses_and_fixes(log, fo, attacks=denial)
-    frames, world = fo.feed.frames, fo.world
+    frames, world = fo.frames, fo.world
     late = replay(str(log), str(tmp_path / "late"), frames=frames, world=world, attacks=denial, fix_delay_s=0.5)
     inline = replay(str(log), str(tmp_path / "inline"), frames=frames, world=world, attacks=denial)
     alone = replay(str(log), str(tmp_path / "alone"), attacks=denial)
@@ -316,10 +318,11 @@ def test_a_registration_worker_that_dies_costs_fixes_not_the_feed(nadir_flight):
 
     from navfuse.feed.frames import FrameOutputs
 
-    fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"), fix_delay_s=0.5)
+    fo = FrameOutputs.open(nadir_flight, route_file=str(nadir_flight / "ground_route.json"),
+                           fixes=FixesConfig(delay_s=0.5))
 
     def kill_the_worker():
-        for pid in list(fo._pool._processes):
+        for pid in list(fo.registrar()._pool._processes):
             os.kill(pid, signal.SIGKILL)
 
     stats, msgs = _served_poses_and_fixes(nadir_flight / "flight.tlog", fo, on_ready=kill_the_worker)
@@ -335,7 +338,7 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     import websockets
 
     from navfuse.io.live import play_tlog
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
 
     log = nadir_flight / "flight.tlog"
     mav_port, ws_port = _free_port(socket.SOCK_DGRAM), _free_port()

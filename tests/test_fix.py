@@ -10,7 +10,7 @@ from navfuse.gnss.integrity import IntegrityMonitor
 from navfuse.io.frames import read_frames_csv
 from navfuse.register.fix import OrthoFrontEnd
 from navfuse.sim.simulate import SimConfig, simulate
-from navfuse.sim.world import load_world
+from navfuse.terrain.world import load_world
 from navfuse.types import CameraFrame
 
 
@@ -87,7 +87,7 @@ def test_camera_fixes_confirm_a_spoof_and_block_readmission():
 
 
 def test_replay_with_frames_holds_the_position_without_gnss(sim500, tmp_path):
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
 
     d, truth = sim500
     frames, _ = read_frames_csv(d)

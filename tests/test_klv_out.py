@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from navfuse.ar.camera import R_ned_sensor_st0601, ground_point
-from navfuse.feed.klv_out import LENGTHS, encode_packet, pose_fields
+from navfuse.ar.klv_out import LENGTHS, encode_packet, pose_fields
 from navfuse.geo import euler_zyx_to_R
 from navfuse.io.klv import TAGS, checksum, decode_packet
 

@@ -6,10 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from navfuse.ar.camera import R_SENSOR_CV
 from navfuse.ar.overlay import LineOfSight, View, clip_near, draw, ellipse_of, pixel_covariance, primitives
 from navfuse.ar.scene import Beacon, RouteProgress, Scene
-from navfuse.geo import R_ENU_NED, euler_zyx_to_R
+from navfuse.geo import R_ENU_NED, R_SENSOR_CV, euler_zyx_to_R
 from navfuse.terrain.render import intrinsics_from_fov
 
 W, H = 640, 480
@@ -102,7 +101,7 @@ def test_uncertainty_ellipse_of_a_nadir_view():
     v = View(K, W, H, R_cam(-90.0), np.array([0.0, 0.0, 100.0]), np.diag([16.0, 16.0, 1.0]))
     S = pixel_covariance(v, v.to_cam(np.array([[0.0, 0.0, 0.0]]))[0])
     a, b, _ = ellipse_of(S)
-    assert a == pytest.approx(math.sqrt(5.991) * K[0, 0] * 0.04, rel=1e-6)
+    assert a == pytest.approx(math.sqrt(-2 * math.log(0.05)) * K[0, 0] * 0.04, rel=1e-6)  # chi-square(2) 95 %
     assert b == pytest.approx(a, rel=1e-6)
 
 
@@ -118,7 +117,7 @@ def test_route_states_follow_the_vehicle():
 
 @pytest.fixture(scope="module")
 def world():
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
 
     return load_world()
 

@@ -6,8 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from navfuse.ar.camera import R_SENSOR_CV
-from navfuse.geo import R_ENU_NED, euler_zyx_to_R
+from navfuse.geo import R_ENU_NED, R_SENSOR_CV, euler_zyx_to_R
 from navfuse.io.frames import Intrinsics
 from navfuse.register.render3d2d import RenderFixConfig, RenderFrontEnd, pnp_pose, scaled_intrinsics
 from navfuse.terrain.render import TerrainRenderer, intrinsics_from_fov
@@ -71,7 +70,7 @@ def test_depth_of_a_sphere_matches_the_quadratic():
 
 @pytest.fixture(scope="module")
 def world():
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
 
     return load_world()
 
@@ -138,7 +137,7 @@ def test_oblique_fix_over_the_mountains_from_a_poor_prior(world):
 
 def test_no_orthophoto_no_fix(world):
     """Shaded relief is no substitute for the texture: without a map the front end says so."""
-    from navfuse.sim.world import World
+    from navfuse.terrain.world import World
 
     no_map = World("no map", world.frame, None, world.dem_reference.crop(20.50, -34.0, 20.53, -33.97))
     rng = np.random.default_rng(5)
@@ -152,7 +151,7 @@ def _dted_world():
     import cv2
 
     from navfuse.geo import LocalFrame
-    from navfuse.sim.world import World
+    from navfuse.terrain.world import World
     from navfuse.terrain.dem import read_dem
     from navfuse.terrain.ortho import Orthophoto
 

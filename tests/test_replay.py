@@ -8,7 +8,8 @@ import pytest
 
 from conftest import BUNDLED_PX4LOG
 from navfuse.cli import main
-from navfuse.replay import TRAJECTORY_COLUMNS, replay
+from navfuse.apps.replay import replay
+from navfuse.rundir import TRAJECTORY_COLUMNS
 
 
 def test_px4log_run_directory(tmp_path):
@@ -68,8 +69,14 @@ def test_ekf_replay(tmp_path):
     assert s["vs_onboard_estimate"]["horizontal_rmse_m"] < 3.0
 
 
-@pytest.mark.parametrize("content, problem", [("{not json", "not valid JSON"),
-                                              ('{"lag_s": 5, "bogus": 1}', "unknown navigator settings")])
+@pytest.mark.parametrize("content, problem", [
+    ("{not json", "not valid JSON"),
+    ('{"lag_s": 5, "bogus": 1}', "navigator.bogus: unknown setting"),
+    ('{"navigator": {"lag_s": "ten"}}', "navigator.lag_s: expected a number, got the string 'ten'"),
+    ('{"navigator": {"monitor": {"alpha": "x"}}}', "navigator.monitor.alpha: expected a number"),
+    ('{"fixes": {"ortho": {"min_ncc": true}}}', "fixes.ortho.min_ncc: expected a number, got true"),
+    ('{"fixes": {"sources": ["sift"]}}', "fixes.sources: expected names of fix sources"),
+    ("[1, 2]", "expected a table of settings at the top, got a list")])
 def test_bad_config_one_line(tmp_path, capsys, content, problem):
     cfg = tmp_path / "cfg.json"
     cfg.write_text(content)

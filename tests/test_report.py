@@ -5,7 +5,7 @@ import pytest
 
 from conftest import BUNDLED_PX4LOG
 from navfuse.cli import main
-from navfuse.replay import replay
+from navfuse.apps.replay import replay
 
 
 @pytest.fixture(scope="module")

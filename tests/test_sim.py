@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from navfuse.ar.camera import R_SENSOR_CV, R_ned_sensor_st0601
+from navfuse.ar.camera import R_ned_sensor_st0601
 from navfuse.fusion.imu import strapdown
-from navfuse.geo import R_ENU_NED, LocalFrame, R_to_euler_zyx, euler_zyx_to_R
+from navfuse.geo import R_enu_cam_of_gimbal, R_ENU_NED, R_SENSOR_CV, LocalFrame, R_to_euler_zyx, euler_zyx_to_R
 from navfuse.io.mavlink import _pressure_altitude_m, read_log
 from navfuse.sim import flight as F
 from navfuse.sim.camera import CameraModel, SensorLook
 from navfuse.sim.simulate import SimConfig, Simulation, simulate
-from navfuse.sim.world import load_world
+from navfuse.terrain.world import load_world
 from navfuse.sim.writer import BOOT_OFFSET_S
 from navfuse.terrain.dem import Dem, GeoGrid
 from navfuse.register.ortho import ncc as _ncc
@@ -198,10 +198,10 @@ def test_frame_rendered_at_the_truth_pose_matches_the_map(world, pitch_deg):
 
 
 def test_sensor_look_changes_the_photometry_not_the_geometry(world):
-    from navfuse.sim.camera import SensorLookState, R_enu_cam_from_gimbal
+    from navfuse.sim.camera import SensorLookState
 
     cam = CameraModel()
-    R = R_enu_cam_from_gimbal(F.gimbal_R_ned("nadir", np.eye(3), np.zeros(3)))
+    R = R_enu_cam_of_gimbal(F.gimbal_R_ned("nadir", np.eye(3), np.zeros(3)))
     p = np.array([200.0, -3000.0, float(world.height_truth(200.0, -3000.0)) + 400.0])
     r = world.renderer.render(R, p, cam.K, cam.width, cam.height)
     img = SensorLookState(SensorLook(), seed=1).apply(r, 10.0)
@@ -269,7 +269,7 @@ def test_simulate_cli_defaults_and_bad_input(tmp_path, capsys):
 
 def test_turku_tiles_world_renders(tmp_path):
     turku = need_shared(SHARED_DATA / "world" / "turku")
-    from navfuse.sim.world import world_from_manifest
+    from navfuse.terrain.world import world_from_manifest
 
     w = world_from_manifest({"name": "turku", "orthophotos": [{"tiles": "map.csv"}], "flat_height_m": 20.0,
                              "truth_terrain": {"step_m": 2.0, "detail_rms_m": 0.3}}, turku)

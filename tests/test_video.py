@@ -125,7 +125,7 @@ def test_the_page_gets_the_video_frame_as_jpeg(nadir_flight, tmp_path):
     frames = _video_of(nadir_flight, video)
     fo = FrameOutputs.open(video, nadir_flight, route_file=str(nadir_flight / "ground_route.json"))
     server = FeedServer(Hub(16), None, fo)
-    fo.served.extend([fo.feed.frames[30], fo.feed.frames[2]])  # as on_frame records them, by sequence number
+    fo.served.extend([fo.frames[30], fo.frames[2]])  # as on_frame records them, by sequence number
     for seq, k in ((0, 30), (1, 2)):
         jpeg = cv2.imdecode(np.frombuffer(server._frame_jpeg(str(seq)), np.uint8), cv2.IMREAD_COLOR)
         png = cv2.imread(frames[k].path, cv2.IMREAD_COLOR)

@@ -26,6 +26,7 @@ import websockets
 
 from navfuse.feed.frames import FrameOutputs
 from navfuse.feed.server import serve
+from navfuse.pipeline.config import FixesConfig
 
 LOG = Path(__file__).resolve().parents[1] / "logs" / "px4_octo_2015-06-11.px4log"
 
@@ -116,7 +117,7 @@ def main():
         out["flight"] = str(flight)
         log = str(flight / "flight.tlog")
         out["flight_with_frames_1x"] = asyncio.run(run(a.port + 2, 1.0, a.clients, False, log,
-                                                       FrameOutputs.open(flight, log=log, fix_delay_s=0.5)))
+                                                       FrameOutputs.open(flight, log=log, fixes=FixesConfig(delay_s=0.5))))
         out["flight_with_frames_inline_1x"] = asyncio.run(run(a.port + 7, 1.0, a.clients, False, log,
                                                               FrameOutputs.open(flight, log=log)))
         udp = a.port + 3

@@ -18,10 +18,10 @@ from navfuse.fusion.config import NavigatorConfig
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
 from navfuse.register.fix import OrthoFrontEnd
-from navfuse.replay import replay
+from navfuse.apps.replay import replay
 from navfuse.report.metrics import spoof_detection_timing
 from navfuse.sim.simulate import SimConfig, simulate
-from navfuse.sim.world import load_world
+from navfuse.terrain.world import load_world
 
 
 def main():

@@ -19,11 +19,11 @@ import numpy as np
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
-from navfuse.replay import replay
+from navfuse.apps.replay import replay
 from navfuse.report.build import build_report
 from navfuse.report.metrics import spoof_detection_timing
 from navfuse.sim.simulate import SimConfig, simulate
-from navfuse.sim.world import load_world
+from navfuse.terrain.world import load_world
 
 
 def mountain_loop(world, path: Path, agl_m: float = 500.0) -> None:

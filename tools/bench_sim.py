@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navfuse.sim.camera import R_enu_cam_from_gimbal
+from navfuse.geo import R_enu_cam_of_gimbal
 from navfuse.sim.checks import frame_map_agreement
 from navfuse.sim.simulate import SimConfig, Simulation, simulate
 
@@ -33,7 +33,7 @@ def main():
     sim = Simulation(SimConfig(duration_s=a.duration))
     cam = sim.camera
     ks = np.linspace(0, len(sim.traj.t) - 1, a.frames).astype(int)
-    poses = [(R_enu_cam_from_gimbal(sim.gimbal_at(k)[0]), sim.traj.p_enu[k]) for k in ks]
+    poses = [(R_enu_cam_of_gimbal(sim.gimbal_at(k)[0]), sim.traj.p_enu[k]) for k in ks]
     rend = sim.world.renderer
     t0 = time.perf_counter()
     rend.cast(np.eye(3), np.zeros(3), cam.K, 2, 2)
@@ -69,7 +69,7 @@ def main():
     result["simulate"] = {"duration_s": a.duration, "wall_s": time.perf_counter() - t0, "frames": s["frames"],
                           "timings": s["timings"], "distance_m": s["distance_m"]}
     print("simulate", result["simulate"])
-    from navfuse.replay import replay
+    from navfuse.apps.replay import replay
 
     run = replay(str(out / "sim" / "flight.tlog"), str(out / "run"))
     result["replay"] = {k: run["truth"][k] for k in ("horizontal_rmse_m", "horizontal_median_m", "horizontal_max_m")}

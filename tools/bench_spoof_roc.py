@@ -45,7 +45,7 @@ def _nav(alpha: float):
 
     cfg = kitti_config()
     cfg.integrity = True
-    cfg.integrity_alpha = alpha
+    cfg.monitor.alpha = alpha
     return Navigator(cfg, frame=_ds().frame)
 
 

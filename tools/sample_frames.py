@@ -13,14 +13,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from navfuse.geo import euler_zyx_to_R
-from navfuse.sim.camera import CameraModel, R_enu_cam_from_gimbal, SensorLook, SensorLookState
-from navfuse.sim.world import load_world, world_from_manifest
+from navfuse.geo import R_enu_cam_of_gimbal, euler_zyx_to_R
+from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
+from navfuse.terrain.world import load_world, world_from_manifest
 
 
 def shoot(world, e, n, agl, pitch_deg, yaw_deg, path, seed=1):
     cam = CameraModel()
-    R = R_enu_cam_from_gimbal(euler_zyx_to_R(0.0, math.radians(pitch_deg), math.radians(yaw_deg)))
+    R = R_enu_cam_of_gimbal(euler_zyx_to_R(0.0, math.radians(pitch_deg), math.radians(yaw_deg)))
     p = np.array([e, n, float(world.height_truth(e, n)) + agl])
     r = world.renderer.render(R, p, cam.K, cam.width, cam.height)
     img = SensorLookState(SensorLook(), seed).apply(r, 30.0)

@@ -30,7 +30,6 @@ import numpy as np
 
 from navfuse.geo import R_enu_ecef, WGS84_A_M, WGS84_B_M, ecef_to_lla, euler_zyx_to_R, lla_to_ecef, R_ENU_NED
 
-R_SENSOR_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # OpenCV axes in the sensor frame
 
 
 def R_ned_sensor_st0601(heading_deg: float, pitch_deg: float, roll_deg: float, az_deg: float, el_deg: float,

@@ -36,8 +36,9 @@ from typing import Optional
 import numpy as np
 
 from navfuse.ar.scene import COLOURS, RouteProgress, Scene
+from navfuse.stats import chi2_quantile
 
-CHI2_2DOF_95 = 5.991
+CHI2_2DOF_95 = chi2_quantile(2, 0.95)
 
 
 @dataclass

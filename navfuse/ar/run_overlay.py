@@ -21,6 +21,7 @@ import numpy as np
 
 from navfuse.ar.overlay import LineOfSight, View, draw, primitives
 from navfuse.ar.scene import RouteProgress, scene_from_files
+from navfuse.geo import R_enu_cam_of_gimbal
 from navfuse.report.runio import load_fixes, load_innovations, load_run
 
 HUD_STATE = {"trusted": "trusted", "probation": "probation", "suspect": "SUSPECT", "rejected": "SPOOFED"}
@@ -45,11 +46,9 @@ class OverlayStage:
         self.los = LineOfSight(world.reference_renderer.scene)
 
     def primitives(self, frame, p_enu: np.ndarray, sigma_enu: np.ndarray, hud: Optional[dict] = None) -> dict:
-        from navfuse.register.fix import R_enu_cam_of
-
         p_enu, sigma_enu = np.asarray(p_enu, float), np.asarray(sigma_enu, float)
-        view = View(frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height, R_enu_cam_of(frame), p_enu,
-                    np.diag(sigma_enu ** 2))
+        view = View(frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height,
+                    R_enu_cam_of_gimbal(frame.gimbal), p_enu, np.diag(sigma_enu ** 2))
         self.progress.update(p_enu)
         return primitives(view, self.scene, self.progress, self.los, hud, t=frame.t)
 
@@ -87,7 +86,7 @@ def track_attitudes(run_dir: Path) -> np.ndarray:
 
 def route_for(world, config: dict, route_file: Optional[str] = None):
     """The route to draw: ``route_file``, else the world's, else the MISSION_ITEM_INT the run's log carries."""
-    from navfuse.sim.route import read_route, route_from_mission_items
+    from navfuse.io.route import read_route, route_from_mission_items
 
     if route_file:
         return read_route(route_file)
@@ -110,8 +109,8 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     import cv2
 
     from navfuse.io.frames import load_image, read_frames
-    from navfuse.sim.route import read_targets
-    from navfuse.sim.world import load_world
+    from navfuse.io.route import read_targets
+    from navfuse.terrain.world import load_world
 
     run_dir = Path(run_dir)
     try:
@@ -131,7 +130,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     t_tr, p_tr, s_tr, states = track_world_enu(run_dir, world)
     klv_file = None
     if klv_out:
-        from navfuse.feed.klv_out import frame_packet
+        from navfuse.ar.klv_out import frame_packet
 
         R_body = track_attitudes(run_dir)
         Path(klv_out).parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,7 @@
 """What the AR stage draws: the route and the targets in the world's ENU frame, and the route's progress.
 
 Route: the waypoints of a route (a log's MISSION_ITEM_INT, a QGC ``.plan``, a
-WPL or JSON file; :mod:`navfuse.sim.route`) as ENU points at their flight
+WPL or JSON file; :mod:`navfuse.io.route`) as ENU points at their flight
 height (terrain-relative heights resolved on the reference DEM, relative ones
 against home), and the legs between consecutive waypoints. States, as the seed
 thesis's tool draws them: the current leg and the next waypoint ``current``

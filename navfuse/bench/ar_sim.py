@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from navfuse.geo import R_enu_cam_of_gimbal
+
 
 def _truth(sim_dir: Path, world):
     tr = np.loadtxt(sim_dir / "truth.csv", delimiter=",", skiprows=1)
@@ -44,14 +46,13 @@ def _stats(x) -> dict:
 def target_pixel_errors(frames, world, scene, t_est, p_est, t_true, p_true) -> list:
     """Pixel distance, per (frame, target in view at the truth pose), between estimated and true projections."""
     from navfuse.ar.overlay import View
-    from navfuse.register.fix import R_enu_cam_of
 
     g = np.array([b.ground_enu for b in scene.beacons]).reshape(-1, 3)
     out = []
     for fr in frames:
         if fr.t < t_est[0]:
             continue
-        R = R_enu_cam_of(fr)
+        R = R_enu_cam_of_gimbal(fr.gimbal)
         K, w, h = fr.intrinsics.K, fr.intrinsics.width, fr.intrinsics.height
         vt = View(K, w, h, R, _at(t_true, p_true, fr.t))
         ve = View(K, w, h, R, _at(t_est, p_est, fr.t))
@@ -88,11 +89,10 @@ def run_ar_sim(out_dir, duration_s: float = 180.0, seed: int = 1) -> dict:
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.gnss.attacks import parse_spec
     from navfuse.io.frames import read_frames_csv
-    from navfuse.register.fix import R_enu_cam_of
-    from navfuse.replay import replay
-    from navfuse.sim.route import read_targets
+    from navfuse.apps.replay import replay
+    from navfuse.io.route import read_targets
     from navfuse.sim.simulate import SimConfig, simulate
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
 
     out = Path(out_dir)
     sim = out / "sim"
@@ -128,7 +128,7 @@ def run_ar_sim(out_dir, duration_s: float = 180.0, seed: int = 1) -> dict:
     for fr in frames:
         if fr.t < t_est[0]:
             continue
-        R = R_enu_cam_of(fr)
+        R = R_enu_cam_of_gimbal(fr.gimbal)
         K, w, h = fr.intrinsics.K, fr.intrinsics.width, fr.intrinsics.height
         pt, pe = _at(t_true, p_true, fr.t), _at(t_est, p_est, fr.t)
         vt, ve = View(K, w, h, R, pt), View(K, w, h, R, pe, np.eye(3))

@@ -51,6 +51,7 @@ from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.imu import ImuNoise
 from navfuse.io.datasets import read_kitti
 from navfuse.report.metrics import interp_positions
+from navfuse.stats import chi2_threshold
 
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
@@ -187,11 +188,10 @@ def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress
     from navfuse.bench.spoof import clean_run, run_attack
     from navfuse.fusion.ekf import Ekf
     from navfuse.fusion.navigator import Navigator
-    from navfuse.gnss.integrity import CHI2_2DOF
 
     ds = read_kitti()
     if gate_nis is None:
-        gate_nis = CHI2_2DOF[1e-4]
+        gate_nis = chi2_threshold(2, 1e-4)
 
     def make_nav(integrity: bool) -> Navigator:
         cfg = kitti_config()

@@ -25,8 +25,7 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.geo import R_ENU_NED, euler_zyx_to_R
-from navfuse.ar.camera import R_SENSOR_CV
+from navfuse.geo import R_ENU_NED, R_SENSOR_CV, euler_zyx_to_R
 from navfuse.types import CameraFrame
 
 
@@ -83,7 +82,7 @@ def plain_cast_ms(scene, K: np.ndarray, R_enu_cam: np.ndarray, p_enu: np.ndarray
 def run(trials: int = 60, seed: int = 0, world=None, progress: Optional[bool] = None) -> dict:
     from navfuse.register.render3d2d import RenderFixConfig, RenderFrontEnd
     from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
 
     world = world or load_world()
     cam = CameraModel()

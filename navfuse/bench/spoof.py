@@ -27,9 +27,10 @@ import numpy as np
 
 from navfuse.fusion.imu import strapdown
 from navfuse.gnss.attacks import Attack, apply_attacks, parse_spec
+from navfuse.stats import chi2_quantile
 from navfuse.types import GnssFix
 
-CHI2_2DOF_3SIGMA = 11.83  # P(chi2_2 <= x) = 0.9973, the 2-D equivalent of |e| <= 3 sigma
+CHI2_2DOF_3SIGMA = chi2_quantile(2, 0.9973)  # the 2-D equivalent of |e| <= 3 sigma
 DETECT_KINDS = {"denial": ("gnss_lost",)}
 
 

@@ -31,14 +31,25 @@ from typing import Optional
 from urllib.parse import parse_qs, urlparse
 
 import numpy as np
+import websockets
+from websockets.datastructures import Headers
+from websockets.http11 import Response
 from websockets.protocol import State
 
+from navfuse.ar.scene import COLOURS
+from navfuse.feed.mavlink_out import OdometrySender
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
+from navfuse.fusion.estimator import make_estimator
+from navfuse.gnss.attacks import apply_attacks
+from navfuse.io.frames import load_image
+from navfuse.io.live import LiveReader, is_live_url
+from navfuse.io.mavlink import LogReader
+from navfuse.pipeline.config import RunConfig
+from navfuse.pipeline.run import Pipeline, Sink
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 WEB_DIR = Path(__file__).with_name("web")
 SPIN_S = 0.0015  # a paced record is awaited by timer up to this much before it is due, then by yielding
-KEEP_MAX = 1000  # smoothed keyframes and innovations held before they are dropped (serve writes no run directory)
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/index.html": ("index.html", "text/html; charset=utf-8"),
           "/overlay.js": ("overlay.js", "text/javascript; charset=utf-8")}
 
@@ -69,9 +80,6 @@ class FeedServer:
 
     async def http(self, connection, request):
         """Plain HTTP on the feed's port: the page, its colours, the frames' images; None lets a WebSocket in."""
-        from websockets.datastructures import Headers
-        from websockets.http11 import Response
-
         url = urlparse(request.path)
         if request.headers.get("Upgrade", "").lower() == "websocket":
             return None  # the feed (the page asks for /feed; older clients for /)
@@ -83,8 +91,6 @@ class FeedServer:
             name, ctype = STATIC[url.path]
             body = (WEB_DIR / name).read_bytes()
         elif url.path == "/colours.json":
-            from navfuse.ar.scene import COLOURS
-
             body, ctype = json.dumps({k: list(v[::-1]) for k, v in COLOURS.items()}).encode(), "application/json"
         elif url.path.startswith("/frames/") and url.path.endswith(".jpg") and self.frames is not None:
             body, ctype = await asyncio.to_thread(self._frame_jpeg, url.path[len("/frames/"):-len(".jpg")]), \
@@ -102,8 +108,6 @@ class FeedServer:
         if frame.index is None and frame.path and frame.path.lower().endswith((".jpg", ".jpeg")):
             return Path(frame.path).read_bytes()
         import cv2
-
-        from navfuse.io.frames import load_image
 
         img = load_image(frame)
         return None if img is None else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
@@ -180,8 +184,6 @@ async def log_records(log: str, attacks, speed: float):
     """``(record, t_in)`` of the log (spoof scenarios applied) paced to ``speed`` times real time (0: as fast
     as it goes). ``t_in`` (``time.perf_counter``) is when the record was due: a record the producer takes late
     (after a frame's registration, say) counts its lateness in the latency."""
-    from navfuse.gnss.attacks import apply_attacks
-    from navfuse.io.mavlink import LogReader
 
     t0_log = None
     wall0 = time.perf_counter()
@@ -207,7 +209,6 @@ async def log_records(log: str, attacks, speed: float):
 async def live_records(reader, attacks):
     """``(record, t_in)`` of a :class:`~navfuse.io.live.LiveReader`, read by a thread (its reads block), as they
     come out of its re-ordering window (``t_in``: then; the window's own delay comes before it)."""
-    from navfuse.gnss.attacks import apply_attacks
 
     loop = asyncio.get_running_loop()
     q: asyncio.Queue = asyncio.Queue()
@@ -230,59 +231,63 @@ async def live_records(reader, attacks):
         await thread
 
 
-async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=None, frames=None,
-                  paced: bool = True) -> dict:
-    """Step the Navigator with ``records`` (async ``(record, t_in)``) and publish what it gives; returns counts.
+class FeedSink(Sink):
+    """Every output as a ``pose`` message, every estimator event as an ``event`` message, ODOMETRY out."""
 
-    ``frames``: a :class:`~navfuse.feed.frames.FrameOutputs`; each frame is
-    handled when the stream reaches its time, before the record that got there
-    (as ``navfuse replay`` does). ``paced``: yield to the writers after each
-    pose (a real-time source leaves the time for it).
+    def __init__(self, hub: Hub, estimator: str, odometry=None):
+        self.hub, self.estimator, self.odometry = hub, estimator, odometry
+        self.t_in: Optional[float] = None  # when the record being pushed was due (its latency's start)
+        self.poses = self.events = 0
+
+    def publish(self, msg: dict) -> None:
+        self.hub.publish(msg, self.t_in)
+
+    def on_solution(self, sol) -> None:
+        self.hub.publish(pose_message(sol), self.t_in)
+        self.poses += 1
+        if self.odometry is not None:
+            self.odometry.offer(sol)
+
+    def on_events(self, events: list) -> None:
+        for e in events:
+            if e.origin == self.estimator:
+                self.hub.publish({"type": "event", "v": SCHEMA_VERSION, "t": e.t, "kind": e.kind,
+                                  "detail": e.detail, **dict(e.extra)}, self.t_in)
+                self.events += 1
+
+
+async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=None,
+                  frames=None, paced: bool = True) -> dict:
+    """Push ``records`` (async ``(record, t_in)``) through the pipeline and publish what it gives; returns counts.
+
+    ``config``: a RunConfig (or a NavigatorConfig: its navigator part).
+    ``frames``: a :class:`~navfuse.feed.frames.FrameOutputs` (the frames, the
+    world, their fix settings and the sink of their messages). ``paced``: yield to the writers
+    after each pose (a real-time source leaves the time for it).
     """
-    from navfuse.fusion.config import NavigatorConfig
-    from navfuse.replay import make_estimator
-    from navfuse.types import GnssFix, StreamEvent
-
-    est = make_estimator("navfuse", config or NavigatorConfig())
-    n_events = poses = n_frames = 0
-    latest = None
+    config = RunConfig.of(config)
+    est = make_estimator(config.estimator, config.navigator)
+    sink = FeedSink(hub, config.estimator, odometry)
+    sinks = [sink]
+    if frames is not None:
+        frames.publish = sink.publish
+        sinks.append(frames)
+    pipe = Pipeline(est, config.estimator, sinks, frames.frames if frames is not None else None,
+                    frames.world if frames is not None else None, frames.fixes if frames is not None else config.fixes,
+                    frames.registrar() if frames is not None else None)
     async for rec, t_in in records:
-        if isinstance(rec, StreamEvent):
-            continue
-        if frames is not None:
-            msgs = [m for fr in frames.due(rec.t) for m in frames.on_frame(est, fr, latest)]
-            msgs += await frames.due_frames(est, rec.t)
-            for msg in msgs:
-                hub.publish(msg, t_in)
-                n_frames += msg["type"] == "frame"
-            if isinstance(rec, GnssFix):
-                frames.t_gnss = rec.t
-        produced = False
-        for sol in est.step(rec):
-            hub.publish(pose_message(sol), t_in)
-            latest = sol
-            poses += 1
-            produced = True
-            if odometry is not None:
-                odometry.offer(sol)
-        if len(est.smoothed) > KEEP_MAX or len(est.innovations) > KEEP_MAX:
-            est.drain_smoothed()  # a replay writes these to its run directory; live, nobody reads them:
-            est.drain_innovations()  # left to grow, hours of serving would hold them all
-        while n_events < len(est.events):
-            e = est.events[n_events]
-            hub.publish({"type": "event", "v": SCHEMA_VERSION, **e}, t_in)
-            n_events += 1
+        await pipe.ready(rec.t)
+        sink.t_in = t_in
+        produced = pipe.push(rec)
         server.wake_all()
         if produced and paced:
             await asyncio.sleep(0)  # in real time the writers send each pose before the next record
-    if frames is not None:
-        for msg in await frames.due_frames(est, math.inf):
-            hub.publish(msg)
-            n_frames += msg["type"] == "frame"
-    est.finish()
+    await pipe.ready(math.inf)
+    sink.t_in = None
+    pipe.close()
     server.wake_all()
-    return {"poses": poses, "events": n_events, "frames": n_frames,
-            "fixes": 0 if frames is None else frames.feed.counts["fixes"]}
+    return {"poses": sink.poses, "events": sink.events, "frames": 0 if frames is None else frames.n_frames,
+            "fixes": 0 if pipe.feed is None else pipe.feed.counts["fixes"]}
 
 
 async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: float = 1.0,
@@ -297,17 +302,11 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
     time order over ``reorder_window_s``, which every record waits). ``frames``: a
     :class:`~navfuse.feed.frames.FrameOutputs` (frames, world, AR stage, KLV).
     """
-    import websockets
-
-    from navfuse.io.live import LiveReader, is_live_url
-
     check_bind(bind, token)
     hub = Hub(max_queue)
     server = FeedServer(hub, token, frames)
     odometry = None
     if mavlink_out:
-        from navfuse.feed.mavlink_out import OdometrySender
-
         odometry = OdometrySender(mavlink_out)
     live = LiveReader(source, idle_timeout_s=idle_timeout_s, reorder_window_s=reorder_window_s) \
         if is_live_url(source) else None

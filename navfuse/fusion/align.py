@@ -33,6 +33,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.geo import (
+    G0_MPS2,
     R_ENU_NED,
     R_NED_ENU,
     R_to_euler_zyx,
@@ -133,7 +134,7 @@ def _exp_so3(w):
 
 
 def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray, sigma_m: float = 1.0,
-                         gravity_mps2: float = 9.80665, dP_dba: Optional[np.ndarray] = None,
+                         gravity_mps2: float = G0_MPS2, dP_dba: Optional[np.ndarray] = None,
                          accel_bias_prior_mps2: Optional[float] = None) -> Optional[Alignment]:
     """Align from ``N >= 5`` fixes: times from the window start (s), ENU positions, preintegrated ``dP``.
 
@@ -209,7 +210,7 @@ class AlignmentWindow:
     """
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
-                 min_speed_mps: float = 2.0, gravity_mps2: float = 9.80665, course_fallback: bool = True,
+                 min_speed_mps: float = 2.0, gravity_mps2: float = G0_MPS2, course_fallback: bool = True,
                  accel_bias_prior_mps2: Optional[float] = None):
         self.window_s = window_s
         self.accel_bias_prior_mps2 = accel_bias_prior_mps2

@@ -1,17 +1,25 @@
-"""Estimator settings: one dataclass, read from and written to JSON (``--config``, ``config.json``)."""
+"""Estimator settings: one dataclass, read from and written to JSON or TOML (``--config``, ``config.json``).
+
+It nests the IMU noise model (:class:`~navfuse.fusion.imu.ImuNoise`, or a grade
+by name) and the GNSS integrity monitor's settings
+(:class:`~navfuse.gnss.integrity.IntegrityConfig`, ``monitor``); the dict form
+is :func:`navfuse.config.to_dict` / :func:`navfuse.config.from_dict`.
+"""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
-from navfuse.fusion.imu import IMU_GRADES, ImuNoise
+from navfuse.config import ConfigError, from_dict, to_dict
+from navfuse.fusion.imu import ImuNoise, imu_grade
+from navfuse.gnss.integrity import IntegrityConfig
 from navfuse.types import GnssFix
 
 
 @dataclass
 class NavigatorConfig:
-    imu: ImuNoise = field(default_factory=lambda: IMU_GRADES["consumer"])
+    imu: ImuNoise = field(default_factory=lambda: imu_grade("consumer"))
     lag_s: float = 10.0
     keyframe_max_hz: float = 10.0
     keyframe_min_hz: float = 1.0
@@ -25,10 +33,9 @@ class NavigatorConfig:
     gnss_vel_sigma_default_mps: float = 0.5
     use_gnss_velocity: bool = True
     # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix: on, as
-    # the design wants it (clean, it rejects none of KITTI's 462 fixes, the SITL
-    # log's 1272 or the PX4 log's 244). Off gives the plain Gaussian GNSS factor.
+    # the design wants it. Off gives the plain Gaussian GNSS factor.
     integrity: bool = True
-    integrity_alpha: float = 1e-4  # the monitor's per-fix false-rejection probability (its gate)
+    monitor: IntegrityConfig = field(default_factory=IntegrityConfig)  # its settings (its gate: monitor.alpha)
     # The first GNSS fix fused after this long without one (a denial, a rejection) moves the
     # estimate by the dead reckoning's error at once; the published output glides there over
     # readmit_blend_s instead of jumping (0: it jumps). The estimate itself (predict) is not blended.
@@ -50,7 +57,7 @@ class NavigatorConfig:
     # with these densities: what the vehicle did there is unknown, not sensed.
     imu_fill_accel_noise_mps2_rthz: float = 1.0
     imu_fill_gyro_noise_radps_rthz: float = 0.1
-    imu_max_accel_mps2: float = 16 * 9.81
+    imu_max_accel_mps2: float = 16 * 9.81  # 16 g as the sensors' data sheets round it
     imu_max_gyro_radps: float = 35.0
     init_vel_sigma_mps: float = 0.5
     init_pos_sigma_floor_m: float = 0.5
@@ -71,26 +78,21 @@ class NavigatorConfig:
     output_every: int = 1  # a NavSolution every N IMU samples
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["imu"] = self.imu.to_dict()
-        return d
+        return to_dict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NavigatorConfig":
-        d = dict(d)
-        imu = d.pop("imu", None)
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"unknown navigator settings: {sorted(unknown)}")
-        cfg = cls(**d)
-        if isinstance(imu, str):
-            if imu not in IMU_GRADES:
-                raise ValueError(f"unknown IMU grade {imu!r} (known: {sorted(IMU_GRADES)})")
-            cfg.imu = IMU_GRADES[imu]
-        elif isinstance(imu, dict):
-            cfg.imu = ImuNoise(**imu)
-        return cfg
-
+    def from_dict(cls, d: dict, where: str = "") -> "NavigatorConfig":
+        """From a (partial) dict; ``integrity_alpha``, the monitor's gate in config files before it was nested,
+        is read as ``monitor.alpha``."""
+        if isinstance(d, dict) and "integrity_alpha" in d:
+            d = dict(d)
+            alpha = d.pop("integrity_alpha")
+            if isinstance(d.get("monitor", {}), dict):
+                d["monitor"] = {**d.get("monitor", {}), "alpha": alpha}
+        try:
+            return from_dict(cls, d, where)
+        except TypeError as e:
+            raise ConfigError(f"{where or 'navigator'}: {e}") from None
 
 
 def gnss_sigmas(g: GnssFix, c: NavigatorConfig) -> tuple[float, float]:

@@ -33,10 +33,11 @@ import numpy as np
 
 from navfuse.fusion.align import AlignmentWindow
 from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
-from navfuse.geo import LocalFrame, skew
-from navfuse.types import GnssFix, ImuSample, NavSolution
+from navfuse.geo import G0_MPS2, LocalFrame, skew
+from navfuse.stats import nis
+from navfuse.types import GnssState, GnssFix, ImuSample, NavSolution
 
-GRAVITY_ENU = np.array([0.0, 0.0, -9.80665])
+GRAVITY_ENU = np.array([0.0, 0.0, -G0_MPS2])
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
@@ -49,7 +50,10 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 
 
 class Ekf:
-    """Same interface as :class:`navfuse.fusion.navigator.Navigator`: ``step``, ``predict``, ``events``."""
+    """An :class:`~navfuse.fusion.estimator.Estimator` (IMU and GNSS only; no optional capability)."""
+
+    capabilities = frozenset()
+    gnss_state = GnssState.TRUSTED  # no integrity monitor: every fix is taken (or gated by gate_nis, then reset to)
 
     def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None,
                  gate_nis: Optional[float] = None, reset_after_s: float = 10.0):
@@ -97,6 +101,9 @@ class Ekf:
         return []
 
     def drain_smoothed(self) -> list:
+        return []
+
+    def drain_innovations(self) -> list:
         return []
 
     def finish(self) -> None:
@@ -183,7 +190,7 @@ class Ekf:
         """Chi-square gate on the horizontal innovation; True to fuse. A long rejection resets to the GNSS."""
         nu = (p - self.p)[:2]
         S = self.kf.P[0:2, 0:2] + np.eye(2) * sh**2
-        if float(nu @ np.linalg.solve(S, nu)) <= self.gate_nis:
+        if nis(nu, S) <= self.gate_nis:
             self._t_rejecting = None
             return True
         self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
@@ -236,5 +243,5 @@ class Ekf:
     def _solution(self, t: float) -> NavSolution:
         P = self.kf.P
         idx = np.r_[6:9, 0:3, 3:6]  # to [attitude, position, velocity]
-        return NavSolution(t, self.p.copy(), self.v.copy(), self.R.copy(), "trusted", (),
+        return NavSolution(t, self.p.copy(), self.v.copy(), self.R.copy(), GnssState.TRUSTED, (),
                            _lla=self.frame.enu_to_lla(self.p), _covariance=P[np.ix_(idx, idx)])

@@ -11,10 +11,15 @@ import numpy as np
 
 from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
 from navfuse.geo import LocalFrame
-from navfuse.types import GnssFix, NavSolution
+from navfuse.types import GnssState, GnssFix, NavSolution
 
 
 class GnssOnly:
+    """An :class:`~navfuse.fusion.estimator.Estimator` that takes the receiver's word for everything."""
+
+    capabilities = frozenset()
+    gnss_state = GnssState.TRUSTED
+
     def __init__(self, cfg: NavigatorConfig = NavigatorConfig()):
         self.cfg = cfg
         self.frame = None
@@ -34,7 +39,7 @@ class GnssOnly:
         v = np.zeros(3) if m.vel_ned_mps is None else np.asarray(m.vel_ned_mps, float)[[1, 0, 2]] * [1, 1, -1]
         sh, sv = gnss_sigmas(m, self.cfg)
         cov = np.diag([np.pi ** 2] * 3 + [sh ** 2, sh ** 2, sv ** 2] + [1.0] * 3)
-        sol = NavSolution(m.t, p, v, np.eye(3), "trusted", ("no_attitude",),
+        sol = NavSolution(m.t, p, v, np.eye(3), GnssState.TRUSTED, ("no_attitude",),
                           (m.lat_deg, m.lon_deg, m.alt_m), cov)
         self.counters["fixes"] += 1
         self._last = sol
@@ -44,6 +49,9 @@ class GnssOnly:
         return self._last
 
     def drain_smoothed(self) -> list:
+        return []
+
+    def drain_innovations(self) -> list:
         return []
 
     def finish(self) -> None:

@@ -20,7 +20,8 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-G0_MPS2 = 9.80665
+from navfuse.geo import G0_MPS2
+
 
 
 @dataclass
@@ -40,6 +41,13 @@ class ImuNoise:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_config(cls, value) -> "ImuNoise":
+        """A grade by name (``IMU_GRADES``) in a settings file."""
+        if not isinstance(value, str):
+            raise ValueError(f"expected a grade name or a table of noise densities, got {value!r}")
+        return imu_grade(value)
+
     def at_rate(self, rate_radps: float) -> "ImuNoise":
         """This model with the gyro density of an interval turning at up to ``rate_radps``."""
         if self.gyro_rate_noise_rthz <= 0.0:
@@ -58,6 +66,13 @@ IMU_GRADES = {
     "industrial": ImuNoise(6.0e-4, 3.0e-5, 5.0e-5, 2.0e-6, 1e-5, 0.05, 2e-3),
     "kitti": ImuNoise(1.0e-2, 1.75e-4, 1.67e-4, 2.91e-6, 1e-4, 0.1, 5e-3),
 }
+
+
+def imu_grade(name: str) -> ImuNoise:
+    """The named grade's noise model (a copy: settings are changed in place by their users)."""
+    if name not in IMU_GRADES:
+        raise ValueError(f"unknown IMU grade {name!r} (known: {', '.join(sorted(IMU_GRADES))})")
+    return replace(IMU_GRADES[name])
 
 
 EARTH_RATE_RADPS = 7.292115e-5

@@ -78,7 +78,9 @@ from navfuse.fusion.align import AlignmentWindow, InitialState
 from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
 from navfuse.fusion.imu import preint_params
 from navfuse.geo import LocalFrame, skew
-from navfuse.types import BaroSample, GnssFix, ImuSample, NavSolution, PoseFix
+from navfuse.gnss.integrity import IntegrityMonitor
+from navfuse.stats import chi2_threshold, nis as nis_of
+from navfuse.types import GnssState, BaroSample, GnssFix, ImuSample, NavSolution, PoseFix
 
 
 def X(k):
@@ -93,7 +95,7 @@ def V(k):
     return gtsam.symbol("v", k)
 
 
-VELOCITY_GATE = {2: 18.4, 3: 21.1}  # chi-square(dof) at 1e-4
+VELOCITY_ALPHA = 1e-4  # the receiver velocity's gate: chi-square(dof) at this false-alarm probability
 VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
 VELOCITY_SOFT_BAND = 4.0  # ... if they are within this many times the gate
 BLEND_MIN_M = 0.5  # a re-admission moving the estimate less than this is not glided
@@ -172,7 +174,12 @@ class _Keyframe:
 
 
 class Navigator:
-    """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`."""
+    """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`.
+
+    An :class:`~navfuse.fusion.estimator.Estimator` with every optional capability.
+    """
+
+    capabilities = frozenset({"late_fixes", "soften", "observe_fix", "pose_fixes"})
 
     def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None):
         import gtsam
@@ -195,9 +202,7 @@ class Navigator:
         self._fill_params = None  # and for made-up samples (imu_fill_*)
         self._monitor = None
         if self.cfg.integrity:
-            from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
-
-            self._monitor = IntegrityMonitor(IntegrityConfig(alpha=self.cfg.integrity_alpha))
+            self._monitor = IntegrityMonitor(self.cfg.monitor)
         # (t, state, NIS, reason) of the fixes the monitor kept out, the latest 10 000 (counters: all of them)
         self.rejected_fixes: deque = deque(maxlen=10_000)
         self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
@@ -418,7 +423,7 @@ class Navigator:
         self._t_last_gnss_kf = self._t_gnss_fused = g.t
 
     def _velocity_weight(self, g: GnssFix, scale: float) -> Optional[float]:
-        """Gate the receiver's velocity on the IMU prediction (chi-square NIS under ``VELOCITY_GATE``, 2 or 3 dof):
+        """Gate the receiver's velocity on the IMU prediction (chi-square NIS under its 1e-4 quantile, 2 or 3 dof):
         None leaves it out, a number scales its sigma.
 
         A spoofer's velocity jumps where the inertial one cannot (the onset of a
@@ -443,15 +448,15 @@ class Navigator:
         n = 3 if np.isfinite(v_g[2]) else 2  # GPS_RAW_INT has no vertical velocity
         d = (v_g - sol.v_enu)[:n]
         S = (np.asarray(sol.covariance)[6:9, 6:9] + np.diag([s * s, s * s, (1.5 * s) ** 2]))[:n, :n]
-        try:
-            nis = float(d @ np.linalg.solve(S, d))
-        except np.linalg.LinAlgError:
+        nis = nis_of(d, S)
+        if not math.isfinite(nis):
             return 1.0
-        ok = nis <= VELOCITY_GATE[n]
+        gate = chi2_threshold(n, VELOCITY_ALPHA)
+        ok = nis <= gate
         self._vel_bad_run = 0 if ok else self._vel_bad_run + 1
-        run = (self._vel_bad_run >= VELOCITY_RUN and nis <= VELOCITY_SOFT_BAND * VELOCITY_GATE[n]
+        run = (self._vel_bad_run >= VELOCITY_RUN and nis <= VELOCITY_SOFT_BAND * gate
                and self._monitor.quiet)  # no other evidence against the GNSS
-        weight = 1.0 if ok else math.sqrt(nis / VELOCITY_GATE[n]) if run else None
+        weight = 1.0 if ok else math.sqrt(nis / gate) if run else None
         self.innovations.append((g.t, "gnss_velocity", nis, n, weight is not None))
         if weight is None:
             self.counters["gnss_velocity_rejected"] = self.counters.get("gnss_velocity_rejected", 0) + 1
@@ -881,7 +886,7 @@ class Navigator:
 
     @property
     def gnss_state(self) -> str:
-        return self._monitor.state if self._monitor is not None else "trusted"
+        return self._monitor.state if self._monitor is not None else GnssState.TRUSTED
 
     def _on_pose_fix(self, fix: PoseFix) -> None:
         if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t - 1e-9:
@@ -969,7 +974,7 @@ class Navigator:
             self.counters["pose_fix_late_moved"] += make is not None
         if make is None:
             return False
-        if self.gnss_state == "trusted" and self._t_integrated - self._t_last_gnss_kf < 0.5:
+        if self.gnss_state == GnssState.TRUSTED and self._t_integrated - self._t_last_gnss_kf < 0.5:
             graph = self.gtsam.NonlinearFactorGraph()  # a GNSS update is due within its interval: ride on it
             for f in make(k):
                 graph.add(f)
@@ -1050,7 +1055,7 @@ class Navigator:
             return frame.enu_to_lla(p), P
 
         flags = (() if self._imu_count > 0 else ("initial",)) + (() if dp is None else ("blending",))
-        state = self._monitor.state if self._monitor is not None else "trusted"
+        state = self._monitor.state if self._monitor is not None else GnssState.TRUSTED
         return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), state, flags, derive=derive)
 
 
@@ -1064,10 +1069,8 @@ def _nis_against(sol: NavSolution, p_meas: np.ndarray, R_meas: np.ndarray, dims:
     """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction ``sol``."""
     nu = (np.asarray(p_meas, float) - sol.p_enu)[dims]
     S = sol.covariance[3:6, 3:6][dims, dims] + np.asarray(R_meas, float)
-    try:
-        return float(nu @ np.linalg.solve(S, nu))
-    except np.linalg.LinAlgError:
-        return math.nan
+    v = nis_of(nu, S)
+    return v if math.isfinite(v) else math.nan
 
 
 def _pad6(P_pos: np.ndarray) -> np.ndarray:

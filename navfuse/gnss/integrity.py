@@ -74,7 +74,9 @@ from typing import Optional
 
 import numpy as np
 
-CHI2_2DOF = {1e-2: 9.21, 1e-3: 13.82, 1e-4: 18.42, 1e-5: 23.03}
+from navfuse.stats import chi2_threshold, nis as nis_of
+from navfuse.types import GnssState
+
 
 
 @dataclass
@@ -131,19 +133,12 @@ class Fault:
                 "hold": lambda: "the fix held where it was (a frozen receiver)"}[self.kind]()
 
 
-def nis_of(d: np.ndarray, S: np.ndarray) -> float:
-    """``d^T S^-1 d``; infinite when ``S`` is singular or the result is not finite."""
-    try:
-        v = float(d @ np.linalg.solve(S, d))
-    except np.linalg.LinAlgError:
-        return float("inf")
-    return v if np.isfinite(v) else float("inf")
 
 
 @dataclass
 class IntegrityMonitor:
     cfg: IntegrityConfig = field(default_factory=IntegrityConfig)
-    state: str = "trusted"
+    state: GnssState = GnssState.TRUSTED
     events: list = field(default_factory=list)
     g: float = 0.0
     n_bad: int = 0
@@ -264,17 +259,16 @@ class IntegrityMonitor:
         p_g = pg + (vg * (t - tg) if vg is not None else 0.0)
         d = p_g - np.asarray(p_fix_en, float)[:2]
         S = np.asarray(P_fix_en, float)[:2, :2] + np.eye(2) * sg ** 2
-        try:
-            nis = float(d @ np.linalg.solve(S, d))
-        except np.linalg.LinAlgError:
+        nis = nis_of(d, S)
+        if not np.isfinite(nis):
             return None
         c = self.cfg
         self.stats["cross_checks"] += 1
         self.gx = max(0.0, self.gx + min(nis, 10 * self.gate) - 2.0 - c.cusum_drift)
         bad = nis > self.gate or self.gx > c.cusum_h
         self.n_fix_bad = self.n_fix_bad + 1 if bad else 0
-        if self.state in ("trusted", "suspect", "probation") and (self.n_fix_bad >= c.confirm_n or self.gx > c.cusum_h):
-            self.state = "rejected"
+        if self.state != GnssState.REJECTED and (self.n_fix_bad >= c.confirm_n or self.gx > c.cusum_h):
+            self.state = GnssState.REJECTED
             self.n_good = 0
             self.g = self.gx = 0.0
             self._event(t, "spoof_confirmed", f"camera fixes disagree with the GNSS by {np.linalg.norm(d):.1f} m "
@@ -292,11 +286,11 @@ class IntegrityMonitor:
         """Trusted with nothing building up against the GNSS: both CUSUMs under half their threshold, no camera
         fix disagreeing."""
         h = self.cfg.cusum_h / 2
-        return self.state == "trusted" and self.g < h and self.gx < h and self.n_fix_bad == 0
+        return self.state == GnssState.TRUSTED and self.g < h and self.gx < h and self.n_fix_bad == 0
 
     @property
     def gate(self) -> float:
-        return CHI2_2DOF.get(self.cfg.alpha, -2.0 * np.log(self.cfg.alpha))
+        return chi2_threshold(2, self.cfg.alpha)
 
     def _event(self, t: float, kind: str, reason: str, **extra) -> None:
         self.events.append({"t": round(float(t), 6), "kind": kind, "detail": reason, "state": self.state, **extra})
@@ -321,22 +315,22 @@ class IntegrityMonitor:
         gate = self.gate
         changed = self._quality_evidence(t, *quality) if quality is not None else ""
         evidence = spoof_flag or bool(changed)
-        if self.state != "rejected":  # while rejected only the gate decides re-admission
+        if self.state != GnssState.REJECTED:  # while rejected only the gate decides re-admission
             self.g = max(0.0, self.g + min(nis, 10 * gate) - 2.0 - c.cusum_drift)
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
-        camera_disagrees = self.n_fix_bad > 0 and self.state in ("rejected", "probation")
+        camera_disagrees = self.n_fix_bad > 0 and self.state in (GnssState.REJECTED, GnssState.PROBATION)
         # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
         # cover it: the fix is credited only if "no offset" explains it better than each remembered fault.
         if self.faults and t - self.t_jump > c.jump_memory_s:
             self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
-        persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != "trusted" else None
-        inconsistent = (nis > gate or self.g > c.cusum_h or (evidence and nis > CHI2_2DOF[1e-2])
+        persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != GnssState.TRUSTED else None
+        inconsistent = (nis > gate or self.g > c.cusum_h or (evidence and nis > chi2_threshold(2, 1e-2))
                         or camera_disagrees or persists is not None)
-        if inconsistent and self.state == "trusted":
+        if inconsistent and self.state == GnssState.TRUSTED:
             self.faults = self._open_faults(t, nu, S, p_pred_en, jump=nis > c.jump_factor * gate)
             self.t_jump = t
-        if (inconsistent and self.state == "trusted" and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
+        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not evidence):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
             # (a Huber weight). Dropping it would leave two seconds of dead reckoning, which in a
@@ -350,7 +344,7 @@ class IntegrityMonitor:
                f"{persists.describe()} explains the fix better than none" if persists is not None else
                "receiver jamming/spoofing flag with a borderline innovation" if inconsistent and spoof_flag else
                f"receiver quality changed ({changed}) with a borderline innovation" if inconsistent else "")
-        opened_lag = [f for f in self.faults if f.kind == "lag"] if self.t_jump == t and self.state == "trusted" else []
+        opened_lag = [f for f in self.faults if f.kind == "lag"] if self.t_jump == t and self.state == GnssState.TRUSTED else []
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why)
@@ -361,30 +355,30 @@ class IntegrityMonitor:
             self.n_good = 0
             self.n_bad += 1
             self.stats["rejected"] += 1
-            if self.state in ("trusted", "probation"):
-                self.state = "suspect"
+            if self.state in (GnssState.TRUSTED, GnssState.PROBATION):
+                self.state = GnssState.SUSPECT
                 self._event(t, "spoof_suspected", why)
-            elif self.state == "suspect" and self.n_bad >= c.confirm_n:
-                self.state = "rejected"
+            elif self.state == GnssState.SUSPECT and self.n_bad >= c.confirm_n:
+                self.state = GnssState.REJECTED
                 self.g = 0.0
                 self._event(t, "spoof_confirmed", why)
             return Decision(False, 1.0, self.state, nis, why)
         self.n_bad = 0
         self.n_good += 1
-        if self.state == "suspect":
-            self.state = "trusted"  # a lone outlier
+        if self.state == GnssState.SUSPECT:
+            self.state = GnssState.TRUSTED  # a lone outlier
             self.g = 0.0
             self.faults = ()
-        elif self.state == "rejected" and self.n_good >= c.probation_n:
-            self.state = "probation"
+        elif self.state == GnssState.REJECTED and self.n_good >= c.probation_n:
+            self.state = GnssState.PROBATION
             self.n_good = 0
             self.g = 0.0
             self._event(t, "gnss_probation", f"{c.probation_n} consistent fixes")
-        elif self.state == "probation" and self.n_good >= c.trust_n:
-            self.state = "trusted"
+        elif self.state == GnssState.PROBATION and self.n_good >= c.trust_n:
+            self.state = GnssState.TRUSTED
             self.faults = ()
             self._event(t, "gnss_readmitted", f"{c.trust_n} consistent fixes in probation")
-        if self.state == "rejected":
+        if self.state == GnssState.REJECTED:
             return Decision(False, 1.0, self.state, nis, "waiting for consistency")
         self.stats["nis_sum"] += nis
-        return Decision(True, c.probation_inflation if self.state == "probation" else 1.0, self.state, nis)
+        return Decision(True, c.probation_inflation if self.state == GnssState.PROBATION else 1.0, self.state, nis)

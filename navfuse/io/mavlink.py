@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterator, Optional
 
 import numpy as np
 
-from navfuse.geo import R_to_quat, euler_zyx_to_R
+from navfuse.geo import G0_MPS2, R_to_quat, euler_zyx_to_R
 from navfuse.io.clock import BootClock, ClockStats, ReorderBuffer
 from navfuse.types import (
     AttitudeRef,
@@ -47,7 +47,6 @@ from navfuse.types import (
     Truth,
 )
 
-G0_MPS2 = 9.80665
 UINT16_MAX = 65535
 CHUNK_BYTES = 1 << 20
 UNIX_US_MIN = 10**15  # stamps above ~2001-09 in microseconds are Unix time, not boot time

@@ -24,7 +24,13 @@ with a reason, and quality figures either way):
    nadir enough or misses the ground; too little texture; registration not
    converged, small overlap, low correlation after the photometric map;
    implausible scale change against the prediction; PnP attitude far from the
-   gimbal's; Mahalanobis distance to the prior beyond ``chi2_gate``.
+   gimbal's; Mahalanobis distance to the prior (:func:`navfuse.register.base.gated`).
+
+It serves near-nadir views over gentle ground (``suits``): the reference
+terrain's height spread (standard deviation) under the view, within one height
+above ground of the nadir point, at most ``max_relief_ratio`` of that height;
+beyond it, relief displacement (``dh r / H``) breaks the single homography
+between frame and map.
 """
 from __future__ import annotations
 
@@ -34,8 +40,8 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.ar.camera import R_SENSOR_CV
-from navfuse.geo import R_ENU_NED
+from navfuse.io.frames import load_image
+from navfuse.register.base import FixResult, GateConfig, R_enu_cam_of, gated, off_nadir_deg, settled, with_floors
 from navfuse.register.features import feature_homography
 from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
 from navfuse.terrain.los import ray_terrain
@@ -45,22 +51,15 @@ SOURCE = "ortho"
 
 
 @dataclass
-class FixConfig:
-    max_off_nadir_deg: float = 35.0
-    min_texture: float = 0.004  # mean |grad| of the template (intensity per pixel)
-    min_overlap: float = 0.7
-    min_ncc: float = 0.4
+class FixConfig(GateConfig):
+    suits_max_off_nadir_deg: float = 30.0  # the views this front end is chosen for (``suits``) ...
+    suits_max_relief_ratio: float = 0.02  # ... and the relief it is chosen over
+    max_off_nadir_deg: float = 35.0  # beyond this a view it was given is refused
     max_scale_change: float = 0.25  # registered vs predicted footprint size
     max_attitude_deg: float = 3.0
     gimbal_sigma_deg: float = 0.5  # the prior on the camera attitude from the gimbal's report
-    chi2_gate: float = 30.7  # chi-square(3) at 1e-6: only a gross disagreement is refused
-    max_last_step_px: float = 0.5  # a registration still moving this much (template px) is not settled
     reg_sigma_map_px: float = 0.3
-    map_floor_m: float = 1.0  # the map's own georeferencing error (1 sigma, horizontal)
-    dem_sigma_m: float = 3.0  # the reference DEM's height error (1 sigma)
     template_min_side: int = 96
-    feature_seed: bool = True  # SIFT + MAGSAC when the direct registration does not settle
-    min_feature_inliers: int = 15
     search_margin: float = 0.5  # map crop: the footprint's box grown by this fraction ...
     search_sigmas: float = 3.0  # ... and by this many prior sigmas
     # Nadir with the gimbal's attitude: a position error moves and scales the image (a similarity);
@@ -69,25 +68,8 @@ class FixConfig:
                                                                             motion="similarity"))
 
 
-@dataclass
-class FixResult:
-    t: float
-    fix: Optional[PoseFix]
-    reason: str
-    quality: dict
-    candidate: Optional[PoseFix] = None  # a good registration refused only for disagreeing with the prior
-    camera_fix: Optional[PoseFix] = None  # the 6-DoF camera pose, when the front end solves it fully
-
-
-def R_enu_cam_of(frame) -> np.ndarray:
-    """The camera attitude of a frame from its gimbal report: ``R_ENU_NED R_ned_gimbal R_SENSOR_CV``."""
-    return R_ENU_NED @ frame.gimbal @ R_SENSOR_CV
-
-
 def frame_gray(frame) -> Optional[np.ndarray]:
     """The frame as float32 gray in [0, 1] (in memory, from its file or its video); None if unreadable."""
-    from navfuse.io.frames import load_image
-
     img = load_image(frame, color=False)
     return None if img is None else img.astype(np.float32) / 255.0
 
@@ -95,12 +77,29 @@ def frame_gray(frame) -> Optional[np.ndarray]:
 class OrthoFrontEnd:
     """Registers frames to the world's orthophoto with its reference DEM; never uses the truth terrain."""
 
-    def __init__(self, world, cfg: FixConfig = FixConfig()):
+    name = SOURCE
+
+    def __init__(self, world, cfg: Optional[FixConfig] = None):
         self.world = world
-        self.cfg = cfg
+        self.cfg = cfg or FixConfig()
         self.map_gray = world.ortho.gray().astype(np.float32)
         self.map_valid = world.ortho.valid
         self.gsd_m = float(np.mean(world.ortho.grid.metres_per_pixel()))
+
+    def suits(self, frame, p_enu: np.ndarray) -> tuple[bool, str]:
+        """Near nadir over gentle ground (the module docstring), with the reason either way."""
+        off_nadir = off_nadir_deg(R_enu_cam_of(frame))
+        if off_nadir > self.cfg.suits_max_off_nadir_deg:
+            return False, f"oblique ({off_nadir:.0f} deg off nadir)"
+        world = self.world
+        h0 = float(world.height_reference(p_enu[0], p_enu[1]))
+        agl = max(p_enu[2] - h0, 1.0)
+        g = np.linspace(-agl, agl, 5)
+        ge, gn = np.meshgrid(p_enu[0] + g, p_enu[1] + g)
+        ratio = float(np.std(world.height_reference(ge, gn))) / agl
+        if ratio > self.cfg.suits_max_relief_ratio:
+            return False, f"relief {100 * ratio:.1f} % of the height above ground"
+        return True, f"nadir over gentle ground ({100 * ratio:.1f} % relief)"
 
     # -- geometry helpers --------------------------------------------------------------------------
     def _map_px(self, p_enu: np.ndarray) -> np.ndarray:
@@ -122,7 +121,7 @@ class OrthoFrontEnd:
         q: dict = {}
         K, width, height = frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height
         R_enu_cam = R_enu_cam_of(frame)
-        off_nadir = math.degrees(math.acos(np.clip(-R_enu_cam[2, 2], -1, 1)))
+        off_nadir = off_nadir_deg(R_enu_cam)
         q["off_nadir_deg"] = round(off_nadir, 2)
         if off_nadir > cfg.max_off_nadir_deg:
             return FixResult(frame.t, None, f"view {off_nadir:.0f} deg off nadir (the rendering front end's case)", q)
@@ -169,7 +168,7 @@ class OrthoFrontEnd:
         levels = max(1, min(rc.levels, int(math.floor(math.log2(min(tw, th) / 20.0))) + 1))
         reg_cfg = RegisterConfig(**{**rc.__dict__, "levels": levels})
         reg = register(T, crop, H0, image_mask=crop_valid, cfg=reg_cfg)
-        if cfg.feature_seed and not _settled(reg, cfg):
+        if cfg.feature_seed and not settled(reg, cfg):
             # Beyond the direct basin (a prior far off): seed with features, then refine directly.
             H_seed, inliers = feature_homography(T, crop, "sift")
             q["feature_inliers"] = inliers
@@ -181,7 +180,7 @@ class OrthoFrontEnd:
         if reg.reason:
             return FixResult(frame.t, None, f"registration failed: {reg.reason}", q)
         q["last_step_px"] = round(reg.last_step_px, 4) if np.isfinite(reg.last_step_px) else None
-        if not _settled(reg, cfg):
+        if not settled(reg, cfg):
             return FixResult(frame.t, None, "registration did not converge", q)
         if reg.overlap < cfg.min_overlap:
             return FixResult(frame.t, None, f"overlap {reg.overlap:.2f} too small", q)
@@ -221,22 +220,8 @@ class OrthoFrontEnd:
         q["reprojection_rms_px"] = round(rms, 4)
         if att_err > cfg.max_attitude_deg:
             return FixResult(frame.t, None, f"PnP attitude {att_err:.1f} deg from the gimbal's", q)
-        cov_C = camera_position_covariance(cov_pose, R_cam_enu, tvec)
-        cov_C[:2, :2] += np.eye(2) * cfg.map_floor_m ** 2
-        cov_C[2, 2] += cfg.dem_sigma_m ** 2
-        q["sigma_h_m"] = round(math.sqrt(0.5 * (cov_C[0, 0] + cov_C[1, 1])), 3)
-        fix = PoseFix(frame.t, C, cov_C, SOURCE, q)
-        if prior_cov_p is not None:
-            d = C - prior_p_enu
-            m2 = float(d @ np.linalg.solve(cov_C + prior_cov_p, d))
-            q["mahalanobis2"] = round(m2, 3)
-            if gate and m2 > cfg.chi2_gate:
-                return FixResult(frame.t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q, fix)
-        return FixResult(frame.t, fix, "accepted", q)
-
-
-def _settled(reg, cfg: FixConfig) -> bool:
-    return not reg.reason and (reg.converged or reg.last_step_px < cfg.max_last_step_px)
+        cov_C = with_floors(camera_position_covariance(cov_pose, R_cam_enu, tvec), cfg, q)
+        return gated(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q)
 
 
 def _quad_area(pts: np.ndarray) -> float:

@@ -51,9 +51,9 @@ from typing import Optional
 
 import numpy as np
 
+from navfuse.register.base import FixResult, GateConfig, R_enu_cam_of, gated, settled, with_floors
 from navfuse.register.features import feature_homography
-from navfuse.register.fix import (FixResult, camera_position_covariance, frame_gray, pnp_with_attitude_prior,
-                                  R_enu_cam_of)
+from navfuse.register.fix import camera_position_covariance, frame_gray, pnp_with_attitude_prior
 from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
 from navfuse.types import PoseFix
 
@@ -61,7 +61,7 @@ SOURCE = "render"
 
 
 @dataclass
-class RenderFixConfig:
+class RenderFixConfig(GateConfig):
     scale: float = 0.5  # prediction and template resolution, fraction of the frame's
     passes: int = 3  # render-register-PnP passes
     converged_m: float = 0.3  # stop early once a pass moves the camera less than this
@@ -72,10 +72,7 @@ class RenderFixConfig:
     min_texture: float = 0.002
     min_overlap: float = 0.4
     min_ncc: float = 0.5
-    max_last_step_px: float = 0.5
-    feature_seed: bool = True
     direct_basin_px: float = 12.0  # a prior moving the view (3 sigma, template px) beyond this starts with features
-    min_feature_inliers: int = 15
     grid: tuple = (24, 18)  # correspondence grid over the frame
     depth_edge: float = 0.15  # a pixel whose 3x3 depth range exceeds this fraction of its depth is an edge
     contrast_sigma_px: float = 6.0  # local contrast normalisation of both images (0: off)
@@ -86,9 +83,6 @@ class RenderFixConfig:
     attitude_sigma_deg: float = 0.5  # prior on the camera attitude (the gimbal report), 1 sigma
     max_attitude_deg: float = 6.0
     reg_sigma_px: float = 0.3  # registration error, template pixels
-    map_floor_m: float = 1.0
-    dem_sigma_m: float = 3.0
-    chi2_gate: float = 30.7
     # Sub-pixel stopping (0.01 px) is ample: the next pass re-renders and registers again.
     register: RegisterConfig = field(default_factory=lambda: RegisterConfig(
         levels=3, max_pixels=10_000, motion="homography", max_iter=(30, 20, 12), tol_px=0.01))
@@ -203,10 +197,16 @@ def pnp_pose(X_enu: np.ndarray, uv: np.ndarray, K: np.ndarray, R_start: np.ndarr
 class RenderFrontEnd:
     """Registers frames to renderings of the world's reference terrain; never uses the truth terrain."""
 
-    def __init__(self, world, cfg: RenderFixConfig = RenderFixConfig()):
+    name = SOURCE
+
+    def __init__(self, world, cfg: Optional[RenderFixConfig] = None):
         self.world = world
-        self.cfg = cfg
+        self.cfg = cfg or RenderFixConfig()
         self.renderer = world.reference_renderer
+
+    def suits(self, frame, p_enu: np.ndarray) -> tuple[bool, str]:
+        """Any view: rendering the terrain model follows obliquity and relief alike."""
+        return True, ""
 
     def register(self, frame, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray] = None,
                  gate: bool = True, R_enu_cam_prior: Optional[np.ndarray] = None) -> FixResult:
@@ -301,21 +301,11 @@ class RenderFrontEnd:
         q["attitude_vs_prior_deg"] = round(att, 3)
         if att > cfg.max_attitude_deg:
             return FixResult(frame.t, None, f"attitude {att:.1f} deg from the prior's", q)
-        cov_C = camera_position_covariance(sol.cov_x, sol.R_enu_cam.T, sol.tvec)
-        cov_C[:2, :2] += np.eye(2) * cfg.map_floor_m ** 2
-        cov_C[2, 2] += cfg.dem_sigma_m ** 2
-        q["sigma_h_m"] = round(math.sqrt(0.5 * (cov_C[0, 0] + cov_C[1, 1])), 3)
+        cov_C = with_floors(camera_position_covariance(sol.cov_x, sol.R_enu_cam.T, sol.tvec), cfg, q)
         T_enu_cam, cov_T = pose_covariance_T_enu_cam(sol.rvec, sol.tvec, sol.cov_x, sol.origin)
-        fix = PoseFix(frame.t, p_cur, cov_C, SOURCE, q)
         camera_fix = PoseFix(frame.t, T_enu_cam, cov_T, SOURCE, q)
-        if prior_cov_p is not None:
-            d = p_cur - np.asarray(prior_p_enu, float)
-            m2 = float(d @ np.linalg.solve(cov_C + prior_cov_p, d))
-            q["mahalanobis2"] = round(m2, 3)
-            if gate and m2 > cfg.chi2_gate:
-                return FixResult(frame.t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q, fix,
-                                 camera_fix)
-        return FixResult(frame.t, fix, "accepted", q, camera_fix=camera_fix)
+        return gated(frame.t, PoseFix(frame.t, p_cur, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q,
+                     camera_fix)
 
     def _prior_is_tight(self, prior_cov_p: Optional[np.ndarray], r, Ks: np.ndarray) -> bool:
         """True when 3 sigma of the prior position moves the view by less than ``direct_basin_px``."""
@@ -350,7 +340,7 @@ class RenderFrontEnd:
         q.setdefault("registration_iterations", []).append(reg.iterations)
         if reg.reason:
             return reg, f"registration failed: {reg.reason}"
-        if not self._settled(reg):
+        if not settled(reg, cfg):
             return reg, "registration did not converge"
         if reg.overlap < cfg.min_overlap:
             return reg, f"overlap {reg.overlap:.2f} too small"
@@ -361,6 +351,3 @@ class RenderFrontEnd:
         if q["ncc"] < cfg.min_ncc:
             return reg, f"correlation {q['ncc']:.2f} after the photometric map is too low"
         return reg, ""
-
-    def _settled(self, reg) -> bool:
-        return not reg.reason and (reg.converged or reg.last_step_px < self.cfg.max_last_step_px)

@@ -67,7 +67,7 @@ def _background(run: Run, ref: Optional[Track] = None):
     w = run.config.get("world")
     if not w or not w.get("manifest") or not Path(w["manifest"]).is_file():
         return None
-    from navfuse.sim.world import load_world
+    from navfuse.terrain.world import load_world
 
     try:
         world = load_world(w["manifest"])

@@ -20,7 +20,8 @@ from typing import Optional
 
 import numpy as np
 
-CHI2_3DOF = {0.95: 7.815, 0.99: 11.345, 0.997: 14.156}
+from navfuse.stats import chi2_quantile
+
 
 
 def interp_positions(t_src: np.ndarray, p_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
@@ -96,7 +97,7 @@ def nees_coverage(nees_values: np.ndarray, q: float = 0.99) -> float:
     """Fraction of samples below the chi-square(3) ``q`` quantile (honest covariance: about ``q``)."""
     v = np.asarray(nees_values, dtype=float)
     v = v[np.isfinite(v)]
-    return float(np.mean(v < CHI2_3DOF[q])) if len(v) else float("nan")
+    return float(np.mean(v < chi2_quantile(3, q))) if len(v) else float("nan")
 
 
 def time_since_last_fix(t: np.ndarray, fix_times: np.ndarray) -> np.ndarray:
@@ -183,11 +184,9 @@ def fix_figures(accepted: np.ndarray, err_h: np.ndarray) -> dict:
 
 def nis_summary(nis: np.ndarray, dof: int, q: float = 0.95) -> dict:
     """Mean NIS (``dof`` when consistent) and the share under the chi-square(``dof``) ``q`` bound."""
-    from scipy.stats import chi2
-
     x = np.asarray(nis, float)
     x = x[np.isfinite(x)]
-    bound = float(chi2.ppf(q, dof))
+    bound = chi2_quantile(dof, q)
     return {"n": int(len(x)), "dof": int(dof), "mean": float(x.mean()) if len(x) else None,
             "bound": bound, "within": float(np.mean(x <= bound)) if len(x) else None}
 

@@ -27,8 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navfuse.ar.camera import R_SENSOR_CV
-from navfuse.geo import R_ENU_NED
 from navfuse.terrain.render import Rendering, intrinsics_from_fov
 
 
@@ -62,10 +60,6 @@ class SensorLook:
     motion_blur: bool = False
     exposure_time_s: float = 0.01
     enabled: bool = True
-
-
-def R_enu_cam_from_gimbal(R_ned_gimbal: np.ndarray) -> np.ndarray:
-    return R_ENU_NED @ R_ned_gimbal @ R_SENSOR_CV
 
 
 class SensorLookState:

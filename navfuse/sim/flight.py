@@ -57,8 +57,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from navfuse.fusion.imu import G0_MPS2
-from navfuse.geo import R_ENU_NED, euler_zyx_to_R, wrap_pi
+from navfuse.geo import G0_MPS2, R_ENU_NED, euler_zyx_to_R, wrap_pi
 
 G_ENU = np.array([0.0, 0.0, -G0_MPS2])
 

@@ -18,10 +18,11 @@ from typing import Optional
 
 import numpy as np
 
+from navfuse.geo import R_enu_cam_of_gimbal
 from navfuse.sim import flight as F
-from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState, R_enu_cam_from_gimbal
-from navfuse.sim.route import Route, Target, read_route, read_targets
-from navfuse.sim.world import World, load_world
+from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
+from navfuse.io.route import Route, Target, read_route, read_targets
+from navfuse.terrain.world import World, load_world
 
 FRAME_CODES = {"amsl": 0, "relative": 3, "terrain": 10}
 TRUTH_RATE_HZ = 400
@@ -189,14 +190,14 @@ class Simulation:
         """``(Rendering, R_ned_gimbal, mode)`` at trajectory sample ``k``: the map as seen, before the look."""
         R_ned_gimbal, mode = self.gimbal_at(k)
         cam = self.camera
-        r = self.world.renderer.render(R_enu_cam_from_gimbal(R_ned_gimbal), self.traj.p_enu[k], cam.K,
+        r = self.world.renderer.render(R_enu_cam_of_gimbal(R_ned_gimbal), self.traj.p_enu[k], cam.K,
                                        cam.width, cam.height)
         return r, R_ned_gimbal, mode
 
 
     def image_motion_px(self, k: int, r) -> tuple[float, float]:
         """Image motion during the exposure from the camera's translation over the median depth (px)."""
-        R_enu_cam = R_enu_cam_from_gimbal(self.gimbal_at(k)[0])
+        R_enu_cam = R_enu_cam_of_gimbal(self.gimbal_at(k)[0])
         v_cam = R_enu_cam.T @ self.traj.v_enu[k]
         depth = float(np.nanmedian(r.depth_m)) if np.isfinite(r.depth_m).any() else math.inf
         scale = self.camera.K[0, 0] * self.cfg.look.exposure_time_s / depth

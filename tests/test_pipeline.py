@@ -1,0 +1,164 @@
+"""The one loop and its seams: recordable settings, the fix-source registry, the estimator table, the layering."""
+from __future__ import annotations
+
+import ast
+import csv
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navfuse.apps.replay import replay
+from navfuse.cli import main
+from navfuse.config import from_dict, to_dict
+from navfuse.fusion.estimator import ESTIMATORS, Estimator, make_estimator
+from navfuse.fusion.config import NavigatorConfig
+from navfuse.gnss.attacks import parse_spec
+from navfuse.io.frames import read_frames
+from navfuse.pipeline.config import FixesConfig, RunConfig, load_run_config
+from navfuse.register import registry
+from navfuse.terrain.world import load_world
+
+from fixsource_truth import TruthFix, TruthFixConfig
+
+PACKAGE = Path(__file__).resolve().parents[1] / "navfuse"
+
+
+def _changed_config(tmp_path) -> Path:
+    """A settings file with navigator, integrity, both fix sources and their registrations away from defaults."""
+    cfg = {
+        "spoof": ["step:start=25,dur=8,north=40"],
+        "navigator": {"lag_s": 8.0, "imu": "consumer", "monitor": {"cusum_h": 35.0, "confirm_n": 2,
+                                                                     "soft_band": 2.5}},
+        "fixes": {"delay_s": 0.3, "overrule_window_s": 2.5,
+                  "ortho": {"min_ncc": 0.35, "map_floor_m": 1.2, "prior_gate_alpha": 1e-5,
+                            "register": {"levels": 3, "polish_iter": 2, "tol_px": 0.03}},
+                  "render": {"passes": 2, "min_ncc": 0.45, "register": {"levels": 2}}},
+    }
+    p = tmp_path / "changed.json"
+    p.write_text(json.dumps(cfg))
+    return p
+
+
+def test_the_written_config_reruns_to_the_same_bytes(nadir_flight, tmp_path):
+    """replay --config of a run's own config.json, every room's settings changed: the same trajectory."""
+    log = str(nadir_flight / "flight.tlog")
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert main(["replay", log, "--frames", str(nadir_flight), "--config", str(_changed_config(tmp_path)),
+                 "--out", str(first)]) == 0
+    written = json.loads((first / "config.json").read_text())
+    assert written["navigator"]["monitor"]["cusum_h"] == 35.0 and written["fixes"]["ortho"]["register"]["levels"] == 3
+    assert written["fixes"]["render"]["passes"] == 2 and written["spoof"] == ["step:start=25,dur=8,north=40"]
+    assert main(["replay", log, "--frames", str(nadir_flight), "--config", str(first / "config.json"),
+                 "--out", str(second)]) == 0
+    for name in ("trajectory.csv", "smoothed.csv", "events.jsonl", "innovations.csv"):
+        assert (first / name).read_bytes() == (second / name).read_bytes(), name
+
+    def verdicts(d):  # the fixes less their timings
+        return re.sub(r'""ms"": \{[^}]*\}', "", (d / "fixes.csv").read_text())
+
+    assert verdicts(first) == verdicts(second)
+    # The settings changed the run: the defaults give another trajectory.
+    assert main(["replay", log, "--frames", str(nadir_flight), "--spoof", "step:start=25,dur=8,north=40",
+                 "--out", str(tmp_path / "defaults")]) == 0
+    assert (tmp_path / "defaults" / "trajectory.csv").read_bytes() != (first / "trajectory.csv").read_bytes()
+
+
+def test_settings_round_trip_through_their_dict():
+    cfg = load_run_config(None)
+    cfg.navigator.monitor.alpha = 1e-3
+    cfg.fixes.source_config("render").register.max_iter = (9, 8)
+    cfg.fixes.sources = ("render",)
+    back = from_dict(RunConfig, json.loads(json.dumps(to_dict(cfg))))
+    assert back == cfg
+    # The navigator-only form of older config files, and its nested gate.
+    old = NavigatorConfig.from_dict({"integrity_alpha": 1e-3, "imu": "industrial"})
+    assert old.monitor.alpha == 1e-3 and old.imu.accel_noise_mps2_rthz == 6.0e-4
+
+
+def test_a_new_fix_source_is_one_class_and_a_registry_entry(nadir_flight, tmp_path, monkeypatch):
+    """A truth-echo source registered and named in the settings: the pipeline asks it for every frame, fuses
+    its fixes, and they hold the estimate to the truth through a GNSS denial."""
+    monkeypatch.setitem(registry.FIX_SOURCES, TruthFix.name, (TruthFix, TruthFixConfig))
+    frames, _ = read_frames(nadir_flight)
+    world = load_world(nadir_flight)
+    fixes = FixesConfig(sources=("truth",))
+    fixes.settings["truth"] = TruthFixConfig(truth_csv=str(nadir_flight / "truth.csv"))
+    denial = [parse_spec("denial:start=15,dur=30")]
+    s = replay(str(nadir_flight / "flight.tlog"), str(tmp_path / "truth"), RunConfig(fixes=fixes), attacks=denial,
+               frames=frames, world=world)
+    with open(tmp_path / "truth" / "fixes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    used = [r for r in rows if r["source"] != "-"]
+    assert used and all(r["source"] == "truth" for r in used)
+    assert s["visual_fixes"]["fixes"] == len(used) == sum(int(r["accepted"]) for r in used)
+    blind = replay(str(nadir_flight / "flight.tlog"), str(tmp_path / "blind"), attacks=denial)
+    # 2 m fixes at 2 Hz bound the denial's error; dead reckoning without them drifts further.
+    assert s["attacks"][0]["max_error_in_window_m"] < 3.0 < blind["attacks"][0]["max_error_in_window_m"]
+    assert json.loads((tmp_path / "truth" / "config.json").read_text())["fixes"]["sources"] == ["truth"]
+
+
+@pytest.mark.parametrize("kind", sorted(ESTIMATORS))
+def test_every_estimator_implements_the_seam(kind):
+    est = make_estimator(kind, NavigatorConfig())
+    assert isinstance(est, Estimator)
+    assert isinstance(est.capabilities, frozenset)
+    assert est.drain_smoothed() == [] and est.drain_innovations() == []
+    with pytest.raises(ValueError, match="unknown estimator"):
+        make_estimator("kalman", NavigatorConfig())
+
+
+def _package_imports() -> dict:
+    """``{package: {package it imports}}`` over navfuse, counting imports inside functions too."""
+    edges: dict = {}
+    for f in PACKAGE.rglob("*.py"):
+        rel = f.relative_to(PACKAGE.parent).with_suffix("").parts
+        src = rel[1] if len(rel) > 1 else rel[0]
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = [node.module] if isinstance(node, ast.ImportFrom) and node.module else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            for name in names:
+                parts = name.split(".")
+                if parts[0] == "navfuse" and len(parts) > 1 and parts[1] != src:
+                    edges.setdefault(src, set()).add(parts[1])
+    return edges
+
+
+def test_no_import_cycle_between_navfuse_packages():
+    edges = _package_imports()
+
+    def reaches(a, b) -> bool:
+        seen, todo = set(), [a]
+        while todo:
+            for y in edges.get(todo.pop(), ()):
+                if y == b:
+                    return True
+                if y not in seen:
+                    seen.add(y)
+                    todo.append(y)
+        return False
+
+    cycles = sorted((a, b) for a in edges for b in edges[a] if reaches(b, a))
+    assert not cycles, f"packages importing each other: {cycles}"
+    # The bottom layer imports nothing above it.
+    for low in ("types", "geo", "config", "stats", "rundir", "io"):
+        assert edges.get(low, set()) <= {"types", "geo", "config", "stats", "io"}, (low, edges.get(low))
+    assert "report" not in edges.get("fusion", set()) and "feed" not in edges.get("fusion", set())
+
+
+def test_every_package_has_its_init():
+    missing = [str(d.relative_to(PACKAGE.parent)) for d in PACKAGE.rglob("*") if d.is_dir()
+               and any(d.glob("*.py")) and not (d / "__init__.py").exists()]
+    assert not missing
+
+
+def test_the_nis_helper_matches_a_hand_computation():
+    from navfuse.stats import chi2_threshold, nis
+
+    S = np.array([[4.0, 1.0], [1.0, 2.0]])
+    d = np.array([1.0, -2.0])
+    assert nis(d, S) == pytest.approx(float(d @ np.linalg.inv(S) @ d))
+    assert nis(d, np.zeros((2, 2))) == float("inf")
+    assert chi2_threshold(2, 1e-4) == pytest.approx(-2 * np.log(1e-4))  # chi-square(2) is exponential
