@@ -24,6 +24,8 @@ from navfuse.terrain.world import load_world
 from fixsource_truth import TruthFix, TruthFixConfig
 
 PACKAGE = Path(__file__).resolve().parents[1] / "navfuse"
+# Still over the size limits (issue 19 open): each of these to be split, and then removed from here.
+NOT_YET_SPLIT = ["navfuse/fusion/navigator.py Navigator"]
 
 
 def _changed_config(tmp_path) -> Path:
@@ -146,6 +148,31 @@ def test_no_import_cycle_between_navfuse_packages():
     for low in ("types", "geo", "config", "stats", "rundir", "io"):
         assert edges.get(low, set()) <= {"types", "geo", "config", "stats", "io"}, (low, edges.get(low))
     assert "report" not in edges.get("fusion", set()) and "feed" not in edges.get("fusion", set())
+
+
+def test_navfuse_imports_inside_functions_are_only_optional_dependencies():
+    """An import inside a function hides a dependency; only an optional heavy one may, with a comment saying so."""
+    hidden = []
+    for f in PACKAGE.rglob("*.py"):
+        lines = f.read_text().splitlines()
+        for i, line in enumerate(lines):
+            if re.match(r"^\s+(from navfuse|import navfuse)", line):
+                said = " ".join(lines[max(0, i - 3):i + 1]).lower()
+                if "optional" not in said:
+                    hidden.append(f"{f.relative_to(PACKAGE.parent)}:{i + 1}")
+    assert not hidden, hidden
+
+
+def test_no_class_over_400_lines_no_function_over_80():
+    """Kept small enough to read: a class of at most 400 lines, a function of at most 80."""
+    big = []
+    for f in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            n = getattr(node, "end_lineno", 0) - getattr(node, "lineno", 0) + 1
+            if isinstance(node, ast.ClassDef) and n > 400 or \
+                    isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and n > 80:
+                big.append(f"{f.relative_to(PACKAGE.parent)} {node.name}")
+    assert sorted(big) == sorted(NOT_YET_SPLIT), big
 
 
 def test_every_package_has_its_init():

@@ -5,14 +5,13 @@ import math
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, need_shared
 
 from navfuse.geo import R_ENU_NED, R_SENSOR_CV, euler_zyx_to_R
-from navfuse.io.frames import Intrinsics
+from navfuse.io.camera_csv import Intrinsics
 from navfuse.register.render3d2d import RenderFixConfig, RenderFrontEnd, pnp_pose, scaled_intrinsics
 from navfuse.terrain.render import TerrainRenderer, intrinsics_from_fov
 from navfuse.types import CameraFrame
-
-from conftest import SHARED_DATA, need_shared
 
 W, H = 160, 120
 K = intrinsics_from_fov(W, H, 60.0)
@@ -149,13 +148,12 @@ def test_no_orthophoto_no_fix(world):
 def _dted_world():
     """The Sao Tome DTED tile (real voids), textured with seeded noise on its own grid."""
     import cv2
+    from scipy import ndimage
 
     from navfuse.geo import LocalFrame
-    from navfuse.terrain.world import World
     from navfuse.terrain.dem import read_dem
     from navfuse.terrain.ortho import Orthophoto
-
-    from scipy import ndimage
+    from navfuse.terrain.world import World
 
     full = read_dem(need_shared(SHARED_DATA / "dem" / "n00_e006_3arc_v2.dt1"))
     lab, n = ndimage.label(~full.valid)

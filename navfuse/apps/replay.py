@@ -10,12 +10,15 @@ bytes.
 """
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Callable, Optional, Union
 
 import numpy as np
 
+from navfuse.apps.common import attacks_of, check_fix_delay, frames_and_world, run_config, video_as_frames, warn_damage
+from navfuse.console import progress_bar
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
@@ -111,3 +114,64 @@ def _count_kinds(events: list) -> dict:
     for e in events:
         out[e["kind"]] = out.get(e["kind"], 0) + 1
     return out
+
+
+
+def command(args) -> int:
+    config = run_config(args.config)
+    attacks = attacks_of(args.spoof) if args.spoof else None  # else the config's
+    video_as_frames(args)
+    if args.fix_delay is not None:
+        check_fix_delay(args.fix_delay)
+    frames, world = frames_and_world(args)
+    size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
+    with progress_bar(size, "replay") as progress:
+        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world,
+                         frames_source=args.frames, fix_delay_s=args.fix_delay)
+    print_replay(summary, args.out)
+    warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
+    return 0
+
+
+def print_replay(summary: dict, out) -> None:
+    print(f"{summary['log']}: {summary['duration_s']:.1f} s in {summary['wall_s']:.1f} s "
+          f"({summary['realtime_factor']}x real time), estimator {summary['estimator']}")
+    for key, label in (("truth", "truth"), ("vs_onboard_estimate", "onboard estimate")):
+        m = summary.get(key)
+        if m:
+            print(f"  horizontal error vs {label} ({m['source']}): RMSE {m['horizontal_rmse_m']:.2f} m, "
+                  f"median {m['horizontal_median_m']:.2f} m, max {m['horizontal_max_m']:.2f} m")
+    vf = summary.get("visual_fixes")
+    if vf:
+        print(f"  visual fixes: {vf['fixes']} of {vf['frames']} frames; "
+              + ", ".join(f"{k} x{n}" for k, n in sorted(vf["reasons"].items(), key=lambda kv: -kv[1])[:4]))
+    for a in summary.get("attacks", []):
+        extra = ""
+        if "max_error_in_window_m" in a:
+            extra = f": max error in the window {a['max_error_in_window_m']:.1f} m"
+        print(f"  attack {a['spec']} from t = {a['start_t']:.1f} to {a['end_t']:.1f} s{extra}")
+    for w in summary["reader"]["warnings"]:
+        print(f"  warning: {w}")
+    if summary["events"]:
+        print("  events: " + ", ".join(f"{k} x{n}" for k, n in sorted(summary["events"].items())))
+    print(f"  run directory: {out}")
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("replay", help="run a log through the estimator into a run directory")
+    sp.add_argument("log")
+    sp.add_argument("--out", required=True, help="run directory to write")
+    sp.add_argument("--estimator", choices=["navfuse", "ekf", "gnss"], default=None,
+                    help="navfuse (default), the EKF baseline, or the GNSS fixes alone (default: the config's)")
+    sp.add_argument("--config", help="JSON or TOML settings (a run's config.json reruns it; see README)")
+    sp.add_argument("--spoof", action="append", metavar="SPEC",
+                    help="spoof/jam scenario, e.g. ramp:start=200,dur=60,rate=1,bearing=90 (repeatable)")
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
+    g.add_argument("--video", metavar="FILE", help="a video whose frames to register; camera data per frame in the "
+                                                   "sidecar FILE.csv (frames.csv's columns, 'frame' for 'file')")
+    sp.add_argument("--fix-delay", type=float, default=None, metavar="S",
+                    help="fuse each frame's fix S seconds (log time) after the frame, as serve does "
+                         "(default: the config's fixes.delay_s, 0)")
+    sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
+    sp.set_defaults(func=command)

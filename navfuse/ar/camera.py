@@ -28,8 +28,7 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.geo import R_enu_ecef, WGS84_A_M, WGS84_B_M, ecef_to_lla, euler_zyx_to_R, lla_to_ecef, R_ENU_NED
-
+from navfuse.geo import R_ENU_NED, WGS84_A_M, WGS84_B_M, R_enu_ecef, ecef_to_lla, euler_zyx_to_R, lla_to_ecef
 
 
 def R_ned_sensor_st0601(heading_deg: float, pitch_deg: float, roll_deg: float, az_deg: float, el_deg: float,

@@ -21,7 +21,10 @@ from typing import Optional
 
 import numpy as np
 
+from navfuse.ar.camera import pixel_ray_sensor
+from navfuse.geo import R_ENU_NED, LocalFrame, R_enu_ecef
 from navfuse.io.klv import TAGS, UAS_LS_KEY, checksum
+from navfuse.terrain.los import ray_terrain
 
 # ST 0601 value lengths (bytes) of the tags this encoder writes
 LENGTHS = {2: 8, 5: 2, 6: 2, 7: 2, 13: 4, 14: 4, 15: 2, 16: 2, 17: 2, 18: 4, 19: 4, 20: 4, 21: 4, 23: 4, 24: 4,
@@ -100,9 +103,6 @@ def pose_fields(t_unix_us: int, lla: tuple, R_ned_body: np.ndarray, R_ned_sensor
     and slant range, the image corners for the corner points (full corners,
     tags 82-89, so a footprint larger than the offsets' +-0.075 deg still fits).
     """
-    from navfuse.ar.camera import pixel_ray_sensor
-    from navfuse.geo import LocalFrame
-
     lat, lon, alt = lla
     heading, pitch, roll = _zyx_deg(R_ned_body)
     az, el, sroll = _zyx_deg(R_ned_body.T @ R_ned_sensor)
@@ -128,8 +128,6 @@ def pose_fields(t_unix_us: int, lla: tuple, R_ned_body: np.ndarray, R_ned_sensor
 
 def terrain_ground(world, lla_sensor: tuple):
     """``ground(d_ned)`` on the world's reference DEM, for :func:`pose_fields`."""
-    from navfuse.geo import R_ENU_NED, R_enu_ecef
-    from navfuse.terrain.los import ray_terrain
 
     p = world.frame.lla_to_enu(*lla_sensor)
     R_w = world.frame.R_enu_ecef @ R_enu_ecef(lla_sensor[0], lla_sensor[1]).T  # sensor's ENU -> the world's

@@ -18,11 +18,19 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+from tqdm import tqdm
 
+from navfuse.ar.klv_out import frame_packet
 from navfuse.ar.overlay import LineOfSight, View, draw, primitives
 from navfuse.ar.scene import RouteProgress, scene_from_files
-from navfuse.geo import R_enu_cam_of_gimbal
+from navfuse.console import interactive
+from navfuse.geo import R_enu_cam_of_gimbal, euler_zyx_to_R
+from navfuse.io.frames import load_image, read_frames
+from navfuse.io.mavlink import LogReader
+from navfuse.io.route import read_route, read_targets, route_from_mission_items
 from navfuse.report.runio import load_fixes, load_innovations, load_run
+from navfuse.terrain.world import load_world
+from navfuse.types import MissionItem
 
 HUD_STATE = {"trusted": "trusted", "probation": "probation", "suspect": "SUSPECT", "rejected": "SPOOFED"}
 
@@ -39,7 +47,6 @@ class OverlayStage:
     are the uncertainty. The route's progress advances with each call, so
     frames go in time order. Used by the overlay video and by the live feed.
     """
-
     def __init__(self, world, route=None, targets=()):
         self.scene = scene_from_files(world, route, list(targets))
         self.progress = RouteProgress(self.scene)
@@ -77,7 +84,6 @@ def track_world_enu(run_dir: Path, world):
 
 def track_attitudes(run_dir: Path) -> np.ndarray:
     """(N, 3, 3) ``R_ned_body`` of trajectory.csv (its roll, pitch, yaw: ZYX in NED, degrees)."""
-    from navfuse.geo import euler_zyx_to_R
 
     with open(run_dir / "trajectory.csv", newline="") as f:
         return np.array([euler_zyx_to_R(*(np.radians(float(r[c])) for c in ("roll", "pitch", "yaw")))
@@ -86,16 +92,12 @@ def track_attitudes(run_dir: Path) -> np.ndarray:
 
 def route_for(world, config: dict, route_file: Optional[str] = None):
     """The route to draw: ``route_file``, else the world's, else the MISSION_ITEM_INT the run's log carries."""
-    from navfuse.io.route import read_route, route_from_mission_items
 
     if route_file:
         return read_route(route_file)
     if world.route_path:
         return read_route(world.route_path)
     if config.get("log"):
-        from navfuse.io.mavlink import LogReader
-        from navfuse.types import MissionItem
-
         items = [r for r in LogReader(config["log"]) if isinstance(r, MissionItem)]
         return route_from_mission_items(items) if items else None
     return None
@@ -108,21 +110,8 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     attitude, the frame centre and corners on the reference DEM; time stamps on the log's clock)."""
     import cv2
 
-    from navfuse.io.frames import load_image, read_frames
-    from navfuse.io.route import read_targets
-    from navfuse.terrain.world import load_world
-
     run_dir = Path(run_dir)
-    try:
-        config = json.loads((run_dir / "config.json").read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise OverlayError(f"{run_dir}: not a run directory of navfuse replay ({e})") from None
-    src = frames_dir or config.get("frames_source")
-    if not src:
-        raise OverlayError(f"{run_dir}: the run has no frames (replay it with --frames, or give --frames DIR)")
-    manifest = (config.get("world") or {}).get("manifest")
-    world = load_world(Path(manifest).parent if manifest else src)
-    frames, _ = read_frames(src)
+    config, world, frames = _run_world_frames(run_dir, frames_dir)
     route = route_for(world, config, route_file)
     targets_path = targets_file or world.targets_path
     targets = read_targets(targets_path) if targets_path else []
@@ -130,29 +119,17 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     t_tr, p_tr, s_tr, states = track_world_enu(run_dir, world)
     klv_file = None
     if klv_out:
-        from navfuse.ar.klv_out import frame_packet
-
         R_body = track_attitudes(run_dir)
         Path(klv_out).parent.mkdir(parents=True, exist_ok=True)
         klv_file = open(klv_out, "wb")
-    run = load_run(run_dir)
-    inn = load_innovations(run) or {}
-    t_gnss = inn["gnss"][0] if "gnss" in inn else np.zeros(0)
-    fx = load_fixes(run, world.frame)
-    fixes = [] if fx is None else [(t, src) for t, a, src in zip(fx["t"], fx["accepted"], fx["source"]) if a == 1]
+    t_gnss, fixes = _gnss_times_and_fixes(run_dir, world)
     t_fix = [f[0] for f in fixes]
     out_mp4 = Path(out_mp4)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)
     writer = None
     prims_all, ms = [], []
     it = frames
-    if progress is None:
-        import sys
-
-        progress = sys.stderr.isatty()
-    if progress:
-        from tqdm import tqdm
-
+    if progress if progress is not None else interactive():
         it = tqdm(frames, desc="overlay", unit="frame", leave=False)
     for fr in it:
         k = int(np.searchsorted(t_tr, fr.t, side="right")) - 1
@@ -180,17 +157,48 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     if klv_file is not None:
         klv_file.close()
     (out_mp4.with_suffix(".jsonl")).write_text("".join(json.dumps(p) + "\n" for p in prims_all))
-    stills = _stills(prims_all, frames, n_stills)
-    still_paths = []
-    for i in stills:
-        fr = next(f for f in frames if f.t == prims_all[i]["t"])
-        img = load_image(fr)
-        path = out_mp4.parent / f"{out_mp4.stem}_still_{i:04d}.png"
-        cv2.imwrite(str(path), draw(img, prims_all[i]))
-        still_paths.append({"path": str(path), "t": prims_all[i]["t"]})
+    still_paths = _write_stills(out_mp4, prims_all, frames, n_stills)
     return {"video": str(out_mp4), "primitives": str(out_mp4.with_suffix(".jsonl")), "frames": len(prims_all),
             "klv": klv_out,
             "stills": still_paths, "overlay_ms": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}}
+
+
+def _run_world_frames(run_dir: Path, frames_dir: Optional[str]):
+    """The run's config.json, its world and its frames (``frames_dir`` instead of the run's own)."""
+    try:
+        config = json.loads((run_dir / "config.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise OverlayError(f"{run_dir}: not a run directory of navfuse replay ({e})") from None
+    src = frames_dir or config.get("frames_source")
+    if not src:
+        raise OverlayError(f"{run_dir}: the run has no frames (replay it with --frames, or give --frames DIR)")
+    manifest = (config.get("world") or {}).get("manifest")
+    world = load_world(Path(manifest).parent if manifest else src)
+    frames, _ = read_frames(src)
+    return config, world, frames
+
+
+def _gnss_times_and_fixes(run_dir: Path, world) -> tuple[np.ndarray, list]:
+    """The times of the GNSS fixes the run judged, and ``(t, front end)`` of its accepted camera fixes."""
+    run = load_run(run_dir)
+    inn = load_innovations(run) or {}
+    t_gnss = inn["gnss"][0] if "gnss" in inn else np.zeros(0)
+    fx = load_fixes(run, world.frame)
+    fixes = [] if fx is None else [(t, src) for t, a, src in zip(fx["t"], fx["accepted"], fx["source"]) if a == 1]
+    return t_gnss, fixes
+
+
+def _write_stills(out_mp4: Path, prims_all: list, frames, n: int) -> list:
+    """PNG stills of the ``n`` frames chosen by :func:`_stills`, beside the video."""
+    import cv2
+
+    out = []
+    for i in _stills(prims_all, frames, n):
+        fr = next(f for f in frames if f.t == prims_all[i]["t"])
+        path = out_mp4.parent / f"{out_mp4.stem}_still_{i:04d}.png"
+        cv2.imwrite(str(path), draw(load_image(fr), prims_all[i]))
+        out.append({"path": str(path), "t": prims_all[i]["t"]})
+    return out
 
 
 def _stills(prims_all: list, frames, n: int) -> list:

@@ -22,7 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
+from navfuse.apps.replay import replay
+from navfuse.ar.overlay import LineOfSight, View, draw, primitives
+from navfuse.ar.run_overlay import route_for, track_world_enu
+from navfuse.ar.scene import Beacon, RouteProgress, Scene, scene_from_files
+from navfuse.fusion.config import NavigatorConfig
 from navfuse.geo import R_enu_cam_of_gimbal
+from navfuse.gnss.attacks import parse_spec
+from navfuse.io.frames import read_frames_csv
+from navfuse.io.route import read_targets
+from navfuse.sim.simulate import SimConfig, simulate
+from navfuse.terrain.world import load_world
 
 
 def _truth(sim_dir: Path, world):
@@ -45,7 +55,6 @@ def _stats(x) -> dict:
 
 def target_pixel_errors(frames, world, scene, t_est, p_est, t_true, p_true) -> list:
     """Pixel distance, per (frame, target in view at the truth pose), between estimated and true projections."""
-    from navfuse.ar.overlay import View
 
     g = np.array([b.ground_enu for b in scene.beacons]).reshape(-1, 3)
     out = []
@@ -66,7 +75,6 @@ def target_pixel_errors(frames, world, scene, t_est, p_est, t_true, p_true) -> l
 
 def synthetic_scene(world, p_track: np.ndarray, rng, n_targets: int = 20, n_legs: int = 30):
     """20 targets on the reference terrain and a 30-leg route around the flight, seeded."""
-    from navfuse.ar.scene import Beacon, Scene
 
     e0, n0, e1, n1 = world.map_bounds_enu()
     c = p_track[len(p_track) // 2]
@@ -83,16 +91,6 @@ def run_ar_sim(out_dir, duration_s: float = 180.0, seed: int = 1) -> dict:
     import cv2
     import open3d as o3d
 
-    from navfuse.ar.overlay import LineOfSight, View, draw, primitives
-    from navfuse.ar.run_overlay import route_for, track_world_enu
-    from navfuse.ar.scene import RouteProgress, scene_from_files
-    from navfuse.fusion.config import NavigatorConfig
-    from navfuse.gnss.attacks import parse_spec
-    from navfuse.io.frames import read_frames_csv
-    from navfuse.apps.replay import replay
-    from navfuse.io.route import read_targets
-    from navfuse.sim.simulate import SimConfig, simulate
-    from navfuse.terrain.world import load_world
 
     out = Path(out_dir)
     sim = out / "sim"

@@ -47,8 +47,11 @@ from typing import Optional
 import numpy as np
 
 from navfuse.bench.online import OnlineResult, heldout_rmse_at, rmse, run_online, summarize_online
+from navfuse.bench.spoof import clean_run, run_attack
 from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.imu import ImuNoise
+from navfuse.fusion.navigator import Navigator
 from navfuse.io.datasets import read_kitti
 from navfuse.report.metrics import interp_positions
 from navfuse.stats import chi2_threshold
@@ -90,22 +93,8 @@ def gtsam_example(ds, gps_every: int, score_times=None) -> dict:
     from gtsam.symbol_shorthand import B, V, X
 
     meta = ds.meta
-    p = gtsam.PreintegrationParams.MakeSharedU(9.8)
-    p.setAccelerometerCovariance(np.eye(3) * meta["AccelerometerSigma"] ** 2)
-    p.setGyroscopeCovariance(np.eye(3) * meta["GyroscopeSigma"] ** 2)
-    p.setIntegrationCovariance(np.eye(3) * meta["IntegrationSigma"] ** 2)
-    params = gtsam.ISAM2Params()
-    params.setFactorization("QR")
-    params.relinearizeSkip = 10
-    isam = gtsam.ISAM2(params)
-    gps_t = np.array([g.t for g in ds.gnss])
-    gps_p = ds.frame.lla_to_enu([g.lat_deg for g in ds.gnss], [g.lon_deg for g in ds.gnss], [g.alt_m for g in ds.gnss])
-    imu_t = np.array([s.t for s in ds.imu])
-    # The example reads the file's FLU axes as they are; our records are FRD: convert back.
-    flu = np.array([1.0, -1.0, -1.0])
-    imu_a = np.array([s.accel_mps2 for s in ds.imu]) * flu
-    imu_w = np.array([s.gyro_radps for s in ds.imu]) * flu
-    imu_dt = np.r_[0.0, np.diff(imu_t)]
+    p, isam = _example_solver(meta)
+    gps_t, gps_p, imu_t, imu_a, imu_w, imu_dt = _example_arrays(ds)
     first = 1
     pose = gtsam.Pose3(gtsam.Rot3(), gps_p[first])
     vel = np.zeros(3)
@@ -119,12 +108,7 @@ def gtsam_example(ds, gps_every: int, score_times=None) -> dict:
     for i in range(first, len(gps_t)):
         t = gps_t[i]
         if i == first:
-            values.insert(X(i), pose)
-            values.insert(V(i), vel)
-            values.insert(B(i), bias)
-            graph.addPriorPose3(X(i), pose, gtsam.noiseModel.Diagonal.Precisions(np.r_[np.zeros(3), np.ones(3)]))
-            graph.addPriorVector(V(i), vel, gtsam.noiseModel.Isotropic.Sigma(3, 1000.0))
-            graph.addPriorConstantBias(B(i), bias, gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 0.1), np.full(3, 5e-5)]))
+            _example_priors(graph, values, i, pose, vel, bias)
             t_last_used = t
             continue
         pim = gtsam.PreintegratedImuMeasurements(p, bias)
@@ -180,15 +164,50 @@ def gtsam_example(ds, gps_every: int, score_times=None) -> dict:
     return out
 
 
+def _example_priors(graph, values, i: int, pose, vel, bias) -> None:
+    """The example's first state: position known, attitude free, velocity almost free, biases near zero."""
+    import gtsam
+    from gtsam.symbol_shorthand import B, V, X
+
+    values.insert(X(i), pose)
+    values.insert(V(i), vel)
+    values.insert(B(i), bias)
+    graph.addPriorPose3(X(i), pose, gtsam.noiseModel.Diagonal.Precisions(np.r_[np.zeros(3), np.ones(3)]))
+    graph.addPriorVector(V(i), vel, gtsam.noiseModel.Isotropic.Sigma(3, 1000.0))
+    graph.addPriorConstantBias(B(i), bias, gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 0.1), np.full(3, 5e-5)]))
+
+
+def _example_solver(meta: dict):
+    """The example's preintegration parameters (gravity 9.8, the metadata's sigmas) and its ISAM2 (QR)."""
+    import gtsam
+
+    p = gtsam.PreintegrationParams.MakeSharedU(9.8)
+    p.setAccelerometerCovariance(np.eye(3) * meta["AccelerometerSigma"] ** 2)
+    p.setGyroscopeCovariance(np.eye(3) * meta["GyroscopeSigma"] ** 2)
+    p.setIntegrationCovariance(np.eye(3) * meta["IntegrationSigma"] ** 2)
+    params = gtsam.ISAM2Params()
+    params.setFactorization("QR")
+    params.relinearizeSkip = 10
+    return p, gtsam.ISAM2(params)
+
+
+def _example_arrays(ds):
+    """GPS times and ENU positions; IMU times, accelerations, rates (in the file's FLU, as the example reads
+    them: our records are FRD) and intervals."""
+    gps_t = np.array([g.t for g in ds.gnss])
+    gps_p = ds.frame.lla_to_enu([g.lat_deg for g in ds.gnss], [g.lon_deg for g in ds.gnss], [g.alt_m for g in ds.gnss])
+    imu_t = np.array([s.t for s in ds.imu])
+    flu = np.array([1.0, -1.0, -1.0])
+    imu_a = np.array([s.accel_mps2 for s in ds.imu]) * flu
+    imu_w = np.array([s.gyro_radps for s in ds.imu]) * flu
+    return gps_t, gps_p, imu_t, imu_a, imu_w, np.r_[0.0, np.diff(imu_t)]
+
+
 def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress=None) -> dict:
     """``bench kitti --spoof SPEC ...``: each attack scored with every estimator (:mod:`navfuse.bench.spoof`).
 
     ``gate_nis``: the EKF baseline's gate, by default the monitor's (chi-square 2 dof at 1e-4).
     """
-    from navfuse.bench.spoof import clean_run, run_attack
-    from navfuse.fusion.ekf import Ekf
-    from navfuse.fusion.navigator import Navigator
-
     ds = read_kitti()
     if gate_nis is None:
         gate_nis = chi2_threshold(2, 1e-4)
@@ -213,8 +232,6 @@ def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress
 
 
 def run_kitti(gps_every: int = 1, estimators=("navfuse", "ekf", "gtsam_example")) -> dict:
-    from navfuse.fusion.ekf import Ekf
-    from navfuse.fusion.navigator import Navigator
 
     ds = read_kitti()
 

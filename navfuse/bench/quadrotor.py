@@ -23,7 +23,9 @@ import numpy as np
 
 from navfuse.fusion.calib import body_rates, mounting_rotation, time_offset
 from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.imu import IMU_GRADES
+from navfuse.fusion.navigator import Navigator
 from navfuse.geo import R_ENU_NED, R_to_euler_zyx, euler_zyx_to_R
 from navfuse.io.datasets import read_quadrotor
 from navfuse.report.metrics import interp_positions
@@ -137,8 +139,6 @@ def quadrotor_config() -> NavigatorConfig:
 
 
 def run_quadrotor(gt_csv, imu_csv, deny_after=None, seed: int = 7) -> dict:
-    from navfuse.fusion.ekf import Ekf
-    from navfuse.fusion.navigator import Navigator
 
     ds = read_quadrotor(gt_csv, imu_csv)
     cal = calibrate(ds)

@@ -25,7 +25,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from navfuse.register.features import feature_homography
 from navfuse.register.ortho import RegisterConfig, corner_error, register
+from navfuse.terrain.ortho import read_geotiff_rgb
 
 SIZE = 512
 SIGMAS = (2, 4, 8, 16, 24, 32)
@@ -94,8 +96,6 @@ def run_ecc(T, I, H0, levels: int = 3):
 
 
 def run_features(T, I, H0, kind: str):
-    from navfuse.register.features import feature_homography
-
     H, _ = feature_homography(T, I, kind)
     return H0 if H is None else H
 
@@ -111,7 +111,6 @@ def bench_images(shared_data: Optional[Path] = None) -> dict[str, np.ndarray]:
     """1024x1024 gray crops: the bundled Swellendam farmland, and a Turku tile when the data is here."""
     import cv2
 
-    from navfuse.terrain.ortho import read_geotiff_rgb
 
     repo = Path(__file__).resolve().parents[2]
     sw = read_geotiff_rgb(repo / "logs" / "world_swellendam" / "ortho_south_3420B.tif")

@@ -26,6 +26,10 @@ from typing import Optional
 import numpy as np
 
 from navfuse.geo import R_ENU_NED, R_SENSOR_CV, euler_zyx_to_R
+from navfuse.io.camera_csv import Intrinsics
+from navfuse.register.render3d2d import RenderFixConfig, RenderFrontEnd, scaled_intrinsics
+from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
+from navfuse.terrain.world import load_world
 from navfuse.types import CameraFrame
 
 
@@ -60,7 +64,6 @@ def sample_pose(world, cam, rng: np.random.Generator, min_relief_m: float = 300.
 
 
 def _quarter(K: np.ndarray) -> np.ndarray:
-    from navfuse.register.render3d2d import scaled_intrinsics
 
     return scaled_intrinsics(K, 0.25)
 
@@ -80,9 +83,6 @@ def plain_cast_ms(scene, K: np.ndarray, R_enu_cam: np.ndarray, p_enu: np.ndarray
 
 
 def run(trials: int = 60, seed: int = 0, world=None, progress: Optional[bool] = None) -> dict:
-    from navfuse.register.render3d2d import RenderFixConfig, RenderFrontEnd
-    from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
-    from navfuse.terrain.world import load_world
 
     world = world or load_world()
     cam = CameraModel()
@@ -104,7 +104,6 @@ def run(trials: int = 60, seed: int = 0, world=None, progress: Optional[bool] = 
         p, R, agl, off_nadir, vf = sample_pose(world, cam, rng)
         r = world.renderer.render(R, p, cam.K, cam.width, cam.height)
         img = look.apply(r, float(i))
-        from navfuse.io.frames import Intrinsics
 
         R_ned_gimbal = R_ENU_NED.T @ R @ R_SENSOR_CV.T
         frame = CameraFrame(float(i), img, None, R_ned_gimbal, Intrinsics(cam.K, cam.width, cam.height))

@@ -24,11 +24,11 @@ from urllib.parse import urlparse
 
 import numpy as np
 
+from navfuse.ar.klv_out import frame_packet
 from navfuse.ar.run_overlay import OverlayStage, hud_of, route_for
 from navfuse.feed.hub import SCHEMA_VERSION
 from navfuse.geo import R_NED_ENU
 from navfuse.io.frames import read_frames
-from navfuse.ar.klv_out import frame_packet
 from navfuse.io.route import read_targets
 from navfuse.pipeline.config import FixesConfig
 from navfuse.pipeline.frames import PoolRegistrar

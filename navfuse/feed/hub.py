@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
+from navfuse.geo import euler_from_R_enu_frd
+
 SCHEMA_VERSION = 1
 KINDS = ("pose", "event", "fix", "frame")
 DEFAULT_RATE_HZ = {"pose": 50.0}
@@ -34,7 +36,6 @@ SCHEMA_DIR = Path(__file__).with_name("schema")
 
 def pose_message(sol, lla: Optional[tuple] = None) -> dict:
     """The ``pose`` message of a :class:`navfuse.types.NavSolution` (angles in degrees, as trajectory.csv)."""
-    from navfuse.geo import euler_from_R_enu_frd
 
     roll, pitch, yaw = euler_from_R_enu_frd(sol.R_enu_body)
     lat, lon, alt = sol.lla if lla is None else lla

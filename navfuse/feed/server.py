@@ -37,8 +37,8 @@ from websockets.http11 import Response
 from websockets.protocol import State
 
 from navfuse.ar.scene import COLOURS
-from navfuse.feed.mavlink_out import OdometrySender
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
+from navfuse.feed.mavlink_out import OdometrySender
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks
 from navfuse.io.frames import load_image

@@ -25,13 +25,13 @@ guess; on a straight, steady track it falls back on the course over ground
 from __future__ import annotations
 
 import math
-
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
+from navfuse.fusion.imu import static_window
 from navfuse.geo import (
     G0_MPS2,
     R_ENU_NED,
@@ -208,7 +208,6 @@ class AlignmentWindow:
     back on the course over ground (``course_fallback``: cars, fixed wings; not
     multirotors, which fly sideways); a still one keeps a bounded window and waits.
     """
-
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
                  min_speed_mps: float = 2.0, gravity_mps2: float = G0_MPS2, course_fallback: bool = True,
                  accel_bias_prior_mps2: Optional[float] = None):
@@ -252,7 +251,6 @@ class AlignmentWindow:
 
     def _watch_stillness(self, t: float, accel, gyro) -> None:
         """Every 0.5 s: is the last ``still_s`` still? Average the gyro over the whole still period."""
-        from navfuse.fusion.imu import static_window
 
         self._recent.append((t, accel, gyro))
         while self._recent and self._recent[0][0] < t - self.still_s:

@@ -35,7 +35,7 @@ from navfuse.fusion.align import AlignmentWindow
 from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
 from navfuse.geo import G0_MPS2, LocalFrame, skew
 from navfuse.stats import nis
-from navfuse.types import GnssState, GnssFix, ImuSample, NavSolution
+from navfuse.types import GnssFix, GnssState, ImuSample, NavSolution
 
 GRAVITY_ENU = np.array([0.0, 0.0, -G0_MPS2])
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
 from navfuse.geo import LocalFrame
-from navfuse.types import GnssState, GnssFix, NavSolution
+from navfuse.types import GnssFix, GnssState, NavSolution
 
 
 class GnssOnly:

@@ -23,7 +23,6 @@ import numpy as np
 from navfuse.geo import G0_MPS2
 
 
-
 @dataclass
 class ImuNoise:
     accel_noise_mps2_rthz: float = 2.0e-3

@@ -79,8 +79,9 @@ from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
 from navfuse.fusion.imu import preint_params
 from navfuse.geo import LocalFrame, skew
 from navfuse.gnss.integrity import IntegrityMonitor
-from navfuse.stats import chi2_threshold, nis as nis_of
-from navfuse.types import GnssState, BaroSample, GnssFix, ImuSample, NavSolution, PoseFix
+from navfuse.stats import chi2_threshold
+from navfuse.stats import nis as nis_of
+from navfuse.types import BaroSample, GnssFix, GnssState, ImuSample, NavSolution, PoseFix
 
 
 def X(k):

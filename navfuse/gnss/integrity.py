@@ -74,9 +74,9 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.stats import chi2_threshold, nis as nis_of
+from navfuse.stats import chi2_threshold
+from navfuse.stats import nis as nis_of
 from navfuse.types import GnssState
-
 
 
 @dataclass

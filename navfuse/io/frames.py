@@ -13,29 +13,16 @@ video) instead of ``file`` (:mod:`navfuse.io.video`).
 """
 from __future__ import annotations
 
-import csv
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from navfuse.geo import quat_to_R
+from navfuse.io.camera_csv import CAMERA_COLUMNS, FramesError, csv_rows, parse_camera_row
+from navfuse.io.video import decode_frame, read_video_frames
 from navfuse.types import CameraFrame
 
-CAMERA_COLUMNS = ("t", "qw", "qx", "qy", "qz", "fx", "fy", "cx", "cy", "width", "height")
 REQUIRED = CAMERA_COLUMNS[:1] + ("file",) + CAMERA_COLUMNS[1:]
-
-
-class FramesError(ValueError):
-    pass
-
-
-@dataclass
-class Intrinsics:
-    K: np.ndarray
-    width: int
-    height: int
 
 
 VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov", ".m4v", ".ts", ".webm")
@@ -48,8 +35,6 @@ def is_video(path) -> bool:
 def read_frames(source) -> tuple[list[CameraFrame], list[str]]:
     """A video with its sidecar CSV (:func:`navfuse.io.video.read_video_frames`), else a frames.csv or its directory."""
     if is_video(source):
-        from navfuse.io.video import read_video_frames
-
         return read_video_frames(source)
     return read_frames_csv(source)
 
@@ -64,7 +49,6 @@ def load_image(frame: CameraFrame, color: bool = True) -> Optional[np.ndarray]:
         if frame.index is None:
             img = cv2.imread(frame.path, cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
         else:
-            from navfuse.io.video import decode_frame
 
             img = decode_frame(frame.path, frame.index)
     if img is None:
@@ -91,29 +75,3 @@ def read_frames_csv(path) -> tuple[list[CameraFrame], list[str]]:
     return frames, warnings
 
 
-def csv_rows(path: Path, required: tuple):
-    """``("FILE:LINE", row)`` of a CSV with a header, FramesError naming the file if a required column is missing."""
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in required if c not in (reader.fieldnames or [])]
-        if missing:
-            raise FramesError(f"{path}: missing columns {', '.join(missing)} (expected {', '.join(required)})")
-        for line, row in enumerate(reader, start=2):
-            yield f"{path}:{line}", row
-
-
-def parse_camera_row(row: dict, where: str, warnings: list) -> Optional[CameraFrame]:
-    """A CameraFrame (no pixels yet) from one row's ``t``, quaternion and intrinsics; None, with a warning, if bad."""
-    try:
-        q = np.array([float(row[k]) for k in ("qw", "qx", "qy", "qz")])
-        K = np.array([[float(row["fx"]), 0.0, float(row["cx"])], [0.0, float(row["fy"]), float(row["cy"])],
-                      [0.0, 0.0, 1.0]])
-        frame = CameraFrame(float(row["t"]), None, None, quat_to_R(q / np.linalg.norm(q)),
-                            Intrinsics(K, int(row["width"]), int(row["height"])))
-    except (ValueError, ZeroDivisionError, TypeError):
-        warnings.append(f"{where}: not a valid frame row; skipped")
-        return None
-    if not np.isfinite(frame.t) or not np.all(np.isfinite(frame.gimbal)):
-        warnings.append(f"{where}: non-finite time or attitude; skipped")
-        return None
-    return frame

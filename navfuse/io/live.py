@@ -21,8 +21,18 @@ from collections import Counter
 from typing import Any, Iterator, Optional
 
 from navfuse.io.clock import BootClock, ReorderBuffer
-from navfuse.io.mavlink import (MAV_GNSS_TYPES, MAV_IMU_TYPES, PRESCAN_IMU_FRAMES, MavDecoder, ReaderStats, _dialect,
-                                _Vehicle, choose_mav_sources, imu_first, order_records)
+from navfuse.io.mavlink import (
+    MAV_GNSS_TYPES,
+    MAV_IMU_TYPES,
+    PRESCAN_IMU_FRAMES,
+    MavDecoder,
+    ReaderStats,
+    _dialect,
+    _Vehicle,
+    choose_mav_sources,
+    imu_first,
+    order_records,
+)
 
 FORMAT_LIVE = "mavlink-live"
 

@@ -21,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.io.frames import CAMERA_COLUMNS, FramesError, csv_rows, parse_camera_row
+from navfuse.io.camera_csv import CAMERA_COLUMNS, FramesError, csv_rows, parse_camera_row
 from navfuse.types import CameraFrame
 
 SIDECAR_REQUIRED = ("frame",) + CAMERA_COLUMNS

@@ -40,6 +40,7 @@ from navfuse.fusion.estimator import LATE_FIXES, OBSERVE_FIX, SOFTEN, has
 from navfuse.pipeline.config import FixesConfig
 from navfuse.register.base import FixResult, choose
 from navfuse.register.registry import build_sources
+from navfuse.terrain.world import load_world  # in the worker process only
 from navfuse.types import CameraFrame, GnssState, NavSolution
 
 
@@ -84,7 +85,6 @@ _WORKER_SOURCES: Optional[dict] = None  # a worker process's fix sources
 
 def _worker_init(world_dir: str, fixes: FixesConfig) -> None:
     global _WORKER_SOURCES
-    from navfuse.terrain.world import load_world  # in the worker process only
 
     world = load_world(world_dir)
     _WORKER_SOURCES = build_sources(world, fixes.sources, {n: fixes.source_config(n) for n in fixes.sources})
@@ -105,7 +105,6 @@ class PoolRegistrar:
     (:meth:`wait`) before :meth:`result` takes it. A worker that fails on a
     frame gives that frame no fix, with the reason in its row.
     """
-
     def __init__(self, world_dir: str, fixes: FixesConfig):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -140,7 +139,6 @@ class FrameFeed:
     :meth:`begin` and :meth:`finish` give each frame's fixes.csv row as a dict
     (also the live feed's ``fix`` message, less ``quality``).
     """
-
     def __init__(self, frames, world, fixes: FixesConfig, sources: Optional[dict] = None):
         self.frames = list(frames)
         self.k = 0
@@ -242,7 +240,6 @@ class LateFixes:
     anchored keyframe) and submits its registration; ``due(t)`` gives back the
     jobs whose time came with their registrar handles.
     """
-
     def __init__(self, feed: FrameFeed, delay_s: float, registrar):
         self.feed, self.delay_s, self.registrar = feed, float(delay_s), registrar
         self._pending: deque = deque()

@@ -49,6 +49,10 @@ class FixResult:
     camera_fix: Optional[PoseFix] = None  # the 6-DoF camera pose, when the front end solves it fully
 
 
+class Refusal(Exception):
+    """Raised by a stage of a front end to refuse the fix; the text is the reason (caught into a FixResult)."""
+
+
 @dataclass
 class GateConfig:
     """The gates and error floors every fix source has (each source's config extends it)."""

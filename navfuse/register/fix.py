@@ -36,12 +36,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Optional
 
 import numpy as np
 
 from navfuse.io.frames import load_image
-from navfuse.register.base import FixResult, GateConfig, R_enu_cam_of, gated, off_nadir_deg, settled, with_floors
+from navfuse.register.base import (FixResult, GateConfig, R_enu_cam_of, Refusal, gated, off_nadir_deg, settled,
+                                   with_floors)
 from navfuse.register.features import feature_homography
 from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
 from navfuse.terrain.los import ray_terrain
@@ -115,41 +117,57 @@ class OrthoFrontEnd:
     def register(self, frame, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray] = None,
                  gate: bool = True) -> FixResult:
         """``gate=False`` skips the Mahalanobis test (when the prior itself is in doubt: GNSS suspect)."""
+        q: dict = {}
+        try:
+            view = self._predict(frame, prior_p_enu, q)
+            tpl = self._template(frame, view, prior_cov_p, q)
+            H_frame_map = self._register(tpl, q)
+            return self._pose(frame, view, H_frame_map, prior_p_enu, prior_cov_p, gate, q)
+        except Refusal as r:
+            return FixResult(frame.t, None, str(r), q)
+
+    def _predict(self, frame, prior_p_enu: np.ndarray, q: dict) -> SimpleNamespace:
+        """1. The predicted footprint: frame-grid rays on the reference DEM, their map pixels, the homography."""
         import cv2
 
-        cfg = self.cfg
-        q: dict = {}
         K, width, height = frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height
         R_enu_cam = R_enu_cam_of(frame)
         off_nadir = off_nadir_deg(R_enu_cam)
         q["off_nadir_deg"] = round(off_nadir, 2)
-        if off_nadir > cfg.max_off_nadir_deg:
-            return FixResult(frame.t, None, f"view {off_nadir:.0f} deg off nadir (the rendering front end's case)", q)
-        # 1. predicted footprint and homography
+        if off_nadir > self.cfg.max_off_nadir_deg:
+            raise Refusal(f"view {off_nadir:.0f} deg off nadir (the rendering front end's case)")
         gu, gv = np.meshgrid(np.linspace(0.05, 0.95, 6) * (width - 1), np.linspace(0.05, 0.95, 5) * (height - 1))
         uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
         rays_cam = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
         ground = ray_terrain(self.world.frame, self.world.dem_reference, prior_p_enu, rays_cam @ R_enu_cam.T)
         if not np.isfinite(ground).all():
-            return FixResult(frame.t, None, "part of the view misses the terrain model", q)
+            raise Refusal("part of the view misses the terrain model")
         map_pts = self._map_px(ground)
         H_pred, _ = cv2.findHomography(uv, map_pts, 0)
         if H_pred is None:
-            return FixResult(frame.t, None, "no predicted homography (degenerate footprint)", q)
-        # 2. template at about the map's resolution, map crop around the footprint
-        footprint_m = np.linalg.norm(ground[0] - ground[5])  # across the top row of the grid
+            raise Refusal("no predicted homography (degenerate footprint)")
+        return SimpleNamespace(K=K, width=width, height=height, R_enu_cam=R_enu_cam, ground=ground, map_pts=map_pts,
+                               H_pred=H_pred)
+
+    def _template(self, frame, view: SimpleNamespace, prior_cov_p: Optional[np.ndarray], q: dict) -> SimpleNamespace:
+        """2. The frame reduced to about the map's resolution, and the map crop around the predicted footprint
+        (grown by the prior's sigmas)."""
+        import cv2
+
+        cfg, width, height, map_pts = self.cfg, view.width, view.height, view.map_pts
+        footprint_m = np.linalg.norm(view.ground[0] - view.ground[5])  # across the top row of the grid
         frame_gsd = footprint_m / (0.9 * (width - 1))
         scale = min(1.0, frame_gsd / self.gsd_m)  # template px per frame px
         scale = max(scale, cfg.template_min_side / min(width, height))
         tw, th = int(round(width * scale)), int(round(height * scale))
         img = frame_gray(frame)
         if img is None:
-            return FixResult(frame.t, None, f"cannot read the frame {frame.path}", q)
+            raise Refusal(f"cannot read the frame {frame.path}")
         T = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
         gx, gy = cv2.Sobel(T, cv2.CV_32F, 1, 0, ksize=3, scale=0.125), cv2.Sobel(T, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
         q["texture"] = round(float(np.mean(np.hypot(gx, gy))), 5)
         if q["texture"] < cfg.min_texture:
-            return FixResult(frame.t, None, "too little texture in the frame", q)
+            raise Refusal("too little texture in the frame")
         sx, sy = width / tw, height / th
         S_inv = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])  # template px -> frame px
         sigma_px = 0.0 if prior_cov_p is None else math.sqrt(max(float(np.trace(prior_cov_p[:2, :2])) / 2, 0.0))
@@ -159,15 +177,23 @@ class OrthoFrontEnd:
         mh, mw = self.map_gray.shape
         lo, hi = np.maximum(lo, 0), np.minimum(hi, [mw - 1, mh - 1])
         if np.any(hi - lo < 16):
-            return FixResult(frame.t, None, "the predicted footprint is outside the map", q)
-        crop = self.map_gray[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
-        crop_valid = self.map_valid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+            raise Refusal("the predicted footprint is outside the map")
         shift = np.array([[1, 0, -lo[0]], [0, 1, -lo[1]], [0, 0, 1.0]])
-        H0 = shift @ H_pred @ S_inv
+        return SimpleNamespace(T=T, S_inv=S_inv, shift=shift, H0=shift @ view.H_pred @ S_inv,
+                               crop=self.map_gray[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1],
+                               crop_valid=self.map_valid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1])
+
+    def _register(self, tpl: SimpleNamespace, q: dict) -> np.ndarray:
+        """The direct registration of the template to the crop (seeded by features when it does not settle),
+        gated; the homography frame px -> map px."""
+        import cv2
+
+        cfg, T, crop, crop_valid = self.cfg, tpl.T, tpl.crop, tpl.crop_valid
+        th, tw = T.shape
         rc = cfg.register
         levels = max(1, min(rc.levels, int(math.floor(math.log2(min(tw, th) / 20.0))) + 1))
         reg_cfg = RegisterConfig(**{**rc.__dict__, "levels": levels})
-        reg = register(T, crop, H0, image_mask=crop_valid, cfg=reg_cfg)
+        reg = register(T, crop, tpl.H0, image_mask=crop_valid, cfg=reg_cfg)
         if cfg.feature_seed and not settled(reg, cfg):
             # Beyond the direct basin (a prior far off): seed with features, then refine directly.
             H_seed, inliers = feature_homography(T, crop, "sift")
@@ -178,29 +204,36 @@ class OrthoFrontEnd:
         q.update(registration_iterations=reg.iterations, overlap=round(reg.overlap, 3),
                  residual=round(reg.residual_scale, 4) if np.isfinite(reg.residual_scale) else None)
         if reg.reason:
-            return FixResult(frame.t, None, f"registration failed: {reg.reason}", q)
+            raise Refusal(f"registration failed: {reg.reason}")
         q["last_step_px"] = round(reg.last_step_px, 4) if np.isfinite(reg.last_step_px) else None
         if not settled(reg, cfg):
-            return FixResult(frame.t, None, "registration did not converge", q)
+            raise Refusal("registration did not converge")
         if reg.overlap < cfg.min_overlap:
-            return FixResult(frame.t, None, f"overlap {reg.overlap:.2f} too small", q)
+            raise Refusal(f"overlap {reg.overlap:.2f} too small")
         Iw = cv2.warpPerspective(crop, reg.H, (tw, th), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
         corr = ncc(apply_photometric(reg.phi, Iw), T)
         q["ncc"] = round(corr, 3)
         if corr < cfg.min_ncc:
-            return FixResult(frame.t, None, f"correlation {corr:.2f} after the photometric map is too low", q)
-        H_frame_map = np.linalg.inv(shift) @ reg.H @ np.linalg.inv(S_inv)  # frame px -> map px
-        # 3. 2-D/3-D correspondences and PnP
+            raise Refusal(f"correlation {corr:.2f} after the photometric map is too low")
+        return np.linalg.inv(tpl.shift) @ reg.H @ np.linalg.inv(tpl.S_inv)
+
+    def _pose(self, frame, view: SimpleNamespace, H_frame_map: np.ndarray, prior_p_enu: np.ndarray,
+              prior_cov_p: Optional[np.ndarray], gate: bool, q: dict) -> FixResult:
+        """3. 2-D/3-D correspondences through the registered homography and the DEM, PnP with the gimbal's
+        attitude as a prior, the gates, the covariance."""
+        import cv2
+
+        cfg, K, width, height, R_enu_cam = self.cfg, view.K, view.width, view.height, view.R_enu_cam
         gu, gv = np.meshgrid(np.linspace(0.08, 0.92, 8) * (width - 1), np.linspace(0.08, 0.92, 6) * (height - 1))
         uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
         mp = cv2.perspectiveTransform(uv[None].astype(np.float64), H_frame_map)[0]
         X = self._enu_of_map_px(mp)
         corners = np.array([[[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]]], np.float64)
         area_reg = _quad_area(cv2.perspectiveTransform(corners, H_frame_map)[0])
-        area_pred = _quad_area(cv2.perspectiveTransform(corners, H_pred)[0])
+        area_pred = _quad_area(cv2.perspectiveTransform(corners, view.H_pred)[0])
         q["scale_change"] = round(math.sqrt(area_reg / area_pred) - 1.0, 4)
         if abs(q["scale_change"]) > cfg.max_scale_change:
-            return FixResult(frame.t, None, f"implausible scale change {q['scale_change']:+.2f} against the prediction", q)
+            raise Refusal(f"implausible scale change {q['scale_change']:+.2f} against the prediction")
         frame_px_per_map_px = math.sqrt((width - 1) * (height - 1) / area_reg)
         origin = X.mean(axis=0)
         obj = (X - origin).astype(np.float64)
@@ -211,7 +244,7 @@ class OrthoFrontEnd:
                                                              math.radians(cfg.gimbal_sigma_deg),
                                                              cfg.reg_sigma_map_px * frame_px_per_map_px)
         if rvec is None:
-            return FixResult(frame.t, None, "PnP failed", q)
+            raise Refusal("PnP failed")
         R_cam_enu = cv2.Rodrigues(rvec)[0]
         C = -R_cam_enu.T @ tvec + origin
         dR = R_cam_enu @ R_enu_cam
@@ -219,7 +252,7 @@ class OrthoFrontEnd:
         q["attitude_vs_gimbal_deg"] = round(att_err, 3)
         q["reprojection_rms_px"] = round(rms, 4)
         if att_err > cfg.max_attitude_deg:
-            return FixResult(frame.t, None, f"PnP attitude {att_err:.1f} deg from the gimbal's", q)
+            raise Refusal(f"PnP attitude {att_err:.1f} deg from the gimbal's")
         cov_C = with_floors(camera_position_covariance(cov_pose, R_cam_enu, tvec), cfg, q)
         return gated(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q)
 

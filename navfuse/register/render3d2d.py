@@ -194,6 +194,22 @@ def pnp_pose(X_enu: np.ndarray, uv: np.ndarray, K: np.ndarray, R_start: np.ndarr
     return PnpSolution(R, -R @ tvec + origin, len(inl), rms, rvec, tvec, cov_x, origin)
 
 
+def _correspondences(uv_s: np.ndarray, H: np.ndarray, r, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """2-D/3-D: frame grid -> prediction pixel (through ``H``) -> the prediction's ENU point there; and which
+    of them lie inside the prediction, on measured terrain away from depth edges."""
+    import cv2
+
+    hs, ws = mask.shape
+    xy = cv2.perspectiveTransform(uv_s[None], H)[0].astype(np.float32)
+    pts = r.points_enu().astype(np.float32)
+    X = cv2.remap(pts, xy[:, 0], xy[:, 1], cv2.INTER_LINEAR, borderValue=(np.nan,) * 3).reshape(-1, 3)
+    xi, yi = np.round(xy[:, 0]).astype(int), np.round(xy[:, 1]).astype(int)
+    inside = (xi >= 0) & (xi < ws) & (yi >= 0) & (yi < hs)
+    use = inside & np.isfinite(X).all(axis=1)
+    use[inside] &= mask[yi[inside], xi[inside]]
+    return X, use
+
+
 class RenderFrontEnd:
     """Registers frames to renderings of the world's reference terrain; never uses the truth terrain."""
 
@@ -266,14 +282,7 @@ class RenderFrontEnd:
             if why:
                 return FixResult(frame.t, None, why, q)
             t2 = time.perf_counter()
-            # 2-D/3-D: frame grid -> prediction pixel -> the prediction's ENU point there
-            xy = cv2.perspectiveTransform(uv_s[None], reg.H)[0].astype(np.float32)
-            pts = r.points_enu().astype(np.float32)
-            X = cv2.remap(pts, xy[:, 0], xy[:, 1], cv2.INTER_LINEAR, borderValue=(np.nan,) * 3).reshape(-1, 3)
-            xi, yi = np.round(xy[:, 0]).astype(int), np.round(xy[:, 1]).astype(int)
-            inside = (xi >= 0) & (xi < ws) & (yi >= 0) & (yi < hs)
-            use = inside & np.isfinite(X).all(axis=1)
-            use[inside] &= mask[yi[inside], xi[inside]]
+            X, use = _correspondences(uv_s, reg.H, r, mask)
             if use.sum() < cfg.min_inliers:
                 return FixResult(frame.t, None, f"only {use.sum()} correspondences on measured terrain", q)
             sol = pnp_pose(X[use], uv_full[use], K, R_cur, p_cur, R0, math.radians(cfg.attitude_sigma_deg),
@@ -290,13 +299,19 @@ class RenderFrontEnd:
             if step < cfg.converged_m:
                 break
         q["ms"] = {k: round(v, 2) for k, v in ms.items()}
+        return self._judge(frame, sol, R0, prior_p_enu, prior_cov_p, gate, q)
+
+    def _judge(self, frame, sol: "PnpSolution", R0: np.ndarray, prior_p_enu: np.ndarray,
+               prior_cov_p: Optional[np.ndarray], gate: bool, q: dict) -> FixResult:
+        """The last pass's pose through the reprojection and attitude gates, with its covariance."""
+        cfg = self.cfg
         q["reprojection_rms_px"] = round(sol.rms_px, 4)
         if sol.rms_px > cfg.max_reprojection_px:
             # Relief the homography between the frame and the prediction cannot follow (a steep valley
             # seen from close): the pose it gives is biased, and its covariance does not know it.
             return FixResult(frame.t, None, f"reprojection RMS {sol.rms_px:.1f} px: more relief than one warp "
                                              f"follows", q)
-        dR = R0.T @ R_cur
+        dR = R0.T @ sol.R_enu_cam
         att = math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
         q["attitude_vs_prior_deg"] = round(att, 3)
         if att > cfg.max_attitude_deg:
@@ -304,8 +319,8 @@ class RenderFrontEnd:
         cov_C = with_floors(camera_position_covariance(sol.cov_x, sol.R_enu_cam.T, sol.tvec), cfg, q)
         T_enu_cam, cov_T = pose_covariance_T_enu_cam(sol.rvec, sol.tvec, sol.cov_x, sol.origin)
         camera_fix = PoseFix(frame.t, T_enu_cam, cov_T, SOURCE, q)
-        return gated(frame.t, PoseFix(frame.t, p_cur, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q,
-                     camera_fix)
+        return gated(frame.t, PoseFix(frame.t, sol.p_enu, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg,
+                     q, camera_fix)
 
     def _prior_is_tight(self, prior_cov_p: Optional[np.ndarray], r, Ks: np.ndarray) -> bool:
         """True when 3 sigma of the prior position moves the view by less than ``direct_basin_px``."""

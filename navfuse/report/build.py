@@ -10,8 +10,16 @@ import numpy as np
 from navfuse.report import metrics as m
 from navfuse.report import plots
 from navfuse.report.html import page
-from navfuse.report.runio import (Run, Track, load_fixes, load_innovations, load_run, reference_from_csv,
-                                  reference_from_log)
+from navfuse.report.runio import (
+    Run,
+    Track,
+    load_fixes,
+    load_innovations,
+    load_run,
+    reference_from_csv,
+    reference_from_log,
+)
+from navfuse.terrain.world import load_world
 
 COLUMNS = [("run", "run"), ("estimator", "estimator"), ("h_rmse", "horizontal RMSE (m)"), ("cep50", "CEP50 (m)"),
            ("cep95", "CEP95 (m)"), ("h_max", "max (m)"), ("v_rmse", "vertical RMSE (m)"),
@@ -67,7 +75,6 @@ def _background(run: Run, ref: Optional[Track] = None):
     w = run.config.get("world")
     if not w or not w.get("manifest") or not Path(w["manifest"]).is_file():
         return None
-    from navfuse.terrain.world import load_world
 
     try:
         world = load_world(w["manifest"])

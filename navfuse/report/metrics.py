@@ -23,7 +23,6 @@ import numpy as np
 from navfuse.stats import chi2_quantile
 
 
-
 def interp_positions(t_src: np.ndarray, p_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
     """Linear interpolation of ``p_src`` at ``t_query``; NaN outside ``t_src``'s span."""
     t_src = np.asarray(t_src, dtype=float)

@@ -11,6 +11,9 @@ from typing import Optional
 import numpy as np
 
 from navfuse.geo import LocalFrame
+from navfuse.gnss.attacks import apply_attacks, parse_spec
+from navfuse.io.mavlink import LogReader
+from navfuse.types import GnssFix, OnboardEstimate, Truth
 
 
 class RunError(ValueError):
@@ -102,9 +105,6 @@ def load_run(run_dir) -> Run:
 
 def reference_from_log(run: Run) -> tuple[Optional[Track], Optional[Track], str]:
     """``(reference, gnss_as_received, label)`` from the run's log: Truth, else the onboard estimate."""
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
-    from navfuse.io.mavlink import LogReader
-    from navfuse.types import GnssFix, OnboardEstimate, Truth
 
     log = run.config.get("log")
     if not log or not Path(log).is_file():

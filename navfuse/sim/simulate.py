@@ -19,9 +19,11 @@ from typing import Optional
 import numpy as np
 
 from navfuse.geo import R_enu_cam_of_gimbal
-from navfuse.sim import flight as F
-from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
 from navfuse.io.route import Route, Target, read_route, read_targets
+from navfuse.sim import flight as F
+from navfuse.sim import writer
+from navfuse.sim.camera import CameraModel, SensorLook, SensorLookState
+from navfuse.sim.writer import enu_to_lla_arrays
 from navfuse.terrain.world import World, load_world
 
 FRAME_CODES = {"amsl": 0, "relative": 3, "terrain": 10}
@@ -110,8 +112,6 @@ class Simulation:
 
     @cached_property
     def truth_lla(self):
-        from navfuse.sim.writer import enu_to_lla_arrays
-
         return enu_to_lla_arrays(self.world.frame, self.traj.p_enu)
 
     def synthesize(self) -> None:
@@ -220,7 +220,6 @@ def simulate(cfg: SimConfig, out_dir, world: Optional[World] = None, progress: O
 
     import cv2
 
-    from navfuse.sim import writer
 
     t_start = time.perf_counter()
     out = Path(out_dir)

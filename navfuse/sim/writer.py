@@ -35,6 +35,7 @@ import heapq
 import json
 import math
 from pathlib import Path
+
 import numpy as np
 
 from navfuse.geo import R_ENU_NED, R_to_euler_zyx, R_to_quat
@@ -61,61 +62,70 @@ def _frd_rpy(R_enu_frd: np.ndarray) -> tuple[float, float, float]:
     return R_to_euler_zyx(R_ENU_NED @ R_enu_frd)
 
 
-def write_tlog(path, sim) -> dict:
-    """The .tlog of a ``Simulation`` result; returns message counts per type."""
-    w = TlogWriter(path, sysid=1, compid=1)
-    L = w.mavlink
-    mav, gimbal = w.mav, w.sender(1, GIMBAL_COMPID)
-    tr, frame = sim.traj, sim.world.frame
-    dt = float(tr.t[1] - tr.t[0])
-    lat, lon, alt = sim.truth_lla
-    counts: dict[str, int] = {}
-    vtype = L.MAV_TYPE_FIXED_WING if sim.vehicle == "fixedwing" else L.MAV_TYPE_QUADROTOR
+class _TlogStreams:
+    """The simulated flight's MAVLink messages, one time-ordered generator of ``(t, msg, sender)`` per kind."""
 
+    def __init__(self, sim, w):
+        L = w.mavlink
+        tr = sim.traj
+        lat, lon, alt = sim.truth_lla
+        vtype = L.MAV_TYPE_FIXED_WING if sim.vehicle == "fixedwing" else L.MAV_TYPE_QUADROTOR
+        self.L, self.mav, self.gimbal, self.sim, self.tr, self.frame = \
+            L, w.mav, w.sender(1, GIMBAL_COMPID), sim, tr, sim.world.frame
+        self.dt, self.lat, self.lon, self.alt, self.vtype = float(tr.t[1] - tr.t[0]), lat, lon, alt, vtype
+
+    @staticmethod
     def boot_us(t):
         return int(round((t + BOOT_OFFSET_S) * 1e6))
 
+    @staticmethod
     def boot_ms(t):
         return int(round((t + BOOT_OFFSET_S) * 1e3))
 
-    def heartbeats():
+    def heartbeats(self):
+        L, mav, tr, vtype = self.L, self.mav, self.tr, self.vtype
         for t in np.arange(0.0, tr.t[-1] + 1e-9, 1.0):
             yield t, mav.heartbeat_encode(vtype, L.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                           L.MAV_MODE_FLAG_SAFETY_ARMED | L.MAV_MODE_FLAG_AUTO_ENABLED, 10,
                                           L.MAV_STATE_ACTIVE), mav
-            yield t, mav.system_time_encode(int(round((UNIX_EPOCH0_S + t + BOOT_OFFSET_S) * 1e6)), boot_ms(t)), mav
+            yield t, mav.system_time_encode(int(round((UNIX_EPOCH0_S + t + BOOT_OFFSET_S) * 1e6)), self.boot_ms(t)), mav
 
-    def mission():
+    def mission(self):
+        mav, sim = self.mav, self.sim
         items = sim.route_items
         for seq, (cmd, frm, la, lo, al) in enumerate(items):
             yield 0.05, mav.mission_item_int_encode(255, 0, seq, frm, cmd, 0, 1, 0, 0, 0, 0,
                                                    int(round(la * 1e7)), int(round(lo * 1e7)), float(al)), mav
 
-    def imu():
+    def imu(self):
+        mav, sim = self.mav, self.sim
         s = sim.imu
         for k in range(len(s.t)):
             a, g = s.accel_mps2[k], s.gyro_radps[k]
-            yield s.t[k], mav.highres_imu_encode(boot_us(s.t[k]), a[0], a[1], a[2], g[0], g[1], g[2],
+            yield s.t[k], mav.highres_imu_encode(self.boot_us(s.t[k]), a[0], a[1], a[2], g[0], g[1], g[2],
                                                  0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 25.0, 0x3F, 0), mav
 
-    def gnss():
+    def gnss(self):
+        L, mav, sim, frame = self.L, self.mav, self.sim, self.frame
         g = sim.gnss
         glat, glon, galt = enu_to_lla_arrays(frame, g.p_enu)
         for k in range(len(g.t)):
             vn, ve = g.v_enu[k, 1], g.v_enu[k, 0]
             course = math.degrees(math.atan2(ve, vn)) % 360.0
             yield g.t[k], mav.gps_raw_int_encode(
-                boot_us(g.t[k]), L.GPS_FIX_TYPE_3D_FIX, int(round(glat[k] * 1e7)), int(round(glon[k] * 1e7)),
+                self.boot_us(g.t[k]), L.GPS_FIX_TYPE_3D_FIX, int(round(glat[k] * 1e7)), int(round(glon[k] * 1e7)),
                 int(round(galt[k] * 1e3)), 80, 120, int(round(math.hypot(vn, ve) * 100)),
                 int(round(course * 100)) % 36000, int(g.n_sats[k]), int(round(galt[k] * 1e3)),
                 int(round(g.h_acc_m[k] * 1e3)), int(round(g.v_acc_m[k] * 1e3)),
                 int(round(g.vel_acc_mps[k] * 1e3)), 0, 0), mav
 
-    def baro():
+    def baro(self):
+        mav, sim = self.mav, self.sim
         for t, p in zip(*sim.baro):
-            yield t, mav.scaled_pressure_encode(boot_ms(t), float(p), 0.0, 2000, 0), mav
+            yield t, mav.scaled_pressure_encode(self.boot_ms(t), float(p), 0.0, 2000, 0), mav
 
-    def states():
+    def states(self):
+        mav, sim, tr, dt, lat, lon, alt = self.mav, self.sim, self.tr, self.dt, self.lat, self.lon, self.alt
         e_att, e_gpi, e_sim = (_every(dt, RATES_HZ[k]) for k in ("ATTITUDE", "GLOBAL_POSITION_INT", "SIM_STATE"))
         step = math.gcd(e_att, math.gcd(e_gpi, e_sim))
         v_ned = tr.v_enu[:, [1, 0, 2]] * [1, 1, -1]
@@ -125,10 +135,10 @@ def write_tlog(path, sim) -> dict:
                 roll, pitch, yaw = _frd_rpy(tr.R_enu_frd[k])
             if k % e_att == 0:
                 w_b = sim.body_rate_at(k)
-                yield t, mav.attitude_encode(boot_ms(t), roll, pitch, yaw, w_b[0], w_b[1], w_b[2]), mav
+                yield t, mav.attitude_encode(self.boot_ms(t), roll, pitch, yaw, w_b[0], w_b[1], w_b[2]), mav
             if k % e_gpi == 0:
                 yield t, mav.global_position_int_encode(
-                    boot_ms(t), int(round(lat[k] * 1e7)), int(round(lon[k] * 1e7)), int(round(alt[k] * 1e3)),
+                    self.boot_ms(t), int(round(lat[k] * 1e7)), int(round(lon[k] * 1e7)), int(round(alt[k] * 1e3)),
                     int(round((alt[k] - sim.home_alt_m) * 1e3)), int(round(v_ned[k, 0] * 100)),
                     int(round(v_ned[k, 1] * 100)), int(round(v_ned[k, 2] * 100)),
                     int(round(math.degrees(yaw) % 360.0 * 100)) % 36000), mav
@@ -140,28 +150,39 @@ def write_tlog(path, sim) -> dict:
                     v_ned[k, 0], v_ned[k, 1], v_ned[k, 2],
                     int(round(lat[k] * 1e7)), int(round(lon[k] * 1e7))), mav
 
-    def gimbal_msgs():
+    def gimbal_msgs(self):
+        L, gimbal, sim = self.L, self.gimbal, self.sim
         flags = L.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME | L.GIMBAL_DEVICE_FLAGS_YAW_LOCK
         for t, R_ned_gimbal in sim.gimbal_series():
             q = R_to_quat(R_ned_gimbal)
             yield t, gimbal.gimbal_device_attitude_status_encode(
-                0, 0, boot_ms(t), flags, [float(x) for x in q], math.nan, math.nan, math.nan, 0), gimbal
+                0, 0, self.boot_ms(t), flags, [float(x) for x in q], math.nan, math.nan, math.nan, 0), gimbal
 
-    def camera_feedback():
+    def camera_feedback(self):
+        mav, sim, tr, lat, lon, alt = self.mav, self.sim, self.tr, self.lat, self.lon, self.alt
         for i, fr in enumerate(sim.frames):
             k = fr["k"]
             roll, pitch, yaw = _frd_rpy(tr.R_enu_frd[k])
             yield fr["t"], mav.camera_feedback_encode(
-                boot_us(fr["t"]), 0, 0, i, int(round(lat[k] * 1e7)), int(round(lon[k] * 1e7)), float(alt[k]),
+                self.boot_us(fr["t"]), 0, 0, i, int(round(lat[k] * 1e7)), int(round(lon[k] * 1e7)), float(alt[k]),
                 float(alt[k] - sim.home_alt_m), math.degrees(roll), math.degrees(pitch), math.degrees(yaw),
                 float(sim.camera.K[0, 0]), 0, i + 1), mav
 
-    streams = [mission(), heartbeats(), imu(), gnss(), baro(), states(), gimbal_msgs(), camera_feedback()]
+    def all(self) -> list:
+        return [self.mission(), self.heartbeats(), self.imu(), self.gnss(), self.baro(), self.states(),
+                self.gimbal_msgs(), self.camera_feedback()]
+
+
+def write_tlog(path, sim) -> dict:
+    """The .tlog of a ``Simulation`` result; returns message counts per type."""
+    w = TlogWriter(path, sysid=1, compid=1)
+    counts: dict[str, int] = {}
+
     def keyed(i, stream):  # (time, stream, position) orders ties deterministically
         for n, (t, msg, snd) in enumerate(stream):
             yield t, i, n, msg, snd
 
-    merged = heapq.merge(*[keyed(i, s) for i, s in enumerate(streams)])
+    merged = heapq.merge(*[keyed(i, s) for i, s in enumerate(_TlogStreams(sim, w).all())])
     with w:
         for t, _, _, msg, snd in merged:
             w.write(msg, UNIX_EPOCH0_S + t + BOOT_OFFSET_S, sender=snd)

@@ -123,6 +123,8 @@ class World:
 
 def textured_renderer(dem: Dem, frame: LocalFrame, ortho: Optional[Orthophoto]):
     """A ``TerrainRenderer`` of a DEM's mesh, texture read from ``ortho``, void cells never hit as terrain."""
+    # Optional heavy dependency: terrain.render loads Open3D, which a replay or a report without camera
+    # frames never needs (only the renderers and the occlusion rays do).
     from navfuse.terrain.render import TerrainRenderer
 
     vertices, triangles, _ = dem.mesh(frame)

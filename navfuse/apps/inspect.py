@@ -1,0 +1,37 @@
+"""``navfuse inspect LOG``: message types, rates, duration, sensors found, warnings."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from navfuse.apps.common import warn_damage
+from navfuse.console import progress_bar
+from navfuse.io.inspect import format_summary, summarize
+from navfuse.io.mavlink import LogError
+
+
+def command(args) -> int:
+    path = args.log
+    size = os.path.getsize(path) if os.path.isfile(path) else 0
+    with progress_bar(size, "inspect") as progress:
+        summary = summarize(path, progress=progress, sysid=args.sysid)
+    if sum(m["count"] for m in summary["messages"].values()) == 0:
+        raise LogError(path, f"no complete message found ({summary['skipped_bytes']} bytes, all skipped)")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary))
+    warn_damage(path, summary["warnings"], summary["skipped_bytes"])
+    if summary["sensors"]["imu"] is None:
+        print(f"navfuse: error: {path}: no IMU messages found; the log cannot be navigated", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("inspect", help="message types, rates, duration and sensors of a log")
+    sp.add_argument("log", help=".tlog, DataFlash .bin/.log or PX4 .px4log")
+    sp.add_argument("--json", action="store_true", help="print JSON instead of text")
+    sp.add_argument("--sysid", type=int, default=None, help="vehicle system id in a multi-vehicle tlog")
+    sp.set_defaults(func=command)

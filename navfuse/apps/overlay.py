@@ -1,0 +1,32 @@
+"""``navfuse overlay RUN_DIR --out FILE.mp4``: the AR video of a run."""
+from __future__ import annotations
+
+from navfuse.ar.run_overlay import OverlayError, overlay_run
+from navfuse.console import UsageError, interactive
+from navfuse.io.frames import FramesError
+from navfuse.io.route import RouteError
+from navfuse.report.runio import RunError
+from navfuse.terrain.dem import TerrainError
+
+
+def command(args) -> int:
+    try:
+        result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=interactive(),
+                             route_file=args.route, targets_file=args.targets, klv_out=args.klv_out)
+    except (OverlayError, FramesError, TerrainError, RouteError, RunError) as e:
+        raise UsageError(str(e)) from None
+    print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
+          f"per frame; primitives in {result['primitives']}; stills: {', '.join(st['path'] for st in result['stills'])}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)")
+    sp.add_argument("run_dir")
+    sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
+    sp.add_argument("--frames", help="frames.csv or its directory, or a video with its sidecar (default: the run's own)")
+    sp.add_argument("--stills", type=int, default=4, help="PNG stills to write (default 4)")
+    sp.add_argument("--route", help="QGC .plan, WPL 110 or JSON waypoints (default: the world's, else the log's)")
+    sp.add_argument("--targets", help="GeoJSON targets (default: the world's)")
+    sp.add_argument("--klv-out", help="also write one MISB ST 0601 KLV packet per frame to this file")
+    sp.set_defaults(func=command)

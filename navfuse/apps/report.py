@@ -1,0 +1,31 @@
+"""``navfuse report RUN_DIR --out DIR``: the accuracy report (HTML + JSON) of a run directory."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from navfuse.console import UsageError
+from navfuse.report.build import build_report
+from navfuse.report.runio import RunError
+
+
+def command(args) -> int:
+    try:
+        result = build_report(args.run_dir, args.out, args.truth, tuple(args.vs or ()))
+    except RunError as e:
+        raise UsageError(str(e)) from None
+    print(f"reference: {result['reference']}")
+    for r in result["runs"]:
+        h = r.get("h_rmse")
+        print(f"  {r['run']:<24} {r['estimator']:<8} horizontal RMSE "
+              + (f"{h:.2f} m, CEP95 {r['cep95']:.2f} m" if h is not None else "-"))
+    print(f"written: {Path(args.out) / 'report.html'}, {Path(args.out) / 'report.json'}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("report", help="accuracy report (HTML + JSON) of a run directory")
+    sp.add_argument("run_dir")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--truth", help="truth CSV (t,lat,lon,alt,...); default: the log's truth or onboard estimate")
+    sp.add_argument("--vs", action="append", metavar="RUN_DIR", help="another run to compare (repeatable)")
+    sp.set_defaults(func=command)

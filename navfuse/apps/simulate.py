@@ -1,0 +1,55 @@
+"""``navfuse simulate``: a flight over a real world, as a MAVLink log with frames and truth."""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from navfuse.console import UsageError, interactive
+from navfuse.io.route import RouteError
+from navfuse.sim.camera import CameraModel
+from navfuse.sim.simulate import SimConfig, SimError, simulate
+from navfuse.terrain.dem import TerrainError
+
+
+def command(args) -> int:
+    try:
+        width, height = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must be WIDTHxHEIGHT, e.g. 640x480, not {args.size!r}") from None
+    cfg = SimConfig(world=args.world, route=args.route, targets=args.targets, vehicle=args.vehicle,
+                    imu_grade=args.imu_grade, duration_s=args.duration, seed=args.seed, gimbal=args.gimbal,
+                    frames=not args.no_frames,
+                    camera=CameraModel(width, height, args.hfov, args.fps))
+    if args.motion_blur:
+        cfg.look = replace(cfg.look, motion_blur=True)
+    try:
+        s = simulate(cfg, args.out, progress=interactive())
+    except (SimError, RouteError, TerrainError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    out = Path(args.out)
+    print(f"simulated {args.duration:.0f} s of {args.vehicle} flight over {s['world']['name']}: "
+          f"{s['distance_m'] / 1000:.1f} km, {s['frames']} frames, "
+          f"{s['height_above_truth_terrain_m']['min']:.0f}-{s['height_above_truth_terrain_m']['max']:.0f} m "
+          f"above the terrain, in {s['timings']['total_s']:.1f} s")
+    print(f"written: {out / 'flight.tlog'}, {out / 'truth.csv'}, {out / 'frames.csv'}, {out / 'frames'}/, "
+          f"{out / 'world.json'}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("simulate", help="a flight over a real world, as a MAVLink log with frames and truth")
+    sp.add_argument("--world", help="directory with world.json (default: the bundled Swellendam world)")
+    sp.add_argument("--route", help="QGC .plan, QGC WPL 110 or JSON waypoints (default: the world's route)")
+    sp.add_argument("--targets", help="GeoJSON points (default: the world's targets)")
+    sp.add_argument("--vehicle", choices=["fixedwing", "multirotor"], default="fixedwing")
+    sp.add_argument("--imu-grade", default="consumer", help="perfect, consumer, industrial or tactical")
+    sp.add_argument("--duration", type=float, default=600.0, help="seconds of flight (default 600)")
+    sp.add_argument("--seed", type=int, default=1)
+    sp.add_argument("--gimbal", default="auto", help="auto, nadir, oblique, track, or nadir:60,oblique:30,...")
+    sp.add_argument("--fps", type=float, default=2.0, help="camera frames per second (default 2)")
+    sp.add_argument("--size", default="640x480", help="frame size WIDTHxHEIGHT")
+    sp.add_argument("--hfov", type=float, default=60.0, help="horizontal field of view, degrees")
+    sp.add_argument("--motion-blur", action="store_true", help="blur frames along their image motion")
+    sp.add_argument("--no-frames", action="store_true", help="sensors and truth only")
+    sp.add_argument("--out", default="sim-out", help="output directory (default ./sim-out)")
+    sp.set_defaults(func=command)

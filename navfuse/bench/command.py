@@ -1,0 +1,106 @@
+"""``navfuse bench NAME``: the benchmarks on real data, one subcommand each with its own options.
+
+Every benchmark prints its result as JSON (and writes it to ``--json FILE``);
+the measurement itself lives in :mod:`navfuse.bench` (pure of the command line).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from navfuse.apps.common import attacks_of, world_or_none
+from navfuse.bench.ar import run_ar_klv
+from navfuse.bench.ar_sim import run_ar_sim
+from navfuse.bench.kitti import run_kitti, run_kitti_spoof
+from navfuse.bench.quadrotor import run_quadrotor
+from navfuse.bench.register import run_register_bench
+from navfuse.bench.render import run as run_render_bench
+from navfuse.console import UsageError, interactive
+
+
+def kitti(args) -> dict:
+    if not args.spoof:
+        return run_kitti(args.gps_every)
+    attacks_of(args.spoof)  # a malformed spec fails before minutes of work
+    if args.gps_every != 1:
+        raise UsageError("bench kitti --spoof scores 1 Hz GPS (the issue's setting): drop --gps-every")
+
+    def show(a):
+        if interactive():
+            d = "not detected" if a["detect_delay_s"] is None else f"detected after {a['detect_delay_s']:.1f} s"
+            print(f"  {a['spec']}: {d}, max error in window {a['max_error_in_window_m']:.1f} m "
+                  f"(dead reckoning {a['dr_max_error_in_window_m']:.1f} m)", file=sys.stderr)
+
+    return run_kitti_spoof(args.spoof, progress=show)
+
+
+def register(args) -> dict:
+    def show(cell):
+        if interactive():
+            print(f"  {cell['image']:<10} {cell['photometric']:<8} sigma {cell['sigma']:>2} "
+                  f"{cell['method']:<12} mce {cell['mce_px']:.4f} px success {cell['success']:.2f} "
+                  f"{cell['time_ms']:.0f} ms", file=sys.stderr)
+
+    return run_register_bench(trials=args.trials, progress=show)
+
+
+def render(args) -> dict:
+    return run_render_bench(trials=args.trials, seed=args.seed, world=world_or_none(args.world),
+                            progress=interactive())
+
+
+def ar(args) -> dict:
+    if not os.path.isfile(args.klv):
+        raise UsageError(f"{args.klv}: no such file")
+    result = run_ar_klv(args.klv)
+    if not args.no_sim:
+        work = args.work or tempfile.mkdtemp(prefix="navfuse-bench-ar-")
+        result.update(run_ar_sim(work, args.duration))
+        result["sim_work_dir"] = str(work)
+    return result
+
+
+def quadrotor(args) -> dict:
+    return run_quadrotor(args.gt, args.imu, args.deny_after)
+
+
+def command(args) -> int:
+    result = args.bench(args)
+    text = json.dumps(result, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register, render)")
+    benches = sp.add_subparsers(dest="what", required=True, metavar="NAME")
+
+    def bench(name: str, run, help_text: str):
+        b = benches.add_parser(name, help=help_text)
+        b.add_argument("--json", help="write the result here too")
+        b.set_defaults(func=command, bench=run)
+        return b
+
+    b = bench("kitti", kitti, "real KITTI IMU + GPS from the gtsam wheel: online accuracy, GNSS integrity")
+    b.add_argument("--gps-every", type=int, default=1, help="use 1 GPS fix in N, the others held out (default 1)")
+    b.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario to score (repeatable)")
+    b = bench("quadrotor", quadrotor, "a real quadrotor flight with RTK truth, GNSS denied")
+    b.add_argument("--gt", required=True, help="truth CSV")
+    b.add_argument("--imu", required=True, help="IMU CSV")
+    b.add_argument("--deny-after", type=float, default=None, metavar="S", help="GNSS denied after S seconds")
+    b = bench("ar", ar, "the camera chain against real MISB KLV; the overlay on a simulated flight")
+    b.add_argument("--klv", required=True, help="MISB ST 0601 KLV file (frame centre and corners recomputed)")
+    b.add_argument("--no-sim", action="store_true", help="the KLV check only, not the simulated flight")
+    b.add_argument("--duration", type=float, default=180.0, help="seconds of simulated flight (default 180)")
+    b.add_argument("--work", help="directory for the simulated flight and its runs (default: a temp dir)")
+    b = bench("register", register, "the thesis's registration protocol, 5 methods")
+    b.add_argument("--trials", type=int, default=8, help="trials per cell (default 8)")
+    b = bench("render", render, "the rendering front end over the mountains")
+    b.add_argument("--trials", type=int, default=100, help="poses (default 100)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the poses and prior errors (default 0)")
+    b.add_argument("--world", help="world directory (default: the bundled Swellendam world)")
