@@ -132,7 +132,7 @@ def test_recovery_between_keyframes_keeps_the_motion_since_the_last_one():
         nav.step(r)
         if t_reset is None and not isinstance(r, GnssFix) and r.t > 20.5:
             before = nav.predict(r.t)
-            assert r.t - nav._kf.t > 0.4  # half a keyframe interval travelled: 7 m
+            assert r.t - nav._graph.kf.t > 0.4  # half a keyframe interval travelled: 7 m
             nav.soften(r.t, "test")
             after = nav.predict(r.t)
             t_reset = r.t

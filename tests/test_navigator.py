@@ -166,7 +166,7 @@ def test_smoother_failure_resets_and_continues():
     for r in recs:
         nav.step(r)
         if nav.mode == "running" and not armed["done"] and r.t > 20.0:
-            nav._smoother = _FailOnce(nav._smoother)
+            nav._graph.smoother = _FailOnce(nav._graph.smoother)
             armed["done"] = True
         n += 1
     assert nav.counters["smoother_resets"] == 1
@@ -245,7 +245,7 @@ def test_still_period_gives_the_gyro_bias():
     for r in recs:
         nav.step(r)
         if b0 is None and nav.mode == "running":
-            b0 = np.asarray(nav._kf.bias.gyroscope())
+            b0 = np.asarray(nav._graph.kf.bias.gyroscope())
     init = [e for e in nav.events if e["kind"] == "initialised"]
     assert init and "still period" in init[0]["detail"]
     measured = np.array(json.loads(init[0]["detail"].split("still period ")[1].split(" rad/s")[0]))

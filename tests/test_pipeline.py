@@ -24,8 +24,6 @@ from navfuse.terrain.world import load_world
 from fixsource_truth import TruthFix, TruthFixConfig
 
 PACKAGE = Path(__file__).resolve().parents[1] / "navfuse"
-# Still over the size limits (issue 19 open): each of these to be split, and then removed from here.
-NOT_YET_SPLIT = ["navfuse/fusion/navigator.py Navigator"]
 
 
 def _changed_config(tmp_path) -> Path:
@@ -172,7 +170,7 @@ def test_no_class_over_400_lines_no_function_over_80():
             if isinstance(node, ast.ClassDef) and n > 400 or \
                     isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and n > 80:
                 big.append(f"{f.relative_to(PACKAGE.parent)} {node.name}")
-    assert sorted(big) == sorted(NOT_YET_SPLIT), big
+    assert not big, big
 
 
 def test_every_package_has_its_init():

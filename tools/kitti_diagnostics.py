@@ -25,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from navfuse.bench.kitti import kitti_config  # noqa: E402
 from navfuse.bench.online import run_online, summarize_online  # noqa: E402
 from navfuse.fusion.imu import preint_params  # noqa: E402
-from navfuse.fusion.navigator import B, Navigator, V, X  # noqa: E402
+from navfuse.fusion.navigator import Navigator  # noqa: E402
+from navfuse.fusion.smoother import B, V, X  # noqa: E402
 from navfuse.io.datasets import read_kitti  # noqa: E402
 
 
@@ -41,7 +42,7 @@ def dr_from_smoothed(ds, horizon_fixes: int = 9) -> dict:
     nav = Navigator(cfg, frame=ds.frame)
     for r in ds.stream():
         nav.step(r)
-    est = nav._smoother.calculateEstimate()
+    est = nav._graph.smoother.sm.calculateEstimate()
     key_t = {k: v[0] for k, v in nav._estimate_cache.items() if isinstance(v, tuple)}
     gt = np.array([g.t for g in ds.gnss])
     gp = ds.frame.lla_to_enu([g.lat_deg for g in ds.gnss], [g.lon_deg for g in ds.gnss], [g.alt_m for g in ds.gnss])

@@ -1,43 +1,40 @@
 """The Navigator: a GTSAM fixed-lag smoother over IMU, GNSS, barometer and pose fixes.
 
+Keyframes and the smoother are :mod:`navfuse.fusion.smoother`'s; the IMU
+propagation between them and its covariance :mod:`navfuse.fusion.propagation`'s;
+the receiver velocity's gate :mod:`navfuse.gnss.velocity`'s; the output's glide
+after a re-admission :mod:`navfuse.fusion.glide`'s. This module decides what
+each measurement does.
+
 State and graph
 ---------------
-Keyframes ``k`` carry ``X(k)`` (gtsam ``Pose3`` T_enu_body), ``V(k)`` (velocity,
-ENU, m/s) and ``B(k)`` (accelerometer and gyro biases), plus ``Z(k)`` (the
-barometer's offset, m) once the log has a barometer. Consecutive keyframes are
-tied by a ``CombinedImuFactor`` (IMU preintegrated between them; bias random
-walk scaled by the real interval, see :mod:`navfuse.fusion.imu`). A keyframe is
-made at every GNSS fix (at most ``keyframe_max_hz``), at every pose fix, and at
-least every ``1 / keyframe_min_hz`` seconds. A new keyframe's initial value is
-the IMU prediction from the previous one, never the measurement, so a robust
-kernel later sees the real residual.
+Consecutive keyframes are tied by a ``CombinedImuFactor`` (IMU preintegrated
+between them; bias random walk scaled by the real interval, see
+:mod:`navfuse.fusion.imu`). A keyframe is made at every GNSS fix (at most
+``keyframe_max_hz``), at every pose fix, and at least every
+``1 / keyframe_min_hz`` seconds. A new keyframe's initial value is the IMU
+prediction from the previous one, never the measurement, so a robust kernel
+later sees the real residual.
 
 Measurements
 ------------
 * GNSS position: ``GPSFactorArm`` (lever arm in the body frame) or ``GPSFactor``,
   sigmas = the receiver's h/v accuracy with floors; GNSS velocity, when the
   receiver gives it, as a prior on ``V(k)`` (a missing vertical component gets
-  a huge sigma).
+  a huge sigma), gated on the IMU's prediction.
+* Every GNSS fix is judged first by the integrity monitor
+  (:mod:`navfuse.gnss.integrity`): fused, fused with inflated sigmas, or kept out.
 * Barometer: ``BarometricFactor`` on ``X(k).z`` and ``Z(k)``, the offset random-walking.
-* Pose fix (:class:`navfuse.types.PoseFix`): a Huber-robust ``PriorFactorPose3``.
+* Pose fix (:class:`navfuse.types.PoseFix`): a Huber-robust ``PriorFactorPose3``
+  (6-DoF) or ``GPSFactor`` (position only); late fixes go onto the keyframe
+  kept at their frame's time (:meth:`Navigator.anchor`, :meth:`Navigator.fuse_late`).
 * Ground vehicles only (``nonholonomic_sigma_mps``): no sideways or vertical
   body-frame velocity, a ``CustomFactor`` at each keyframe.
 
-Smoother and output
--------------------
-``IncrementalFixedLagSmoother`` (iSAM2 underneath) with lag ``lag_s``: keys older
-than the lag are marginalised, so memory is bounded. The online output at IMU
-rate is ``predict(t)``: the newest keyframe's estimate propagated by the running
-preintegration; its covariance is the keyframe's marginal ``P`` (pose and
-velocity marginals, cross terms dropped) propagated by the linearised
-preintegration, ``P_t = F P F^T + T Q T^T`` with::
-
-    F = [[dR^T,          0,  0   ],      state order: [attitude (body), p_enu, v_enu]
-         [-R [dP]x,      I,  I dt],
-         [-R [dV]x,      0,  I   ]]
-
-where ``dR, dP, dV`` are the preintegrated deltas, ``Q`` their covariance from
-GTSAM and ``T = diag(I, R, R)``.
+Output
+------
+At IMU rate, ``predict(t)``: the newest keyframe's estimate propagated by the
+running preintegration, with its covariance (:mod:`navfuse.fusion.propagation`).
 
 Initialisation
 --------------
@@ -50,12 +47,6 @@ waits; past ``align_max_window_s`` a profile may allow the course over ground
 as heading (cars, fixed wings; never by default, since a multirotor flies
 sideways).
 
-Maintenance
------------
-iSAM2 keeps a null slot for every factor it marginalises: when the container is
-mostly empty the smoother is rebuilt from its live factors (same information),
-so update latency does not creep over hours.
-
 Never dies
 ----------
 Non-finite or absurd IMU samples are dropped and counted; a sample that goes
@@ -67,111 +58,25 @@ Each of these leaves an event in :attr:`Navigator.events`.
 from __future__ import annotations
 
 import math
-import time
-from collections import deque
-from dataclasses import dataclass
 from typing import Optional
 
+import gtsam
 import numpy as np
 
 from navfuse.fusion.align import AlignmentWindow, InitialState
-from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
-from navfuse.fusion.imu import preint_params
-from navfuse.geo import LocalFrame, skew
+from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.glide import Glide
+from navfuse.fusion.keyframes import Keyframes
+from navfuse.fusion.propagation import Propagator, propagate_covariance
+from navfuse.fusion.smoother import V, X
+from navfuse.geo import LocalFrame
+from navfuse.gnss.admission import GnssAdmission
 from navfuse.gnss.integrity import IntegrityMonitor
-from navfuse.stats import chi2_threshold
+from navfuse.gnss.velocity import velocity_enu, velocity_sigma
 from navfuse.stats import nis as nis_of
 from navfuse.types import BaroSample, GnssFix, GnssState, ImuSample, NavSolution, PoseFix
 
-
-def X(k):
-    import gtsam
-
-    return gtsam.symbol("x", k)
-
-
-def V(k):
-    import gtsam
-
-    return gtsam.symbol("v", k)
-
-
-VELOCITY_ALPHA = 1e-4  # the receiver velocity's gate: chi-square(dof) at this false-alarm probability
-VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
-VELOCITY_SOFT_BAND = 4.0  # ... if they are within this many times the gate
-BLEND_MIN_M = 0.5  # a re-admission moving the estimate less than this is not glided
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
-
-
-def B(k):
-    import gtsam
-
-    return gtsam.symbol("b", k)
-
-
-def Z(k):
-    import gtsam
-
-    return gtsam.symbol("z", k)
-
-
-def pressure_kpa_for_height(h_m: float) -> float:
-    """Inverse of GTSAM BarometricFactor's height model, so the factor sees ``h_m`` exactly.
-
-    ``h = (288.08 (n / 101.29)^(1/5.256) - 273.1 - 15.04) / -0.00649`` (n in kPa).
-    """
-    return 101.29 * ((h_m * -0.00649 + 273.1 + 15.04) / 288.08) ** 5.256
-
-
-def propagate_covariance(R_kf: np.ndarray, P_kf: np.ndarray, snapshot: tuple) -> np.ndarray:
-    """``F P F^T + T Q T^T`` of the module docstring, from a keyframe's attitude and 9x9 P.
-
-    ``snapshot = (dR, dP, dV, dt, Q)``: the preintegrated deltas since the
-    keyframe and their 9x9 covariance (GTSAM order: rotation, position, velocity).
-    """
-    dR, dP, dV, dt, Q = snapshot
-    F = np.eye(9)
-    F[0:3, 0:3] = dR.T
-    F[3:6, 0:3] = -R_kf @ skew(dP)
-    F[6:9, 0:3] = -R_kf @ skew(dV)
-    F[3:6, 6:9] = np.eye(3) * dt
-    T = np.eye(9)
-    T[3:6, 3:6] = R_kf
-    T[6:9, 6:9] = R_kf
-    return F @ P_kf @ F.T + T @ Q @ T.T
-
-
-def nonholonomic_factor(pose_key: int, vel_key: int, sigma_mps: float):
-    """``e = S R^T v``, ``S`` picking body y and z: no sideways or vertical motion in the body frame.
-
-    Jacobians (right perturbation ``R Exp(d)``): ``de/dd = S [R^T v]x``, none for the
-    translation, ``de/dv = S R^T``.
-    """
-    import gtsam
-
-    def error(this, values, H):
-        pose = values.atPose3(this.keys()[0])
-        v = values.atVector(this.keys()[1])
-        R = pose.rotation().matrix()
-        vb = R.T @ v
-        if H is not None:
-            Hp = np.zeros((2, 6))
-            Hp[:, 0:3] = skew(vb)[1:3]
-            H[0] = Hp
-            H[1] = R.T[1:3]
-        return vb[1:3]
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(2, sigma_mps), [pose_key, vel_key], error)
-
-
-@dataclass
-class _Keyframe:
-    k: int
-    t: float
-    state: object  # gtsam.NavState
-    bias: object  # gtsam.imuBias.ConstantBias
-    P: np.ndarray  # 9x9 over [attitude body, p_enu, v_enu]
-    has_baro: bool = False
 
 
 class Navigator:
@@ -183,39 +88,37 @@ class Navigator:
     capabilities = frozenset({"late_fixes", "soften", "observe_fix", "pose_fixes"})
 
     def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None):
-        import gtsam
-
-        self.gtsam = gtsam
-        self.cfg = config or NavigatorConfig()
-        self.frame = frame
+        self.cfg = c = config or NavigatorConfig()
         self.events: list[dict] = []
         self.counters = {"imu_bad": 0, "imu_backwards": 0, "gnss_unused": 0, "smoother_resets": 0,
                          "reinitialisations": 0, "keyframes": 0, "imu_filled": 0, "pose_fix_late_dropped": 0,
                          "pose_fix_late_moved": 0}
-        self._epoch = 0  # which smoother: a restart or a re-initialisation takes a new one (anchor handles)
-        # Keyframes that left the smoothing window: (t, p_enu, v_enu, R_enu_body, P). A
-        # long run drains them (drain_smoothed) so memory stays bounded.
-        self.smoothed: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        self.update_ms: deque = deque(maxlen=100_000)  # the latest keyframe-update latencies
-        self._params = preint_params(self.cfg.imu)
-        self._params_have_earth = False
-        self._rate_params: dict = {}  # preintegration parameters per turn-rate level (gyro_rate_noise_rthz)
-        self._fill_params = None  # and for made-up samples (imu_fill_*)
-        self._monitor = None
-        if self.cfg.integrity:
-            self._monitor = IntegrityMonitor(self.cfg.monitor)
-        # (t, state, NIS, reason) of the fixes the monitor kept out, the latest 10 000 (counters: all of them)
-        self.rejected_fixes: deque = deque(maxlen=10_000)
         self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
-        self._amax2 = self.cfg.imu_max_accel_mps2**2
-        self._wmax2 = self.cfg.imu_max_gyro_radps**2
-        self._lever = np.asarray(self.cfg.gnss_lever_arm_m, dtype=float)
+        self._prop = Propagator(c)
+        self._graph = Keyframes(c, self._prop, self.counters, self._event,
+                                lambda: c.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
+                                lambda: self._last_imu[2] if self._last_imu is not None else None,
+                                self._reinitialise)
+        self._monitor = IntegrityMonitor(c.monitor) if c.integrity else None
+        self._admission = GnssAdmission(self._monitor, self.counters, lambda item: self.innovations.append(item)) \
+            if self._monitor is not None else None
+        self._amax2 = c.imu_max_accel_mps2**2
+        self._wmax2 = c.imu_max_gyro_radps**2
+        self._lever = np.asarray(c.gnss_lever_arm_m, dtype=float)
+        self.frame = frame
         self._reset_runtime()
-        self._k_next = 0
+
+    @property
+    def frame(self) -> Optional[LocalFrame]:
+        return self._frame
+
+    @frame.setter
+    def frame(self, frame: Optional[LocalFrame]) -> None:
+        self._frame = frame
+        self._graph.alt0_m = None if frame is None else frame.alt0_m
 
     # ------------------------------------------------------------------ state
     def _reset_runtime(self) -> None:
-        self._epoch += 1
         self.mode = "waiting"  # waiting -> aligning -> running
         self._last_imu: Optional[tuple[float, np.ndarray, np.ndarray]] = None
         c = self.cfg
@@ -223,31 +126,41 @@ class Navigator:
                                         math.radians(c.align_max_yaw_sigma_deg), c.align_min_speed_mps,
                                         course_fallback=c.align_course_fallback,
                                         accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
-        self._kf: Optional[_Keyframe] = None
+        self._graph.reset()
+        self._prop.clear()
         self._t_last_gnss_kf = -math.inf
-        self._pim = None
-        self._smoother = None
-        self._window: deque = deque()
-        self._estimate_cache: dict = {}
-        self._baro: Optional[BaroSample] = None
         self._imu_count = 0
         self._bad_burst = False
-        self._rate_max = 0.0  # the largest body rate (rad/s) since the newest keyframe
-        self._queued = None  # (graph, values, stamps) waiting for the next smoother update (an anchored keyframe)
-        self._t_updated = -math.inf  # the newest smoother update's time
-        self._filling = False  # integrating samples the source made up (ImuSample.filled)
-        self._gyro_bias = np.zeros(3)
         self._t_tracked = -math.inf  # when the monitor's track was last recorded
-        self._vel_bad_run = 0  # receiver velocities in a row that disagreed with the prediction
+        if self._admission is not None:
+            self._admission.reset()
         self._t_gnss_fused = -math.inf  # the newest fused GNSS fix
-        self._blend: Optional[tuple] = None  # (t0, dp_enu, t_end): the output's offset at t0, gliding to 0 at t_end
+        self._glide = Glide(c.readmit_blend_s)
         self._after_gap = False  # the newest fused fix came after readmit_gap_s without one
-        self._raw_prev: Optional[tuple] = None  # (t, p_enu, v_enu) of the latest output, before any glide
+
+    def _reinitialise(self) -> None:
+        """A restart that failed: start over from the GNSS (the frame and the newest IMU sample kept)."""
+        frame, last = self.frame, self._last_imu
+        self._reset_runtime()
+        self.frame, self._last_imu = frame, last
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
         ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
         ev.update(extra)
         self.events.append(ev)
+
+    @property
+    def smoothed(self) -> list:
+        return self._graph.smoothed
+
+    @property
+    def update_ms(self):
+        return self._graph.update_ms
+
+    @property
+    def rejected_fixes(self):
+        """(t, state, NIS, reason) of the fixes the monitor kept out, the latest 10 000."""
+        return self._admission.rejected if self._admission is not None else ()
 
     # ------------------------------------------------------------------ entry
     def step(self, m) -> list[NavSolution]:
@@ -258,14 +171,14 @@ class Navigator:
             self._on_gnss(m)
         elif isinstance(m, BaroSample):
             if m.alt_m is not None and math.isfinite(m.alt_m):
-                self._baro = m
+                self._graph.baro = m
         elif isinstance(m, PoseFix):
             self._on_pose_fix(m)
         return []
 
     def drain_smoothed(self) -> list:
         """Take the smoothed keyframes produced so far (they are not kept)."""
-        out, self.smoothed = self.smoothed, []
+        out, self._graph.smoothed = self._graph.smoothed, []
         return out
 
     def drain_innovations(self) -> list:
@@ -280,18 +193,11 @@ class Navigator:
 
     def finish(self) -> None:
         """End of data: what waited is fused; the keyframes still in the window become smoothed output."""
-        if self._queued is not None and self.mode == "running":
-            self._update(self.gtsam.NonlinearFactorGraph(), self.gtsam.Values(), {}, self._t_integrated)
-        for k, t in list(self._window):
-            self._emit_smoothed(k, t)
-        self._window.clear()
+        self._graph.finish(running=self.mode == "running")
 
     # ------------------------------------------------------------------ IMU
     def _imu_ok(self, m: ImuSample) -> bool:
-        a, w = m.accel_mps2, m.gyro_radps
-        # NaN and inf fail these comparisons too.
-        ok = (a.shape == (3,) and w.shape == (3,) and float(a @ a) < self._amax2 and float(w @ w) < self._wmax2
-              and math.isfinite(m.t))
+        ok = imu_sample_ok(m, self._amax2, self._wmax2)
         if not ok:
             self.counters["imu_bad"] += 1
             if not self._bad_burst:
@@ -316,57 +222,46 @@ class Navigator:
             self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps, m.filled)
             self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
             return []
-        if m.filled != self._filling:
+        if m.filled != self._prop.filling:
             self._switch_fill(m.filled)
-        self._integrate_to(m.t, m.accel_mps2, m.gyro_radps)
+        self._prop.integrate_to(m.t, m.accel_mps2, m.gyro_radps)
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
-        if self.cfg.imu.gyro_rate_noise_rthz > 0.0:
-            w = m.gyro_radps - self._gyro_bias
-            self._rate_max = max(self._rate_max, math.sqrt(float(w @ w)))
+        self._prop.note_rate(m.gyro_radps)
         if self._monitor is not None:
-            if m.t >= self._t_tracked + self._monitor.cfg.track_dt_s:  # the recent track, for the lag test
-                self._t_tracked = m.t
-                self._monitor.record(m.t, np.asarray(self._pim.predict(self._kf.state, self._kf.bias).position()))
-        if self._monitor is not None and not self._monitor.lost_reported:
-            self._monitor.tick(m.t)
-            if self._monitor.events:
-                self._absorb_monitor_events(m.t)
+            self._tick_monitor(m.t)
         # At least keyframe_min_hz smoother updates (an anchored keyframe waits for one: it does not count).
-        if m.t - self._t_updated >= 1.0 / self.cfg.keyframe_min_hz and m.t > self._kf.t + 1e-9:
-            self._add_keyframe(m.t, [])
+        if m.t - self._graph.t_updated >= 1.0 / self.cfg.keyframe_min_hz and m.t > self._graph.kf.t + 1e-9:
+            self._graph.add(m.t, [])
         self._imu_count += 1
         if self._imu_count % self.cfg.output_every:
             return []
         return [self._publish(self._solution(m.t))]
 
-    def _integrate_to(self, t: float, acc: np.ndarray, gyr: np.ndarray) -> None:
-        """Preintegrate from the last integrated time to ``t`` holding the measurement given."""
-        t0 = self._t_integrated
-        if t > t0:
-            self._pim.integrateMeasurement(acc, gyr, t - t0)
-            self._t_integrated = t
+    def _tick_monitor(self, t: float) -> None:
+        """The monitor's recent track (for the lag test) and its clock (a GNSS gap is reported as it passes)."""
+        if t >= self._t_tracked + self._monitor.cfg.track_dt_s:
+            self._t_tracked = t
+            self._monitor.record(t, np.asarray(self._prop.predict(self._graph.kf).position()))
+        if not self._monitor.lost_reported:
+            self._monitor.tick(t)
+            if self._monitor.events:
+                self._absorb_monitor_events(t)
 
     def _switch_fill(self, filled: bool) -> None:
-        """Made-up samples start or stop: a keyframe at the switch, the interval after it with its own noise.
-
-        A preintegration has one noise model, so an interval is either sensed
-        or filled; the keyframe at the switch closes the one before.
-        """
+        """Made-up samples start or stop: a keyframe at the switch, the interval after it with its own noise."""
         if filled:
             self.counters["imu_filled"] += 1
-        self._filling = filled
-        if self._t_integrated > self._kf.t + 1e-6:
-            self._add_keyframe(self._t_integrated, [])
+        self._prop.filling = filled
+        if self._prop.t_integrated > self._graph.kf.t + 1e-6:
+            self._graph.add(self._prop.t_integrated, [])
         else:
-            self._reset_pim(self._kf.bias)
+            self._graph.reset_pim(self._graph.kf.bias)
 
     def _on_gap(self, t: float, dt: float) -> None:
         self._event(t, "imu_gap", f"no IMU for {dt:.2f} s; re-initialising")
         self.counters["reinitialisations"] += 1
         self.finish()
-        frame = self.frame
-        self._reset_runtime()
-        self.frame = frame
+        self._reinitialise()
 
     # ------------------------------------------------------------------ GNSS
     def _gnss_usable(self, g: GnssFix) -> bool:
@@ -382,481 +277,79 @@ class Navigator:
         if self.frame is None:
             self.frame = LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
             self._event(g.t, "origin", f"local ENU origin at {g.lat_deg:.7f}, {g.lon_deg:.7f}, {g.alt_m:.2f} m")
-        if self.cfg.earth_rotation and not self._params_have_earth:
-            self._params = preint_params(self.cfg.imu, lat_deg=self.frame.lat0_deg)
-            self._params_have_earth = True
-            self._rate_params = {}
-            self._fill_params = None
+        if self.cfg.earth_rotation and self._prop.lat_deg is None:
+            self._prop.with_earth_rotation(self.frame.lat0_deg)
+        p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
+        sh = gnss_sigmas(g, self.cfg)[0]
         if self.mode != "running":
             self.mode = "aligning"
-            init = self._aligner.add_fix(g.t, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
-                                         gnss_sigmas(g, self.cfg)[0])
+            init = self._aligner.add_fix(g.t, p_g, sh)
             if init is not None:
                 self._start_from(init, g)
             return
-        if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.keyframe_max_hz - 1e-9 or g.t < self._kf.t - 1e-9:
+        if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.keyframe_max_hz - 1e-9 or g.t < self._graph.kf.t - 1e-9:
             self.counters["gnss_unused"] += 1  # faster than keyframe_max_hz (decimated), or late
             return
         if g.t > self._last_imu[0] + 0.5:
             self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
             return
-        scale = 1.0
-        p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
-        sh = gnss_sigmas(g, self.cfg)[0]
-        if self._monitor is None:
+        if self._admission is None:
             self.innovations.append((g.t, "gnss", self._nis(g.t, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
-        if self._monitor is not None:
-            v_g = None if g.vel_ned_mps is None else np.asarray(g.vel_ned_mps, float)[[1, 0, 2]] * [1, 1, -1]
-            self._monitor.observe_gnss(g.t, p_g, v_g, gnss_sigmas(g, self.cfg)[0])
-            decision = self._judge(g)
-            self.innovations.append((g.t, "gnss", decision.nis, 2, bool(decision.use)))
+            scale, vel_scale = 1.0, 1.0
+        else:
+            scale = self._admission.position(g, p_g, sh, self.predict(g.t))
             self._absorb_monitor_events(g.t)
-            if not decision.use:
-                self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
-                self.rejected_fixes.append((g.t, decision.state, decision.nis, decision.reason))
-                self._vel_bad_run = 0  # "in a row" counts admitted fixes
+            if scale is None:
                 return
-            scale = decision.sigma_scale
-        vel_scale = self._velocity_weight(g, scale) if self._monitor is not None else 1.0
+            vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self.predict(g.t),
+                                                 self._gnss_velocity_sigma(g, scale))
         # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
         self._after_gap = g.t - self._t_gnss_fused >= self.cfg.readmit_gap_s
         self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale))
         self._t_last_gnss_kf = self._t_gnss_fused = g.t
 
-    def _velocity_weight(self, g: GnssFix, scale: float) -> Optional[float]:
-        """Gate the receiver's velocity on the IMU prediction (chi-square NIS under its 1e-4 quantile, 2 or 3 dof):
-        None leaves it out, a number scales its sigma.
-
-        A spoofer's velocity jumps where the inertial one cannot (the onset of a
-        carry-off: 2 m/s in one fix); fused as a tight factor against the camera's
-        positions, that conflict is cheapest to explain by turning the attitude,
-        tens of degrees in a second. The velocity is left out, not the position.
-        A jump is one fix, though: when the velocity disagrees ``VELOCITY_RUN`` times
-        in a row, within ``VELOCITY_SOFT_BAND`` times the gate, while the positions
-        are admitted and the monitor has nothing else against the GNSS
-        (:attr:`IntegrityMonitor.quiet`), it is the prediction that is off (the real
-        PX4 log: a yaw error in a turn, eight fixes at NIS 25-63, 3 times the gate,
-        and 0.66 -> 0.96 m against the autopilot with them all left out), so it is
-        fused with its sigma scaled to bring its NIS to the gate (a Huber weight).
-        A spoofer's velocity step is far outside that band (the demo's 2 m/s
-        carry-off: NIS 330-400, ten fixes in a row, all left out).
-        """
-        v_g = self._gnss_velocity_enu(g)
-        sol = self.predict(g.t)
-        if v_g is None or sol is None:
-            return 1.0
-        s = self._gnss_velocity_sigma(g, scale)
-        n = 3 if np.isfinite(v_g[2]) else 2  # GPS_RAW_INT has no vertical velocity
-        d = (v_g - sol.v_enu)[:n]
-        S = (np.asarray(sol.covariance)[6:9, 6:9] + np.diag([s * s, s * s, (1.5 * s) ** 2]))[:n, :n]
-        nis = nis_of(d, S)
-        if not math.isfinite(nis):
-            return 1.0
-        gate = chi2_threshold(n, VELOCITY_ALPHA)
-        ok = nis <= gate
-        self._vel_bad_run = 0 if ok else self._vel_bad_run + 1
-        run = (self._vel_bad_run >= VELOCITY_RUN and nis <= VELOCITY_SOFT_BAND * gate
-               and self._monitor.quiet)  # no other evidence against the GNSS
-        weight = 1.0 if ok else math.sqrt(nis / gate) if run else None
-        self.innovations.append((g.t, "gnss_velocity", nis, n, weight is not None))
-        if weight is None:
-            self.counters["gnss_velocity_rejected"] = self.counters.get("gnss_velocity_rejected", 0) + 1
-        elif not ok:
-            self.counters["gnss_velocity_downweighted"] = self.counters.get("gnss_velocity_downweighted", 0) + 1
-        return weight
-
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
-        """Horizontal 1-sigma of the receiver's velocity: its own figure, else the default, floored, times ``scale``."""
-        s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else self.cfg.gnss_vel_sigma_default_mps
-        return max(s, self.cfg.gnss_vel_sigma_floor_mps) * scale
+        return velocity_sigma(g, self.cfg.gnss_vel_sigma_default_mps, self.cfg.gnss_vel_sigma_floor_mps, scale)
 
     def _gnss_velocity_enu(self, g: GnssFix) -> Optional[np.ndarray]:
-        """The receiver's velocity in ENU (vertical NaN when it gives none); None when not used or not given."""
-        if not self.cfg.use_gnss_velocity or g.vel_ned_mps is None:
-            return None
-        v_ned = np.asarray(g.vel_ned_mps, dtype=float)
-        if not np.all(np.isfinite(v_ned[:2])):
-            return None
-        return np.array([v_ned[1], v_ned[0], -v_ned[2]])
-
-    def _judge(self, g: GnssFix):
-        """The integrity monitor's verdict on a fix, from the IMU prediction at its time."""
-        sol = self.predict(g.t)
-        p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
-        return self._monitor.check(g.t, (p - sol.p_enu)[:2], sol.covariance[3:5, 3:5], gnss_sigmas(g, self.cfg)[0],
-                                   spoof_flag=g.spoofing_state == 3 or g.jamming_state == 3, p_pred_en=sol.p_enu[:2],
-                                   quality=(g.h_acc_m, g.n_sats))
+        return velocity_enu(g) if self.cfg.use_gnss_velocity else None
 
     def _measurement_at(self, t: float, make_factors) -> None:
-        """Factors ``make_factors(k)`` on a keyframe at ``t``: the newest if it is at ``t``, else a new one."""
-        if t <= self._kf.t + 1e-9:
-            self._add_to_current(t, make_factors(self._kf.k))
-        else:
-            self._integrate_to(t, self._last_imu[1], self._last_imu[2])
-            self._add_keyframe(t, make_factors(self._k_next))
+        self._graph.at(t, make_factors, (self._last_imu[1], self._last_imu[2]))
 
     def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0, velocity_scale: Optional[float] = 1.0) -> list:
-        """GNSS position (and velocity) factors on keyframe ``k``, sigmas times ``scale`` (the velocity's also times
-        ``velocity_scale``; None: no velocity factor)."""
-        gtsam = self.gtsam
-        p = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
-        sh, sv = (s * scale for s in gnss_sigmas(g, self.cfg))
-        noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sh, sh, sv]))
-        if np.any(self._lever != 0):
-            factors = [gtsam.GPSFactorArm(X(k), p, self._lever, noise)]
-        else:
-            factors = [gtsam.GPSFactor(X(k), p, noise)]
+        """GNSS factors on keyframe ``k``, sigmas times ``scale`` (the velocity's also times ``velocity_scale``;
+        None: no velocity factor)."""
         v_enu = self._gnss_velocity_enu(g) if velocity_scale is not None else None
-        if v_enu is not None:
-            s = self._gnss_velocity_sigma(g, scale * velocity_scale)
-            su = s * 1.5 if math.isfinite(v_enu[2]) else 1e3
-            v_enu = np.array([v_enu[0], v_enu[1], v_enu[2] if math.isfinite(v_enu[2]) else 0.0])
-            factors.append(gtsam.PriorFactorVector(V(k), v_enu, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
-        return factors
+        return gnss_factors(k, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
+                            [s * scale for s in gnss_sigmas(g, self.cfg)], self._lever, v_enu,
+                            None if v_enu is None else self._gnss_velocity_sigma(g, scale * velocity_scale))
 
     # ------------------------------------------------------------------ alignment
     def _start_from(self, init: InitialState, last_fix: GnssFix) -> None:
-        self._start(init.t, init.R_enu_body, init.p_enu, init.v_enu, init.alignment, last_fix,
-                    init.gyro_bias_radps, init.gyro_bias_sigma_radps)
-        # Replay the IMU samples after the window's end so the output catches up.
-        for s in init.imu_after:
-            self._integrate_to(s[0], s[1], s[2])
-            self._last_imu = s
-
-    def _start(self, t, R, p, v, al, last_fix: GnssFix, gyro_bias=None, gyro_bias_sigma=None) -> None:
-        gtsam = self.gtsam
-        c = self.cfg
-        k = self._k_next
-        self._smoother = self._new_smoother()
-        att_sigma = np.array([0.02, 0.02, max(al.yaw_sigma_rad, 0.01)])
-        pos_sigma = max(al.residual_rms_m, c.init_pos_sigma_floor_m)
-        pose = gtsam.Pose3(gtsam.Rot3(R), gtsam.Point3(*p))
-        bg = np.zeros(3) if gyro_bias is None else np.asarray(gyro_bias, dtype=float)
-        bias = gtsam.imuBias.ConstantBias(np.asarray(al.accel_bias_mps2, dtype=float), bg)
-        sg = c.imu.gyro_bias_prior_radps if gyro_bias_sigma is None else min(gyro_bias_sigma, c.imu.gyro_bias_prior_radps)
-        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)]
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(np.r_[att_sigma, np.full(3, pos_sigma)])))
-        graph.add(gtsam.PriorFactorVector(V(k), v, gtsam.noiseModel.Isotropic.Sigma(3, c.init_vel_sigma_mps)))
-        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sigma)))
-        for f in self._gnss_factors(last_fix, k):
-            graph.add(f)
-        values = gtsam.Values()
-        values.insert(X(k), pose)
-        values.insert(V(k), v)
-        values.insert(B(k), bias)
-        stamps = {X(k): t, V(k): t, B(k): t}
-        has_baro = self._baro_start(graph, values, stamps, k, p[2])
-        self._pim = gtsam.PreintegratedCombinedMeasurements(self._params, bias)
-        self._t_integrated = self._t_updated = t
-        P0 = np.diag(np.r_[att_sigma, np.full(3, pos_sigma), np.full(3, c.init_vel_sigma_mps)] ** 2)
-        self._kf = _Keyframe(k, t, gtsam.NavState(pose, v), bias, P0, has_baro)
-        self._k_next = k + 1
+        """The smoother started at the alignment's state, then the IMU samples after the window replayed (the
+        output catches up)."""
+        al, (pose, bias, sig_pose, sig_bias) = init.alignment, start_priors(init, self.cfg)
         self.mode = "running"
         self._t_gnss_fused = last_fix.t
-        if not self._update(graph, values, stamps, t):
-            return
-        self._window.append((k, t))
-        still = "" if gyro_bias_sigma is None else f"; gyro bias from a still period {np.round(bg, 5).tolist()} rad/s"
-        self._event(t, "initialised", f"alignment {al.method}: yaw sigma {math.degrees(al.yaw_sigma_rad):.2f} deg, "
-                                      f"residual {al.residual_rms_m:.2f} m{still}")
-
-    def _baro_start(self, graph, values, stamps, k, z_enu) -> bool:
-        if self._baro is None:
-            return False
-        gtsam = self.gtsam
-        offset = float(self._baro.alt_m - (self.frame.alt0_m + z_enu)) if self.frame else 0.0
-        # The offset absorbs the weather and the MSL/ellipsoid difference; its prior is broad.
-        graph.add(gtsam.PriorFactorDouble(Z(k), offset, gtsam.noiseModel.Isotropic.Sigma(1, 50.0)))
-        values.insert(Z(k), offset)
-        stamps[Z(k)] = stamps[X(k)]
-        return True
-
-    def _new_smoother(self):
-        gtsam = self.gtsam
-        if self.cfg.smoother == "batch":
-            lm = gtsam.LevenbergMarquardtParams()
-            return gtsam.BatchFixedLagSmoother(self.cfg.lag_s, lm)
-        params = gtsam.ISAM2Params()
-        # QR: a navigation-grade gyro's bias random walk over a short keyframe
-        # interval has an information ~1e12 beside position's ~1e2; Cholesky
-        # of that normal matrix fails as "indeterminant" where QR does not.
-        params.setFactorization(self.cfg.factorization)
-        params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
-        params.relinearizeSkip = 1
-        return gtsam.IncrementalFixedLagSmoother(self.cfg.lag_s, params)
-
-    # ------------------------------------------------------------------ keyframes
-    def _add_keyframe(self, t: float, factors: list, defer: bool = False) -> None:
-        """A keyframe at ``t`` (the IMU integrated to it) with ``factors``; ``defer``: its update waits for the next
-        one (:meth:`_queue`), the keyframe holding its predicted state and covariance until then."""
-        gtsam = self.gtsam
-        kf = self._kf
-        k = self._k_next
-        pred = self._pim.predict(kf.state, kf.bias)
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.CombinedImuFactor(X(kf.k), V(kf.k), X(k), V(k), B(kf.k), B(k), self._pim))
-        for f in factors:
-            graph.add(f)
-        if self.cfg.nonholonomic_sigma_mps:
-            graph.add(nonholonomic_factor(X(k), V(k), self.cfg.nonholonomic_sigma_mps))
-        values = gtsam.Values()
-        values.insert(X(k), pred.pose())
-        values.insert(V(k), pred.velocity())
-        values.insert(B(k), kf.bias)
-        stamps = {X(k): t, V(k): t, B(k): t}
-        has_baro = kf.has_baro
-        if has_baro or self._baro is not None:
-            if not has_baro:
-                has_baro = self._baro_start(graph, values, stamps, k, pred.position()[2])
-            else:
-                dt = max(t - kf.t, 1e-3)
-                graph.add(gtsam.BetweenFactorDouble(Z(kf.k), Z(k), 0.0, gtsam.noiseModel.Isotropic.Sigma(
-                    1, self.cfg.baro_offset_rw_m_rts * math.sqrt(dt))))
-                values.insert(Z(k), self._estimate_cache.get(Z(kf.k), 0.0))
-                stamps[Z(k)] = t
-            if self._baro is not None and abs(self._baro.t - t) < 0.5:
-                graph.add(gtsam.BarometricFactor(X(k), Z(k), pressure_kpa_for_height(
-                    self._baro.alt_m - self.frame.alt0_m), gtsam.noiseModel.Isotropic.Sigma(1, self.cfg.baro_sigma_m)))
-        self._k_next = k + 1
-        P_pred = self._propagated_cov()
-        self._kf = _Keyframe(k, t, pred, kf.bias, P_pred, has_baro)
-        if defer:
-            self._queue(graph, values, stamps)
-            self._window.append((k, t))
-            self._estimate_cache[k] = (t, pred.pose(), pred.velocity(), P_pred)
-            self._reset_pim(kf.bias)
-            self._t_integrated = t
-            return
-        if self._update(graph, values, stamps, t):
-            self._window.append((k, t))
-            # Keys older than the lag at the *next* update (at most one keyframe
-            # interval away) are marginalised by it: read them out now, smoothed.
-            horizon = t + 1.0 / self.cfg.keyframe_min_hz - self.cfg.lag_s
-            while self._window and self._window[0][1] < horizon:
-                self._emit_smoothed(*self._window.popleft())
-
-    def _add_to_current(self, t: float, factors: list) -> None:
-        """Measurement factors on the newest keyframe (a measurement at its exact time)."""
-        gtsam = self.gtsam
-        graph = gtsam.NonlinearFactorGraph()
-        for f in factors:
-            graph.add(f)
-        self._update(graph, gtsam.Values(), {}, t)
-
-    def _queue(self, graph, values=None, stamps=None) -> None:
-        """Factors (and new keys) for the next smoother update: one update instead of two on the output's path."""
-        if self._queued is None:
-            self._queued = (self.gtsam.NonlinearFactorGraph(), self.gtsam.Values(), {})
-        qg, qv, qs = self._queued
-        qg.push_back(graph)
-        if values is not None:
-            qv.insert(values)
-        qs.update(stamps or {})
-
-    def _update(self, graph, values, stamps, t) -> bool:
-        gtsam = self.gtsam
-        if self._queued is not None:  # what waited goes first, in the same update
-            qg, qv, qs = self._queued
-            self._queued = None
-            qg.push_back(graph)
-            qv.insert(values)
-            graph, values, stamps = qg, qv, {**qs, **stamps}
-        k = self._kf.k
-        t0 = time.perf_counter()
-        try:
-            self._smoother.update(graph, values, stamps)
-            # iSAM2 takes one Gauss-Newton step per update; a fix after a long
-            # dead-reckoning stretch is far from the prediction, so iterate.
-            for _ in range(self.cfg.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0)):
-                self._smoother.update()
-            pose = self._smoother.calculateEstimatePose3(X(k))
-            vel = self._smoother.calculateEstimateVector(V(k))
-            bias = self._smoother.calculateEstimateConstantBias(B(k))
-            Pp, Pv = self._marginals(k)
-            if self._kf.has_baro:
-                self._estimate_cache[Z(k)] = self._smoother.calculateEstimateDouble(Z(k))
-        except RuntimeError as e:
-            self._recover(t, f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else 'no message'}")
-            return False
-        finally:
-            self.update_ms.append((time.perf_counter() - t0) * 1e3)
-        if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
-            self._recover(t, "non-finite estimate")
-            return False
-        self.counters["keyframes"] += 1
-        self._maybe_rebase()
-        R = pose.rotation().matrix()
-        P = np.zeros((9, 9))
-        P[0:3, 0:3] = Pp[0:3, 0:3]
-        P[3:6, 3:6] = R @ Pp[3:6, 3:6] @ R.T
-        P[0:3, 3:6] = Pp[0:3, 3:6] @ R.T
-        P[3:6, 0:3] = P[0:3, 3:6].T
-        P[6:9, 6:9] = Pv
-        self._kf = _Keyframe(k, t, gtsam.NavState(pose, vel), bias, P, self._kf.has_baro)
-        self._estimate_cache[k] = (t, pose, vel, P)
-        self._reset_pim(bias)
-        self._t_integrated = self._t_updated = t
-        return True
-
-    def _reset_pim(self, bias) -> None:
-        """A fresh preintegration from the newest keyframe, its gyro noise for the rate now.
-
-        With ``gyro_rate_noise_rthz`` the interval's gyro density is that of
-        the largest rate over the interval just closed and now (a turn goes on
-        for seconds); parameters are cached per 0.02 rad/s.
-        """
-        rate_noise = self.cfg.imu.gyro_rate_noise_rthz
-        self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float)
-        if self._filling:
-            if self._fill_params is None:
-                lat = self.frame.lat0_deg if self._params_have_earth else None
-                self._fill_params = preint_params(fill_noise(self.cfg), lat_deg=lat)
-            self._rate_max = 0.0
-            self._pim = self.gtsam.PreintegratedCombinedMeasurements(self._fill_params, bias)
-            return
-        if rate_noise <= 0.0:
-            self._pim.resetIntegrationAndSetBias(bias)
-            return
-        w_now = np.asarray(self._last_imu[2], float) - self._gyro_bias if self._last_imu is not None else np.zeros(3)
-        level = math.ceil(max(self._rate_max, float(np.linalg.norm(w_now))) / 0.02)
-        self._rate_max = 0.0
-        if level not in self._rate_params:
-            lat = self.frame.lat0_deg if self._params_have_earth else None
-            self._rate_params[level] = preint_params(self.cfg.imu.at_rate(level * 0.02), lat_deg=lat)
-        self._pim = self.gtsam.PreintegratedCombinedMeasurements(self._rate_params[level], bias)
-
-    def _maybe_rebase(self) -> None:
-        """Rebuild the smoother from its live factors when its factor container is mostly (75 %) empty slots.
-
-        iSAM2 leaves a null slot for every factor it marginalises out; the
-        container grows without bound and every update slows with it (measured:
-        +4 % latency per 5 minutes). A new smoother given the live factors (the
-        marginal ``LinearContainerFactor``s included), the current estimate and the
-        same time stamps holds exactly the same information.
-        """
-        sm = self._smoother
-        if not hasattr(sm, "getFactors"):
-            return
-        factors = sm.getFactors()
-        if factors.size() < self.cfg.rebase_min_slots or factors.size() < 4 * max(factors.nrFactors(), 1):
-            return
-        gtsam = self.gtsam
-        graph = gtsam.NonlinearFactorGraph()
-        for i in range(factors.size()):
-            f = factors.at(i)
-            if f is not None:
-                graph.add(f)
-        fresh = self._new_smoother()
-        fresh.update(graph, sm.calculateEstimate(), dict(sm.timestamps()))
-        self._smoother = fresh
-        self.counters["smoother_rebases"] = self.counters.get("smoother_rebases", 0) + 1
-
-    def _marginals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Marginal covariances of X(k) (6x6, gtsam tangent) and V(k) (3x3)."""
-        sm = self._smoother
-        if hasattr(sm, "marginalCovariance"):
-            return sm.marginalCovariance(X(k)), sm.marginalCovariance(V(k))
-        m = self.gtsam.Marginals(sm.getFactors(), sm.calculateEstimate())
-        return m.marginalCovariance(X(k)), m.marginalCovariance(V(k))
-
-    def _bias_sigma(self, k: int) -> np.ndarray:
-        """1-sigma of B(k) (accelerometer, gyro) from the smoother's marginal, at most the a-priori sigmas."""
-        c = self.cfg
-        prior = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
-        try:
-            sm = self._smoother
-            cov_b = sm.marginalCovariance(B(k)) if hasattr(sm, "marginalCovariance") else \
-                self.gtsam.Marginals(sm.getFactors(), sm.calculateEstimate()).marginalCovariance(B(k))
-        except (RuntimeError, IndexError):
-            return prior
-        return np.minimum(prior, np.sqrt(np.maximum(np.diag(cov_b), 0.0)))
-
-    def _recover(self, t: float, why: str, keep_attitude_bias: bool = False) -> None:
-        """Restart the smoother at ``t`` from the latest good state with weak priors.
-
-        The state is the newest keyframe's propagated to ``t`` by the IMU
-        integrated since (a restart called between keyframes, at a fix, must
-        not throw that motion away: up to a second of it).
-        ``keep_attitude_bias``: only position and velocity are in doubt (a
-        spoof pulled them, or camera fixes found them off): attitude and IMU
-        bias keep their own uncertainty, twice their marginal sigmas, instead
-        of the a-priori ones. After a weak restart with position fixes only,
-        yaw and the gyro's z bias are unobservable in straight flight: a
-        gyro-bias prior of 0.6 deg/s lets the yaw wander by 180 deg in minutes.
-        """
-        gtsam = self.gtsam
-        c = self.cfg
-        self.counters["smoother_resets"] += 1
-        self._epoch += 1
-        self._queued = None  # what waited for the old smoother goes with it (a late fix then moves, see fuse_late)
-        self._event(t, "smoother_reset", why)
-        kf = self._kf
-        # After a failed keyframe update the keyframe is already the prediction at t.
-        moved = self._t_integrated > kf.t + 1e-9
-        state = self._pim.predict(kf.state, kf.bias) if moved else kf.state
-        P_t = self._propagated_cov() if moved else kf.P
-        att_sigma = np.full(3, c.reset_att_sigma_rad)
-        bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
-        if keep_attitude_bias:
-            bias_sigma = np.minimum(bias_sigma, 2.0 * self._bias_sigma(kf.k))
-            att_sigma = np.minimum(att_sigma, 2.0 * np.sqrt(np.maximum(np.diag(P_t)[:3], 0.0)))
-        self.finish()
-        k = self._k_next
-        self._k_next = k + 1
-        self._smoother = self._new_smoother()
-        pose, vel, bias = state.pose(), state.velocity(), kf.bias
-        sig_pose = np.r_[att_sigma, np.full(3, c.reset_pos_sigma_m)]
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(sig_pose)))
-        graph.add(gtsam.PriorFactorVector(V(k), vel, gtsam.noiseModel.Isotropic.Sigma(3, c.reset_vel_sigma_mps)))
-        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sigma)))
-        values = gtsam.Values()
-        values.insert(X(k), pose)
-        values.insert(V(k), vel)
-        values.insert(B(k), bias)
-        stamps = {X(k): t, V(k): t, B(k): t}
-        has_baro = self._baro_start(graph, values, stamps, k, pose.translation()[2])
-        try:
-            self._smoother.update(graph, values, stamps)
-        except RuntimeError as e:  # nothing more to try: start over from GNSS
-            self._event(t, "reinitialise", f"reset failed too ({str(e).splitlines()[0][:120]})")
-            self.counters["reinitialisations"] += 1
-            frame, last = self.frame, self._last_imu
-            self._reset_runtime()
-            self.frame, self._last_imu = frame, last
-            return
-        P = np.diag(np.r_[sig_pose, np.full(3, c.reset_vel_sigma_mps)] ** 2)
-        self._kf = _Keyframe(k, t, state, bias, P, has_baro)
-        self._reset_pim(bias)
-        self._t_integrated = self._t_updated = t
-        self._window.clear()
-        self._window.append((k, t))
-
-    def _emit_smoothed(self, k: int, t: float) -> None:
-        est = self._estimate_cache.pop(k, None)
-        if self._kf is not None and self._kf.has_baro:
-            self._estimate_cache.pop(Z(k), None)
-        if est is None:
-            return
-        _, pose, vel, P = est
-        try:
-            if self._smoother is not None:
-                pose = self._smoother.calculateEstimatePose3(X(k))
-                vel = self._smoother.calculateEstimateVector(V(k))
-        except (RuntimeError, IndexError):
-            pass  # already marginalised: the last estimate it had stands
-        self.smoothed.append((t, np.asarray(pose.translation()), np.asarray(vel), pose.rotation().matrix(), P))
+        if self._graph.start(init.t, pose, init.v_enu, bias, sig_pose, self.cfg.init_vel_sigma_mps, sig_bias,
+                             self._gnss_factors(last_fix, self._graph.k_next)):
+            still = "" if init.gyro_bias_sigma_radps is None else \
+                f"; gyro bias from a still period {np.round(bias.gyroscope(), 5).tolist()} rad/s"
+            self._event(init.t, "initialised", f"alignment {al.method}: yaw sigma "
+                                               f"{math.degrees(al.yaw_sigma_rad):.2f} deg, residual "
+                                               f"{al.residual_rms_m:.2f} m{still}")
+        for s in init.imu_after:
+            self._prop.integrate_to(s[0], s[1], s[2])
+            self._last_imu = s
 
     # ------------------------------------------------------------------ pose fixes
     def observe_fix(self, fix: PoseFix) -> None:
         """An absolute fix used as integrity evidence only (the front end would not have it fused)."""
         if self._monitor is None or self.mode != "running":
             return
-        p = np.asarray(fix.T_enu_body.translation()) if hasattr(fix.T_enu_body, "translation") else \
-            np.asarray(fix.T_enu_body, dtype=float)
         cov = np.asarray(fix.covariance, float)
-        self._monitor.check_fix(fix.t, p, cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
+        self._monitor.check_fix(fix.t, _fix_position(fix), cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
         self._absorb_monitor_events(fix.t)
 
     def _absorb_monitor_events(self, t: float) -> None:
@@ -872,13 +365,13 @@ class Navigator:
         self.events.extend(self._monitor.events)
         self._monitor.events.clear()
         if confirmed and self.mode == "running":
-            self._recover(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
-                          keep_attitude_bias=True)
+            self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
+                                keep_attitude_bias=True)
 
     def soften(self, t: float, why: str) -> None:
         """Restart the smoother at the current state with weak priors (an estimate found overconfident)."""
         if self.mode == "running":
-            self._recover(t, why, keep_attitude_bias=True)
+            self._graph.restart(t, why, keep_attitude_bias=True)
 
     @property
     def integrity_stats(self) -> Optional[dict]:
@@ -890,7 +383,7 @@ class Navigator:
         return self._monitor.state if self._monitor is not None else GnssState.TRUSTED
 
     def _on_pose_fix(self, fix: PoseFix) -> None:
-        if self.mode != "running" or self._last_imu is None or fix.t < self._kf.t - 1e-9:
+        if self.mode != "running" or self._last_imu is None or fix.t < self._graph.kf.t - 1e-9:
             return
         self.observe_fix(fix)
         if np.asarray(fix.covariance).shape == (3, 3):
@@ -901,53 +394,36 @@ class Navigator:
             self._measurement_at(fix.t, make)
 
     def _pose_fix_factors(self, fix: PoseFix, shift_enu=None):
-        """``k -> [factor]`` of a fix (position-only or 6-DoF, Huber), or None with an event if it is malformed.
-
-        ``shift_enu``: moved by this much (m), for a fix fused at a later keyframe.
-        """
-        gtsam = self.gtsam
-        cov = np.asarray(fix.covariance, dtype=float)
-        if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):
-            self._event(fix.t, "pose_fix_rejected", f"covariance of shape {cov.shape} or not finite")
-            return None
-        # Huber, not a redescending kernel: a fix far from a drifted estimate still pulls.
-        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.cfg.pose_fix_huber_k),
-                                               gtsam.noiseModel.Gaussian.Covariance(cov))
-        shift = np.zeros(3) if shift_enu is None else np.asarray(shift_enu, float)
-        if cov.shape == (3, 3):  # a position-only fix (covariance of the ENU position)
-            p = _fix_position(fix) + shift
-            return lambda k: [gtsam.GPSFactor(X(k), p, noise)]
-        T = fix.T_enu_body if shift_enu is None else \
-            gtsam.Pose3(fix.T_enu_body.rotation(), np.asarray(fix.T_enu_body.translation()) + shift)
-        return lambda k: [gtsam.PriorFactorPose3(X(k), T, noise)]
+        """``k -> [factor]`` of a fix (:func:`pose_fix_factors`), or None with an event if it is malformed."""
+        make = pose_fix_factors(fix, self.cfg.pose_fix_huber_k, shift_enu)
+        if make is None:
+            self._event(fix.t, "pose_fix_rejected",
+                        f"covariance of shape {np.asarray(fix.covariance).shape} or not finite")
+        return make
 
     # ------------------------------------------------------------------ late pose fixes
     def anchor(self, t: float) -> Optional[tuple]:
         """A keyframe at ``t`` (now, or the newest) for a fix that will come later: a handle for :meth:`fuse_late`.
 
-        A frame registered in a worker gives its fix some time after the frame:
-        the fix belongs to the state at the frame's time, which this keyframe
-        holds in the smoothing window until then. The keyframe goes into the
-        smoother with the next update (no update of its own on the output's
-        path). None when not running.
+        The fix belongs to the state at the frame's time, which this keyframe
+        holds in the smoothing window until then; it goes into the smoother with
+        the next update (no update of its own on the output's path). None when
+        not running.
         """
-        if self.mode != "running" or self._last_imu is None or t < self._kf.t - 1e-9:
+        if self.mode != "running" or self._last_imu is None or t < self._graph.kf.t - 1e-9:
             return None
-        if t > self._kf.t + 1e-9:
-            self._integrate_to(t, self._last_imu[1], self._last_imu[2])
-            self._add_keyframe(t, [], defer=True)
-        return self._epoch, self._kf.k, self._kf.t
+        return self._graph.anchor(t, (self._last_imu[1], self._last_imu[2]))
 
     def fuse_late(self, fix: PoseFix, handle: Optional[tuple], prior: Optional[NavSolution]) -> bool:
         """Fuse ``fix`` (taken at ``handle``'s keyframe, ``prior`` the prediction then) into the smoother now.
 
         The factor goes on the anchored keyframe: with the next GNSS update
         when the GNSS is trusted and updating (within 0.5 s), else in an update
-        now (waiting for a keyframe at 1 Hz costs accuracy without GNSS: 2.08
-        against 1.81 m in tests/test_feed.py's denial). If that keyframe has left the smoother (a
-        restart, or older than the lag), the fix is moved by the predicted
-        motion since (``p_kf - prior.p``) onto the newest keyframe, its
-        covariance grown by the velocity's over that time. Returns whether it was taken.
+        now (waiting for a keyframe at 1 Hz costs accuracy without GNSS). If
+        that keyframe has left the smoother (a restart, or older than the lag),
+        the fix is moved by the predicted motion since (``p_kf - prior.p``) onto
+        the newest keyframe, its covariance grown by the velocity's over that
+        time. Returns whether it was taken.
         """
         if self.mode != "running" or prior is None or handle is None:
             self.counters["pose_fix_late_dropped"] += 1
@@ -957,107 +433,144 @@ class Navigator:
         if cov.shape == (3, 3):  # its innovation against the prediction the registration started from
             self.innovations.append((fix.t, fix.source, _nis_against(prior, _fix_position(fix), cov, slice(0, 3)),
                                      3, True))
-        epoch, k, t_k = handle
+        k = handle[1]
         if self.mode != "running":  # the monitor's verdict on the fix restarted nothing usable
             self.counters["pose_fix_late_dropped"] += 1
             return False
-        if epoch == self._epoch and self._t_integrated - t_k < self.cfg.lag_s - 1.0 / self.cfg.keyframe_min_hz:
+        if self._graph.holds(handle):
             make = self._pose_fix_factors(fix)
         else:
-            kf = self._kf
-            k, dt = kf.k, abs(kf.t - fix.t)
-            Pv = kf.P[6:9, 6:9] * dt * dt
-            if cov.shape != (3, 3):  # a Pose3 fix's translation block is in its body frame
-                R = fix.T_enu_body.rotation().matrix()
-                Pv = _pad6(R.T @ Pv @ R)
-            grown = PoseFix(fix.t, fix.T_enu_body, cov + Pv, fix.source, fix.quality)
-            make = self._pose_fix_factors(grown, np.asarray(kf.state.position()) - prior.p_enu)
+            k, make = self._graph.kf.k, self._moved_fix(fix, prior)
             self.counters["pose_fix_late_moved"] += make is not None
         if make is None:
             return False
-        if self.gnss_state == GnssState.TRUSTED and self._t_integrated - self._t_last_gnss_kf < 0.5:
-            graph = self.gtsam.NonlinearFactorGraph()  # a GNSS update is due within its interval: ride on it
-            for f in make(k):
-                graph.add(f)
-            self._queue(graph)
+        if self.gnss_state == GnssState.TRUSTED and self._prop.t_integrated - self._t_last_gnss_kf < 0.5:
+            self._graph.queue(make(k))  # a GNSS update is due within its interval: ride on it
         else:
-            self._measurement_at(self._t_integrated, lambda _newest: make(k))  # on keyframe k, now
+            self._measurement_at(self._prop.t_integrated, lambda _newest: make(k))  # on keyframe k, now
         return True
 
+    def _moved_fix(self, fix: PoseFix, prior: NavSolution):
+        """The factors of a late fix moved onto the newest keyframe (:func:`moved_fix`)."""
+        return self._pose_fix_factors(*moved_fix(fix, self._graph.kf, prior))
+
     # ------------------------------------------------------------------ output
-    def _propagated_cov(self) -> np.ndarray:
-        return propagate_covariance(self._kf.state.attitude().matrix(), self._kf.P, self._pim_snapshot())
-
-    def _pim_snapshot(self) -> tuple:
-        pim = self._pim
-        return (pim.deltaRij().matrix(), np.asarray(pim.deltaPij()), np.asarray(pim.deltaVij()), pim.deltaTij(),
-                np.asarray(pim.preintMeasCov())[0:9, 0:9])
-
     def predict(self, t: float) -> Optional[NavSolution]:
         """The online estimate at ``t`` (not before the newest keyframe; held IMU beyond the last sample)."""
-        if self.mode != "running" or self._last_imu is None or t < self._kf.t:
+        if self.mode != "running" or self._last_imu is None or t < self._graph.kf.t:
             return None
-        if t > self._t_integrated:
-            self._integrate_to(t, self._last_imu[1], self._last_imu[2])
+        if t > self._prop.t_integrated:
+            self._prop.integrate_to(t, self._last_imu[1], self._last_imu[2])
         return self._solution(t)
 
     def _publish(self, sol: NavSolution) -> NavSolution:
-        """The estimate as published: after a re-admission, gliding to the estimate instead of jumping.
-
-        A fix fused after ``readmit_gap_s`` without one (a denial, a rejection)
-        arms the glide. The next output that jumps off the estimate's own motion
-        (``p - (p_prev + v_prev dt)``) by more than ``BLEND_MIN_M`` starts it: the
-        published position is ``p + dp (t_end - t) / (t_end - t0)`` until
-        ``t_end = t0 + readmit_blend_s``, ``dp`` making the output continuous at
-        ``t0``. A jump during a glide (the next fixes, the smoother converging
-        after a long dead reckoning) re-anchors it the same way, ending no sooner
-        than ``readmit_blend_s / 2`` later. The published covariance grows by
-        ``dp dp^T`` so it still covers the estimate; the estimate (``predict``)
-        is not blended.
-        """
-        prev, self._raw_prev = self._raw_prev, (sol.t, sol.p_enu, sol.v_enu)
-        if prev is not None and self.cfg.readmit_blend_s > 0 and (self._after_gap or self._blend is not None):
-            jump = sol.p_enu - (prev[1] + prev[2] * (sol.t - prev[0]))
-            if float(np.linalg.norm(jump)) > BLEND_MIN_M:
-                off = self._blend_offset(sol.t)
-                dp = (np.zeros(3) if off is None else off) - jump
-                T = self.cfg.readmit_blend_s
-                if self._blend is None:
-                    self._event(sol.t, "gnss_blend", f"the output glides {np.linalg.norm(dp):.1f} m to the estimate "
-                                                     f"over {T:g} s")
-                t_end = sol.t + T if self._blend is None else max(self._blend[2], sol.t + T / 2)
-                self._blend = (sol.t, dp, t_end)
+        """The estimate as published: after a re-admission, gliding to it instead of jumping (:mod:`.glide`)."""
+        started = self._glide.observe(sol.t, sol.p_enu, sol.v_enu, self._after_gap)
+        if started is not None:
+            self._event(sol.t, "gnss_blend", f"the output glides {started:.1f} m to the estimate over "
+                                             f"{self.cfg.readmit_blend_s:g} s")
         self._after_gap = False
-        dp = self._blend_offset(sol.t)
+        dp = self._glide.offset(sol.t)
         return sol if dp is None else self._solution(sol.t, dp)
-
-    def _blend_offset(self, t: float) -> Optional[np.ndarray]:
-        """The published position's offset from the estimate at ``t`` (None outside a glide)."""
-        if self._blend is None:
-            return None
-        t0, dp, t_end = self._blend
-        if t >= t_end:
-            self._blend = None
-            return None
-        return dp * min((t_end - t) / (t_end - t0), 1.0)
 
     def _solution(self, t: float, dp: Optional[np.ndarray] = None) -> NavSolution:
         """The estimate at ``t``; ``dp``: published that far off it (:meth:`_publish`), its covariance grown by it."""
-        st = self._pim.predict(self._kf.state, self._kf.bias)
-        p = np.asarray(st.position())
-        frame, R_kf, P_kf, snap = self.frame, self._kf.state.attitude().matrix(), self._kf.P, self._pim_snapshot()
+        return solution_at(t, self._prop, self._graph.kf, self.frame, self.gnss_state, self._imu_count == 0, dp)
+
+
+def moved_fix(fix: PoseFix, kf, prior: NavSolution) -> tuple:
+    """``(fix, shift_enu)``: a late fix for keyframe ``kf`` instead of its own, moved by the motion predicted
+    since its frame (``p_kf - prior.p``), its covariance grown by the velocity's over that time."""
+    cov = np.asarray(fix.covariance)
+    dt = abs(kf.t - fix.t)
+    Pv = kf.P[6:9, 6:9] * dt * dt
+    if cov.shape != (3, 3):  # a Pose3 fix's translation block is in its body frame
+        R = fix.T_enu_body.rotation().matrix()
+        Pv = _pad6(R.T @ Pv @ R)
+    grown = PoseFix(fix.t, fix.T_enu_body, cov + Pv, fix.source, fix.quality)
+    return grown, np.asarray(kf.state.position()) - prior.p_enu
+
+
+def solution_at(t: float, prop: Propagator, kf, frame: LocalFrame, gnss_state, initial: bool,
+                dp: Optional[np.ndarray] = None) -> NavSolution:
+    """The output at ``t``: keyframe ``kf`` propagated; ``dp``: published that far off it (the glide), its
+    covariance grown by ``dp dp^T``. Position and covariance in geodetic form are derived when first read."""
+    st = prop.predict(kf)
+    p = np.asarray(st.position())
+    R_kf, P_kf, snap = kf.state.attitude().matrix(), kf.P, prop.snapshot()
+    if dp is not None:
+        p = p + dp
+
+    def derive():
+        P = propagate_covariance(R_kf, P_kf, snap)
         if dp is not None:
-            p = p + dp
+            P[3:6, 3:6] += np.outer(dp, dp)
+        return frame.enu_to_lla(p), P
 
-        def derive():
-            P = propagate_covariance(R_kf, P_kf, snap)
-            if dp is not None:
-                P[3:6, 3:6] += np.outer(dp, dp)
-            return frame.enu_to_lla(p), P
+    flags = (("initial",) if initial else ()) + (() if dp is None else ("blending",))
+    return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), gnss_state, flags, derive=derive)
 
-        flags = (() if self._imu_count > 0 else ("initial",)) + (() if dp is None else ("blending",))
-        state = self._monitor.state if self._monitor is not None else GnssState.TRUSTED
-        return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), state, flags, derive=derive)
+
+def start_priors(init: InitialState, c: NavigatorConfig) -> tuple:
+    """``(pose, bias, sig_pose, sig_bias)`` of the first keyframe from the alignment: its attitude (roll and
+    pitch 0.02 rad, yaw as the alignment knows it), its position (the fit's residual, floored), its biases
+    (the accelerometer's from the fit; the gyro's from a still period, when there was one, with its sigma)."""
+    al = init.alignment
+    att_sigma = np.array([0.02, 0.02, max(al.yaw_sigma_rad, 0.01)])
+    pos_sigma = max(al.residual_rms_m, c.init_pos_sigma_floor_m)
+    pose = gtsam.Pose3(gtsam.Rot3(init.R_enu_body), gtsam.Point3(*init.p_enu))
+    gb, gb_sigma = init.gyro_bias_radps, init.gyro_bias_sigma_radps
+    bg = np.zeros(3) if gb is None else np.asarray(gb, dtype=float)
+    bias = gtsam.imuBias.ConstantBias(np.asarray(al.accel_bias_mps2, dtype=float), bg)
+    sg = c.imu.gyro_bias_prior_radps if gb_sigma is None else min(gb_sigma, c.imu.gyro_bias_prior_radps)
+    return (pose, bias, np.r_[att_sigma, np.full(3, pos_sigma)],
+            np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)])
+
+
+def imu_sample_ok(m: ImuSample, amax2: float, wmax2: float) -> bool:
+    """A sample with 3-vectors whose squared norms are under the bounds, at a finite time (NaN and inf fail
+    these comparisons too)."""
+    a, w = m.accel_mps2, m.gyro_radps
+    return a.shape == (3,) and w.shape == (3,) and float(a @ a) < amax2 and float(w @ w) < wmax2 and math.isfinite(m.t)
+
+
+def gnss_factors(k: int, p_enu: np.ndarray, sigmas_hv: list, lever_m: np.ndarray, v_enu: Optional[np.ndarray],
+                 sigma_v_mps: Optional[float]) -> list:
+    """A GNSS position factor on keyframe ``k`` (``GPSFactorArm`` with a lever arm in the body frame), sigmas
+    (h, h, v); and its velocity as a prior on ``V(k)`` (sigmas (s, s, 1.5 s); a huge vertical one when the
+    receiver gives no vertical velocity)."""
+    sh, sv = sigmas_hv
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sh, sh, sv]))
+    factors = [gtsam.GPSFactorArm(X(k), p_enu, lever_m, noise) if np.any(lever_m != 0) else
+               gtsam.GPSFactor(X(k), p_enu, noise)]
+    if v_enu is not None:
+        s = sigma_v_mps
+        su = s * 1.5 if math.isfinite(v_enu[2]) else 1e3
+        v = np.array([v_enu[0], v_enu[1], v_enu[2] if math.isfinite(v_enu[2]) else 0.0])
+        factors.append(gtsam.PriorFactorVector(V(k), v, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
+    return factors
+
+
+def pose_fix_factors(fix: PoseFix, huber_k: float, shift_enu=None):
+    """``k -> [factor]`` of a fix, Huber-robust (a fix far from a drifted estimate still pulls: not a
+    redescending kernel); None when its covariance is malformed.
+
+    Position-only (3x3 covariance of the ENU position): a ``GPSFactor``; 6-DoF: a
+    ``PriorFactorPose3``. ``shift_enu``: moved by this much (m), for a fix fused
+    at a later keyframe.
+    """
+    cov = np.asarray(fix.covariance, dtype=float)
+    if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):
+        return None
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
+                                           gtsam.noiseModel.Gaussian.Covariance(cov))
+    shift = np.zeros(3) if shift_enu is None else np.asarray(shift_enu, float)
+    if cov.shape == (3, 3):
+        p = _fix_position(fix) + shift
+        return lambda k: [gtsam.GPSFactor(X(k), p, noise)]
+    T = fix.T_enu_body if shift_enu is None else \
+        gtsam.Pose3(fix.T_enu_body.rotation(), np.asarray(fix.T_enu_body.translation()) + shift)
+    return lambda k: [gtsam.PriorFactorPose3(X(k), T, noise)]
 
 
 def _fix_position(fix: PoseFix) -> np.ndarray:

@@ -1,0 +1,76 @@
+"""The receiver's own velocity: in ENU, its sigma, and the gate that decides whether it is fused.
+
+The gate is a chi-square test of ``d = v_gnss - v_pred`` with
+``S = P_v + diag(s^2, s^2, (1.5 s)^2)`` (2 dof when the receiver gives no
+vertical velocity, as GPS_RAW_INT; else 3) at false-alarm probability
+``VELOCITY_ALPHA``. Its answer is a weight: 1 (fused), None (left out), or
+``sqrt(NIS / gate)`` (fused with its sigma scaled to bring the NIS to the gate,
+a Huber weight).
+
+Why a gate: a spoofer's velocity jumps where the inertial one cannot (the
+onset of a carry-off: 2 m/s in one fix); fused as a tight factor against the
+camera's positions, that conflict is cheapest to explain by turning the
+attitude, tens of degrees in a second. The velocity is left out, not the
+position. A jump is one fix, though: when the velocity disagrees
+``VELOCITY_RUN`` times in a row, within ``VELOCITY_SOFT_BAND`` times the gate,
+while the positions are admitted and the monitor has nothing else against the
+GNSS (``quiet``), it is the prediction that is off (a yaw error in a turn), so
+it is fused Huber-weighted. A spoofer's velocity step is far outside that band.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from navfuse.stats import chi2_threshold, nis
+from navfuse.types import GnssFix
+
+VELOCITY_ALPHA = 1e-4  # the gate: chi-square(dof) at this false-alarm probability
+VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
+VELOCITY_SOFT_BAND = 4.0  # ... if they are within this many times the gate
+
+
+def velocity_enu(g: GnssFix) -> Optional[np.ndarray]:
+    """The receiver's velocity in ENU (vertical NaN when it gives none); None when it gives no horizontal one."""
+    if g.vel_ned_mps is None:
+        return None
+    v_ned = np.asarray(g.vel_ned_mps, dtype=float)
+    if not np.all(np.isfinite(v_ned[:2])):
+        return None
+    return np.array([v_ned[1], v_ned[0], -v_ned[2]])
+
+
+def velocity_sigma(g: GnssFix, default_mps: float, floor_mps: float, scale: float = 1.0) -> float:
+    """Horizontal 1-sigma of the receiver's velocity: its own figure, else the default, floored, times ``scale``."""
+    s = g.vel_acc_mps if g.vel_acc_mps and math.isfinite(g.vel_acc_mps) else default_mps
+    return max(s, floor_mps) * scale
+
+
+class VelocityGate:
+    """The gate of the module docstring, with its memory of disagreements in a row."""
+
+    def __init__(self):
+        self.bad_run = 0  # receiver velocities in a row that disagreed with the prediction
+
+    def reset(self) -> None:
+        """A fix left out altogether: "in a row" counts admitted fixes."""
+        self.bad_run = 0
+
+    def weigh(self, v_gnss: np.ndarray, v_pred: np.ndarray, P_v: np.ndarray, sigma_mps: float,
+              quiet: bool) -> tuple[Optional[float], float, int]:
+        """``(weight, NIS, dof)`` of a receiver velocity against the prediction; ``quiet``: nothing else counts
+        against the GNSS. A NIS that cannot be formed gives weight 1 and NIS NaN."""
+        s = sigma_mps
+        n = 3 if np.isfinite(v_gnss[2]) else 2  # GPS_RAW_INT has no vertical velocity
+        d = (v_gnss - v_pred)[:n]
+        S = (np.asarray(P_v) + np.diag([s * s, s * s, (1.5 * s) ** 2]))[:n, :n]
+        x = nis(d, S)
+        if not math.isfinite(x):
+            return 1.0, math.nan, n
+        gate = chi2_threshold(n, VELOCITY_ALPHA)
+        ok = x <= gate
+        self.bad_run = 0 if ok else self.bad_run + 1
+        run = self.bad_run >= VELOCITY_RUN and x <= VELOCITY_SOFT_BAND * gate and quiet
+        return (1.0 if ok else math.sqrt(x / gate) if run else None), x, n
