@@ -13,7 +13,7 @@ from navfuse.apps import demo, inspect, overlay, replay, report, serve, simulate
 from navfuse.bench import command as bench
 from navfuse.config import ConfigError
 from navfuse.console import UsageError
-from navfuse.io.mavlink import LogError
+from navfuse.io.logs import LogError
 
 COMMANDS = (inspect, replay, report, serve, overlay, bench, simulate, demo)
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scenario import circle_records
 
 from navfuse.geo import LocalFrame
 from navfuse.gnss.attacks import SpecError, apply_attacks, attack_windows, parse_spec
 from navfuse.types import GnssFix, ImuSample
-from scenario import circle_records
 
 
 def _fixes(recs):

@@ -3,10 +3,10 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import SHARED_DATA, need_shared
+
 from navfuse.ar.camera import R_ned_sensor_st0601, ground_point, pixel_ray_sensor, ray_ellipsoid
-from navfuse.geo import LocalFrame, WGS84_A_M, WGS84_B_M
+from navfuse.geo import WGS84_A_M, WGS84_B_M, LocalFrame
 
 X = np.array([1.0, 0.0, 0.0])
 

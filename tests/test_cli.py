@@ -5,11 +5,11 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import BUNDLED_PX4LOG
+from logfactory import T0_UNIX, write_vehicle_tlog
+
 from navfuse.cli import main
 from navfuse.io.tlog_writer import TlogWriter
-from logfactory import T0_UNIX, write_vehicle_tlog
 
 
 def test_inspect_json_contract(capsys):

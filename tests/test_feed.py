@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import BUNDLED_PX4LOG
+
 from navfuse.feed.hub import ClientState, SubscribeError, parse_client_message
 from navfuse.feed.server import ServeError, check_bind, serve
 from navfuse.pipeline.config import FixesConfig
@@ -155,11 +155,11 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
     primitives `navfuse overlay` drew; fixes with their verdicts; one KLV datagram per frame, decoded by our
     decoder and the stanag4609 oracle, at the served pose."""
     import websockets
+    from test_web import _frame_outputs
 
+    from navfuse.apps.replay import replay
     from navfuse.ar.run_overlay import overlay_run
     from navfuse.io.klv import decode_packet
-    from navfuse.apps.replay import replay
-    from test_web import _frame_outputs
 
     st = pytest.importorskip("stanag4609", reason="stanag4609 (dev extra) is the KLV oracle")
     log, route = nadir_flight / "flight.tlog", str(nadir_flight / "ground_route.json")
@@ -282,9 +282,9 @@ def test_frames_registered_in_a_worker_give_replay_fix_delay_poses(nadir_flight,
     """`serve --fix-delay 0.5` (the registration in a worker process, each fix fused 0.5 s of log time after its
     frame), GNSS denied for the last 20 s: the poses and fix verdicts of `navfuse replay --fix-delay 0.5`,
     whatever the worker's speed; and the late fixes hold the track as well as inline ones."""
+    from navfuse.apps.replay import replay
     from navfuse.feed.frames import FrameOutputs
     from navfuse.gnss.attacks import parse_spec
-    from navfuse.apps.replay import replay
 
     log = nadir_flight / "flight.tlog"
     denial = [parse_spec("denial:start=20,dur=20")]
@@ -337,8 +337,8 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost."""
     import websockets
 
-    from navfuse.io.live import play_tlog
     from navfuse.apps.replay import replay
+    from navfuse.io.logs.live import play_tlog
 
     log = nadir_flight / "flight.tlog"
     mav_port, ws_port = _free_port(socket.SOCK_DGRAM), _free_port()

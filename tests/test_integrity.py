@@ -74,10 +74,11 @@ def test_gap_is_reported_when_it_happens_not_at_the_next_fix():
 
 def test_navigator_with_the_monitor_does_not_follow_a_step():
     """The policy end to end on an exact scenario: a 30 m step is kept out; without the monitor it is followed."""
+    from scenario import FRAME, circle_records
+
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.fusion.navigator import Navigator
     from navfuse.gnss.attacks import apply_attacks, parse_spec
-    from scenario import FRAME, circle_records
 
     recs, sc = circle_records(duration_s=60.0)
 
@@ -100,10 +101,11 @@ def test_navigator_with_the_monitor_does_not_follow_a_step():
 
 def test_ekf_gate_resets_to_a_step_after_its_timeout():
     """The EKF3-style baseline: a 30 m step is gated out, then adopted after reset_after_s (10 s) of rejections."""
+    from scenario import FRAME, circle_records
+
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.fusion.ekf import Ekf
     from navfuse.gnss.attacks import apply_attacks, parse_spec
-    from scenario import FRAME, circle_records
 
     recs, sc = circle_records(duration_s=60.0)
     ekf = Ekf(NavigatorConfig(), frame=FRAME, gate_nis=18.4, reset_after_s=10.0)
@@ -120,10 +122,11 @@ def test_ekf_gate_resets_to_a_step_after_its_timeout():
 
 def test_recovery_between_keyframes_keeps_the_motion_since_the_last_one():
     """A restart called between keyframes starts from the state at that time, not the keyframe's (15 m/s: no jump)."""
+    from scenario import FRAME, circle_records
+
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.fusion.navigator import Navigator
     from navfuse.types import GnssFix
-    from scenario import FRAME, circle_records
 
     recs, sc = circle_records(duration_s=30.0, gnss_hz=1)
     nav = Navigator(NavigatorConfig(), frame=FRAME)

@@ -2,10 +2,9 @@
 import math
 
 import pytest
-
 from conftest import SHARED_DATA, need_shared
-from navfuse.io.klv import (KlvError, KlvState, ber_length, ber_oid, checksum, decode_packet, imapb, linear,
-                            read_klv)
+
+from navfuse.io.klv import KlvError, KlvState, ber_length, ber_oid, checksum, decode_packet, imapb, linear, read_klv
 
 KLV = SHARED_DATA / "klv"
 

@@ -3,12 +3,11 @@ import math
 
 import numpy as np
 import pytest
-
-from navfuse.io.mavlink import LogError, LogReader, read_log
-from navfuse.io.tlog_writer import TlogWriter
-from navfuse.types import (AttitudeRef, BaroSample, GnssFix, ImuSample, MissionItem, OnboardEstimate, StreamEvent,
-                           Truth)
 from logfactory import T0_UNIX, write_dataflash, write_vehicle_tlog
+
+from navfuse.io.logs import LogError, LogReader, read_log
+from navfuse.io.tlog_writer import TlogWriter
+from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, MissionItem, OnboardEstimate, StreamEvent, Truth
 
 
 def _of(records, kind):

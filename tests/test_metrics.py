@@ -55,7 +55,8 @@ def test_umeyama_recovers_a_rigid_motion(y, p, r, tx):
 
 def test_ate_equals_evo(tmp_path):
     evo_file = pytest.importorskip("evo.tools.file_interface", reason="evo (dev extra) is the oracle")
-    from evo.core import metrics as evo_metrics, sync
+    from evo.core import metrics as evo_metrics
+    from evo.core import sync
 
     rng = np.random.default_rng(2)
     t = np.arange(0, 60, 0.1)

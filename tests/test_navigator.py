@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from scenario import FRAME, circle_records
 
 from navfuse.fusion.align import align_from_positions
 from navfuse.fusion.config import NavigatorConfig
@@ -12,7 +13,6 @@ from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.navigator import Navigator
 from navfuse.geo import R_NED_ENU, R_to_euler_zyx
 from navfuse.types import ImuSample
-from scenario import FRAME, circle_records
 
 
 def _run(est, recs, sc, t_min=20.0):
@@ -315,10 +315,11 @@ def test_a_late_pose_fix_corrects_the_state_it_was_taken_at(restart_between):
 
 def _denial_run(**cfg):
     """The consumer-IMU circle with GNSS denied from 30 to 70 s: the published outputs and the estimates."""
+    from scenario import FRAME, circle_records
+
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.fusion.navigator import Navigator
     from navfuse.gnss.attacks import apply_attacks, parse_spec
-    from scenario import FRAME, circle_records
 
     recs, sc = circle_records(duration_s=85.0, gnss_hz=5)
     nav = Navigator(NavigatorConfig(**cfg), frame=FRAME)

@@ -9,19 +9,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fixsource_truth import TruthFix, TruthFixConfig
 
 from navfuse.apps.replay import replay
 from navfuse.cli import main
 from navfuse.config import from_dict, to_dict
-from navfuse.fusion.estimator import ESTIMATORS, Estimator, make_estimator
 from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.estimator import ESTIMATORS, Estimator, make_estimator
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames
 from navfuse.pipeline.config import FixesConfig, RunConfig, load_run_config
 from navfuse.register import registry
 from navfuse.terrain.world import load_world
-
-from fixsource_truth import TruthFix, TruthFixConfig
 
 PACKAGE = Path(__file__).resolve().parents[1] / "navfuse"
 

@@ -2,12 +2,12 @@
 import math
 
 import numpy as np
+from conftest import BUNDLED_PX4LOG, SITL_TLOG
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import BUNDLED_PX4LOG, SITL_TLOG
 from navfuse.io.inspect import summarize
-from navfuse.io.mavlink import LogError, LogReader
+from navfuse.io.logs import LogError, LogReader
 from navfuse.types import GnssFix, ImuSample, Truth
 
 

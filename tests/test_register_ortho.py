@@ -5,11 +5,21 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from navfuse.bench.register import bench_images, make_trial, photometric_change
-from navfuse.register.ortho import (RegisterConfig, apply_photometric, conditional_medians, corner_error,
-                                    histogram_median, isotonic_l1, joint_histogram, register, solve_photometric)
+from navfuse.register.ortho import (
+    RegisterConfig,
+    apply_photometric,
+    conditional_medians,
+    corner_error,
+    histogram_median,
+    isotonic_l1,
+    joint_histogram,
+    register,
+    solve_photometric,
+)
 
 
 def _l1_cost(hist: np.ndarray, phi: np.ndarray) -> float:

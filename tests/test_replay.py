@@ -3,12 +3,11 @@ import csv
 import json
 
 import numpy as np
-
 import pytest
-
 from conftest import BUNDLED_PX4LOG
-from navfuse.cli import main
+
 from navfuse.apps.replay import replay
+from navfuse.cli import main
 from navfuse.rundir import TRAJECTORY_COLUMNS
 
 

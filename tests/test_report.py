@@ -2,10 +2,10 @@
 import json
 
 import pytest
-
 from conftest import BUNDLED_PX4LOG
-from navfuse.cli import main
+
 from navfuse.apps.replay import replay
+from navfuse.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from navfuse.io.mavlink import read_log
+from navfuse.io.logs import read_log
 from navfuse.io.route import RouteError, read_route, read_targets, route_from_mission_items
 from navfuse.types import MissionItem
 

@@ -7,23 +7,24 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from conftest import SHARED_DATA, need_shared
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from navfuse.ar.camera import R_ned_sensor_st0601
 from navfuse.fusion.imu import strapdown
-from navfuse.geo import R_enu_cam_of_gimbal, R_ENU_NED, R_SENSOR_CV, LocalFrame, R_to_euler_zyx, euler_zyx_to_R
-from navfuse.io.mavlink import _pressure_altitude_m, read_log
+from navfuse.geo import R_ENU_NED, R_SENSOR_CV, LocalFrame, R_enu_cam_of_gimbal, R_to_euler_zyx, euler_zyx_to_R
+from navfuse.io.logs import read_log
+from navfuse.io.logs.base import _pressure_altitude_m
+from navfuse.register.ortho import ncc as _ncc
 from navfuse.sim import flight as F
 from navfuse.sim.camera import CameraModel, SensorLook
+from navfuse.sim.checks import frame_map_agreement
 from navfuse.sim.simulate import SimConfig, Simulation, simulate
-from navfuse.terrain.world import load_world
 from navfuse.sim.writer import BOOT_OFFSET_S
 from navfuse.terrain.dem import Dem, GeoGrid
-from navfuse.register.ortho import ncc as _ncc
-from navfuse.sim.checks import frame_map_agreement
+from navfuse.terrain.world import load_world
 from navfuse.types import BaroSample, GnssFix, ImuSample, MissionItem, Truth
-
-from conftest import SHARED_DATA, need_shared
 
 
 @pytest.fixture(scope="module")

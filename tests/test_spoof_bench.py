@@ -28,11 +28,12 @@ def test_detection_counts_only_events_in_the_window():
 
 def test_trace_scores_denied_fixes_too():
     """Every clean fix time is scored, also where the attacked stream has no fix (a denial)."""
+    from scenario import FRAME, circle_records
+
     from navfuse.fusion.config import NavigatorConfig
     from navfuse.fusion.navigator import Navigator
     from navfuse.gnss.attacks import apply_attacks
     from navfuse.types import GnssFix
-    from scenario import FRAME, circle_records
 
     recs, sc = circle_records(duration_s=40.0, gnss_hz=1)
     truth = [r for r in recs if isinstance(r, GnssFix)]

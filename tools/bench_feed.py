@@ -88,7 +88,7 @@ def _send_tlog(log: Path, port: int, speed: float) -> None:
     """The tlog's messages over UDP in (scaled) real time, from a thread (a vehicle's link)."""
     import threading
 
-    from navfuse.io.live import play_tlog
+    from navfuse.io.logs.live import play_tlog
 
     threading.Thread(target=play_tlog, args=(log, f"udpout:127.0.0.1:{port}", speed), daemon=True).start()
 

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from navfuse.apps.replay import replay
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
 from navfuse.register.fix import OrthoFrontEnd
-from navfuse.apps.replay import replay
 from navfuse.report.metrics import spoof_detection_timing
 from navfuse.sim.simulate import SimConfig, simulate
 from navfuse.terrain.world import load_world

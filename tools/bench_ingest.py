@@ -28,7 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from navfuse.io.mavlink import LogReader  # noqa: E402
+from navfuse.io.logs import LogReader  # noqa: E402
 
 
 def bare_loop(path: str) -> int:

@@ -24,7 +24,8 @@ sys.path.insert(0, str(REPO))
 
 from navfuse.fusion.config import NavigatorConfig  # noqa: E402
 from navfuse.fusion.navigator import Navigator  # noqa: E402
-from navfuse.sim.scenario import DEFAULT_FRAME as FRAME, iter_records, twist_scenario  # noqa: E402
+from navfuse.sim.scenario import DEFAULT_FRAME as FRAME  # noqa: E402
+from navfuse.sim.scenario import iter_records, twist_scenario
 from navfuse.types import ImuSample  # noqa: E402
 
 

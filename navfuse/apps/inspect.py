@@ -8,7 +8,7 @@ import sys
 from navfuse.apps.common import warn_damage
 from navfuse.console import progress_bar
 from navfuse.io.inspect import format_summary, summarize
-from navfuse.io.mavlink import LogError
+from navfuse.io.logs import LogError
 
 
 def command(args) -> int:

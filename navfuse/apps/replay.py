@@ -22,7 +22,7 @@ from navfuse.console import progress_bar
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
-from navfuse.io.mavlink import LogReader
+from navfuse.io.logs import LogReader
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, run
 from navfuse.report.online import OnlineMetrics

@@ -12,7 +12,7 @@ from navfuse.console import UsageError
 from navfuse.feed.frames import FrameOutputs, KlvSink
 from navfuse.feed.server import ServeError, check_bind, serve
 from navfuse.io.frames import FramesError
-from navfuse.io.live import is_live_url
+from navfuse.io.logs.live import is_live_url
 from navfuse.io.route import RouteError
 from navfuse.terrain.dem import TerrainError
 

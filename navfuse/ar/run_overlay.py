@@ -26,7 +26,7 @@ from navfuse.ar.scene import RouteProgress, scene_from_files
 from navfuse.console import interactive
 from navfuse.geo import R_enu_cam_of_gimbal, euler_zyx_to_R
 from navfuse.io.frames import load_image, read_frames
-from navfuse.io.mavlink import LogReader
+from navfuse.io.logs import LogReader
 from navfuse.io.route import read_route, read_targets, route_from_mission_items
 from navfuse.report.runio import load_fixes, load_innovations, load_run
 from navfuse.terrain.world import load_world

@@ -8,27 +8,17 @@ number of IMU samples so far, GPS as a pose prior with zero rotation precision,
 identity initial rotation; QR factorisation, since Cholesky fails on this data
 with an indeterminant system).
 
-The data set's profile (:func:`kitti_config`), and why:
+The data set's profile (:func:`kitti_config`), and why (the figures behind
+each choice: docs/BENCHMARKS.md, "Why the KITTI profile"):
 
 * GPS sigma 0.05 m: KITTI's OXTS RT3003 is an RTK-grade GNSS/INS (about 2 cm);
 * IMU noise inflated over the metadata file's figures (accel 0.3 m/s^2/rtHz,
   gyro 5e-3 rad/s/rtHz, bias walks 1e-3 and 1e-5): a car's vibration and
-  unmodelled errors (turns above all) are not white sensor noise. The
-  metadata figures give 0.82 m online at 1 Hz. An accelerometer density of
-  0.05 (this profile until 2026-12-14) gives 0.212 m online, against 0.222 m
-  for 0.3 alone, but an overconfident dead reckoning: over 60 s without GNSS from t = 200 s its
-  3-sigma ellipse holds the truth at 53 % of the fixes, against 100 % with
-  0.3 (the same or better from every start tried, 100 to 350 s; at 300 s
-  neither holds: 15 % and 18 %); 4.1 % of its clean fixes fail a 1e-4
-  chi-square gate, against 1.3 %. An integrity monitor needs the honest
-  covariance (docs/BENCHMARKS.md, GNSS integrity on KITTI);
+  unmodelled errors (turns above all) are not white sensor noise, and an
+  integrity monitor needs a dead reckoning whose 3-sigma holds the truth;
 * gyro noise growing with the turn rate, 0.07 /rtHz (``gyro_rate_noise_rthz``):
-  KITTI's 1 s predictions miss by up to 1.1 m in turns (heading errors of a
-  degree or two per turn: scale factor, misalignment), against 0.2 m on
-  straights. With it the 300 s dead reckoning's 3-sigma holds the truth at
-  100 % (was 18 %; 0.03 gives 73 %, 0.05 93 %), 0.65 % of clean fixes fail
-  the gate (was 1.3 %), and the online error is 0.208 m (was 0.222; 0.1
-  gives 0.217);
+  scale-factor and misalignment errors make the 1 s predictions miss most in
+  turns;
 * a non-holonomic prior (no sideways or vertical body velocity, 0.05 m/s):
   KITTI is a car. Aircraft profiles leave it off.
 

@@ -42,8 +42,8 @@ from navfuse.feed.mavlink_out import OdometrySender
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks
 from navfuse.io.frames import load_image
-from navfuse.io.live import LiveReader, is_live_url
-from navfuse.io.mavlink import LogReader
+from navfuse.io.logs import LogReader
+from navfuse.io.logs.live import LiveReader, is_live_url
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, Sink
 
@@ -207,7 +207,7 @@ async def log_records(log: str, attacks, speed: float):
 
 
 async def live_records(reader, attacks):
-    """``(record, t_in)`` of a :class:`~navfuse.io.live.LiveReader`, read by a thread (its reads block), as they
+    """``(record, t_in)`` of a :class:`~navfuse.io.logs.live.LiveReader`, read by a thread (its reads block), as they
     come out of its re-ordering window (``t_in``: then; the window's own delay comes before it)."""
 
     loop = asyncio.get_running_loop()

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from typing import Callable, Optional
 
-from navfuse.io.mavlink import LogReader
+from navfuse.io.logs import LogReader
 
 # Record kinds that make up each sensor entry of the summary.
 SENSOR_KINDS = {

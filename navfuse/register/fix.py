@@ -42,8 +42,16 @@ from typing import Optional
 import numpy as np
 
 from navfuse.io.frames import load_image
-from navfuse.register.base import (FixResult, GateConfig, R_enu_cam_of, Refusal, gated, off_nadir_deg, settled,
-                                   with_floors)
+from navfuse.register.base import (
+    FixResult,
+    GateConfig,
+    R_enu_cam_of,
+    Refusal,
+    gated,
+    off_nadir_deg,
+    settled,
+    with_floors,
+)
 from navfuse.register.features import feature_homography
 from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
 from navfuse.terrain.los import ray_terrain

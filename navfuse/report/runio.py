@@ -12,7 +12,7 @@ import numpy as np
 
 from navfuse.geo import LocalFrame
 from navfuse.gnss.attacks import apply_attacks, parse_spec
-from navfuse.io.mavlink import LogReader
+from navfuse.io.logs import LogReader
 from navfuse.types import GnssFix, OnboardEstimate, Truth
 
 

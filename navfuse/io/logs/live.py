@@ -1,11 +1,11 @@
-"""A live MAVLink link as a record stream: the same typed records as :class:`navfuse.io.mavlink.LogReader`.
+"""A live MAVLink link as a record stream: the same typed records as :class:`navfuse.io.logs.LogReader`.
 
 ``LiveReader("udpin:0.0.0.0:14550")`` (any pymavlink URL: ``udpin:``, ``tcp:``,
 a serial device) opens the link and yields records as the vehicle sends them.
 The first messages are held back until the sources can be chosen as a log's
-prescan chooses them (:func:`~navfuse.io.mavlink.choose_mav_sources`: the
+prescan chooses them (:func:`~navfuse.io.logs.tlog.choose_mav_sources`: the
 first ``warmup_imu`` IMU messages of a stream that is alive, or ``warmup_s``
-of wall time), then decoded by the same :class:`~navfuse.io.mavlink.MavDecoder`
+of wall time), then decoded by the same :class:`~navfuse.io.logs.tlog.MavDecoder`
 and ordered by the same clock and re-ordering buffer, with a short window
 (a link does not deliver minutes late; the window is latency).
 
@@ -21,18 +21,8 @@ from collections import Counter
 from typing import Any, Iterator, Optional
 
 from navfuse.io.clock import BootClock, ReorderBuffer
-from navfuse.io.mavlink import (
-    MAV_GNSS_TYPES,
-    MAV_IMU_TYPES,
-    PRESCAN_IMU_FRAMES,
-    MavDecoder,
-    ReaderStats,
-    _dialect,
-    _Vehicle,
-    choose_mav_sources,
-    imu_first,
-    order_records,
-)
+from navfuse.io.logs.base import PRESCAN_IMU_FRAMES, ReaderStats, _Vehicle, imu_first, order_records
+from navfuse.io.logs.tlog import MAV_GNSS_TYPES, MAV_IMU_TYPES, MavDecoder, _dialect, choose_mav_sources
 
 FORMAT_LIVE = "mavlink-live"
 
