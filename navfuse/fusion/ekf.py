@@ -33,6 +33,7 @@ import numpy as np
 
 from navfuse.fusion.align import AlignmentWindow
 from navfuse.fusion.config import NavigatorConfig, fill_noise, gnss_sigmas
+from navfuse.fusion.filter_base import WithoutSmoother
 from navfuse.geo import G0_MPS2, LocalFrame, skew
 from navfuse.stats import nis
 from navfuse.types import GnssFix, GnssState, ImuSample, NavSolution
@@ -49,11 +50,9 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th**2 * (K @ K)
 
 
-class Ekf:
-    """An :class:`~navfuse.fusion.estimator.Estimator` (IMU and GNSS only; no optional capability)."""
-
-    capabilities = frozenset()
-    gnss_state = GnssState.TRUSTED  # no integrity monitor: every fix is taken (or gated by gate_nis, then reset to)
+class Ekf(WithoutSmoother):
+    """An :class:`~navfuse.fusion.estimator.Estimator` (IMU and GNSS only; no optional capability; every fix is
+    taken, or gated by ``gate_nis`` and then reset to)."""
 
     def __init__(self, config: Optional[NavigatorConfig] = None, frame: Optional[LocalFrame] = None,
                  gate_nis: Optional[float] = None, reset_after_s: float = 10.0):
@@ -99,15 +98,6 @@ class Ekf:
         if isinstance(m, GnssFix):
             self._on_gnss(m)
         return []
-
-    def drain_smoothed(self) -> list:
-        return []
-
-    def drain_innovations(self) -> list:
-        return []
-
-    def finish(self) -> None:
-        pass
 
     def _on_imu(self, m: ImuSample) -> list[NavSolution]:
         a, w = m.accel_mps2, m.gyro_radps

@@ -10,15 +10,13 @@ from __future__ import annotations
 import numpy as np
 
 from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.filter_base import WithoutSmoother
 from navfuse.geo import LocalFrame
 from navfuse.types import GnssFix, GnssState, NavSolution
 
 
-class GnssOnly:
+class GnssOnly(WithoutSmoother):
     """An :class:`~navfuse.fusion.estimator.Estimator` that takes the receiver's word for everything."""
-
-    capabilities = frozenset()
-    gnss_state = GnssState.TRUSTED
 
     def __init__(self, cfg: NavigatorConfig = NavigatorConfig()):
         self.cfg = cfg
@@ -48,11 +46,3 @@ class GnssOnly:
     def predict(self, t: float):
         return self._last
 
-    def drain_smoothed(self) -> list:
-        return []
-
-    def drain_innovations(self) -> list:
-        return []
-
-    def finish(self) -> None:
-        pass

@@ -190,6 +190,15 @@ def imu_first(record) -> int:
     return 0 if isinstance(record, ImuSample) else 1
 
 
+def ordered_stream(records_of, raw_imu_scale: float, reorder_window_s: float, stats: ReaderStats) -> Iterator[Any]:
+    """The records of ``records_of(vehicle)`` (``(arrival_s, record)``, file order) on one clock, in time order."""
+    clock = BootClock()
+    stats.clock = clock.stats
+    vehicle = _Vehicle(clock, raw_imu_scale)
+    reorder = ReorderBuffer(clock.stats, reorder_window_s, rank=imu_first)
+    yield from order_records(records_of(vehicle), clock, reorder, stats)
+
+
 def order_records(records, clock: "BootClock", reorder: "ReorderBuffer", stats: "ReaderStats") -> Iterator[Any]:
     """``(t, record)`` pairs -> records in time order, with the clock's events (resets, jumps) among them."""
     for t, rec in records:

@@ -20,8 +20,7 @@ import time
 from collections import Counter
 from typing import Any, Iterator, Optional
 
-from navfuse.io.clock import BootClock, ReorderBuffer
-from navfuse.io.logs.base import PRESCAN_IMU_FRAMES, ReaderStats, _Vehicle, imu_first, order_records
+from navfuse.io.logs.base import PRESCAN_IMU_FRAMES, ReaderStats, ordered_stream
 from navfuse.io.logs.tlog import MAV_GNSS_TYPES, MAV_IMU_TYPES, MavDecoder, _dialect, choose_mav_sources
 
 FORMAT_LIVE = "mavlink-live"
@@ -121,11 +120,7 @@ class LiveReader:
         s.sysid, s.imu_source, s.gnss_source = self._sysid, self._imu_source, self._gnss_source
 
     def __iter__(self) -> Iterator[Any]:
-        clock = BootClock()
-        self.stats.clock = clock.stats
-        vehicle = _Vehicle(clock, self._raw_imu_scale)
-        reorder = ReorderBuffer(clock.stats, self._reorder_window_s, rank=imu_first)
-        yield from order_records(self._decoded(vehicle), clock, reorder, self.stats)
+        yield from ordered_stream(self._decoded, self._raw_imu_scale, self._reorder_window_s, self.stats)
 
     def _decoded(self, vehicle) -> Iterator[tuple]:
         frames = self._frames()

@@ -12,18 +12,16 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Iterator, Optional, Protocol
 
-from navfuse.io.clock import BootClock, ReorderBuffer
 from navfuse.io.logs import dataflash, tlog
 from navfuse.io.logs.base import (
     FORMAT_DATAFLASH,
     FORMAT_DATAFLASH_TEXT,
     FORMAT_TLOG,
     ReaderStats,
-    _Vehicle,
-    imu_first,
-    order_records,
+    ordered_stream,
 )
 from navfuse.io.logs.detect import detect_format
+
 
 class LogFormat(Protocol):
     """What a format module gives the reader (the module docstring)."""
@@ -68,11 +66,8 @@ class LogReader:
         s.sysid, s.imu_source, s.gnss_source = self.sysid, self.imu_source, self.gnss_source
 
     def __iter__(self) -> Iterator[Any]:
-        clock = BootClock()
-        self.stats.clock = clock.stats
-        vehicle = _Vehicle(clock, self._raw_imu_scale)
-        reorder = ReorderBuffer(clock.stats, self._reorder_window_s, rank=imu_first)
-        yield from order_records(FORMATS[self.format].records(self, vehicle), clock, reorder, self.stats)
+        yield from ordered_stream(lambda vehicle: FORMATS[self.format].records(self, vehicle), self._raw_imu_scale,
+                                  self._reorder_window_s, self.stats)
         self._finish_warnings()
 
     def _finish_warnings(self) -> None:
