@@ -109,7 +109,7 @@ def test_alignment_window_never_spans_made_up_samples():
     init = [e for e in nav.events if e["kind"] == "initialised"]
     assert len(init) == 1
     # Five fixes and window_s (5 s) after the fill, not before it.
-    assert init[0]["t"] >= 3.0 + NavigatorConfig().align_window_s
+    assert init[0]["t"] >= 3.0 + NavigatorConfig().align.window_s
     first = sols[0]
     d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ first.R_enu_body))
                    - np.array(R_to_euler_zyx(R_NED_ENU @ sc.pose(first.t).rotation().matrix())))
@@ -127,7 +127,7 @@ def test_degenerate_input_is_survived_with_events():
     for r in recs[5000:5050]:
         if isinstance(r, ImuSample):
             r.accel_mps2 = np.array([np.nan, 0.0, np.inf])
-    nav = Navigator(NavigatorConfig(align_max_window_s=20.0), frame=FRAME)
+    nav = Navigator(NavigatorConfig.flat(align_max_window_s=20.0), frame=FRAME)
     outputs = 0
     for r in recs + moving:
         for sol in nav.step(r):
@@ -218,8 +218,8 @@ def test_kitti_first_minutes_online_accuracy():
 def test_rebase_keeps_the_estimate():
     """Rebuilding the smoother from its live factors changes nothing but memory and speed."""
     recs, sc = circle_records(duration_s=90.0)
-    a = Navigator(NavigatorConfig(rebase_min_slots=300), frame=FRAME)
-    b = Navigator(NavigatorConfig(rebase_min_slots=10**9), frame=FRAME)
+    a = Navigator(NavigatorConfig.flat(rebase_min_slots=300), frame=FRAME)
+    b = Navigator(NavigatorConfig.flat(rebase_min_slots=10**9), frame=FRAME)
     for r in recs:
         a.step(r)
         b.step(r)
@@ -322,7 +322,7 @@ def _denial_run(**cfg):
     from navfuse.gnss.attacks import apply_attacks, parse_spec
 
     recs, sc = circle_records(duration_s=85.0, gnss_hz=5)
-    nav = Navigator(NavigatorConfig(**cfg), frame=FRAME)
+    nav = Navigator(NavigatorConfig.flat(**cfg), frame=FRAME)
     out = []
     for r in apply_attacks(recs, [parse_spec("denial:start=30,dur=40")], t0=0.0):
         for s in nav.step(r):
@@ -344,7 +344,7 @@ def test_the_output_glides_after_a_denial_instead_of_jumping():
     step = np.linalg.norm(np.diff(p, axis=0) - v[:-1] * np.diff(t)[:, None], axis=1)
     assert step[t[1:] > 60].max() < 0.5, step[t[1:] > 60].max()
     glide = [o for o in out if "blending" in o[6]]
-    assert glide and 70.0 <= glide[0][0] < 70.1 and glide[-1][0] < 70.0 + 1.5 * nav.cfg.readmit_blend_s
+    assert glide and 70.0 <= glide[0][0] < 70.1 and glide[-1][0] < 70.0 + 1.5 * nav.cfg.gnss.readmit_blend_s
     nees = [float((o[5] - o[1])[:2] @ np.linalg.solve(o[3], (o[5] - o[1])[:2])) for o in glide]
     assert max(nees) <= 11.83, max(nees)  # chi-square(2) at 3 sigma
     after = [o for o in out if o[0] > glide[-1][0]]

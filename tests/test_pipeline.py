@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ast
 import csv
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -25,31 +26,47 @@ from navfuse.terrain.world import load_world
 PACKAGE = Path(__file__).resolve().parents[1] / "navfuse"
 
 
-def _changed_config(tmp_path) -> Path:
-    """A settings file with navigator, integrity, both fix sources and their registrations away from defaults."""
-    cfg = {
-        "spoof": ["step:start=25,dur=8,north=40"],
-        "navigator": {"lag_s": 8.0, "imu": "consumer", "monitor": {"cusum_h": 35.0, "confirm_n": 2,
-                                                                     "soft_band": 2.5}},
-        "fixes": {"delay_s": 0.3, "overrule_window_s": 2.5,
-                  "ortho": {"min_ncc": 0.35, "map_floor_m": 1.2, "prior_gate_alpha": 1e-5,
-                            "register": {"levels": 3, "polish_iter": 2, "tol_px": 0.03}},
-                  "render": {"passes": 2, "min_ncc": 0.45, "register": {"levels": 2}}},
-    }
+def _away_from_default(obj):
+    """Every number of a settings dataclass (nested ones too) moved off its default: floats by 1 %, zero to
+    0.01, whole numbers by one; flags, names and tuples as they are."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _away_from_default(v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        elif isinstance(v, int):
+            setattr(obj, f.name, v + 1)
+        else:
+            setattr(obj, f.name, v * 1.01 if v else 0.01)
+    return obj
+
+
+def _changed_config(tmp_path) -> tuple[Path, RunConfig]:
+    """A settings file with every setting of both fix sources, their registrations and the integrity monitor
+    away from its default, and navigator settings and a spoof besides."""
+    cfg = RunConfig(spoof=("step:start=25,dur=8,north=40",))
+    cfg.navigator.smoother.lag_s = 8.0
+    _away_from_default(cfg.navigator.monitor)
+    for name in ("ortho", "render"):
+        _away_from_default(cfg.fixes.source_config(name))
+    cfg.fixes.delay_s, cfg.fixes.overrule_window_s = 0.3, 2.5
     p = tmp_path / "changed.json"
-    p.write_text(json.dumps(cfg))
-    return p
+    p.write_text(json.dumps(cfg.to_dict()))
+    return p, cfg
 
 
 def test_the_written_config_reruns_to_the_same_bytes(nadir_flight, tmp_path):
     """replay --config of a run's own config.json, every room's settings changed: the same trajectory."""
     log = str(nadir_flight / "flight.tlog")
     first, second = tmp_path / "first", tmp_path / "second"
-    assert main(["replay", log, "--frames", str(nadir_flight), "--config", str(_changed_config(tmp_path)),
-                 "--out", str(first)]) == 0
+    path, changed = _changed_config(tmp_path)
+    assert main(["replay", log, "--frames", str(nadir_flight), "--config", str(path), "--out", str(first)]) == 0
     written = json.loads((first / "config.json").read_text())
-    assert written["navigator"]["monitor"]["cusum_h"] == 35.0 and written["fixes"]["ortho"]["register"]["levels"] == 3
-    assert written["fixes"]["render"]["passes"] == 2 and written["spoof"] == ["step:start=25,dur=8,north=40"]
+    want = changed.to_dict()
+    for key in ("spoof", "navigator", "fixes"):  # every setting recorded as it was given
+        assert written[key] == want[key], key
+    assert written["fixes"]["ortho"]["register"]["levels"] == 5 and written["navigator"]["monitor"]["confirm_n"] == 4
     assert main(["replay", log, "--frames", str(nadir_flight), "--config", str(first / "config.json"),
                  "--out", str(second)]) == 0
     for name in ("trajectory.csv", "smoothed.csv", "events.jsonl", "innovations.csv"):
@@ -73,8 +90,11 @@ def test_settings_round_trip_through_their_dict():
     back = from_dict(RunConfig, json.loads(json.dumps(to_dict(cfg))))
     assert back == cfg
     # The navigator-only form of older config files, and its nested gate.
-    old = NavigatorConfig.from_dict({"integrity_alpha": 1e-3, "imu": "industrial"})
+    old = NavigatorConfig.from_dict({"integrity_alpha": 1e-3, "imu": "industrial", "lag_s": 7.0, "smoother": "batch",
+                                     "gnss_h_sigma_floor_m": 0.2})
     assert old.monitor.alpha == 1e-3 and old.imu.accel_noise_mps2_rthz == 6.0e-4
+    assert (old.smoother.lag_s, old.smoother.kind, old.gnss.h_sigma_floor_m) == (7.0, "batch", 0.2)
+    assert NavigatorConfig.flat(lag_s=7.0, nonholonomic_sigma_mps=0.1).smoother.lag_s == 7.0
 
 
 def test_a_new_fix_source_is_one_class_and_a_registry_entry(nadir_flight, tmp_path, monkeypatch):

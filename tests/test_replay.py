@@ -25,7 +25,7 @@ def test_px4log_run_directory(tmp_path):
     assert s["truth"] is None
     assert s["vs_onboard_estimate"]["source"] == "DF:GPOS"
     assert s["vs_onboard_estimate"]["horizontal_rmse_m"] < 2.0
-    assert json.loads((out / "config.json").read_text())["navigator"]["lag_s"] == 10.0
+    assert json.loads((out / "config.json").read_text())["navigator"]["smoother"]["lag_s"] == 10.0
     kinds = [json.loads(line)["kind"] for line in open(out / "events.jsonl")]
     assert "initialised" in kinds
     inn = list(csv.DictReader(open(out / "innovations.csv")))
@@ -71,7 +71,8 @@ def test_ekf_replay(tmp_path):
 @pytest.mark.parametrize("content, problem", [
     ("{not json", "not valid JSON"),
     ('{"lag_s": 5, "bogus": 1}', "navigator.bogus: unknown setting"),
-    ('{"navigator": {"lag_s": "ten"}}', "navigator.lag_s: expected a number, got the string 'ten'"),
+    ('{"navigator": {"smoother": {"lag_s": "ten"}}}', "navigator.smoother.lag_s: expected a number, got the string"),
+    ('{"lag_s": "ten"}', "navigator.smoother.lag_s: expected a number"),  # a flat name, read into its group
     ('{"navigator": {"monitor": {"alpha": "x"}}}', "navigator.monitor.alpha: expected a number"),
     ('{"fixes": {"ortho": {"min_ncc": true}}}', "fixes.ortho.min_ncc: expected a number, got true"),
     ('{"fixes": {"sources": ["sift"]}}', "fixes.sources: expected names of fix sources"),

@@ -38,7 +38,7 @@ def dr_from_smoothed(ds, horizon_fixes: int = 9) -> dict:
 
     cfg = kitti_config(nonholonomic=False)
     cfg.imu = IMU_GRADES["kitti"]
-    cfg.lag_s = 1e6
+    cfg.smoother.lag_s = 1e6
     nav = Navigator(cfg, frame=ds.frame)
     for r in ds.stream():
         nav.step(r)
@@ -73,7 +73,7 @@ def dr_from_smoothed(ds, horizon_fixes: int = 9) -> dict:
 
 def causal_batch(ds) -> dict:
     cfg = kitti_config(nonholonomic=False)
-    cfg.smoother, cfg.lag_s = "batch", 1000.0
+    cfg.smoother, cfg.smoother.lag_s = "batch", 1000.0
     nav = Navigator(cfg, frame=ds.frame)
     res = run_online(nav, ds.stream(), lambda g: ds.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m), 10)
     s = summarize_online(res, nav.update_ms)

@@ -48,7 +48,7 @@ from navfuse.stats import chi2_threshold
 
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
-    return NavigatorConfig(
+    return NavigatorConfig.flat(
         imu=ImuNoise(0.3, 5e-3, 1e-3, 1e-5, 1e-4, 0.1, 5e-3, gyro_rate_noise_rthz=0.07),
         gnss_h_sigma_default_m=0.05, gnss_v_sigma_default_m=0.1,
         gnss_h_sigma_floor_m=0.02, gnss_v_sigma_floor_m=0.02,

@@ -135,7 +135,7 @@ def quadrotor_config() -> NavigatorConfig:
     No course fallback (the default): a multirotor flies sideways."""
     imu = replace(IMU_GRADES["consumer"], accel_bias_prior_mps2=1.0)
     # A 56 s flight: start on a 15-degree yaw rather than wait for a 5-degree one.
-    return NavigatorConfig(imu=imu, align_max_yaw_sigma_deg=15.0)
+    return NavigatorConfig.flat(imu=imu, align_max_yaw_sigma_deg=15.0)
 
 
 def run_quadrotor(gt_csv, imu_csv, deny_after=None, seed: int = 7) -> dict:

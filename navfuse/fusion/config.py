@@ -18,63 +18,96 @@ from navfuse.types import GnssFix
 
 
 @dataclass
-class NavigatorConfig:
-    imu: ImuNoise = field(default_factory=lambda: imu_grade("consumer"))
-    lag_s: float = 10.0
-    keyframe_max_hz: float = 10.0
-    keyframe_min_hz: float = 1.0
-    gnss_min_fix_type: int = 3
-    gnss_h_sigma_floor_m: float = 0.3
-    gnss_v_sigma_floor_m: float = 0.5
-    gnss_h_sigma_default_m: float = 2.5
-    gnss_v_sigma_default_m: float = 5.0
-    gnss_v_sigma_scale: float = 1.0  # receivers' v_acc is often optimistic
-    gnss_vel_sigma_floor_mps: float = 0.1
-    gnss_vel_sigma_default_mps: float = 0.5
-    use_gnss_velocity: bool = True
-    # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix: on, as
-    # the design wants it. Off gives the plain Gaussian GNSS factor.
-    integrity: bool = True
-    monitor: IntegrityConfig = field(default_factory=IntegrityConfig)  # its settings (its gate: monitor.alpha)
+class GnssConfig:
+    """How the receiver's fixes are read and weighted."""
+
+    min_fix_type: int = 3
+    h_sigma_floor_m: float = 0.3
+    v_sigma_floor_m: float = 0.5
+    h_sigma_default_m: float = 2.5
+    v_sigma_default_m: float = 5.0
+    v_sigma_scale: float = 1.0  # receivers' v_acc is often optimistic
+    vel_sigma_floor_mps: float = 0.1
+    vel_sigma_default_mps: float = 0.5
+    use_velocity: bool = True
+    lever_arm_m: tuple = (0.0, 0.0, 0.0)
     # The first GNSS fix fused after this long without one (a denial, a rejection) moves the
     # estimate by the dead reckoning's error at once; the published output glides there over
     # readmit_blend_s instead of jumping (0: it jumps). The estimate itself (predict) is not blended.
     readmit_gap_s: float = 3.0
     readmit_blend_s: float = 5.0
-    gnss_lever_arm_m: tuple = (0.0, 0.0, 0.0)
-    baro_sigma_m: float = 1.0
-    baro_offset_rw_m_rts: float = 0.05
-    align_window_s: float = 5.0
-    align_max_window_s: float = 60.0
-    align_max_yaw_sigma_deg: float = 5.0  # start once the yaw is this well known; the smoother refines it
-    align_min_speed_mps: float = 2.0
-    # After align_max_window_s with the yaw still unobservable, take the course
+
+
+@dataclass
+class AlignConfig:
+    """The initial alignment (:mod:`navfuse.fusion.align`) and the first state's uncertainty."""
+
+    window_s: float = 5.0
+    max_window_s: float = 60.0
+    max_yaw_sigma_deg: float = 5.0  # start once the yaw is this well known; the smoother refines it
+    min_speed_mps: float = 2.0
+    # After max_window_s with the yaw still unobservable, take the course
     # over ground as heading: right for cars and fixed wings, wrong for a
     # multirotor (it flies sideways), so off unless a profile turns it on.
-    align_course_fallback: bool = False
-    imu_gap_s: float = 1.0
-    # Samples a source made up over a dropout (ImuSample.filled) are integrated
-    # with these densities: what the vehicle did there is unknown, not sensed.
-    imu_fill_accel_noise_mps2_rthz: float = 1.0
-    imu_fill_gyro_noise_radps_rthz: float = 0.1
-    imu_max_accel_mps2: float = 16 * 9.81  # 16 g as the sensors' data sheets round it
-    imu_max_gyro_radps: float = 35.0
+    course_fallback: bool = False
     init_vel_sigma_mps: float = 0.5
     init_pos_sigma_floor_m: float = 0.5
-    pose_fix_huber_k: float = 1.345
+
+
+@dataclass
+class ImuChecks:
+    """What an IMU sample may be, and how made-up samples are integrated."""
+
+    gap_s: float = 1.0  # a gap longer than this re-initialises
+    # Samples a source made up over a dropout (ImuSample.filled) are integrated
+    # with these densities: what the vehicle did there is unknown, not sensed.
+    fill_accel_noise_mps2_rthz: float = 1.0
+    fill_gyro_noise_radps_rthz: float = 0.1
+    max_accel_mps2: float = 16 * 9.81  # 16 g as the sensors' data sheets round it
+    max_gyro_radps: float = 35.0
+
+
+@dataclass
+class SmootherConfig:
+    """The fixed-lag smoother, its keyframes, and a restart's weak priors."""
+
+    lag_s: float = 10.0
+    keyframe_max_hz: float = 10.0
+    keyframe_min_hz: float = 1.0
+    kind: str = "isam2"  # or "batch" (Levenberg-Marquardt over the window each update)
+    factorization: str = "QR"
+    relinearize_threshold: float = 0.01
+    rebase_min_slots: int = 2000  # rebuild the smoother when its factor container is this large and 75 % empty
+    extra_iterations: int = 0  # more Gauss-Newton steps per keyframe (iSAM2 takes one)
     reset_pos_sigma_m: float = 10.0
     reset_vel_sigma_mps: float = 2.0
     reset_att_sigma_rad: float = 0.1
+
+
+@dataclass
+class BaroConfig:
+    sigma_m: float = 1.0
+    offset_rw_m_rts: float = 0.05  # the offset's random walk (weather, datum)
+
+
+@dataclass
+class NavigatorConfig:
+    imu: ImuNoise = field(default_factory=lambda: imu_grade("consumer"))
+    imu_checks: ImuChecks = field(default_factory=ImuChecks)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix: on, as
+    # the design wants it. Off gives the plain Gaussian GNSS factor.
+    integrity: bool = True
+    monitor: IntegrityConfig = field(default_factory=IntegrityConfig)  # its settings (its gate: monitor.alpha)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)
+    baro: BaroConfig = field(default_factory=BaroConfig)
+    pose_fix_huber_k: float = 1.345
     earth_rotation: bool = False  # compensate Earth rate and Coriolis (good IMUs)
     # Ground vehicles (cars: KITTI) do not slip sideways or jump: a prior that
     # the body-frame velocity's lateral and vertical parts are zero, this sigma.
     # None for aircraft.
     nonholonomic_sigma_mps: Optional[float] = None
-    smoother: str = "isam2"  # or "batch" (Levenberg-Marquardt over the window each update)
-    factorization: str = "QR"
-    relinearize_threshold: float = 0.01
-    rebase_min_slots: int = 2000  # rebuild the smoother when its factor container is this large and 75 % empty
-    extra_iterations: int = 0  # more Gauss-Newton steps per keyframe (iSAM2 takes one)
     output_every: int = 1  # a NavSolution every N IMU samples
 
     def to_dict(self) -> dict:
@@ -82,24 +115,69 @@ class NavigatorConfig:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "") -> "NavigatorConfig":
-        """From a (partial) dict; ``integrity_alpha``, the monitor's gate in config files before it was nested,
-        is read as ``monitor.alpha``."""
-        if isinstance(d, dict) and "integrity_alpha" in d:
-            d = dict(d)
-            alpha = d.pop("integrity_alpha")
-            if isinstance(d.get("monitor", {}), dict):
-                d["monitor"] = {**d.get("monitor", {}), "alpha": alpha}
+        """From a (partial) dict. The flat names of config files before the groups (``lag_s``,
+        ``gnss_h_sigma_floor_m``, ``integrity_alpha``...) are read into their groups (:data:`FLAT_NAMES`)."""
+        if isinstance(d, dict):
+            d = unflatten(d)
         try:
             return from_dict(cls, d, where)
         except TypeError as e:
             raise ConfigError(f"{where or 'navigator'}: {e}") from None
 
+    @classmethod
+    def flat(cls, **kw) -> "NavigatorConfig":
+        """A config from the flat names (:data:`FLAT_NAMES`) and the group names alike, e.g.
+        ``NavigatorConfig.flat(imu=noise, lag_s=20, nonholonomic_sigma_mps=0.05)``."""
+        cfg = cls()
+        for name, value in kw.items():
+            if name in FLAT_NAMES:
+                group, field_name = FLAT_NAMES[name]
+                setattr(getattr(cfg, group), field_name, value)
+            else:
+                setattr(cfg, name, value)
+        return cfg
+
+
+# Settings' flat names (config files before the groups) -> (group, name in the group).
+FLAT_NAMES = {
+    **{f"gnss_{n}": ("gnss", n) for n in ("min_fix_type", "h_sigma_floor_m", "v_sigma_floor_m", "h_sigma_default_m",
+                                          "v_sigma_default_m", "v_sigma_scale", "vel_sigma_floor_mps",
+                                          "vel_sigma_default_mps", "lever_arm_m")},
+    "use_gnss_velocity": ("gnss", "use_velocity"), "readmit_gap_s": ("gnss", "readmit_gap_s"),
+    "readmit_blend_s": ("gnss", "readmit_blend_s"),
+    **{f"align_{n}": ("align", n) for n in ("window_s", "max_window_s", "max_yaw_sigma_deg", "min_speed_mps",
+                                            "course_fallback")},
+    "init_vel_sigma_mps": ("align", "init_vel_sigma_mps"), "init_pos_sigma_floor_m": ("align", "init_pos_sigma_floor_m"),
+    **{f"imu_{n}": ("imu_checks", n) for n in ("gap_s", "fill_accel_noise_mps2_rthz", "fill_gyro_noise_radps_rthz",
+                                               "max_accel_mps2", "max_gyro_radps")},
+    **{n: ("smoother", n) for n in ("lag_s", "keyframe_max_hz", "keyframe_min_hz", "factorization",
+                                    "relinearize_threshold", "rebase_min_slots", "extra_iterations",
+                                    "reset_pos_sigma_m", "reset_vel_sigma_mps", "reset_att_sigma_rad")},
+    "baro_sigma_m": ("baro", "sigma_m"), "baro_offset_rw_m_rts": ("baro", "offset_rw_m_rts"),
+    "integrity_alpha": ("monitor", "alpha"),
+}
+
+
+def unflatten(d: dict) -> dict:
+    """A navigator settings dict with its flat names (:data:`FLAT_NAMES`) moved into their groups; the old
+    ``smoother: "batch"`` string is ``smoother.kind``."""
+    out = {k: v for k, v in d.items() if k not in FLAT_NAMES}
+    if isinstance(out.get("smoother"), str):
+        out["smoother"] = {"kind": out["smoother"]}
+    for name, (group, field_name) in FLAT_NAMES.items():
+        if name in d:
+            g = out.setdefault(group, {})
+            if isinstance(g, dict):
+                g.setdefault(field_name, d[name])
+    return out
+
 
 def gnss_sigmas(g: GnssFix, c: NavigatorConfig) -> tuple[float, float]:
     """Horizontal and vertical 1-sigma (m) of a fix: the receiver's figures, defaults where absent, floors."""
-    h = g.h_acc_m if g.h_acc_m and math.isfinite(g.h_acc_m) else c.gnss_h_sigma_default_m
-    v = g.v_acc_m * c.gnss_v_sigma_scale if g.v_acc_m and math.isfinite(g.v_acc_m) else c.gnss_v_sigma_default_m
-    return max(h, c.gnss_h_sigma_floor_m), max(v, c.gnss_v_sigma_floor_m)
+    gc = c.gnss
+    h = g.h_acc_m if g.h_acc_m and math.isfinite(g.h_acc_m) else gc.h_sigma_default_m
+    v = g.v_acc_m * gc.v_sigma_scale if g.v_acc_m and math.isfinite(g.v_acc_m) else gc.v_sigma_default_m
+    return max(h, gc.h_sigma_floor_m), max(v, gc.v_sigma_floor_m)
 
 
 def fill_noise(c: NavigatorConfig) -> ImuNoise:
@@ -110,6 +188,7 @@ def fill_noise(c: NavigatorConfig) -> ImuNoise:
     of the turn made in it) and the velocity by 0.5-1.1 m/s, i.e. about
     0.09 rad/s/rtHz in yaw and 0.4 m/s^2/rtHz per axis, which the defaults cover.
     """
-    return replace(c.imu, accel_noise_mps2_rthz=max(c.imu.accel_noise_mps2_rthz, c.imu_fill_accel_noise_mps2_rthz),
-                   gyro_noise_radps_rthz=max(c.imu.gyro_noise_radps_rthz, c.imu_fill_gyro_noise_radps_rthz),
+    f = c.imu_checks
+    return replace(c.imu, accel_noise_mps2_rthz=max(c.imu.accel_noise_mps2_rthz, f.fill_accel_noise_mps2_rthz),
+                   gyro_noise_radps_rthz=max(c.imu.gyro_noise_radps_rthz, f.fill_gyro_noise_radps_rthz),
                    gyro_rate_noise_rthz=0.0)

@@ -84,8 +84,8 @@ class Ekf(WithoutSmoother):
 
     def _new_aligner(self) -> AlignmentWindow:
         c = self.cfg
-        return AlignmentWindow(c.align_window_s, c.align_max_window_s, math.radians(c.align_max_yaw_sigma_deg),
-                               c.align_min_speed_mps, course_fallback=c.align_course_fallback,
+        return AlignmentWindow(c.align.window_s, c.align.max_window_s, math.radians(c.align.max_yaw_sigma_deg),
+                               c.align.min_speed_mps, course_fallback=c.align.course_fallback,
                                accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
 
     def _event(self, t, kind, detail=""):
@@ -106,7 +106,7 @@ class Ekf(WithoutSmoother):
             return []
         if self._last_imu is not None and m.t <= self._last_imu[0]:
             return []
-        if self._last_imu is not None and m.t - self._last_imu[0] > self.cfg.imu_gap_s:
+        if self._last_imu is not None and m.t - self._last_imu[0] > self.cfg.imu_checks.gap_s:
             self._event(m.t, "imu_gap", f"no IMU for {m.t - self._last_imu[0]:.2f} s; re-initialising")
             self.mode, self._aligner = "waiting", self._new_aligner()
         self._last_imu = (m.t, a, w)
@@ -144,7 +144,7 @@ class Ekf(WithoutSmoother):
 
     def _on_gnss(self, g: GnssFix) -> None:
         c = self.cfg
-        if g.fix_type < c.gnss_min_fix_type or not (math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)):
+        if g.fix_type < c.gnss.min_fix_type or not (math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)):
             self.counters["gnss_unused"] += 1
             return
         if self.frame is None:
@@ -166,8 +166,8 @@ class Ekf(WithoutSmoother):
         H[:, 0:3] = np.eye(3)
         # filterpy does not reshape z when H is given: it must be a column.
         self.kf.update((p - self.p).reshape(3, 1), R=np.diag([sh**2, sh**2, sv**2]), H=H)
-        if c.use_gnss_velocity and g.vel_ned_mps is not None and np.all(np.isfinite(g.vel_ned_mps)):
-            s = max(g.vel_acc_mps or c.gnss_vel_sigma_default_mps, c.gnss_vel_sigma_floor_mps)
+        if c.gnss.use_velocity and g.vel_ned_mps is not None and np.all(np.isfinite(g.vel_ned_mps)):
+            s = max(g.vel_acc_mps or c.gnss.vel_sigma_default_mps, c.gnss.vel_sigma_floor_mps)
             v_enu = np.array([g.vel_ned_mps[1], g.vel_ned_mps[0], -g.vel_ned_mps[2]])
             Hv = np.zeros((3, 15))
             Hv[:, 3:6] = np.eye(3)
@@ -211,11 +211,11 @@ class Ekf(WithoutSmoother):
         self.ba = np.asarray(init.alignment.accel_bias_mps2, dtype=float).copy()
         self.bg = np.asarray(init.gyro_bias_radps, dtype=float).copy()
         self._t = init.t
-        pos = max(init.alignment.residual_rms_m, c.init_pos_sigma_floor_m)
+        pos = max(init.alignment.residual_rms_m, c.align.init_pos_sigma_floor_m)
         sg = c.imu.gyro_bias_prior_radps
         if init.gyro_bias_sigma_radps is not None:
             sg = min(sg, init.gyro_bias_sigma_radps)
-        sig = np.r_[np.full(3, pos), np.full(3, c.init_vel_sigma_mps), 0.02, 0.02, max(init.alignment.yaw_sigma_rad, 0.01),
+        sig = np.r_[np.full(3, pos), np.full(3, c.align.init_vel_sigma_mps), 0.02, 0.02, max(init.alignment.yaw_sigma_rad, 0.01),
                     np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)]
         self.kf.x = np.zeros((15, 1))
         self.kf.P = np.diag(sig**2)

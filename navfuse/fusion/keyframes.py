@@ -155,7 +155,7 @@ class Keyframes:
             self.window.append((k, t))
             # Keys older than the lag at the *next* update (at most one keyframe
             # interval away) are marginalised by it: read them out now, smoothed.
-            horizon = t + 1.0 / self.cfg.keyframe_min_hz - self.cfg.lag_s
+            horizon = t + 1.0 / self.cfg.smoother.keyframe_min_hz - self.cfg.smoother.lag_s
             while self.window and self.window[0][1] < horizon:
                 self._emit_smoothed(*self.window.popleft())
 
@@ -168,12 +168,12 @@ class Keyframes:
         if not has_baro:
             has_baro = self._baro_start(graph, values, stamps, k, pred.position()[2])
         else:
-            baro_between(graph, kf.k, k, t - kf.t, self.cfg.baro_offset_rw_m_rts)
+            baro_between(graph, kf.k, k, t - kf.t, self.cfg.baro.offset_rw_m_rts)
             values.insert(Z(k), self._estimate_cache.get(Z(kf.k), 0.0))
             stamps[Z(k)] = t
         if self.baro is not None and abs(self.baro.t - t) < 0.5:
             graph.add(gtsam.BarometricFactor(X(k), Z(k), pressure_kpa_for_height(
-                self.baro.alt_m - self.alt0_m), gtsam.noiseModel.Isotropic.Sigma(1, self.cfg.baro_sigma_m)))
+                self.baro.alt_m - self.alt0_m), gtsam.noiseModel.Isotropic.Sigma(1, self.cfg.baro.sigma_m)))
         return has_baro
 
     def _add_to_current(self, t: float, factors: list) -> None:
@@ -194,7 +194,7 @@ class Keyframes:
     def holds(self, handle: tuple) -> bool:
         """Whether the anchored keyframe is still in this smoother, and not about to be marginalised."""
         epoch, _, t_k = handle
-        return epoch == self.epoch and self.prop.t_integrated - t_k < self.cfg.lag_s - 1.0 / self.cfg.keyframe_min_hz
+        return epoch == self.epoch and self.prop.t_integrated - t_k < self.cfg.smoother.lag_s - 1.0 / self.cfg.smoother.keyframe_min_hz
 
     def queue(self, factors: list) -> None:
         """Factors for the next update (they ride on it)."""
@@ -258,7 +258,7 @@ class Keyframes:
         moved = self.prop.t_integrated > kf.t + 1e-9
         state = self.prop.predict(kf) if moved else kf.state
         P_t = self.prop.covariance(kf) if moved else kf.P
-        att_sigma = np.full(3, c.reset_att_sigma_rad)
+        att_sigma = np.full(3, c.smoother.reset_att_sigma_rad)
         bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
         if keep_attitude_bias:
             bias_sigma = np.minimum(bias_sigma, 2.0 * self.smoother.bias_sigma(kf.k, bias_sigma))
@@ -269,8 +269,8 @@ class Keyframes:
         self.k_next = k + 1
         self.smoother = Smoother(c, self.counters)
         pose, vel, bias = state.pose(), state.velocity(), kf.bias
-        sig_pose = np.r_[att_sigma, np.full(3, c.reset_pos_sigma_m)]
-        graph, values, stamps = prior_graph(k, t, pose, vel, bias, sig_pose, c.reset_vel_sigma_mps, bias_sigma)
+        sig_pose = np.r_[att_sigma, np.full(3, c.smoother.reset_pos_sigma_m)]
+        graph, values, stamps = prior_graph(k, t, pose, vel, bias, sig_pose, c.smoother.reset_vel_sigma_mps, bias_sigma)
         has_baro = self._baro_start(graph, values, stamps, k, pose.translation()[2])
         try:
             self.smoother.update(graph, values, stamps)
@@ -279,7 +279,7 @@ class Keyframes:
             self.counters["reinitialisations"] += 1
             self._reinitialise()
             return
-        P = np.diag(np.r_[sig_pose, np.full(3, c.reset_vel_sigma_mps)] ** 2)
+        P = np.diag(np.r_[sig_pose, np.full(3, c.smoother.reset_vel_sigma_mps)] ** 2)
         self.kf = Keyframe(k, t, state, bias, P, has_baro)
         self.reset_pim(bias)
         self.prop.t_integrated = self.t_updated = t

@@ -96,15 +96,15 @@ class Navigator:
         self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
         self._prop = Propagator(c)
         self._graph = Keyframes(c, self._prop, self.counters, self._event,
-                                lambda: c.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
+                                lambda: c.smoother.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
                                 lambda: self._last_imu[2] if self._last_imu is not None else None,
                                 self._reinitialise)
         self._monitor = IntegrityMonitor(c.monitor) if c.integrity else None
         self._admission = GnssAdmission(self._monitor, self.counters, lambda item: self.innovations.append(item)) \
             if self._monitor is not None else None
-        self._amax2 = c.imu_max_accel_mps2**2
-        self._wmax2 = c.imu_max_gyro_radps**2
-        self._lever = np.asarray(c.gnss_lever_arm_m, dtype=float)
+        self._amax2 = c.imu_checks.max_accel_mps2**2
+        self._wmax2 = c.imu_checks.max_gyro_radps**2
+        self._lever = np.asarray(c.gnss.lever_arm_m, dtype=float)
         self.frame = frame
         self._reset_runtime()
 
@@ -122,9 +122,9 @@ class Navigator:
         self.mode = "waiting"  # waiting -> aligning -> running
         self._last_imu: Optional[tuple[float, np.ndarray, np.ndarray]] = None
         c = self.cfg
-        self._aligner = AlignmentWindow(c.align_window_s, c.align_max_window_s,
-                                        math.radians(c.align_max_yaw_sigma_deg), c.align_min_speed_mps,
-                                        course_fallback=c.align_course_fallback,
+        self._aligner = AlignmentWindow(c.align.window_s, c.align.max_window_s,
+                                        math.radians(c.align.max_yaw_sigma_deg), c.align.min_speed_mps,
+                                        course_fallback=c.align.course_fallback,
                                         accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
         self._graph.reset()
         self._prop.clear()
@@ -135,7 +135,7 @@ class Navigator:
         if self._admission is not None:
             self._admission.reset()
         self._t_gnss_fused = -math.inf  # the newest fused GNSS fix
-        self._glide = Glide(c.readmit_blend_s)
+        self._glide = Glide(c.gnss.readmit_blend_s)
         self._after_gap = False  # the newest fused fix came after readmit_gap_s without one
 
     def _reinitialise(self) -> None:
@@ -216,7 +216,7 @@ class Navigator:
             if dt <= 0:
                 self.counters["imu_backwards"] += 1
                 return []
-            if dt > self.cfg.imu_gap_s:
+            if dt > self.cfg.imu_checks.gap_s:
                 self._on_gap(m.t, dt)
         if self.mode != "running":  # the aligner keeps only the latest sample until a first fix
             self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps, m.filled)
@@ -230,7 +230,7 @@ class Navigator:
         if self._monitor is not None:
             self._tick_monitor(m.t)
         # At least keyframe_min_hz smoother updates (an anchored keyframe waits for one: it does not count).
-        if m.t - self._graph.t_updated >= 1.0 / self.cfg.keyframe_min_hz and m.t > self._graph.kf.t + 1e-9:
+        if m.t - self._graph.t_updated >= 1.0 / self.cfg.smoother.keyframe_min_hz and m.t > self._graph.kf.t + 1e-9:
             self._graph.add(m.t, [])
         self._imu_count += 1
         if self._imu_count % self.cfg.output_every:
@@ -265,7 +265,7 @@ class Navigator:
 
     # ------------------------------------------------------------------ GNSS
     def _gnss_usable(self, g: GnssFix) -> bool:
-        ok = (g.fix_type >= self.cfg.gnss_min_fix_type and math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)
+        ok = (g.fix_type >= self.cfg.gnss.min_fix_type and math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)
               and math.isfinite(g.alt_m) and not (g.lat_deg == 0.0 and g.lon_deg == 0.0))
         if not ok:
             self.counters["gnss_unused"] += 1
@@ -287,7 +287,7 @@ class Navigator:
             if init is not None:
                 self._start_from(init, g)
             return
-        if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.keyframe_max_hz - 1e-9 or g.t < self._graph.kf.t - 1e-9:
+        if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.smoother.keyframe_max_hz - 1e-9 or g.t < self._graph.kf.t - 1e-9:
             self.counters["gnss_unused"] += 1  # faster than keyframe_max_hz (decimated), or late
             return
         if g.t > self._last_imu[0] + 0.5:
@@ -304,15 +304,15 @@ class Navigator:
             vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self.predict(g.t),
                                                  self._gnss_velocity_sigma(g, scale))
         # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
-        self._after_gap = g.t - self._t_gnss_fused >= self.cfg.readmit_gap_s
+        self._after_gap = g.t - self._t_gnss_fused >= self.cfg.gnss.readmit_gap_s
         self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale))
         self._t_last_gnss_kf = self._t_gnss_fused = g.t
 
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
-        return velocity_sigma(g, self.cfg.gnss_vel_sigma_default_mps, self.cfg.gnss_vel_sigma_floor_mps, scale)
+        return velocity_sigma(g, self.cfg.gnss.vel_sigma_default_mps, self.cfg.gnss.vel_sigma_floor_mps, scale)
 
     def _gnss_velocity_enu(self, g: GnssFix) -> Optional[np.ndarray]:
-        return velocity_enu(g) if self.cfg.use_gnss_velocity else None
+        return velocity_enu(g) if self.cfg.gnss.use_velocity else None
 
     def _measurement_at(self, t: float, make_factors) -> None:
         self._graph.at(t, make_factors, (self._last_imu[1], self._last_imu[2]))
@@ -332,7 +332,7 @@ class Navigator:
         al, (pose, bias, sig_pose, sig_bias) = init.alignment, start_priors(init, self.cfg)
         self.mode = "running"
         self._t_gnss_fused = last_fix.t
-        if self._graph.start(init.t, pose, init.v_enu, bias, sig_pose, self.cfg.init_vel_sigma_mps, sig_bias,
+        if self._graph.start(init.t, pose, init.v_enu, bias, sig_pose, self.cfg.align.init_vel_sigma_mps, sig_bias,
                              self._gnss_factors(last_fix, self._graph.k_next)):
             still = "" if init.gyro_bias_sigma_radps is None else \
                 f"; gyro bias from a still period {np.round(bias.gyroscope(), 5).tolist()} rad/s"
@@ -468,7 +468,7 @@ class Navigator:
         started = self._glide.observe(sol.t, sol.p_enu, sol.v_enu, self._after_gap)
         if started is not None:
             self._event(sol.t, "gnss_blend", f"the output glides {started:.1f} m to the estimate over "
-                                             f"{self.cfg.readmit_blend_s:g} s")
+                                             f"{self.cfg.gnss.readmit_blend_s:g} s")
         self._after_gap = False
         dp = self._glide.offset(sol.t)
         return sol if dp is None else self._solution(sol.t, dp)
@@ -517,7 +517,7 @@ def start_priors(init: InitialState, c: NavigatorConfig) -> tuple:
     (the accelerometer's from the fit; the gyro's from a still period, when there was one, with its sigma)."""
     al = init.alignment
     att_sigma = np.array([0.02, 0.02, max(al.yaw_sigma_rad, 0.01)])
-    pos_sigma = max(al.residual_rms_m, c.init_pos_sigma_floor_m)
+    pos_sigma = max(al.residual_rms_m, c.align.init_pos_sigma_floor_m)
     pose = gtsam.Pose3(gtsam.Rot3(init.R_enu_body), gtsam.Point3(*init.p_enu))
     gb, gb_sigma = init.gyro_bias_radps, init.gyro_bias_sigma_radps
     bg = np.zeros(3) if gb is None else np.asarray(gb, dtype=float)

@@ -102,16 +102,16 @@ class Smoother:
 
     def _new(self):
         c = self.cfg
-        if c.smoother == "batch":
-            return gtsam.BatchFixedLagSmoother(c.lag_s, gtsam.LevenbergMarquardtParams())
+        if c.smoother.kind == "batch":
+            return gtsam.BatchFixedLagSmoother(c.smoother.lag_s, gtsam.LevenbergMarquardtParams())
         params = gtsam.ISAM2Params()
         # QR: a navigation-grade gyro's bias random walk over a short keyframe
         # interval has an information ~1e12 beside position's ~1e2; Cholesky
         # of that normal matrix fails as "indeterminant" where QR does not.
-        params.setFactorization(c.factorization)
-        params.setRelinearizeThreshold(c.relinearize_threshold)
+        params.setFactorization(c.smoother.factorization)
+        params.setRelinearizeThreshold(c.smoother.relinearize_threshold)
         params.relinearizeSkip = 1
-        return gtsam.IncrementalFixedLagSmoother(c.lag_s, params)
+        return gtsam.IncrementalFixedLagSmoother(c.smoother.lag_s, params)
 
     def discard_queue(self) -> None:
         """Drop what waited for the next update (the smoother is being replaced)."""
@@ -185,7 +185,7 @@ class Smoother:
         if not hasattr(sm, "getFactors"):
             return
         factors = sm.getFactors()
-        if factors.size() < self.cfg.rebase_min_slots or factors.size() < 4 * max(factors.nrFactors(), 1):
+        if factors.size() < self.cfg.smoother.rebase_min_slots or factors.size() < 4 * max(factors.nrFactors(), 1):
             return
         graph = gtsam.NonlinearFactorGraph()
         for i in range(factors.size()):
