@@ -47,6 +47,7 @@ class OverlayStage:
     are the uncertainty. The route's progress advances with each call, so
     frames go in time order. Used by the overlay video and by the live feed.
     """
+
     def __init__(self, world, route=None, targets=()):
         self.scene = scene_from_files(world, route, list(targets))
         self.progress = RouteProgress(self.scene)

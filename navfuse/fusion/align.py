@@ -208,6 +208,7 @@ class AlignmentWindow:
     back on the course over ground (``course_fallback``: cars, fixed wings; not
     multirotors, which fly sideways); a still one keeps a bounded window and waits.
     """
+
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
                  min_speed_mps: float = 2.0, gravity_mps2: float = G0_MPS2, course_fallback: bool = True,
                  accel_bias_prior_mps2: Optional[float] = None):

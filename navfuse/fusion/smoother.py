@@ -77,6 +77,7 @@ def nonholonomic_factor(pose_key: int, vel_key: int, sigma_mps: float):
     Jacobians (right perturbation ``R Exp(d)``): ``de/dd = S [R^T v]x``, none for the
     translation, ``de/dv = S R^T``.
     """
+
     def error(this, values, H):
         pose = values.atPose3(this.keys()[0])
         v = values.atVector(this.keys()[1])

@@ -27,7 +27,7 @@ from typing import Optional
 
 from navfuse.config import ConfigError, field_values, from_dict, read_file, to_dict
 from navfuse.fusion.config import NavigatorConfig
-from navfuse.register.registry import FIX_SOURCES
+from navfuse.register.registry import FIX_SOURCES, build_sources
 
 # What config.json records about the run's inputs besides its settings (see the module docstring).
 RUN_DESCRIPTION_KEYS = ("log", "config_file", "world", "frames", "frames_source", "reader")
@@ -50,6 +50,10 @@ class FixesConfig:
         if name not in self.settings:
             self.settings[name] = FIX_SOURCES[name][1]()
         return self.settings[name]
+
+    def build(self, world) -> dict:
+        """``{name: source}`` of the listed sources on ``world``, in their order, each with its settings."""
+        return build_sources(world, self.sources, {n: self.source_config(n) for n in self.sources})
 
     def config_dict(self) -> dict:
         out = {"sources": list(self.sources), "delay_s": self.delay_s, "overrule_window_s": self.overrule_window_s}

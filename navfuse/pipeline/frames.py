@@ -39,7 +39,6 @@ import numpy as np
 from navfuse.fusion.estimator import LATE_FIXES, OBSERVE_FIX, SOFTEN, has
 from navfuse.pipeline.config import FixesConfig
 from navfuse.register.base import FixResult, choose
-from navfuse.register.registry import build_sources
 from navfuse.terrain.world import load_world  # in the worker process only
 from navfuse.types import CameraFrame, GnssState, NavSolution
 
@@ -87,7 +86,7 @@ def _worker_init(world_dir: str, fixes: FixesConfig) -> None:
     global _WORKER_SOURCES
 
     world = load_world(world_dir)
-    _WORKER_SOURCES = build_sources(world, fixes.sources, {n: fixes.source_config(n) for n in fixes.sources})
+    _WORKER_SOURCES = fixes.build(world)
 
 
 def _worker_ready() -> bool:
@@ -102,9 +101,10 @@ class PoolRegistrar:
     """Registers jobs in one worker process (its own world and sources), so the estimator's loop never waits.
 
     ``submit`` returns a future; a caller on an event loop awaits it
-    (:meth:`wait`) before :meth:`result` takes it. A worker that fails on a
+    (:meth:`navfuse.pipeline.run.Pipeline.ready`) before :meth:`result` takes it. A worker that fails on a
     frame gives that frame no fix, with the reason in its row.
     """
+
     def __init__(self, world_dir: str, fixes: FixesConfig):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -139,13 +139,13 @@ class FrameFeed:
     :meth:`begin` and :meth:`finish` give each frame's fixes.csv row as a dict
     (also the live feed's ``fix`` message, less ``quality``).
     """
+
     def __init__(self, frames, world, fixes: FixesConfig, sources: Optional[dict] = None):
         self.frames = list(frames)
         self.k = 0
         self.world = world
         self.fixes = fixes
-        self.sources = sources if sources is not None else \
-            build_sources(world, fixes.sources, {n: fixes.source_config(n) for n in fixes.sources})
+        self.sources = sources if sources is not None else fixes.build(world)
         self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0,
                        "by_source": {k: {"frames": 0, "fixes": 0} for k in self.sources}}
         self.reasons: dict[str, int] = {}
@@ -240,6 +240,7 @@ class LateFixes:
     anchored keyframe) and submits its registration; ``due(t)`` gives back the
     jobs whose time came with their registrar handles.
     """
+
     def __init__(self, feed: FrameFeed, delay_s: float, registrar):
         self.feed, self.delay_s, self.registrar = feed, float(delay_s), registrar
         self._pending: deque = deque()
