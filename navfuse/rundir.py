@@ -64,6 +64,10 @@ def innovation_row(item: tuple) -> list:
     return [f"{t:.4f}", source, f"{nis:.4f}", dof, int(used)]
 
 
+RUN_FILES = ("trajectory.csv", "smoothed.csv", "fixes.csv", "innovations.csv", "events.jsonl", "summary.json",
+             "config.json")
+
+
 class RunDirWriter:
     """Streams a run's CSVs into ``out`` and keeps its events (written, sorted, by :meth:`write_events`)."""
 

@@ -137,7 +137,8 @@ class BaroSample:
 
 @dataclass(slots=True)
 class AttitudeRef:
-    """The autopilot's own attitude: a reference for comparison, never fused."""
+    """The autopilot's own attitude: a reference for comparison; fused only where the log's IMU is too slow to
+    integrate alone (:mod:`navfuse.fusion.attitude_aid`)."""
 
     t: float
     rpy_rad: np.ndarray

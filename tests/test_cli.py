@@ -123,3 +123,13 @@ def test_bench_kitti_spoof_bad_spec_is_one_line_exit_2(capsys):
     assert len(err) == 1 and "ramp:start=200,rate=x" in err[0] and "Traceback" not in err[0]
     assert main(["bench", "kitti", "--spoof", "step:start=1,dur=2,north=3", "--gps-every", "10"]) == 2
     assert "--gps-every" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["no_imu"])
+def test_replay_of_a_log_that_cannot_be_navigated_exits_2_and_leaves_nothing(tmp_path, capsys, case):
+    path, _, problem = _cases(tmp_path)[case]
+    out = tmp_path / "run"
+    assert main(["replay", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and problem in err[0] and str(path) in err[0], err
+    assert not out.exists()

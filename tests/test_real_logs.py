@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import pytest
 from conftest import BUNDLED_PX4LOG, SITL_TLOG
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -138,3 +139,22 @@ def test_navigator_survives_damaged_real_logs(tmp_path_factory, data):
         for sol in nav.step(rec):
             assert np.all(np.isfinite(sol.p_enu))
     nav.finish()
+
+
+
+@pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
+def test_sitl_denial_is_covered_and_the_gnss_comes_back():
+    """A 60 s denial on the 10 Hz SITL telemetry log: the dead reckoning's 3-sigma holds most of the truth, and the
+    GNSS is re-admitted when it returns (before issue 20 it was locked out: 661 m off 30 s after, sigma 10x short)."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import trace_online, window_figures
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+
+    case = log_case(SITL_TLOG)
+    attack, t0 = parse_spec("denial:start=78.3,dur=60"), case.ds.stream_start()
+    nav = case.make_nav(True)
+    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
+    assert fig["error_30s_after_end_m"] < 1.0
+    assert fig["contained_3sigma_in_window"] >= 0.6
+    assert any(e["kind"] == "imu_noise_calibrated" for e in nav.events)

@@ -11,6 +11,7 @@ bytes.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import Callable, Optional, Union
@@ -22,11 +23,11 @@ from navfuse.console import progress_bar
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
-from navfuse.io.logs import LogReader
+from navfuse.io.logs import LogError, LogReader
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, run
 from navfuse.report.online import OnlineMetrics
-from navfuse.rundir import RunDirWriter
+from navfuse.rundir import RUN_FILES, RunDirWriter
 from navfuse.types import Event
 
 
@@ -54,11 +55,16 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     out = Path(out_dir)
     reader = LogReader(log, progress=progress)
     est = make_estimator(cfg.estimator, cfg.navigator)
+    created = not out.exists()
     writer, online = RunDirWriter(out), OnlineMetrics()
     pipe = Pipeline(est, cfg.estimator, [writer, online], frames, world, cfg.fixes)
     t0 = time.perf_counter()
     run(pipe, apply_attacks(reader, attacks))
     wall = time.perf_counter() - t0
+    reason = unnavigable(reader.stats, pipe.outputs)
+    if reason is not None:
+        _remove_run(out, created)
+        raise LogError(str(log), reason)
     windows = attack_windows(attacks, pipe.t_first) if pipe.t_first is not None else []
     scenario = [Event(round(w[k], 6), kind, w["spec"], "scenario") for w in windows
                 for k, kind in (("start_t", "attack_start"), ("end_t", "attack_end"))]
@@ -68,6 +74,26 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     writer.write_json("summary.json", summary)
     writer.write_json("config.json", _config_json(log, cfg, config_path, world, frames, frames_source, reader))
     return summary
+
+
+def unnavigable(stats, outputs: int) -> Optional[str]:
+    """Why a replay produced nothing worth a run directory (as ``inspect`` says it), or None."""
+    if stats.imu_source is None:
+        return "no IMU messages found; the log cannot be navigated"
+    if stats.gnss_source is None:
+        return "no GNSS fix found; navfuse needs one to place the estimate (the log cannot be navigated)"
+    if outputs == 0:
+        return "no navigation output: the estimator never aligned (too little GNSS or IMU data)"
+    return None
+
+
+def _remove_run(out: Path, created: bool) -> None:
+    """Take back what this replay wrote: the whole directory if it made it, else its own files."""
+    if created:
+        shutil.rmtree(out, ignore_errors=True)
+        return
+    for name in RUN_FILES:
+        (out / name).unlink(missing_ok=True)
 
 
 def _summary(log, cfg: RunConfig, reader, est, pipe: Pipeline, online: OnlineMetrics, events, windows,
@@ -85,6 +111,7 @@ def _summary(log, cfg: RunConfig, reader, est, pipe: Pipeline, online: OnlineMet
                    "imu_rate_hz": round(reader.imu_rate_hz(), 2), "skipped_bytes": stats.skipped_bytes,
                    "warnings": stats.warnings, "clock": stats.clock.as_dict()},
         "estimator_counters": est.counters,
+        "imu_noise": est.noise_fit,
         "events": _count_kinds(events),
         "truth": online.truth.summary(),
         "vs_onboard_estimate": online.onboard.summary(remove_height_offset=True),

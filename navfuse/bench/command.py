@@ -14,6 +14,7 @@ from pathlib import Path
 from navfuse.apps.common import attacks_of, world_or_none
 from navfuse.bench.ar import run_ar_klv
 from navfuse.bench.ar_sim import run_ar_sim
+from navfuse.bench.integrity import run_integrity, table
 from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
 from navfuse.bench.register import run_register_bench
@@ -67,6 +68,25 @@ def quadrotor(args) -> dict:
     return run_quadrotor(args.gt, args.imu, args.deny_after)
 
 
+def integrity(args) -> dict:
+    logs = Path(args.logs) if args.logs else None
+    quad = Path(args.quadrotor) if args.quadrotor else None
+    for what, p in (("--logs", logs), ("--quadrotor", quad)):
+        if p is not None and not p.is_dir():
+            raise UsageError(f"{what} {p}: not a directory")
+
+    def show(name, family, fig):
+        if interactive():
+            bad = [k for k, ok in fig["verdicts"].items() if not ok]
+            print(f"  {name} {fig.get('spec', family)}: {'FAILED ' + ', '.join(bad) if bad else 'ok'}",
+                  file=sys.stderr)
+
+    result = run_integrity(logs, kitti=not args.no_kitti, quadrotor_dir=quad, only=args.only, progress=show)
+    if args.table:
+        Path(args.table).write_text(table(result) + "\n")
+    return result
+
+
 def command(args) -> int:
     result = args.bench(args)
     text = json.dumps(result, indent=2)
@@ -76,8 +96,15 @@ def command(args) -> int:
     return 0
 
 
+def _shared(sub: str):
+    """``../shared/data/SUB`` (or under $NAVFUSE_SHARED_DATA) when it exists, else None."""
+    root = Path(os.environ.get("NAVFUSE_SHARED_DATA", Path(__file__).resolve().parents[2].parent / "shared" / "data"))
+    p = root / sub
+    return str(p) if p.is_dir() else None
+
+
 def add_parser(sub) -> None:
-    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, quadrotor, ar, register, render)")
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, integrity, quadrotor, ar, register, render)")
     benches = sp.add_subparsers(dest="what", required=True, metavar="NAME")
 
     def bench(name: str, run, help_text: str):
@@ -89,6 +116,13 @@ def add_parser(sub) -> None:
     b = bench("kitti", kitti, "real KITTI IMU + GPS from the gtsam wheel: online accuracy, GNSS integrity")
     b.add_argument("--gps-every", type=int, default=1, help="use 1 GPS fix in N, the others held out (default 1)")
     b.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario to score (repeatable)")
+    b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack")
+    b.add_argument("--logs", default=_shared("logs"), help="directory of logs (default: ../shared/data/logs)")
+    b.add_argument("--quadrotor", default=_shared("imu/quadrotor_rtk"),
+                   help="directory of quadrotor *_GT.csv / *_IMU_N.csv (default: ../shared/data/imu/quadrotor_rtk)")
+    b.add_argument("--no-kitti", action="store_true", help="leave KITTI out")
+    b.add_argument("--only", metavar="TEXT", help="only the inputs whose name contains TEXT")
+    b.add_argument("--table", metavar="FILE", help="write the Markdown table here")
     b = bench("quadrotor", quadrotor, "a real quadrotor flight with RTK truth, GNSS denied")
     b.add_argument("--gt", required=True, help="truth CSV")
     b.add_argument("--imu", required=True, help="IMU CSV")

@@ -85,6 +85,32 @@ class SmootherConfig:
 
 
 @dataclass
+class NoiseFitConfig:
+    """The IMU noise fitted to the log (:mod:`navfuse.fusion.noise_fit`): floors from the samples, a variance
+    scale from dead-reckoning probes against the trusted GNSS."""
+
+    from_samples: bool = True
+    dynamics: bool = True  # each interval's noise grows with what its samples change by (propagation.SampleDifferences)
+    probes: bool = True
+    horizons_s: tuple = (2.0, 5.0, 10.0, 20.0)
+    every_s: float = 2.0
+    min_samples: int = 8
+    k_max: float = 1e4
+    apply_ratio: float = 1.25  # a new scale is applied when it differs from the one in use by this factor
+
+
+@dataclass
+class AttitudeAidConfig:
+    """The autopilot's attitude fused where the IMU is too slow (:mod:`navfuse.fusion.attitude_aid`)."""
+
+    below_imu_hz: float = 30.0  # aid only an IMU slower than this (0: never)
+    every_s: float = 0.5
+    roll_pitch_sigma_deg: float = 1.0
+    yaw_sigma_deg: float = 3.0
+    huber_k: float = 1.345
+
+
+@dataclass
 class BaroConfig:
     sigma_m: float = 1.0
     offset_rw_m_rts: float = 0.05  # the offset's random walk (weather, datum)
@@ -93,6 +119,8 @@ class BaroConfig:
 @dataclass
 class NavigatorConfig:
     imu: ImuNoise = field(default_factory=lambda: imu_grade("consumer"))
+    noise_fit: NoiseFitConfig = field(default_factory=NoiseFitConfig)
+    attitude_aid: AttitudeAidConfig = field(default_factory=AttitudeAidConfig)
     imu_checks: ImuChecks = field(default_factory=ImuChecks)
     gnss: GnssConfig = field(default_factory=GnssConfig)
     # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix: on, as
@@ -180,7 +208,7 @@ def gnss_sigmas(g: GnssFix, c: NavigatorConfig) -> tuple[float, float]:
     return max(h, gc.h_sigma_floor_m), max(v, gc.v_sigma_floor_m)
 
 
-def fill_noise(c: NavigatorConfig) -> ImuNoise:
+def fill_noise(c: NavigatorConfig, noise: Optional[ImuNoise] = None) -> ImuNoise:
     """The IMU model for samples a source made up (``ImuSample.filled``): the fill densities, or the sensor's if larger.
 
     Measured on KITTI's eight interpolated dropouts (1.5 s each) against the
@@ -188,7 +216,7 @@ def fill_noise(c: NavigatorConfig) -> ImuNoise:
     of the turn made in it) and the velocity by 0.5-1.1 m/s, i.e. about
     0.09 rad/s/rtHz in yaw and 0.4 m/s^2/rtHz per axis, which the defaults cover.
     """
-    f = c.imu_checks
-    return replace(c.imu, accel_noise_mps2_rthz=max(c.imu.accel_noise_mps2_rthz, f.fill_accel_noise_mps2_rthz),
-                   gyro_noise_radps_rthz=max(c.imu.gyro_noise_radps_rthz, f.fill_gyro_noise_radps_rthz),
+    f, n = c.imu_checks, noise or c.imu
+    return replace(n, accel_noise_mps2_rthz=max(n.accel_noise_mps2_rthz, f.fill_accel_noise_mps2_rthz),
+                   gyro_noise_radps_rthz=max(n.gyro_noise_radps_rthz, f.fill_gyro_noise_radps_rthz),
                    gyro_rate_noise_rthz=0.0)

@@ -53,6 +53,7 @@ class Estimator(Protocol):
 
     capabilities: frozenset
     frame: Optional[LocalFrame]
+    noise_fit: Optional[dict]  # the IMU noise in use and where it came from (None: the configured one)
     events: list
     counters: dict
 

@@ -8,6 +8,7 @@ from navfuse.types import GnssState
 class WithoutSmoother:
     capabilities = frozenset()
     gnss_state = GnssState.TRUSTED  # no integrity monitor: every fix is taken
+    noise_fit = None  # its noise is the configured one, not fitted to the log
 
     def drain_smoothed(self) -> list:
         return []

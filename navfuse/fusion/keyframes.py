@@ -236,8 +236,11 @@ class Keyframes:
     def reset_pim(self, bias) -> None:
         self.prop.reset(bias, self._last_gyro())
 
-    def restart(self, t: float, why: str, keep_attitude_bias: bool = False) -> None:
+    def restart(self, t: float, why: str, keep_attitude_bias: bool = False, rollback: Optional[tuple] = None) -> None:
         """Restart the smoother at ``t`` from the latest good state with weak priors.
+
+        ``rollback = (NavState, P9)``: from this state instead, with its own covariance as the priors (a dead
+        reckoning from before a spoof pulled the estimate, :meth:`navfuse.fusion.noise_fit.NoiseFit.rollback`).
 
         The state is the newest keyframe's propagated to ``t`` by the IMU
         integrated since (a restart called between keyframes, at a fix, must
@@ -258,6 +261,8 @@ class Keyframes:
         moved = self.prop.t_integrated > kf.t + 1e-9
         state = self.prop.predict(kf) if moved else kf.state
         P_t = self.prop.covariance(kf) if moved else kf.P
+        if rollback is not None:
+            state, P_t = rollback
         att_sigma = np.full(3, c.smoother.reset_att_sigma_rad)
         bias_sigma = np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, c.imu.gyro_bias_prior_radps)]
         if keep_attitude_bias:
@@ -269,8 +274,12 @@ class Keyframes:
         self.k_next = k + 1
         self.smoother = Smoother(c, self.counters)
         pose, vel, bias = state.pose(), state.velocity(), kf.bias
-        sig_pose = np.r_[att_sigma, np.full(3, c.smoother.reset_pos_sigma_m)]
-        graph, values, stamps = prior_graph(k, t, pose, vel, bias, sig_pose, c.smoother.reset_vel_sigma_mps, bias_sigma)
+        sig_pos, sig_vel = np.full(3, c.smoother.reset_pos_sigma_m), c.smoother.reset_vel_sigma_mps
+        if rollback is not None:  # the dead reckoning's own uncertainty, not the weak priors
+            sd = np.sqrt(np.maximum(np.diag(P_t), 1e-12))
+            sig_pos, sig_vel = np.maximum(sd[3:6], 0.05), float(max(sd[6:9].max(), 0.02))
+        sig_pose = np.r_[att_sigma, sig_pos]
+        graph, values, stamps = prior_graph(k, t, pose, vel, bias, sig_pose, sig_vel, bias_sigma)
         has_baro = self._baro_start(graph, values, stamps, k, pose.translation()[2])
         try:
             self.smoother.update(graph, values, stamps)
@@ -279,7 +288,7 @@ class Keyframes:
             self.counters["reinitialisations"] += 1
             self._reinitialise()
             return
-        P = np.diag(np.r_[sig_pose, np.full(3, c.smoother.reset_vel_sigma_mps)] ** 2)
+        P = np.diag(np.r_[sig_pose, np.full(3, sig_vel)] ** 2)
         self.kf = Keyframe(k, t, state, bias, P, has_baro)
         self.reset_pim(bias)
         self.prop.t_integrated = self.t_updated = t

@@ -47,6 +47,27 @@ waits; past ``align_max_window_s`` a profile may allow the course over ground
 as heading (cars, fixed wings; never by default, since a multirotor flies
 sideways).
 
+Restarts
+--------
+A spoof the camera caught has been pulling the estimate until then: its
+position, velocity and their tight covariance are not to be trusted, and a
+Huber factor against a confident wrong estimate pulls only weakly, so the
+smoother restarts with weak priors (attitude and biases kept). A spoof the
+GNSS gate caught at once has not: no restart, or the loosened prediction would
+let the spoofer straight back in. A GNSS in probation after a rejection has
+passed the monitor against the dead reckoning's covariance: its first fix
+would move a tight estimate only partway and the next would look inconsistent
+again, so the smoother restarts weakly there too and the fix is taken whole
+(the published output glides, :mod:`navfuse.fusion.glide`).
+
+IMU noise
+---------
+Fitted to the log (:mod:`navfuse.fusion.noise_fit`): floors from the samples
+at the start, each interval's noise grown by what its samples change by
+(:class:`~navfuse.fusion.propagation.SampleDifferences`), and a variance scale
+from dead-reckoning probes scored against the fixes fused with full trust.
+Each change is an ``imu_noise_calibrated`` event.
+
 Never dies
 ----------
 Non-finite or absurd IMU samples are dropped and counted; a sample that goes
@@ -64,22 +85,25 @@ import gtsam
 import numpy as np
 
 from navfuse.fusion.align import AlignmentWindow, InitialState
+from navfuse.fusion.attitude_aid import AttitudeAid
 from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
 from navfuse.fusion.glide import Glide
 from navfuse.fusion.keyframes import Keyframes
+from navfuse.fusion.noise_fit import NoiseFit
+from navfuse.fusion.pose_fixes import LateFixes, fix_position, nis_against, pose_fix_factors
 from navfuse.fusion.propagation import Propagator, propagate_covariance
 from navfuse.fusion.smoother import V, X
 from navfuse.geo import LocalFrame
 from navfuse.gnss.admission import GnssAdmission
 from navfuse.gnss.integrity import IntegrityMonitor
 from navfuse.gnss.velocity import velocity_enu, velocity_sigma
-from navfuse.stats import nis as nis_of
-from navfuse.types import BaroSample, GnssFix, GnssState, ImuSample, NavSolution, PoseFix
+from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, NavSolution, PoseFix
 
+ROLLBACK_MARGIN_S = 1.0  # a rejected GNSS's last clean fix may already carry the spoofer's velocity
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
-class Navigator:
+class Navigator(LateFixes):
     """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`.
 
     An :class:`~navfuse.fusion.estimator.Estimator` with every optional capability.
@@ -95,15 +119,15 @@ class Navigator:
                          "pose_fix_late_moved": 0}
         self.innovations: list = []  # (t, source, NIS, dof, used) per absolute measurement; drained by the caller
         self._prop = Propagator(c)
+        self._fit = NoiseFit(c.noise_fit, c.imu)  # the log's IMU, kept across re-initialisations
+        self._aid = AttitudeAid(c.attitude_aid)
         self._graph = Keyframes(c, self._prop, self.counters, self._event,
                                 lambda: c.smoother.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
                                 lambda: self._last_imu[2] if self._last_imu is not None else None,
                                 self._reinitialise)
         self._monitor = IntegrityMonitor(c.monitor) if c.integrity else None
-        self._admission = GnssAdmission(self._monitor, self.counters, lambda item: self.innovations.append(item)) \
-            if self._monitor is not None else None
-        self._amax2 = c.imu_checks.max_accel_mps2**2
-        self._wmax2 = c.imu_checks.max_gyro_radps**2
+        self._admission = GnssAdmission(self._monitor, self.counters, self.innovations.append) if self._monitor else None
+        self._screen = ImuScreen(c.imu_checks, self.counters, self._event)
         self._lever = np.asarray(c.gnss.lever_arm_m, dtype=float)
         self.frame = frame
         self._reset_runtime()
@@ -128,9 +152,10 @@ class Navigator:
                                         accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
         self._graph.reset()
         self._prop.clear()
+        self._fit.abandon()
         self._t_last_gnss_kf = -math.inf
         self._imu_count = 0
-        self._bad_burst = False
+        self._screen.burst = False
         self._t_tracked = -math.inf  # when the monitor's track was last recorded
         if self._admission is not None:
             self._admission.reset()
@@ -174,7 +199,18 @@ class Navigator:
                 self._graph.baro = m
         elif isinstance(m, PoseFix):
             self._on_pose_fix(m)
+        elif isinstance(m, AttitudeRef):
+            self._on_attitude(m)
         return []
+
+    def _on_attitude(self, m: AttitudeRef) -> None:
+        """The autopilot's attitude, fused where the IMU is too slow (:mod:`.attitude_aid`); between the newest
+        keyframe and the newest IMU sample only (no extrapolation)."""
+        if self.mode != "running" or self._last_imu is None or not self._graph.kf.t <= m.t <= self._last_imu[0]:
+            return
+        make = self._aid.take(m)
+        if make is not None:
+            self._measurement_at(m.t, make)
 
     def drain_smoothed(self) -> list:
         """Take the smoothed keyframes produced so far (they are not kept)."""
@@ -183,33 +219,22 @@ class Navigator:
 
     def drain_innovations(self) -> list:
         """Take the normalised innovations recorded so far (they are not kept)."""
-        out, self.innovations = self.innovations, []
+        out = list(self.innovations)
+        self.innovations.clear()  # the same list: the admission appends to it
         return out
 
     def _nis(self, t: float, p_meas: np.ndarray, R_meas: np.ndarray, dims: slice) -> float:
         """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction at ``t``."""
         sol = self.predict(t)
-        return math.nan if sol is None else _nis_against(sol, p_meas, R_meas, dims)
+        return math.nan if sol is None else nis_against(sol, p_meas, R_meas, dims)
 
     def finish(self) -> None:
         """End of data: what waited is fused; the keyframes still in the window become smoothed output."""
         self._graph.finish(running=self.mode == "running")
 
     # ------------------------------------------------------------------ IMU
-    def _imu_ok(self, m: ImuSample) -> bool:
-        ok = imu_sample_ok(m, self._amax2, self._wmax2)
-        if not ok:
-            self.counters["imu_bad"] += 1
-            if not self._bad_burst:
-                self._event(m.t if math.isfinite(m.t) else -1.0, "imu_rejected",
-                            "non-finite or out-of-range IMU sample(s) dropped")
-                self._bad_burst = True
-        else:
-            self._bad_burst = False
-        return ok
-
     def _on_imu(self, m: ImuSample) -> list[NavSolution]:
-        if not self._imu_ok(m):
+        if not self._screen.ok(m):
             return []
         if self._last_imu is not None:
             dt = m.t - self._last_imu[0]
@@ -220,13 +245,16 @@ class Navigator:
                 self._on_gap(m.t, dt)
         if self.mode != "running":  # the aligner keeps only the latest sample until a first fix
             self._aligner.add_imu(m.t, m.accel_mps2, m.gyro_radps, m.filled)
+            if not m.filled:
+                self._fit.add_sample(m.t, m.accel_mps2, m.gyro_radps)
             self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
             return []
         if m.filled != self._prop.filling:
             self._switch_fill(m.filled)
+        self._fit.integrate(m.t - self._last_imu[0], m.accel_mps2, m.gyro_radps)
         self._prop.integrate_to(m.t, m.accel_mps2, m.gyro_radps)
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
-        self._prop.note_rate(m.gyro_radps)
+        self._prop.note_rate(m.t, m.accel_mps2, m.gyro_radps)
         if self._monitor is not None:
             self._tick_monitor(m.t)
         # At least keyframe_min_hz smoother updates (an anchored keyframe waits for one: it does not count).
@@ -307,6 +335,15 @@ class Navigator:
         self._after_gap = g.t - self._t_gnss_fused >= self.cfg.gnss.readmit_gap_s
         self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale))
         self._t_last_gnss_kf = self._t_gnss_fused = g.t
+        trusted = scale == 1.0 and (self._monitor is None or self._monitor.quiet)  # the probes measure no attack
+        applied = self._fit.after_fusion(g.t, p_g, sh, trusted, self._graph.kf, self._prop)
+        if applied:
+            self._event(g.t, "imu_noise_calibrated", applied, **self._fit.figures)
+
+    @property
+    def noise_fit(self) -> dict:
+        """The IMU noise in use and where it came from (:class:`~navfuse.fusion.noise_fit.NoiseFit`)."""
+        return dict(self._fit.figures)
 
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
         return velocity_sigma(g, self.cfg.gnss.vel_sigma_default_mps, self.cfg.gnss.vel_sigma_floor_mps, scale)
@@ -332,6 +369,12 @@ class Navigator:
         al, (pose, bias, sig_pose, sig_bias) = init.alignment, start_priors(init, self.cfg)
         self.mode = "running"
         self._t_gnss_fused = last_fix.t
+        floors = self._fit.start(self._prop, self._prop.lat_deg)
+        if floors:
+            self._event(init.t, "imu_noise_calibrated", floors, **self._fit.figures)
+        aided = self._aid.decide(self._fit.figures.get("imu_rate_hz", 0.0)) if not self._aid.on else None
+        if aided:
+            self._event(init.t, "attitude_aided", aided)
         if self._graph.start(init.t, pose, init.v_enu, bias, sig_pose, self.cfg.align.init_vel_sigma_mps, sig_bias,
                              self._gnss_factors(last_fix, self._graph.k_next)):
             still = "" if init.gyro_bias_sigma_radps is None else \
@@ -349,23 +392,29 @@ class Navigator:
         if self._monitor is None or self.mode != "running":
             return
         cov = np.asarray(fix.covariance, float)
-        self._monitor.check_fix(fix.t, _fix_position(fix), cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
+        self._monitor.check_fix(fix.t, fix_position(fix), cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
         self._absorb_monitor_events(fix.t)
 
     def _absorb_monitor_events(self, t: float) -> None:
-        """Pass the monitor's events on; a spoof confirmed by the camera restarts the smoother weakly.
-
-        A spoof the camera caught has been pulling the estimate until then: its
-        position, velocity and their tight covariance are not to be trusted, and
-        a Huber factor against a confident wrong estimate pulls only weakly. (A
-        spoof the GNSS gate caught at once has not: no restart, or the loosened
-        prediction would let the spoofer straight back in.)
-        """
+        """Pass the monitor's events on; a spoof confirmed by the camera, or the GNSS's probation after a
+        rejection, restarts the smoother weakly (module doc, "Restarts")."""
         confirmed = any(e["kind"] == "spoof_confirmed" and e.get("by") == "camera" for e in self._monitor.events)
+        by_gnss = any(e["kind"] == "spoof_confirmed" and e.get("by") != "camera" for e in self._monitor.events)
+        probation = any(e["kind"] == "gnss_probation" for e in self._monitor.events)
         self.events.extend(self._monitor.events)
         self._monitor.events.clear()
-        if confirmed and self.mode == "running":
+        crept = by_gnss and self._monitor.crept  # a carry-off the CUSUM caught had been pulling the estimate
+        rollback = self._fit.rollback(self._monitor.t_clean - ROLLBACK_MARGIN_S) if crept else None
+        if rollback is not None and self.mode == "running":
+            self._graph.restart(t, f"GNSS rejected: restarting from the dead reckoning of {rollback[2]:.1f} s, "
+                                   f"before the GNSS was first in doubt", keep_attitude_bias=True,
+                                rollback=rollback[:2])
+        elif confirmed and self.mode == "running":
             self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
+                                keep_attitude_bias=True)
+        elif probation and self.mode == "running":
+            self._graph.restart(t, "GNSS back in probation: restarting with weak priors on position and velocity, "
+                                   "so that its fixes pull the dead reckoning all the way (the output glides)",
                                 keep_attitude_bias=True)
 
     def soften(self, t: float, why: str) -> None:
@@ -387,7 +436,7 @@ class Navigator:
             return
         self.observe_fix(fix)
         if np.asarray(fix.covariance).shape == (3, 3):
-            self.innovations.append((fix.t, fix.source, self._nis(fix.t, _fix_position(fix), fix.covariance,
+            self.innovations.append((fix.t, fix.source, self._nis(fix.t, fix_position(fix), fix.covariance,
                                                                   slice(0, 3)), 3, True))
         make = self._pose_fix_factors(fix)
         if make is not None:
@@ -400,59 +449,6 @@ class Navigator:
             self._event(fix.t, "pose_fix_rejected",
                         f"covariance of shape {np.asarray(fix.covariance).shape} or not finite")
         return make
-
-    # ------------------------------------------------------------------ late pose fixes
-    def anchor(self, t: float) -> Optional[tuple]:
-        """A keyframe at ``t`` (now, or the newest) for a fix that will come later: a handle for :meth:`fuse_late`.
-
-        The fix belongs to the state at the frame's time, which this keyframe
-        holds in the smoothing window until then; it goes into the smoother with
-        the next update (no update of its own on the output's path). None when
-        not running.
-        """
-        if self.mode != "running" or self._last_imu is None or t < self._graph.kf.t - 1e-9:
-            return None
-        return self._graph.anchor(t, (self._last_imu[1], self._last_imu[2]))
-
-    def fuse_late(self, fix: PoseFix, handle: Optional[tuple], prior: Optional[NavSolution]) -> bool:
-        """Fuse ``fix`` (taken at ``handle``'s keyframe, ``prior`` the prediction then) into the smoother now.
-
-        The factor goes on the anchored keyframe: with the next GNSS update
-        when the GNSS is trusted and updating (within 0.5 s), else in an update
-        now (waiting for a keyframe at 1 Hz costs accuracy without GNSS). If
-        that keyframe has left the smoother (a restart, or older than the lag),
-        the fix is moved by the predicted motion since (``p_kf - prior.p``) onto
-        the newest keyframe, its covariance grown by the velocity's over that
-        time. Returns whether it was taken.
-        """
-        if self.mode != "running" or prior is None or handle is None:
-            self.counters["pose_fix_late_dropped"] += 1
-            return False
-        self.observe_fix(fix)
-        cov = np.asarray(fix.covariance)
-        if cov.shape == (3, 3):  # its innovation against the prediction the registration started from
-            self.innovations.append((fix.t, fix.source, _nis_against(prior, _fix_position(fix), cov, slice(0, 3)),
-                                     3, True))
-        k = handle[1]
-        if self.mode != "running":  # the monitor's verdict on the fix restarted nothing usable
-            self.counters["pose_fix_late_dropped"] += 1
-            return False
-        if self._graph.holds(handle):
-            make = self._pose_fix_factors(fix)
-        else:
-            k, make = self._graph.kf.k, self._moved_fix(fix, prior)
-            self.counters["pose_fix_late_moved"] += make is not None
-        if make is None:
-            return False
-        if self.gnss_state == GnssState.TRUSTED and self._prop.t_integrated - self._t_last_gnss_kf < 0.5:
-            self._graph.queue(make(k))  # a GNSS update is due within its interval: ride on it
-        else:
-            self._measurement_at(self._prop.t_integrated, lambda _newest: make(k))  # on keyframe k, now
-        return True
-
-    def _moved_fix(self, fix: PoseFix, prior: NavSolution):
-        """The factors of a late fix moved onto the newest keyframe (:func:`moved_fix`)."""
-        return self._pose_fix_factors(*moved_fix(fix, self._graph.kf, prior))
 
     # ------------------------------------------------------------------ output
     def predict(self, t: float) -> Optional[NavSolution]:
@@ -478,17 +474,23 @@ class Navigator:
         return solution_at(t, self._prop, self._graph.kf, self.frame, self.gnss_state, self._imu_count == 0, dp)
 
 
-def moved_fix(fix: PoseFix, kf, prior: NavSolution) -> tuple:
-    """``(fix, shift_enu)``: a late fix for keyframe ``kf`` instead of its own, moved by the motion predicted
-    since its frame (``p_kf - prior.p``), its covariance grown by the velocity's over that time."""
-    cov = np.asarray(fix.covariance)
-    dt = abs(kf.t - fix.t)
-    Pv = kf.P[6:9, 6:9] * dt * dt
-    if cov.shape != (3, 3):  # a Pose3 fix's translation block is in its body frame
-        R = fix.T_enu_body.rotation().matrix()
-        Pv = _pad6(R.T @ Pv @ R)
-    grown = PoseFix(fix.t, fix.T_enu_body, cov + Pv, fix.source, fix.quality)
-    return grown, np.asarray(kf.state.position()) - prior.p_enu
+class ImuScreen:
+    """Drops non-finite or out-of-range IMU samples (:func:`imu_sample_ok`), counted, one event per burst."""
+
+    def __init__(self, checks, counters: dict, event):
+        self.amax2, self.wmax2 = checks.max_accel_mps2**2, checks.max_gyro_radps**2
+        self.counters, self.event = counters, event
+        self.burst = False
+
+    def ok(self, m: ImuSample) -> bool:
+        good = imu_sample_ok(m, self.amax2, self.wmax2)
+        if not good:
+            self.counters["imu_bad"] += 1
+            if not self.burst:
+                self.event(m.t if math.isfinite(m.t) else -1.0, "imu_rejected",
+                           "non-finite or out-of-range IMU sample(s) dropped")
+        self.burst = not good
+        return good
 
 
 def solution_at(t: float, prop: Propagator, kf, frame: LocalFrame, gnss_state, initial: bool,
@@ -549,46 +551,3 @@ def gnss_factors(k: int, p_enu: np.ndarray, sigmas_hv: list, lever_m: np.ndarray
         v = np.array([v_enu[0], v_enu[1], v_enu[2] if math.isfinite(v_enu[2]) else 0.0])
         factors.append(gtsam.PriorFactorVector(V(k), v, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
     return factors
-
-
-def pose_fix_factors(fix: PoseFix, huber_k: float, shift_enu=None):
-    """``k -> [factor]`` of a fix, Huber-robust (a fix far from a drifted estimate still pulls: not a
-    redescending kernel); None when its covariance is malformed.
-
-    Position-only (3x3 covariance of the ENU position): a ``GPSFactor``; 6-DoF: a
-    ``PriorFactorPose3``. ``shift_enu``: moved by this much (m), for a fix fused
-    at a later keyframe.
-    """
-    cov = np.asarray(fix.covariance, dtype=float)
-    if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):
-        return None
-    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
-                                           gtsam.noiseModel.Gaussian.Covariance(cov))
-    shift = np.zeros(3) if shift_enu is None else np.asarray(shift_enu, float)
-    if cov.shape == (3, 3):
-        p = _fix_position(fix) + shift
-        return lambda k: [gtsam.GPSFactor(X(k), p, noise)]
-    T = fix.T_enu_body if shift_enu is None else \
-        gtsam.Pose3(fix.T_enu_body.rotation(), np.asarray(fix.T_enu_body.translation()) + shift)
-    return lambda k: [gtsam.PriorFactorPose3(X(k), T, noise)]
-
-
-def _fix_position(fix: PoseFix) -> np.ndarray:
-    """A fix's ENU position: a Pose3's translation, or the position vector of a position-only fix."""
-    T = fix.T_enu_body
-    return np.asarray(T.translation()) if hasattr(T, "translation") else np.asarray(T, dtype=float)
-
-
-def _nis_against(sol: NavSolution, p_meas: np.ndarray, R_meas: np.ndarray, dims: slice) -> float:
-    """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction ``sol``."""
-    nu = (np.asarray(p_meas, float) - sol.p_enu)[dims]
-    S = sol.covariance[3:6, 3:6][dims, dims] + np.asarray(R_meas, float)
-    v = nis_of(nu, S)
-    return v if math.isfinite(v) else math.nan
-
-
-def _pad6(P_pos: np.ndarray) -> np.ndarray:
-    """A 3x3 position covariance in a 6x6 ``(rotation, translation)`` block, as Pose3 factors order them."""
-    P = np.zeros((6, 6))
-    P[3:6, 3:6] = P_pos
-    return P

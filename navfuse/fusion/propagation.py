@@ -23,6 +23,8 @@ preintegration has one noise model, so an interval is sensed or filled.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, replace
+from typing import Optional
 
 import gtsam
 import numpy as np
@@ -32,6 +34,52 @@ from navfuse.fusion.imu import preint_params
 from navfuse.geo import skew
 
 RATE_STEP_RADPS = 0.02  # gyro-rate levels of the cached preintegration parameters
+DYN_BASE = 1e-3  # the smallest sampling-error density kept (accel m/s^2/rtHz; gyro: this times ACCEL_TO_GYRO_BASE)
+DYN_STEP = 1.25  # sampling-error densities are cached at levels this factor apart
+ACCEL_TO_GYRO_BASE = 0.1  # rad/s per m/s^2 of the gyro's levels
+
+
+@dataclass
+class SampleDifferences:
+    """What the samples of an interval change by: the error of holding each one over its interval.
+
+    A sample held over ``dt`` while the true signal moves linearly to the next misses its integral by
+    ``(x_{k+1} - x_k) dt / 2``; summed over independent steps this is a white noise of density
+    ``q^2 = mean(|dx|^2 / 3) dt / 4`` per axis. Slow telemetry (10 Hz) of a manoeuvring vehicle makes it
+    large; a 100 Hz IMU's neighbours differ by its noise only.
+    """
+
+    sa: float = 0.0
+    sw: float = 0.0
+    sdt: float = 0.0
+    n: int = 0
+    last: Optional[tuple] = None
+
+    def add(self, t: float, a: np.ndarray, w: np.ndarray) -> None:
+        if self.last is not None and t > self.last[0]:
+            da, dw = a - self.last[1], w - self.last[2]
+            self.sa += float(da @ da)
+            self.sw += float(dw @ dw)
+            self.sdt += t - self.last[0]
+            self.n += 1
+        self.last = (t, a, w)
+
+    def densities(self) -> tuple[float, float]:
+        if self.n == 0:
+            return 0.0, 0.0
+        dt = self.sdt / self.n
+        return math.sqrt(self.sa / self.n / 3.0 * dt / 4.0), math.sqrt(self.sw / self.n / 3.0 * dt / 4.0)
+
+    def levels(self) -> tuple[int, int]:
+        """The densities as cache levels (0: below :data:`DYN_BASE`)."""
+        out = []
+        for q, base in zip(self.densities(), (DYN_BASE, DYN_BASE * ACCEL_TO_GYRO_BASE)):
+            out.append(0 if q < base else 1 + math.ceil(math.log(q / base) / math.log(DYN_STEP)))
+        return out[0], out[1]
+
+    def restart(self) -> None:
+        self.sa = self.sw = self.sdt = 0.0
+        self.n = 0
 
 
 def propagate_covariance(R_kf: np.ndarray, P_kf: np.ndarray, snapshot: tuple) -> np.ndarray:
@@ -57,6 +105,7 @@ class Propagator:
 
     def __init__(self, cfg: NavigatorConfig):
         self.cfg = cfg
+        self.noise = cfg.imu  # the densities in use: the configured ones until a fit replaces them (set_noise)
         self.params = preint_params(cfg.imu)
         self.lat_deg = None  # set (Earth rotation compensated) at the first fix when the profile wants it
         self._rate_params: dict = {}  # per turn-rate level (gyro_rate_noise_rthz)
@@ -66,6 +115,8 @@ class Propagator:
         self.filling = False  # integrating samples the source made up (ImuSample.filled)
         self.rate_max = 0.0  # the largest body rate (rad/s) since the newest keyframe
         self.gyro_bias = np.zeros(3)
+        self.dynamics = cfg.noise_fit.dynamics
+        self._diffs = SampleDifferences()
 
     def clear(self) -> None:
         """Nothing integrated (a re-initialisation); the noise parameters stay."""
@@ -73,11 +124,17 @@ class Propagator:
         self.filling = False
         self.rate_max = 0.0
         self.gyro_bias = np.zeros(3)
+        self._diffs = SampleDifferences()
 
     def with_earth_rotation(self, lat_deg: float) -> None:
         """Compensate Earth rate and Coriolis at ``lat_deg`` from now on."""
-        self.params = preint_params(self.cfg.imu, lat_deg=lat_deg)
         self.lat_deg = lat_deg
+        self.set_noise(self.noise)
+
+    def set_noise(self, noise) -> None:
+        """Integrate with ``noise`` (an :class:`~navfuse.fusion.imu.ImuNoise`) from the next keyframe on."""
+        self.noise = noise
+        self.params = preint_params(noise, lat_deg=self.lat_deg)
         self._rate_params = {}
         self._fill_params = None
 
@@ -93,33 +150,43 @@ class Propagator:
             self.pim.integrateMeasurement(acc, gyr, t - t0)
             self.t_integrated = t
 
-    def note_rate(self, gyro_radps: np.ndarray) -> None:
-        """A sample's body rate, for the interval's gyro noise."""
-        if self.cfg.imu.gyro_rate_noise_rthz > 0.0:
+    def note_rate(self, t: float, accel_mps2: np.ndarray, gyro_radps: np.ndarray) -> None:
+        """A sample's body rate and its change from the previous sample, for the interval's noise."""
+        if self.dynamics:
+            self._diffs.add(t, accel_mps2, gyro_radps)
+        if self.noise.gyro_rate_noise_rthz > 0.0:
             w = gyro_radps - self.gyro_bias
             self.rate_max = max(self.rate_max, math.sqrt(float(w @ w)))
 
     def reset(self, bias, last_gyro) -> None:
         """A fresh preintegration from the newest keyframe, its gyro noise for the rate now (``last_gyro``: the
         latest sample's rate, or None)."""
-        rate_noise = self.cfg.imu.gyro_rate_noise_rthz
+        rate_noise = self.noise.gyro_rate_noise_rthz
         self.gyro_bias = np.asarray(bias.gyroscope(), dtype=float)
         if self.filling:
             if self._fill_params is None:
-                self._fill_params = preint_params(fill_noise(self.cfg), lat_deg=self.lat_deg)
+                self._fill_params = preint_params(fill_noise(self.cfg, self.noise), lat_deg=self.lat_deg)
             self.rate_max = 0.0
             self.pim = gtsam.PreintegratedCombinedMeasurements(self._fill_params, bias)
             return
-        if rate_noise <= 0.0:
+        dyn = self._diffs.levels() if self.dynamics else (0, 0)
+        self._diffs.restart()
+        if rate_noise <= 0.0 and dyn == (0, 0):
             self.pim.resetIntegrationAndSetBias(bias)
             return
-        w_now = np.asarray(last_gyro, float) - self.gyro_bias if last_gyro is not None else np.zeros(3)
-        level = math.ceil(max(self.rate_max, float(np.linalg.norm(w_now))) / RATE_STEP_RADPS)
+        level = 0
+        if rate_noise > 0.0:
+            w_now = np.asarray(last_gyro, float) - self.gyro_bias if last_gyro is not None else np.zeros(3)
+            level = math.ceil(max(self.rate_max, float(np.linalg.norm(w_now))) / RATE_STEP_RADPS)
         self.rate_max = 0.0
-        if level not in self._rate_params:
-            self._rate_params[level] = preint_params(self.cfg.imu.at_rate(level * RATE_STEP_RADPS),
-                                                     lat_deg=self.lat_deg)
-        self.pim = gtsam.PreintegratedCombinedMeasurements(self._rate_params[level], bias)
+        key = (level, *dyn)
+        if key not in self._rate_params:
+            n = self.noise.at_rate(level * RATE_STEP_RADPS)
+            a_dyn, g_dyn = (DYN_BASE * DYN_STEP ** (lv - 1) if lv else 0.0 for lv in dyn)
+            n = replace(n, accel_noise_mps2_rthz=math.hypot(n.accel_noise_mps2_rthz, a_dyn),
+                        gyro_noise_radps_rthz=math.hypot(n.gyro_noise_radps_rthz, g_dyn * ACCEL_TO_GYRO_BASE))
+            self._rate_params[key] = preint_params(n, lat_deg=self.lat_deg)
+        self.pim = gtsam.PreintegratedCombinedMeasurements(self._rate_params[key], bias)
 
     def predict(self, kf):
         """The ``NavState`` now, from keyframe ``kf``."""

@@ -74,6 +74,7 @@ from typing import Optional
 
 import numpy as np
 
+from navfuse.gnss.motion import MotionCheck
 from navfuse.stats import chi2_threshold
 from navfuse.stats import nis as nis_of
 from navfuse.types import GnssState
@@ -98,6 +99,10 @@ class IntegrityConfig:
     quality_h_ratio: float = 2.0  # h_acc changing by this factor from one fix to the next is evidence ...
     quality_sats_jump: int = 4  # ... and so is the satellite count changing by this many
     quality_memory_s: float = 10.0  # ... for this long
+    motion_window_s: float = 10.0  # while out, the GNSS must move as the IMU does over this window (motion.py) ...
+    motion_readmit_s: float = 10.0  # ... and moving so this long re-admits it however far off the dead reckoning is,
+    # unless a remembered fault explains it and opened over this long after the last re-admission (an attack)
+    unvouched_s: float = 300.0
 
 
 @dataclass
@@ -151,9 +156,17 @@ class IntegrityMonitor:
     n_fix_bad: int = 0
     faults: tuple = ()  # the Faults the episode opened with, less those its fixes ruled out
     t_jump: float = 0.0
-    track: deque = field(default_factory=lambda: deque(maxlen=128))  # (t, p_en) of the estimate, recent
+    track: deque = field(default_factory=lambda: deque(maxlen=256))  # (t, p_en) of the estimate, recent
     last_quality: Optional[tuple] = None  # (h_acc_m, n_sats) of the previous fix, None where not reported
     quality_change: Optional[tuple] = None  # (t, what changed) of the newest sudden change
+    motion: Optional[MotionCheck] = None
+    t_moving: Optional[float] = None  # since when the GNSS, held out, has moved as the IMU does
+    t_clean: float = -np.inf  # the newest fix judged trusted with nothing building up against the GNSS
+    t_readmitted: float = -np.inf  # the newest re-admission (probation) from a rejection
+    crept: bool = False  # the episode opened on the CUSUM alone (a carry-off that had been pulling the estimate)
+
+    def __post_init__(self):
+        self.motion = MotionCheck(self.cfg.motion_window_s)
 
     def _quality_evidence(self, t: float, h_acc_m: Optional[float], n_sats: Optional[int]) -> str:
         """What changed suddenly in the receiver's own figures within ``quality_memory_s`` ("" if nothing).
@@ -297,10 +310,11 @@ class IntegrityMonitor:
 
     def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               spoof_flag: bool = False, p_pred_en: Optional[np.ndarray] = None,
-              quality: Optional[tuple] = None) -> Decision:
+              quality: Optional[tuple] = None, P_vel_en: Optional[np.ndarray] = None) -> Decision:
         """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance,
         ``p_pred_en`` the prediction itself (for the lag test; without it a jump is only a jump), ``quality``
-        the receiver's ``(h_acc_m, n_sats)`` as reported (for the sudden-change evidence)."""
+        the receiver's ``(h_acc_m, n_sats)`` as reported (for the sudden-change evidence), ``P_vel_en`` the
+        prediction's 2x2 velocity covariance (with ``p_pred_en``: the motion test while the GNSS is out)."""
         c = self.cfg
         if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
@@ -325,11 +339,19 @@ class IntegrityMonitor:
         if self.faults and t - self.t_jump > c.jump_memory_s:
             self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
         persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != GnssState.TRUSTED else None
+        motion = self._motion_nis(t, nu, p_pred_en, sigma_h_m, P_vel_en)
+        apart = motion is not None and motion > gate
         inconsistent = (nis > gate or self.g > c.cusum_h or (evidence and nis > chi2_threshold(2, 1e-2))
-                        or camera_disagrees or persists is not None)
+                        or camera_disagrees or persists is not None or apart)
+        if self.state == GnssState.TRUSTED and not inconsistent and self.g == 0.0 and self.n_fix_bad == 0:
+            self.t_clean = t
+        attack = persists is not None and self.t_jump - self.t_readmitted > c.unvouched_s
+        if self._moving_long_enough(t, inconsistent and not attack, motion, apart, camera_disagrees):
+            return self._readmit_moving(t, nis, motion, nu)
         if inconsistent and self.state == GnssState.TRUSTED:
             self.faults = self._open_faults(t, nu, S, p_pred_en, jump=nis > c.jump_factor * gate)
             self.t_jump = t
+            self.crept = nis <= gate
         if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not evidence):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
@@ -341,6 +363,7 @@ class IntegrityMonitor:
         why = (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
                f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
                "camera fixes still disagree" if camera_disagrees else
+               f"the GNSS moves unlike the IMU over {c.motion_window_s:g} s (NIS {motion:.1f})" if apart else
                f"{persists.describe()} explains the fix better than none" if persists is not None else
                "receiver jamming/spoofing flag with a borderline innovation" if inconsistent and spoof_flag else
                f"receiver quality changed ({changed}) with a borderline innovation" if inconsistent else "")
@@ -348,6 +371,51 @@ class IntegrityMonitor:
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why)
+
+    def _motion_nis(self, t, nu, p_pred_en, sigma_h_m, P_vel_en) -> Optional[float]:
+        """The motion test's NIS (:mod:`navfuse.gnss.motion`) while the GNSS is out; None when trusted, or
+        without the prediction, or before its window is covered."""
+        if p_pred_en is None:
+            return None
+        self.motion.add(t, p_pred_en + nu)
+        if self.state not in (GnssState.REJECTED, GnssState.PROBATION) or P_vel_en is None:
+            return None
+        return self.motion.nis(t, p_pred_en + nu, p_pred_en, self._track_at, sigma_h_m, P_vel_en)
+
+    def _moving_long_enough(self, t, inconsistent, motion, apart, camera_disagrees) -> bool:
+        """Rejected on its offset alone, the GNSS has moved as the IMU does for ``motion_readmit_s``.
+
+        Not for a remembered fault (a jump, a lag) that persists when it opened long after any re-admission (the
+        caller passes ``inconsistent`` False then): from a long-trusted estimate it is an attack, while after a
+        re-admission the dead reckoning could not vouch for (a carry-off let back in once its covariance covered
+        it, and followed since) the jump is as likely the truth coming back."""
+        if (self.state != GnssState.REJECTED or not inconsistent or motion is None or apart or camera_disagrees):
+            self.t_moving = None
+            return False
+        if self.t_moving is None:
+            self.t_moving = t
+        return t - self.t_moving >= self.cfg.motion_readmit_s
+
+    def _readmit_moving(self, t: float, nis: float, motion: float, nu: np.ndarray) -> Decision:
+        """Probation for a GNSS that moves as the IMU does, however far off: the dead reckoning is the one taken
+        to be wrong (the estimator restarts on it; its output glides)."""
+        c = self.cfg
+        self._enter_probation(t, f"the GNSS has moved as the IMU does for {c.motion_readmit_s:g} s (motion NIS "
+                                 f"{motion:.1f}) though {np.hypot(*nu):.1f} m off the dead reckoning: the dead "
+                                 f"reckoning is taken to be wrong")
+        self.stats["nis_sum"] += nis
+        return Decision(True, c.probation_inflation, self.state, nis, "re-admitted on its motion")
+
+    def _enter_probation(self, t: float, why: str) -> None:
+        self.t_readmitted = t
+        self.state = GnssState.PROBATION
+        self.n_good = 0
+        self.g = 0.0
+        self.faults = ()
+        self.t_moving = None
+        self.motion.clear()  # the estimator restarts on the GNSS: its track jumps
+        self.track.clear()
+        self._event(t, "gnss_probation", why)
 
     def _advance(self, t: float, inconsistent: bool, nis: float, why: str) -> Decision:
         c = self.cfg
@@ -370,10 +438,7 @@ class IntegrityMonitor:
             self.g = 0.0
             self.faults = ()
         elif self.state == GnssState.REJECTED and self.n_good >= c.probation_n:
-            self.state = GnssState.PROBATION
-            self.n_good = 0
-            self.g = 0.0
-            self._event(t, "gnss_probation", f"{c.probation_n} consistent fixes")
+            self._enter_probation(t, f"{c.probation_n} consistent fixes")
         elif self.state == GnssState.PROBATION and self.n_good >= c.trust_n:
             self.state = GnssState.TRUSTED
             self.faults = ()

@@ -4,8 +4,9 @@ For each record (:meth:`Pipeline.push`), in this order:
 
 1. a reader's :class:`~navfuse.types.StreamEvent` becomes an event (from ``"reader"``);
 2. a reference record (:class:`~navfuse.types.Truth`, ``OnboardEstimate``,
-   ``AttitudeRef``) goes to the sinks with the newest output, never to the
-   estimator;
+   ``AttitudeRef``) goes to the sinks with the newest output; the autopilot's
+   attitude also to the estimator, which fuses it only where the IMU is too
+   slow (:mod:`navfuse.fusion.attitude_aid`, an ``attitude_aided`` event);
 3. camera frames whose time has come are registered at the estimator's
    prediction and their fixes fused (:mod:`navfuse.pipeline.frames`), then the
    late fixes whose time has come;
@@ -89,6 +90,9 @@ class Pipeline:
         if isinstance(rec, REFERENCES):
             for s in self.sinks:
                 s.on_reference(rec, self.latest, self.est)
+            if isinstance(rec, AttitudeRef):  # a measurement too, where the IMU is too slow (fusion/attitude_aid.py)
+                self.est.step(rec)
+                self._drain()
             return 0
         if self.feed is not None:
             self._frames_due(rec.t)

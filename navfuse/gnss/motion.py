@@ -1,0 +1,63 @@
+"""Does the GNSS move as the IMU does? The offset-free test that re-admission needs.
+
+While the GNSS is kept out, the dead reckoning drifts, and a test of the fix's
+offset from it (the gate) can hold out an honest GNSS for good: after a
+carry-off that was followed, the GNSS's return to the truth is an offset, and
+so is every fix after it. Its *motion* is not. Over a window ``W``:
+
+    d = (p_g(t) - p_g(t - W)) - (p_e(t) - p_e(t - W))
+
+``p_g`` the fixes received, ``p_e`` the estimator's own track (dead reckoning
+while the GNSS is out), with
+
+    S_d = 2 sigma_h^2 I + W^2 P_v
+
+(``P_v`` the horizontal velocity covariance now: the dead reckoning's error over
+the window grows no faster than its velocity error; taking today's bounds the
+window's). ``NIS_d = d^T S_d^-1 d`` is chi-square with 2 degrees of freedom when
+the GNSS and the IMU move alike. A carry-off at rate ``r`` gives ``|d| = r W``:
+the test also keeps a detected ramp out while it lasts, where the gate alone
+would let it back once the dead reckoning's covariance covered its offset.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from navfuse.stats import nis as nis_of
+
+
+@dataclass
+class MotionCheck:
+    window_s: float = 10.0
+    tol_s: float = 0.6  # a fix this close to t - W stands for it
+    fixes: deque = field(default_factory=lambda: deque(maxlen=512))  # (t, p_en) of the fixes received
+
+    def add(self, t: float, p_en: np.ndarray) -> None:
+        self.fixes.append((float(t), np.asarray(p_en, float)[:2].copy()))
+
+    def clear(self) -> None:
+        """Forget the window (the estimate was reset: its track jumps)."""
+        self.fixes.clear()
+
+    def _fix_at(self, t: float) -> Optional[tuple]:
+        best = min(self.fixes, key=lambda f: abs(f[0] - t), default=None)
+        return best if best is not None and abs(best[0] - t) <= self.tol_s else None
+
+    def nis(self, t: float, p_g_en: np.ndarray, p_e_en: np.ndarray, track_at: Callable[[float], Optional[np.ndarray]],
+            sigma_h_m: float, P_v_en: np.ndarray) -> Optional[float]:
+        """``NIS_d`` of the module doc for the fix ``p_g_en`` at ``t`` (``p_e_en`` the estimate then,
+        ``track_at(t')`` the estimate's recorded track); None until the window is covered."""
+        then = self._fix_at(t - self.window_s)
+        if then is None:
+            return None
+        p_e_then = track_at(then[0])
+        if p_e_then is None:
+            return None
+        W = t - then[0]
+        d = (np.asarray(p_g_en, float)[:2] - then[1]) - (np.asarray(p_e_en, float)[:2] - p_e_then)
+        S = 2.0 * sigma_h_m**2 * np.eye(2) + W * W * np.asarray(P_v_en, float)[:2, :2]
+        return nis_of(d, S)
