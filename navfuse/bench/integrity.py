@@ -35,12 +35,12 @@ from typing import Callable, Optional
 
 from navfuse.bench.kitti import kitti_config
 from navfuse.bench.quadrotor import build_records, calibrate, quadrotor_config
-from navfuse.bench.spoof import clean_run, run_attack, trace_online
+from navfuse.bench.spoof import clean_run, run_attack
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
-from navfuse.fusion.navigator import Navigator
+from navfuse.fusion.navigator import Navigator, gnss_fix_usable
 from navfuse.geo import LocalFrame
-from navfuse.gnss.attacks import apply_attacks, parse_spec
+from navfuse.gnss.attacks import parse_spec
 from navfuse.io.datasets import read_kitti, read_quadrotor
 from navfuse.io.logs import read_log
 from navfuse.io.logs.base import LogError
@@ -91,8 +91,7 @@ class Case:
 
 
 def usable_fix(g) -> bool:
-    return (isinstance(g, GnssFix) and g.fix_type >= 3
-            and all(math.isfinite(x) for x in (g.lat_deg, g.lon_deg, g.alt_m)) and not (g.lat_deg == 0.0 and g.lon_deg == 0.0))
+    return isinstance(g, GnssFix) and gnss_fix_usable(g)
 
 
 def _makers(cfg_of: Callable[[], NavigatorConfig], frame: LocalFrame):
@@ -173,25 +172,13 @@ def scenarios(case: Case, t_first_out: float) -> list[tuple[str, str]]:
     return out + [(parse_spec(s).kind + "(fixed)", s) for s in case.extra_specs]
 
 
-def _first_output(case: Case) -> float:
-    """The clean run's first prediction time, s from the stream's start."""
-    tr = trace_online(case.make_nav(True), case.ds.stream(), case.truth, case.ds.frame)
-    return (tr.t[0] if tr.t else case.ds.stream_start()) - case.ds.stream_start()
-
-
 def attack_figures(case: Case, spec: str) -> dict:
-    """:func:`navfuse.bench.spoof.run_attack` plus the error 60 s after the end and the monitor-off figures."""
+    """:func:`navfuse.bench.spoof.run_attack`, and whether the GNSS was re-admitted after the attack's end."""
     a = run_attack(case.ds, spec, case.make_nav, case.make_ekf, case.truth)
-    attack, t0 = parse_spec(spec), case.ds.stream_start()
-    nav = case.make_nav(True)
-    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
-    t, e, _, _ = tr.arrays()
-    end = t0 + attack.end_s
-    at60 = (t >= end + 59.5) & (t < end + 60.5)
-    a["error_60s_after_end_m"] = round(float(e[at60][0]), 3) if at60.any() else None
-    a["readmitted_after_end"] = any(ev["kind"] == "gnss_readmitted" and ev["t"] >= end for ev in nav.events)
-    a["rejected_at_end"] = _state_at_end(nav.events, end)
-    a.pop("events", None)
+    end = case.ds.stream_start() + parse_spec(spec).end_s
+    events = a.pop("events")
+    a["readmitted_after_end"] = any(ev["kind"] == "gnss_readmitted" and ev["t"] >= end for ev in events)
+    a["rejected_at_end"] = _state_at_end(events, end)
     return a
 
 
@@ -229,8 +216,9 @@ def verdicts(family: str, fig: dict) -> dict:
 
 def run_case(case: Case, progress=None) -> dict:
     """Every scenario on one input."""
-    t_first = _first_output(case)
     clean = clean_run(case.ds, case.make_nav, case.truth)
+    t0 = case.ds.stream_start()
+    t_first = (clean.pop("first_scored_t") or t0) - t0  # the clean run's first prediction, s from the start
     clean["verdicts"] = verdicts("clean", clean)
     out = {"input": case.name, "first_output_s": round(t_first, 2), "clean": clean, "scenarios": []}
     if progress is not None:

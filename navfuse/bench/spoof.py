@@ -106,10 +106,12 @@ def window_figures(trace: Trace, start_t: float, end_t: float) -> dict:
     t, e, nees, _ = trace.arrays()
     w = (t >= start_t) & (t < end_t)
     after = (t >= end_t + 29.5) & (t < end_t + 30.5)
+    at60 = (t >= end_t + 59.5) & (t < end_t + 60.5)
     return {
         "max_error_in_window_m": round(float(e[w].max()), 3) if w.any() else None,
         "rmse_in_window_m": round(float(np.sqrt(np.mean(e[w] ** 2))), 3) if w.any() else None,
         "error_30s_after_end_m": round(float(e[after][0]), 3) if after.any() else None,
+        "error_60s_after_end_m": round(float(e[at60][0]), 3) if at60.any() else None,
         "max_error_after_end_m": round(float(e[t >= end_t + 30.0].max()), 3) if (t >= end_t + 30.0).any() else None,
         "contained_3sigma_in_window": round(float(np.mean(nees[w] <= CHI2_2DOF_3SIGMA)), 4) if w.any() else None,
     }
@@ -166,4 +168,5 @@ def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
     return {"false_rejection_rate": round(rejected / n_fix, 4) if n_fix else None,
             "false_rejections": rejected, "fixes_judged": n_fix,
             "clean_online_rmse_m": rmse(tr.err_h_m), "clean_online_rmse_no_monitor_m": rmse(ref.err_h_m),
-            "clean_events": [e for e in nav.events if e["kind"].startswith(("spoof", "gnss"))]}
+            "clean_events": [e for e in nav.events if e["kind"].startswith(("spoof", "gnss"))],
+            "first_scored_t": tr.t[0] if tr.t else None}

@@ -36,15 +36,6 @@ from navfuse.geo import R_enu_frd_from_euler
 from navfuse.types import AttitudeRef
 
 
-def imu_rate_hz(t_s) -> float:
-    """The median sample rate of a run of IMU times (0 with fewer than two)."""
-    t = np.asarray(t_s, float)
-    if len(t) < 2:
-        return 0.0
-    dt = float(np.median(np.diff(t)))
-    return 1.0 / dt if dt > 0 else 0.0
-
-
 def attitude_factor(key: int, R_enu_body: np.ndarray, sigmas_rad: np.ndarray, huber_k: float):
     """The prior of the module doc on the rotation of pose ``key``."""
     R_meas = gtsam.Rot3(np.asarray(R_enu_body, float))

@@ -118,6 +118,15 @@ def static_window(accel_mps2: np.ndarray, gyro_radps: np.ndarray, accel_std_max_
             and np.abs(gyro_radps).max() < gyro_max_radps)
 
 
+def imu_rate_hz(t_s) -> float:
+    """The median sample rate of a run of IMU times (0 with fewer than two)."""
+    t = np.asarray(t_s, float)
+    if len(t) < 2:
+        return 0.0
+    dt = float(np.median(np.diff(t)))
+    return 1.0 / dt if dt > 0 else 0.0
+
+
 def roll_pitch_from_accel(f_frd_mps2: np.ndarray) -> tuple[float, float]:
     """Roll and pitch (rad, MAVLink convention) from a still specific force in FRD.
 

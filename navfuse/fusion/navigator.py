@@ -293,8 +293,7 @@ class Navigator(LateFixes):
 
     # ------------------------------------------------------------------ GNSS
     def _gnss_usable(self, g: GnssFix) -> bool:
-        ok = (g.fix_type >= self.cfg.gnss.min_fix_type and math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)
-              and math.isfinite(g.alt_m) and not (g.lat_deg == 0.0 and g.lon_deg == 0.0))
+        ok = gnss_fix_usable(g, self.cfg.gnss.min_fix_type)
         if not ok:
             self.counters["gnss_unused"] += 1
         return ok
@@ -369,7 +368,7 @@ class Navigator(LateFixes):
         al, (pose, bias, sig_pose, sig_bias) = init.alignment, start_priors(init, self.cfg)
         self.mode = "running"
         self._t_gnss_fused = last_fix.t
-        floors = self._fit.start(self._prop, self._prop.lat_deg)
+        floors = self._fit.start(self._prop)
         if floors:
             self._event(init.t, "imu_noise_calibrated", floors, **self._fit.figures)
         aided = self._aid.decide(self._fit.figures.get("imu_rate_hz", 0.0)) if not self._aid.on else None
@@ -527,6 +526,12 @@ def start_priors(init: InitialState, c: NavigatorConfig) -> tuple:
     sg = c.imu.gyro_bias_prior_radps if gb_sigma is None else min(gb_sigma, c.imu.gyro_bias_prior_radps)
     return (pose, bias, np.r_[att_sigma, np.full(3, pos_sigma)],
             np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)])
+
+
+def gnss_fix_usable(g: GnssFix, min_fix_type: int = 3) -> bool:
+    """A fix of at least ``min_fix_type`` with a finite position that is not the receiver's 0/0 placeholder."""
+    return (g.fix_type >= min_fix_type and math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)
+            and math.isfinite(g.alt_m) and not (g.lat_deg == 0.0 and g.lon_deg == 0.0))
 
 
 def imu_sample_ok(m: ImuSample, amax2: float, wmax2: float) -> bool:

@@ -38,8 +38,8 @@ from typing import Optional
 import gtsam
 import numpy as np
 
-from navfuse.fusion.imu import ImuNoise, preint_params
-from navfuse.fusion.propagation import propagate_covariance
+from navfuse.fusion.imu import ImuNoise, imu_rate_hz, preint_params
+from navfuse.fusion.propagation import snapshot_of, split_covariance
 from navfuse.stats import chi2_quantile
 
 MAD_TO_SIGMA = 1.4826
@@ -171,15 +171,14 @@ class DeadReckoningProbes:
 
     @staticmethod
     def _sample(p: _Probe, p_enu: np.ndarray, sigma_h_m: float) -> tuple:
-        pim = p.pim
-        pred = pim.predict(p.state, p.bias)
-        snap = (pim.deltaRij().matrix(), np.asarray(pim.deltaPij()), np.asarray(pim.deltaVij()), pim.deltaTij(),
-                np.asarray(pim.preintMeasCov())[0:9, 0:9])
-        R0 = p.state.attitude().matrix()
-        A = propagate_covariance(R0, p.P0, snap[:4] + (np.zeros((9, 9)),))[3:5, 3:5]
-        B = propagate_covariance(R0, np.zeros((9, 9)), snap)[3:5, 3:5]
+        pred = p.pim.predict(p.state, p.bias)
+        A, B = split_covariance(p.state.attitude().matrix(), p.P0, snapshot_of(p.pim))
         nu = (np.asarray(p_enu, float) - np.asarray(pred.position()))[:2]
-        return nu, A, B, np.eye(2) * sigma_h_m**2
+        return nu, A[3:5, 3:5], B[3:5, 3:5], np.eye(2) * sigma_h_m**2
+
+    @property
+    def running(self) -> bool:
+        return bool(self._probes)
 
     def abandon(self) -> None:
         """The estimate restarted: the running probes end."""
@@ -197,13 +196,8 @@ class DeadReckoningProbes:
         if not older:
             return None
         p = older[-1]
-        pim = p.pim
-        snap = (pim.deltaRij().matrix(), np.asarray(pim.deltaPij()), np.asarray(pim.deltaVij()), pim.deltaTij(),
-                np.asarray(pim.preintMeasCov())[0:9, 0:9])
-        R0 = p.state.attitude().matrix()
-        P = propagate_covariance(R0, p.P0, snap[:4] + (np.zeros((9, 9)),)) + k * propagate_covariance(
-            R0, np.zeros((9, 9)), snap)
-        return pim.predict(p.state, p.bias), P, p.t0
+        A, B = split_covariance(p.state.attitude().matrix(), p.P0, snapshot_of(p.pim))
+        return p.pim.predict(p.state, p.bias), A + k * B, p.t0
 
     def variance_scale(self) -> Optional[float]:
         """The fitted ``k`` (module doc); None before any horizon has ``min_samples``."""
@@ -240,28 +234,27 @@ class NoiseFit:
             if len(self._buf) > 2 * self._max:
                 del self._buf[:-self._max]
 
-    def start(self, prop, lat_deg: Optional[float]) -> Optional[str]:
+    def start(self, prop) -> Optional[str]:
         """The floors from the samples seen, into ``prop`` (a Propagator); the event's text if they raised any."""
         buf, self._buf = self._buf[-self._max:], []
         if not buf or self._started:  # a re-initialisation keeps what the log's IMU showed the first time
-            self._apply(prop, lat_deg)
+            self._apply(prop)
             return None
         self._started = True
         t = np.array([s[0] for s in buf])
         a_d, g_d = sample_densities(t, np.array([s[1] for s in buf]), np.array([s[2] for s in buf]))
-        dt = np.diff(t)
-        self.figures["imu_rate_hz"] = round(1.0 / float(np.median(dt)), 2) if len(dt) and np.median(dt) > 0 else 0.0
+        self.figures["imu_rate_hz"] = round(imu_rate_hz(t), 2)
         self.base = with_floors(self.configured, a_d, g_d)
         self.figures.update({"sample_accel_density_mps2_rthz": round(a_d, 6),
                              "sample_gyro_density_radps_rthz": round(g_d, 7)})
-        self._apply(prop, lat_deg)
+        self._apply(prop)
         if self.base == self.configured:
             return None
         return (f"IMU white noise from {len(buf)} samples: accel {a_d:.3g} m/s^2/rtHz, gyro {g_d:.3g} rad/s/rtHz "
                 f"(configured {self.configured.accel_noise_mps2_rthz:.3g}, {self.configured.gyro_noise_radps_rthz:.3g})")
 
     def integrate(self, dt: float, accel_mps2: np.ndarray, gyro_radps: np.ndarray) -> None:
-        if dt > 0 and self._probes._probes:
+        if dt > 0 and self._probes.running:
             self._probes.integrate(dt, accel_mps2, gyro_radps)
 
     def abandon(self) -> None:
@@ -288,14 +281,14 @@ class NoiseFit:
         if k is None or max(k / self.k, self.k / k) < self.cfg.apply_ratio:
             return None
         self.k = k
-        self._apply(prop, prop.lat_deg)
+        self._apply(prop)
         n = {f"{h:g}s": len(s) for h, s in sorted(self._probes.samples.items())}
         self.figures.update({"variance_scale": round(k, 3), "probe_samples": n, "at_t": round(t, 3)})
         pn = prop.noise
         return (f"IMU noise variance x{k:.3g} from dead-reckoning probes against the trusted GNSS ({n}): accel "
                 f"{pn.accel_noise_mps2_rthz:.3g} m/s^2/rtHz, gyro {pn.gyro_noise_radps_rthz:.3g} rad/s/rtHz")
 
-    def _apply(self, prop, lat_deg) -> None:
+    def _apply(self, prop) -> None:
         prop.set_noise(scaled(self.base, self.k))
         n = prop.noise
         self.figures.update({"accel_noise_mps2_rthz": n.accel_noise_mps2_rthz, "gyro_noise_radps_rthz":

@@ -100,6 +100,18 @@ def propagate_covariance(R_kf: np.ndarray, P_kf: np.ndarray, snapshot: tuple) ->
     return F @ P_kf @ F.T + T @ Q @ T.T
 
 
+def snapshot_of(pim) -> tuple:
+    """``(dR, dP, dV, dt, Q)`` of a preintegration, as :func:`propagate_covariance` takes it."""
+    return (pim.deltaRij().matrix(), np.asarray(pim.deltaPij()), np.asarray(pim.deltaVij()), pim.deltaTij(),
+            np.asarray(pim.preintMeasCov())[0:9, 0:9])
+
+
+def split_covariance(R_kf: np.ndarray, P_kf: np.ndarray, snapshot: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """``(F P F^T, T Q T^T)``: :func:`propagate_covariance`'s two terms apart (the keyframe's, the noise's)."""
+    return (propagate_covariance(R_kf, P_kf, snapshot[:4] + (np.zeros((9, 9)),)),
+            propagate_covariance(R_kf, np.zeros((9, 9)), snapshot))
+
+
 class Propagator:
     """The preintegration from the newest keyframe (``pim``) up to ``t_integrated``."""
 
@@ -193,9 +205,7 @@ class Propagator:
         return self.pim.predict(kf.state, kf.bias)
 
     def snapshot(self) -> tuple:
-        pim = self.pim
-        return (pim.deltaRij().matrix(), np.asarray(pim.deltaPij()), np.asarray(pim.deltaVij()), pim.deltaTij(),
-                np.asarray(pim.preintMeasCov())[0:9, 0:9])
+        return snapshot_of(self.pim)
 
     def covariance(self, kf) -> np.ndarray:
         """The 9x9 covariance now, from keyframe ``kf``'s."""
