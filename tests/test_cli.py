@@ -125,6 +125,14 @@ def test_bench_kitti_spoof_bad_spec_is_one_line_exit_2(capsys):
     assert "--gps-every" in capsys.readouterr().err
 
 
+def test_bench_integrity_flights_bad_options_are_one_line_exit_2(tmp_path, capsys):
+    assert main(["bench", "integrity", "--no-kitti", "--flights", str(tmp_path), "--seeds", "0"]) == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert main(["bench", "integrity", "--no-kitti", "--flights", str(tmp_path), "--turku", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--turku" in err[0] and "not a directory" in err[0]
+
+
 @pytest.mark.parametrize("case", ["no_imu"])
 def test_replay_of_a_log_that_cannot_be_navigated_exits_2_and_leaves_nothing(tmp_path, capsys, case):
     path, _, problem = _cases(tmp_path)[case]

@@ -36,15 +36,19 @@ def test_fixes_from_the_truth_neighbourhood_are_accurate(sim500):
     assert len(frames) == 149 and not warnings
     fe = OrthoFrontEnd(world)
     rng = np.random.default_rng(0)
-    errs, n = [], 0
+    errs, nis, n = [], [], 0
     for fr in frames[::6]:
         p_true = truth[np.argmin(np.abs(truth[:, 0] - fr.t)), 4:7]
         res = fe.register(fr, p_true + rng.normal(0, 10.0, 3), np.eye(3) * 100.0)
         n += 1
         if res.fix is not None:
-            errs.append(np.linalg.norm(res.fix.T_enu_body[:2] - p_true[:2]))
+            d = res.fix.T_enu_body[:2] - p_true[:2]
+            errs.append(np.linalg.norm(d))
+            nis.append(d @ np.linalg.solve(res.fix.covariance[:2, :2], d))
             assert res.fix.covariance.shape == (3, 3)
-    assert len(errs) >= 0.8 * n
+    # 21 of 25 before the basin test; of the two it refuses, one was 9.1 m off (sigma 1.5 m)
+    assert len(errs) >= 0.75 * n
+    assert np.mean(np.array(nis) <= 11.83) >= 0.95  # inside their own 3-sigma (chi-square 2, 99.73 %)
     assert np.median(errs) <= 2.5  # measured 1.6 m over a 200 s flight (docs/BENCHMARKS.md)
 
 
@@ -84,6 +88,9 @@ def test_camera_fixes_confirm_a_spoof_and_block_readmission():
     for k in range(20):
         d = mon.check(16 + k, np.zeros(2), P_pred, 0.8)
         assert not d.use
+    # The camera then falls silent (its registrations lost): its disagreement is forgotten, the GNSS comes back.
+    used = [mon.check(36 + k, np.zeros(2), P_pred, 0.8).use for k in range(10)]
+    assert any(used) and mon.state in ("probation", "trusted")
 
 
 def test_replay_with_frames_holds_the_position_without_gnss(sim500, tmp_path):
@@ -105,3 +112,21 @@ def test_replay_with_frames_holds_the_position_without_gnss(sim500, tmp_path):
     assert w_b["rmse_in_window_m"] > 1.5 * w_a["rmse_in_window_m"]  # dead reckoning alone drifts
     rows = (tmp_path / "a" / "fixes.csv").read_text().splitlines()
     assert len(rows) == 1 + len(frames) and rows[0].startswith("t,source,accepted,reason")
+
+
+def test_a_faulty_camera_does_not_convict_a_clean_gnss(sim500, tmp_path):
+    """Issue 20: every registration 30 m off for 30 s (a wrong map), the GNSS clean. Before, two such fixes in a
+    row overruled the prior and the camera convicted the GNSS; now the stream jumps against the IMU's
+    motion, loses its voice, and its fixes are refused."""
+    from navfuse.apps.replay import replay
+    from navfuse.gnss.attacks import parse_spec
+
+    d, _ = sim500
+    frames, _ = read_frames_csv(d)
+    r = replay(str(d / "flight.tlog"), str(tmp_path / "f"), attacks=[parse_spec("camstep:start=30,dur=30,east=30")],
+               frames=frames[::2], world=load_world(d))
+    vf = r["visual_fixes"]
+    assert vf["faulty"] >= 8 and vf["faulty_fused"] <= 0.1 * vf["faulty"]
+    assert r["integrity"]["rejected"] == 0 and "spoof_confirmed" not in r["events"]
+    assert r["events"].get("camera_unvouched") == 1 and r["events"].get("camera_vouched", 0) >= 1
+    assert r["attacks"][0]["max_error_in_window_m"] < 5.0

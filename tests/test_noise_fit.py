@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navfuse.fusion.noise_fit import fit_variance_scale, sample_densities, scaled
+from navfuse.fusion.noise_fit import sample_densities, scaled
+from navfuse.stats import fit_variance_scale
 from navfuse.fusion.imu import imu_grade
 from navfuse.fusion.propagation import SampleDifferences
 

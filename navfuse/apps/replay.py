@@ -23,6 +23,7 @@ from navfuse.console import progress_bar
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
+from navfuse.register.faults import CameraFaults
 from navfuse.io.logs import LogError, LogReader
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, run
@@ -57,7 +58,7 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     est = make_estimator(cfg.estimator, cfg.navigator)
     created = not out.exists()
     writer, online = RunDirWriter(out), OnlineMetrics()
-    pipe = Pipeline(est, cfg.estimator, [writer, online], frames, world, cfg.fixes)
+    pipe = Pipeline(est, cfg.estimator, [writer, online], frames, world, cfg.fixes, faults=CameraFaults(attacks))
     t0 = time.perf_counter()
     run(pipe, apply_attacks(reader, attacks))
     wall = time.perf_counter() - t0
@@ -112,12 +113,14 @@ def _summary(log, cfg: RunConfig, reader, est, pipe: Pipeline, online: OnlineMet
                    "warnings": stats.warnings, "clock": stats.clock.as_dict()},
         "estimator_counters": est.counters,
         "imu_noise": est.noise_fit,
+        "integrity": getattr(est, "integrity_stats", None),
         "events": _count_kinds(events),
         "truth": online.truth.summary(),
         "vs_onboard_estimate": online.onboard.summary(remove_height_offset=True),
         "attitude_vs_autopilot": online.attitude.summary(),
         "attacks": [dict(w, **online.truth.window_summary(w["start_t"], w["end_t"])) for w in windows],
-        "visual_fixes": None if feed is None else dict(feed.counts, reasons=feed.reasons),
+        "visual_fixes": None if feed is None else dict(feed.counts, reasons=feed.reasons,
+                                                       sigma_scale=dict(feed.trust.scales)),
     }
     if est.update_ms:
         u = np.asarray(est.update_ms)

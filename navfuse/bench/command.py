@@ -14,7 +14,7 @@ from pathlib import Path
 from navfuse.apps.common import attacks_of, world_or_none
 from navfuse.bench.ar import run_ar_klv
 from navfuse.bench.ar_sim import run_ar_sim
-from navfuse.bench.integrity import run_integrity, table
+from navfuse.bench.integrity import FlightsConfig, run_integrity, table
 from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
 from navfuse.bench.register import run_register_bench
@@ -81,7 +81,15 @@ def integrity(args) -> dict:
             print(f"  {name} {fig.get('spec', family)}: {'FAILED ' + ', '.join(bad) if bad else 'ok'}",
                   file=sys.stderr)
 
-    result = run_integrity(logs, kitti=not args.no_kitti, quadrotor_dir=quad, only=args.only, progress=show)
+    flights = None
+    if args.flights:
+        if args.seeds < 1 or args.frame_step < 1:
+            raise UsageError("--seeds and --frame-step must be at least 1")
+        if args.turku and not Path(args.turku).is_dir():
+            raise UsageError(f"--turku {args.turku}: not a directory")
+        flights = FlightsConfig(Path(args.flights), args.turku, args.seeds, args.frame_step)
+    result = run_integrity(logs, kitti=not args.no_kitti, quadrotor_dir=quad, only=args.only, progress=show,
+                           flights=flights)
     if args.table:
         Path(args.table).write_text(table(result) + "\n")
     return result
@@ -122,6 +130,12 @@ def add_parser(sub) -> None:
                    help="directory of quadrotor *_GT.csv / *_IMU_N.csv (default: ../shared/data/imu/quadrotor_rtk)")
     b.add_argument("--no-kitti", action="store_true", help="leave KITTI out")
     b.add_argument("--only", metavar="TEXT", help="only the inputs whose name contains TEXT")
+    b.add_argument("--flights", metavar="DIR", help="also simulated flights with camera frames, simulated into and "
+                                                     "replayed under DIR (default: none)")
+    b.add_argument("--turku", default=_shared("world/turku"),
+                   help="Turku tiles for a flight over them (default: ../shared/data/world/turku)")
+    b.add_argument("--seeds", type=int, default=3, help="flights per world (default 3)")
+    b.add_argument("--frame-step", type=int, default=2, help="register every Nth frame of a flight (default 2)")
     b.add_argument("--table", metavar="FILE", help="write the Markdown table here")
     b = bench("quadrotor", quadrotor, "a real quadrotor flight with RTK truth, GNSS denied")
     b.add_argument("--gt", required=True, help="truth CSV")

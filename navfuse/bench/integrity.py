@@ -17,6 +17,10 @@ records: the Navigator with the monitor, without it (``naive``), the dead
 reckoning (GNSS denied over the window: the bound), the EKF with a gate
 and reset.
 
+Simulated flights with camera frames (:mod:`navfuse.bench.flights`, with
+``flights``): the whole pipeline, the GNSS attacks beside faults of the camera
+fixes.
+
 Verdicts (:func:`verdicts`) are the issue's rules, each a named boolean with
 the figures it compares:
 
@@ -33,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
+from navfuse.bench.flights import flight_specs, flight_table_rows, run_flight
 from navfuse.bench.kitti import kitti_config
 from navfuse.bench.quadrotor import build_records, calibrate, quadrotor_config
 from navfuse.bench.spoof import clean_run, run_attack
@@ -59,6 +64,17 @@ FAMILIES = (
 )
 AFTER_S = 30.0  # an attack's window ends this long before the input does, where it can
 RECOVERED_M = 10.0
+
+
+@dataclass
+class FlightsConfig:
+    """The simulated flights of the corpus (:mod:`navfuse.bench.flights`): where they and their runs go, the
+    Turku tiles (None: Swellendam only), seeds per world, every ``frame_step``-th frame registered."""
+
+    work: Path
+    turku_dir: Optional[str] = None
+    seeds: int = 3
+    frame_step: int = 2
 
 
 @dataclass
@@ -234,17 +250,21 @@ def run_case(case: Case, progress=None) -> dict:
 
 
 def run_integrity(logs_dir: Optional[Path], kitti: bool = True, quadrotor_dir: Optional[Path] = None,
-                  only: Optional[str] = None, progress=None) -> dict:
-    """The whole corpus: ``{"cases": [...], "refused": [...], "failed_rules": [...]}``."""
+                  only: Optional[str] = None, progress=None, flights: Optional[FlightsConfig] = None) -> dict:
+    """The whole corpus: ``{"cases": [...], "flights": [...], "refused": [...], "failed_rules": [...]}``."""
     cases, refused = corpus(logs_dir, kitti, quadrotor_dir)
+    specs = [] if flights is None else flight_specs(flights.turku_dir, flights.seeds)
     if only:
         cases = [c for c in cases if only in c.name]
+        specs = [f for f in specs if only in f.name]
     results = [run_case(c, progress) for c in cases]
-    failed = [(r["input"], "clean", k) for r in results for k, ok in r["clean"]["verdicts"].items() if not ok]
-    failed += [(r["input"], s["spec"], k) for r in results for s in r["scenarios"] for k, ok in s["verdicts"].items()
+    flown = [run_flight(f, flights.work, flights.frame_step, progress) for f in specs]
+    everything = results + flown
+    failed = [(r["input"], "clean", k) for r in everything for k, ok in r["clean"]["verdicts"].items() if not ok]
+    failed += [(r["input"], s["spec"], k) for r in everything for s in r["scenarios"] for k, ok in s["verdicts"].items()
                if not ok]
-    n_rules = sum(len(r["clean"]["verdicts"]) + sum(len(s["verdicts"]) for s in r["scenarios"]) for r in results)
-    return {"cases": results, "refused": [{"input": n, "reason": why} for n, why in refused],
+    n_rules = sum(len(r["clean"]["verdicts"]) + sum(len(s["verdicts"]) for s in r["scenarios"]) for r in everything)
+    return {"cases": results, "flights": flown, "refused": [{"input": n, "reason": why} for n, why in refused],
             "rules_checked": n_rules, "rules_failed": len(failed),
             "failed_rules": [{"input": i, "scenario": s, "rule": k} for i, s, k in failed]}
 
@@ -269,6 +289,8 @@ def table(result: dict) -> str:
                         f"| {f(s['dr_max_error_in_window_m'])} | {f(s['baselines']['naive']['max_error_in_window_m'])} "
                         f"| {f(s['error_30s_after_end_m'])} | {f(s['error_60s_after_end_m'])} "
                         f"| {f(s['contained_3sigma_in_window'], 2)} | {', '.join(bad)} |")
+    for r in result.get("flights", []):
+        rows += flight_table_rows(r)
     for x in result["refused"]:
         rows.append(f"| {x['input']} | refused: {x['reason']} | | | | | | | | |")
     return "\n".join(rows)

@@ -41,6 +41,7 @@ from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_m
 from navfuse.feed.mavlink_out import OdometrySender
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks
+from navfuse.register.faults import CameraFaults
 from navfuse.io.frames import load_image
 from navfuse.io.logs import LogReader
 from navfuse.io.logs.live import LiveReader, is_live_url
@@ -257,13 +258,14 @@ class FeedSink(Sink):
 
 
 async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=None,
-                  frames=None, paced: bool = True) -> dict:
+                  frames=None, paced: bool = True, faults=None) -> dict:
     """Push ``records`` (async ``(record, t_in)``) through the pipeline and publish what it gives; returns counts.
 
     ``config``: a RunConfig (or a NavigatorConfig: its navigator part).
     ``frames``: a :class:`~navfuse.feed.frames.FrameOutputs` (the frames, the
     world, their fix settings and the sink of their messages). ``paced``: yield to the writers
-    after each pose (a real-time source leaves the time for it).
+    after each pose (a real-time source leaves the time for it). ``faults``: the camera faults to make
+    (:class:`~navfuse.register.faults.CameraFaults`).
     """
     config = RunConfig.of(config)
     est = make_estimator(config.estimator, config.navigator)
@@ -274,7 +276,7 @@ async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=N
         sinks.append(frames)
     pipe = Pipeline(est, config.estimator, sinks, frames.frames if frames is not None else None,
                     frames.world if frames is not None else None, frames.fixes if frames is not None else config.fixes,
-                    frames.registrar() if frames is not None else None)
+                    frames.registrar() if frames is not None else None, faults=faults)
     async for rec, t_in in records:
         await pipe.ready(rec.t)
         sink.t_in = t_in
@@ -321,7 +323,8 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
             await asyncio.sleep(0.01)
         records = live_records(live, attacks) if live is not None else log_records(source, attacks, speed)
         try:
-            counts = await produce(records, hub, server, config, odometry, frames, paced=live is not None or speed > 0)
+            counts = await produce(records, hub, server, config, odometry, frames, paced=live is not None or speed > 0,
+                                   faults=CameraFaults(list(attacks)))
         finally:
             server.done.set()  # the writers finish their queues and close, also when the producer failed
             server.wake_all()

@@ -387,8 +387,9 @@ class Navigator(LateFixes):
 
     # ------------------------------------------------------------------ pose fixes
     def observe_fix(self, fix: PoseFix) -> None:
-        """An absolute fix used as integrity evidence only (the front end would not have it fused)."""
-        if self._monitor is None or self.mode != "running":
+        """An absolute fix as integrity evidence (fused or not); a stream not vouched for is not heard
+        (:mod:`navfuse.gnss.crosscheck`)."""
+        if self._monitor is None or self.mode != "running" or fix.quality.get("unvouched"):
             return
         cov = np.asarray(fix.covariance, float)
         self._monitor.check_fix(fix.t, fix_position(fix), cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
@@ -425,6 +426,10 @@ class Navigator(LateFixes):
     def integrity_stats(self) -> Optional[dict]:
         """The integrity monitor's counters (fixes judged, rejected, ...); None without a monitor."""
         return None if self._monitor is None else dict(self._monitor.stats)
+
+    @property
+    def gnss_quiet(self) -> bool:
+        return self._monitor is None or self._monitor.quiet
 
     @property
     def gnss_state(self) -> str:

@@ -40,7 +40,7 @@ import numpy as np
 
 from navfuse.fusion.imu import ImuNoise, imu_rate_hz, preint_params
 from navfuse.fusion.propagation import snapshot_of, split_covariance
-from navfuse.stats import chi2_quantile
+from navfuse.stats import fit_variance_scale
 
 MAD_TO_SIGMA = 1.4826
 
@@ -76,48 +76,6 @@ def with_floors(noise: ImuNoise, accel_density: float, gyro_density: float) -> I
     """``noise`` with its white densities raised to the sample estimates where these are larger."""
     return replace(noise, accel_noise_mps2_rthz=max(noise.accel_noise_mps2_rthz, accel_density),
                    gyro_noise_radps_rthz=max(noise.gyro_noise_radps_rthz, gyro_density))
-
-
-def nees_2x2(nu: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """``nu_i^T S_i^-1 nu_i`` for stacks ``nu (n, 2)`` and ``S (n, 2, 2)`` by the closed-form inverse; a singular
-    or non-finite one is 1e12 (outside any gate)."""
-    a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
-    det = a * d - b * c
-    x, y = nu[:, 0], nu[:, 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = (d * x * x - (b + c) * x * y + a * y * y) / det
-    return np.where(np.isfinite(v) & (det > 0), v, 1e12)
-
-
-def fit_variance_scale(samples: list, dof: int = 2, k_max: float = 1e4, q: float = 0.9) -> float:
-    """The ``k`` in ``[1, k_max]`` at which the ``q``-quantile of ``nu^T (A + k B + R)^-1 nu`` over ``samples =
-    [(nu, A, B, R)]`` is chi-square's (``dof``) ``q``-quantile.
-
-    A quantile, not the mean: a few wild samples (a manoeuvre the model cannot follow) would set the mean alone,
-    while the envelope is asked to hold ``q`` of the time. Every sample's NEES falls as ``k`` grows, so the
-    quantile does too: bisection on ``log k``; 1 when ``k = 1`` already covers.
-    """
-    target = chi2_quantile(dof, q)
-    if samples:
-        nu = np.array([x[0] for x in samples])
-        AR = np.array([x[1] + x[3] for x in samples])
-        B = np.array([x[2] for x in samples])
-        ok = np.isfinite(nu).all(axis=1) & np.isfinite(AR).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
-        nu, AR, B = nu[ok], AR[ok], B[ok]
-        samples = samples if ok.all() else [x for x, good in zip(samples, ok) if good]
-
-    def stat(k: float) -> float:
-        return float(np.quantile(nees_2x2(nu, AR + k * B), q))
-
-    if not samples or stat(1.0) <= target:
-        return 1.0
-    if stat(k_max) > target:
-        return k_max
-    lo, hi = 0.0, math.log(k_max)
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if stat(math.exp(mid)) > target else (lo, mid)
-    return math.exp(hi)
 
 
 @dataclass

@@ -12,6 +12,12 @@ metres, rates in m/s, bearings in degrees from north towards east::
     delay:start=200,dur=60,lag=2                     meaconing: the fix of ``lag`` s ago
     noise:start=200,dur=60,sigma=20[,seed=0]         Gaussian noise added to the position
 
+and two faults of the *camera* fixes, beside them (applied by
+:mod:`navfuse.register.faults`, not to the GNSS stream)::
+
+    camstep:start=200,dur=60,east=30[,north=0]       every registration lands this far off (a wrong map)
+    camburst:start=200,dur=20,max=60[,seed=0]        wrong matches: each lands max/4..max off, any bearing
+
 Inside its window an attack reports the receiver's quality as a competent
 spoofer fakes it: a 3D fix, ``h_acc_m <= 1 m``, ``v_acc_m <= 1.5 m`` and at least 12
 satellites (where the receiver reports them: a field it never sends stays
@@ -43,7 +49,10 @@ KINDS = {
     "denial": {"required": ("start", "dur"), "optional": {}},
     "delay": {"required": ("start", "dur", "lag"), "optional": {}},
     "noise": {"required": ("start", "dur", "sigma"), "optional": {"seed": 0.0}},
+    "camstep": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0}},
+    "camburst": {"required": ("start", "dur"), "optional": {"max": 60.0, "seed": 0.0}},
 }
+CAMERA_KINDS = frozenset({"camstep", "camburst"})  # faults of the camera fixes, not of the GNSS
 COMMON_OPTIONAL = {"quality": "spoof"}  # "spoof" (fake good quality) or "keep"
 
 
@@ -103,6 +112,8 @@ def parse_spec(spec: str) -> Attack:
         raise SpecError(f"spoof spec {spec!r}: start must be >= 0 and dur > 0")
     if kind == "delay" and values["lag"] <= 0:
         raise SpecError(f"spoof spec {spec!r}: lag must be > 0")
+    if kind == "camburst" and values.get("max", 1.0) <= 0:
+        raise SpecError(f"spoof spec {spec!r}: max must be > 0")
     if kind == "noise" and values["sigma"] < 0:
         raise SpecError(f"spoof spec {spec!r}: sigma must be >= 0")
     params = dict(KINDS[kind]["optional"])
@@ -193,9 +204,10 @@ class _AttackState:
 def apply_attacks(stream: Iterable, attacks: list[Attack], t0: Optional[float] = None) -> Iterator:
     """The stream with every GnssFix passed through the attacks in order; other records untouched.
 
-    ``t0`` is the time the attack windows count from (default: the first record's).
+    ``t0`` is the time the attack windows count from (default: the first record's). Faults of the camera
+    fixes (``CAMERA_KINDS``) leave the stream alone.
     """
-    states = [_AttackState(a, i) for i, a in enumerate(attacks)]
+    states = [_AttackState(a, i) for i, a in enumerate(attacks) if a.kind not in CAMERA_KINDS]
     for rec in stream:
         if t0 is None:
             t0 = rec.t

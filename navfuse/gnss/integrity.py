@@ -63,7 +63,11 @@ same gate and a CUSUM of its own; ``confirm_n`` disagreeing fixes in a row
 (or the CUSUM) *reject* the GNSS at once (``spoof_confirmed``): two
 independent sensors that agree with each other and not with the GNSS are
 stronger evidence than the GNSS's innovation against an estimate it has itself
-been pulling. Re-admission then follows the usual probation path.
+been pulling. Re-admission then follows the usual probation path; the camera's
+disagreement holds the GNSS out for ``camera_memory_s`` after the last
+disagreeing fix, so a camera that goes quiet (its registrations lost to the
+drift) does not lock the GNSS out. Which camera stream is heard at all is
+:mod:`navfuse.gnss.crosscheck`'s call.
 """
 from __future__ import annotations
 
@@ -103,6 +107,9 @@ class IntegrityConfig:
     motion_readmit_s: float = 10.0  # ... and moving so this long re-admits it however far off the dead reckoning is,
     # unless a remembered fault explains it and opened over this long after the last re-admission (an attack)
     unvouched_s: float = 300.0
+    # A camera fix's disagreement holds the GNSS out for this long after it (a camera gone quiet, its basin
+    # lost to the drift, must not lock the GNSS out).
+    camera_memory_s: float = 20.0
 
 
 @dataclass
@@ -154,6 +161,7 @@ class IntegrityMonitor:
     last_gnss: Optional[tuple] = None  # (t, p_en, v_en, sigma_h)
     gx: float = 0.0
     n_fix_bad: int = 0
+    t_fix_bad: float = -np.inf  # the newest camera fix that disagreed
     faults: tuple = ()  # the Faults the episode opened with, less those its fixes ruled out
     t_jump: float = 0.0
     track: deque = field(default_factory=lambda: deque(maxlen=256))  # (t, p_en) of the estimate, recent
@@ -280,6 +288,8 @@ class IntegrityMonitor:
         self.gx = max(0.0, self.gx + min(nis, 10 * self.gate) - 2.0 - c.cusum_drift)
         bad = nis > self.gate or self.gx > c.cusum_h
         self.n_fix_bad = self.n_fix_bad + 1 if bad else 0
+        if bad:
+            self.t_fix_bad = t
         if self.state != GnssState.REJECTED and (self.n_fix_bad >= c.confirm_n or self.gx > c.cusum_h):
             self.state = GnssState.REJECTED
             self.n_good = 0
@@ -333,7 +343,8 @@ class IntegrityMonitor:
             self.g = max(0.0, self.g + min(nis, 10 * gate) - 2.0 - c.cusum_drift)
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
-        camera_disagrees = self.n_fix_bad > 0 and self.state in (GnssState.REJECTED, GnssState.PROBATION)
+        camera_disagrees = (self.n_fix_bad > 0 and t - self.t_fix_bad <= c.camera_memory_s
+                            and self.state in (GnssState.REJECTED, GnssState.PROBATION))
         # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
         # cover it: the fix is credited only if "no offset" explains it better than each remembered fault.
         if self.faults and t - self.t_jump > c.jump_memory_s:

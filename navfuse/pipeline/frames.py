@@ -13,6 +13,15 @@ world's through ECEF. The first fix source that suits the view
   ``overrule_window_s`` agree with each other and not with it (an
   overconfident drift): the estimator is softened and the fix taken.
 
+Neither the camera nor the GNSS convicts the other alone
+(:mod:`navfuse.gnss.crosscheck`): a camera stream is evidence against the GNSS
+and may overrule the prior only once vouched for (its fixes agreed with a
+trusted GNSS and have not jumped since against the IMU's motion); a fix that
+jumps while the GNSS is trusted is refused. Faults of the camera fixes
+(``camstep``, ``camburst``: :mod:`navfuse.register.faults`) are made here, before
+the front end's gate against the prior. Each source's covariance is scaled by
+what its fixes showed against the trusted GNSS (``CameraTrust.scale``).
+
 With the GNSS in doubt (suspect, rejected) the prior is too: the Mahalanobis
 gate is off and the navigator's robust factor decides.
 
@@ -37,10 +46,15 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.estimator import LATE_FIXES, OBSERVE_FIX, SOFTEN, has
+from navfuse.gnss.crosscheck import CameraTrust
 from navfuse.pipeline.config import FixesConfig
-from navfuse.register.base import FixResult, choose
+from navfuse.register.base import FixResult, choose, rescaled
+from navfuse.register.faults import CameraFaults
 from navfuse.terrain.world import load_world  # in the worker process only
 from navfuse.types import CameraFrame, GnssState, NavSolution
+
+
+GNSS_HELD_S = 2.0  # a trusted GNSS holds the prediction while its newest fix is at most this old
 
 
 @dataclass
@@ -140,13 +154,18 @@ class FrameFeed:
     (also the live feed's ``fix`` message, less ``quality``).
     """
 
-    def __init__(self, frames, world, fixes: FixesConfig, sources: Optional[dict] = None):
+    def __init__(self, frames, world, fixes: FixesConfig, sources: Optional[dict] = None,
+                 faults: Optional[CameraFaults] = None):
         self.frames = list(frames)
         self.k = 0
         self.world = world
         self.fixes = fixes
         self.sources = sources if sources is not None else fixes.build(world)
-        self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0,
+        self.faults = faults or CameraFaults([])
+        self.trust = CameraTrust()
+        self.t_gnss = -math.inf  # the newest GNSS fix the estimator was given (the pipeline sets it)
+        self.counts = {"frames": 0, "fixes": 0, "no_prior": 0, "prior_overruled": 0, "jumps_refused": 0,
+                       "faulty": 0, "faulty_fused": 0,
                        "by_source": {k: {"frames": 0, "fixes": 0} for k in self.sources}}
         self.reasons: dict[str, int] = {}
         self._last_offset = None  # (t, candidate - prior) of the last fix refused for disagreeing
@@ -180,20 +199,55 @@ class FrameFeed:
         """Judge the registration ``res`` of ``job``, fuse its fix (``late``: into the keyframe anchored then);
         the frame's row."""
         frame, source = job.frame, job.source
-        res = self._maybe_overrule(est, job, res)
+        if self.faults:
+            res = self.faults.apply(res, job.p_world, job.P_world, job.gate, self.sources[source].cfg)
+        res, vouched = self._cross_check(est, job, res)
+        if vouched or est.gnss_state != GnssState.TRUSTED:
+            res = self._maybe_overrule(est, job, res)
+        else:
+            self._last_offset = None
+        faulty = "fault_enu" in res.quality
+        self.counts["faulty"] += faulty
         if res.fix is not None:
+            self.counts["faulty_fused"] += faulty
             fix = self._to_nav(est, job, res.fix)
+            if not vouched:  # the monitor's cross-check hears only a vouched stream
+                fix.quality["unvouched"] = True
             if late and has(est, LATE_FIXES):
                 est.fuse_late(fix, job.anchor, job.prior)
             else:
                 est.step(fix)
             self.counts["fixes"] += 1
             self.counts["by_source"][source]["fixes"] += 1
-        elif res.candidate is not None and has(est, OBSERVE_FIX):
+        elif res.candidate is not None and vouched and has(est, OBSERVE_FIX):
             est.observe_fix(self._to_nav(est, job, res.candidate))  # evidence for the integrity monitor, not fused
         key = re.sub(r"[-+]?\d+(\.\d+)?", "N", res.reason.split(" (")[0]) if res.fix is None else res.reason
         self.reasons[key] = self.reasons.get(key, 0) + 1
         return self._row(frame, source, res.fix, res.reason, job.p_world, res.quality)
+
+    def _cross_check(self, est, job: FrameJob, res: FixResult) -> tuple:
+        """``(res, vouched)``: the registration judged by :class:`CameraTrust` (module docstring), its covariance
+        scaled by the source's calibration; a fix that jumped while the GNSS is trusted becomes a refusal."""
+        found = res.fix if res.fix is not None else res.candidate
+        # The prediction is the GNSS's only while its fixes are coming in (a denial leaves the state trusted).
+        trusted = est.gnss_state == GnssState.TRUSTED and job.frame.t - self.t_gnss <= GNSS_HELD_S
+        if found is None:
+            return res, self.trust.vouched(job.source, job.frame.t)
+        nav = self._to_nav(est, job, found)
+        P_pred = np.asarray(job.prior.covariance)[3:6, 3:6]
+        v = self.trust.judge(job.frame.t, job.source, nav.T_enu_body, nav.covariance, job.prior.p_enu, P_pred,
+                             trusted, getattr(est, "gnss_quiet", trusted))
+        res = rescaled(res, self.trust.scale(job.source), job.p_world, job.P_world, job.gate,
+                       self.sources[job.source].cfg)
+        res.quality["camera_vouched"] = v.vouched
+        if v.nis_continuity is not None:
+            res.quality["continuity_nis"] = round(v.nis_continuity, 2)
+        if v.jump and res.fix is not None:
+            self.counts["jumps_refused"] += 1
+            res = replace(res, fix=None, candidate=res.fix,
+                          reason=f"jumped against the IMU's motion (continuity NIS {v.nis_continuity:.0f}) while "
+                                 f"the GNSS agrees with it")
+        return res, v.vouched
 
     def _maybe_overrule(self, est, job: FrameJob, res: FixResult) -> FixResult:
         """Two good registrations in a row that agree with each other and not with the prior: the prior is the

@@ -65,11 +65,11 @@ class Pipeline:
     """One run's loop state: the estimator, the camera frames, the sinks (module docstring)."""
 
     def __init__(self, est: Estimator, name: str, sinks: Iterable[Sink] = (), frames=None, world=None,
-                 fixes: Optional[FixesConfig] = None, registrar=None):
+                 fixes: Optional[FixesConfig] = None, registrar=None, faults=None):
         self.est, self.name = est, name
         self.sinks = list(sinks)
         fixes = fixes or FixesConfig()
-        self.feed = FrameFeed(frames, world, fixes) if frames and world is not None else None
+        self.feed = FrameFeed(frames, world, fixes, faults=faults) if frames and world is not None else None
         self.late = None
         if self.feed is not None and fixes.delay_s > 0:
             self.late = LateFixes(self.feed, fixes.delay_s, registrar or InlineRegistrar(self.feed.sources))
@@ -83,6 +83,8 @@ class Pipeline:
         """One record through the loop; the number of outputs it produced."""
         if self.t_first is None:
             self.t_first = rec.t
+            if self.feed is not None:
+                self.feed.faults.t0 = rec.t  # the camera faults' windows count from here, as the GNSS attacks'
         self.t_last = rec.t
         if isinstance(rec, StreamEvent):
             self._emit([Event(round(rec.t, 6), rec.kind, rec.detail, "reader")])
@@ -98,6 +100,8 @@ class Pipeline:
             self._frames_due(rec.t)
         if isinstance(rec, GnssFix):
             self.t_gnss = rec.t
+            if self.feed is not None:
+                self.feed.t_gnss = rec.t
         sols = self.est.step(rec)
         for sol in sols:
             self.latest = sol
@@ -149,6 +153,10 @@ class Pipeline:
     def _fix(self, frame, row: dict, context: tuple) -> None:
         for s in self.sinks:
             s.on_fix(frame, row, context)
+        said = self.feed.trust.events
+        if said:
+            self._emit([Event(round(t, 6), kind, detail, self.name) for t, kind, detail in said])
+            said.clear()
 
     def _drain(self) -> None:
         est = self.est

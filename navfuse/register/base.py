@@ -139,3 +139,15 @@ def gated(t: float, fix: PoseFix, prior_p_enu: np.ndarray, prior_cov_p: Optional
         if gate and m2 > cfg.chi2_gate:
             return FixResult(t, None, f"disagrees with the prior (Mahalanobis^2 {m2:.0f})", q, fix, camera_fix)
     return FixResult(t, fix, "accepted", q, camera_fix=camera_fix)
+
+
+def rescaled(res: FixResult, k: float, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray], gate: bool,
+             cfg: GateConfig) -> FixResult:
+    """``res`` with its registration's covariance scaled by ``k`` (a calibration of the source), judged again
+    against the prior; as it was when there is no registration or ``k`` is 1."""
+    found = res.fix if res.fix is not None else res.candidate
+    if found is None or k == 1.0:
+        return res
+    q = dict(res.quality, sigma_scale=round(float(k), 3))
+    grown = PoseFix(found.t, found.T_enu_body, np.asarray(found.covariance, float) * k, found.source, q)
+    return gated(res.t, grown, prior_p_enu, prior_cov_p, gate, cfg, q, res.camera_fix)

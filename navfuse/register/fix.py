@@ -23,8 +23,13 @@ with a reason, and quality figures either way):
 4. **Gates** (a confident wrong fix is the worst outcome): the view is not
    nadir enough or misses the ground; too little texture; registration not
    converged, small overlap, low correlation after the photometric map;
-   implausible scale change against the prediction; PnP attitude far from the
-   gimbal's; Mahalanobis distance to the prior (:func:`navfuse.register.base.gated`).
+   a registration that is not a stable minimum (restarted a few pixels off, it
+   does not come back: :func:`navfuse.register.ortho.restart_spread`; on
+   simulated Turku frames every fix that failed it was 0.6-15 m wrong, every
+   one that passed within 0.1 m); implausible scale change against the
+   prediction; a homography no camera over this terrain makes (the PnP's
+   reprojection RMS); PnP attitude far from the gimbal's; Mahalanobis distance
+   to the prior (:func:`navfuse.register.base.gated`).
 
 It serves near-nadir views over gentle ground (``suits``): the reference
 terrain's height spread (standard deviation) under the view, within one height
@@ -53,7 +58,7 @@ from navfuse.register.base import (
     with_floors,
 )
 from navfuse.register.features import feature_homography
-from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
+from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register, restart_spread
 from navfuse.terrain.los import ray_terrain
 from navfuse.types import PoseFix
 
@@ -67,6 +72,10 @@ class FixConfig(GateConfig):
     max_off_nadir_deg: float = 35.0  # beyond this a view it was given is refused
     max_scale_change: float = 0.25  # registered vs predicted footprint size
     max_attitude_deg: float = 3.0
+    max_reprojection_px: float = 8.0  # a gross failure (water: 18-37 px); relief gives up to 4 px, in the sigma
+    # The basin test: restarts this fraction of the template's width off must end within basin_tol_px of it.
+    basin_shift: float = 0.03
+    basin_tol_px: float = 0.5
     gimbal_sigma_deg: float = 0.5  # the prior on the camera attitude from the gimbal's report
     reg_sigma_map_px: float = 0.3
     template_min_side: int = 96
@@ -223,6 +232,12 @@ class OrthoFrontEnd:
         q["ncc"] = round(corr, 3)
         if corr < cfg.min_ncc:
             raise Refusal(f"correlation {corr:.2f} after the photometric map is too low")
+        if cfg.basin_tol_px < math.inf:
+            spread = restart_spread(T, crop, reg.H, cfg.basin_shift * tw, crop_valid, reg_cfg, cfg.basin_tol_px)
+            q["restart_spread_px"] = round(spread, 3) if math.isfinite(spread) else None
+            if spread > cfg.basin_tol_px:
+                raise Refusal(f"not a stable match: restarted {cfg.basin_shift * tw:.1f} px off, the registration "
+                              f"ends {spread:.1f} px away")
         return np.linalg.inv(tpl.shift) @ reg.H @ np.linalg.inv(tpl.S_inv)
 
     def _pose(self, frame, view: SimpleNamespace, H_frame_map: np.ndarray, prior_p_enu: np.ndarray,
@@ -261,6 +276,8 @@ class OrthoFrontEnd:
         q["reprojection_rms_px"] = round(rms, 4)
         if att_err > cfg.max_attitude_deg:
             raise Refusal(f"PnP attitude {att_err:.1f} deg from the gimbal's")
+        if rms > cfg.max_reprojection_px:
+            raise Refusal(f"reprojection RMS {rms:.1f} px: the registered view is not a camera's over this terrain")
         cov_C = with_floors(camera_position_covariance(cov_pose, R_cam_enu, tvec), cfg, q)
         return gated(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q)
 

@@ -349,6 +349,42 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
     return Registration(H / H[2, 2], phi, cost, overlap, total_iter, converged, hess, scale, "", last_step)
 
 
+def restart_spread(template: np.ndarray, image: np.ndarray, H: np.ndarray, shift_px: float,
+                   image_mask: Optional[np.ndarray] = None, cfg: RegisterConfig = RegisterConfig(),
+                   tol_px: float = math.inf, directions: int = 3) -> float:
+    """How far registrations restarted ``shift_px`` template pixels off ``H`` end from it: a basin test.
+
+    A true match is a fixed point of the registration with a basin around it:
+    started from ``H @ Tr(shift_px * (cos a, sin a))`` at ``directions`` angles
+    ``a``, it comes back. A wrong match that the pyramid stalled on (a slope the
+    iterations ran out on, a shallow local minimum of the wrong place) does not:
+    the restarts wander off or fall to another minimum. Returns the largest mean
+    displacement of the template's corners (in template pixels, through the
+    local scale of ``H``) between a restart's result and ``H``; stops at the first
+    restart beyond ``tol_px``; infinity when a restart fails.
+    """
+    h, w = template.shape
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [w - 1, h - 1, 1], [0, h - 1, 1]], float).T
+
+    def mapped(M):
+        p = M @ corners
+        return p[:2] / p[2]
+
+    ref = mapped(H)
+    scale = math.sqrt(abs(np.linalg.det((H / H[2, 2])[:2, :2])))  # image px per template px near the template
+    worst = 0.0
+    for k in range(directions):
+        a = 2 * math.pi * k / directions
+        start = H @ np.array([[1, 0, shift_px * math.cos(a)], [0, 1, shift_px * math.sin(a)], [0, 0, 1.0]])
+        reg = register(template, image, start, image_mask=image_mask, cfg=cfg)
+        if reg.reason:
+            return math.inf
+        worst = max(worst, float(np.mean(np.linalg.norm(mapped(reg.H) - ref, axis=0))) / max(scale, 1e-9))
+        if worst > tol_px:
+            break
+    return worst
+
+
 def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, cfg: RegisterConfig):
     """Forward-compositional IRLS Gauss-Newton at one level: ``H <- H N^-1 W(dp) N``.
 
