@@ -32,9 +32,9 @@ import numpy as np
 
 from navfuse.apps.replay import replay
 from navfuse.fusion.config import NavigatorConfig
-from navfuse.geo import LocalFrame
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
+from navfuse.report.runio import load_fixes, load_run, reference_from_csv
 from navfuse.sim.simulate import SimConfig, simulate
 from navfuse.stats import chi2_threshold
 from navfuse.terrain.world import load_world
@@ -104,19 +104,18 @@ def simulated(spec: FlightSpec, work: Path) -> Path:
 class Scored:
     """A run directory against the simulator's truth: the online horizontal error and its 3-sigma containment."""
 
-    def __init__(self, run: Path, truth_csv: Path, world_frame: LocalFrame):
-        traj = np.genfromtxt(run / "trajectory.csv", delimiter=",", names=True)
-        truth = np.genfromtxt(truth_csv, delimiter=",", names=True)
-        frame = LocalFrame(world_frame.lat0_deg, world_frame.lon0_deg, world_frame.alt0_m)
-        p = frame.lla_to_enu(traj["lat"], traj["lon"], traj["alt"])
-        q = frame.lla_to_enu(truth["lat"], truth["lon"], truth["alt"])
-        self.t = traj["t"]
-        i = np.clip(np.searchsorted(truth["t"], self.t), 0, len(truth) - 1)
-        d = p[:, :2] - q[i, :2]
+    def __init__(self, run_dir: Path, truth_csv: Path):
+        self.run = load_run(run_dir)
+        self.truth = reference_from_csv(truth_csv, self.run.frame)
+        online = self.run.online
+        self.t = online.t
+        d = online.p_enu[:, :2] - self._truth_at(self.t)
         self.err = np.hypot(d[:, 0], d[:, 1])
-        self.nis = (d[:, 0] / traj["sigma_e"]) ** 2 + (d[:, 1] / traj["sigma_n"]) ** 2
-        self.run = run
-        self.truth, self.frame = truth, frame
+        self.nis = (d[:, 0] / online.sigma_enu[:, 0]) ** 2 + (d[:, 1] / online.sigma_enu[:, 1]) ** 2
+
+    def _truth_at(self, t: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(self.truth.t, t), 0, len(self.truth.t) - 1)
+        return self.truth.p_enu[i, :2]
 
     def window(self, t0: float, t1: float) -> dict:
         w = (self.t >= t0) & (self.t < t1)
@@ -135,26 +134,13 @@ class Scored:
 
     def fixes_beyond_3sigma(self) -> tuple[int, int]:
         """``(beyond, accepted)``: accepted camera fixes whose horizontal error is beyond their own 3-sigma."""
-        rows = [r for r in _csv_rows(self.run / "fixes.csv") if r["accepted"] == "1"]
-        if not rows:
+        fixes = load_fixes(self.run, self.run.frame)
+        if fixes is None or not fixes["accepted"].any():
             return 0, 0
-        t = np.array([float(r["t"]) for r in rows])
-        i = np.clip(np.searchsorted(self.truth["t"], t), 0, len(self.truth) - 1)
-        q = self.frame.lla_to_enu(self.truth["lat"][i], self.truth["lon"][i], self.truth["alt"][i])
-        e = np.array([[float(r["e"]), float(r["n"])] for r in rows]) - q[:, :2]
-        s = np.array([float(r["sigma_h"]) for r in rows])
-        return int(np.sum((e ** 2).sum(axis=1) / s ** 2 > CHI2_2_3SIGMA)), len(rows)
-
-
-def _csv_rows(path: Path) -> list[dict]:
-    import csv
-
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def _events(run: Path) -> list[dict]:
-    return [json.loads(x) for x in (run / "events.jsonl").read_text().splitlines() if x.strip()]
+        ok = fixes["accepted"] == 1
+        e = fixes["p_enu"][ok, :2] - self._truth_at(fixes["t"][ok])
+        s = fixes["sigma_h"][ok]
+        return int(np.sum((e ** 2).sum(axis=1) / s ** 2 > CHI2_2_3SIGMA)), int(ok.sum())
 
 
 def run_flight(spec: FlightSpec, work: Path, frame_step: int = 2, progress=None) -> dict:
@@ -169,7 +155,8 @@ def run_flight(spec: FlightSpec, work: Path, frame_step: int = 2, progress=None)
         out = runs / tag
         summary = replay(str(d / "flight.tlog"), str(out), NavigatorConfig(integrity=integrity),
                          attacks=[parse_spec(s) for s in specs], frames=frames, world=world)
-        return summary, Scored(out, truth_csv, world.frame), _events(out)
+        scored = Scored(out, truth_csv)
+        return summary, scored, scored.run.events
 
     result = {"input": spec.name, "frames": len(frames), "scenarios": []}
     s_on, sc_on, ev_on = go("clean", ())

@@ -141,6 +141,13 @@ def gated(t: float, fix: PoseFix, prior_p_enu: np.ndarray, prior_cov_p: Optional
     return FixResult(t, fix, "accepted", q, camera_fix=camera_fix)
 
 
+def rejudged(res: FixResult, found: PoseFix, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray],
+             gate: bool, cfg: GateConfig) -> FixResult:
+    """``res`` with its registration replaced by ``found`` (moved by a fault, its covariance calibrated), judged
+    again against the prior (:func:`gated`)."""
+    return gated(res.t, found, prior_p_enu, prior_cov_p, gate, cfg, found.quality, res.camera_fix)
+
+
 def rescaled(res: FixResult, k: float, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray], gate: bool,
              cfg: GateConfig) -> FixResult:
     """``res`` with its registration's covariance scaled by ``k`` (a calibration of the source), judged again
@@ -150,4 +157,4 @@ def rescaled(res: FixResult, k: float, prior_p_enu: np.ndarray, prior_cov_p: Opt
         return res
     q = dict(res.quality, sigma_scale=round(float(k), 3))
     grown = PoseFix(found.t, found.T_enu_body, np.asarray(found.covariance, float) * k, found.source, q)
-    return gated(res.t, grown, prior_p_enu, prior_cov_p, gate, cfg, q, res.camera_fix)
+    return rejudged(res, grown, prior_p_enu, prior_cov_p, gate, cfg)

@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.gnss.attacks import CAMERA_KINDS, Attack
-from navfuse.register.base import FixResult, GateConfig, gated
+from navfuse.register.base import FixResult, GateConfig, rejudged
 
 
 class CameraFaults:
@@ -61,4 +61,4 @@ class CameraFaults:
             return res
         q = dict(res.quality, fault_enu=[round(float(x), 3) for x in d])
         moved = replace(found, T_enu_body=np.asarray(found.T_enu_body, float) + d, quality=q)
-        return gated(res.t, moved, prior_p, prior_P, gate, cfg, q, res.camera_fix)
+        return rejudged(res, moved, prior_p, prior_P, gate, cfg)

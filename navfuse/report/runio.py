@@ -151,7 +151,7 @@ def reference_from_csv(path, frame: LocalFrame) -> Track:
 
 
 def load_fixes(run: Run, frame: LocalFrame) -> Optional[dict]:
-    """The run's camera fixes (fixes.csv, world ENU) in ``frame``'s ENU: ``{t, accepted, source, p_enu}``."""
+    """The run's camera fixes (fixes.csv, world ENU) in ``frame``'s ENU: ``{t, accepted, source, p_enu, sigma_h}``."""
     path = run.path / "fixes.csv"
     world = (run.config.get("world") or {}).get("origin")
     if not path.is_file() or not world:
@@ -165,13 +165,14 @@ def load_fixes(run: Run, frame: LocalFrame) -> Optional[dict]:
         t = np.array([float(r["t"]) for r in rows])
         acc = np.array([int(r["accepted"]) for r in rows])
         p_w = np.array([[float(r[c]) for c in ("e", "n", "u")] for r in rows])
+        sigma_h = np.array([float(r["sigma_h"]) for r in rows])
     except (KeyError, ValueError) as e:
         raise RunError(f"{path}: not a fixes.csv written by navfuse replay ({e})") from None
     p = np.full_like(p_w, np.nan)
     ok = np.all(np.isfinite(p_w), axis=1)
     if ok.any():
         p[ok] = frame.ecef_to_enu(wf.enu_to_ecef(p_w[ok]))
-    return {"t": t, "accepted": acc, "source": [r["source"] for r in rows], "p_enu": p}
+    return {"t": t, "accepted": acc, "source": [r["source"] for r in rows], "p_enu": p, "sigma_h": sigma_h}
 
 
 def load_innovations(run: Run) -> Optional[dict]:
