@@ -76,3 +76,32 @@ def fit_variance_scale(samples: list, dof: int = 2, k_max: float = 1e4, q: float
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if stat(math.exp(mid)) > target else (lo, mid)
     return math.exp(hi)
+
+
+def integrated_autocorrelation(x: np.ndarray) -> float:
+    """``tau = 1 + 2 sum_k rho_k``: how many consecutive samples of ``x`` (n, or n x d, each column about its
+    mean) carry the information of one independent sample.
+
+    ``rho_k`` is the lag-``k`` autocorrelation pooled over the columns; the sum
+    runs while ``rho_k > 0.05`` (beyond, the estimates are mostly noise, which
+    only adds; the tail left out is about ``0.1 / (1 - rho)`` for a first-order
+    process) and up to ``n // 4``. 1 for white samples; about
+    ``(1 + rho) / (1 - rho)`` for a first-order process of lag-1 correlation ``rho``.
+    Fewer than 8 samples, or no spread: 1.
+    """
+    x = np.asarray(x, float)
+    x = x.reshape(len(x), -1)
+    n = len(x)
+    if n < 8:
+        return 1.0
+    x = x - x.mean(axis=0)
+    c0 = float(np.sum(x * x))
+    if not c0 > 0:
+        return 1.0
+    tau = 1.0
+    for k in range(1, n // 4 + 1):
+        rho = float(np.sum(x[:-k] * x[k:])) / c0 * n / (n - k)
+        if not rho > 0.05:
+            break
+        tau += 2.0 * rho
+    return tau

@@ -248,6 +248,12 @@ class PoseFix:
     tangent ordering (rotation first, then translation, in the body frame).
     Position-only: ``T_enu_body`` a ``Pose3`` or an ENU point, ``covariance``
     3x3 of the ENU position.
+
+    ``fusion_scale``: the factor's covariance is ``covariance * fusion_scale``.
+    Consecutive fixes that share their error (the same stretch of map) each
+    carry less than one independent fix's information: their correlation time
+    over their spacing (:mod:`navfuse.gnss.crosscheck`). ``covariance`` stays
+    the one fix's, for its gates and its NIS.
     """
 
     t: float
@@ -255,6 +261,7 @@ class PoseFix:
     covariance: np.ndarray
     source: str
     quality: dict = field(default_factory=dict)
+    fusion_scale: float = 1.0
 
 
 @dataclass(slots=True)

@@ -39,6 +39,17 @@ class GnssConfig:
 
 
 @dataclass
+class GnssErrorConfig:
+    """The consider covariance of the GNSS's correlated error (:mod:`navfuse.fusion.gnss_error`)."""
+
+    enabled: bool = True
+    min_fixes: int = 50  # trusted fixes before the white fraction is measured (f = 0 until then)
+    window: int = 600  # the latest trusted fixes it is measured over
+    every: int = 50  # re-measured every this many fixes
+    report_change: float = 0.1  # an event when the fraction moves this much
+
+
+@dataclass
 class AlignConfig:
     """The initial alignment (:mod:`navfuse.fusion.align`) and the first state's uncertainty."""
 
@@ -123,6 +134,7 @@ class NavigatorConfig:
     attitude_aid: AttitudeAidConfig = field(default_factory=AttitudeAidConfig)
     imu_checks: ImuChecks = field(default_factory=ImuChecks)
     gnss: GnssConfig = field(default_factory=GnssConfig)
+    gnss_error: GnssErrorConfig = field(default_factory=GnssErrorConfig)  # its correlated error, considered
     # The GNSS integrity monitor (navfuse.gnss.integrity) gating every fix: on, as
     # the design wants it. Off gives the plain Gaussian GNSS factor.
     integrity: bool = True

@@ -34,7 +34,12 @@ Measurements
 Output
 ------
 At IMU rate, ``predict(t)``: the newest keyframe's estimate propagated by the
-running preintegration, with its covariance (:mod:`navfuse.fusion.propagation`).
+running preintegration, with its covariance (:mod:`navfuse.fusion.propagation`)
+plus the GNSS's shared error the estimate carries (:mod:`navfuse.fusion.gnss_error`:
+the receiver's error is correlated over minutes, the graph fuses its fixes as
+independent; the GNSS's own gate sees the graph's covariance alone, the fix
+carrying the same error). A pose fix's factor takes its covariance times its
+``fusion_scale`` (consecutive fixes that share their error).
 
 Initialisation
 --------------
@@ -66,7 +71,8 @@ Fitted to the log (:mod:`navfuse.fusion.noise_fit`): floors from the samples
 at the start, each interval's noise grown by what its samples change by
 (:class:`~navfuse.fusion.propagation.SampleDifferences`), and a variance scale
 from dead-reckoning probes scored against the fixes fused with full trust.
-Each change is an ``imu_noise_calibrated`` event.
+Each change is an ``imu_noise_calibrated`` event; the GNSS's split into white and
+shared error is a ``gnss_noise_calibrated`` one.
 
 Never dies
 ----------
@@ -87,6 +93,7 @@ import numpy as np
 from navfuse.fusion.align import AlignmentWindow, InitialState
 from navfuse.fusion.attitude_aid import AttitudeAid
 from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.glide import Glide
 from navfuse.fusion.keyframes import Keyframes
 from navfuse.fusion.noise_fit import NoiseFit
@@ -121,6 +128,7 @@ class Navigator(LateFixes):
         self._prop = Propagator(c)
         self._fit = NoiseFit(c.noise_fit, c.imu)  # the log's IMU, kept across re-initialisations
         self._aid = AttitudeAid(c.attitude_aid)
+        self._inherited = InheritedGnssError(c.gnss_error, c.smoother.lag_s + 5.0)  # the log's receiver: kept
         self._graph = Keyframes(c, self._prop, self.counters, self._event,
                                 lambda: c.smoother.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
                                 lambda: self._last_imu[2] if self._last_imu is not None else None,
@@ -213,20 +221,15 @@ class Navigator(LateFixes):
             self._measurement_at(m.t, make)
 
     def drain_smoothed(self) -> list:
-        """Take the smoothed keyframes produced so far (they are not kept)."""
+        """Take the smoothed keyframes produced so far (they are not kept), with the GNSS error they carry."""
         out, self._graph.smoothed = self._graph.smoothed, []
-        return out
+        return [(t, p, v, R, with_inherited(P, self._inherited.at(t))) for t, p, v, R, P in out]
 
     def drain_innovations(self) -> list:
         """Take the normalised innovations recorded so far (they are not kept)."""
         out = list(self.innovations)
         self.innovations.clear()  # the same list: the admission appends to it
         return out
-
-    def _nis(self, t: float, p_meas: np.ndarray, R_meas: np.ndarray, dims: slice) -> float:
-        """``nu^T (P_pred + R)^-1 nu`` of a position measurement against the prediction at ``t``."""
-        sol = self.predict(t)
-        return math.nan if sol is None else nis_against(sol, p_meas, R_meas, dims)
 
     def finish(self) -> None:
         """End of data: what waited is fused; the keyframes still in the window become smoothed output."""
@@ -263,7 +266,7 @@ class Navigator(LateFixes):
         self._imu_count += 1
         if self._imu_count % self.cfg.output_every:
             return []
-        return [self._publish(self._solution(m.t))]
+        return [self._publish(m.t)]
 
     def _tick_monitor(self, t: float) -> None:
         """The monitor's recent track (for the lag test) and its clock (a GNSS gap is reported as it passes)."""
@@ -320,15 +323,16 @@ class Navigator(LateFixes):
         if g.t > self._last_imu[0] + 0.5:
             self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
             return
+        pred = self._estimate(g.t)  # not the published one: the fix carries the same shared error
         if self._admission is None:
-            self.innovations.append((g.t, "gnss", self._nis(g.t, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
+            self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
             scale, vel_scale = 1.0, 1.0
         else:
-            scale = self._admission.position(g, p_g, sh, self.predict(g.t))
+            scale = self._admission.position(g, p_g, sh, pred)
             self._absorb_monitor_events(g.t)
             if scale is None:
                 return
-            vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self.predict(g.t),
+            vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self._estimate(g.t),
                                                  self._gnss_velocity_sigma(g, scale))
         # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
         self._after_gap = g.t - self._t_gnss_fused >= self.cfg.gnss.readmit_gap_s
@@ -338,11 +342,16 @@ class Navigator(LateFixes):
         applied = self._fit.after_fusion(g.t, p_g, sh, trusted, self._graph.kf, self._prop)
         if applied:
             self._event(g.t, "imu_noise_calibrated", applied, **self._fit.figures)
+        split = self._inherited.observe((p_g - pred.p_enu)[:2], pred.covariance[3:5, 3:5], sh) if trusted else None
+        if split:
+            self._event(g.t, "gnss_noise_calibrated", split, **self._inherited.figures)
+        self._inherited.gnss_fused(g.t, sh)
 
     @property
     def noise_fit(self) -> dict:
-        """The IMU noise in use and where it came from (:class:`~navfuse.fusion.noise_fit.NoiseFit`)."""
-        return dict(self._fit.figures)
+        """The IMU noise in use and where it came from (:class:`~navfuse.fusion.noise_fit.NoiseFit`), and the
+        GNSS's white fraction (:mod:`~navfuse.fusion.gnss_error`)."""
+        return {**self._fit.figures, **self._inherited.figures}
 
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
         return velocity_sigma(g, self.cfg.gnss.vel_sigma_default_mps, self.cfg.gnss.vel_sigma_floor_mps, scale)
@@ -439,12 +448,14 @@ class Navigator(LateFixes):
         if self.mode != "running" or self._last_imu is None or fix.t < self._graph.kf.t - 1e-9:
             return
         self.observe_fix(fix)
+        prior = self.predict(fix.t)
         if np.asarray(fix.covariance).shape == (3, 3):
-            self.innovations.append((fix.t, fix.source, self._nis(fix.t, fix_position(fix), fix.covariance,
-                                                                  slice(0, 3)), 3, True))
+            self.innovations.append((fix.t, fix.source, nis_against(prior, fix_position(fix), fix.covariance,
+                                                                    slice(0, 3)), 3, True))
         make = self._pose_fix_factors(fix)
         if make is not None:
             self._measurement_at(fix.t, make)
+            self._carried_after(fix, prior)
 
     def _pose_fix_factors(self, fix: PoseFix, shift_enu=None):
         """``k -> [factor]`` of a fix (:func:`pose_fix_factors`), or None with an event if it is malformed."""
@@ -456,26 +467,34 @@ class Navigator(LateFixes):
 
     # ------------------------------------------------------------------ output
     def predict(self, t: float) -> Optional[NavSolution]:
-        """The online estimate at ``t`` (not before the newest keyframe; held IMU beyond the last sample)."""
+        """The online estimate at ``t`` (not before the newest keyframe; held IMU beyond the last sample), its
+        covariance with the GNSS error it carries (:mod:`.gnss_error`)."""
+        return self._estimate(t, self._inherited.C)
+
+    def _estimate(self, t: float, inherited_m2: float = 0.0) -> Optional[NavSolution]:
         if self.mode != "running" or self._last_imu is None or t < self._graph.kf.t:
             return None
         if t > self._prop.t_integrated:
             self._prop.integrate_to(t, self._last_imu[1], self._last_imu[2])
-        return self._solution(t)
+        return self._solution(t, inherited_m2=inherited_m2)
 
-    def _publish(self, sol: NavSolution) -> NavSolution:
-        """The estimate as published: after a re-admission, gliding to it instead of jumping (:mod:`.glide`)."""
+    def _publish(self, t: float) -> NavSolution:
+        """The estimate at ``t`` as published: with the GNSS error it carries; after a re-admission, gliding to it
+        instead of jumping (:mod:`.glide`)."""
+        sol = self._solution(t, inherited_m2=self._inherited.C)
         started = self._glide.observe(sol.t, sol.p_enu, sol.v_enu, self._after_gap)
         if started is not None:
             self._event(sol.t, "gnss_blend", f"the output glides {started:.1f} m to the estimate over "
                                              f"{self.cfg.gnss.readmit_blend_s:g} s")
         self._after_gap = False
-        dp = self._glide.offset(sol.t)
-        return sol if dp is None else self._solution(sol.t, dp)
+        dp = self._glide.offset(t)
+        return sol if dp is None else self._solution(t, dp, self._inherited.C)
 
-    def _solution(self, t: float, dp: Optional[np.ndarray] = None) -> NavSolution:
-        """The estimate at ``t``; ``dp``: published that far off it (:meth:`_publish`), its covariance grown by it."""
-        return solution_at(t, self._prop, self._graph.kf, self.frame, self.gnss_state, self._imu_count == 0, dp)
+    def _solution(self, t: float, dp: Optional[np.ndarray] = None, inherited_m2: float = 0.0) -> NavSolution:
+        """The estimate at ``t``; ``dp``: published that far off it (:meth:`_publish`), its covariance grown by it;
+        ``inherited_m2``: the GNSS error it carries, added to each horizontal axis."""
+        return solution_at(t, self._prop, self._graph.kf, self.frame, self.gnss_state, self._imu_count == 0, dp,
+                           inherited_m2)
 
 
 class ImuScreen:
@@ -498,9 +517,10 @@ class ImuScreen:
 
 
 def solution_at(t: float, prop: Propagator, kf, frame: LocalFrame, gnss_state, initial: bool,
-                dp: Optional[np.ndarray] = None) -> NavSolution:
+                dp: Optional[np.ndarray] = None, inherited_m2: float = 0.0) -> NavSolution:
     """The output at ``t``: keyframe ``kf`` propagated; ``dp``: published that far off it (the glide), its
-    covariance grown by ``dp dp^T``. Position and covariance in geodetic form are derived when first read."""
+    covariance grown by ``dp dp^T``; ``inherited_m2`` added to the horizontal axes (:mod:`.gnss_error`).
+    Position and covariance in geodetic form are derived when first read."""
     st = prop.predict(kf)
     p = np.asarray(st.position())
     R_kf, P_kf, snap = kf.state.attitude().matrix(), kf.P, prop.snapshot()
@@ -511,10 +531,20 @@ def solution_at(t: float, prop: Propagator, kf, frame: LocalFrame, gnss_state, i
         P = propagate_covariance(R_kf, P_kf, snap)
         if dp is not None:
             P[3:6, 3:6] += np.outer(dp, dp)
-        return frame.enu_to_lla(p), P
+        return frame.enu_to_lla(p), with_inherited(P, inherited_m2, copy=False)
 
     flags = (("initial",) if initial else ()) + (() if dp is None else ("blending",))
     return NavSolution(t, p, np.asarray(st.velocity()), st.attitude().matrix(), gnss_state, flags, derive=derive)
+
+
+def with_inherited(P: np.ndarray, inherited_m2: float, copy: bool = True) -> np.ndarray:
+    """The 9x9 ``P`` with ``inherited_m2`` added to the east and north variances."""
+    if not inherited_m2:
+        return P
+    P = np.array(P, float) if copy else P
+    P[3, 3] += inherited_m2
+    P[4, 4] += inherited_m2
+    return P
 
 
 def start_priors(init: InitialState, c: NavigatorConfig) -> tuple:

@@ -9,6 +9,7 @@ predicted motion since and its covariance grown (:func:`moved_fix`).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Optional
 
 import gtsam
@@ -68,7 +69,18 @@ class LateFixes:
             self._graph.queue(make(k))  # a GNSS update is due within its interval: ride on it
         else:
             self._measurement_at(self._prop.t_integrated, lambda _newest: make(k))  # on keyframe k, now
+        self._carried_after(fix, prior)
         return True
+
+    def _carried_after(self, fix: PoseFix, prior: Optional[NavSolution]) -> None:
+        """The GNSS error the estimate carries after ``fix`` (independent of the GNSS) pulled it from ``prior``
+        (:mod:`navfuse.fusion.gnss_error`)."""
+        if prior is None:
+            return
+        inherited = self._inherited.at(prior.t)
+        P_graph = float(np.mean(np.diag(prior.covariance)[3:5])) - inherited
+        R_fused = float(np.mean(np.diag(position_covariance(fix))[:2])) * fix.fusion_scale
+        self._inherited.fix_fused(fix.t, max(P_graph, 0.0), R_fused)
 
     def _moved_fix(self, fix: PoseFix, prior: NavSolution):
         """The factors of a late fix moved onto the newest keyframe (:func:`moved_fix`)."""
@@ -84,20 +96,20 @@ def moved_fix(fix: PoseFix, kf, prior: NavSolution) -> tuple:
     if cov.shape != (3, 3):  # a Pose3 fix's translation block is in its body frame
         R = fix.T_enu_body.rotation().matrix()
         Pv = pad6(R.T @ Pv @ R)
-    grown = PoseFix(fix.t, fix.T_enu_body, cov + Pv, fix.source, fix.quality)
+    grown = replace(fix, covariance=cov + Pv)
     return grown, np.asarray(kf.state.position()) - prior.p_enu
 
 
 
 def pose_fix_factors(fix: PoseFix, huber_k: float, shift_enu=None):
-    """``k -> [factor]`` of a fix, Huber-robust (a fix far from a drifted estimate still pulls: not a
-    redescending kernel); None when its covariance is malformed.
+    """``k -> [factor]`` of a fix, its covariance times its ``fusion_scale``, Huber-robust (a fix far from a
+    drifted estimate still pulls: not a redescending kernel); None when its covariance is malformed.
 
     Position-only (3x3 covariance of the ENU position): a ``GPSFactor``; 6-DoF: a
     ``PriorFactorPose3``. ``shift_enu``: moved by this much (m), for a fix fused
     at a later keyframe.
     """
-    cov = np.asarray(fix.covariance, dtype=float)
+    cov = np.asarray(fix.covariance, dtype=float) * fix.fusion_scale
     if cov.shape not in ((6, 6), (3, 3)) or not np.all(np.isfinite(cov)):
         return None
     noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
@@ -109,6 +121,15 @@ def pose_fix_factors(fix: PoseFix, huber_k: float, shift_enu=None):
     T = fix.T_enu_body if shift_enu is None else \
         gtsam.Pose3(fix.T_enu_body.rotation(), np.asarray(fix.T_enu_body.translation()) + shift)
     return lambda k: [gtsam.PriorFactorPose3(X(k), T, noise)]
+
+
+def position_covariance(fix: PoseFix) -> np.ndarray:
+    """A fix's 3x3 ENU position covariance (a Pose3 fix's translation block is in its body frame)."""
+    cov = np.asarray(fix.covariance, float)
+    if cov.shape == (3, 3):
+        return cov
+    R = fix.T_enu_body.rotation().matrix()
+    return R @ cov[3:6, 3:6] @ R.T
 
 
 def fix_position(fix: PoseFix) -> np.ndarray:

@@ -40,6 +40,17 @@ which the 90 % quantile of ``o^T (P_pred + k R_fix)^-1 o`` is chi-square's
 ``scale_samples``, from ``min_samples`` on). A front end whose sigmas are too
 small (a real camera, a map from another season) is then fused with the
 spread it shows against the GNSS, not the one it claims.
+
+The same offsets say how long a stream's error lasts: consecutive
+registrations on one stretch of map share it (measured on the simulated
+flights: lag-1 correlation 0.95 at 1 Hz over farmland). Their correlation time
+``T = tau dt`` (``tau`` the integrated autocorrelation of the offsets,
+:func:`navfuse.stats.integrated_autocorrelation`, ``dt`` their median spacing)
+sets each fused fix's ``fusion_scale = T / (t - t_previous fused)``, at least
+1: the factor carries the information of the independent fixes the stream
+really gives, while the gates and the NIS keep the one fix's covariance. The
+offsets also hold the GNSS's own slow wander, so ``T`` errs long: honest
+rather than tight.
 """
 from __future__ import annotations
 
@@ -49,7 +60,7 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.stats import chi2_threshold, fit_variance_scale
+from navfuse.stats import chi2_threshold, fit_variance_scale, integrated_autocorrelation
 from navfuse.stats import nis as nis_of
 
 
@@ -61,6 +72,8 @@ class CrossCheckConfig:
     scale_samples: int = 60  # the covariance scale: over this many of the newest samples ...
     min_samples: int = 8  # ... once there are this many
     k_max: float = 100.0
+    corr_min_samples: int = 20  # offsets before the correlation time is measured
+    max_fusion_scale: float = 30.0
 
 
 @dataclass
@@ -94,11 +107,21 @@ class CameraTrust:
         self._t_last: dict = {}
         self._samples: dict = {}  # source -> deque of (o, P_pred, R_fix, 0)
         self.scales: dict = {}  # source -> the covariance scale of its fixes
+        self.corr_s: dict = {}  # source -> the correlation time of its fixes' error (s)
+        self._t_fused: dict = {}
         self.events: list = []  # (t, kind, detail)
 
     def scale(self, source: str) -> float:
         """The covariance scale of ``source``'s fixes (module docstring); 1 until calibrated."""
         return self.scales.get(source, 1.0)
+
+    def fusion_scale(self, source: str, t: float) -> float:
+        """The covariance factor of ``source``'s fix fused at ``t`` (module docstring); records ``t`` as its last."""
+        last, self._t_fused[source] = self._t_fused.get(source), t
+        T = self.corr_s.get(source, 0.0)
+        if last is None or not T or t - last <= 0:
+            return 1.0
+        return float(min(max(T / (t - last), 1.0), self.cfg.max_fusion_scale))
 
     def vouched(self, source: str, t: float) -> bool:
         """Vouched, and heard from within ``window_s`` of ``t``."""
@@ -150,13 +173,28 @@ class CameraTrust:
 
     def _calibrate(self, t: float, source: str, o, P_pred, R_fix) -> None:
         samples = self._samples.setdefault(source, deque(maxlen=self.cfg.scale_samples))
-        samples.append((o, P_pred, R_fix, np.zeros((2, 2))))
+        samples.append((o, P_pred, R_fix, np.zeros((2, 2)), t))
+        self._correlation(t, source, samples)
         if len(samples) < self.cfg.min_samples:
             return
-        k = fit_variance_scale(list(samples), dof=2, k_max=self.cfg.k_max)
+        k = fit_variance_scale([s[:4] for s in samples], dof=2, k_max=self.cfg.k_max)
         old = self.scales.get(source, 1.0)
         if max(k, old) / min(k, old) >= 1.25:
             self.events.append((t, "camera_noise_calibrated", f"{source} fixes' covariance x{k:.2f} (was x{old:.2f}): "
                                                               f"the 90 % quantile of their NIS against the trusted "
                                                               f"GNSS over {len(samples)} fixes is chi-square's"))
         self.scales[source] = k
+
+    def _correlation(self, t: float, source: str, samples) -> None:
+        if len(samples) < self.cfg.corr_min_samples:
+            return
+        ts = np.array([s[4] for s in samples])
+        T = integrated_autocorrelation(np.array([s[0] for s in samples])) * float(np.median(np.diff(ts)))
+        old = self.corr_s.get(source)
+        if old is None or max(T, old) / max(min(T, old), 1e-9) >= 1.25:
+            self.events.append((t, "camera_noise_calibrated", f"{source} fixes' error lasts {T:.1f} s (was "
+                                                              f"{'-' if old is None else f'{old:.1f}'} s): their "
+                                                              f"offsets from the trusted GNSS over {len(samples)} "
+                                                              f"fixes; consecutive fixes are fused as that many "
+                                                              f"seconds' worth of one"))
+        self.corr_s[source] = T

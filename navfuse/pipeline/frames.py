@@ -211,6 +211,8 @@ class FrameFeed:
         if res.fix is not None:
             self.counts["faulty_fused"] += faulty
             fix = self._to_nav(est, job, res.fix)
+            fix.fusion_scale = self.trust.fusion_scale(source, frame.t)
+            res.quality["fusion_scale"] = round(fix.fusion_scale, 2)
             if not vouched:  # the monitor's cross-check hears only a vouched stream
                 fix.quality["unvouched"] = True
             if late and has(est, LATE_FIXES):

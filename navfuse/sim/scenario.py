@@ -11,6 +11,7 @@ its smallest, exact case.
 """
 from __future__ import annotations
 
+import math
 from typing import Iterator, Optional
 
 import numpy as np
@@ -39,12 +40,23 @@ def twist_scenario(speed_mps: float = 15.0, yaw_rate_radps: float = -0.1, static
 
 def iter_records(sc, runner, duration_s: float, imu_hz: int = 200, gnss_hz: int = 5, gnss_sigma_m: float = 0.5,
                  imu_noise: bool = True, seed: int = 3, frame: Optional[LocalFrame] = None,
-                 gnss_velocity: bool = True) -> Iterator:
-    """IMU samples and GNSS fixes in time order, generated lazily."""
+                 gnss_velocity: bool = True, gnss_shared: Optional[tuple] = None) -> Iterator:
+    """IMU samples and GNSS fixes in time order, generated lazily.
+
+    The fixes' error is white, ``gnss_sigma_m`` per axis (vertical 1.5 x); ``gnss_shared = (sigma_m, tau_s)``
+    adds a first-order Gauss-Markov error shared by consecutive fixes, and the fix reports the total
+    (``h_acc = hypot(sigma_m, gnss_sigma_m)``), as a receiver does.
+    """
     frame = frame or DEFAULT_FRAME
     rng = np.random.default_rng(seed)
     dt = 1.0 / imu_hz
     every = imu_hz // gnss_hz
+    shared, h_acc = np.zeros(3), gnss_sigma_m
+    if gnss_shared is not None:
+        sb, tau = gnss_shared
+        phi = math.exp(-every * dt / tau)
+        shared = rng.normal(0.0, sb, 3)
+        h_acc = math.hypot(sb, gnss_sigma_m)
     for k in range(int(duration_s * imu_hz)):
         t = k * dt
         if imu_noise:
@@ -53,10 +65,12 @@ def iter_records(sc, runner, duration_s: float, imu_hz: int = 200, gnss_hz: int 
             acc, gyr = runner.actualSpecificForce(t), runner.actualAngularVelocity(t)
         yield ImuSample(t, np.asarray(acc), np.asarray(gyr), "sim")
         if k % every == 0:
-            p = np.asarray(sc.pose(t).translation()) + rng.normal(0.0, gnss_sigma_m, 3) * [1, 1, 1.5]
+            if gnss_shared is not None:
+                shared = phi * shared + rng.normal(0.0, sb * math.sqrt(1.0 - phi * phi), 3)
+            p = np.asarray(sc.pose(t).translation()) + (rng.normal(0.0, gnss_sigma_m, 3) + shared) * [1, 1, 1.5]
             lat, lon, alt = frame.enu_to_lla(p)
             v_ned = None
             if gnss_velocity:
                 v_ned = np.asarray(sc.velocity_n(t))[[1, 0, 2]] * [1, 1, -1] + rng.normal(0, 0.1, 3)
-            yield GnssFix(t, float(lat), float(lon), float(alt), v_ned, gnss_sigma_m, 1.5 * gnss_sigma_m, 3, 12,
+            yield GnssFix(t, float(lat), float(lon), float(alt), v_ned, h_acc, 1.5 * h_acc, 3, 12,
                           "sim", 0.1 if gnss_velocity else None)

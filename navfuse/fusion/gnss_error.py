@@ -1,0 +1,131 @@
+"""The GNSS error the estimate inherits: the receiver's correlated error as a consider covariance.
+
+A receiver's error is mostly shared by consecutive fixes (atmosphere,
+multipath, orbits: correlated over minutes). The graph fuses each fix as
+independent, so ``N`` fixes average its horizontal variance down to about
+``s^2 / N``, while the estimate, which follows the GNSS, carries the shared
+part ``b`` whole. ``b`` is not observable from the IMU and the GNSS alone (the
+IMU sees motion, not where the receiver's error sits), so it is not estimated;
+its variance is *considered* (Schmidt): the published horizontal covariance is
+the graph's plus ``C``, the variance of what of ``b`` the estimate still carries:
+
+* a GNSS fix fused: ``C = sigma_b^2`` (the estimate follows the GNSS);
+* no GNSS (a denial, a rejection): ``C`` stays (the dead reckoning carries the
+  offset it started from; it does not decorrelate as the receiver's error does);
+* an independent fix fused (a camera): the graph moves the estimate by its
+  gain ``K = P / (P + R)`` toward it (``P`` the graph's own horizontal variance
+  at the fix, ``R`` the fix's), so the inherited part scales by ``(1 - K)^2``.
+
+A GNSS innovation never sees ``C`` (the fix carries the same ``b``); what is
+independent of the GNSS does: the published pose, a camera's prior and NIS.
+
+**``sigma_b`` from the log.** The receiver's accuracy ``s`` (``h_acc``, per
+axis) is the total error of one fix: ``s^2 = sigma_w^2 + sigma_b^2``. A
+trusted fix's innovation against the prediction, ``nu = w + (b_k - b_{k-1}) -
+e_pred``, has variance ``P + sigma_w^2`` per axis (``b`` moves little between
+fixes; ``P`` the prediction's variance). So ``r = nu^2 / (P + s^2)`` is
+``rho chi2_1`` with ``rho = (P + sigma_w^2) / (P + s^2)``; the median of
+``chi2_1`` is 0.4549, so ``rho ~ median(r) / 0.4549`` (robust to a few
+outliers), ``sigma_w^2 = rho (P + s^2) - P`` per fix, and the white fraction
+``f = median(sigma_w^2 / s^2)`` clipped to [0, 1]: ``sigma_b^2 = (1 - f) s^2``.
+A receiver whose ``h_acc`` is honest and white gives ``f ~ 1`` (``C ~ 0``); one
+whose fixes move far less than it claims gives ``f ~ 0``: its claim is taken as
+the error the estimate shares. (An ``h_acc`` that is simply pessimistic about
+white noise looks the same; only an independent reference could tell, so the
+covariance errs large.) Until ``min_fixes`` trusted fixes are in, ``f = 0``.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Optional
+
+import numpy as np
+
+from navfuse.fusion.config import GnssErrorConfig
+
+CHI2_1_MEDIAN = 0.454936  # scipy.stats.chi2(1).median()
+
+
+def white_fraction(nu2: np.ndarray, P: np.ndarray, s2: np.ndarray) -> float:
+    """The white share of the claimed variance ``s2`` (module doc): per-axis squared innovations ``nu2``, the
+    predictions' variances ``P`` and the fixes' claimed variances ``s2`` (arrays of one length)."""
+    nu2, P, s2 = (np.asarray(x, float) for x in (nu2, P, s2))
+    ok = np.isfinite(nu2) & np.isfinite(P) & np.isfinite(s2) & (s2 > 0) & (P >= 0)
+    if not ok.any():
+        return 0.0
+    nu2, P, s2 = nu2[ok], P[ok], s2[ok]
+    rho = float(np.median(nu2 / (P + s2))) / CHI2_1_MEDIAN
+    return float(np.clip(np.median((rho * (P + s2) - P) / s2), 0.0, 1.0))
+
+
+def carried_after_fix(C: float, P_graph: float, R_fix: float) -> float:
+    """What of the inherited variance ``C`` stays after an independent fix of variance ``R_fix`` is fused where
+    the graph's own variance is ``P_graph``: ``(1 - K)^2 C`` with ``K = P_graph / (P_graph + R_fix)``."""
+    if not (P_graph >= 0 and R_fix >= 0 and P_graph + R_fix > 0 and math.isfinite(P_graph + R_fix)):
+        return C
+    keep = R_fix / (P_graph + R_fix)
+    return C * keep * keep
+
+
+class InheritedGnssError:
+    """``C`` (m^2, each horizontal axis) over time and the white fraction it comes from (module doc)."""
+
+    def __init__(self, cfg: GnssErrorConfig, horizon_s: float):
+        self.cfg, self.horizon_s = cfg, horizon_s
+        self._samples: deque = deque(maxlen=cfg.window)  # (nu_e^2, nu_n^2, P_e, P_n, s^2)
+        self._since = 0
+        self.fraction = 0.0
+        self.measured = False
+        self._reported: Optional[float] = None
+        self._history: deque = deque()  # (t, C) change points, the newest last
+        self.C = 0.0
+
+    def observe(self, nu_en: np.ndarray, P_en: np.ndarray, sigma_h_m: float) -> Optional[str]:
+        """A trusted fix's horizontal innovation ``nu_en`` against the prediction of covariance ``P_en``;
+        an event's text when the white fraction was (re)measured and moved."""
+        if not self.cfg.enabled:
+            return None
+        nu, P = np.asarray(nu_en, float), np.diag(np.asarray(P_en, float))
+        self._samples.append((nu[0] ** 2, nu[1] ** 2, P[0], P[1], sigma_h_m ** 2))
+        self._since += 1
+        if len(self._samples) < self.cfg.min_fixes or self._since < self.cfg.every:
+            return None
+        self._since = 0
+        a = np.asarray(self._samples)
+        self.fraction = white_fraction(np.r_[a[:, 0], a[:, 1]], np.r_[a[:, 2], a[:, 3]], np.r_[a[:, 4], a[:, 4]])
+        self.measured = True
+        if self._reported is not None and abs(self.fraction - self._reported) < self.cfg.report_change:
+            return None
+        self._reported = self.fraction
+        s = math.sqrt(float(np.median(a[:, 4])))
+        return (f"the receiver's {s:.2f} m is {self.fraction:.0%} white (sigma_w {s * math.sqrt(self.fraction):.2f}"
+                f" m) and {1 - self.fraction:.0%} shared by consecutive fixes (sigma_b "
+                f"{s * math.sqrt(1 - self.fraction):.2f} m, carried by the estimate) over {len(a)} trusted fixes")
+
+    def gnss_fused(self, t: float, sigma_h_m: float) -> None:
+        """A GNSS fix of horizontal sigma ``sigma_h_m`` fused at ``t``: the estimate carries its shared error."""
+        self._set(t, (1.0 - self.fraction) * sigma_h_m ** 2 if self.cfg.enabled else 0.0)
+
+    def fix_fused(self, t: float, P_graph: float, R_fix: float) -> None:
+        """An independent fix of horizontal variance ``R_fix`` fused at ``t`` where the graph's is ``P_graph``."""
+        self._set(t, carried_after_fix(self.C, P_graph, R_fix))
+
+    def at(self, t: float) -> float:
+        """``C`` as it was at ``t`` (the smoothed keyframes are read out a lag late)."""
+        for t_c, C in reversed(self._history):
+            if t_c <= t + 1e-9:
+                return C
+        return self._history[0][1] if self._history else self.C
+
+    def _set(self, t: float, C: float) -> None:
+        if self._history and abs(self._history[-1][1] - C) < 1e-12:
+            return
+        self.C = C
+        self._history.append((t, C))
+        while len(self._history) > 1 and self._history[1][0] < t - self.horizon_s:
+            self._history.popleft()
+
+    @property
+    def figures(self) -> dict:
+        return {"gnss_white_fraction": round(self.fraction, 3), "gnss_white_measured": self.measured}
