@@ -9,6 +9,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("NAVFUSE_SHARED_DATA", REPO.parent / "shared" / "data"))
 BUNDLED_PX4LOG = REPO / "logs" / "px4_octo_2015-06-11.px4log"
+BUNDLED_ULOG = REPO / "logs" / "px4_sitl_groundtruth.ulg"
 SITL_TLOG = SHARED_DATA / "logs" / "arducopter_sitl_autotest.tlog"
 QUAD_DIR = SHARED_DATA / "imu" / "quadrotor_rtk"
 

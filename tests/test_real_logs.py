@@ -3,13 +3,13 @@ import math
 
 import numpy as np
 import pytest
-from conftest import BUNDLED_PX4LOG, SITL_TLOG
+from conftest import BUNDLED_PX4LOG, BUNDLED_ULOG, SITL_TLOG
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from navfuse.io.inspect import summarize
 from navfuse.io.logs import LogError, LogReader
-from navfuse.types import GnssFix, ImuSample, Truth
+from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, Truth
 
 
 def test_px4log_summary():
@@ -70,8 +70,71 @@ def test_sitl_truth_and_gnss_agree(sitl_tlog):
     assert len(errs) > 50 and np.median(errs) < 2.0
 
 
+def test_ulog_summary():
+    s = summarize(str(BUNDLED_ULOG))
+    assert s["format"] == "ulog"
+    assert 180 <= s["sensors"]["imu"]["rate_hz"] <= 195 and s["sensors"]["imu"]["source"] == "ULG:sensor_combined"
+    assert 18 <= s["sensors"]["gnss"]["rate_hz"] <= 20
+    assert s["sensors"]["truth"]["source"] == "ULG:vehicle_global_position_groundtruth"
+    assert 10 <= s["duration_s"] <= 11.5 and not s["warnings"]
+
+
+def test_ulog_physics():
+    """SITL still on the ground: the accelerometer reads 1 g up (FRD z), the gyro nothing; the GNSS within
+    2 m of the simulator's truth; the EKF2's attitude within 2 deg of the truth's; the barometer steady."""
+    from navfuse.geo import LocalFrame
+
+    recs = list(LogReader(str(BUNDLED_ULOG)))
+    imu = [r for r in recs if isinstance(r, ImuSample)]
+    acc = np.array([r.accel_mps2 for r in imu])
+    assert abs(np.median(np.linalg.norm(acc, axis=1)) - 9.81) < 0.2 and np.median(acc[:, 2]) < -9.5
+    assert np.max(np.abs([r.gyro_radps for r in imu])) < 0.05
+    truth = [r for r in recs if isinstance(r, Truth)]
+    gps = [r for r in recs if isinstance(r, GnssFix) and r.fix_type >= 3]
+    frame = LocalFrame(truth[0].lat_deg, truth[0].lon_deg, 0.0)
+    tt = np.array([r.t for r in truth])
+
+    def truth_at(t):
+        r = truth[min(np.searchsorted(tt, t), len(tt) - 1)]
+        return frame.lla_to_enu(r.lat_deg, r.lon_deg, 0.0)
+
+    errs = [np.linalg.norm((frame.lla_to_enu(g.lat_deg, g.lon_deg, 0.0) - truth_at(g.t))[:2]) for g in gps]
+    assert len(errs) >= 25 and np.median(errs) < 2.0  # the 3-D fix comes 9 s in
+    assert all(g.h_acc_m and g.vel_ned_mps is not None for g in gps)
+    att = [r for r in recs if isinstance(r, AttitudeRef)]
+    t_att = np.array([a.t for a in att])
+    d = []
+    for r in truth:
+        a = att[min(np.searchsorted(t_att, r.t), len(att) - 1)]
+        d.append(np.degrees(np.angle(np.exp(1j * (a.rpy_rad - r.rpy_rad)))))
+    assert np.sqrt(np.mean(np.square(d))) < 2.0
+    baro = np.array([r.alt_m for r in recs if isinstance(r, BaroSample)])
+    assert len(baro) > 150 and np.std(baro) < 1.0
+
+
+def test_inspect_json_of_a_damaged_ulog_is_json(tmp_path, capsys):
+    """pyulog prints what it finds damaged; ``inspect --json`` must stay JSON, the damage a warning."""
+    import json
+
+    from navfuse.cli import main
+
+    data = bytearray(BUNDLED_ULOG.read_bytes())
+    rng = np.random.default_rng(4)
+    for i in rng.integers(len(data) // 3, len(data), 300):
+        data[i] ^= 0xFF
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(bytes(data))
+    code = main(["inspect", str(bad), "--json"])
+    out = capsys.readouterr().out
+    if code == 0:
+        s = json.loads(out)
+        assert any("damaged" in w for w in s["warnings"])
+    else:
+        assert code == 2 and not out.strip().startswith("{")
+
+
 def _corpus():
-    out = [BUNDLED_PX4LOG.read_bytes()[:400_000]]
+    out = [BUNDLED_PX4LOG.read_bytes()[:400_000], BUNDLED_ULOG.read_bytes()[:400_000]]
     if SITL_TLOG.exists():
         out.append(SITL_TLOG.read_bytes()[:400_000])
     return out

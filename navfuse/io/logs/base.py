@@ -41,6 +41,9 @@ FORMAT_DATAFLASH = "dataflash"
 FORMAT_DATAFLASH_TEXT = "dataflash-text"
 
 
+FORMAT_ULOG = "ulog"
+
+
 class LogError(Exception):
     """Unusable input. ``str(err)`` is one line naming the file and the problem."""
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 
-from navfuse.io.logs.base import FORMAT_DATAFLASH, FORMAT_DATAFLASH_TEXT, FORMAT_TLOG, LogError
+from navfuse.io.logs.base import FORMAT_DATAFLASH, FORMAT_DATAFLASH_TEXT, FORMAT_TLOG, FORMAT_ULOG, LogError
 from navfuse.io.logs.tlog import _find_tlog_frames, _frame_len_at
 
 DF_HEAD = b"\xa3\x95"
@@ -26,7 +26,7 @@ def detect_format(path: str) -> str:
     if not head:
         raise LogError(path, "empty file")
     if head.startswith(ULOG_MAGIC):
-        raise LogError(path, "is a PX4 ULog (.ulg); navfuse reads .tlog and DataFlash (.bin/.log/.px4log) logs")
+        return FORMAT_ULOG
     if head.startswith(DF_HEAD + b"\x80"):
         return FORMAT_DATAFLASH
     if head.lstrip().startswith(b"FMT,") or head.lstrip().startswith(b"FMT, "):

@@ -12,11 +12,12 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Iterator, Optional, Protocol
 
-from navfuse.io.logs import dataflash, tlog
+from navfuse.io.logs import dataflash, tlog, ulog
 from navfuse.io.logs.base import (
     FORMAT_DATAFLASH,
     FORMAT_DATAFLASH_TEXT,
     FORMAT_TLOG,
+    FORMAT_ULOG,
     ReaderStats,
     ordered_stream,
 )
@@ -31,7 +32,8 @@ class LogFormat(Protocol):
     def records(self, reader: "LogReader", vehicle) -> Iterator[tuple[float, Any]]: ...
 
 
-FORMATS: dict[str, LogFormat] = {FORMAT_TLOG: tlog, FORMAT_DATAFLASH: dataflash, FORMAT_DATAFLASH_TEXT: dataflash}
+FORMATS: dict[str, LogFormat] = {FORMAT_TLOG: tlog, FORMAT_DATAFLASH: dataflash, FORMAT_DATAFLASH_TEXT: dataflash,
+                                  FORMAT_ULOG: ulog}
 
 
 class LogReader:
@@ -74,7 +76,8 @@ class LogReader:
         s = self.stats
         w = s.warnings
         if not s.imu_source:
-            w.append("no IMU messages found (navfuse needs HIGHRES_IMU, SCALED_IMU*, RAW_IMU or DataFlash IMU/ACC+GYR)")
+            w.append("no IMU messages found (navfuse needs HIGHRES_IMU, SCALED_IMU*, RAW_IMU, DataFlash IMU/ACC+GYR "
+                     "or ULog sensor_combined)")
         else:
             rate = self.imu_rate_hz()
             if rate < 50.0:
