@@ -126,6 +126,16 @@ class GnssFix:
 
 
 @dataclass(slots=True)
+class MagSample:
+    """The magnetometer: the field in the body frame (FRD), in the log's unit (gauss or milligauss: only its
+    direction and its relative size are used), calibrated as the autopilot logged it."""
+
+    t: float
+    field_frd: np.ndarray
+    source: str = ""
+
+
+@dataclass(slots=True)
 class BaroSample:
     """Barometric altitude (m, as the autopilot computes it) and pressure (Pa) when known."""
 
@@ -303,5 +313,5 @@ class NavSolution:
         return np.sqrt(np.diag(self.covariance)[3:6])
 
 
-Measurement = Union[ImuSample, GnssFix, BaroSample, AttitudeRef, OnboardEstimate, Truth,
+Measurement = Union[ImuSample, GnssFix, BaroSample, MagSample, AttitudeRef, OnboardEstimate, Truth,
                     CameraEvent, GimbalAttitude, MissionItem, StreamEvent, CameraFrame, PoseFix]

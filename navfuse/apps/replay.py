@@ -118,6 +118,7 @@ def _summary(log, cfg: RunConfig, reader, est, pipe: Pipeline, online: OnlineMet
         "truth": online.truth.summary(),
         "vs_onboard_estimate": online.onboard.summary(remove_height_offset=True),
         "attitude_vs_autopilot": online.attitude.summary(),
+        "attitude_vs_truth": online.attitude_truth.summary(),
         "attacks": [dict(w, **online.truth.window_summary(w["start_t"], w["end_t"])) for w in windows],
         "visual_fixes": None if feed is None else dict(feed.counts, reasons=feed.reasons,
                                                        sigma_scale=dict(feed.trust.scales)),

@@ -1,6 +1,8 @@
 """Initial alignment: the full attitude, velocity and position from GNSS positions and preintegrated IMU.
 
-No stillness and no magnetometer are needed. Over a window starting at the
+No stillness and no magnetometer are needed. (With both, :class:`AlignmentWindow`
+starts at once: roll and pitch from the still accelerometer, yaw from the
+magnetometer's heading, :mod:`navfuse.fusion.magnetic`.) Over a window starting at the
 first fix (time 0), the IMU is preintegrated in the body frame at the start
 (``dP_j, dV_j, dR_j`` to each later fix time ``t_j``, zero bias). GTSAM's
 preintegration identities then hold with the unknown start state::
@@ -31,7 +33,8 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.fusion.imu import static_window
+from navfuse.fusion.imu import roll_pitch_from_accel, static_window
+from navfuse.fusion.magnetic import heading_rad
 from navfuse.geo import (
     G0_MPS2,
     R_ENU_NED,
@@ -174,6 +177,20 @@ def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray
     return Alignment(R0, p0, v0, yaw_sigma, rms, "wahba_ls" if dP_dba is None else "wahba_ls+ba", ba)
 
 
+def to_last_body_frame(imu: list, gyro_bias) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean specific force, M)`` over IMU samples ``(t, accel, gyro)``: each turned into the body frame of
+    the last by the gyro (bias removed), ``M[k] = R_{B_k <- B_last}`` (so ``M[k]^T x_k`` is ``x_k`` in the
+    last body frame); the mean force is gravity's direction there when the mean acceleration is small."""
+    n = len(imu)
+    M = np.zeros((n, 3, 3))
+    M[-1] = np.eye(3)
+    for k in range(n - 2, -1, -1):
+        dt = imu[k + 1][0] - imu[k][0]
+        M[k] = _exp_so3((np.asarray(imu[k + 1][2], float) - gyro_bias) * dt) @ M[k + 1]
+    f = np.mean([M[k].T @ np.asarray(imu[k][1], float) for k in range(n)], axis=0)
+    return f, M
+
+
 def course_yaw(al: Alignment) -> Alignment:
     """Replace the yaw by the course over ground (nose along the horizontal velocity)."""
     roll, pitch, _ = R_to_euler_zyx(R_NED_ENU @ al.R_enu_body_0)
@@ -203,7 +220,16 @@ class AlignmentWindow:
     ``still_s``), the mean gyro reading is its bias (the Earth's rate included):
     the alignment preintegrates with it removed, and the estimator starts from it.
 
-    Ready means: at least ``window_s`` and 5 fixes, and a yaw standard deviation
+    With the magnetometer's samples (:meth:`add_mag`) and the declination
+    (``declination_rad``, set once the place is known), ready at the first fix
+    whose last ``still_s`` are still (method ``static_mag``) or, with the
+    receiver's velocity, hover (``level_mag``: it changed by less than
+    ``level_accel_mps2 * still_s``): the specific force and the field over that
+    window, each turned into the body frame at its end by the gyro, averaged;
+    roll and pitch from the mean force (gravity: the mean acceleration is
+    small), yaw from the mean field's heading (sigma ``mag_yaw_sigma_rad``).
+
+    Else ready means: at least ``window_s`` and 5 fixes, and a yaw standard deviation
     below ``max_yaw_sigma_rad``. Past ``max_window_s`` a moving vehicle falls
     back on the course over ground (``course_fallback``: cars, fixed wings; not
     multirotors, which fly sideways); a still one keeps a bounded window and waits.
@@ -211,8 +237,13 @@ class AlignmentWindow:
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
                  min_speed_mps: float = 2.0, gravity_mps2: float = G0_MPS2, course_fallback: bool = True,
-                 accel_bias_prior_mps2: Optional[float] = None):
+                 accel_bias_prior_mps2: Optional[float] = None, mag_yaw_sigma_rad: float = np.radians(5.0)):
         self.window_s = window_s
+        self.mag_yaw_sigma_rad = mag_yaw_sigma_rad
+        self.declination_rad: Optional[float] = None
+        self._mags: deque = deque()  # (t, field FRD) over the last still_s
+        self._vels: deque = deque()  # (t, v_enu) of the fixes over the last still_s
+        self.level_accel_mps2 = 0.25
         self.accel_bias_prior_mps2 = accel_bias_prior_mps2
         self.max_window_s = max_window_s
         self.max_yaw_sigma_rad = max_yaw_sigma_rad
@@ -280,17 +311,56 @@ class AlignmentWindow:
         # The mean's uncertainty, floored: a still period also holds slow bias drift.
         self.gyro_bias_sigma = max(float(std.max()) / np.sqrt(n), 5e-5)
 
-    def add_fix(self, t: float, p_enu, sigma_h_m: float) -> Optional[InitialState]:
+    def add_mag(self, t: float, field_frd) -> None:
+        self._mags.append((t, np.asarray(field_frd, float)))
+        while self._mags and self._mags[0][0] < t - self.still_s:
+            self._mags.popleft()
+
+    def add_fix(self, t: float, p_enu, sigma_h_m: float, v_enu=None) -> Optional[InitialState]:
+        """A fix (``v_enu``: the receiver's velocity, when it gives one); the start when ready (class doc)."""
         if not self.imu:
             return None
         self.fixes.append((t, np.asarray(p_enu, dtype=float), float(sigma_h_m)))
+        if v_enu is not None and np.all(np.isfinite(np.asarray(v_enu, float)[:2])):
+            self._vels.append((t, np.asarray(v_enu, float)))
+        while self._vels and self._vels[0][0] < t - self.still_s:
+            self._vels.popleft()
         self._note_motion()
+        if self.declination_rad is not None:
+            state = self._level_mag(t)
+            if state is not None:
+                return state
         if len(self.fixes) < 5 or self.fixes[-1][0] - self.fixes[0][0] < self.window_s:
             return None
         if t - self._last_try_t < 1.0:  # a try costs a window's preintegration: once a second
             return None
         self._last_try_t = t
         return self._try()
+
+    def _level_mag(self, t: float) -> Optional[InitialState]:
+        """The start from a still or hovering window and the magnetometer (class docstring), or None."""
+        still = self._still_n > 0 and t - self._last_still_check_t < 1.0 and not self._moving
+        hover = len(self._vels) >= 3 and self._vels[-1][0] - self._vels[0][0] >= 0.5 * self.still_s and \
+            float(np.linalg.norm((self._vels[-1][1] - self._vels[0][1])[:2])) < self.level_accel_mps2 * self.still_s
+        imu = [r for r in self._recent if r[0] <= t]
+        mags = [(tm, m) for tm, m in self._mags if imu and imu[0][0] <= tm <= t]
+        if not (still or hover) or len(mags) < 3 or len(imu) < 5 or imu[-1][0] - imu[0][0] < 0.75 * self.still_s:
+            return None
+        f_end, turn = to_last_body_frame(imu, self.gyro_bias)
+        if abs(float(np.linalg.norm(f_end)) - self.gravity_mps2) > 0.5:
+            return None
+        roll, pitch = roll_pitch_from_accel(f_end)
+        t_imu = np.array([r[0] for r in imu])
+        m_end = np.mean([turn[min(np.searchsorted(t_imu, tm), len(turn) - 1)].T @ m for tm, m in mags], axis=0)
+        yaw = heading_rad(m_end, roll, pitch, self.declination_rad)
+        R = R_ENU_NED @ euler_zyx_to_R(roll, pitch, yaw)
+        _, p, sigma_h = self.fixes[-1]
+        v = np.nan_to_num(self._vels[-1][1]) if self._vels else np.zeros(3)
+        al = Alignment(R, p, v, self.mag_yaw_sigma_rad, sigma_h, "static_mag" if still else "level_mag")
+        state = InitialState(imu[-1][0], R, p, v, al, [s for s in self.imu if s[0] > imu[-1][0]],
+                             self.gyro_bias.copy(), self.gyro_bias_sigma if still else None)
+        self.imu, self.fixes = [], []
+        return state
 
     def _note_motion(self) -> None:
         """Moving: the newest fix and the latest one at least 1 s before it are ``min_speed_mps`` apart or more.

@@ -122,6 +122,20 @@ class AttitudeAidConfig:
 
 
 @dataclass
+class MagConfig:
+    """The magnetometer's heading (:mod:`navfuse.fusion.mag_aid`) and the alignment it allows."""
+
+    enabled: bool = True
+    every_s: float = 0.5  # at most one heading factor this often
+    sigma_deg: float = 3.0  # one heading's sigma: the sensor's calibration and the model's declination
+    huber_k: float = 1.345
+    alpha: float = 1e-3  # the innovation gate's false-alarm probability
+    reference_n: int = 20  # samples whose median norm is the undisturbed field's size
+    field_tolerance: float = 0.15  # relative change of the norm that marks a disturbance
+    align_yaw_sigma_deg: float = 5.0  # the yaw of a start from stillness and the magnetometer
+
+
+@dataclass
 class BaroConfig:
     sigma_m: float = 1.0
     offset_rw_m_rts: float = 0.05  # the offset's random walk (weather, datum)
@@ -142,6 +156,7 @@ class NavigatorConfig:
     align: AlignConfig = field(default_factory=AlignConfig)
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     baro: BaroConfig = field(default_factory=BaroConfig)
+    mag: MagConfig = field(default_factory=MagConfig)
     pose_fix_huber_k: float = 1.345
     earth_rotation: bool = False  # compensate Earth rate and Coriolis (good IMUs)
     # Ground vehicles (cars: KITTI) do not slip sideways or jump: a prior that

@@ -90,12 +90,14 @@ from typing import Optional
 import gtsam
 import numpy as np
 
+from navfuse.fusion.aiding import AttitudeSources
 from navfuse.fusion.align import AlignmentWindow, InitialState
 from navfuse.fusion.attitude_aid import AttitudeAid
 from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
 from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.glide import Glide
 from navfuse.fusion.keyframes import Keyframes
+from navfuse.fusion.mag_aid import MagAid
 from navfuse.fusion.noise_fit import NoiseFit
 from navfuse.fusion.pose_fixes import LateFixes, fix_position, nis_against, pose_fix_factors
 from navfuse.fusion.propagation import Propagator, propagate_covariance
@@ -104,13 +106,13 @@ from navfuse.geo import LocalFrame
 from navfuse.gnss.admission import GnssAdmission
 from navfuse.gnss.integrity import IntegrityMonitor
 from navfuse.gnss.velocity import velocity_enu, velocity_sigma
-from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, NavSolution, PoseFix
+from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, MagSample, NavSolution, PoseFix
 
 ROLLBACK_MARGIN_S = 1.0  # a rejected GNSS's last clean fix may already carry the spoofer's velocity
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
-class Navigator(LateFixes):
+class Navigator(LateFixes, AttitudeSources):
     """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`.
 
     An :class:`~navfuse.fusion.estimator.Estimator` with every optional capability.
@@ -128,6 +130,7 @@ class Navigator(LateFixes):
         self._prop = Propagator(c)
         self._fit = NoiseFit(c.noise_fit, c.imu)  # the log's IMU, kept across re-initialisations
         self._aid = AttitudeAid(c.attitude_aid)
+        self._mag = MagAid(c.mag)
         self._inherited = InheritedGnssError(c.gnss_error, c.smoother.lag_s + 5.0)  # the log's receiver: kept
         self._graph = Keyframes(c, self._prop, self.counters, self._event,
                                 lambda: c.smoother.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
@@ -157,7 +160,9 @@ class Navigator(LateFixes):
         self._aligner = AlignmentWindow(c.align.window_s, c.align.max_window_s,
                                         math.radians(c.align.max_yaw_sigma_deg), c.align.min_speed_mps,
                                         course_fallback=c.align.course_fallback,
-                                        accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2)
+                                        accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2,
+                                        mag_yaw_sigma_rad=math.radians(c.mag.align_yaw_sigma_deg))
+        self._aligner.declination_rad = self._mag.declination_rad
         self._graph.reset()
         self._prop.clear()
         self._fit.abandon()
@@ -209,16 +214,9 @@ class Navigator(LateFixes):
             self._on_pose_fix(m)
         elif isinstance(m, AttitudeRef):
             self._on_attitude(m)
+        elif isinstance(m, MagSample):
+            self._on_mag(m)
         return []
-
-    def _on_attitude(self, m: AttitudeRef) -> None:
-        """The autopilot's attitude, fused where the IMU is too slow (:mod:`.attitude_aid`); between the newest
-        keyframe and the newest IMU sample only (no extrapolation)."""
-        if self.mode != "running" or self._last_imu is None or not self._graph.kf.t <= m.t <= self._last_imu[0]:
-            return
-        make = self._aid.take(m)
-        if make is not None:
-            self._measurement_at(m.t, make)
 
     def drain_smoothed(self) -> list:
         """Take the smoothed keyframes produced so far (they are not kept), with the GNSS error they carry."""
@@ -309,11 +307,12 @@ class Navigator(LateFixes):
             self._event(g.t, "origin", f"local ENU origin at {g.lat_deg:.7f}, {g.lon_deg:.7f}, {g.alt_m:.2f} m")
         if self.cfg.earth_rotation and self._prop.lat_deg is None:
             self._prop.with_earth_rotation(self.frame.lat0_deg)
+        self._place_mag(g)
         p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
         sh = gnss_sigmas(g, self.cfg)[0]
         if self.mode != "running":
             self.mode = "aligning"
-            init = self._aligner.add_fix(g.t, p_g, sh)
+            init = self._aligner.add_fix(g.t, p_g, sh, velocity_enu(g))
             if init is not None:
                 self._start_from(init, g)
             return

@@ -18,6 +18,10 @@ and two faults of the *camera* fixes, beside them (applied by
     camstep:start=200,dur=60,east=30[,north=0]       every registration lands this far off (a wrong map)
     camburst:start=200,dur=20,max=60[,seed=0]        wrong matches: each lands max/4..max off, any bearing
 
+and a fault of the magnetometer (:func:`disturbed_mag`)::
+
+    magbias:start=200,dur=20,deg=30                  its heading reads ``deg`` more (a motor, steel)
+
 Inside its window an attack reports the receiver's quality as a competent
 spoofer fakes it: a 3D fix, ``h_acc_m <= 1 m``, ``v_acc_m <= 1.5 m`` and at least 12
 satellites (where the receiver reports them: a field it never sends stays
@@ -39,8 +43,8 @@ from typing import Iterable, Iterator, Optional
 
 import numpy as np
 
-from navfuse.geo import LocalFrame
-from navfuse.types import GnssFix
+from navfuse.geo import LocalFrame, rot_z
+from navfuse.types import GnssFix, MagSample
 
 KINDS = {
     "step": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0, "up": 0.0}},
@@ -51,8 +55,10 @@ KINDS = {
     "noise": {"required": ("start", "dur", "sigma"), "optional": {"seed": 0.0}},
     "camstep": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0}},
     "camburst": {"required": ("start", "dur"), "optional": {"max": 60.0, "seed": 0.0}},
+    "magbias": {"required": ("start", "dur"), "optional": {"deg": 30.0}},
 }
 CAMERA_KINDS = frozenset({"camstep", "camburst"})  # faults of the camera fixes, not of the GNSS
+MAG_KINDS = frozenset({"magbias"})  # a disturbed magnetometer: its heading reads ``deg`` more
 COMMON_OPTIONAL = {"quality": "spoof"}  # "spoof" (fake good quality) or "keep"
 
 
@@ -202,16 +208,20 @@ class _AttackState:
 
 
 def apply_attacks(stream: Iterable, attacks: list[Attack], t0: Optional[float] = None) -> Iterator:
-    """The stream with every GnssFix passed through the attacks in order; other records untouched.
+    """The stream with every GnssFix passed through the attacks in order, every MagSample through the
+    magnetometer's faults; other records untouched.
 
     ``t0`` is the time the attack windows count from (default: the first record's). Faults of the camera
     fixes (``CAMERA_KINDS``) leave the stream alone.
     """
-    states = [_AttackState(a, i) for i, a in enumerate(attacks) if a.kind not in CAMERA_KINDS]
+    states = [_AttackState(a, i) for i, a in enumerate(attacks) if a.kind not in CAMERA_KINDS | MAG_KINDS]
+    mag = [a for a in attacks if a.kind in MAG_KINDS]
     for rec in stream:
         if t0 is None:
             t0 = rec.t
-        if isinstance(rec, GnssFix) and states:
+        if isinstance(rec, MagSample) and mag:
+            rec = disturbed_mag(rec, mag, rec.t - t0)
+        elif isinstance(rec, GnssFix) and states:
             t_rel = rec.t - t0
             out: Optional[GnssFix] = rec
             for st in states:
@@ -222,6 +232,15 @@ def apply_attacks(stream: Iterable, attacks: list[Attack], t0: Optional[float] =
                 continue
             rec = out
         yield rec
+
+
+def disturbed_mag(m: MagSample, attacks: list[Attack], t_rel: float) -> MagSample:
+    """The field turned about the body's z axis by ``-deg`` while a ``magbias`` is on: for a level vehicle
+    its heading (:func:`navfuse.fusion.magnetic.heading_rad`) reads ``deg`` more (a motor's current, steel)."""
+    for a in attacks:
+        if a.active(t_rel):
+            m = replace(m, field_frd=rot_z(-math.radians(a.params["deg"])) @ np.asarray(m.field_frd, float))
+    return m
 
 
 def attack_windows(attacks: list[Attack], t0: float) -> list[dict]:

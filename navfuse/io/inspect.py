@@ -11,6 +11,7 @@ SENSOR_KINDS = {
     "imu": "ImuSample",
     "gnss": "GnssFix",
     "baro": "BaroSample",
+    "mag": "MagSample",
     "truth": "Truth",
     "onboard_estimate": "OnboardEstimate",
     "camera": "CameraEvent",

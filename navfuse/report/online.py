@@ -4,7 +4,7 @@ Errors are *online*: each truth (or onboard-estimate) record is compared with
 the newest output at that moment, extrapolated by its velocity over the at most
 one IMU interval between them. No alignment of any kind: a navigation system
 must be right in the world. The attitude is compared with the autopilot's own
-(a check of the alignment, not truth).
+(a check of the alignment, not truth) and with the truth's where it has one.
 
 :class:`OnlineMetrics` is a pipeline sink (:class:`navfuse.pipeline.run.Sink`).
 """
@@ -111,16 +111,21 @@ class AttitudeTrack:
 
 
 class OnlineMetrics(Sink):
-    """Errors against truth and against the onboard estimate, attitude against the autopilot's."""
+    """Errors against truth and against the onboard estimate, attitude against the autopilot's and the truth's."""
 
     def __init__(self):
         self.truth, self.onboard, self.attitude = ErrorTrack(), ErrorTrack(), AttitudeTrack()
+        self.attitude_truth = AttitudeTrack()
 
     def on_reference(self, rec, latest: Optional[NavSolution], est) -> None:
         if isinstance(rec, AttitudeRef):
             self.attitude.pending.append(rec)  # compared with the first output at or after it
-        elif latest is not None and est.frame is not None:
+            return
+        if isinstance(rec, Truth) and rec.rpy_rad is not None and np.all(np.isfinite(rec.rpy_rad)):
+            self.attitude_truth.pending.append(AttitudeRef(rec.t, np.asarray(rec.rpy_rad, float), rec.source))
+        if latest is not None and est.frame is not None:
             (self.truth if isinstance(rec, Truth) else self.onboard).add(rec, latest, est.frame)
 
     def on_solution(self, sol: NavSolution) -> None:
         self.attitude.match(sol)
+        self.attitude_truth.match(sol)

@@ -17,7 +17,7 @@ from typing import Iterator, Optional
 import numpy as np
 
 from navfuse.geo import R_ENU_NED, LocalFrame, euler_zyx_to_R
-from navfuse.types import GnssFix, ImuSample
+from navfuse.types import GnssFix, ImuSample, MagSample
 
 DEFAULT_FRAME = LocalFrame(47.0, 8.0, 500.0)
 
@@ -40,12 +40,14 @@ def twist_scenario(speed_mps: float = 15.0, yaw_rate_radps: float = -0.1, static
 
 def iter_records(sc, runner, duration_s: float, imu_hz: int = 200, gnss_hz: int = 5, gnss_sigma_m: float = 0.5,
                  imu_noise: bool = True, seed: int = 3, frame: Optional[LocalFrame] = None,
-                 gnss_velocity: bool = True, gnss_shared: Optional[tuple] = None) -> Iterator:
+                 gnss_velocity: bool = True, gnss_shared: Optional[tuple] = None, mag_hz: int = 0) -> Iterator:
     """IMU samples and GNSS fixes in time order, generated lazily.
 
     The fixes' error is white, ``gnss_sigma_m`` per axis (vertical 1.5 x); ``gnss_shared = (sigma_m, tau_s)``
     adds a first-order Gauss-Markov error shared by consecutive fixes, and the fix reports the total
-    (``h_acc = hypot(sigma_m, gnss_sigma_m)``), as a receiver does.
+    (``h_acc = hypot(sigma_m, gnss_sigma_m)``), as a receiver does. ``mag_hz``: magnetometer samples too,
+    the World Magnetic Model's field at the frame's origin (its newest model at its epoch, as for a log with no
+    date) in the body frame, in gauss, with 2 mG of noise.
     """
     frame = frame or DEFAULT_FRAME
     rng = np.random.default_rng(seed)
@@ -57,6 +59,13 @@ def iter_records(sc, runner, duration_s: float, imu_hz: int = 200, gnss_hz: int 
         phi = math.exp(-every * dt / tau)
         shared = rng.normal(0.0, sb, 3)
         h_acc = math.hypot(sb, gnss_sigma_m)
+    if mag_hz:
+        from navfuse.fusion.magnetic import DEFAULT_YEAR, earth_field
+
+        dec, inc, total_nt, _ = earth_field(frame.lat0_deg, frame.lon0_deg, frame.alt0_m, DEFAULT_YEAR)
+        h = total_nt * 1e-5 * math.cos(inc)  # gauss
+        m_enu = R_ENU_NED @ np.array([h * math.cos(dec), h * math.sin(dec), total_nt * 1e-5 * math.sin(inc)])
+        mag_every = max(imu_hz // mag_hz, 1)
     for k in range(int(duration_s * imu_hz)):
         t = k * dt
         if imu_noise:
@@ -64,6 +73,9 @@ def iter_records(sc, runner, duration_s: float, imu_hz: int = 200, gnss_hz: int 
         else:
             acc, gyr = runner.actualSpecificForce(t), runner.actualAngularVelocity(t)
         yield ImuSample(t, np.asarray(acc), np.asarray(gyr), "sim")
+        if mag_hz and k % mag_every == 0:
+            R = sc.pose(t).rotation().matrix()
+            yield MagSample(t, R.T @ m_enu + rng.normal(0.0, 0.002, 3), "sim")
         if k % every == 0:
             if gnss_shared is not None:
                 shared = phi * shared + rng.normal(0.0, sb * math.sqrt(1.0 - phi * phi), 3)

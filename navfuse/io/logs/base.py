@@ -170,6 +170,8 @@ class _Vehicle:
         self.gpa: dict[int, dict] = {}
         self.acc: dict[int, tuple[float, np.ndarray]] = {}
         self.px4_time_s: Optional[float] = None
+        self.imu_mag = None  # the newest magnetometer values an IMU message carried
+        self.pending: list = []  # more (t, record) from the message just mapped
 
 
 def _record_key(rec) -> str:

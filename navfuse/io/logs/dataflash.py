@@ -35,6 +35,7 @@ from navfuse.types import (
     CameraEvent,
     GimbalAttitude,
     ImuSample,
+    MagSample,
     MissionItem,
     OnboardEstimate,
     Truth,
@@ -224,8 +225,13 @@ def _df_imu(name: str):
         if t is None:
             return None
         gx, gy, gz = (f["GyrX"], f["GyrY"], f["GyrZ"]) if "GyrX" in f else (f["GyroX"], f["GyroY"], f["GyroZ"])
-        return t, ImuSample(t, np.array([f["AccX"], f["AccY"], f["AccZ"]], dtype=float),
-                            np.array([gx, gy, gz], dtype=float), f"DF:{name}")
+        imu = ImuSample(t, np.array([f["AccX"], f["AccY"], f["AccZ"]], dtype=float),
+                        np.array([gx, gy, gz], dtype=float), f"DF:{name}")
+        mag = (f["MagX"], f["MagY"], f["MagZ"]) if "MagX" in f else None
+        if mag is not None and mag != v.imu_mag:  # PX4 sdlog2: the magnetometer rides on IMU, repeated between samples
+            v.imu_mag = mag
+            v.pending.append((t, MagSample(t, np.array(mag, dtype=float), f"DF:{name}.Mag")))
+        return t, imu
     return mapper
 
 
@@ -272,6 +278,15 @@ def _df_gps(name: str):
         return t, _gnss_record(t, f"DF:{name}", lat, lon, f["Alt"], vel, h_acc, v_acc, f.get("Status", 0),
                                f.get("NSats", 0), v, inst, gpa.get("SAcc") or None)
     return mapper
+
+
+def _df_mag(dft, f, v):  # ArduPilot MAG: milligauss, body frame, offsets applied
+    if _df_instance(f) != 0:
+        return None
+    t = _df_t(v, dft, f)
+    if t is None:
+        return None
+    return t, MagSample(t, np.array([f["MagX"], f["MagY"], f["MagZ"]], dtype=float), "DF:MAG")
 
 
 def _df_baro(dft, f, v):
@@ -376,7 +391,7 @@ DF_GNSS_MAPPERS: dict[str, dict[str, DfMapper]] = {
 
 
 DF_OTHER_MAPPERS: dict[str, DfMapper] = {
-    "BARO": _df_baro, "SENS": _df_sens, "ATT": _df_att, "POS": _df_pos, "GPOS": _df_gpos,
+    "BARO": _df_baro, "MAG": _df_mag, "SENS": _df_sens, "ATT": _df_att, "POS": _df_pos, "GPOS": _df_gpos,
     "SIM": _df_sim, "CAM": _df_cam, "CMD": _df_cmd, "MNT": _df_mnt, "TIME": _df_time,
 }
 
@@ -431,3 +446,5 @@ def records(reader, vehicle: _Vehicle) -> Iterator[tuple[float, Any]]:
                 yield out
             else:
                 stats.count_message(name, vehicle.clock.now())
+            while vehicle.pending:  # a second record from the same message (PX4 sdlog2 IMU: the magnetometer)
+                yield vehicle.pending.pop(0)

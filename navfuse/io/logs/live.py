@@ -135,13 +135,9 @@ class LiveReader:
         self._choose(held)
         dec = MavDecoder(vehicle, self.stats, self._sysid, self._compid, self._imu_source, self._gnss_source)
         for fr in held:
-            out = dec.decode(*fr)
-            if out is not None:
-                yield out
+            yield from dec.records_of(*fr)
         for fr in frames:
-            out = dec.decode(*fr)
-            if out is not None:
-                yield out
+            yield from dec.records_of(*fr)
 
 
 def play_tlog(path, url: str, speed: float = 1.0) -> int:

@@ -43,6 +43,7 @@ from navfuse.types import (
     GimbalAttitude,
     GnssFix,
     ImuSample,
+    MagSample,
     MissionItem,
     OnboardEstimate,
     Truth,
@@ -197,8 +198,16 @@ def _m_highres_imu(m, v, a):
     t = _mav_time_us(v, m.time_usec, a)
     if t is None:
         return None
+    _mag_alongside(v, t, (m.xmag, m.ymag, m.zmag), "HIGHRES_IMU")
     return t, ImuSample(t, np.array([m.xacc, m.yacc, m.zacc], dtype=float),
                         np.array([m.xgyro, m.ygyro, m.zgyro], dtype=float), "HIGHRES_IMU")
+
+
+def _mag_alongside(v: _Vehicle, t: float, mag: tuple, name: str) -> None:
+    """The magnetometer fields of an IMU message as a second record, when present (gauss or mG; a still
+    simulator repeats them exactly: each message is a reading)."""
+    if any(mag):
+        v.pending.append((t, MagSample(t, np.array(mag, dtype=float), f"{name}.mag")))
 
 
 def _scaled_imu(name: str, scale: float = 1.0):
@@ -212,6 +221,8 @@ def _scaled_imu(name: str, scale: float = 1.0):
             t = _mav_time_us(v, m.time_usec, a)
         if t is None:
             return None
+        if name != "RAW_IMU":  # RAW_IMU's magnetometer is in raw counts
+            _mag_alongside(v, t, (m.xmag, m.ymag, m.zmag), name)
         return t, ImuSample(t, np.array([m.xacc * k_acc, m.yacc * k_acc, m.zacc * k_acc]),
                             np.array([m.xgyro * k_gyr, m.ygyro * k_gyr, m.zgyro * k_gyr]), name)
     return mapper
@@ -476,6 +487,14 @@ class MavDecoder:
         self.sysid, self.compid, self.imu_name = sysid, compid, imu_source
         self._recent: dict = {}
 
+    def records_of(self, *frame) -> Iterator[tuple[float, Any]]:
+        """``(t, record)`` of one frame (:meth:`decode`): none, one, or more (an IMU's magnetometer too)."""
+        out = self.decode(*frame)
+        if out is not None:
+            yield out
+        while self.vehicle.pending:
+            yield self.vehicle.pending.pop(0)
+
     def decode(self, arrival, sid, cid, msgid, name, msg, payload):
         stats, vehicle = self.stats, self.vehicle
         # Rates on the vehicle's clock: arrival stamps run at another rate
@@ -544,6 +563,4 @@ def records(reader, vehicle: _Vehicle) -> Iterator[tuple[float, Any]]:
     wanted = {ids[n] for n in dec.mappers if n in ids}
     with open(reader.path, "rb") as f:
         for frame in iter_tlog_frames(f, reader.stats, wanted, mavlink, reader.progress):
-            out = dec.decode(*frame)
-            if out is not None:
-                yield out
+            yield from dec.records_of(*frame)

@@ -13,6 +13,8 @@ topic (instance 0 unless chosen)   record
                                    ``s_variance_m_s`` (a sigma, despite its name),
                                    satellites, fix type (MAVLink's numbering),
                                    the jamming/spoofing states
+``vehicle_magnetometer``           ``MagSample`` (gauss, FRD); sensor_combined's
+                                   ``magnetometer_ga`` in older logs
 ``vehicle_air_data``               ``BaroSample`` (``baro_alt_meter``, Pa)
 ``vehicle_attitude``               ``AttitudeRef`` (``q`` = w, x, y, z: FRD to NED)
 ``vehicle_global_position``        ``OnboardEstimate`` (the EKF2's position)
@@ -39,11 +41,11 @@ import numpy as np
 
 from navfuse.geo import R_to_euler_zyx, quat_to_R
 from navfuse.io.logs.base import LogError, _Vehicle
-from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, OnboardEstimate, Truth
+from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, MagSample, OnboardEstimate, Truth
 
 IMU_TOPICS = ("sensor_combined",)
 GNSS_TOPICS = ("vehicle_gps_position", "sensor_gps")
-OTHER_TOPICS = ("vehicle_air_data", "vehicle_attitude", "vehicle_global_position",
+OTHER_TOPICS = ("vehicle_magnetometer", "vehicle_air_data", "vehicle_attitude", "vehicle_global_position",
                 "vehicle_global_position_groundtruth", "vehicle_attitude_groundtruth")
 RELATIVE_TIMESTAMP_INVALID = 0x7FFFFFFF  # PX4's sensor_combined: this sensor gave no sample
 MAX_ACCEL_MPS2, MAX_GYRO_RADPS = 2000.0, 100.0  # far beyond any sensor's range: a damaged row
@@ -138,6 +140,21 @@ def _gnss(d: dict, source: str):
     return d["timestamp"], ok, make
 
 
+def _mag(d: dict, source: str, relative: Optional[str] = None):
+    """Magnetometer rows (gauss, FRD); ``relative`` as for :func:`_baro`."""
+    n = len(d["timestamp"])
+    m = _vec(d, "magnetometer_ga", n)
+    t_us = np.asarray(d["timestamp"], float)
+    ok = np.all(np.isfinite(m) & (np.abs(m) < 100.0), axis=1) & (np.linalg.norm(m, axis=1) > 0)
+    if relative is not None:
+        rel = _col(d, relative, n, 0.0)
+        ok &= rel != RELATIVE_TIMESTAMP_INVALID
+        t_us = t_us + np.where(ok, rel, 0.0)
+        ok &= np.r_[True, np.diff(t_us) != 0]
+    src = f"ULG:{source}"
+    return t_us, ok, lambda t, k: MagSample(t, m[k].copy(), src)
+
+
 def _baro(d: dict, alt_name: str, source: str, relative: Optional[str] = None):
     """Barometer rows; ``relative``: the column of their stamp relative to the row's (sensor_combined's, where
     ``RELATIVE_TIMESTAMP_INVALID`` marks no sample and a sample repeats until the next)."""
@@ -174,6 +191,8 @@ def _position(d: dict, source: str, kind, attitude: Optional[dict]):
     """``kind`` records at ``d``'s rate; with the latest sample of ``attitude`` (a topic) when given."""
     n = len(d["timestamp"])
     lat, lon, alt = _col(d, "lat", n), _col(d, "lon", n), _col(d, "alt", n)
+    if np.all(alt == 0.0):  # PX4's SITL leaves the ground truth's altitude at 0: no height
+        alt = np.full(n, np.nan)
     ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
     rpy_of_row = np.full((n, 3), np.nan)
     if attitude is not None:
@@ -198,6 +217,10 @@ def _streams(reader) -> list:
         out.append((reader.imu_source, *_imu(d, reader.imu_source)))
     if reader.gnss_source and (d := _topic(ulog, reader.gnss_source)) is not None:
         out.append((reader.gnss_source, *_gnss(d, reader.gnss_source)))
+    if (d := _topic(ulog, "vehicle_magnetometer")) is not None:
+        out.append(("vehicle_magnetometer", *_mag(d, "vehicle_magnetometer")))
+    elif reader.imu_source and (d := _topic(ulog, reader.imu_source)) is not None and "magnetometer_ga[0]" in d:
+        out.append((reader.imu_source + ".mag", *_mag(d, reader.imu_source, "magnetometer_timestamp_relative")))
     if (d := _topic(ulog, "vehicle_air_data")) is not None:
         out.append(("vehicle_air_data", *_baro(d, "baro_alt_meter", "vehicle_air_data")))
     elif reader.imu_source and (d := _topic(ulog, reader.imu_source)) is not None and "baro_alt_meter" in d:

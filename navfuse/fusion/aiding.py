@@ -1,0 +1,46 @@
+"""The attitude's own sources in the Navigator: the autopilot's attitude and the magnetometer (a mixin).
+
+Both are fused on the keyframe at their time, between the newest keyframe and
+the newest IMU sample only (no extrapolation): the autopilot's attitude where
+the IMU is too slow (:mod:`navfuse.fusion.attitude_aid`), the magnetometer's
+heading always (:mod:`navfuse.fusion.mag_aid`), and before the start the
+magnetometer gives the alignment its yaw (:class:`navfuse.fusion.align.AlignmentWindow`).
+"""
+from __future__ import annotations
+
+from navfuse.types import AttitudeRef, GnssFix, MagSample
+
+
+class AttitudeSources:
+    """The Navigator's attitude references (uses its graph, its prediction and its events)."""
+
+    def _between_keyframe_and_imu(self, t: float) -> bool:
+        return self.mode == "running" and self._last_imu is not None and self._graph.kf.t <= t <= self._last_imu[0]
+
+    def _on_attitude(self, m: AttitudeRef) -> None:
+        if self._between_keyframe_and_imu(m.t):
+            make = self._aid.take(m)
+            if make is not None:
+                self._measurement_at(m.t, make)
+
+    def _on_mag(self, m: MagSample) -> None:
+        if self.mode != "running":
+            self._aligner.add_mag(m.t, m.field_frd)
+            self._mag.observe_norm(m)
+            return
+        if not self._between_keyframe_and_imu(m.t):
+            return
+        make, innovation, refused = self._mag.take(m, self._estimate(m.t))
+        if innovation is not None:
+            self.innovations.append(innovation)
+        if refused:
+            self._event(m.t, "mag_rejected", refused)
+        if make is not None:
+            self._measurement_at(m.t, make)
+
+    def _place_mag(self, g: GnssFix) -> None:
+        """The Earth's field at the first fix: the declination for the headings and the alignment."""
+        text = self._mag.place(g)
+        if text:
+            self._event(g.t, "magnetic_field", text)
+        self._aligner.declination_rad = self._mag.declination_rad

@@ -1,0 +1,106 @@
+"""The magnetometer in the Navigator: the Earth's field at the flight, heading factors, and the gates.
+
+Once the first fix gives the place (and a receiver time the date), the
+declination is the World Magnetic Model's (:mod:`navfuse.fusion.magnetic`;
+a log without a date takes the newest model at its epoch and says so). Each
+sample, at most one every ``every_s``, becomes a heading: levelled with the
+estimate's roll and pitch, turned by the declination, and fused as a
+Huber-robust factor on the yaw (:func:`~navfuse.fusion.magnetic.yaw_factor`)
+with ``sigma_deg``, after two gates:
+
+* **the field's size**: the Earth's field does not change in flight; a
+  motor's current or steel nearby changes what the sensor reads. A sample whose
+  norm is off the median of the first ``reference_n`` by more than
+  ``field_tolerance`` (relative) is disturbed and left out;
+* **the innovation**: ``nu = wrap(yaw_mag - yaw_pred)``,
+  ``S = P_yaw + sigma^2``, left out above chi-square(1) at ``alpha``. A bias
+  that comes on slowly enough to pass both is held by the Huber kernel.
+
+Each judged sample's NIS goes to innovations.csv (source ``mag``); a run of
+refusals is one event (``mag_rejected``) with its reason.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from navfuse.fusion.config import MagConfig
+from navfuse.fusion.magnetic import DEFAULT_YEAR, decimal_year, earth_field, heading_rad, yaw_factor, yaw_of, yaw_variance
+from navfuse.fusion.smoother import X
+from navfuse.geo import euler_from_R_enu_frd, wrap_pi
+from navfuse.stats import chi2_threshold
+from navfuse.types import GnssFix, MagSample, NavSolution
+
+
+class MagAid:
+    def __init__(self, cfg: MagConfig):
+        self.cfg = cfg
+        self.declination_rad: Optional[float] = None
+        self._norms: list = []
+        self.reference_norm: Optional[float] = None
+        self._t_last = -math.inf
+        self._gate = chi2_threshold(1, cfg.alpha)
+        self._sigma = math.radians(cfg.sigma_deg)
+        self.refusing: Optional[str] = None  # the reason of the run of refusals going on
+        self.counts = {"mag_fused": 0, "mag_disturbed": 0, "mag_rejected": 0}
+
+    def place(self, g: GnssFix) -> Optional[str]:
+        """The declination at the first fix (its date from the receiver's time, or the log's own Unix stamps);
+        the event's text."""
+        if not self.cfg.enabled or self.declination_rad is not None:
+            return None
+        unix = g.gps_time_s if g.gps_time_s and g.gps_time_s > 1e9 else (g.t if g.t > 1e9 else None)
+        year = decimal_year(unix) if unix is not None else DEFAULT_YEAR
+        d, i, f, model = earth_field(g.lat_deg, g.lon_deg, g.alt_m, year)
+        self.declination_rad = d
+        when = f"{year:.2f}" if unix is not None else f"{year:.2f} (the log gives no date)"
+        return (f"magnetic declination {math.degrees(d):+.2f} deg, inclination {math.degrees(i):.1f} deg, "
+                f"{f:.0f} nT ({model} at {g.lat_deg:.4f}, {g.lon_deg:.4f}, {when})")
+
+    def observe_norm(self, m: MagSample) -> None:
+        """The field's size: the median of the first ``reference_n`` samples is the undisturbed one."""
+        if self.reference_norm is None:
+            self._norms.append(float(np.linalg.norm(m.field_frd)))
+            if len(self._norms) >= self.cfg.reference_n:
+                self.reference_norm = float(np.median(self._norms))
+
+    def disturbed(self, m: MagSample) -> bool:
+        if self.reference_norm is None or not self.reference_norm > 0:
+            return False
+        return abs(float(np.linalg.norm(m.field_frd)) / self.reference_norm - 1.0) > self.cfg.field_tolerance
+
+    def take(self, m: MagSample, pred: Optional[NavSolution]) -> tuple[Optional[Callable[[int], list]],
+                                                                        Optional[tuple], Optional[str]]:
+        """``(make_factors or None, innovation (t, source, NIS, dof, used) or None, event text or None)``."""
+        self.observe_norm(m)
+        if (pred is None or self.declination_rad is None or not self.cfg.enabled
+                or m.t < self._t_last + self.cfg.every_s or not np.all(np.isfinite(m.field_frd))):
+            return None, None, None
+        self._t_last = m.t
+        if self.disturbed(m):
+            self.counts["mag_disturbed"] += 1
+            return None, None, self._refuse(m.t, f"the field's size is off its undisturbed "
+                                                 f"{self.reference_norm:.3g} by more than "
+                                                 f"{self.cfg.field_tolerance:.0%}")
+        roll, pitch, _ = euler_from_R_enu_frd(pred.R_enu_body)
+        yaw_m = heading_rad(m.field_frd, roll, pitch, self.declination_rad)
+        nu = float(wrap_pi(yaw_m - yaw_of(pred.R_enu_body)))
+        S = yaw_variance(pred.R_enu_body, pred.covariance[0:3, 0:3]) + self._sigma ** 2
+        nis = nu * nu / S
+        used = nis <= self._gate
+        innovation = (m.t, "mag", nis, 1, used)
+        if not used:
+            self.counts["mag_rejected"] += 1
+            return None, innovation, self._refuse(m.t, f"the heading is {math.degrees(nu):+.0f} deg off the "
+                                                       f"estimate's (NIS {nis:.0f})")
+        self.refusing = None
+        self.counts["mag_fused"] += 1
+        return (lambda k: [yaw_factor(X(k), yaw_m, self._sigma, self.cfg.huber_k)]), innovation, None
+
+    def _refuse(self, t: float, why: str) -> Optional[str]:
+        """The event's text for the first refusal of a run."""
+        first = self.refusing is None
+        self.refusing = why
+        return f"magnetometer left out from {t:.1f} s: {why}" if first else None

@@ -1,0 +1,87 @@
+"""The magnetometer: the World Magnetic Model, the heading's maths, the start from stillness, the gate."""
+import math
+
+import gtsam
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scenario import FRAME, circle_records
+
+from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.magnetic import earth_field, heading_rad, yaw_jacobian, yaw_of
+from navfuse.fusion.navigator import Navigator
+from navfuse.geo import R_enu_frd_from_euler, euler_zyx_to_R
+from navfuse.gnss.attacks import apply_attacks, parse_spec
+
+
+def test_wmm_known_values():
+    """NOAA's calculator (WMM2020, 2024.2, Zurich, sea level): declination +3.4 deg, inclination 63.5 deg,
+    48 300 nT; WMM2015 at Purdue in mid-2015: declination -4.1 deg, inclination 68 deg."""
+    d, i, f, model = earth_field(47.3977, 8.5456, 0.0, 2024.2)
+    assert model == "WMM_2020" and math.degrees(d) == pytest.approx(3.43, abs=0.1)
+    assert math.degrees(i) == pytest.approx(63.5, abs=0.3) and f == pytest.approx(48300, rel=0.01)
+    d, i, _, model = earth_field(40.466, -86.970, 200.0, 2015.44)
+    assert model == "WMM_2015v2" and math.degrees(d) == pytest.approx(-4.1, abs=0.2)
+    assert math.degrees(i) == pytest.approx(68.2, abs=0.3)
+
+
+angles = st.floats(-1.2, 1.2)
+
+
+@settings(max_examples=50, deadline=None)
+@given(roll=angles, pitch=angles, yaw=st.floats(-3.1, 3.1), dec=st.floats(-0.4, 0.4), inc=st.floats(-1.3, 1.3))
+def test_heading_of_a_field_in_the_body_frame_is_the_yaw(roll, pitch, yaw, dec, inc):
+    m_ned = np.array([math.cos(inc) * math.cos(dec), math.cos(inc) * math.sin(dec), math.sin(inc)])
+    m_frd = euler_zyx_to_R(roll, pitch, yaw).T @ m_ned
+    err = heading_rad(m_frd, roll, pitch, dec) - yaw
+    assert abs(math.atan2(math.sin(err), math.cos(err))) < 1e-9
+
+
+@settings(max_examples=30, deadline=None)
+@given(roll=angles, pitch=angles, yaw=st.floats(-3.1, 3.1))
+def test_yaw_jacobian_matches_differences(roll, pitch, yaw):
+    R = R_enu_frd_from_euler(roll, pitch, yaw)
+    assert yaw_of(R) == pytest.approx(yaw, abs=1e-9)
+    J = yaw_jacobian(R)
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = 1e-6
+        num = (yaw_of(R @ gtsam.Rot3.Expmap(d).matrix()) - yaw_of(R @ gtsam.Rot3.Expmap(-d).matrix())) / 2e-6
+        assert J[i] == pytest.approx(num, abs=1e-5)
+
+
+def _still_run(attacks=(), cfg=None, duration_s=60.0):
+    """A still vehicle (yaw 57 deg) with GNSS and a 10 Hz magnetometer: first output time, yaw errors (deg)."""
+    recs, sc = circle_records(duration_s=duration_s, imu_hz=100, static=True, mag_hz=10, seed=2)
+    recs = list(apply_attacks(recs, [parse_spec(a) for a in attacks], t0=0.0))
+    nav = Navigator(cfg or NavigatorConfig(), frame=FRAME)
+    t_first, errs = None, []
+    for r in recs:
+        for sol in nav.step(r):
+            t_first = sol.t if t_first is None else t_first
+            if int(round(sol.t * 100)) % 10 == 0:
+                d = yaw_of(sol.R_enu_body) - yaw_of(sc.pose(sol.t).rotation().matrix())
+                errs.append((sol.t, math.degrees(math.atan2(math.sin(d), math.cos(d)))))
+    nav.finish()
+    return t_first, np.array(errs), nav
+
+
+def test_still_start_from_the_magnetometer():
+    """Still, so no motion to align on: the magnetometer's heading starts the estimator at once, the yaw held."""
+    t_first, errs, nav = _still_run()
+    assert t_first is not None and t_first <= 3.0
+    assert any(e["kind"] == "initialised" and "_mag" in e["detail"] for e in nav.events)
+    assert np.sqrt(np.mean(errs[:, 1] ** 2)) < 1.0
+
+
+def test_a_disturbed_magnetometer_is_gated():
+    """A 30 deg heading bias for 20 s: refused by the innovation gate (yaw error <= 5 deg); with the gate
+    opened the Huber factor alone lets it pull the yaw further (the defect the gate answers)."""
+    _, errs, nav = _still_run(["magbias:start=20,dur=20,deg=30"])
+    assert np.abs(errs[:, 1]).max() <= 5.0
+    assert any(e["kind"] == "mag_rejected" for e in nav.events)
+    open_gate = NavigatorConfig()
+    open_gate.mag.alpha = 1e-300
+    _, errs_open, _ = _still_run(["magbias:start=20,dur=20,deg=30"], open_gate)
+    assert np.abs(errs_open[:, 1]).max() > 10.0
