@@ -76,11 +76,16 @@ def test_still_start_from_the_magnetometer():
 
 
 def test_a_disturbed_magnetometer_is_gated():
-    """A 30 deg heading bias for 20 s: refused by the innovation gate (yaw error <= 5 deg); with the gate
-    opened the Huber factor alone lets it pull the yaw further (the defect the gate answers)."""
+    """A 30 deg heading bias for 20 s: its step caught by the innovation gate and held as an offset until it
+    ends (yaw error <= 5 deg); with the gate opened the Huber factor alone lets it pull the yaw further (the
+    defect the gate answers)."""
     _, errs, nav = _still_run(["magbias:start=20,dur=20,deg=30"])
     assert np.abs(errs[:, 1]).max() <= 5.0
-    assert any(e["kind"] == "mag_rejected" for e in nav.events)
+    offsets = [e for e in nav.events if e["kind"] == "mag_offset"]
+    assert len(offsets) == 2 and "dropped" in offsets[1]["detail"]
+    step = float(offsets[0]["detail"].split("stepped ")[1].split(" deg")[0])
+    assert abs(step - 30.0) <= 3.0  # the disturbance, within one heading's sigma
+    assert 20.0 <= offsets[0]["t"] <= 21.0 and 40.0 <= offsets[1]["t"] <= 41.5
     open_gate = NavigatorConfig()
     open_gate.mag.alpha = 1e-300
     _, errs_open, _ = _still_run(["magbias:start=20,dur=20,deg=30"], open_gate)

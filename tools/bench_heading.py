@@ -85,16 +85,18 @@ def main(argv=None) -> int:
                 continue
             seen.add(log.name)
             entry = {"log": log.name, "runs": []}
-            try:
-                for mag in (True, False):
+            for mag in (True, False):
+                try:
                     entry["runs"].append(one(str(log), Path(tmp) / f"{log.stem}_{mag}", mag))
+                except LogError as e:
+                    entry["runs"].append({"mag": mag, "refused": e.problem})
+            if "refused" not in entry["runs"][0]:
                 run = load_run(Path(tmp) / f"{log.stem}_True")
                 t_log0 = next(iter(LogReader(str(log)))).t
                 start = max(float(run.online.t[0]) + 5.0, _event_t(run, "origin") + 10.0) - t_log0
-                spec = f"magbias:start={start:.1f},dur=20,deg=30"
-                entry["runs"].append(one(str(log), Path(tmp) / f"{log.stem}_bias", True, spec))
-            except (LogError, StopIteration, RuntimeError) as e:
-                entry["refused"] = str(e).splitlines()[0][:200]
+                if float(run.online.t[-1]) - t_log0 >= start + 20.0:
+                    spec = f"magbias:start={start:.1f},dur=20,deg=30"
+                    entry["runs"].append(one(str(log), Path(tmp) / f"{log.stem}_bias", True, spec))
             print(json.dumps(entry))
             results.append(entry)
     if a.json:

@@ -30,11 +30,11 @@ class AttitudeSources:
             return
         if not self._between_keyframe_and_imu(m.t):
             return
-        make, innovation, refused = self._mag.take(m, self._estimate(m.t))
+        make, innovation, event = self._mag.take(m, self._estimate(m.t))
         if innovation is not None:
             self.innovations.append(innovation)
-        if refused:
-            self._event(m.t, "mag_rejected", refused)
+        if event:
+            self._event(m.t, *event)
         if make is not None:
             self._measurement_at(m.t, make)
 

@@ -16,6 +16,13 @@ with ``sigma_deg``, after two gates:
   ``S = P_yaw + sigma^2``, left out above chi-square(1) at ``alpha``. A bias
   that comes on slowly enough to pass both is held by the Huber kernel.
 
+A heading that *steps* out of the gate from one sample to the next while the
+last was fused is a disturbance switched on (a payload, a motor's current):
+the estimator's yaw cannot jump. The step is held as an offset and the
+headings go on being fused less it (their changes still hold the yaw, which
+in a hover nothing else does); when the heading comes back inside the gate
+without the offset, it is over (``mag_offset`` events).
+
 Each judged sample's NIS goes to innovations.csv (source ``mag``); a run of
 refusals is one event (``mag_rejected``) with its reason.
 """
@@ -44,6 +51,8 @@ class MagAid:
         self._gate = chi2_threshold(1, cfg.alpha)
         self._sigma = math.radians(cfg.sigma_deg)
         self.refusing: Optional[str] = None  # the reason of the run of refusals going on
+        self.offset_rad: Optional[float] = None  # a disturbance's step, held while it lasts
+        self._last_fused = False
         self.counts = {"mag_fused": 0, "mag_disturbed": 0, "mag_rejected": 0}
 
     def place(self, g: GnssFix) -> Optional[str]:
@@ -72,8 +81,9 @@ class MagAid:
         return abs(float(np.linalg.norm(m.field_frd)) / self.reference_norm - 1.0) > self.cfg.field_tolerance
 
     def take(self, m: MagSample, pred: Optional[NavSolution]) -> tuple[Optional[Callable[[int], list]],
-                                                                        Optional[tuple], Optional[str]]:
-        """``(make_factors or None, innovation (t, source, NIS, dof, used) or None, event text or None)``."""
+                                                                        Optional[tuple], Optional[tuple]]:
+        """``(make_factors or None, innovation (t, source, NIS, dof, used) or None, (event kind, text) or
+        None)``."""
         self.observe_norm(m)
         if (pred is None or self.declination_rad is None or not self.cfg.enabled
                 or m.t < self._t_last + self.cfg.every_s or not np.all(np.isfinite(m.field_frd))):
@@ -81,26 +91,40 @@ class MagAid:
         self._t_last = m.t
         if self.disturbed(m):
             self.counts["mag_disturbed"] += 1
+            self._last_fused = False
             return None, None, self._refuse(m.t, f"the field's size is off its undisturbed "
                                                  f"{self.reference_norm:.3g} by more than "
                                                  f"{self.cfg.field_tolerance:.0%}")
         roll, pitch, _ = euler_from_R_enu_frd(pred.R_enu_body)
         yaw_m = heading_rad(m.field_frd, roll, pitch, self.declination_rad)
-        nu = float(wrap_pi(yaw_m - yaw_of(pred.R_enu_body)))
+        nu_raw = float(wrap_pi(yaw_m - yaw_of(pred.R_enu_body)))
         S = yaw_variance(pred.R_enu_body, pred.covariance[0:3, 0:3]) + self._sigma ** 2
+        event = None
+        if self.offset_rad is not None and nu_raw * nu_raw / S <= self._gate:
+            event = ("mag_offset", f"magnetometer heading back within the gate at {m.t:.1f} s: its "
+                                   f"{math.degrees(self.offset_rad):+.0f} deg offset dropped")
+            self.offset_rad = None
+        nu = nu_raw if self.offset_rad is None else float(wrap_pi(nu_raw - self.offset_rad))
         nis = nu * nu / S
         used = nis <= self._gate
         innovation = (m.t, "mag", nis, 1, used)
         if not used:
             self.counts["mag_rejected"] += 1
+            if self._last_fused and self.offset_rad is None:
+                self.offset_rad, self._last_fused = nu_raw, False
+                return None, innovation, ("mag_offset", f"magnetometer heading stepped {math.degrees(nu_raw):+.0f} "
+                                                        f"deg at {m.t:.1f} s (NIS {nis:.0f}): a disturbance, held "
+                                                        f"as an offset while it lasts")
+            self._last_fused = False
             return None, innovation, self._refuse(m.t, f"the heading is {math.degrees(nu):+.0f} deg off the "
                                                        f"estimate's (NIS {nis:.0f})")
-        self.refusing = None
+        self.refusing, self._last_fused = None, True
         self.counts["mag_fused"] += 1
-        return (lambda k: [yaw_factor(X(k), yaw_m, self._sigma, self.cfg.huber_k)]), innovation, None
+        yaw_fused = yaw_m if self.offset_rad is None else float(wrap_pi(yaw_m - self.offset_rad))
+        return (lambda k: [yaw_factor(X(k), yaw_fused, self._sigma, self.cfg.huber_k)]), innovation, event
 
-    def _refuse(self, t: float, why: str) -> Optional[str]:
-        """The event's text for the first refusal of a run."""
+    def _refuse(self, t: float, why: str) -> Optional[tuple]:
+        """The event of the first refusal of a run."""
         first = self.refusing is None
         self.refusing = why
-        return f"magnetometer left out from {t:.1f} s: {why}" if first else None
+        return ("mag_rejected", f"magnetometer left out from {t:.1f} s: {why}") if first else None
