@@ -140,33 +140,33 @@ def _gnss(d: dict, source: str):
     return d["timestamp"], ok, make
 
 
-def _mag(d: dict, source: str, relative: Optional[str] = None):
-    """Magnetometer rows (gauss, FRD); ``relative`` as for :func:`_baro`."""
-    n = len(d["timestamp"])
-    m = _vec(d, "magnetometer_ga", n)
+def _stamped(d: dict, ok: np.ndarray, relative: Optional[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_us, ok)`` of a sensor's rows; ``relative``: the column of their stamp relative to the row's
+    (sensor_combined's, where ``RELATIVE_TIMESTAMP_INVALID`` marks no sample and a sample repeats until the
+    next: only its first row is kept)."""
     t_us = np.asarray(d["timestamp"], float)
-    ok = np.all(np.isfinite(m) & (np.abs(m) < 100.0), axis=1) & (np.linalg.norm(m, axis=1) > 0)
-    if relative is not None:
-        rel = _col(d, relative, n, 0.0)
-        ok &= rel != RELATIVE_TIMESTAMP_INVALID
-        t_us = t_us + np.where(ok, rel, 0.0)
-        ok &= np.r_[True, np.diff(t_us) != 0]
+    if relative is None:
+        return t_us, ok
+    rel = _col(d, relative, len(t_us), 0.0)
+    ok = ok & (rel != RELATIVE_TIMESTAMP_INVALID)
+    t_us = t_us + np.where(ok, rel, 0.0)
+    return t_us, ok & np.r_[True, np.diff(t_us) != 0]
+
+
+def _mag(d: dict, source: str, relative: Optional[str] = None):
+    """Magnetometer rows (gauss, FRD)."""
+    m = _vec(d, "magnetometer_ga", len(d["timestamp"]))
+    t_us, ok = _stamped(d, np.all(np.isfinite(m) & (np.abs(m) < 100.0), axis=1) & (np.linalg.norm(m, axis=1) > 0),
+                        relative)
     src = f"ULG:{source}"
     return t_us, ok, lambda t, k: MagSample(t, m[k].copy(), src)
 
 
 def _baro(d: dict, alt_name: str, source: str, relative: Optional[str] = None):
-    """Barometer rows; ``relative``: the column of their stamp relative to the row's (sensor_combined's, where
-    ``RELATIVE_TIMESTAMP_INVALID`` marks no sample and a sample repeats until the next)."""
+    """Barometer rows (the autopilot's altitude, m; the pressure, Pa, where logged)."""
     n = len(d["timestamp"])
     alt, press = _col(d, alt_name, n), _col(d, "baro_pressure_pa", n)
-    t_us = np.asarray(d["timestamp"], float)
-    ok = np.isfinite(alt) & (np.abs(alt) < 1e5)
-    if relative is not None:
-        rel = _col(d, relative, n, 0.0)
-        ok &= rel != RELATIVE_TIMESTAMP_INVALID
-        t_us = t_us + np.where(ok, rel, 0.0)
-        ok &= np.r_[True, np.diff(t_us) != 0]
+    t_us, ok = _stamped(d, np.isfinite(alt) & (np.abs(alt) < 1e5), relative)
     src = f"ULG:{source}"
     return t_us, ok, lambda t, k: BaroSample(t, float(alt[k]), float(press[k]) if press[k] > 0 else None, src)
 
