@@ -2,8 +2,10 @@
 
 Both are fused on the keyframe at their time, between the newest keyframe and
 the newest IMU sample only (no extrapolation): the autopilot's attitude where
-the IMU is too slow (:mod:`navfuse.fusion.attitude_aid`), the magnetometer's
-heading always (:mod:`navfuse.fusion.mag_aid`), and before the start the
+the IMU is too slow (:mod:`navfuse.fusion.attitude_aid`), else the magnetometer's
+heading (:mod:`navfuse.fusion.mag_aid`: the autopilot's yaw has its magnetometer
+in it already, and the two disagree where the autopilot corrected its compass
+for the motors' current), and before the start the
 magnetometer gives the alignment its yaw (:class:`navfuse.fusion.align.AlignmentWindow`).
 """
 from __future__ import annotations
@@ -28,8 +30,8 @@ class AttitudeSources:
             self._aligner.add_mag(m.t, m.field_frd)
             self._mag.observe_norm(m)
             return
-        if not self._between_keyframe_and_imu(m.t):
-            return
+        if not self._between_keyframe_and_imu(m.t) or self._aid.on:
+            return  # aided by the autopilot's attitude, whose yaw has the magnetometer in it already
         make, innovation, event = self._mag.take(m, self._estimate(m.t))
         if innovation is not None:
             self.innovations.append(innovation)

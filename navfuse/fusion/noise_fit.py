@@ -24,6 +24,13 @@ in the data), quantisation, timestamps. Two estimates, both from the log at hand
   the horizons with at least ``min_samples`` wins (the covariance must cover
   every horizon), bounded to ``[1, k_max]``: never below the data sheet.
 
+No probe starts while the vehicle is at rest (the newest samples still,
+:func:`navfuse.fusion.imu.static_window`): standing on the ground the dead
+reckoning is exact whatever the noise, and those probes would hold the scale
+at 1 into the flight (measured on the SITL tlog once the magnetometer starts
+the estimator on the ground: x6 at 78 s against x145 started in flight, and a
+denial's 3-sigma coverage 0.53).
+
 The probe ignores the keyframe's bias uncertainty, so its ``S`` is smaller than
 the smoother's for the same noise and the fitted ``k`` errs large: honest
 rather than tight.
@@ -38,7 +45,7 @@ from typing import Optional
 import gtsam
 import numpy as np
 
-from navfuse.fusion.imu import ImuNoise, imu_rate_hz, preint_params
+from navfuse.fusion.imu import ImuNoise, imu_rate_hz, preint_params, static_window
 from navfuse.fusion.propagation import snapshot_of, split_covariance
 from navfuse.stats import fit_variance_scale
 
@@ -182,6 +189,7 @@ class NoiseFit:
         self._probes = DeadReckoningProbes(tuple(cfg.horizons_s), cfg.every_s, cfg.min_samples,
                                            cfg.k_max)
         self._probe_params = None
+        self._recent: deque = deque(maxlen=50)  # the newest IMU samples (accel, gyro)
         self._started = False
         self.figures: dict = {"variance_scale": 1.0}
 
@@ -212,8 +220,15 @@ class NoiseFit:
                 f"(configured {self.configured.accel_noise_mps2_rthz:.3g}, {self.configured.gyro_noise_radps_rthz:.3g})")
 
     def integrate(self, dt: float, accel_mps2: np.ndarray, gyro_radps: np.ndarray) -> None:
+        self._recent.append((accel_mps2, gyro_radps))
         if dt > 0 and self._probes.running:
             self._probes.integrate(dt, accel_mps2, gyro_radps)
+
+    @property
+    def still(self) -> bool:
+        """The newest samples are a vehicle at rest (:func:`navfuse.fusion.imu.static_window`)."""
+        return len(self._recent) >= 5 and static_window(np.array([r[0] for r in self._recent]),
+                                                        np.array([r[1] for r in self._recent]))
 
     def abandon(self) -> None:
         self._probes.abandon()
@@ -234,7 +249,8 @@ class NoiseFit:
         added = self._probes.score(t, p_enu, sigma_h_m)
         if self._probe_params is None:
             self._probe_params = preint_params(self.base, lat_deg=prop.lat_deg)
-        self._probes.start(t, kf.state, kf.bias, kf.P, self._probe_params)
+        if not self.still:  # at rest the dead reckoning is exact whatever the noise: no probe of flight
+            self._probes.start(t, kf.state, kf.bias, kf.P, self._probe_params)
         k = self._probes.variance_scale() if added else None
         if k is None or max(k / self.k, self.k / k) < self.cfg.apply_ratio:
             return None

@@ -17,6 +17,7 @@ from typing import Iterator, Optional
 import numpy as np
 
 from navfuse.geo import R_ENU_NED, LocalFrame, euler_zyx_to_R
+from navfuse.fusion.magnetic import DEFAULT_YEAR, earth_field
 from navfuse.types import GnssFix, ImuSample, MagSample
 
 DEFAULT_FRAME = LocalFrame(47.0, 8.0, 500.0)
@@ -60,8 +61,6 @@ def iter_records(sc, runner, duration_s: float, imu_hz: int = 200, gnss_hz: int 
         shared = rng.normal(0.0, sb, 3)
         h_acc = math.hypot(sb, gnss_sigma_m)
     if mag_hz:
-        from navfuse.fusion.magnetic import DEFAULT_YEAR, earth_field
-
         dec, inc, total_nt, _ = earth_field(frame.lat0_deg, frame.lon0_deg, frame.alt0_m, DEFAULT_YEAR)
         h = total_nt * 1e-5 * math.cos(inc)  # gauss
         m_enu = R_ENU_NED @ np.array([h * math.cos(dec), h * math.sin(dec), total_nt * 1e-5 * math.sin(inc)])
