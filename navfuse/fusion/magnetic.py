@@ -25,7 +25,7 @@ from functools import lru_cache
 import gtsam
 import numpy as np
 
-from navfuse.geo import R_NED_ENU, rot_x, rot_y, wrap_pi
+from navfuse.geo import R_NED_ENU, euler_from_R_enu_frd, rot_x, rot_y, wrap_pi
 
 # (first year, pygeomag's coefficient file): the newest model whose epoch began before the date
 WMM_MODELS = ((2025.0, "wmm/WMM_2025.COF"), (2020.0, "wmm/WMM_2020.COF"), (2015.0, "wmm/WMM_2015v2.COF"),
@@ -63,8 +63,7 @@ def heading_rad(m_frd: np.ndarray, roll_rad: float, pitch_rad: float, declinatio
 
 
 def yaw_of(R_enu_frd: np.ndarray) -> float:
-    R = R_NED_ENU @ np.asarray(R_enu_frd, float)
-    return math.atan2(R[1, 0], R[0, 0])
+    return euler_from_R_enu_frd(R_enu_frd)[2]
 
 
 def yaw_jacobian(R_enu_frd: np.ndarray) -> np.ndarray:
