@@ -246,6 +246,13 @@ def rot_z(angle_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def rot_axis(axis, angle_rad: float) -> np.ndarray:
+    """Rodrigues: the rotation by ``angle_rad`` about the unit vector ``axis`` (right-handed),
+    ``I + sin(a) K + (1 - cos(a)) K^2`` with ``K = skew(axis)``."""
+    K = skew(np.asarray(axis, float) / np.linalg.norm(axis))
+    return np.eye(3) + math.sin(angle_rad) * K + (1.0 - math.cos(angle_rad)) * (K @ K)
+
+
 def euler_zyx_to_R(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     """MAVLink Euler angles to ``R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll)``."""
     return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)

@@ -11,7 +11,9 @@ from scenario import FRAME, circle_records
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.magnetic import earth_field, heading_rad, yaw_jacobian, yaw_of
 from navfuse.fusion.navigator import Navigator
-from navfuse.geo import R_enu_frd_from_euler, euler_zyx_to_R
+from navfuse.fusion.mag_aid import _mean_angle
+from navfuse.geo import R_enu_frd_from_euler, euler_zyx_to_R, rot_axis, rot_z
+from navfuse.types import ImuSample, MagSample
 from navfuse.gnss.attacks import apply_attacks, parse_spec
 
 
@@ -84,9 +86,52 @@ def test_a_disturbed_magnetometer_is_gated():
     offsets = [e for e in nav.events if e["kind"] == "mag_offset"]
     assert len(offsets) == 2 and "dropped" in offsets[1]["detail"]
     step = float(offsets[0]["detail"].split("stepped ")[1].split(" deg")[0])
-    assert abs(step - 30.0) <= 3.0  # the disturbance, within one heading's sigma
-    assert 20.0 <= offsets[0]["t"] <= 21.0 and 40.0 <= offsets[1]["t"] <= 41.5
+    onset = float(offsets[0]["detail"].split(" deg at ")[1].split(" s")[0])
+    assert abs(step - 30.0) <= 2.0  # the disturbance, measured over four headings
+    assert 20.0 <= onset <= 21.0 and offsets[0]["t"] <= onset + 2.0 and 40.0 <= offsets[1]["t"] <= 41.5
     open_gate = NavigatorConfig()
     open_gate.mag.alpha = 1e-300
     _, errs_open, _ = _still_run(["magbias:start=20,dur=20,deg=30"], open_gate)
     assert np.abs(errs_open[:, 1]).max() > 10.0
+
+
+def test_a_one_heading_glitch_is_a_transient_not_a_step():
+    """One disturbed heading (0.5 s of a 30 deg bias between two 2 Hz headings): measured over the next
+    four it is no step, so no offset is held and the headings are fused again."""
+    _, errs, nav = _still_run(["magbias:start=20.2,dur=0.3,deg=30"])
+    offsets = [e for e in nav.events if e["kind"] == "mag_offset"]
+    assert len(offsets) == 1 and "transient" in offsets[0]["detail"]
+    assert np.abs(errs[:, 1]).max() <= 2.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(roll=angles, pitch=angles, yaw=st.floats(-3.1, 3.1), deg=st.floats(-60, 60))
+def test_magbias_is_a_heading_bias_at_any_tilt(roll, pitch, yaw, deg):
+    """The fault turns the field about the vertical the accelerometer senses: levelled with the true roll
+    and pitch, the heading reads ``deg`` more at any attitude (a turn about the body's z would not, tilted
+    in a field 68 deg steep)."""
+    R_ned_frd = euler_zyx_to_R(roll, pitch, yaw)
+    inc = math.radians(68.0)
+    m_frd = R_ned_frd.T @ np.array([math.cos(inc), 0.0, math.sin(inc)])
+    imu = [ImuSample(t=0.01 * k, accel_mps2=R_ned_frd.T @ np.array([0.0, 0.0, -9.81]), gyro_radps=np.zeros(3))
+           for k in range(300)]
+    recs = imu + [MagSample(t=3.0, field_frd=m_frd)]
+    out = list(apply_attacks(recs, [parse_spec(f"magbias:start=0,dur=10,deg={deg}")], t0=0.0))[-1]
+    err = heading_rad(out.field_frd, roll, pitch, 0.0) - yaw - math.radians(deg)
+    assert abs(math.atan2(math.sin(err), math.cos(err))) < 1e-3
+
+
+@given(axis=st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(lambda v: np.linalg.norm(v) > 0.1),
+       a=st.floats(-3.1, 3.1))
+def test_rot_axis_is_a_rotation_about_its_axis(axis, a):
+    R = rot_axis(axis, a)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.linalg.det(R) == pytest.approx(1.0)
+    assert np.allclose(R @ np.asarray(axis), axis, atol=1e-12)
+    assert np.allclose(rot_axis([0, 0, 2.0], a), rot_z(a), atol=1e-12)
+
+
+@given(c=st.floats(-3.1, 3.1), spread=st.floats(0.0, 0.5))
+def test_mean_angle_across_the_wrap(c, spread):
+    """The circular mean of angles symmetric about ``c`` is ``c``, also where they straddle +-pi."""
+    got = _mean_angle([c - spread, c, c + spread])
+    assert abs(math.atan2(math.sin(got - c), math.cos(got - c))) < 1e-9

@@ -132,6 +132,7 @@ class MagConfig:
     alpha: float = 1e-3  # the innovation gate's false-alarm probability
     reference_n: int = 20  # samples whose median norm is the undisturbed field's size
     field_tolerance: float = 0.15  # relative change of the norm that marks a disturbance
+    step_n: int = 4  # fused headings whose mean innovation a disturbance's step is measured from
     align_yaw_sigma_deg: float = 5.0  # the yaw of a start from stillness and the magnetometer
 
 

@@ -18,10 +18,17 @@ with ``sigma_deg``, after two gates:
 
 A heading that *steps* out of the gate from one sample to the next while the
 last was fused is a disturbance switched on (a payload, a motor's current):
-the estimator's yaw cannot jump. The step is held as an offset and the
-headings go on being fused less it (their changes still hold the yaw, which
-in a hover nothing else does); when the heading comes back inside the gate
-without the offset, it is over (``mag_offset`` events).
+the estimator's yaw cannot jump. The step is measured, none fused, over the
+next ``step_n`` headings as the innovations' change,
+``mean(nu after) - mean(nu of the last step_n fused before)``: what the
+magnetometer and the estimate already disagreed by is the estimate's error
+and the sensor's own slow wander (several degrees over seconds on a real
+multirotor), not the disturbance, and one sample on either side would add
+its noise to every heading fused after. A measured step inside the gate was
+a transient; otherwise it is held as an offset and the headings go on being
+fused less it (their changes still hold the yaw, which in a hover nothing
+else does). It is over when a heading fits better without the offset than
+with it and passes the gate without it (``mag_offset`` events).
 
 Each judged sample's NIS goes to innovations.csv (source ``mag``); a run of
 refusals is one event (``mag_rejected``) with its reason.
@@ -29,6 +36,7 @@ refusals is one event (``mag_rejected``) with its reason.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Callable, Optional
 
 import numpy as np
@@ -53,6 +61,9 @@ class MagAid:
         self.refusing: Optional[str] = None  # the reason of the run of refusals going on
         self.offset_rad: Optional[float] = None  # a disturbance's step, held while it lasts
         self._last_fused = False
+        self._before: deque = deque(maxlen=cfg.step_n)  # the last fused innovations, with no offset held
+        self._after: Optional[list] = None  # the innovations since a step, while it is measured
+        self._t_step = math.nan
         self.counts = {"mag_fused": 0, "mag_disturbed": 0, "mag_rejected": 0}
 
     def place(self, g: GnssFix) -> Optional[str]:
@@ -99,32 +110,61 @@ class MagAid:
         yaw_m = heading_rad(m.field_frd, roll, pitch, self.declination_rad)
         nu_raw = float(wrap_pi(yaw_m - yaw_of(pred.R_enu_body)))
         S = yaw_variance(pred.R_enu_body, pred.covariance[0:3, 0:3]) + self._sigma ** 2
+        if self._after is not None:
+            return None, (m.t, "mag", nu_raw * nu_raw / S, 1, False), self._measure_step(m.t, nu_raw, S)
         event = None
-        if self.offset_rad is not None and nu_raw * nu_raw / S <= self._gate:
-            event = ("mag_offset", f"magnetometer heading back within the gate at {m.t:.1f} s: its "
-                                   f"{math.degrees(self.offset_rad):+.0f} deg offset dropped")
-            self.offset_rad = None
+        if self.offset_rad is not None:
+            nis_0, nis_off = nu_raw * nu_raw / S, float(wrap_pi(nu_raw - self.offset_rad)) ** 2 / S
+            if nis_0 < nis_off and nis_0 <= self._gate:
+                event = ("mag_offset", f"magnetometer heading back at {m.t:.1f} s (NIS {nis_0:.1f} without the "
+                                       f"offset, {nis_off:.0f} with it): its {math.degrees(self.offset_rad):+.0f} "
+                                       f"deg offset dropped")
+                self.offset_rad = None
         nu = nu_raw if self.offset_rad is None else float(wrap_pi(nu_raw - self.offset_rad))
         nis = nu * nu / S
         used = nis <= self._gate
         innovation = (m.t, "mag", nis, 1, used)
         if not used:
             self.counts["mag_rejected"] += 1
-            if self._last_fused and self.offset_rad is None:
-                self.offset_rad, self._last_fused = nu_raw, False
-                return None, innovation, ("mag_offset", f"magnetometer heading stepped {math.degrees(nu_raw):+.0f} "
-                                                        f"deg at {m.t:.1f} s (NIS {nis:.0f}): a disturbance, held "
-                                                        f"as an offset while it lasts")
+            if self._last_fused and self.offset_rad is None and self._before:
+                self._after, self._t_step, self._last_fused = [nu_raw], m.t, False
+                return None, innovation, None
             self._last_fused = False
             return None, innovation, self._refuse(m.t, f"the heading is {math.degrees(nu):+.0f} deg off the "
                                                        f"estimate's (NIS {nis:.0f})")
         self.refusing, self._last_fused = None, True
         self.counts["mag_fused"] += 1
+        if self.offset_rad is None:
+            self._before.append(nu)
         yaw_fused = yaw_m if self.offset_rad is None else float(wrap_pi(yaw_m - self.offset_rad))
         return (lambda k: [yaw_factor(X(k), yaw_fused, self._sigma, self.cfg.huber_k)]), innovation, event
+
+    def _measure_step(self, t: float, nu_raw: float, S: float) -> Optional[tuple]:
+        """One more heading after a step, none fused; after ``step_n`` of them the step is
+        ``mean(after) - mean(before)`` and held as the offset, or, back within the gate, it was a transient."""
+        self.counts["mag_rejected"] += 1
+        self._after.append(nu_raw)
+        if len(self._after) < self.cfg.step_n:
+            return None
+        step = float(wrap_pi(_mean_angle(self._after) - _mean_angle(self._before)))
+        nis = step * step / S
+        self._after, self._before = None, deque(maxlen=self.cfg.step_n)
+        if nis <= self._gate:
+            return ("mag_offset", f"magnetometer heading off the estimate's from {self._t_step:.1f} s for "
+                                  f"{self.cfg.step_n} headings but not stepped ({math.degrees(step):+.1f} deg): "
+                                  f"a transient, fused again")
+        self.offset_rad = step
+        return ("mag_offset", f"magnetometer heading stepped {math.degrees(step):+.0f} deg at {self._t_step:.1f} s "
+                              f"(measured over {self.cfg.step_n} headings, NIS {nis:.0f}): a disturbance, held as "
+                              f"an offset while it lasts")
 
     def _refuse(self, t: float, why: str) -> Optional[tuple]:
         """The event of the first refusal of a run."""
         first = self.refusing is None
         self.refusing = why
         return ("mag_rejected", f"magnetometer left out from {t:.1f} s: {why}") if first else None
+
+
+def _mean_angle(angles_rad) -> float:
+    """The circular mean ``arg(mean(exp(i a)))``."""
+    return float(np.angle(np.mean(np.exp(1j * np.asarray(angles_rad, float)))))

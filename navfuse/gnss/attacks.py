@@ -18,7 +18,7 @@ and two faults of the *camera* fixes, beside them (applied by
     camstep:start=200,dur=60,east=30[,north=0]       every registration lands this far off (a wrong map)
     camburst:start=200,dur=20,max=60[,seed=0]        wrong matches: each lands max/4..max off, any bearing
 
-and a fault of the magnetometer (:func:`disturbed_mag`)::
+and a fault of the magnetometer (:class:`_MagFault`)::
 
     magbias:start=200,dur=20,deg=30                  its heading reads ``deg`` more (a motor, steel)
 
@@ -43,8 +43,8 @@ from typing import Iterable, Iterator, Optional
 
 import numpy as np
 
-from navfuse.geo import LocalFrame, rot_z
-from navfuse.types import GnssFix, MagSample
+from navfuse.geo import LocalFrame, rot_axis
+from navfuse.types import GnssFix, ImuSample, MagSample
 
 KINDS = {
     "step": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0, "up": 0.0}},
@@ -215,12 +215,16 @@ def apply_attacks(stream: Iterable, attacks: list[Attack], t0: Optional[float] =
     fixes (``CAMERA_KINDS``) leave the stream alone.
     """
     states = [_AttackState(a, i) for i, a in enumerate(attacks) if a.kind not in CAMERA_KINDS | MAG_KINDS]
-    mag = [a for a in attacks if a.kind in MAG_KINDS]
+    mag = [_MagFault(a) for a in attacks if a.kind in MAG_KINDS]
     for rec in stream:
         if t0 is None:
             t0 = rec.t
-        if isinstance(rec, MagSample) and mag:
-            rec = disturbed_mag(rec, mag, rec.t - t0)
+        if isinstance(rec, ImuSample) and mag:
+            for fault in mag:
+                fault.sense(rec)
+        elif isinstance(rec, MagSample) and mag:
+            for fault in mag:
+                rec = fault.apply(rec, rec.t - t0)
         elif isinstance(rec, GnssFix) and states:
             t_rel = rec.t - t0
             out: Optional[GnssFix] = rec
@@ -234,13 +238,35 @@ def apply_attacks(stream: Iterable, attacks: list[Attack], t0: Optional[float] =
         yield rec
 
 
-def disturbed_mag(m: MagSample, attacks: list[Attack], t_rel: float) -> MagSample:
-    """The field turned about the body's z axis by ``-deg`` while a ``magbias`` is on: for a level vehicle
-    its heading (:func:`navfuse.fusion.magnetic.heading_rad`) reads ``deg`` more (a motor's current, steel)."""
-    for a in attacks:
-        if a.active(t_rel):
-            m = replace(m, field_frd=rot_z(-math.radians(a.params["deg"])) @ np.asarray(m.field_frd, float))
-    return m
+class _MagFault:
+    """A ``magbias``: while it is on, the field is turned by ``-deg`` about the vertical as the
+    accelerometer senses it (``down_frd``, the specific force low-passed with a 1 s time constant), so
+    that the heading levelled from it reads ``deg`` more at any attitude (a motor's current, steel:
+    a heading bias). A turn about the body's own z axis would be one only for a level vehicle: with
+    the field's steep inclination, a few degrees of tilt make it several degrees more or less."""
+
+    TAU_S = 1.0
+
+    def __init__(self, attack: Attack):
+        self.attack = attack
+        self.down_frd = np.array([0.0, 0.0, 1.0])
+        self._t_imu: Optional[float] = None
+
+    def sense(self, imu: ImuSample) -> None:
+        f = -np.asarray(imu.accel_mps2, float)  # at rest the specific force points up
+        if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 1.0):
+            return
+        dt = 0.0 if self._t_imu is None else max(imu.t - self._t_imu, 0.0)
+        self._t_imu = imu.t
+        w = 1.0 if dt == 0.0 and not np.any(self.down_frd - [0.0, 0.0, 1.0]) else min(dt / self.TAU_S, 1.0)
+        d = (1.0 - w) * self.down_frd + w * f / np.linalg.norm(f)
+        self.down_frd = d / np.linalg.norm(d)
+
+    def apply(self, m: MagSample, t_rel: float) -> MagSample:
+        if not self.attack.active(t_rel):
+            return m
+        R = rot_axis(self.down_frd, -math.radians(self.attack.params["deg"]))
+        return replace(m, field_frd=R @ np.asarray(m.field_frd, float))
 
 
 def attack_windows(attacks: list[Attack], t0: float) -> list[dict]:
