@@ -120,3 +120,17 @@ def test_nis_summary_of_chi_square_samples():
     s = nis_summary(x, 3)
     assert abs(s["mean"] - 3.0) < 0.05 and abs(s["within"] - 0.95) < 0.01
     assert nis_summary(x * 4, 3)["within"] < 0.6  # an overconfident filter
+
+
+@settings(max_examples=50, deadline=None)
+@given(yaw0=st.floats(-3.0, 3.0), rate=st.floats(-0.5, 0.5), err_deg=st.floats(-170, 170))
+def test_yaw_error_is_wrapped_and_interpolated_across_180(yaw0, rate, err_deg):
+    """A reference turning through +-180 deg, sampled at 10 Hz and wrapped; an estimate off it by a constant
+    ``err_deg`` sampled in between: the error is that constant everywhere (no sweep through 0 at the wrap)."""
+    t_ref = np.arange(0.0, 20.0, 0.1)
+    yaw_ref = np.angle(np.exp(1j * (yaw0 + rate * t_ref)))
+    t = np.arange(0.05, 19.9, 0.1)
+    yaw = np.angle(np.exp(1j * (yaw0 + rate * t + np.radians(err_deg))))
+    e = m.yaw_errors_deg(t, yaw, t_ref, yaw_ref)
+    assert np.allclose(e, err_deg, atol=1e-6)
+    assert np.isnan(m.yaw_errors_deg(np.array([25.0]), np.array([0.0]), t_ref, yaw_ref)).all()

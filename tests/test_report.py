@@ -29,6 +29,9 @@ def test_report_without_truth_states_its_reference(px4_run, tmp_path, capsys):
     assert html.count("data:image/png;base64,") >= 3 and "no truth in this log" in html
     assert "<script src" not in html and "<link" not in html  # self-contained: no external resources
     assert (out / "reference.tum").is_file() and (out / f"{px4_run.name}.tum").is_file()
+    # The heading against the autopilot's ATT: the magnetometer holds it within the 5 deg RMS.
+    assert row["yaw_rms"] is not None and row["yaw_rms"] <= 5.0
+    assert "yaw error against the autopilot&#x27;s attitude (DF:ATT)" in html
 
 
 def test_report_compares_runs(px4_run, tmp_path):

@@ -16,8 +16,9 @@ from navfuse.report.runio import (
     load_fixes,
     load_innovations,
     load_run,
+    load_yaw,
+    log_references,
     reference_from_csv,
-    reference_from_log,
 )
 from navfuse.terrain.world import load_world
 
@@ -25,7 +26,7 @@ COLUMNS = [("run", "run"), ("estimator", "estimator"), ("h_rmse", "horizontal RM
            ("cep95", "CEP95 (m)"), ("h_max", "max (m)"), ("v_rmse", "vertical RMSE (m)"),
            ("rpe100", "RPE per 100 m, RMSE (m)"), ("nees99", "NEES coverage at 99 %"),
            ("smoothed_h_rmse", "smoothed horizontal RMSE (m)"),
-           ("max_in_attack", "max error in attack windows (m)")]
+           ("max_in_attack", "max error in attack windows (m)"), ("yaw_rms", "yaw RMS (deg)")]
 
 
 def _errors(track: Track, ref: Track):
@@ -68,6 +69,17 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     inn = load_innovations(run)
     row["nis"] = None if inn is None else {src: m.nis_summary(v[1], int(v[2][0])) for src, v in inn.items()}
     return row, (run.online.name, t, e_h, sigma3)
+
+
+def _yaw_errors(run: Run, yaw_ref: Optional[tuple]) -> Optional[tuple]:
+    """``(name, t, yaw error deg)`` of the run's online output against the log's yaw reference, where both
+    exist and overlap."""
+    yaw = load_yaw(run) if yaw_ref is not None else None
+    if yaw is None:
+        return None
+    e = m.yaw_errors_deg(yaw[0], yaw[1], yaw_ref[1], yaw_ref[2])
+    ok = np.isfinite(e)
+    return (run.online.name, yaw[0][ok], e[ok]) if ok.any() else None
 
 
 def _background(run: Run, ref: Optional[Track] = None):
@@ -140,18 +152,21 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = (), 
     ``extra_figures``: ``(caption, PNG file)`` pairs appended to the page (the overlay's stills).
     """
     run = load_run(run_dir)
+    refs = log_references(run)
+    ref, gnss, label = refs.position, refs.gnss, refs.label
     if truth:
-        ref, gnss, label = reference_from_csv(truth, run.frame), None, f"truth file {truth}"
-        _, gnss, _ = reference_from_log(run)
-    else:
-        ref, gnss, label = reference_from_log(run)
+        ref, label = reference_from_csv(truth, run.frame), f"truth file {truth}"
     runs = [run] + [load_run(v) for v in vs]
-    rows, series = [], []
+    rows, series, yaw_series = [], [], []
     for r in runs:
         row, ser = _run_row(r, ref, label)
+        yaw = _yaw_errors(r, refs.yaw)
+        row["yaw_rms"] = float(np.sqrt(np.nanmean(yaw[2] ** 2))) if yaw is not None else None
         rows.append(row)
         if ser:
             series.append(ser)
+        if yaw is not None:
+            yaw_series.append(yaw)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     fixes = gnss.t if gnss is not None else np.array([])
@@ -169,6 +184,9 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = (), 
         figures.append(("horizontal error against time, with the 3-sigma envelope; attack windows shaded",
                         plots.error_time_png(series, run.attacks)))
         figures.append(("error distribution", plots.cdf_png([(s[0], s[2]) for s in series])))
+    if yaw_series:
+        figures.append((f"yaw error against the {refs.yaw[0]}; fault windows shaded",
+                        plots.yaw_error_png(yaw_series, refs.yaw[0].split(" (")[0], run.attacks)))
     inn = load_innovations(run)
     if inn:
         figures.append(("normalised innovations of the absolute measurements against the chi-square 95 % bound",

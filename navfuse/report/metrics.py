@@ -12,7 +12,8 @@ that align by default.
 * RPE over a time step ``d``: ``|(p(t+d) - p(t)) - (p_ref(t+d) - p_ref(t))|``;
 * NEES: ``e^T P^-1 e`` per sample, chi-square(3) when honest; its *coverage* is
   the fraction below the chi-square quantile (0.99 -> should be ~99 %);
-* error against time since the last trusted absolute fix: the GPS-denied drift curve.
+* error against time since the last trusted absolute fix: the GPS-denied drift curve;
+* yaw error: ``wrap(yaw - yaw_ref)`` in (-180, 180] deg, the reference interpolated on its unwrapped angle.
 """
 from __future__ import annotations
 
@@ -215,3 +216,12 @@ def spoof_detection_timing(events: list, start_t: float, sigma_fix_m: float, rat
     t_3sigma = start_t + 3.0 * sigma_fix_m / rate_mps
     return {"confirmed_t": confirmed[0] if confirmed else None, "offset_3sigma_t": t_3sigma,
             "delay_after_3sigma_s": (confirmed[0] - t_3sigma) if confirmed else None}
+
+
+def yaw_errors_deg(t: np.ndarray, yaw_rad: np.ndarray, t_ref: np.ndarray, yaw_ref_rad: np.ndarray) -> np.ndarray:
+    """``wrap(yaw - yaw_ref(t))`` in degrees at each ``t``; the reference interpolated linearly on its unwrapped
+    angle (so across +-180 deg it does not sweep through 0); NaN outside its span."""
+    t_ref = np.asarray(t_ref, float)
+    ref = np.interp(t, t_ref, np.unwrap(np.asarray(yaw_ref_rad, float)), left=np.nan, right=np.nan)
+    d = np.asarray(yaw_rad, float) - ref
+    return np.degrees(np.arctan2(np.sin(d), np.cos(d)))

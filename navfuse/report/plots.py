@@ -93,6 +93,20 @@ def error_time_png(series: list, windows=()) -> bytes:
     return _png(fig)
 
 
+def yaw_error_png(series: list, reference: str, windows=()) -> bytes:
+    """Yaw error (deg) against time per series ``(name, t, err_deg)`` against ``reference``, windows shaded."""
+    fig, ax = _fig(8.0, 3.2)
+    for name, t, e in series:
+        ax.plot(t, e, lw=1.0, label=name)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"yaw - {reference} (deg)")
+    ax.grid(alpha=0.3)
+    _shade(ax, windows)
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
 def cdf_png(series: list) -> bytes:
     """Empirical CDF of the horizontal error per series ``(name, e_h)``."""
     fig, ax = _fig(6.0, 4.0)

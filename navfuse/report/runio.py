@@ -13,7 +13,7 @@ import numpy as np
 from navfuse.geo import LocalFrame
 from navfuse.gnss.attacks import apply_attacks, parse_spec
 from navfuse.io.logs import LogReader
-from navfuse.types import GnssFix, OnboardEstimate, Truth
+from navfuse.types import AttitudeRef, GnssFix, OnboardEstimate, Truth
 
 
 class RunError(ValueError):
@@ -103,17 +103,37 @@ def load_run(run_dir) -> Run:
     return Run(d, frame, online, smoothed, events, summary, config, summary.get("attacks", []))
 
 
+@dataclass
+class LogReferences:
+    """What the run's log holds to judge the run by, from one pass over it."""
+
+    position: Optional[Track]
+    gnss: Optional[Track]
+    label: str
+    yaw: Optional[tuple] = None  # (label, t, yaw rad): the truth's attitude, else the autopilot's
+
+
 def reference_from_log(run: Run) -> tuple[Optional[Track], Optional[Track], str]:
     """``(reference, gnss_as_received, label)`` from the run's log: Truth, else the onboard estimate."""
+    r = log_references(run)
+    return r.position, r.gnss, r.label
 
+
+def log_references(run: Run) -> LogReferences:
+    """The position reference (Truth, else the onboard estimate, else the GNSS), the GNSS as received (with
+    the run's attacks), and the yaw reference (Truth's attitude, else the autopilot's AttitudeRef)."""
     log = run.config.get("log")
     if not log or not Path(log).is_file():
-        return None, None, "no reference (the run's log is not here)"
-    truth, onboard, gnss = [], [], []
+        return LogReferences(None, None, "no reference (the run's log is not here)")
+    truth, onboard, gnss, yaw_truth, yaw_att = [], [], [], [], []
     attacks = [parse_spec(s) for s in run.config.get("spoof", [])]
     for rec in apply_attacks(LogReader(log), attacks):
         if isinstance(rec, Truth):
             truth.append(rec)
+            if rec.rpy_rad is not None:
+                yaw_truth.append((rec.t, rec.rpy_rad[2], rec.source))
+        elif isinstance(rec, AttitudeRef):
+            yaw_att.append((rec.t, rec.rpy_rad[2], rec.source))
         elif isinstance(rec, OnboardEstimate):
             onboard.append(rec)
         elif isinstance(rec, GnssFix) and rec.fix_type >= 3:
@@ -126,13 +146,33 @@ def reference_from_log(run: Run) -> tuple[Optional[Track], Optional[Track], str]
         p = run.frame.lla_to_enu([r.lat_deg for r in recs], [r.lon_deg for r in recs], alt)
         return Track(name, np.array([r.t for r in recs]), p, has_height=any(math.isfinite(r.alt_m) for r in recs))
 
+    yaw_src = yaw_truth or yaw_att
+    yaw = None
+    if yaw_src:
+        kind = "truth" if yaw_truth else "autopilot's attitude"
+        yaw = (f"{kind} ({yaw_src[0][2]})", np.array([x[0] for x in yaw_src]), np.array([x[1] for x in yaw_src]))
     g = track(gnss, "GNSS as received")
     if truth:
-        return track(truth, f"truth ({truth[0].source})"), g, f"truth: {truth[0].source} from the log"
+        return LogReferences(track(truth, f"truth ({truth[0].source})"), g, f"truth: {truth[0].source} from the log",
+                             yaw)
     if onboard:
-        return (track(onboard, f"onboard estimate ({onboard[0].source})"), g,
-                f"no truth in this log: the autopilot's own estimate ({onboard[0].source}) is the reference")
-    return g, g, "no truth and no onboard estimate: GNSS as received is the reference"
+        return LogReferences(track(onboard, f"onboard estimate ({onboard[0].source})"), g,
+                             f"no truth in this log: the autopilot's own estimate ({onboard[0].source}) is the "
+                             f"reference", yaw)
+    return LogReferences(g, g, "no truth and no onboard estimate: GNSS as received is the reference", yaw)
+
+
+def load_yaw(run: Run) -> Optional[tuple]:
+    """``(t, yaw rad)`` of the online output (trajectory.csv's ``yaw`` in degrees), or None without one."""
+    header, rows = _read_csv(run.path / "trajectory.csv")
+    if "yaw" not in header or not rows:
+        return None
+    it, iy = header.index("t"), header.index("yaw")
+    try:
+        a = np.array([[float(r[it]), float(r[iy])] for r in rows])
+    except (ValueError, IndexError) as e:
+        raise RunError(f"{run.path / 'trajectory.csv'}: a yaw is not numeric ({e})") from None
+    return a[:, 0], np.radians(a[:, 1])
 
 
 def reference_from_csv(path, frame: LocalFrame) -> Track:
