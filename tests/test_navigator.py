@@ -41,30 +41,53 @@ def test_circle_accuracy_and_consistency(kind):
     assert any(e["kind"] == "initialised" for e in est.events)
 
 
-def test_alignment_recovers_attitude_from_a_turn():
-    recs, sc = circle_records(duration_s=12.0, imu_noise=False, gnss_sigma_m=0.0)
+def _preintegrated_fixes(recs, sc):
+    """``(t, p_enu, dP, dV, v_enu)`` at each fix, the IMU preintegrated from the start (zero bias). The sample at
+    t holds over (t_prev, t]: the scenario's first step is not integrated; the window starts there."""
     import gtsam
+
+    from navfuse.types import GnssFix
 
     pim = gtsam.PreintegratedImuMeasurements(gtsam.PreintegrationParams.MakeSharedU(9.80665),
                                              gtsam.imuBias.ConstantBias())
-    ts, ps, dPs, t_prev = [], [], [], 0.0
-    from navfuse.types import GnssFix
-
+    rows, t_prev = [], 0.0
     for r in recs:
-        if isinstance(r, ImuSample):
-            if r.t > t_prev:
-                pim.integrateMeasurement(r.accel_mps2, r.gyro_radps, r.t - t_prev)
-                t_prev = r.t
+        if isinstance(r, ImuSample) and r.t > t_prev:
+            pim.integrateMeasurement(r.accel_mps2, r.gyro_radps, r.t - t_prev)
+            t_prev = r.t
         elif isinstance(r, GnssFix):
-            ts.append(r.t)
-            ps.append(FRAME.lla_to_enu(r.lat_deg, r.lon_deg, r.alt_m))
-            dPs.append(np.array(pim.deltaPij()))
-    # The sample at t holds over (t_prev, t]: the scenario's first step is not integrated; start there.
-    al = align_from_positions(np.array(ts), np.array(ps), np.array(dPs), sigma_m=0.1)
+            rows.append((r.t, FRAME.lla_to_enu(r.lat_deg, r.lon_deg, r.alt_m), np.array(pim.deltaPij()),
+                         np.array(pim.deltaVij()), np.asarray(sc.velocity_n(r.t), float)))
+    return [np.array(c) for c in zip(*rows)]
+
+
+def test_alignment_recovers_attitude_from_a_turn():
+    recs, sc = circle_records(duration_s=12.0, imu_noise=False, gnss_sigma_m=0.0)
+    ts, ps, dPs, _, _ = _preintegrated_fixes(recs, sc)
+    al = align_from_positions(ts, ps, dPs, sigma_m=0.1)
     R_true = sc.pose(0.0).rotation().matrix()
     d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ al.R_enu_body_0)) - np.array(R_to_euler_zyx(R_NED_ENU @ R_true)))
     assert np.all(np.abs(d) < 0.3), d
     assert al.yaw_sigma_rad < math.radians(5.0)
+
+
+def test_the_receivers_velocity_sharpens_the_alignment():
+    """The same turn, 4 s of it, with the receiver's velocities as rows of the fit: the yaw is still right, and
+    known better than from the positions alone (a velocity's change is the acceleration itself)."""
+    recs, sc = circle_records(duration_s=4.0, imu_noise=False, gnss_sigma_m=0.0)
+    ts, ps, dPs, dVs, vs = _preintegrated_fixes(recs, sc)
+    args = (ts, ps, dPs)
+    plain = align_from_positions(*args, sigma_m=0.1)
+    aided = align_from_positions(*args, sigma_m=0.1, dV_body=dVs, v_enu=vs, sigma_v_mps=0.05)
+    R_true = sc.pose(0.0).rotation().matrix()
+    d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ aided.R_enu_body_0)) - np.array(R_to_euler_zyx(R_NED_ENU @ R_true)))
+    assert np.all(np.abs(d) < 0.3), d
+    assert aided.yaw_sigma_rad < 0.5 * plain.yaw_sigma_rad, (aided.yaw_sigma_rad, plain.yaw_sigma_rad)
+    # A velocity the receiver did not give (NaN, as speed and course leave the vertical) is no row.
+    vs_h = vs.copy()
+    vs_h[:, 2] = np.nan
+    half = align_from_positions(*args, sigma_m=0.1, dV_body=dVs, v_enu=vs_h, sigma_v_mps=0.05)
+    assert half is not None and np.isfinite(half.yaw_sigma_rad) and half.yaw_sigma_rad < plain.yaw_sigma_rad
 
 
 def _made_up_stretch(recs, a, b, filled, deny_s=0.0):

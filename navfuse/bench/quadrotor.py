@@ -122,7 +122,8 @@ def _score(est, recs, ds, deny_after: float) -> dict:
             e = sol.p_enu[:2] - interp_positions(t_gt, p_gt, np.array([sol.t]))[0, :2]
             P = sol.covariance[3:5, 3:5]
             inside.append(float(e @ np.linalg.solve(P, e)) < 11.83)  # chi2(2) at 3 sigma
-    return {"final_horizontal_error_m": round(float(err[-1]), 3),
+    return {"first_output_s": round(float(out_t[0] - t_gt[0]), 2),
+            "final_horizontal_error_m": round(float(err[-1]), 3),
             "rmse_before_denial_m": round(float(np.sqrt(np.mean(before**2))), 3) if len(before) else None,
             "error_after_denial_m": growth,
             "max_error_in_denial_m": round(float(err[tt > deny_after].max()), 3) if (tt > deny_after).any() else None,

@@ -82,8 +82,13 @@ def _skew_stack(v: np.ndarray) -> np.ndarray:
     return S
 
 
-def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None, ba_prior_weight=0.0):
-    """Refine ``(p0, v0, R0[, b_a])``; returns them, the residuals (N, 3) and the normal matrix.
+def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None, ba_prior_weight=0.0, vel=None):
+    """Refine ``(p0, v0, R0[, b_a])``; returns them, the position residuals (N, 3) and the normal matrix.
+
+    ``vel``: ``(dV (N, 3), v_meas (N, 3), dV_dba (N, 3, 3) or None, w)``, the receiver's velocities
+    (NaN where it gave none) as rows ``w (v_j - g t_j) = w (v0 + R0 dV_j)``, ``w = sigma_fix / sigma_v``,
+    with the Jacobian ``-[R0 dV_j]x`` in the rotation: a velocity's change is the acceleration itself, which
+    positions show only through its second integral.
 
     With ``dP_dba`` (N, 3, 3), the accelerometer bias ``b_a`` is estimated too:
     ``dP_j(b_a) = dP_j + dP_dba_j b_a`` to first order (the preintegration's own
@@ -99,15 +104,27 @@ def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None, ba_prior_weigh
     m = 9 if dP_dba is None else 12
     b = p_meas - 0.5 * g_enu * t[:, None] ** 2
     n_prior = 3 if (dP_dba is not None and ba_prior_weight > 0) else 0
-    J = np.zeros((3 * n + n_prior, m))
+    if vel is not None:
+        dV, v_meas, dV_dba, w_v = vel
+        ok_v = np.isfinite(v_meas).reshape(-1)  # the components the receiver gave
+        bv = (v_meas - g_enu * t[:, None]).reshape(-1)[ok_v]
+    else:
+        ok_v, bv = np.zeros(0, bool), np.zeros(0)
+    nv = len(bv)
+    J = np.zeros((3 * n + nv + n_prior, m))
     if n_prior:
-        J[3 * n:, 9:12] = np.eye(3) * ba_prior_weight
+        J[3 * n + nv:, 9:12] = np.eye(3) * ba_prior_weight
     for j, tj in enumerate(t):
         J[3 * j:3 * j + 3, 0:3] = np.eye(3)
         J[3 * j:3 * j + 3, 3:6] = np.eye(3) * tj
+    if nv:
+        J[3 * n:3 * n + nv, 3:6] = np.tile(np.eye(3), (n, 1))[ok_v] * w_v
 
     def dP_of(ba_):
         return dP if dP_dba is None else dP + np.einsum("nij,j->ni", dP_dba, ba_)
+
+    def dV_of(ba_):
+        return dV if dV_dba is None or dP_dba is None else dV + np.einsum("nij,j->ni", dV_dba, ba_)
 
     for it in range(iters):
         RdP = dP_of(ba) @ R0.T
@@ -115,8 +132,16 @@ def _gauss_newton(R0, t, dP, p_meas, g_enu, iters=8, dP_dba=None, ba_prior_weigh
         J[:3 * n, 6:9] = -_skew_stack(RdP).reshape(3 * n, 3)
         if dP_dba is not None:
             J[:3 * n, 9:12] = np.einsum("ij,njk->nik", R0, dP_dba).reshape(3 * n, 3)
-        rhs = res.reshape(-1) if not n_prior else np.concatenate([res.reshape(-1), -ba_prior_weight * ba])
-        dx, *_ = np.linalg.lstsq(J, rhs, rcond=None)
+        rhs = [res.reshape(-1)]
+        if nv:
+            RdV = dV_of(ba) @ R0.T
+            rhs.append(w_v * (bv - (v0 + RdV).reshape(-1)[ok_v]))
+            J[3 * n:3 * n + nv, 6:9] = -_skew_stack(RdV).reshape(3 * n, 3)[ok_v] * w_v
+            if dP_dba is not None and dV_dba is not None:
+                J[3 * n:3 * n + nv, 9:12] = np.einsum("ij,njk->nik", R0, dV_dba).reshape(3 * n, 3)[ok_v] * w_v
+        if n_prior:
+            rhs.append(-ba_prior_weight * ba)
+        dx, *_ = np.linalg.lstsq(J, np.concatenate(rhs), rcond=None)
         p0 = p0 + dx[0:3]
         v0 = v0 + dx[3:6]
         R0 = _exp_so3(dx[6:9]) @ R0
@@ -138,8 +163,12 @@ def _exp_so3(w):
 
 def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray, sigma_m: float = 1.0,
                          gravity_mps2: float = G0_MPS2, dP_dba: Optional[np.ndarray] = None,
-                         accel_bias_prior_mps2: Optional[float] = None) -> Optional[Alignment]:
-    """Align from ``N >= 5`` fixes: times from the window start (s), ENU positions, preintegrated ``dP``.
+                         accel_bias_prior_mps2: Optional[float] = None, dV_body: Optional[np.ndarray] = None,
+                         v_enu: Optional[np.ndarray] = None, sigma_v_mps: float = 0.5,
+                         dV_dba: Optional[np.ndarray] = None) -> Optional[Alignment]:
+    """Align from ``N >= 5`` fixes: times from the window start (s), ENU positions, preintegrated ``dP``;
+    with ``dV_body`` and ``v_enu`` (N, 3, NaN where the receiver gave none) its velocities too, at
+    ``sigma_v_mps``.
 
     Returns ``None`` when the problem is degenerate (too few fixes, no motion
     information at all).
@@ -156,11 +185,14 @@ def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray
     if not np.all(np.isfinite(x)):
         return None
     R_lin = _polar_so3(x[6:15].reshape(3, 3, order="F"))
+    vel = None
+    if dV_body is not None and v_enu is not None and np.isfinite(v_enu).any():
+        vel = (np.asarray(dV_body, float), np.asarray(v_enu, float), dV_dba, sigma_m / sigma_v_mps)
     best = None
     for k in range(8):
         w = sigma_m / accel_bias_prior_mps2 if accel_bias_prior_mps2 else 0.0
         p0, v0, R0, res, H, ba = _gauss_newton(rot_z(k * np.pi / 4) @ R_lin, t, dP, p, g, dP_dba=dP_dba,
-                                               ba_prior_weight=w)
+                                               ba_prior_weight=w, vel=vel)
         cost = float(np.sum(res**2))
         if np.all(np.isfinite(res)) and (best is None or cost < best[0]):
             best = (cost, p0, v0, R0, res, H, ba)
@@ -237,7 +269,8 @@ class AlignmentWindow:
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
                  min_speed_mps: float = 2.0, gravity_mps2: float = G0_MPS2, course_fallback: bool = True,
-                 accel_bias_prior_mps2: Optional[float] = None, mag_yaw_sigma_rad: float = np.radians(5.0)):
+                 accel_bias_prior_mps2: Optional[float] = None, mag_yaw_sigma_rad: float = np.radians(5.0),
+                 use_velocity: bool = True):
         self.window_s = window_s
         self.mag_yaw_sigma_rad = mag_yaw_sigma_rad
         self.declination_rad: Optional[float] = None
@@ -252,13 +285,15 @@ class AlignmentWindow:
         self.course_fallback = course_fallback
         self.bias_window_s = 15.0
         self.imu: list = []
-        self.fixes: list = []  # (t, p_enu, sigma_h)
+        self.fixes: list = []  # (t, p_enu, sigma_h, v_enu: NaN where the receiver gave none)
         self._last_try_t = -np.inf
         self.still_s = 2.0
         self._recent: deque = deque()
         self._last_still_check_t = -np.inf
         self.gyro_bias = np.zeros(3)
         self.gyro_bias_sigma: Optional[float] = None
+        self.use_velocity = use_velocity
+        self.sigma_v_mps = 0.5
         self._still_n = 0
         self._still_sum = self._still_sq = 0.0
         self._moving = False  # the fixes show the vehicle moving (over at least 1 s)
@@ -316,11 +351,14 @@ class AlignmentWindow:
         while self._mags and self._mags[0][0] < t - self.still_s:
             self._mags.popleft()
 
-    def add_fix(self, t: float, p_enu, sigma_h_m: float, v_enu=None) -> Optional[InitialState]:
-        """A fix (``v_enu``: the receiver's velocity, when it gives one); the start when ready (class doc)."""
+    def add_fix(self, t: float, p_enu, sigma_h_m: float, v_enu=None, sigma_v_mps: float = 0.5) -> Optional[InitialState]:
+        """A fix (``v_enu``: the receiver's velocity, when it gives one, at ``sigma_v_mps``); the start when ready
+        (class doc)."""
         if not self.imu:
             return None
-        self.fixes.append((t, np.asarray(p_enu, dtype=float), float(sigma_h_m)))
+        v = np.full(3, np.nan) if v_enu is None else np.asarray(v_enu, dtype=float)
+        self.fixes.append((t, np.asarray(p_enu, dtype=float), float(sigma_h_m), v))
+        self.sigma_v_mps = float(sigma_v_mps)
         if v_enu is not None and np.all(np.isfinite(np.asarray(v_enu, float)[:2])):
             self._vels.append((t, np.asarray(v_enu, float)))
         while self._vels and self._vels[0][0] < t - self.still_s:
@@ -354,7 +392,7 @@ class AlignmentWindow:
         m_end = np.mean([turn[min(np.searchsorted(t_imu, tm), len(turn) - 1)].T @ m for tm, m in mags], axis=0)
         yaw = heading_rad(m_end, roll, pitch, self.declination_rad)
         R = R_ENU_NED @ euler_zyx_to_R(roll, pitch, yaw)
-        _, p, sigma_h = self.fixes[-1]
+        p, sigma_h = self.fixes[-1][1], self.fixes[-1][2]
         v = np.nan_to_num(self._vels[-1][1]) if self._vels else np.zeros(3)
         al = Alignment(R, p, v, self.mag_yaw_sigma_rad, sigma_h, "static_mag" if still else "level_mag")
         state = InitialState(imu[-1][0], R, p, v, al, [s for s in self.imu if s[0] > imu[-1][0]],
@@ -367,8 +405,8 @@ class AlignmentWindow:
 
         A still period that is going on when motion shows was no still period: its bias is dropped.
         """
-        t, p, s = self.fixes[-1]
-        for t0, p0, s0 in reversed(self.fixes[:-1]):
+        t, p, s = self.fixes[-1][:3]
+        for t0, p0, s0, _ in reversed(self.fixes[:-1]):
             if t - t0 >= 1.0:
                 d = float(np.linalg.norm((p - p0)[:2])) - 3.0 * math.hypot(s, s0)
                 self._moving = d / (t - t0) > self.min_speed_mps
@@ -384,7 +422,7 @@ class AlignmentWindow:
         pim = gtsam.PreintegratedImuMeasurements(gtsam.PreintegrationParams.MakeSharedU(self.gravity_mps2),
                                                  gtsam.imuBias.ConstantBias(np.zeros(3), self.gyro_bias))
         t0 = self.fixes[0][0]
-        rows = []  # (t - t0, p, sigma, dP, dV, dR, dP/dba, dV/dba)
+        rows = []  # (t - t0, p, sigma, dP, dV, dR, dP/dba, dV/dba, v_enu)
         j, t_cur = 0, t0
         # d(dP)/d(b_a) and d(dV)/d(b_a): dV += -dR dt, dP += dV_ba dt - dR dt^2 / 2 per step.
         Jp, Jv = np.zeros((3, 3)), np.zeros((3, 3))
@@ -400,12 +438,12 @@ class AlignmentWindow:
             if t <= t0:
                 continue
             while j < len(self.fixes) and self.fixes[j][0] <= t:
-                tf, p, s = self.fixes[j]
+                tf, p, s, v = self.fixes[j]
                 if tf > t_cur:
                     step(acc, gyr, tf - t_cur)
                     t_cur = tf
                 rows.append((tf - t0, p, s, np.array(pim.deltaPij()), np.array(pim.deltaVij()),
-                             pim.deltaRij().matrix(), Jp.copy(), Jv.copy()))
+                             pim.deltaRij().matrix(), Jp.copy(), Jv.copy(), v))
                 j += 1
             if t > t_cur:
                 step(acc, gyr, t - t_cur)
@@ -421,13 +459,18 @@ class AlignmentWindow:
         p = np.array([r[1] for r in rows])
         dP_all = np.array([r[3] for r in rows])
         sigma = float(np.median([r[2] for r in rows]))
-        al = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2)
+        vel = {}
+        if self.use_velocity:
+            vel = {"dV_body": np.array([r[4] for r in rows]), "v_enu": np.array([r[8] for r in rows]),
+                   "sigma_v_mps": self.sigma_v_mps}
+        al = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2, **vel)
         # Over a long window an accelerometer bias bends the track by b t^2 / 2: when the
         # plain fit does not explain the fixes (residual above 2 sigma), estimate the bias too.
         if ts[-1] > self.bias_window_s and len(rows) >= 7 and (al is None or al.residual_rms_m > 2.0 * sigma):
             al_b = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2,
                                         dP_dba=np.array([r[6] for r in rows]),
-                                        accel_bias_prior_mps2=self.accel_bias_prior_mps2)
+                                        accel_bias_prior_mps2=self.accel_bias_prior_mps2,
+                                        dV_dba=np.array([r[7] for r in rows]) if vel else None, **vel)
             if al_b is not None and (al is None or al_b.yaw_sigma_rad <= max(al.yaw_sigma_rad, self.max_yaw_sigma_rad)):
                 al = al_b
         if al is None:
@@ -446,7 +489,7 @@ class AlignmentWindow:
                 self.imu = [s for s in self.imu if s[0] >= self.fixes[0][0] - 1.0]
                 return None
             al = course_yaw(al)
-        tj, _, _, dP, dV, dR, Jp, Jv = rows[-1]
+        tj, _, _, dP, dV, dR, Jp, Jv, _ = rows[-1]
         dP, dV = dP + Jp @ al.accel_bias_mps2, dV + Jv @ al.accel_bias_mps2
         g = np.array([0.0, 0.0, -self.gravity_mps2])
         t_end = self.fixes[0][0] + tj

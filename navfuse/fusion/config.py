@@ -63,6 +63,10 @@ class AlignConfig:
     course_fallback: bool = False
     init_vel_sigma_mps: float = 0.5
     init_pos_sigma_floor_m: float = 0.5
+    # The receiver's velocities as rows of the alignment's fit (align.py): on the quadrotor RTK path the yaw
+    # sigma at 5 s falls from 14 to 1.4 deg. Off by default: starting sooner (the same 5 deg rule is met
+    # sooner) changes every run's first seconds, and the flight and integrity benches are yet to be re-run on it.
+    use_velocity: bool = False
 
 
 @dataclass

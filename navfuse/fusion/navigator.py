@@ -161,7 +161,8 @@ class Navigator(LateFixes, AttitudeSources):
                                         math.radians(c.align.max_yaw_sigma_deg), c.align.min_speed_mps,
                                         course_fallback=c.align.course_fallback,
                                         accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2,
-                                        mag_yaw_sigma_rad=math.radians(c.mag.align_yaw_sigma_deg))
+                                        mag_yaw_sigma_rad=math.radians(c.mag.align_yaw_sigma_deg),
+                                        use_velocity=c.align.use_velocity and c.gnss.use_velocity)
         self._aligner.declination_rad = self._mag.declination_rad
         self._graph.reset()
         self._prop.clear()
@@ -312,7 +313,7 @@ class Navigator(LateFixes, AttitudeSources):
         sh = gnss_sigmas(g, self.cfg)[0]
         if self.mode != "running":
             self.mode = "aligning"
-            init = self._aligner.add_fix(g.t, p_g, sh, velocity_enu(g))
+            init = self._aligner.add_fix(g.t, p_g, sh, velocity_enu(g), self._gnss_velocity_sigma(g))
             if init is not None:
                 self._start_from(init, g)
             return
