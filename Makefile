@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml tools/setup.sh
 	touch $(STAMP)
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 demo: setup
 	$(VENV)/bin/navfuse demo --out $(DEMO_OUT)
