@@ -258,3 +258,52 @@ def test_gps_input_camera_and_gimbal(tmp_path):
     g = _of(recs, GimbalAttitude)[0]
     assert g.frame == "vehicle_yaw" and g.t == pytest.approx(2.4)  # the gimbal's own clock is not used
     np.testing.assert_allclose(g.q_wxyz, [0.9238795, 0, 0.3826834, 0], atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", ["inf", "-inf", "nan", "1e999", "-1e38", "1e30"])
+def test_a_text_dataflash_value_that_no_sensor_gives_is_left_out(tmp_path, bad):
+    """Every 7th line of a text DataFlash log has one numeric value replaced by ``bad`` (in an integer column
+    too: int("inf") overflows): the reader neither raises nor lets one such value out; each left out is
+    counted per field and reported in one warning."""
+    from collections import Counter
+
+    from navfuse.io.logs.validate import screen
+
+    good = tmp_path / "good.log"
+    write_dataflash(good, text=True)
+    lines = good.read_text().splitlines()
+    for i in range(len(lines)):
+        if not lines[i].startswith("FMT") and i % 7 == 0:
+            parts = lines[i].split(", ")
+            parts[2 + i % (len(parts) - 2)] = bad
+            lines[i] = ", ".join(parts)
+    path = tmp_path / "bad.log"
+    path.write_text("\n".join(lines) + "\n")
+    recs, stats = read_log(str(path))
+    assert len(_of(recs, ImuSample)) > 200 and _of(recs, GnssFix)
+    for r in recs:
+        assert screen(r, Counter()) is r  # nothing leaves that the screen would change
+    if bad not in ("1e30",):  # 1e30 in an integer column is a number: only out of range where it lands in one
+        assert stats.invalid or stats.decode_errors
+    if stats.invalid:
+        assert sum("left out at the source" in w for w in stats.warnings) == 1
+
+
+def test_the_screen_keeps_good_records_and_clears_bad_optional_values():
+    """Known answers: a good record passes as itself; a NaN accuracy is cleared, the fix kept; a latitude of 400
+    drops it; a barometer of 1e-45 Pa at 44 km has nothing left."""
+    from collections import Counter
+
+    from navfuse.io.logs.validate import screen
+
+    c = Counter()
+    fix = GnssFix(1.0, 47.0, 8.0, 400.0, np.array([1.0, 0.0, np.nan]), 1.2, 2.0, 3, 12, "t", 0.3)
+    assert screen(fix, c) is fix and not c  # a NaN vertical velocity is "not given" (speed and course)
+    out = screen(GnssFix(1.0, 47.0, 8.0, 400.0, None, math.nan, 2.0, 3, 12, "t"), c)
+    assert out is not None and out.h_acc_m is None and c["GnssFix.h_acc_m"] == 1
+    assert screen(GnssFix(1.0, 400.0, 8.0, 400.0, None, 1.0, 2.0, 3, 12, "t"), c) is None and c["GnssFix.lat_deg"] == 1
+    assert screen(BaroSample(1.0, 44_330.0, 1e-45, "b"), c) is None
+    assert c["BaroSample.alt_m"] == 1 and c["BaroSample.pressure_pa"] == 1
+    imu = ImuSample(1.0, np.array([0.0, 0.0, -9.8]), np.array([0.0, 0.0, 0.1]))
+    assert screen(imu, c) is imu
+    assert screen(ImuSample(1.0, np.array([0.0, 1e30, -9.8]), np.zeros(3)), c) is None

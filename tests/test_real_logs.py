@@ -1,5 +1,7 @@
 """The reader on real logs recorded by others, and on real logs damaged at random."""
 import math
+import struct
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from hypothesis import strategies as st
 
 from navfuse.io.inspect import summarize
 from navfuse.io.logs import LogError, LogReader
+from navfuse.io.logs.validate import screen
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, Truth
 
 
@@ -149,6 +152,11 @@ def damaged(draw):
     for _ in range(draw(st.integers(0, 20))):  # bit flips
         i = draw(st.integers(0, len(data) - 1))
         data[i] ^= 1 << draw(st.integers(0, 7))
+    for _ in range(draw(st.integers(0, 80))):  # a value no sensor gives, written over a field's bytes
+        i = draw(st.integers(0, len(data) - 8))
+        v = draw(st.sampled_from([math.inf, -math.inf, math.nan, 1e30, -1e38, 1e-45, 4e9]))
+        packed = struct.pack("<d", v) if draw(st.booleans()) else struct.pack("<f", v)
+        data[i:i + len(packed)] = packed
     if draw(st.booleans()):  # splice: a copy of one region over another
         a, b = sorted(draw(st.lists(st.integers(0, len(data) - 1), min_size=2, max_size=2)))
         c = draw(st.integers(0, len(data) - 1))
@@ -186,6 +194,7 @@ def test_damaged_real_logs_never_raise(tmp_path_factory, data):
     for r in recs:
         if isinstance(r, ImuSample):
             assert r.accel_mps2.shape == (3,) and r.gyro_radps.shape == (3,)
+        assert screen(r, Counter()) is r  # every value finite and physically possible (io/logs/validate.py)
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

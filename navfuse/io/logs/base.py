@@ -4,7 +4,8 @@ A reader never raises on damage inside a log: a region that does not frame
 is skipped, counted in ``stats.skipped_bytes`` and reading resumes at the next
 valid message. Input unusable as a whole raises :class:`LogError`, whose text
 names the file and the problem (the CLI prints it as one line, exit 2).
-Records leave a reader in time order on one clock (:func:`order_records`,
+Every value a record carries is finite and physically possible, or it is left
+out and counted (:mod:`.validate`). Records leave a reader in time order on one clock (:func:`order_records`,
 :mod:`navfuse.io.clock`), an IMU sample before anything else of its time.
 """
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any, Callable, Iterator, Optional
 import numpy as np
 
 from navfuse.io.clock import BootClock, ClockStats, ReorderBuffer
+from navfuse.io.logs.validate import screen
 from navfuse.types import (
     ImuSample,
     StreamEvent,
@@ -74,6 +76,7 @@ class ReaderStats:
     imu_source: Optional[str] = None
     gnss_source: Optional[str] = None
     clock: ClockStats = field(default_factory=ClockStats)
+    invalid: Counter = field(default_factory=Counter)  # "Type.field" -> values left out (:mod:`.validate`)
     warnings: list = field(default_factory=list)
 
     def count_message(self, name: str, t: Optional[float]) -> None:
@@ -213,6 +216,9 @@ def order_records(records, clock: "BootClock", reorder: "ReorderBuffer", stats: 
                 yield out
         if not math.isfinite(t):
             stats.decode_errors += 1
+            continue
+        rec = screen(rec, stats.invalid)
+        if rec is None:
             continue
         for out in reorder.push(t, rec):
             stats.count_record(_record_key(out), out.t)

@@ -189,7 +189,7 @@ def iter_dataflash_text(f, stats: ReaderStats, wanted: set[str], progress=None) 
                 fields = {c: _text_value(v, k) for c, v, k in zip(dft.columns, parts[1:], fmt_chars)}
             elif dft.time_index is not None:
                 t = float(parts[1 + dft.time_index]) * dft.time_scale
-        except ValueError:
+        except (ValueError, OverflowError):  # "inf" or "1e999" into an integer column
             stats.skipped_bytes += len(raw)
             stats.decode_errors += 1
             continue

@@ -22,6 +22,7 @@ from navfuse.io.logs.base import (
     ordered_stream,
 )
 from navfuse.io.logs.detect import detect_format
+from navfuse.io.logs.validate import invalid_warning
 
 
 class LogFormat(Protocol):
@@ -92,6 +93,9 @@ class LogReader:
             w.append(f"log ends inside a message: last {s.truncated_tail_bytes} bytes skipped")
         if s.skipped_bytes - s.truncated_tail_bytes > 0:
             w.append(f"{s.bad_regions} damaged region(s), {s.skipped_bytes - s.truncated_tail_bytes} bytes skipped")
+        bad_values = invalid_warning(s.invalid)
+        if bad_values:
+            w.append(bad_values)
         c = s.clock
         if c.jumps_back:
             w.append(f"vehicle clock jumped back {c.jumps_back} time(s) (reboot?); continued on one clock")
