@@ -230,3 +230,24 @@ def test_sitl_denial_is_covered_and_the_gnss_comes_back():
     assert fig["error_30s_after_end_m"] < 1.0
     assert fig["contained_3sigma_in_window"] >= 0.6
     assert any(e["kind"] == "imu_noise_calibrated" for e in nav.events)
+
+
+def test_px4log_step_readmitted_then_its_end_too():
+    """A 50 m step on the real px4log's hover, 28.6 s: caught at once; 18 s in, the dead reckoning's honest
+    covariance covers it and the GNSS is fused again without a restart (the smoother keeps what the dead
+    reckoning built between position, attitude and biases); the step's end is then a jump that is itself
+    re-admitted: within 10 m of the clean GNSS 30 s after it (before: a restart at the re-admission left the
+    biases wrong and tight, 405 m off 30 s after the end)."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import trace_online, window_figures
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+
+    case = log_case(BUNDLED_PX4LOG)
+    attack, t0 = parse_spec("step:start=11.8,dur=28.6,north=50"), case.ds.stream_start()
+    nav = case.make_nav(True)
+    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
+    kinds = [e["kind"] for e in nav.events]
+    assert "gnss_probation_fused" in kinds and kinds.count("gnss_readmitted") == 2
+    assert fig["error_30s_after_end_m"] <= 10.0
+

@@ -274,10 +274,12 @@ class Keyframes:
         self.k_next = k + 1
         self.smoother = Smoother(c, self.counters)
         pose, vel, bias = state.pose(), state.velocity(), kf.bias
-        sig_pos, sig_vel = np.full(3, c.smoother.reset_pos_sigma_m), c.smoother.reset_vel_sigma_mps
+        sd = np.sqrt(np.maximum(np.diag(P_t), 1e-12))
         if rollback is not None:  # the dead reckoning's own uncertainty, not the weak priors
-            sd = np.sqrt(np.maximum(np.diag(P_t), 1e-12))
             sig_pos, sig_vel = np.maximum(sd[3:6], 0.05), float(max(sd[6:9].max(), 0.02))
+        else:  # weak, and never tighter than what the estimate itself knows (a long dead reckoning knows less)
+            sig_pos = np.maximum(np.full(3, c.smoother.reset_pos_sigma_m), sd[3:6])
+            sig_vel = float(max(c.smoother.reset_vel_sigma_mps, sd[6:9].max()))
         sig_pose = np.r_[att_sigma, sig_pos]
         graph, values, stamps = prior_graph(k, t, pose, vel, bias, sig_pose, sig_vel, bias_sigma)
         has_baro = self._baro_start(graph, values, stamps, k, pose.translation()[2])

@@ -106,6 +106,7 @@ from navfuse.geo import LocalFrame
 from navfuse.gnss.admission import GnssAdmission
 from navfuse.gnss.integrity import IntegrityMonitor
 from navfuse.gnss.velocity import velocity_enu, velocity_sigma
+from navfuse.stats import chi2_threshold
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, MagSample, NavSolution, PoseFix
 
 ROLLBACK_MARGIN_S = 1.0  # a rejected GNSS's last clean fix may already carry the spoofer's velocity
@@ -140,6 +141,7 @@ class Navigator(LateFixes, AttitudeSources):
         self._admission = GnssAdmission(self._monitor, self.counters, self.innovations.append) if self._monitor else None
         self._screen = ImuScreen(c.imu_checks, self.counters, self._event)
         self._lever = np.asarray(c.gnss.lever_arm_m, dtype=float)
+        self._covered_gate = chi2_threshold(2, c.monitor.alpha)  # the monitor's own position gate
         self.frame = frame
         self._reset_runtime()
 
@@ -329,7 +331,7 @@ class Navigator(LateFixes, AttitudeSources):
             scale, vel_scale = 1.0, 1.0
         else:
             scale = self._admission.position(g, p_g, sh, pred)
-            self._absorb_monitor_events(g.t)
+            self._absorb_monitor_events(g.t, nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)))
             if scale is None:
                 return
             vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self._estimate(g.t),
@@ -404,9 +406,12 @@ class Navigator(LateFixes, AttitudeSources):
         self._monitor.check_fix(fix.t, fix_position(fix), cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
         self._absorb_monitor_events(fix.t)
 
-    def _absorb_monitor_events(self, t: float) -> None:
+    def _absorb_monitor_events(self, t: float, gnss_nis: float = math.inf) -> None:
         """Pass the monitor's events on; a spoof confirmed by the camera, or the GNSS's probation after a
-        rejection, restarts the smoother weakly (module doc, "Restarts")."""
+        rejection, restarts the smoother weakly (module doc, "Restarts"); the probation only where the
+        estimate's covariance does not cover the GNSS (``gnss_nis``, the fix's against it, above the
+        chi-square gate): where it does, the fixes pull it honestly and the restart would only throw away
+        the correlations the dead reckoning built between position, attitude and biases."""
         confirmed = any(e["kind"] == "spoof_confirmed" and e.get("by") == "camera" for e in self._monitor.events)
         by_gnss = any(e["kind"] == "spoof_confirmed" and e.get("by") != "camera" for e in self._monitor.events)
         probation = any(e["kind"] == "gnss_probation" for e in self._monitor.events)
@@ -421,6 +426,9 @@ class Navigator(LateFixes, AttitudeSources):
         elif confirmed and self.mode == "running":
             self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
                                 keep_attitude_bias=True)
+        elif probation and self.mode == "running" and gnss_nis <= self._covered_gate:
+            self._event(t, "gnss_probation_fused", f"the estimate's covariance covers the GNSS back in probation "
+                                                   f"(NIS {gnss_nis:.1f} <= {self._covered_gate:.1f}): fused, no restart")
         elif probation and self.mode == "running":
             self._graph.restart(t, "GNSS back in probation: restarting with weak priors on position and velocity, "
                                    "so that its fixes pull the dead reckoning all the way (the output glides)",
