@@ -378,3 +378,17 @@ def test_the_output_glides_after_a_denial_instead_of_jumping():
     pj, vj = np.array([o[1] for o in jumpy]), np.array([o[2] for o in jumpy])
     assert (np.linalg.norm(np.diff(pj, axis=0) - vj[:-1] * np.diff(tj)[:, None], axis=1)).max() > 50.0
 
+
+
+def test_the_barometer_gate_rejects_a_glitch_and_rejoins_a_lasting_change():
+    from navfuse.fusion.baro_gate import BaroGate
+
+    g = BaroGate(alpha=1e-4, rejoin_s=10.0)
+    assert g.judge(0.0, 0.5, 1.0)[0] == "use"
+    verdict, text = g.judge(1.0, 200.0, 1.0)
+    assert verdict == "reject" and "left out from 1.0 s" in text
+    assert g.judge(1.1, 200.0, 1.0) == ("reject", None)  # one event per run
+    assert g.judge(1.2, 0.3, 1.0)[0] == "use"  # the glitch is over
+    for t in np.arange(2.0, 11.9, 0.1):
+        assert g.judge(float(t), 15.0, 1.0)[0] == "reject"
+    assert g.judge(12.1, 15.0, 1.0)[0] == "rejoin"  # 10 s off: not a glitch

@@ -251,3 +251,32 @@ def test_px4log_step_readmitted_then_its_end_too():
     assert "gnss_probation_fused" in kinds and kinds.count("gnss_readmitted") == 2
     assert fig["error_30s_after_end_m"] <= 10.0
 
+
+@pytest.mark.parametrize("glitch_s", [0.0, 1.6])
+def test_a_barometer_glitch_on_the_px4log_moves_nothing(glitch_s):
+    """One barometer sample (0 s: the first in the window only), or 1.6 s of them, reading 0 m (about 200 m below
+    the vehicle) 30 s into the real px4log: left out by the barometer's gate, no spoof declared, the error within
+    2x the clean run's (issue 25; before the gate: spoof declared, 174 fixes rejected, 1.7 km off)."""
+    import dataclasses
+
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import trace_online, window_figures
+
+    case = log_case(BUNDLED_PX4LOG)
+    t0 = case.ds.stream_start()
+    a, b = t0 + 30.0, t0 + 30.0 + max(glitch_s, 1e-3)
+
+    def glitched(stream):
+        hit = 0
+        for r in stream:
+            if isinstance(r, BaroSample) and a <= r.t < b + (0.2 if glitch_s == 0.0 and hit == 0 else 0.0):
+                hit += 1
+                r = dataclasses.replace(r, alt_m=0.0, pressure_pa=None)
+            yield r
+
+    nav = case.make_nav(True)
+    bad = window_figures(trace_online(nav, glitched(case.ds.stream()), case.truth, case.ds.frame), a, b)
+    clean = window_figures(trace_online(case.make_nav(True), case.ds.stream(), case.truth, case.ds.frame), a, b)
+    kinds = [e["kind"] for e in nav.events]
+    assert "spoof_confirmed" not in kinds and "baro_rejected" in kinds
+    assert bad["max_error_after_end_m"] <= 2.0 * clean["max_error_after_end_m"]

@@ -144,6 +144,8 @@ class MagConfig:
 class BaroConfig:
     sigma_m: float = 1.0
     offset_rw_m_rts: float = 0.05  # the offset's random walk (weather, datum)
+    alpha: float = 1e-4  # the gate's false-alarm probability per sample (fusion/baro_gate.py)
+    rejoin_s: float = 10.0  # off for this long: not a glitch, the offset starts again
 
 
 @dataclass

@@ -29,6 +29,7 @@ import numpy as np
 
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.propagation import Propagator
+from navfuse.fusion.baro_gate import BaroGate
 from navfuse.fusion.smoother import (
     B,
     Smoother,
@@ -84,6 +85,8 @@ class Keyframes:
         self.window: deque = deque()  # (k, t) of the keyframes in the smoother
         self._estimate_cache: dict = {}
         self.baro: Optional[BaroSample] = None  # the newest barometer sample
+        self.baro_gate = BaroGate(self.cfg.baro.alpha, self.cfg.baro.rejoin_s)
+        self._z_var = 0.0  # the offset's variance at the newest keyframe
         self.t_updated = -math.inf  # the newest smoother update's time
 
     # ------------------------------------------------------------------ start
@@ -171,10 +174,29 @@ class Keyframes:
             baro_between(graph, kf.k, k, t - kf.t, self.cfg.baro.offset_rw_m_rts)
             values.insert(Z(k), self._estimate_cache.get(Z(kf.k), 0.0))
             stamps[Z(k)] = t
-        if self.baro is not None and abs(self.baro.t - t) < 0.5:
+        if self.baro is not None and abs(self.baro.t - t) < 0.5 and self._baro_admitted(kf, k, t, pred, graph, values):
             graph.add(gtsam.BarometricFactor(X(k), Z(k), pressure_kpa_for_height(
                 self.baro.alt_m - self.alt0_m), gtsam.noiseModel.Isotropic.Sigma(1, self.cfg.baro.sigma_m)))
         return has_baro
+
+    def _baro_admitted(self, kf: Keyframe, k: int, t: float, pred, graph, values) -> bool:
+        """The newest sample through the gate (:mod:`.baro_gate`); a rejoin starts the offset again at it."""
+        if not kf.has_baro or Z(kf.k) not in self._estimate_cache:
+            return True
+        b = self._estimate_cache[Z(kf.k)]
+        nu = float(self.baro.alt_m - (pred.position()[2] + self.alt0_m + b))
+        S = float(self.prop.covariance(kf)[5, 5]) + self._z_var + self.cfg.baro.sigma_m ** 2
+        verdict, text = self.baro_gate.judge(self.baro.t, nu, S)
+        if verdict == "reject":
+            self.counters["baro_rejected"] = self.counters.get("baro_rejected", 0) + 1
+            if text:
+                self._event(t, "baro_rejected", text)
+            return False
+        if verdict == "rejoin":
+            self._event(t, "baro_rejoined", text)
+            graph.add(gtsam.PriorFactorDouble(Z(k), b + nu, gtsam.noiseModel.Isotropic.Sigma(1, 1.0)))
+            values.update(Z(k), b + nu)
+        return True
 
     def _add_to_current(self, t: float, factors: list) -> None:
         """Measurement factors on the newest keyframe (a measurement at its exact time)."""
@@ -214,7 +236,7 @@ class Keyframes:
             self.smoother.update(graph, values, stamps, self._iterations())
             pose, vel, bias, Pp, Pv, z = self.smoother.estimate(k, self.kf.has_baro)
             if z is not None:
-                self._estimate_cache[Z(k)] = z
+                self._estimate_cache[Z(k)], self._z_var = z
         except RuntimeError as e:
             first = str(e).strip().splitlines()[0][:200] if str(e).strip() else "no message"
             self.restart(t, f"{type(e).__name__}: {first}")

@@ -146,12 +146,12 @@ class Smoother:
             self.sm.update()
 
     def estimate(self, k: int, has_baro: bool) -> tuple:
-        """``(pose, vel, bias, P_pose 6x6, P_vel 3x3, z or None)`` of keyframe ``k``."""
+        """``(pose, vel, bias, P_pose 6x6, P_vel 3x3, (z, var z) or None)`` of keyframe ``k``."""
         sm = self.sm
         pose, vel = sm.calculateEstimatePose3(X(k)), sm.calculateEstimateVector(V(k))
         bias = sm.calculateEstimateConstantBias(B(k))
         Pp, Pv = self._marginal(X(k)), self._marginal(V(k))
-        z = sm.calculateEstimateDouble(Z(k)) if has_baro else None
+        z = (sm.calculateEstimateDouble(Z(k)), float(self._marginal(Z(k))[0, 0])) if has_baro else None
         return pose, vel, bias, Pp, Pv, z
 
     def _marginal(self, key) -> np.ndarray:
