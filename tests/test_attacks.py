@@ -118,6 +118,9 @@ def test_windows_for_the_report():
     ("step:start=1,dur=-2", "dur > 0"),
     ("delay:start=1,dur=2,lag=0", "lag must be > 0"),
     ("step:start=1,dur", "not key=value"),
+    ("step:start=1,dur=2,north=5,north=6", "north given twice"),
+    ("ramp:start=1,dur=2,rate=1e6", "rate=1e6 is beyond +-1000"),
+    ("magbias:start=1,dur=2,deg=400", "deg=400 is beyond +-180"),
 ])
 def test_bad_specs_are_named(spec, words):
     with pytest.raises(SpecError) as e:

@@ -60,6 +60,9 @@ KINDS = {
 CAMERA_KINDS = frozenset({"camstep", "camburst"})  # faults of the camera fixes, not of the GNSS
 MAG_KINDS = frozenset({"magbias"})  # a disturbed magnetometer: its heading reads ``deg`` more
 COMMON_OPTIONAL = {"quality": "spoof"}  # "spoof" (fake good quality) or "keep"
+# What a scenario's values may be: a spoofer's offsets within 1000 km, rates and lags of a vehicle's world.
+LIMITS = {"start": 1e7, "dur": 1e7, "north": 1e6, "east": 1e6, "up": 1e5, "rate": 1000.0, "up_rate": 1000.0,
+          "bearing": 360.0, "lag": 3600.0, "sigma": 1e5, "max": 1e5, "deg": 180.0, "seed": 2.0**32}
 
 
 class SpecError(ValueError):
@@ -98,6 +101,8 @@ def parse_spec(spec: str) -> Attack:
         if not eq:
             raise SpecError(f"spoof spec {spec!r}: {item!r} is not key=value")
         allowed = set(KINDS[kind]["required"]) | set(KINDS[kind]["optional"]) | set(COMMON_OPTIONAL)
+        if key in values:
+            raise SpecError(f"spoof spec {spec!r}: {key} given twice")
         if key not in allowed:
             raise SpecError(f"spoof spec {spec!r}: unknown key {key!r} for {kind} (expected {', '.join(sorted(allowed))})")
         if key == "quality":
@@ -111,6 +116,8 @@ def parse_spec(spec: str) -> Attack:
             raise SpecError(f"spoof spec {spec!r}: {key}={val!r} is not a number") from None
         if not math.isfinite(values[key]):
             raise SpecError(f"spoof spec {spec!r}: {key}={val!r} is not finite")
+        if key in LIMITS and not abs(values[key]) <= LIMITS[key]:
+            raise SpecError(f"spoof spec {spec!r}: {key}={val} is beyond +-{LIMITS[key]:g} (expected a physical value)")
     missing = [k for k in KINDS[kind]["required"] if k not in values]
     if missing:
         raise SpecError(f"spoof spec {spec!r}: {kind} needs {', '.join(missing)}")
