@@ -23,7 +23,21 @@ def test_restart_confirmed_by_two_stamps_and_gap_counted():
     assert c.boot(1.0) is None  # alone, it could be a late message
     t = c.boot(1.1)
     assert t is not None and t > 100.0 and c.stats.jumps_back == 1
-    assert c.boot(20.0) > t and c.stats.gaps == 1  # 18.9 s with no stamp
+    assert c.boot(20.0) is None  # a leap forward, held until the next stamp follows it
+    assert c.boot(20.1) > t and c.stats.gaps == 1  # 18.9 s with no stamp
+
+
+def test_a_lone_stamp_far_ahead_shifts_nothing():
+    """One damaged stamp 100 000 s ahead (a DataFlash TimeUS), and one uint32 ms counter at 4294967295 among
+    stamps near 100 s: both dropped, the stamps after them unshifted, no wrap and no restart counted."""
+    c = BootClock()
+    assert c.boot(100.0) == 100.0 and c.boot(100.01) == 100.01
+    assert c.boot(100_100.0) is None
+    assert c.boot(100.02) == 100.02 and c.stats.gaps == 0 and c.stats.jumps_back == 0
+    m = BootClock()
+    out = [m.boot(m.unwrap_ms("t", ms)) for ms in (100_000, 100_010, 2**32 - 1, 100_020, 100_030)]
+    assert out[2] is None and out[3] == 100.02 and out[4] == 100.03
+    assert m.stats.wraps == 0 and m.stats.jumps_back == 0
 
 
 def test_lone_late_stamp_does_not_restart():

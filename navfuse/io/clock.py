@@ -13,8 +13,10 @@ float64 boot-time axis in seconds:
   later stamps are shifted so the output continues just after the last one
   (``t = raw + segment_offset``), counted in ``jumps_back``; a lone stamp that
   falls back is a late message, dropped and counted;
-* a forward step larger than ``gap_s`` is kept (the vehicle really was silent or
-  the logger dropped data) and counted in ``gaps``;
+* a forward step larger than ``gap_s`` is likewise held until the next stamp
+  follows it: then it is kept (the vehicle really was silent or the logger
+  dropped data) and counted in ``gaps``; a lone one (one damaged stamp 100 000 s
+  ahead) is dropped, so it cannot shift every later record;
 * messages with no boot stamp of their own (SIMSTATE, AHRS2, a gimbal's
   messages on its own clock) get :meth:`BootClock.now`, the latest boot time the
   vehicle sent. The ground station's arrival stamps are *not* used for this:
@@ -60,19 +62,27 @@ class BootClock:
         self._ms_state: dict[Any, tuple[int, int]] = {}  # key -> (last raw ms, wraps)
         self._unix_offset_s: Optional[float] = None  # unix - boot
         self._pending_jump_s: Optional[float] = None
+        self._pending_leap_s: Optional[float] = None
         self._events: list[tuple[float, str, str]] = []
 
     # -- raw stamp helpers ------------------------------------------------
     def unwrap_ms(self, key: Any, raw_ms: int) -> float:
-        """Seconds from a uint32 ms counter, unwrapped per ``key`` (one per field)."""
-        last, wraps = self._ms_state.get(key, (raw_ms, 0))
+        """Seconds from a uint32 ms counter, unwrapped per ``key`` (one per field).
+
+        A value more than half the range *ahead* of the latest is late from before a wrap when there was one;
+        otherwise (a damaged 4294967295 after 100 000) it is not taken as the latest, so the next good value
+        is not mistaken for a wrap: :meth:`boot` then judges the leap like any forward one."""
+        if key not in self._ms_state:
+            self._ms_state[key] = (raw_ms, 0)
+            return raw_ms * 1e-3
+        last, wraps = self._ms_state[key]
         if raw_ms < last - 2**31:
             wraps += 1
             self.stats.wraps += 1
             self._ms_state[key] = (raw_ms, wraps)
-        elif raw_ms > last + 2**31 and wraps > 0:
-            return (raw_ms + (wraps - 1) * 2**32) * 1e-3  # late, from before the wrap
-        elif raw_ms >= last or key not in self._ms_state:
+        elif raw_ms > last + 2**31:
+            return (raw_ms + (wraps - 1 if wraps > 0 else 0) * 2**32) * 1e-3
+        elif raw_ms >= last:
             self._ms_state[key] = (raw_ms, wraps)
         return (raw_ms + wraps * 2**32) * 1e-3
 
@@ -86,6 +96,12 @@ class BootClock:
         the restart is confirmed and a new segment begins.
         """
         last = self._last_raw_s
+        if last is not None and raw_s - last > self.gap_s and (
+                self._pending_leap_s is None or abs(raw_s - self._pending_leap_s) > self.gap_s):
+            self._pending_leap_s = raw_s  # a leap forward: real only if the next stamp follows it
+            self.stats.out_of_order_dropped += 1
+            return None
+        self._pending_leap_s = None
         if last is None or raw_s >= last - self.jump_tolerance_s:
             self._pending_jump_s = None
             if last is None or raw_s > last:
