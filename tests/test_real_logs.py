@@ -280,3 +280,19 @@ def test_a_barometer_glitch_on_the_px4log_moves_nothing(glitch_s):
     kinds = [e["kind"] for e in nav.events]
     assert "spoof_confirmed" not in kinds and "baro_rejected" in kinds
     assert bad["max_error_after_end_m"] <= 2.0 * clean["max_error_after_end_m"]
+
+
+def test_a_ulog_parse_that_reads_the_same_bytes_for_ever_is_stopped(tmp_path):
+    """pyulog 1.3 can step back over a truncated message at a damaged file's end and read the same bytes for
+    ever (found by tools/fuzz_readers.py: a 200 KB px4_sample_no_gps.ulg cut, 9 minutes without an end). The
+    file pyulog reads through refuses to read more than 20 times its size; a healthy parse stays far below."""
+    from navfuse.io.logs.ulog import _BoundedReads
+
+    p = tmp_path / "x.bin"
+    p.write_bytes(bytes(1000))
+    with _BoundedReads(str(p)) as f, pytest.raises(OSError, match="does not progress"):
+        for _ in range(100_000):  # what the loop does: seek back, read again
+            f.seek(0)
+            f.read(1000)
+    with _BoundedReads(str(BUNDLED_ULOG)) as f:  # a whole healthy file, read once
+        assert len(f.read()) == BUNDLED_ULOG.stat().st_size

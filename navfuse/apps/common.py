@@ -20,11 +20,19 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 BUNDLED_LOG = REPO_ROOT / "logs" / "px4_octo_2015-06-11.px4log"
 
 
+def damage_text(warnings: list, skipped_bytes: int) -> Optional[str]:
+    """What the reader skipped, in a few words; None when nothing was."""
+    if not skipped_bytes:
+        return None
+    damage = [w for w in warnings if "ends inside a message" in w or "damaged region" in w]
+    return "; ".join(damage) or f"{skipped_bytes} bytes skipped"
+
+
 def warn_damage(path: str, warnings: list, skipped_bytes: int) -> None:
     """Usable but damaged input: one line on stderr naming the file and what was skipped."""
-    if skipped_bytes:
-        damage = [w for w in warnings if "ends inside a message" in w or "damaged region" in w]
-        print(f"navfuse: warning: {path}: {'; '.join(damage) or f'{skipped_bytes} bytes skipped'}", file=sys.stderr)
+    damage = damage_text(warnings, skipped_bytes)
+    if damage:
+        print(f"navfuse: warning: {path}: {damage}", file=sys.stderr)
 
 
 def run_config(path: Optional[str]):

@@ -5,7 +5,7 @@ import json
 import os
 import sys
 
-from navfuse.apps.common import warn_damage
+from navfuse.apps.common import damage_text, warn_damage
 from navfuse.console import progress_bar
 from navfuse.io.inspect import format_summary, summarize
 from navfuse.io.logs import LogError
@@ -22,10 +22,12 @@ def command(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(format_summary(summary))
-    warn_damage(path, summary["warnings"], summary["skipped_bytes"])
-    if summary["sensors"]["imu"] is None:
-        print(f"navfuse: error: {path}: no IMU messages found; the log cannot be navigated", file=sys.stderr)
+    if summary["sensors"]["imu"] is None:  # the one line of an exit 2 says what was skipped too
+        damage = damage_text(summary["warnings"], summary["skipped_bytes"])
+        print(f"navfuse: error: {path}: no IMU messages found; the log cannot be navigated"
+              + (f" (damaged: {damage})" if damage else ""), file=sys.stderr)
         return 2
+    warn_damage(path, summary["warnings"], summary["skipped_bytes"])
     return 0
 
 

@@ -59,8 +59,10 @@ class DFType:
 
 
 def _df_type(type_id: int, name: str, length: int, fmt_chars: str, columns: str) -> Optional[DFType]:
-    from pymavlink.DFReader import DFFormat
+    from pymavlink.DFReader import FORMAT_TO_STRUCT, DFFormat
 
+    if any(c not in FORMAT_TO_STRUCT for c in fmt_chars):
+        return None  # checked here: DFFormat would print its complaint to stdout (into inspect --json)
     try:
         fmt = DFFormat(type_id, name, length, fmt_chars, columns)
     except Exception:

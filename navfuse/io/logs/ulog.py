@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import os
 from typing import Any, Iterator, Optional
 
 import numpy as np
@@ -51,6 +52,25 @@ RELATIVE_TIMESTAMP_INVALID = 0x7FFFFFFF  # PX4's sensor_combined: this sensor ga
 MAX_ACCEL_MPS2, MAX_GYRO_RADPS = 2000.0, 100.0  # far beyond any sensor's range: a damaged row
 
 
+class _BoundedReads(io.FileIO):
+    """The file as pyulog reads it, with a bound on how much it may read: pyulog 1.3 steps back over a
+    truncated unknown message in the definitions and can read the same bytes for ever. A healthy parse
+    reads each byte once or twice; past ``READ_BOUND`` times the file's size (plus 1 MB) it is refused."""
+
+    READ_BOUND = 20
+
+    def __init__(self, path: str):
+        super().__init__(path, "rb")
+        self._left = self.READ_BOUND * os.path.getsize(path) + (1 << 20)
+
+    def read(self, size: int = -1) -> bytes:
+        data = super().read(size)
+        self._left -= len(data) + 1  # a zero-length read counts too: a loop of them is no progress
+        if self._left < 0:
+            raise OSError("reading does not progress (the same bytes read again and again)")
+        return data
+
+
 def _parse(path: str, topics: list) -> tuple[Any, str]:
     """``(ULog, what pyulog printed)``; LogError when the file is not a ULog it can parse."""
     from pyulog import ULog
@@ -58,8 +78,8 @@ def _parse(path: str, topics: list) -> tuple[Any, str]:
 
     out = io.StringIO()
     try:
-        with contextlib.redirect_stdout(out):
-            ulog = ULog(path, topics, disable_str_exceptions=True)
+        with contextlib.redirect_stdout(out), _BoundedReads(path) as f:
+            ulog = ULog(f, topics, disable_str_exceptions=True)
     except ULogException as e:
         raise LogError(path, f"not a readable PX4 ULog ({e})") from None
     except Exception as e:  # pyulog on damaged bytes: OSError from a seek, struct.error, IndexError, ...
@@ -94,7 +114,10 @@ def prescan(reader) -> None:
 
 
 def _col(d: dict, name: str, n: int, default=np.nan) -> np.ndarray:
-    return np.asarray(d[name], dtype=float) if name in d else np.full(n, default, dtype=float)
+    if name not in d:
+        return np.full(n, default, dtype=float)
+    with np.errstate(invalid="ignore"):  # a damaged field's bytes: the screen (validate.py) judges the values
+        return np.asarray(d[name], dtype=float)
 
 
 def _vec(d: dict, name: str, n: int) -> np.ndarray:
