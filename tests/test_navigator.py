@@ -392,3 +392,16 @@ def test_the_barometer_gate_rejects_a_glitch_and_rejoins_a_lasting_change():
     for t in np.arange(2.0, 11.9, 0.1):
         assert g.judge(float(t), 15.0, 1.0)[0] == "reject"
     assert g.judge(12.1, 15.0, 1.0)[0] == "rejoin"  # 10 s off: not a glitch
+
+
+def test_the_barometer_model_is_real_over_any_height():
+    """GTSAM's height model inverted: exact where it holds (a round trip), and a real, positive pressure beyond
+    its 44.4 km end (it was a complex number there, a TypeError in the factor)."""
+    from navfuse.fusion.smoother import pressure_kpa_for_height
+
+    for h in (-500.0, 0.0, 1500.0, 30_000.0):
+        n = pressure_kpa_for_height(h)
+        assert (288.08 * (n / 101.29) ** (1 / 5.256) - 273.1 - 15.04) / -0.00649 == pytest.approx(h, abs=1e-6)
+    for h in (44_500.0, 1e6):
+        n = pressure_kpa_for_height(h)
+        assert isinstance(n, float) and 0.0 < n < 1e-20

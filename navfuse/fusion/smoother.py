@@ -43,9 +43,11 @@ def Z(k):
 def pressure_kpa_for_height(h_m: float) -> float:
     """Inverse of GTSAM BarometricFactor's height model, so the factor sees ``h_m`` exactly.
 
-    ``h = (288.08 (n / 101.29)^(1/5.256) - 273.1 - 15.04) / -0.00649`` (n in kPa).
+    ``h = (288.08 (n / 101.29)^(1/5.256) - 273.1 - 15.04) / -0.00649`` (n in kPa). The model ends at 44.4 km
+    (the base reaches 0, then a complex power): a height beyond it gets the model's last, tiny pressure, a
+    measurement far off that the barometer's gate leaves out.
     """
-    return 101.29 * ((h_m * -0.00649 + 273.1 + 15.04) / 288.08) ** 5.256
+    return 101.29 * max((h_m * -0.00649 + 273.1 + 15.04) / 288.08, 1e-6) ** 5.256
 
 
 def prior_graph(k: int, t: float, pose, vel, bias, sig_pose: np.ndarray, sig_vel_mps: float,
