@@ -116,3 +116,28 @@ def test_bad_spoof_spec_one_line(tmp_path, capsys):
     assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(tmp_path / "r"), "--spoof", "ramp:start=1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "ramp needs dur, rate" in err[0]
+
+
+def test_an_interrupted_replay_leaves_the_run_that_was_there(tmp_path):
+    """SIGINT to a replay into an existing run directory, while it writes: the old run is there, whole, byte for
+    byte (it is written beside and moved in only when complete), and nothing half-written is left."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    replay(str(BUNDLED_PX4LOG), str(run))
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    proc = subprocess.Popen([sys.executable, "-m", "navfuse.cli", "replay", str(BUNDLED_PX4LOG), "--out", str(run),
+                             "--spoof", "step:start=20,dur=20,north=50"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while not any(p.name.startswith(".run.partial") for p in tmp_path.iterdir()) and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # well inside the replay: its files are being written
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) != 0
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.partial")]
+    assert main(["report", str(run), "--out", str(tmp_path / "rep")]) == 0

@@ -56,24 +56,31 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     out = Path(out_dir)
     reader = LogReader(log, progress=progress)
     est = make_estimator(cfg.estimator, cfg.navigator)
-    created = not out.exists()
-    writer, online = RunDirWriter(out), OnlineMetrics()
-    pipe = Pipeline(est, cfg.estimator, [writer, online], frames, world, cfg.fixes, faults=CameraFaults(attacks))
-    t0 = time.perf_counter()
-    run(pipe, apply_attacks(reader, attacks))
-    wall = time.perf_counter() - t0
-    reason = unnavigable(reader.stats, pipe.outputs)
-    if reason is not None:
-        _remove_run(out, created)
-        raise LogError(str(log), reason)
-    windows = attack_windows(attacks, pipe.t_first) if pipe.t_first is not None else []
-    scenario = [Event(round(w[k], 6), kind, w["spec"], "scenario") for w in windows
-                for k, kind in (("start_t", "attack_start"), ("end_t", "attack_end"))]
-    by = writer.events_by_origin
-    events = writer.write_events([by.get("reader", []), scenario, by.get(cfg.estimator, [])])
-    summary = _summary(log, cfg, reader, est, pipe, online, events, windows, wall)
-    writer.write_json("summary.json", summary)
-    writer.write_json("config.json", _config_json(log, cfg, config_path, world, frames, frames_source, reader))
+    # Written beside ``out`` and moved in when complete: a failed or interrupted replay leaves the run that
+    # was there (or nothing), never a mix of two runs or a half-written one.
+    partial = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        writer, online = RunDirWriter(partial), OnlineMetrics()
+        pipe = Pipeline(est, cfg.estimator, [writer, online], frames, world, cfg.fixes,
+                        faults=CameraFaults(attacks))
+        t0 = time.perf_counter()
+        run(pipe, apply_attacks(reader, attacks))
+        wall = time.perf_counter() - t0
+        reason = unnavigable(reader.stats, pipe.outputs)
+        if reason is not None:
+            raise LogError(str(log), reason)
+        windows = attack_windows(attacks, pipe.t_first) if pipe.t_first is not None else []
+        scenario = [Event(round(w[k], 6), kind, w["spec"], "scenario") for w in windows
+                    for k, kind in (("start_t", "attack_start"), ("end_t", "attack_end"))]
+        by = writer.events_by_origin
+        events = writer.write_events([by.get("reader", []), scenario, by.get(cfg.estimator, [])])
+        summary = _summary(log, cfg, reader, est, pipe, online, events, windows, wall)
+        writer.write_json("summary.json", summary)
+        writer.write_json("config.json", _config_json(log, cfg, config_path, world, frames, frames_source, reader))
+        _move_in(partial, out)
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
     return summary
 
 
@@ -88,13 +95,12 @@ def unnavigable(stats, outputs: int) -> Optional[str]:
     return None
 
 
-def _remove_run(out: Path, created: bool) -> None:
-    """Take back what this replay wrote: the whole directory if it made it, else its own files."""
-    if created:
-        shutil.rmtree(out, ignore_errors=True)
-        return
+def _move_in(partial: Path, out: Path) -> None:
+    """The complete run's files into ``out`` (made if new), each replacing its namesake atomically; what else
+    ``out`` holds (an overlay, a report) stays."""
+    out.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
-        (out / name).unlink(missing_ok=True)
+        os.replace(partial / name, out / name)
 
 
 def _summary(log, cfg: RunConfig, reader, est, pipe: Pipeline, online: OnlineMetrics, events, windows,
