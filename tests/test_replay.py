@@ -45,9 +45,9 @@ def test_px4log_with_the_monitor_rejects_no_position_fix(tmp_path):
     assert "gnss_rejected" not in c and c.get("gnss_velocity_downweighted", 0) >= 1, c
 
 
-@pytest.mark.xfail(strict=True, reason="open in issue 20: with the noise fitted to the log the run without the "
-                                       "monitor improved more (0.66 -> 0.53 m) than with it (0.74 -> 0.62 m): "
-                                       "the velocity gate's two dropped fixes in a turn now cost 18 %")
+@pytest.mark.xfail(strict=True, reason="open in issue 20: 0.58 m with the monitor against 0.46 m without (1.26x): "
+                                       "its velocity gate leaves out 4 and down-weights 4 of the 344 receiver "
+                                       "velocities in a fast turn at 619-621 s, where the receiver's velocity lags")
 def test_px4log_monitor_costs_at_most_15_percent(tmp_path):
     from navfuse.fusion.config import NavigatorConfig
 
