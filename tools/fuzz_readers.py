@@ -109,23 +109,25 @@ def read_case(path: Path) -> dict:
     out = Counter()
     try:
         reader = LogReader(str(path))
-        last_t, jumps, events = -math.inf, [], []
+        # A step over an hour must have a clock event beside it in the stream: since the record before, or
+        # as the very next item (the clock reports a gap when the stamp after it confirms it).
+        last_t, evented, pending = -math.inf, False, False
         for r in reader:
             if isinstance(r, StreamEvent):
-                events.append(r.t)  # a clock event comes with the first record after the step, or before it
+                evented, pending = True, False
                 continue
+            if pending:
+                out["jump_without_event"] += 1
+            pending = False
             if screen(r, Counter()) is not r:
                 out["bad_values"] += 1
             if r.t < last_t:
                 out["time_backwards"] += 1
-            elif last_t > -math.inf and r.t - last_t > 3600.0:
-                jumps.append(r.t)
-            last_t = max(last_t, r.t)
-        ev = np.sort(np.array(events))
-        for t in jumps:
-            k = np.searchsorted(ev, t - 1.0)
-            if not (k < len(ev) and ev[k] <= t + 1.0):
-                out["jump_without_event"] += 1
+            elif last_t > -math.inf and r.t - last_t > 3600.0 and not evented:
+                pending = True
+            last_t, evented = max(last_t, r.t), False
+        if pending:
+            out["jump_without_event"] += 1
     except LogError:
         out["refused"] += 1
     return out
