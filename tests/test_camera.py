@@ -84,3 +84,20 @@ def test_range_and_height_fix_the_depression():
     e = f.lla_to_enu(la, lo, h) - g_enu
     assert np.linalg.norm(e) < 0.01 and abs(h - g_h) < 1e-3
     assert range_height_point(lat, lon, alt, wrong, 500.0, float(g_h)) is None  # too short to reach the ground
+
+
+def test_a_frames_csv_names_only_files_in_its_folder(tmp_path):
+    """A row whose ``file`` leaves the frames folder ("../x", an absolute path) is left out with a warning naming
+    its line; the others are read."""
+    from navfuse.io.frames import read_frames_csv
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    head = "t,file,qw,qx,qy,qz,fx,fy,cx,cy,width,height"
+    cam = "1.0,0.0,0.0,0.0,500,500,320,240,640,480"  # qw..qz, fx, fy, cx, cy, width, height
+    rows = [f"1.0,img/0.png,{cam}", f"2.0,../outside.png,{cam}", f"3.0,/etc/passwd,{cam}",
+            f"4.0,img/../img/1.png,{cam}"]
+    (d / "frames.csv").write_text("\n".join([head] + rows) + "\n")
+    frames, warnings = read_frames_csv(d)
+    assert [f.t for f in frames] == [1.0, 4.0]
+    assert len(warnings) == 2 and "frames.csv:3" in warnings[0] and "outside the frames folder" in warnings[1]

@@ -1,6 +1,7 @@
 """Camera frames listed in a ``frames.csv`` (the simulator's, or a user's in the same columns), or a video.
 
-Columns: ``t`` (seconds, the log's clock), ``file`` (relative to the CSV),
+Columns: ``t`` (seconds, the log's clock), ``file`` (relative to the CSV, and inside its folder: a path
+that leaves it is refused with a warning),
 ``qw,qx,qy,qz`` (the gimbal attitude ``R_ned_gimbal``: x the boresight, y
 right, z down, as ST 0601's sensor frame), ``gimbal_frame`` (``earth_ned``),
 ``fx,fy,cx,cy,width,height`` (pinhole intrinsics in pixels). Bad rows are
@@ -66,11 +67,17 @@ def read_frames_csv(path) -> tuple[list[CameraFrame], list[str]]:
     if not p.is_file():
         raise FramesError(f"{p}: no frames.csv here")
     frames, warnings = [], []
+    folder = p.parent.resolve()
     for where, row in csv_rows(p, REQUIRED):
         frame = parse_camera_row(row, where, warnings)
-        if frame is not None:
-            frame.path = str(p.parent / row["file"])
-            frames.append(frame)
+        if frame is None:
+            continue
+        image = (p.parent / row["file"]).resolve()
+        if not image.is_relative_to(folder):  # "../../etc/x", "/etc/x": a frames.csv names only its own files
+            warnings.append(f"{where}: file {row['file']!r} is outside the frames folder {folder}: left out")
+            continue
+        frame.path = str(p.parent / row["file"])
+        frames.append(frame)
     frames.sort(key=lambda fr: fr.t)
     return frames, warnings
 
