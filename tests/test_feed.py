@@ -445,3 +445,17 @@ def test_http_side_of_the_feed_port(nadir_flight):
     status, ctype, jpeg = got["frame"]
     assert status == 200 and ctype == "image/jpeg" and jpeg[:2] == b"\xff\xd8"
     assert got["frame_no_token"][0] == 403
+
+
+def test_the_hub_keeps_a_bounded_memory_of_clients_that_left():
+    """A feed that runs for days, browsers coming and going: the latencies of the latest 64 clients that left are
+    kept for the statistics, not every one (issue 25: it kept them all)."""
+    from navfuse.feed.hub import DEPARTED_KEPT, Hub
+
+    hub = Hub()
+    for i in range(3 * DEPARTED_KEPT):
+        c = hub.add()
+        c.latency_ms.append(float(i))
+        hub.remove(c)
+    assert len(hub.latencies_ms) == DEPARTED_KEPT and hub.latencies_ms[-1] == [3.0 * DEPARTED_KEPT - 1]
+    assert not hub.clients

@@ -115,13 +115,18 @@ def parse_client_message(text) -> dict:
     return {"kinds": kinds, "rate_hz": {k: float(v) for k, v in rates.items()}}
 
 
+DEPARTED_KEPT = 64
+
+
 class Hub:
     def __init__(self, max_queue: int = 256):
         self.max_queue = max_queue
         self.clients: list[ClientState] = []
         self.published = 0
         self._gone = {"dropped": 0, "bad_messages": 0, "sent": 0}  # counts of clients that left
-        self.latencies_ms: list = []  # per client that left: its message latencies
+        # Per client that left, its message latencies: the latest DEPARTED_KEPT of them (a feed that runs for
+        # days, browsers coming and going, must not keep every one).
+        self.latencies_ms: deque = deque(maxlen=DEPARTED_KEPT)
 
     def add(self) -> ClientState:
         c = ClientState(max_queue=self.max_queue)
