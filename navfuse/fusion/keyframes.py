@@ -143,9 +143,9 @@ class Keyframes:
         values.insert(V(k), pred.velocity())
         values.insert(B(k), kf.bias)
         stamps = {X(k): t, V(k): t, B(k): t}
-        has_baro = self._baro_factors(graph, values, stamps, kf, k, t, pred)
-        self.k_next = k + 1
         P_pred = self.prop.covariance(kf)
+        has_baro = self._baro_factors(graph, values, stamps, kf, k, t, pred, P_pred)
+        self.k_next = k + 1
         self.kf = Keyframe(k, t, pred, kf.bias, P_pred, has_baro)
         if defer:
             self.smoother.queue(graph, values, stamps)
@@ -162,7 +162,7 @@ class Keyframes:
             while self.window and self.window[0][1] < horizon:
                 self._emit_smoothed(*self.window.popleft())
 
-    def _baro_factors(self, graph, values, stamps, kf: Keyframe, k: int, t: float, pred) -> bool:
+    def _baro_factors(self, graph, values, stamps, kf: Keyframe, k: int, t: float, pred, P_pred) -> bool:
         """The barometer's offset on keyframe ``k`` (started, or random-walking from ``kf``'s) and the newest
         sample's factor when it is within 0.5 s; whether ``k`` has the offset."""
         has_baro = kf.has_baro
@@ -174,18 +174,19 @@ class Keyframes:
             baro_between(graph, kf.k, k, t - kf.t, self.cfg.baro.offset_rw_m_rts)
             values.insert(Z(k), self._estimate_cache.get(Z(kf.k), 0.0))
             stamps[Z(k)] = t
-        if self.baro is not None and abs(self.baro.t - t) < 0.5 and self._baro_admitted(kf, k, t, pred, graph, values):
+        if self.baro is not None and abs(self.baro.t - t) < 0.5 and self._baro_admitted(kf, k, t, pred, P_pred,
+                                                                                             graph, values):
             graph.add(gtsam.BarometricFactor(X(k), Z(k), pressure_kpa_for_height(
                 self.baro.alt_m - self.alt0_m), gtsam.noiseModel.Isotropic.Sigma(1, self.cfg.baro.sigma_m)))
         return has_baro
 
-    def _baro_admitted(self, kf: Keyframe, k: int, t: float, pred, graph, values) -> bool:
+    def _baro_admitted(self, kf: Keyframe, k: int, t: float, pred, P_pred, graph, values) -> bool:
         """The newest sample through the gate (:mod:`.baro_gate`); a rejoin starts the offset again at it."""
         if not kf.has_baro or Z(kf.k) not in self._estimate_cache:
             return True
         b = self._estimate_cache[Z(kf.k)]
         nu = float(self.baro.alt_m - (pred.position()[2] + self.alt0_m + b))
-        S = float(self.prop.covariance(kf)[5, 5]) + self._z_var + self.cfg.baro.sigma_m ** 2
+        S = float(P_pred[5, 5]) + self._z_var + self.cfg.baro.sigma_m ** 2
         verdict, text = self.baro_gate.judge(self.baro.t, nu, S)
         if verdict == "reject":
             self.counters["baro_rejected"] = self.counters.get("baro_rejected", 0) + 1

@@ -263,9 +263,8 @@ class _MagFault:
         f = -np.asarray(imu.accel_mps2, float)  # at rest the specific force points up
         if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 1.0):
             return
-        dt = 0.0 if self._t_imu is None else max(imu.t - self._t_imu, 0.0)
+        w = 1.0 if self._t_imu is None else min(max(imu.t - self._t_imu, 0.0) / self.TAU_S, 1.0)
         self._t_imu = imu.t
-        w = 1.0 if dt == 0.0 and not np.any(self.down_frd - [0.0, 0.0, 1.0]) else min(dt / self.TAU_S, 1.0)
         d = (1.0 - w) * self.down_frd + w * f / np.linalg.norm(f)
         self.down_frd = d / np.linalg.norm(d)
 

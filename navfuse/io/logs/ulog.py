@@ -42,6 +42,7 @@ import numpy as np
 
 from navfuse.geo import R_to_euler_zyx, quat_to_R
 from navfuse.io.logs.base import LogError, _Vehicle
+from navfuse.io.logs.validate import ACCEL_MAX_MPS2, GYRO_MAX_RADPS
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, MagSample, OnboardEstimate, Truth
 
 IMU_TOPICS = ("sensor_combined",)
@@ -49,7 +50,6 @@ GNSS_TOPICS = ("vehicle_gps_position", "sensor_gps")
 OTHER_TOPICS = ("vehicle_magnetometer", "vehicle_air_data", "vehicle_attitude", "vehicle_global_position",
                 "vehicle_global_position_groundtruth", "vehicle_attitude_groundtruth")
 RELATIVE_TIMESTAMP_INVALID = 0x7FFFFFFF  # PX4's sensor_combined: this sensor gave no sample
-MAX_ACCEL_MPS2, MAX_GYRO_RADPS = 2000.0, 100.0  # far beyond any sensor's range: a damaged row
 
 
 class _BoundedReads(io.FileIO):
@@ -127,8 +127,8 @@ def _vec(d: dict, name: str, n: int) -> np.ndarray:
 def _imu(d: dict, source: str):
     n = len(d["timestamp"])
     acc, gyr = _vec(d, "accelerometer_m_s2", n), _vec(d, "gyro_rad", n)
-    ok = (np.all(np.isfinite(acc) & (np.abs(acc) < MAX_ACCEL_MPS2), axis=1)
-          & np.all(np.isfinite(gyr) & (np.abs(gyr) < MAX_GYRO_RADPS), axis=1))
+    ok = (np.all(np.isfinite(acc) & (np.abs(acc) <= ACCEL_MAX_MPS2), axis=1)
+          & np.all(np.isfinite(gyr) & (np.abs(gyr) <= GYRO_MAX_RADPS), axis=1))
     src = f"ULG:{source}"
     return d["timestamp"], ok, lambda t, k: ImuSample(t, acc[k].copy(), gyr[k].copy(), src)
 

@@ -65,8 +65,8 @@ def _position_ok(rec) -> Optional[str]:
         return "lat_deg"
     if not _in(rec.lon_deg, -180.0, 180.0):
         return "lon_deg"
-    if not _in(rec.alt_m, *ALT_RANGE_M) and not (isinstance(rec.alt_m, float) and math.isnan(rec.alt_m)
-                                                   and not isinstance(rec, GnssFix)):
+    no_height = isinstance(rec.alt_m, float) and math.isnan(rec.alt_m) and not isinstance(rec, GnssFix)
+    if not (no_height or _in(rec.alt_m, *ALT_RANGE_M)):
         return "alt_m"  # a reference may lack heights (NaN: SIMSTATE's); a fix may not
     return None
 
