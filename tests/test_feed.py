@@ -45,7 +45,7 @@ def test_client_messages_are_checked():
 def test_a_network_bind_needs_a_token():
     with pytest.raises(ServeError, match="--token"):
         check_bind("0.0.0.0", None)
-    check_bind("0.0.0.0", "s3cret")
+    check_bind("0.0.0.0", "s3cret-feed-token-0123")
     check_bind("127.0.0.1", None)
 
 
@@ -140,7 +140,7 @@ def test_serve_end_to_end_matches_the_offline_replay(tmp_path):
     # a wrong token is refused
     async def with_token():
         ready = asyncio.Event()
-        task = asyncio.create_task(serve(str(BUNDLED_PX4LOG), port=ws_port, speed=0.0, token="s3cret",
+        task = asyncio.create_task(serve(str(BUNDLED_PX4LOG), port=ws_port, speed=0.0, token="s3cret-feed-token-0123",
                                          wait_for_clients=0, ready=ready))
         await ready.wait()
         await intruder()
@@ -408,7 +408,7 @@ def test_http_side_of_the_feed_port(nadir_flight):
 
     async def main():
         ready = asyncio.Event()
-        task = asyncio.create_task(serve(str(nadir_flight / "flight.tlog"), port=port, speed=0.0, token="s3cret",
+        task = asyncio.create_task(serve(str(nadir_flight / "flight.tlog"), port=port, speed=0.0, token="s3cret-feed-token-0123",
                                          frames=_frame_outputs(nadir_flight), ready=ready, wait_for_clients=1))
         await ready.wait()
 
@@ -419,29 +419,29 @@ def test_http_side_of_the_feed_port(nadir_flight):
             except urllib.error.HTTPError as e:
                 return e.code, None, b""
 
-        for path in ("/?token=s3cret", "/overlay.js?token=s3cret", "/colours.json?token=s3cret", "/",
-                     "/nothing?token=s3cret"):
+        for path in ("/?token=s3cret-feed-token-0123", "/overlay.js?token=s3cret-feed-token-0123", "/colours.json?token=s3cret-feed-token-0123", "/",
+                     "/nothing?token=s3cret-feed-token-0123"):
             got[path] = await asyncio.to_thread(fetch, path)
         import websockets
 
-        async with websockets.connect(f"ws://127.0.0.1:{port}/feed?token=s3cret", max_size=None) as ws:
+        async with websockets.connect(f"ws://127.0.0.1:{port}/feed?token=s3cret-feed-token-0123", max_size=None) as ws:
             await ws.send(json.dumps({"type": "subscribe", "kinds": ["frame"]}))
             first = {"type": None}
             while first["type"] != "frame":  # what went out before the subscription took effect
                 first = json.loads(await ws.recv())
-            got["frame"] = await asyncio.to_thread(fetch, first["image"] + "?token=s3cret")
+            got["frame"] = await asyncio.to_thread(fetch, first["image"] + "?token=s3cret-feed-token-0123")
             got["frame_no_token"] = await asyncio.to_thread(fetch, first["image"])
             async for _ in ws:
                 pass
         return await task
 
     asyncio.run(main())
-    assert got["/?token=s3cret"][0] == 200 and b"<canvas" in got["/?token=s3cret"][2]
-    assert got["/overlay.js?token=s3cret"][1].startswith("text/javascript")
+    assert got["/?token=s3cret-feed-token-0123"][0] == 200 and b"<canvas" in got["/?token=s3cret-feed-token-0123"][2]
+    assert got["/overlay.js?token=s3cret-feed-token-0123"][1].startswith("text/javascript")
     from navfuse.ar.scene import COLOURS
 
-    assert json.loads(got["/colours.json?token=s3cret"][2])["current"] == list(COLOURS["current"][::-1])  # RGB
-    assert got["/"][0] == 403 and got["/nothing?token=s3cret"][0] == 404
+    assert json.loads(got["/colours.json?token=s3cret-feed-token-0123"][2])["current"] == list(COLOURS["current"][::-1])  # RGB
+    assert got["/"][0] == 403 and got["/nothing?token=s3cret-feed-token-0123"][0] == 404
     status, ctype, jpeg = got["frame"]
     assert status == 200 and ctype == "image/jpeg" and jpeg[:2] == b"\xff\xd8"
     assert got["frame_no_token"][0] == 403

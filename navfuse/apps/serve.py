@@ -22,8 +22,13 @@ def command(args) -> int:
     if args.spoof:
         config.spoof = tuple(a.spec for a in attacks_of(args.spoof))
     attacks = attacks_of(config.spoof)
+    token = _token(args)
+    if args.max_clients < 1:
+        raise UsageError(f"--max-clients {args.max_clients}: expected at least 1")
+    if not (0 < args.port < 65536):
+        raise UsageError(f"--port {args.port}: expected 1 to 65535")
     try:
-        check_bind(args.bind, args.token)
+        check_bind(args.bind, token)
     except ServeError as e:
         raise UsageError(str(e)) from None
     live = is_live_url(args.source)
@@ -37,19 +42,41 @@ def command(args) -> int:
     check_fix_delay(args.fix_delay)
     config.fixes.delay_s = args.fix_delay
     frames = _frame_outputs(args, None if live else args.source, config)
-    print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if args.token else ''}, "
+    print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if token else ''}, "
           f"feed ws://{args.bind}:{args.port}/feed; "
           f"{'live link ' + args.source if live else f'{args.speed:g}x real time'}"
           f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}"
           f"{', KLV to ' + args.klv_out if args.klv_out else ''}; Ctrl-C stops", file=sys.stderr)
     try:
-        stats = asyncio.run(serve(args.source, args.bind, args.port, args.speed, args.token, config, attacks,
+        stats = asyncio.run(serve(args.source, args.bind, args.port, args.speed, token, config, attacks,
                                   args.mavlink_out, exit_at_end=not args.forever, frames=frames,
-                                  idle_timeout_s=args.idle_timeout, reorder_window_s=args.reorder_window))
+                                  idle_timeout_s=args.idle_timeout, reorder_window_s=args.reorder_window,
+                                  allow_origins=args.allow_origin or (), max_clients=args.max_clients))
     except (ServeError, OSError) as e:
         raise UsageError(f"serve: {e}") from None
     print(json.dumps(stats))
     return 0
+
+
+def _token(args) -> Optional[str]:
+    """The feed's token: ``--token-file`` (its first line), else ``NAVFUSE_TOKEN``, else ``--token`` (which
+    other users of the machine can read in its process list: a warning says so)."""
+    if args.token_file:
+        try:
+            with open(args.token_file, encoding="utf-8") as f:
+                token = f.readline().strip()
+        except (OSError, UnicodeDecodeError) as e:
+            raise UsageError(f"--token-file {args.token_file}: cannot read it ({getattr(e, 'strerror', None) or e})") \
+                from None
+        if not token:
+            raise UsageError(f"--token-file {args.token_file}: its first line is empty; expected the token")
+        return token
+    if os.environ.get("NAVFUSE_TOKEN"):
+        return os.environ["NAVFUSE_TOKEN"].strip()
+    if args.token:
+        print("navfuse: warning: --token is visible to every user of this machine in its process list; "
+              "prefer --token-file FILE or NAVFUSE_TOKEN", file=sys.stderr)
+    return args.token
 
 
 def _frame_outputs(args, log: Optional[str], config):
@@ -83,7 +110,15 @@ def add_parser(sub) -> None:
     sp.add_argument("--speed", type=float, default=1.0, help="times real time for a log (0: as fast as it goes)")
     sp.add_argument("--port", type=int, default=8765)
     sp.add_argument("--bind", default="127.0.0.1", help="address to listen on (other than loopback: needs --token)")
-    sp.add_argument("--token", help="clients must connect with ?token=TOKEN")
+    sp.add_argument("--token-file", metavar="FILE",
+                    help="clients must show the token on this file's first line (at least 16 characters): "
+                         "?token=TOKEN in the URL, an 'Authorization: Bearer TOKEN' header, or a first message "
+                         "{\"type\": \"auth\", \"token\": ...}; the environment's NAVFUSE_TOKEN does the same")
+    sp.add_argument("--token", help="the token itself (visible in the process list: prefer --token-file)")
+    sp.add_argument("--allow-origin", action="append", metavar="ORIGIN",
+                    help="a browser page's origin, besides the feed's own, that may connect (e.g. "
+                         "http://localhost:3000; '*': any); repeat for more")
+    sp.add_argument("--max-clients", type=int, default=256, help="WebSocket clients at once (default 256)")
     sp.add_argument("--mavlink-out", help="send ODOMETRY here, e.g. udpout:127.0.0.1:14550")
     sp.add_argument("--klv-out", help="one ST 0601 packet per frame: udp://HOST:PORT or a file")
     sp.add_argument("--config", help="JSON or TOML settings, as for replay")

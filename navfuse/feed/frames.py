@@ -26,6 +26,7 @@ import numpy as np
 
 from navfuse.ar.klv_out import frame_packet
 from navfuse.ar.run_overlay import OverlayStage, hud_of, route_for
+from navfuse.feed.addresses import numeric_url
 from navfuse.feed.hub import SCHEMA_VERSION
 from navfuse.geo import R_NED_ENU
 from navfuse.io.frames import read_frames
@@ -46,7 +47,7 @@ class KlvSink:
         if u.scheme == "udp":
             if not u.hostname or not u.port:
                 raise ValueError(f"{target}: expected udp://HOST:PORT")
-            self._addr = (u.hostname, u.port)
+            self._addr = (urlparse(numeric_url(target)).hostname, u.port)  # looked up once, not per datagram
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._file = None
         else:

@@ -86,11 +86,17 @@ class ClientState:
             if t_in is not None:
                 self.latency_ms.append((time.perf_counter() - t_in) * 1e3)
             return True
+        self.enqueue(msg if text is None else text, t_in)
+        return True
+
+    def enqueue(self, msg, t_in: Optional[float] = None) -> None:
+        """Queue ``msg`` (a dict or its text) for this client's writer; when full the oldest goes, counted.
+        Every message to a client passes here or ``direct``, replies to its own mistakes too: none is
+        unbounded."""
         if len(self.queue) >= self.max_queue:
             self.queue.popleft()
             self.dropped += 1
-        self.queue.append((msg if text is None else text, t_in))
-        return True
+        self.queue.append((msg, t_in))
 
 
 class SubscribeError(ValueError):
@@ -103,6 +109,8 @@ def parse_client_message(text) -> dict:
         m = json.loads(text)
     except (TypeError, ValueError) as e:
         raise SubscribeError(f"not JSON ({e})") from None
+    except RecursionError:  # "[[[[..." nested past the parser's depth
+        raise SubscribeError("not JSON (nested too deep)") from None
     if not isinstance(m, dict) or m.get("type") != "subscribe":
         raise SubscribeError('expected {"type": "subscribe", "kinds": [...], "rate_hz": {...}}')
     kinds = m.get("kinds", list(KINDS))

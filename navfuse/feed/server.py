@@ -14,11 +14,19 @@ The same port serves the browser overlay page (``/``, from ``web/``), the
 drawing colours (``/colours.json``) and the frames' images
 (``/frames/SEQ.jpg``); the feed itself is the WebSocket at ``/feed``.
 
-Security: binds to 127.0.0.1 by default; another address needs a token, and
-clients present it as ``?token=...`` in the URL (a wrong or missing one closes
-the connection with code 4001; an HTTP request without it gets 403). The feed is output-only: the only message a
-client may send is ``subscribe``; anything else is answered with an ``error``
-message and counted.
+Security (the checks themselves are in :mod:`navfuse.feed.access`): binds to
+127.0.0.1 by default; another address needs a token of at least 16 characters,
+which clients show in the URL (``?token=``), an ``Authorization: Bearer``
+header or a first WebSocket message ``{"type": "auth", "token": ...}``; a
+wrong or missing one closes the connection with code 4001, an HTTP request
+without it gets 403. Every request's ``Host`` must name loopback when bound
+there, and a browser page's ``Origin`` must be the feed's own or one given in
+``allow_origins``: a page on another site cannot read a loopback feed. At most
+``max_clients`` WebSockets at once (503 beyond). The feed is output-only: the
+only message a client may send is ``subscribe`` (text, at most 4 KiB); anything
+else is answered with an ``error`` message through the client's bounded queue
+and counted, and a client that sends :data:`MAX_BAD_MESSAGES` of them is
+closed (1008). Nothing a client sends reaches the vehicle's link.
 """
 from __future__ import annotations
 
@@ -28,7 +36,7 @@ import math
 import time
 from pathlib import Path
 from typing import Optional
-from urllib.parse import parse_qs, urlparse
+from urllib.parse import urlparse
 
 import numpy as np
 import websockets
@@ -37,6 +45,9 @@ from websockets.http11 import Response
 from websockets.protocol import State
 
 from navfuse.ar.scene import COLOURS
+from navfuse.feed.access import (AUTH_WAIT_S, AccessError, check_token, host_allowed, is_loopback, origin_allowed,
+                                 presented_token, token_matches, token_of_message)
+from navfuse.feed.addresses import numeric_url
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
 from navfuse.feed.mavlink_out import OdometrySender
 from navfuse.fusion.estimator import make_estimator
@@ -48,11 +59,13 @@ from navfuse.io.logs.live import LiveReader, is_live_url
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, Sink
 
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 WEB_DIR = Path(__file__).with_name("web")
 SPIN_S = 0.0015  # a paced record is awaited by timer up to this much before it is due, then by yielding
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/index.html": ("index.html", "text/html; charset=utf-8"),
           "/overlay.js": ("overlay.js", "text/javascript; charset=utf-8")}
+MAX_CLIENT_MESSAGE_BYTES = 4096  # a subscribe message is under 200 bytes
+MAX_BAD_MESSAGES = 100
+LIVE_QUEUE_RECORDS = 20_000  # records read from a live link, waiting for the estimator (about 100 s of IMU)
 
 
 class ServeError(ValueError):
@@ -60,20 +73,50 @@ class ServeError(ValueError):
 
 
 def check_bind(bind: str, token: Optional[str]) -> None:
-    if bind not in LOOPBACK and not token:
-        raise ServeError(f"binding to {bind} opens the feed to the network: give --token (clients then connect "
-                         f"with ?token=...)")
+    if not is_loopback(bind) and not token:
+        raise ServeError(f"binding to {bind} opens the feed to the network: give a token (--token-file FILE or "
+                         f"NAVFUSE_TOKEN; clients then connect with ?token=...)")
+    try:
+        check_token(token)
+    except AccessError as e:
+        raise ServeError(str(e)) from None
+
+
+def _one_header(headers, name: str):
+    """The header's value, None when absent; ValueError when it is given more than once."""
+    values = headers.get_all(name)
+    if len(values) > 1:
+        raise ValueError(f"{name} given {len(values)} times")
+    return values[0] if values else None
 
 
 class FeedServer:
-    def __init__(self, hub: Hub, token: Optional[str] = None, frames=None):
+    def __init__(self, hub: Hub, token: Optional[str] = None, frames=None, bind: str = "127.0.0.1",
+                 allow_origins=(), max_clients: int = 256):
         self.hub = hub
         self.token = token
         self.frames = frames  # FrameOutputs: the images of the frames published so far
+        self.bind, self.allow_origins, self.max_clients = bind, tuple(allow_origins), max_clients
         self.http_requests = 0
         self.wakes: dict = {}
-        self.refused = 0
+        self.refused = 0  # no or a wrong token
+        self.refused_request = {"host": 0, "origin": 0, "full": 0}
         self.done = asyncio.Event()
+
+    def _refusal(self, connection, request):
+        """The response refusing a request for its Host or Origin; None when both are fine."""
+        try:
+            host, origin = _one_header(request.headers, "Host"), _one_header(request.headers, "Origin")
+        except ValueError as e:
+            self.refused_request["host"] += 1
+            return connection.respond(400, f"{e}\n")
+        if not host_allowed(host, self.bind):
+            self.refused_request["host"] += 1
+            return connection.respond(403, f"Host {host}: this feed answers to loopback names only\n")
+        if not origin_allowed(origin, host, self.allow_origins):
+            self.refused_request["origin"] += 1
+            return connection.respond(403, f"Origin {origin}: not allowed (serve --allow-origin ORIGIN)\n")
+        return None
 
     def wake_all(self) -> None:
         for w in self.wakes.values():
@@ -82,10 +125,16 @@ class FeedServer:
     async def http(self, connection, request):
         """Plain HTTP on the feed's port: the page, its colours, the frames' images; None lets a WebSocket in."""
         url = urlparse(request.path)
+        refusal = self._refusal(connection, request)
+        if refusal is not None:
+            return refusal
         if request.headers.get("Upgrade", "").lower() == "websocket":
-            return None  # the feed (the page asks for /feed; older clients for /)
+            if len(self.hub.clients) >= self.max_clients:
+                self.refused_request["full"] += 1
+                return connection.respond(503, f"{self.max_clients} clients already: try again later\n")
+            return None  # the feed (the page asks for /feed; older clients for /); its token: handler
         self.http_requests += 1
-        if self.token is not None and parse_qs(url.query).get("token", [None])[0] != self.token:
+        if self.token is not None and not token_matches(presented_token(request.path, request.headers), self.token):
             return connection.respond(403, "bad or missing token\n")
         body, ctype = None, None
         if url.path in STATIC:
@@ -103,7 +152,7 @@ class FeedServer:
 
     def _frame_jpeg(self, seq: str) -> Optional[bytes]:
         served = self.frames.served
-        if not seq.isdigit() or int(seq) >= len(served):
+        if not (seq.isascii() and seq.isdigit() and len(seq) <= 9) or int(seq) >= len(served):  # not "²", not 1e99
             return None
         frame = served[int(seq)]
         if frame.index is None and frame.path and frame.path.lower().endswith((".jpg", ".jpeg")):
@@ -113,15 +162,26 @@ class FeedServer:
         img = load_image(frame)
         return None if img is None else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
 
+    async def _authorised(self, ws) -> bool:
+        """The token shown in the URL or a header, or else in the first message (within AUTH_WAIT_S)."""
+        presented = presented_token(ws.request.path, ws.request.headers)
+        if presented is None:
+            try:
+                presented = token_of_message(await asyncio.wait_for(ws.recv(), AUTH_WAIT_S))
+            except (asyncio.TimeoutError, websockets.ConnectionClosed):
+                return False
+        return token_matches(presented, self.token)
+
     async def handler(self, ws) -> None:
-        query = parse_qs(urlparse(ws.request.path).query)
-        if self.token is not None and query.get("token", [None])[0] != self.token:
+        if self.token is not None and not await self._authorised(ws):
             self.refused += 1
             await ws.close(code=4001, reason="bad or missing token")
             return
         c = self.hub.add()
         wake = self.wakes[c] = asyncio.Event()
         busy = [False]  # the writer task is inside a send
+        closed = [False]  # the client closed, or we will close it: the writer stops once its queue is out
+        close_as = [1000, ""]
 
         def direct(text: str) -> bool:
             # What websockets' broadcast() does for one connection, only when nothing of this client's waits
@@ -140,16 +200,25 @@ class FeedServer:
         c.direct = direct
 
         async def read() -> None:
-            async for text in ws:
-                try:
-                    sub = parse_client_message(text)
-                except SubscribeError as e:
-                    c.bad_messages += 1
-                    c.queue.append(({"type": "error", "v": SCHEMA_VERSION, "detail": str(e)}, None))
-                    wake.set()
-                    continue
-                c.kinds = set(sub["kinds"])
-                c.rate_hz.update(sub["rate_hz"])
+            try:
+                async for text in ws:
+                    try:
+                        if not isinstance(text, str):
+                            raise SubscribeError("a binary frame: expected a subscribe message as text")
+                        sub = parse_client_message(text)
+                    except SubscribeError as e:
+                        c.bad_messages += 1
+                        c.enqueue({"type": "error", "v": SCHEMA_VERSION, "detail": str(e)})
+                        wake.set()
+                        if c.bad_messages >= MAX_BAD_MESSAGES:  # the replies go out first, then the close
+                            close_as[:] = [1008, f"{MAX_BAD_MESSAGES} bad messages"]
+                            return
+                        continue
+                    c.kinds = set(sub["kinds"])
+                    c.rate_hz.update(sub["rate_hz"])
+            finally:
+                closed[0] = True
+                wake.set()
 
         async def write() -> None:
             while True:
@@ -163,7 +232,7 @@ class FeedServer:
                     c.sent += 1
                     if t_in is not None:
                         c.latency_ms.append((time.perf_counter() - t_in) * 1e3)
-                if self.done.is_set():
+                if self.done.is_set() or closed[0]:
                     return
                 await wake.wait()
                 wake.clear()
@@ -178,7 +247,7 @@ class FeedServer:
             reader.cancel()
             self.hub.remove(c)
             self.wakes.pop(c, None)
-        await ws.close()
+        await ws.close(*close_as)
 
 
 async def log_records(log: str, attacks, speed: float):
@@ -212,15 +281,31 @@ async def live_records(reader, attacks):
     come out of its re-ordering window (``t_in``: then; the window's own delay comes before it)."""
 
     loop = asyncio.get_running_loop()
-    q: asyncio.Queue = asyncio.Queue()
+    # Bounded: an estimator that falls behind holds the reading thread back (and the link's own buffer then
+    # drops, which the reader counts), rather than growing without end.
+    q: asyncio.Queue = asyncio.Queue(maxsize=LIVE_QUEUE_RECORDS)
     end = object()
+    stopping = [False]
+
+    def put(item) -> bool:
+        fut = asyncio.run_coroutine_threadsafe(q.put(item), loop)
+        while not stopping[0]:
+            try:
+                fut.result(timeout=0.25)
+                return True
+            except TimeoutError:
+                continue
+        fut.cancel()
+        return False
 
     def pump() -> None:
         try:
             for rec in apply_attacks(reader, list(attacks)):
-                loop.call_soon_threadsafe(q.put_nowait, (rec, time.perf_counter()))
+                if not put((rec, time.perf_counter())):
+                    return
         finally:
-            loop.call_soon_threadsafe(q.put_nowait, end)
+            if not stopping[0]:
+                put(end)
 
     reader.open()
     thread = asyncio.get_running_loop().run_in_executor(None, pump)
@@ -228,6 +313,7 @@ async def live_records(reader, attacks):
         while (item := await q.get()) is not end:
             yield item
     finally:
+        stopping[0] = True
         reader.stop()
         await thread
 
@@ -296,25 +382,33 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
                 token: Optional[str] = None, config=None, attacks=(), mavlink_out: Optional[str] = None,
                 max_queue: int = 256, wait_for_clients: int = 0, exit_at_end: bool = True,
                 ready: Optional[asyncio.Event] = None, frames=None, idle_timeout_s: Optional[float] = None,
-                reorder_window_s: float = 0.05) -> dict:
+                reorder_window_s: float = 0.05, allow_origins=(), max_clients: int = 256,
+                hub: Optional[Hub] = None) -> dict:
     """Serve until the source ends (``exit_at_end``) or forever; ``wait_for_clients``: start when that many joined.
 
     ``source``: a log file, or a live link URL (``udpin:HOST:PORT``; it ends
     after ``idle_timeout_s`` of silence, None: never; its records are put in
     time order over ``reorder_window_s``, which every record waits). ``frames``: a
-    :class:`~navfuse.feed.frames.FrameOutputs` (frames, world, AR stage, KLV).
+    :class:`~navfuse.feed.frames.FrameOutputs` (frames, world, AR stage, KLV). ``allow_origins``: browser
+    origins besides the feed's own that may connect (``*``: any). ``hub``: the Hub to publish to (a caller
+    that watches it), else a new one of ``max_queue``.
     """
     check_bind(bind, token)
-    hub = Hub(max_queue)
-    server = FeedServer(hub, token, frames)
+    hub = Hub(max_queue) if hub is None else hub
+    server = FeedServer(hub, token, frames, bind, allow_origins, max_clients)
     odometry = None
     if mavlink_out:
+        try:  # the name looked up once, in a thread: never again per datagram on the loop
+            mavlink_out = await asyncio.get_running_loop().run_in_executor(None, numeric_url, mavlink_out)
+        except ValueError as e:
+            raise ServeError(f"--mavlink-out {e}") from None
         odometry = OdometrySender(mavlink_out)
     live = LiveReader(source, idle_timeout_s=idle_timeout_s, reorder_window_s=reorder_window_s) \
         if is_live_url(source) else None
     if frames is not None:  # warm (and the registration worker's world loaded) before anyone is told we are ready
         await asyncio.get_running_loop().run_in_executor(None, frames.warm_up)
-    async with websockets.serve(server.handler, bind, port, process_request=server.http) as ws_server:
+    async with websockets.serve(server.handler, bind, port, process_request=server.http,
+                                max_size=MAX_CLIENT_MESSAGE_BYTES) as ws_server:
         if live is not None:
             live.open()  # bound before anyone is told we are ready
         if ready is not None:
@@ -342,6 +436,7 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
                "per_client_p95": [float(np.percentile(per, 95)) if per else None for per in hub.latencies_ms]} \
         if lat else {}
     return {**counts, **hub.stats(), "latency_ms": latency, "refused": server.refused,
+            "refused_requests": dict(server.refused_request),
             "http_requests": server.http_requests, "odometry_sent": odometry.sent if odometry is not None else 0,
             "klv_sent": frames.klv.sent if frames is not None and frames.klv is not None else 0,
             "frame_worker_failures": frames.worker_failures if frames is not None else 0,
