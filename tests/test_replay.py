@@ -81,7 +81,11 @@ def test_ekf_replay(tmp_path):
     ('{"lag_s": "ten"}', "navigator.smoother.lag_s: expected a number"),  # a flat name, read into its group
     ('{"navigator": {"monitor": {"alpha": "x"}}}', "navigator.monitor.alpha: expected a number"),
     ('{"fixes": {"ortho": {"min_ncc": true}}}', "fixes.ortho.min_ncc: expected a number, got true"),
-    ('{"fixes": {"sources": ["sift"]}}', "fixes.sources: expected names of fix sources"),
+    ('{"fixes": {"sources": ["sift"]}}', "fixes.sources: entry 0: expected one of ortho, render, got 'sift'"),
+    ('{"navigator": {"smoother": {"lag_s": -1}}}', "navigator.smoother.lag_s: expected in (0, 3600], got -1"),
+    ('{"navigator": {"align": {"window_s": 90}}}', "navigator.align.window_s: expected at most max_window_s (60)"),
+    ('{"spoof": ["ramp:start=5,rate=oops"]}', "spoof[0]: "),
+    ('{"estimator": "kalman"}', "estimator: expected one of navfuse, ekf, gnss, got 'kalman'"),
     ("[1, 2]", "expected a table of settings at the top, got a list")])
 def test_bad_config_one_line(tmp_path, capsys, content, problem):
     cfg = tmp_path / "cfg.json"

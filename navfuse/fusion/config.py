@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Optional
+from typing import Annotated, Optional
 
-from navfuse.config import ConfigError, from_dict, to_dict
+from navfuse.config import (ConfigError, Count, Items, NonNegative, NonNegativeInt, OneOf, Positive, Probability, Range,
+                             from_dict, to_dict)
 from navfuse.fusion.imu import ImuNoise, imu_grade
 from navfuse.gnss.integrity import IntegrityConfig
 from navfuse.types import GnssFix
@@ -21,21 +22,21 @@ from navfuse.types import GnssFix
 class GnssConfig:
     """How the receiver's fixes are read and weighted."""
 
-    min_fix_type: int = 3
-    h_sigma_floor_m: float = 0.3
-    v_sigma_floor_m: float = 0.5
-    h_sigma_default_m: float = 2.5
-    v_sigma_default_m: float = 5.0
-    v_sigma_scale: float = 1.0  # receivers' v_acc is often optimistic
-    vel_sigma_floor_mps: float = 0.1
-    vel_sigma_default_mps: float = 0.5
+    min_fix_type: Annotated[int, Range(0, 6)] = 3
+    h_sigma_floor_m: Positive = 0.3
+    v_sigma_floor_m: Positive = 0.5
+    h_sigma_default_m: Positive = 2.5
+    v_sigma_default_m: Positive = 5.0
+    v_sigma_scale: Positive = 1.0  # receivers' v_acc is often optimistic
+    vel_sigma_floor_mps: Positive = 0.1
+    vel_sigma_default_mps: Positive = 0.5
     use_velocity: bool = True
-    lever_arm_m: tuple = (0.0, 0.0, 0.0)
+    lever_arm_m: Annotated[tuple, Items(Range(-100.0, 100.0), n=3)] = (0.0, 0.0, 0.0)
     # The first GNSS fix fused after this long without one (a denial, a rejection) moves the
     # estimate by the dead reckoning's error at once; the published output glides there over
     # readmit_blend_s instead of jumping (0: it jumps). The estimate itself (predict) is not blended.
-    readmit_gap_s: float = 3.0
-    readmit_blend_s: float = 5.0
+    readmit_gap_s: Positive = 3.0
+    readmit_blend_s: NonNegative = 5.0
 
 
 @dataclass
@@ -43,60 +44,72 @@ class GnssErrorConfig:
     """The consider covariance of the GNSS's correlated error (:mod:`navfuse.fusion.gnss_error`)."""
 
     enabled: bool = True
-    min_fixes: int = 50  # trusted fixes before the white fraction is measured (f = 0 until then)
-    window: int = 600  # the latest trusted fixes it is measured over
-    every: int = 50  # re-measured every this many fixes
-    report_change: float = 0.1  # an event when the fraction moves this much
+    min_fixes: Annotated[int, Range(2)] = 50  # trusted fixes before the white fraction is measured (f = 0 until then)
+    window: Annotated[int, Range(2)] = 600  # the latest trusted fixes it is measured over
+    every: Count = 50  # re-measured every this many fixes
+    report_change: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.1  # an event when the fraction moves this much
+
+    def config_problems(self) -> list:
+        return [("min_fixes", f"expected at most window ({self.window}), got {self.min_fixes}")] \
+            if self.min_fixes > self.window else []
 
 
 @dataclass
 class AlignConfig:
     """The initial alignment (:mod:`navfuse.fusion.align`) and the first state's uncertainty."""
 
-    window_s: float = 5.0
-    max_window_s: float = 60.0
-    max_yaw_sigma_deg: float = 5.0  # start once the yaw is this well known; the smoother refines it
-    min_speed_mps: float = 2.0
+    window_s: Positive = 5.0
+    max_window_s: Positive = 60.0
+    max_yaw_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 5.0  # start once the yaw is this well known; the smoother refines it
+    min_speed_mps: NonNegative = 2.0
     # After max_window_s with the yaw still unobservable, take the course
     # over ground as heading: right for cars and fixed wings, wrong for a
     # multirotor (it flies sideways), so off unless a profile turns it on.
     course_fallback: bool = False
-    init_vel_sigma_mps: float = 0.5
-    init_pos_sigma_floor_m: float = 0.5
+    init_vel_sigma_mps: Positive = 0.5
+    init_pos_sigma_floor_m: Positive = 0.5
     # The receiver's velocities as rows of the alignment's fit (align.py): on the quadrotor RTK path the yaw
     # sigma at 5 s falls from 14 to 1.4 deg. Off by default: starting sooner (the same 5 deg rule is met
     # sooner) changes every run's first seconds, and the flight and integrity benches are yet to be re-run on it.
     use_velocity: bool = False
+
+    def config_problems(self) -> list:
+        return [("window_s", f"expected at most max_window_s ({self.max_window_s:g}), got {self.window_s:g}")] \
+            if self.window_s > self.max_window_s else []
 
 
 @dataclass
 class ImuChecks:
     """What an IMU sample may be, and how made-up samples are integrated."""
 
-    gap_s: float = 1.0  # a gap longer than this re-initialises
+    gap_s: Positive = 1.0  # a gap longer than this re-initialises
     # Samples a source made up over a dropout (ImuSample.filled) are integrated
     # with these densities: what the vehicle did there is unknown, not sensed.
-    fill_accel_noise_mps2_rthz: float = 1.0
-    fill_gyro_noise_radps_rthz: float = 0.1
-    max_accel_mps2: float = 16 * 9.81  # 16 g as the sensors' data sheets round it
-    max_gyro_radps: float = 35.0
+    fill_accel_noise_mps2_rthz: Positive = 1.0
+    fill_gyro_noise_radps_rthz: Positive = 0.1
+    max_accel_mps2: Positive = 16 * 9.81  # 16 g as the sensors' data sheets round it
+    max_gyro_radps: Positive = 35.0
 
 
 @dataclass
 class SmootherConfig:
     """The fixed-lag smoother, its keyframes, and a restart's weak priors."""
 
-    lag_s: float = 10.0
-    keyframe_max_hz: float = 10.0
-    keyframe_min_hz: float = 1.0
-    kind: str = "isam2"  # or "batch" (Levenberg-Marquardt over the window each update)
-    factorization: str = "QR"
-    relinearize_threshold: float = 0.01
-    rebase_min_slots: int = 2000  # rebuild the smoother when its factor container is this large and 75 % empty
-    extra_iterations: int = 0  # more Gauss-Newton steps per keyframe (iSAM2 takes one)
-    reset_pos_sigma_m: float = 10.0
-    reset_vel_sigma_mps: float = 2.0
-    reset_att_sigma_rad: float = 0.1
+    lag_s: Annotated[float, Range(0.0, 3600.0, lo_open=True)] = 10.0
+    keyframe_max_hz: Annotated[float, Range(0.0, 1000.0, lo_open=True)] = 10.0
+    keyframe_min_hz: Annotated[float, Range(0.0, 1000.0, lo_open=True)] = 1.0
+    kind: Annotated[str, OneOf("isam2", "batch")] = "isam2"  # or "batch" (Levenberg-Marquardt over the window each update)
+    factorization: Annotated[str, OneOf("QR", "CHOLESKY")] = "QR"
+    relinearize_threshold: Positive = 0.01
+    rebase_min_slots: Count = 2000  # rebuild the smoother when its factor container is this large and 75 % empty
+    extra_iterations: NonNegativeInt = 0  # more Gauss-Newton steps per keyframe (iSAM2 takes one)
+    reset_pos_sigma_m: Positive = 10.0
+    reset_vel_sigma_mps: Positive = 2.0
+    reset_att_sigma_rad: Positive = 0.1
+
+    def config_problems(self) -> list:
+        return [("keyframe_min_hz", f"expected at most keyframe_max_hz ({self.keyframe_max_hz:g}), "
+                                    f"got {self.keyframe_min_hz:g}")] if self.keyframe_min_hz > self.keyframe_max_hz else []
 
 
 @dataclass
@@ -107,22 +120,22 @@ class NoiseFitConfig:
     from_samples: bool = True
     dynamics: bool = True  # each interval's noise grows with what its samples change by (propagation.SampleDifferences)
     probes: bool = True
-    horizons_s: tuple = (2.0, 5.0, 10.0, 20.0)
-    every_s: float = 2.0
-    min_samples: int = 8
-    k_max: float = 1e4
-    apply_ratio: float = 1.25  # a new scale is applied when it differs from the one in use by this factor
+    horizons_s: Annotated[tuple, Items(Range(0.0, lo_open=True), min_n=1, increasing=True)] = (2.0, 5.0, 10.0, 20.0)
+    every_s: Positive = 2.0
+    min_samples: Annotated[int, Range(2)] = 8
+    k_max: Annotated[float, Range(1.0)] = 1e4
+    apply_ratio: Annotated[float, Range(1.0)] = 1.25  # a new scale is applied when it differs from the one in use by this factor
 
 
 @dataclass
 class AttitudeAidConfig:
     """The autopilot's attitude fused where the IMU is too slow (:mod:`navfuse.fusion.attitude_aid`)."""
 
-    below_imu_hz: float = 30.0  # aid only an IMU slower than this (0: never)
-    every_s: float = 0.5
-    roll_pitch_sigma_deg: float = 1.0
-    yaw_sigma_deg: float = 3.0
-    huber_k: float = 1.345
+    below_imu_hz: NonNegative = 30.0  # aid only an IMU slower than this (0: never)
+    every_s: Positive = 0.5
+    roll_pitch_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 1.0
+    yaw_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 3.0
+    huber_k: Positive = 1.345
 
 
 @dataclass
@@ -130,22 +143,22 @@ class MagConfig:
     """The magnetometer's heading (:mod:`navfuse.fusion.mag_aid`) and the alignment it allows."""
 
     enabled: bool = True
-    every_s: float = 0.5  # at most one heading factor this often
-    sigma_deg: float = 3.0  # one heading's sigma: the sensor's calibration and the model's declination
-    huber_k: float = 1.345
-    alpha: float = 1e-3  # the innovation gate's false-alarm probability
-    reference_n: int = 20  # samples whose median norm is the undisturbed field's size
-    field_tolerance: float = 0.15  # relative change of the norm that marks a disturbance
-    step_n: int = 4  # fused headings whose mean innovation a disturbance's step is measured from
-    align_yaw_sigma_deg: float = 5.0  # the yaw of a start from stillness and the magnetometer
+    every_s: Positive = 0.5  # at most one heading factor this often
+    sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 3.0  # one heading's sigma: the sensor's calibration and the model's declination
+    huber_k: Positive = 1.345
+    alpha: Probability = 1e-3  # the innovation gate's false-alarm probability
+    reference_n: Count = 20  # samples whose median norm is the undisturbed field's size
+    field_tolerance: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.15  # relative change of the norm that marks a disturbance
+    step_n: Count = 4  # fused headings whose mean innovation a disturbance's step is measured from
+    align_yaw_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 5.0  # the yaw of a start from stillness and the magnetometer
 
 
 @dataclass
 class BaroConfig:
-    sigma_m: float = 1.0
-    offset_rw_m_rts: float = 0.05  # the offset's random walk (weather, datum)
-    alpha: float = 1e-4  # the gate's false-alarm probability per sample (fusion/baro_gate.py)
-    rejoin_s: float = 10.0  # off for this long: not a glitch, the offset starts again
+    sigma_m: Positive = 1.0
+    offset_rw_m_rts: NonNegative = 0.05  # the offset's random walk (weather, datum)
+    alpha: Probability = 1e-4  # the gate's false-alarm probability per sample (fusion/baro_gate.py)
+    rejoin_s: Positive = 10.0  # off for this long: not a glitch, the offset starts again
 
 
 @dataclass
@@ -164,13 +177,13 @@ class NavigatorConfig:
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     baro: BaroConfig = field(default_factory=BaroConfig)
     mag: MagConfig = field(default_factory=MagConfig)
-    pose_fix_huber_k: float = 1.345
+    pose_fix_huber_k: Positive = 1.345
     earth_rotation: bool = False  # compensate Earth rate and Coriolis (good IMUs)
     # Ground vehicles (cars: KITTI) do not slip sideways or jump: a prior that
     # the body-frame velocity's lateral and vertical parts are zero, this sigma.
     # None for aircraft.
-    nonholonomic_sigma_mps: Optional[float] = None
-    output_every: int = 1  # a NavSolution every N IMU samples
+    nonholonomic_sigma_mps: Optional[Positive] = None
+    output_every: Count = 1  # a NavSolution every N IMU samples
 
     def to_dict(self) -> dict:
         return to_dict(self)

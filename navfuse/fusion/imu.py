@@ -20,22 +20,23 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from navfuse.config import NonNegative, Positive
 from navfuse.geo import G0_MPS2
 
 
 @dataclass
 class ImuNoise:
-    accel_noise_mps2_rthz: float = 2.0e-3
-    gyro_noise_radps_rthz: float = 1.7e-4
-    accel_bias_rw_mps3_rthz: float = 3.0e-4
-    gyro_bias_rw_radps2_rthz: float = 2.0e-5
-    integration_sigma: float = 1e-4
-    accel_bias_prior_mps2: float = 0.1
-    gyro_bias_prior_radps: float = 5e-3
+    accel_noise_mps2_rthz: Positive = 2.0e-3
+    gyro_noise_radps_rthz: Positive = 1.7e-4
+    accel_bias_rw_mps3_rthz: Positive = 3.0e-4
+    gyro_bias_rw_radps2_rthz: Positive = 2.0e-5
+    integration_sigma: Positive = 1e-4
+    accel_bias_prior_mps2: Positive = 0.1
+    gyro_bias_prior_radps: Positive = 5e-3
     # Gyro noise that grows with the rate (scale-factor and axis-misalignment
     # errors): density sqrt(gyro_noise^2 + (gyro_rate_noise_rthz |w|)^2) over a
     # keyframe interval, |w| the largest rate in it. 0: constant density.
-    gyro_rate_noise_rthz: float = 0.0
+    gyro_rate_noise_rthz: NonNegative = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -74,10 +74,11 @@ from __future__ import annotations
 from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Annotated, Optional
 
 import numpy as np
 
+from navfuse.config import Count, NonNegative, Positive, Probability, Range
 from navfuse.gnss.motion import MotionCheck
 from navfuse.stats import chi2_threshold
 from navfuse.stats import nis as nis_of
@@ -86,30 +87,34 @@ from navfuse.types import GnssState
 
 @dataclass
 class IntegrityConfig:
-    alpha: float = 1e-4  # per-fix false-rejection probability of the gate
-    cusum_drift: float = 2.0
-    cusum_h: float = 40.0
-    confirm_n: int = 3
-    probation_n: int = 5
-    trust_n: int = 10
-    probation_inflation: float = 3.0
-    lost_s: float = 3.0
-    jump_factor: float = 10.0  # an episode opened by NIS > jump_factor * gate is a jump, remembered
-    jump_memory_s: float = 60.0  # for this long at most: a jump back to the truth after an undetected carry-off
-    soft_band: float = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
-    lag_min_s: float = 0.2  # a jump is also tried as meaconing: the fix where the track was this long ago ...
-    lag_max_s: float = 5.0  # ... up to this long
-    track_dt_s: float = 0.1  # the recent track is kept at this spacing (record)
-    quality_h_ratio: float = 2.0  # h_acc changing by this factor from one fix to the next is evidence ...
-    quality_sats_jump: int = 4  # ... and so is the satellite count changing by this many
-    quality_memory_s: float = 10.0  # ... for this long
-    motion_window_s: float = 10.0  # while out, the GNSS must move as the IMU does over this window (motion.py) ...
-    motion_readmit_s: float = 10.0  # ... and moving so this long re-admits it however far off the dead reckoning is,
+    alpha: Probability = 1e-4  # per-fix false-rejection probability of the gate
+    cusum_drift: NonNegative = 2.0
+    cusum_h: Positive = 40.0
+    confirm_n: Count = 3
+    probation_n: Count = 5
+    trust_n: Count = 10
+    probation_inflation: Annotated[float, Range(1.0)] = 3.0
+    lost_s: Positive = 3.0
+    jump_factor: Annotated[float, Range(1.0)] = 10.0  # an episode opened by NIS > jump_factor * gate is a jump, remembered
+    jump_memory_s: NonNegative = 60.0  # for this long at most: a jump back to the truth after an undetected carry-off
+    soft_band: Annotated[float, Range(1.0)] = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
+    lag_min_s: Positive = 0.2  # a jump is also tried as meaconing: the fix where the track was this long ago ...
+    lag_max_s: Positive = 5.0  # ... up to this long
+    track_dt_s: Positive = 0.1  # the recent track is kept at this spacing (record)
+    quality_h_ratio: Annotated[float, Range(1.0, lo_open=True)] = 2.0  # h_acc changing by this factor from one fix to the next is evidence ...
+    quality_sats_jump: Count = 4  # ... and so is the satellite count changing by this many
+    quality_memory_s: NonNegative = 10.0  # ... for this long
+    motion_window_s: Positive = 10.0  # while out, the GNSS must move as the IMU does over this window (motion.py) ...
+    motion_readmit_s: Positive = 10.0  # ... and moving so this long re-admits it however far off the dead reckoning is,
     # unless a remembered fault explains it and opened over this long after the last re-admission (an attack)
-    unvouched_s: float = 300.0
+    unvouched_s: Positive = 300.0
     # A camera fix's disagreement holds the GNSS out for this long after it (a camera gone quiet, its basin
     # lost to the drift, must not lock the GNSS out).
-    camera_memory_s: float = 20.0
+    camera_memory_s: NonNegative = 20.0
+
+    def config_problems(self) -> list:
+        return [("lag_min_s", f"expected less than lag_max_s ({self.lag_max_s:g}), got {self.lag_min_s:g}")] \
+            if self.lag_min_s >= self.lag_max_s else []
 
 
 @dataclass

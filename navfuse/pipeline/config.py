@@ -23,10 +23,13 @@ are skipped on reading, the command line names the inputs.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Annotated, Optional
 
-from navfuse.config import ConfigError, field_values, from_dict, read_file, to_dict
+from navfuse.config import (ConfigError, Items, NonNegative, OneOf, Range, field_values, from_dict,
+                             read_file, schema, to_dict)
 from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.estimator import ESTIMATORS
+from navfuse.gnss.attacks import SpecError, parse_spec
 from navfuse.register.registry import FIX_SOURCES, build_sources
 
 # What config.json records about the run's inputs besides its settings (see the module docstring).
@@ -35,10 +38,11 @@ RUN_DESCRIPTION_KEYS = ("log", "config_file", "world", "frames", "frames_source"
 
 @dataclass
 class FixesConfig:
-    sources: tuple = ("ortho", "render")
-    delay_s: float = 0.0
+    sources: Annotated[tuple, Items(OneOf(*FIX_SOURCES), min_n=1)] = ("ortho", "render")
+    # The anchored keyframe must still be in the smoothing window when the fix is fused.
+    delay_s: Annotated[float, Range(0.0, 5.0)] = 0.0
     # Two good registrations within this long that agree with each other and not with the prior overrule it.
-    overrule_window_s: float = 3.0
+    overrule_window_s: NonNegative = 3.0
     settings: dict = field(default_factory=dict)  # name -> that source's config (defaults where absent)
 
     def __post_init__(self):
@@ -65,22 +69,22 @@ class FixesConfig:
     def from_table(cls, data: dict, where: str = "fixes") -> "FixesConfig":
         values = field_values(cls, {k: v for k, v in data.items() if k != "settings"}, where, extra=tuple(FIX_SOURCES))
         cfg = cls(**values)
-        unknown = [s for s in cfg.sources if s not in FIX_SOURCES]
-        if unknown or not cfg.sources:
-            raise ConfigError(f"{where}.sources: expected names of fix sources from {', '.join(FIX_SOURCES)}, "
-                              f"got {list(cfg.sources)}")
-        if not 0.0 <= cfg.delay_s <= 5.0:  # the anchored keyframe must still be in the smoothing window then
-            raise ConfigError(f"{where}.delay_s: expected seconds from 0 to 5, got {cfg.delay_s:g}")
         for name, (_, cfg_cls) in FIX_SOURCES.items():
             if name in data:
                 cfg.settings[name] = from_dict(cfg_cls, data[name], f"{where}.{name}")
         return cfg
 
+    @classmethod
+    def schema_rows(cls, where: str = "fixes") -> list:
+        """This table's keys for :func:`navfuse.config.schema`: its own, then each source's by name."""
+        own = [r for r in schema(cls, where) if r["key"] != f"{where}.settings"]
+        return own + [r for name, (_, cfg_cls) in FIX_SOURCES.items() for r in schema(cfg_cls, f"{where}.{name}")]
+
 
 @dataclass
 class RunConfig:
-    estimator: str = "navfuse"
-    spoof: tuple = ()
+    estimator: Annotated[str, OneOf(*ESTIMATORS)] = "navfuse"
+    spoof: tuple = ()  # spoof specs, as --spoof takes them
     navigator: NavigatorConfig = field(default_factory=NavigatorConfig)
     fixes: FixesConfig = field(default_factory=FixesConfig)
 
@@ -107,8 +111,17 @@ class RunConfig:
             values["fixes"] = FixesConfig.from_table(_dict(own["fixes"], "fixes"))
         cfg = cls(**values)
         if "fix_delay_s" in data and "fixes" not in data:  # config.json before the settings were nested
-            cfg.fixes.delay_s = float(data["fix_delay_s"])
+            cfg.fixes.delay_s = field_values(FixesConfig, {"delay_s": data["fix_delay_s"]}, "fixes")["delay_s"]
         return cfg
+
+    def config_problems(self) -> list:
+        problems = []
+        for i, spec in enumerate(self.spoof):
+            try:
+                parse_spec(spec)
+            except (SpecError, TypeError) as e:
+                problems.append((f"spoof[{i}]", str(e)))
+        return problems
 
 
 def load_run_config(path: Optional[str]) -> RunConfig:

@@ -30,10 +30,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Optional, Protocol
+from typing import Annotated, ClassVar, Optional, Protocol
 
 import numpy as np
 
+from navfuse.config import NonNegative, Positive, Probability, Range
 from navfuse.geo import R_enu_cam_of_gimbal
 from navfuse.stats import chi2_threshold
 from navfuse.types import PoseFix
@@ -57,15 +58,15 @@ class Refusal(Exception):
 class GateConfig:
     """The gates and error floors every fix source has (each source's config extends it)."""
 
-    min_texture: float = 0.004  # mean |grad| of the template (intensity per pixel)
-    min_overlap: float = 0.7
-    min_ncc: float = 0.4
-    max_last_step_px: float = 0.5  # a registration still moving this much (template px) is not settled
+    min_texture: NonNegative = 0.004  # mean |grad| of the template (intensity per pixel)
+    min_overlap: Annotated[float, Range(0.0, 1.0)] = 0.7
+    min_ncc: Annotated[float, Range(0.0, 1.0)] = 0.4
+    max_last_step_px: Positive = 0.5  # a registration still moving this much (template px) is not settled
     feature_seed: bool = True  # SIFT + MAGSAC when the direct registration does not settle
-    min_feature_inliers: int = 15
-    map_floor_m: float = 1.0  # the map's own georeferencing error (1 sigma, horizontal)
-    dem_sigma_m: float = 3.0  # the reference DEM's height error (1 sigma)
-    prior_gate_alpha: float = 1e-6  # Mahalanobis gate against the prior: only a gross disagreement is refused
+    min_feature_inliers: Annotated[int, Range(4)] = 15
+    map_floor_m: Positive = 1.0  # the map's own georeferencing error (1 sigma, horizontal)
+    dem_sigma_m: Positive = 3.0  # the reference DEM's height error (1 sigma)
+    prior_gate_alpha: Probability = 1e-6  # Mahalanobis gate against the prior: only a gross disagreement is refused
 
     @property
     def chi2_gate(self) -> float:

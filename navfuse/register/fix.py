@@ -42,10 +42,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
-from typing import Optional
+from typing import Annotated, Optional
 
 import numpy as np
 
+from navfuse.config import NonNegative, Positive, Range
 from navfuse.io.frames import load_image
 from navfuse.register.base import (
     FixResult,
@@ -67,20 +68,20 @@ SOURCE = "ortho"
 
 @dataclass
 class FixConfig(GateConfig):
-    suits_max_off_nadir_deg: float = 30.0  # the views this front end is chosen for (``suits``) ...
-    suits_max_relief_ratio: float = 0.02  # ... and the relief it is chosen over
-    max_off_nadir_deg: float = 35.0  # beyond this a view it was given is refused
-    max_scale_change: float = 0.25  # registered vs predicted footprint size
-    max_attitude_deg: float = 3.0
-    max_reprojection_px: float = 8.0  # a gross failure (water: 18-37 px); relief gives up to 4 px, in the sigma
+    suits_max_off_nadir_deg: Annotated[float, Range(0.0, 90.0)] = 30.0  # the views this front end is chosen for (``suits``) ...
+    suits_max_relief_ratio: NonNegative = 0.02  # ... and the relief it is chosen over
+    max_off_nadir_deg: Annotated[float, Range(0.0, 90.0)] = 35.0  # beyond this a view it was given is refused
+    max_scale_change: Positive = 0.25  # registered vs predicted footprint size
+    max_attitude_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 3.0
+    max_reprojection_px: Positive = 8.0  # a gross failure (water: 18-37 px); relief gives up to 4 px, in the sigma
     # The basin test: restarts this fraction of the template's width off must end within basin_tol_px of it.
-    basin_shift: float = 0.03
-    basin_tol_px: float = 0.5
-    gimbal_sigma_deg: float = 0.5  # the prior on the camera attitude from the gimbal's report
-    reg_sigma_map_px: float = 0.3
-    template_min_side: int = 96
-    search_margin: float = 0.5  # map crop: the footprint's box grown by this fraction ...
-    search_sigmas: float = 3.0  # ... and by this many prior sigmas
+    basin_shift: Annotated[float, Range(0.0, 1.0)] = 0.03
+    basin_tol_px: Positive = 0.5
+    gimbal_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 0.5  # the prior on the camera attitude from the gimbal's report
+    reg_sigma_map_px: Positive = 0.3
+    template_min_side: Annotated[int, Range(8)] = 96
+    search_margin: NonNegative = 0.5  # map crop: the footprint's box grown by this fraction ...
+    search_sigmas: NonNegative = 3.0  # ... and by this many prior sigmas
     # Nadir with the gimbal's attitude: a position error moves and scales the image (a similarity);
     # the full homography's perspective terms are poorly held by a small, low-texture footprint.
     register: RegisterConfig = field(default_factory=lambda: RegisterConfig(levels=4, max_pixels=40_000,

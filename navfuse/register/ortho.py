@@ -66,9 +66,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Optional
+from typing import Annotated, Optional
 
 import numpy as np
+
+from navfuse.config import Items, NonNegative, NonNegativeInt, OneOf, Positive, Range
 
 PHOTOMETRIC = ("monotone", "median", "affine", "none")
 
@@ -209,24 +211,24 @@ class Registration:
 
 @dataclass
 class RegisterConfig:
-    photometric: str = "monotone"
-    norm: str = "l1"  # "l1" (IRLS) or "l2"
-    motion: str = "homography"  # or "affine", "similarity", "translation" (a subspace of the increment)
-    levels: int = 5
-    max_iter: tuple = (40, 30, 20, 12, 8, 8)  # coarsest level first
-    tol_px: float = 0.02  # finest level: stop when the corners move less than this (pixels); the polish refines
-    tol_coarse_px: float = 0.03  # coarser levels (the next level refines anyway)
-    delta: float = 2e-3  # IRLS floor on |r|
-    huber_k: float = 0.0  # > 0: floor at k robust sigmas of the residual (Huber-like IRLS)
-    n_levels_i: int = 64
-    saturation: float = 0.98
-    min_overlap: float = 0.3
-    max_pixels: int = 50_000  # per level: the strongest-gradient template pixels
+    photometric: Annotated[str, OneOf(*PHOTOMETRIC)] = "monotone"
+    norm: Annotated[str, OneOf("l1", "l2")] = "l1"  # "l1" (IRLS) or "l2"
+    motion: Annotated[str, OneOf(*MOTION_BASES)] = "homography"  # or "affine", "similarity", "translation" (a subspace of the increment)
+    levels: Annotated[int, Range(1, 12)] = 5
+    max_iter: Annotated[tuple, Items(Range(0, 10_000), min_n=1, whole=True)] = (40, 30, 20, 12, 8, 8)  # coarsest level first
+    tol_px: Positive = 0.02  # finest level: stop when the corners move less than this (pixels); the polish refines
+    tol_coarse_px: Positive = 0.03  # coarser levels (the next level refines anyway)
+    delta: Positive = 2e-3  # IRLS floor on |r|
+    huber_k: NonNegative = 0.0  # > 0: floor at k robust sigmas of the residual (Huber-like IRLS)
+    n_levels_i: Annotated[int, Range(2, 4096)] = 64
+    saturation: Annotated[float, Range(0.0, 1.0)] = 0.98
+    min_overlap: Annotated[float, Range(0.0, 1.0)] = 0.3
+    max_pixels: Annotated[int, Range(16)] = 50_000  # per level: the strongest-gradient template pixels
     # Polish at full resolution after the pyramid: up to polish_iter iterations on polish_pixels
     # pixels with Huber weights (k robust sigmas). 0: none.
-    polish_pixels: int = 150_000
-    polish_iter: int = 1
-    polish_huber_k: float = 1.345
+    polish_pixels: NonNegativeInt = 150_000
+    polish_iter: NonNegativeInt = 1
+    polish_huber_k: Positive = 1.345
 
 
 def _gradient(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

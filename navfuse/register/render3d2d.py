@@ -47,10 +47,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Annotated, Optional
 
 import numpy as np
 
+from navfuse.config import Count, Items, NonNegative, NonNegativeInt, Positive, Range
 from navfuse.register.base import FixResult, GateConfig, R_enu_cam_of, gated, settled, with_floors
 from navfuse.register.features import feature_homography
 from navfuse.register.fix import camera_position_covariance, frame_gray, pnp_with_attitude_prior
@@ -62,27 +63,27 @@ SOURCE = "render"
 
 @dataclass
 class RenderFixConfig(GateConfig):
-    scale: float = 0.5  # prediction and template resolution, fraction of the frame's
-    passes: int = 3  # render-register-PnP passes
-    converged_m: float = 0.3  # stop early once a pass moves the camera less than this
-    min_valid: float = 0.4  # fraction of the predicted view that is measured, mapped terrain
+    scale: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.5  # prediction and template resolution, fraction of the frame's
+    passes: Count = 3  # render-register-PnP passes
+    converged_m: Positive = 0.3  # stop early once a pass moves the camera less than this
+    min_valid: Annotated[float, Range(0.0, 1.0)] = 0.4  # fraction of the predicted view that is measured, mapped terrain
     # Mean |grad| of the frame (intensity per pixel). Lower than the orthophoto front end's 0.004: after the
     # local contrast normalisation hazy oblique frames at 0.003 still gave fixes within 1.5 m (measured on
     # the mountain flight of tools/bench_render_flight.py); the correlation and reprojection gates stay.
-    min_texture: float = 0.002
-    min_overlap: float = 0.4
-    min_ncc: float = 0.5
-    direct_basin_px: float = 12.0  # a prior moving the view (3 sigma, template px) beyond this starts with features
-    grid: tuple = (24, 18)  # correspondence grid over the frame
-    depth_edge: float = 0.15  # a pixel whose 3x3 depth range exceeds this fraction of its depth is an edge
-    contrast_sigma_px: float = 6.0  # local contrast normalisation of both images (0: off)
-    template_margin_px: int = 4  # frame pixels this close to the predicted terrain's border are not used
-    ransac_px: float = 3.0  # full-resolution pixels
-    min_inliers: int = 40
-    max_reprojection_px: float = 0.5  # full-resolution px; bench seed 0: fixes beyond it were 7-13 m off
-    attitude_sigma_deg: float = 0.5  # prior on the camera attitude (the gimbal report), 1 sigma
-    max_attitude_deg: float = 6.0
-    reg_sigma_px: float = 0.3  # registration error, template pixels
+    min_texture: NonNegative = 0.002
+    min_overlap: Annotated[float, Range(0.0, 1.0)] = 0.4
+    min_ncc: Annotated[float, Range(0.0, 1.0)] = 0.5
+    direct_basin_px: Positive = 12.0  # a prior moving the view (3 sigma, template px) beyond this starts with features
+    grid: Annotated[tuple, Items(Range(2, 1000), n=2, whole=True)] = (24, 18)  # correspondence grid over the frame
+    depth_edge: Positive = 0.15  # a pixel whose 3x3 depth range exceeds this fraction of its depth is an edge
+    contrast_sigma_px: NonNegative = 6.0  # local contrast normalisation of both images (0: off)
+    template_margin_px: NonNegativeInt = 4  # frame pixels this close to the predicted terrain's border are not used
+    ransac_px: Positive = 3.0  # full-resolution pixels
+    min_inliers: Annotated[int, Range(4)] = 40
+    max_reprojection_px: Positive = 0.5  # full-resolution px; bench seed 0: fixes beyond it were 7-13 m off
+    attitude_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 0.5  # prior on the camera attitude (the gimbal report), 1 sigma
+    max_attitude_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 6.0
+    reg_sigma_px: Positive = 0.3  # registration error, template pixels
     # Sub-pixel stopping (0.01 px) is ample: the next pass re-renders and registers again.
     register: RegisterConfig = field(default_factory=lambda: RegisterConfig(
         levels=3, max_pixels=10_000, motion="homography", max_iter=(30, 20, 12), tol_px=0.01))
