@@ -12,14 +12,15 @@ from typing import Optional
 from navfuse.apps import demo, inspect, overlay, replay, report, serve, simulate
 from navfuse.bench import command as bench
 from navfuse.config import ConfigError
-from navfuse.console import UsageError
+from navfuse.console import OneLineParser, UsageError
+from navfuse.io.datasets import DatasetError
 from navfuse.io.logs import LogError
 
 COMMANDS = (inspect, replay, report, serve, overlay, bench, simulate, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="navfuse", description="GPS-denied navigation and AR overlay for UAV ground stations")
+    p = OneLineParser(prog="navfuse", description="GPS-denied navigation and AR overlay for UAV ground stations")
     sub = p.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.add_parser(sub)
@@ -27,10 +28,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[list] = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help (0), or a mistake argparse found (2, its one line already printed)
+        return e.code if isinstance(e.code, int) else 2
     try:
         return args.func(args)
-    except (LogError, UsageError, ConfigError) as e:
+    except (LogError, UsageError, ConfigError, DatasetError) as e:
         print(f"navfuse: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # an output directory we cannot write, a disk that is full

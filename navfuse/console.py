@@ -6,15 +6,66 @@ Progress bars go to a terminal and stay quiet in CI (``CI`` set) and pipes.
 """
 from __future__ import annotations
 
+import argparse
+import math
 import os
+import shutil
 import sys
 from contextlib import contextmanager
+from pathlib import Path
 
 from tqdm import tqdm
+
+from navfuse.config import Range
 
 
 class UsageError(Exception):
     """A mistake in what the user asked for (the CLI prints it, exit 2)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose mistakes are one line, as every other error of the CLI: ``navfuse: error: COMMAND:
+    what; see navfuse COMMAND --help``, exit 2 (argparse's own prints the usage block first)."""
+
+    def error(self, message: str):
+        command = self.prog.removeprefix("navfuse").strip()
+        self.exit(2, f"navfuse: error: {command + ': ' if command else ''}{message}; see {self.prog} --help\n")
+
+
+def number(kind=float, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False):
+    """An argparse ``type`` for a number of ``kind`` in the given interval: ``--fps 0`` is refused as
+    ``argument --fps: expected more than 0, got '0'`` before anything runs."""
+    allowed = Range(lo, hi, lo_open, hi_open)
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'a whole number' if kind is int else 'a number'}, "
+                                             f"got {text!r}") from None
+        if isinstance(v, float) and not math.isfinite(v) or allowed.problem(v) is not None:
+            raise argparse.ArgumentTypeError(f"expected {allowed.text()}, got {text!r}")
+        return v
+
+    parse.__name__ = kind.__name__  # what argparse names in its messages
+    return parse
+
+
+@contextmanager
+def output_dir(path):
+    """``path`` as a command's output directory: made if absent, and removed again when the command fails
+    or is interrupted before it finishes, so a failed command leaves nothing behind; a directory that was
+    already there is left in place. A file of that name is a UsageError."""
+    p = Path(path)
+    existed = p.exists()
+    if existed and not p.is_dir():
+        raise UsageError(f"{p}: exists and is not a directory (expected an output directory)")
+    try:
+        yield p
+    except BaseException:
+        if not existed:
+            shutil.rmtree(p, ignore_errors=True)
+        raise
 
 
 def interactive() -> bool:

@@ -13,13 +13,17 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammainccinv
 
 
 @lru_cache(maxsize=None)
 def chi2_threshold(dof: int, alpha: float) -> float:
-    """The chi-square(``dof``) quantile exceeded with probability ``alpha``: ``P(x > t) = alpha``."""
-    return float(chi2.isf(alpha, dof))
+    """The chi-square(``dof``) quantile exceeded with probability ``alpha``: ``P(x > t) = alpha``.
+
+    chi-square(k) is Gamma(k/2, scale 2), so ``t = 2 Q^-1(k/2, alpha)`` with ``Q`` the regularised upper
+    incomplete gamma function (scipy.special; scipy.stats would cost every command half a second to import).
+    """
+    return float(2.0 * gammainccinv(dof / 2.0, alpha))
 
 
 def chi2_quantile(dof: int, p: float) -> float:

@@ -378,7 +378,7 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     (["serve", str(BUNDLED_PX4LOG), "--bind", "0.0.0.0"], "--token"),
     (["serve", str(BUNDLED_PX4LOG), "--klv-out", "udp://127.0.0.1:5000"], "--klv-out needs --frames"),
     (["serve", str(BUNDLED_PX4LOG), "--spoof", "step:start=oops"], "step"),
-    (["serve", "udpin:127.0.0.1:14599", "--reorder-window", "-1"], "--reorder-window -1: expected seconds"),
+    (["serve", "udpin:127.0.0.1:14599", "--reorder-window", "-1"], "argument --reorder-window: expected from 0 to 5"),
 ])
 def test_serve_names_the_mistake_and_exits_2(argv, expected, capsys):
     from navfuse.cli import main

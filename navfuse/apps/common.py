@@ -59,11 +59,6 @@ def video_as_frames(args) -> None:
         args.frames = args.video
 
 
-def check_fix_delay(delay_s: float) -> None:
-    if not (0.0 <= delay_s <= 5.0):  # the anchored keyframe must still be in the smoothing window then
-        raise UsageError(f"--fix-delay {delay_s:g}: expected seconds from 0 to 5")
-
-
 def frames_and_world(args):
     """``--frames DIR`` (a frames.csv) or ``--video FILE``, and ``--world DIR``; the world defaults to the
     frames' directory."""

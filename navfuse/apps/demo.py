@@ -7,7 +7,7 @@ from pathlib import Path
 from navfuse.apps.common import BUNDLED_LOG
 from navfuse.apps.replay import print_replay, replay
 from navfuse.ar.run_overlay import overlay_run
-from navfuse.console import UsageError, interactive
+from navfuse.console import UsageError, interactive, number, output_dir
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
@@ -33,9 +33,15 @@ def command(args) -> int:
        half) then a denial (the last quarter): navfuse with the camera fixes and
        the integrity monitor, the EKF baseline, and the GNSS alone.
     4. The comparison report against the simulator's truth.
+
+    A demo that fails or is interrupted leaves no directory it made.
     """
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    with output_dir(args.out) as out:
+        out.mkdir(parents=True, exist_ok=True)
+        return _demo(out, args)
+
+
+def _demo(out: Path, args) -> int:
     if not BUNDLED_LOG.is_file():
         raise UsageError(f"{BUNDLED_LOG}: the bundled sample log is missing (is this a full checkout?)")
     summary = summarize(str(BUNDLED_LOG))
@@ -43,8 +49,6 @@ def command(args) -> int:
     (out / "summary.txt").write_text(format_summary(summary) + "\n")
     print(format_summary(summary))
     print_replay(replay(str(BUNDLED_LOG), str(out / "real_run")), out / "real_run")
-    if args.duration < 120:
-        raise UsageError("--duration must be at least 120 s (the alignment takes about 30 s)")
     spoof = demo_spoof(args.duration)
     print(f"\nsimulating {args.duration:.0f} s over the bundled Swellendam world ...")
     # The gimbal programme (nadir, oblique, target tracking): both camera front ends get their views.
@@ -95,5 +99,5 @@ def _first_event(run_dir: Path, kind: str):
 def add_parser(sub) -> None:
     sp = sub.add_parser("demo", help="the whole chain on the bundled default")
     sp.add_argument("--out", required=True, help="output directory")
-    sp.add_argument("--duration", type=float, default=240.0, help="seconds of simulated flight (default 240)")
+    sp.add_argument("--duration", type=number(float, 120), default=240.0, help="seconds of simulated flight (default 240)")
     sp.set_defaults(func=command)

@@ -6,7 +6,7 @@ import os
 import sys
 
 from navfuse.apps.common import damage_text, warn_damage
-from navfuse.console import progress_bar
+from navfuse.console import number, progress_bar
 from navfuse.io.inspect import format_summary, summarize
 from navfuse.io.logs import LogError
 
@@ -35,5 +35,5 @@ def add_parser(sub) -> None:
     sp = sub.add_parser("inspect", help="message types, rates, duration and sensors of a log")
     sp.add_argument("log", help=".tlog, DataFlash .bin/.log or PX4 .px4log")
     sp.add_argument("--json", action="store_true", help="print JSON instead of text")
-    sp.add_argument("--sysid", type=int, default=None, help="vehicle system id in a multi-vehicle tlog")
+    sp.add_argument("--sysid", type=number(int, 1, 255), default=None, help="vehicle system id in a multi-vehicle tlog")
     sp.set_defaults(func=command)

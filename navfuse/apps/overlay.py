@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from navfuse.ar.run_overlay import OverlayError, overlay_run
-from navfuse.console import UsageError, interactive
+from navfuse.console import UsageError, interactive, number
 from navfuse.io.frames import FramesError
 from navfuse.io.route import RouteError
 from navfuse.report.runio import RunError
@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
     sp.add_argument("run_dir")
     sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
     sp.add_argument("--frames", help="frames.csv or its directory, or a video with its sidecar (default: the run's own)")
-    sp.add_argument("--stills", type=int, default=4, help="PNG stills to write (default 4)")
+    sp.add_argument("--stills", type=number(int, 0), default=4, help="PNG stills to write (default 4)")
     sp.add_argument("--route", help="QGC .plan, WPL 110 or JSON waypoints (default: the world's, else the log's)")
     sp.add_argument("--targets", help="GeoJSON targets (default: the world's)")
     sp.add_argument("--klv-out", help="also write one MISB ST 0601 KLV packet per frame to this file")

@@ -18,8 +18,8 @@ from typing import Callable, Optional, Union
 
 import numpy as np
 
-from navfuse.apps.common import attacks_of, check_fix_delay, frames_and_world, run_config, video_as_frames, warn_damage
-from navfuse.console import progress_bar
+from navfuse.apps.common import attacks_of, frames_and_world, run_config, video_as_frames, warn_damage
+from navfuse.console import number, progress_bar
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
@@ -158,8 +158,6 @@ def command(args) -> int:
     config = run_config(args.config)
     attacks = attacks_of(args.spoof) if args.spoof else None  # else the config's
     video_as_frames(args)
-    if args.fix_delay is not None:
-        check_fix_delay(args.fix_delay)
     frames, world = frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with progress_bar(size, "replay") as progress:
@@ -207,7 +205,7 @@ def add_parser(sub) -> None:
     g.add_argument("--frames", help="directory with frames.csv (or the CSV): register each frame for a fix")
     g.add_argument("--video", metavar="FILE", help="a video whose frames to register; camera data per frame in the "
                                                    "sidecar FILE.csv (frames.csv's columns, 'frame' for 'file')")
-    sp.add_argument("--fix-delay", type=float, default=None, metavar="S",
+    sp.add_argument("--fix-delay", type=number(float, 0, 5), default=None, metavar="S",
                     help="fuse each frame's fix S seconds (log time) after the frame, as serve does "
                          "(default: the config's fixes.delay_s, 0)")
     sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")

@@ -7,8 +7,9 @@ import os
 import sys
 from typing import Optional
 
-from navfuse.apps.common import attacks_of, check_fix_delay, run_config, video_as_frames
-from navfuse.console import UsageError
+from navfuse.apps.common import attacks_of, run_config, video_as_frames
+from navfuse.console import UsageError, number
+from navfuse.feed.addresses import numeric_url
 from navfuse.feed.frames import FrameOutputs, KlvSink
 from navfuse.feed.server import ServeError, check_bind, serve
 from navfuse.io.frames import FramesError
@@ -23,35 +24,47 @@ def command(args) -> int:
         config.spoof = tuple(a.spec for a in attacks_of(args.spoof))
     attacks = attacks_of(config.spoof)
     token = _token(args)
-    if args.max_clients < 1:
-        raise UsageError(f"--max-clients {args.max_clients}: expected at least 1")
-    if not (0 < args.port < 65536):
-        raise UsageError(f"--port {args.port}: expected 1 to 65535")
     try:
         check_bind(args.bind, token)
     except ServeError as e:
         raise UsageError(str(e)) from None
+    try:
+        mavlink_out = numeric_url(args.mavlink_out) if args.mavlink_out else None  # looked up before the loop runs
+    except ValueError as e:
+        raise UsageError(f"--mavlink-out {e}") from None
+    if args.token and not args.token_file and not os.environ.get("NAVFUSE_TOKEN"):
+        print("navfuse: warning: --token is visible to every user of this machine in its process list; "
+              "prefer --token-file FILE or NAVFUSE_TOKEN", file=sys.stderr)
     live = is_live_url(args.source)
     if not live and not os.path.isfile(args.source):
         raise UsageError(f"{args.source}: no such file (SOURCE is a log, or a live link such as udpin:0.0.0.0:14550)")
     video_as_frames(args)
     if args.klv_out and not args.frames:
         raise UsageError("--klv-out needs --frames or --video (one ST 0601 packet per camera frame)")
-    if not (0.0 <= args.reorder_window <= 5.0):
-        raise UsageError(f"--reorder-window {args.reorder_window:g}: expected seconds from 0 to 5")
-    check_fix_delay(args.fix_delay)
     config.fixes.delay_s = args.fix_delay
     frames = _frame_outputs(args, None if live else args.source, config)
-    print(f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if token else ''}, "
-          f"feed ws://{args.bind}:{args.port}/feed; "
-          f"{'live link ' + args.source if live else f'{args.speed:g}x real time'}"
-          f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}"
-          f"{', KLV to ' + args.klv_out if args.klv_out else ''}; Ctrl-C stops", file=sys.stderr)
+    banner = (f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if token else ''}, "
+              f"feed ws://{args.bind}:{args.port}/feed; "
+              f"{'live link ' + args.source if live else f'{args.speed:g}x real time'}"
+              f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}"
+              f"{', KLV to ' + args.klv_out if args.klv_out else ''}; Ctrl-C stops")
+
+    async def run() -> dict:
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(args.source, args.bind, args.port, args.speed, token, config, attacks,
+                                         mavlink_out, exit_at_end=not args.forever, frames=frames,
+                                         idle_timeout_s=args.idle_timeout, reorder_window_s=args.reorder_window,
+                                         allow_origins=args.allow_origin or (), max_clients=args.max_clients,
+                                         ready=ready))
+        waiting = asyncio.create_task(ready.wait())
+        await asyncio.wait([task, waiting], return_when=asyncio.FIRST_COMPLETED)
+        if ready.is_set():  # bound and listening: only now is the address worth printing
+            print(banner, file=sys.stderr)
+        waiting.cancel()
+        return await task
+
     try:
-        stats = asyncio.run(serve(args.source, args.bind, args.port, args.speed, token, config, attacks,
-                                  args.mavlink_out, exit_at_end=not args.forever, frames=frames,
-                                  idle_timeout_s=args.idle_timeout, reorder_window_s=args.reorder_window,
-                                  allow_origins=args.allow_origin or (), max_clients=args.max_clients))
+        stats = asyncio.run(run())
     except (ServeError, OSError) as e:
         raise UsageError(f"serve: {e}") from None
     print(json.dumps(stats))
@@ -60,7 +73,7 @@ def command(args) -> int:
 
 def _token(args) -> Optional[str]:
     """The feed's token: ``--token-file`` (its first line), else ``NAVFUSE_TOKEN``, else ``--token`` (which
-    other users of the machine can read in its process list: a warning says so)."""
+    other users of the machine can read in its process list: the command warns of it once the token passed)."""
     if args.token_file:
         try:
             with open(args.token_file, encoding="utf-8") as f:
@@ -73,9 +86,6 @@ def _token(args) -> Optional[str]:
         return token
     if os.environ.get("NAVFUSE_TOKEN"):
         return os.environ["NAVFUSE_TOKEN"].strip()
-    if args.token:
-        print("navfuse: warning: --token is visible to every user of this machine in its process list; "
-              "prefer --token-file FILE or NAVFUSE_TOKEN", file=sys.stderr)
     return args.token
 
 
@@ -100,15 +110,15 @@ def add_parser(sub) -> None:
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--frames", help="frames.csv or its directory: visual fixes, overlay primitives, the page's video")
     g.add_argument("--video", metavar="FILE", help="a video instead of --frames; camera data in the sidecar FILE.csv")
-    sp.add_argument("--fix-delay", type=float, default=0.5, metavar="S",
+    sp.add_argument("--fix-delay", type=number(float, 0, 5), default=0.5, metavar="S",
                     help="register frames in a worker and fuse each fix S seconds (log time) after its frame, so "
                          "poses never wait on a registration; the poses are replay --fix-delay S's (default 0.5; "
                          "0: inline, as plain replay)")
     sp.add_argument("--world", help="world directory (default: the frames' directory)")
     sp.add_argument("--route", help="route file to draw (default: the world's, else the log's mission)")
     sp.add_argument("--targets", help="GeoJSON targets to draw (default: the world's)")
-    sp.add_argument("--speed", type=float, default=1.0, help="times real time for a log (0: as fast as it goes)")
-    sp.add_argument("--port", type=int, default=8765)
+    sp.add_argument("--speed", type=number(float, 0), default=1.0, help="times real time for a log (0: as fast as it goes)")
+    sp.add_argument("--port", type=number(int, 1, 65535), default=8765, help="TCP port (default 8765)")
     sp.add_argument("--bind", default="127.0.0.1", help="address to listen on (other than loopback: needs --token)")
     sp.add_argument("--token-file", metavar="FILE",
                     help="clients must show the token on this file's first line (at least 16 characters): "
@@ -118,13 +128,13 @@ def add_parser(sub) -> None:
     sp.add_argument("--allow-origin", action="append", metavar="ORIGIN",
                     help="a browser page's origin, besides the feed's own, that may connect (e.g. "
                          "http://localhost:3000; '*': any); repeat for more")
-    sp.add_argument("--max-clients", type=int, default=256, help="WebSocket clients at once (default 256)")
+    sp.add_argument("--max-clients", type=number(int, 1), default=256, help="WebSocket clients at once (default 256)")
     sp.add_argument("--mavlink-out", help="send ODOMETRY here, e.g. udpout:127.0.0.1:14550")
     sp.add_argument("--klv-out", help="one ST 0601 packet per frame: udp://HOST:PORT or a file")
     sp.add_argument("--config", help="JSON or TOML settings, as for replay")
     sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")
-    sp.add_argument("--idle-timeout", type=float, help="a live link ends after this many seconds of silence")
-    sp.add_argument("--reorder-window", type=float, default=0.05, metavar="S",
+    sp.add_argument("--idle-timeout", type=number(float, 0, lo_open=True), help="a live link ends after this many seconds of silence")
+    sp.add_argument("--reorder-window", type=number(float, 0, 5), default=0.05, metavar="S",
                     help="a live link's records are put in time order over this window (s), which each waits "
                          "(default 0.05; 0: as they come)")
     sp.add_argument("--forever", action="store_true", help="keep serving after the source ends")

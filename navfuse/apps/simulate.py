@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from navfuse.console import UsageError, interactive
+from navfuse.console import UsageError, interactive, number, output_dir
 from navfuse.io.route import RouteError
 from navfuse.sim.camera import CameraModel
 from navfuse.sim.simulate import SimConfig, SimError, simulate
@@ -16,6 +16,8 @@ def command(args) -> int:
         width, height = (int(x) for x in args.size.lower().split("x"))
     except ValueError:
         raise UsageError(f"--size must be WIDTHxHEIGHT, e.g. 640x480, not {args.size!r}") from None
+    if not (16 <= width <= 8192 and 16 <= height <= 8192):
+        raise UsageError(f"--size {args.size}: expected each side from 16 to 8192 pixels")
     cfg = SimConfig(world=args.world, route=args.route, targets=args.targets, vehicle=args.vehicle,
                     imu_grade=args.imu_grade, duration_s=args.duration, seed=args.seed, gimbal=args.gimbal,
                     frames=not args.no_frames,
@@ -23,7 +25,8 @@ def command(args) -> int:
     if args.motion_blur:
         cfg.look = replace(cfg.look, motion_blur=True)
     try:
-        s = simulate(cfg, args.out, progress=interactive())
+        with output_dir(args.out):  # a simulation that fails leaves no directory it made
+            s = simulate(cfg, args.out, progress=interactive())
     except (SimError, RouteError, TerrainError, ValueError) as e:
         raise UsageError(str(e)) from None
     out = Path(args.out)
@@ -43,12 +46,12 @@ def add_parser(sub) -> None:
     sp.add_argument("--targets", help="GeoJSON points (default: the world's targets)")
     sp.add_argument("--vehicle", choices=["fixedwing", "multirotor"], default="fixedwing")
     sp.add_argument("--imu-grade", default="consumer", help="perfect, consumer, industrial or tactical")
-    sp.add_argument("--duration", type=float, default=600.0, help="seconds of flight (default 600)")
+    sp.add_argument("--duration", type=number(float, 1, lo_open=True), default=600.0, help="seconds of flight (default 600)")
     sp.add_argument("--seed", type=int, default=1)
     sp.add_argument("--gimbal", default="auto", help="auto, nadir, oblique, track, or nadir:60,oblique:30,...")
-    sp.add_argument("--fps", type=float, default=2.0, help="camera frames per second (default 2)")
+    sp.add_argument("--fps", type=number(float, 0, 120, lo_open=True), default=2.0, help="camera frames per second (default 2)")
     sp.add_argument("--size", default="640x480", help="frame size WIDTHxHEIGHT")
-    sp.add_argument("--hfov", type=float, default=60.0, help="horizontal field of view, degrees")
+    sp.add_argument("--hfov", type=number(float, 1, 170), default=60.0, help="horizontal field of view, degrees")
     sp.add_argument("--motion-blur", action="store_true", help="blur frames along their image motion")
     sp.add_argument("--no-frames", action="store_true", help="sensors and truth only")
     sp.add_argument("--out", default="sim-out", help="output directory (default ./sim-out)")

@@ -19,7 +19,7 @@ from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
 from navfuse.bench.register import run_register_bench
 from navfuse.bench.render import run as run_render_bench
-from navfuse.console import UsageError, interactive
+from navfuse.console import UsageError, interactive, number
 
 
 def kitti(args) -> dict:
@@ -83,8 +83,6 @@ def integrity(args) -> dict:
 
     flights = None
     if args.flights:
-        if args.seeds < 1 or args.frame_step < 1:
-            raise UsageError("--seeds and --frame-step must be at least 1")
         if args.turku and not Path(args.turku).is_dir():
             raise UsageError(f"--turku {args.turku}: not a directory")
         flights = FlightsConfig(Path(args.flights), args.turku, args.seeds, args.frame_step)
@@ -122,7 +120,7 @@ def add_parser(sub) -> None:
         return b
 
     b = bench("kitti", kitti, "real KITTI IMU + GPS from the gtsam wheel: online accuracy, GNSS integrity")
-    b.add_argument("--gps-every", type=int, default=1, help="use 1 GPS fix in N, the others held out (default 1)")
+    b.add_argument("--gps-every", type=number(int, 1), default=1, help="use 1 GPS fix in N, the others held out (default 1)")
     b.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario to score (repeatable)")
     b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack")
     b.add_argument("--logs", default=_shared("logs"), help="directory of logs (default: ../shared/data/logs)")
@@ -134,21 +132,21 @@ def add_parser(sub) -> None:
                                                      "replayed under DIR (default: none)")
     b.add_argument("--turku", default=_shared("world/turku"),
                    help="Turku tiles for a flight over them (default: ../shared/data/world/turku)")
-    b.add_argument("--seeds", type=int, default=3, help="flights per world (default 3)")
-    b.add_argument("--frame-step", type=int, default=2, help="register every Nth frame of a flight (default 2)")
+    b.add_argument("--seeds", type=number(int, 1), default=3, help="flights per world (default 3)")
+    b.add_argument("--frame-step", type=number(int, 1), default=2, help="register every Nth frame of a flight (default 2)")
     b.add_argument("--table", metavar="FILE", help="write the Markdown table here")
     b = bench("quadrotor", quadrotor, "a real quadrotor flight with RTK truth, GNSS denied")
     b.add_argument("--gt", required=True, help="truth CSV")
     b.add_argument("--imu", required=True, help="IMU CSV")
-    b.add_argument("--deny-after", type=float, default=None, metavar="S", help="GNSS denied after S seconds")
+    b.add_argument("--deny-after", type=number(float, 0), default=None, metavar="S", help="GNSS denied after S seconds")
     b = bench("ar", ar, "the camera chain against real MISB KLV; the overlay on a simulated flight")
     b.add_argument("--klv", required=True, help="MISB ST 0601 KLV file (frame centre and corners recomputed)")
     b.add_argument("--no-sim", action="store_true", help="the KLV check only, not the simulated flight")
-    b.add_argument("--duration", type=float, default=180.0, help="seconds of simulated flight (default 180)")
+    b.add_argument("--duration", type=number(float, 60), default=180.0, help="seconds of simulated flight (default 180)")
     b.add_argument("--work", help="directory for the simulated flight and its runs (default: a temp dir)")
     b = bench("register", register, "the thesis's registration protocol, 5 methods")
-    b.add_argument("--trials", type=int, default=8, help="trials per cell (default 8)")
+    b.add_argument("--trials", type=number(int, 1), default=8, help="trials per cell (default 8)")
     b = bench("render", render, "the rendering front end over the mountains")
-    b.add_argument("--trials", type=int, default=100, help="poses (default 100)")
+    b.add_argument("--trials", type=number(int, 1), default=100, help="poses (default 100)")
     b.add_argument("--seed", type=int, default=0, help="seed of the poses and prior errors (default 0)")
     b.add_argument("--world", help="world directory (default: the bundled Swellendam world)")
