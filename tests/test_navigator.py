@@ -405,3 +405,31 @@ def test_the_barometer_model_is_real_over_any_height():
     for h in (44_500.0, 1e6):
         n = pressure_kpa_for_height(h)
         assert isinstance(n, float) and 0.0 < n < 1e-20
+
+
+@pytest.mark.parametrize("make", [Ekf, Navigator], ids=["ekf", "navigator"])
+def test_one_absurd_sample_never_moves_the_estimate(make):
+    """An accelerometer sample of 1000 g and a fix with no altitude, mid-flight: each is refused and counted,
+    and the track is the clean one (the EKF used to integrate the first into a 100 m/s jump)."""
+    from navfuse.types import GnssFix
+
+    recs, _ = circle_records(duration_s=60.0, imu_hz=100, gnss_hz=5)
+
+    def run(records):
+        est = make(NavigatorConfig(), frame=FRAME)
+        return est, {round(s.t, 6): s.p_enu for r in records for s in est.step(r)}
+
+    _, clean = run(recs)
+    bad = [dataclasses.replace(r) for r in recs]
+    imu = [i for i, r in enumerate(bad) if isinstance(r, ImuSample)]
+    gnss = [i for i, r in enumerate(bad) if isinstance(r, GnssFix)]
+    k = imu[len(imu) * 2 // 3]
+    bad[k] = dataclasses.replace(bad[k], accel_mps2=np.array([9810.0, 0.0, 0.0]))
+    j = gnss[len(gnss) * 2 // 3]
+    bad[j] = dataclasses.replace(bad[j], alt_m=math.nan)
+    est, damaged = run(bad)
+    assert est.counters["imu_bad"] >= 1
+    common = sorted(set(clean) & set(damaged))
+    assert len(common) > 0.9 * len(clean)
+    worst = max(float(np.linalg.norm(clean[t] - damaged[t])) for t in common)
+    assert worst < 0.5, worst

@@ -101,8 +101,10 @@ class Ekf(WithoutSmoother):
 
     def _on_imu(self, m: ImuSample) -> list[NavSolution]:
         a, w = m.accel_mps2, m.gyro_radps
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w)) and math.isfinite(m.t)):
-            self.counters["imu_bad"] += 1
+        checks = self.cfg.imu_checks
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w)) and math.isfinite(m.t)) or \
+                float(a @ a) > checks.max_accel_mps2**2 or float(w @ w) > checks.max_gyro_radps**2:
+            self.counters["imu_bad"] += 1  # past any sensor's range: one such sample would throw the state
             return []
         if self._last_imu is not None and m.t <= self._last_imu[0]:
             return []
@@ -144,7 +146,8 @@ class Ekf(WithoutSmoother):
 
     def _on_gnss(self, g: GnssFix) -> None:
         c = self.cfg
-        if g.fix_type < c.gnss.min_fix_type or not (math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)):
+        if g.fix_type < c.gnss.min_fix_type or not all(x is not None and math.isfinite(x)
+                                                       for x in (g.lat_deg, g.lon_deg, g.alt_m)):
             self.counters["gnss_unused"] += 1
             return
         if self.frame is None:
