@@ -9,6 +9,13 @@
     events.jsonl      one event a line, in time order   {"t", "kind", "detail", ..., "from"}
     config.json       every setting, to run it again    (navfuse.pipeline.config.RunConfig, plus the inputs)
     summary.json      the figures of the run
+    manifest.json     the SHA-256 of each file above     {"files": {name: hex digest}}
+
+The manifest makes a run one thing: ``replay`` moves a finished run in over
+an old one by putting the new manifest in place first, then each file, so a
+replay stopped half-way leaves files that disagree with the manifest, and
+:func:`manifest_problem` (``report``, ``overlay``) refuses them rather than
+mixing two runs.
 
 :class:`RunDirWriter` is a pipeline sink (:class:`navfuse.pipeline.run.Sink`)
 that streams the CSVs as the run goes (memory stays bounded on long logs);
@@ -17,9 +24,11 @@ that streams the CSVs as the run goes (memory stays bounded on long logs);
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -31,8 +40,6 @@ TRAJECTORY_COLUMNS = ["t", "lat", "lon", "alt", "e", "n", "u", "ve", "vn", "vu",
 INNOVATION_COLUMNS = ["t", "source", "nis", "dof", "used"]
 FIXES_COLUMNS = ["t", "source", "accepted", "reason", "e", "n", "u", "sigma_h", "prior_e", "prior_n", "prior_u",
                  "quality"]
-FILES = ("trajectory.csv", "smoothed.csv", "fixes.csv", "innovations.csv", "events.jsonl", "config.json",
-         "summary.json")
 
 
 def state_row(t, lla, p_enu, v_enu, R_enu_body, sigma_enu, gnss_state) -> list:
@@ -66,6 +73,43 @@ def innovation_row(item: tuple) -> list:
 
 RUN_FILES = ("trajectory.csv", "smoothed.csv", "fixes.csv", "innovations.csv", "events.jsonl", "summary.json",
              "config.json")
+MANIFEST = "manifest.json"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_manifest(run_dir) -> None:
+    """``manifest.json``: the digest of each run file in ``run_dir``."""
+    d = Path(run_dir)
+    files = {name: _sha256(d / name) for name in RUN_FILES if (d / name).is_file()}
+    (d / MANIFEST).write_text(json.dumps({"files": files}, indent=1) + "\n")
+
+
+def manifest_problem(run_dir) -> Optional[str]:
+    """Why the run files in ``run_dir`` are not the one run its manifest names (None: they are, or the run
+    predates manifests)."""
+    d = Path(run_dir)
+    if not (d / MANIFEST).is_file():
+        return None
+    try:
+        files = json.loads((d / MANIFEST).read_text())["files"]
+    except (ValueError, KeyError, TypeError):
+        return f"{d / MANIFEST}: not a manifest written by navfuse replay"
+    for name, digest in files.items():
+        if name not in RUN_FILES:
+            continue
+        if not (d / name).is_file():
+            return f"{d / name}: missing, though the run's manifest names it (an interrupted replay?)"
+        if _sha256(d / name) != digest:
+            return (f"{d / name}: not the file of the run its manifest describes (files from two runs: an "
+                    f"interrupted replay?); replay it again")
+    return None
 
 
 class RunDirWriter:

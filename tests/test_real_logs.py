@@ -252,7 +252,7 @@ def test_px4log_step_readmitted_then_its_end_too():
     assert fig["error_30s_after_end_m"] <= 10.0
 
 
-@pytest.mark.parametrize("glitch_s", [0.0, 1.6])
+@pytest.mark.parametrize("glitch_s", [0.0, 1.6, 2.0])
 def test_a_barometer_glitch_on_the_px4log_moves_nothing(glitch_s):
     """One barometer sample (0 s: the first in the window only), or 1.6 s of them, reading 0 m (about 200 m below
     the vehicle) 30 s into the real px4log: left out by the barometer's gate, no spoof declared, the error within

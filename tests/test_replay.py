@@ -8,6 +8,7 @@ from conftest import BUNDLED_PX4LOG
 
 from navfuse.apps.replay import replay
 from navfuse.cli import main
+from navfuse.gnss.attacks import parse_spec
 from navfuse.rundir import TRAJECTORY_COLUMNS
 
 
@@ -120,6 +121,27 @@ def test_bad_spoof_spec_one_line(tmp_path, capsys):
     assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(tmp_path / "r"), "--spoof", "ramp:start=1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "ramp needs dur, rate" in err[0]
+
+
+def test_files_of_two_runs_are_refused_not_mixed(tmp_path, capsys):
+    """A run directory whose trajectory.csv is another run's (what a replay stopped between two of its moves
+    leaves): report and overlay refuse it, naming the file; the manifest of a whole run passes."""
+    import json
+    import shutil
+
+    replay(str(BUNDLED_PX4LOG), str(tmp_path / "a"))
+    replay(str(BUNDLED_PX4LOG), str(tmp_path / "b"), attacks=[parse_spec("step:start=20,dur=20,north=50")])
+    manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())["files"]
+    assert set(manifest) == {p.name for p in (tmp_path / "a").iterdir()} - {"manifest.json"}
+    assert main(["report", str(tmp_path / "a"), "--out", str(tmp_path / "rep")]) == 0
+    capsys.readouterr()
+    shutil.copy(tmp_path / "b" / "trajectory.csv", tmp_path / "a" / "trajectory.csv")
+    for argv in (["report", str(tmp_path / "a"), "--out", str(tmp_path / "rep2")],
+                 ["overlay", str(tmp_path / "a"), "--out", str(tmp_path / "ov")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "trajectory.csv" in err[0] and "two runs" in err[0]
+    assert not (tmp_path / "rep2").exists() and not (tmp_path / "ov").exists()
 
 
 def test_an_interrupted_replay_leaves_the_run_that_was_there(tmp_path):

@@ -28,7 +28,7 @@ from navfuse.io.logs import LogError, LogReader
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, run
 from navfuse.report.online import OnlineMetrics
-from navfuse.rundir import RUN_FILES, RunDirWriter
+from navfuse.rundir import MANIFEST, RUN_FILES, RunDirWriter, write_manifest
 from navfuse.types import Event
 
 
@@ -97,9 +97,11 @@ def unnavigable(stats, outputs: int) -> Optional[str]:
 
 def _move_in(partial: Path, out: Path) -> None:
     """The complete run's files into ``out`` (made if new), each replacing its namesake atomically; what else
-    ``out`` holds (an overlay, a report) stays."""
+    ``out`` holds (an overlay, a report) stays. The manifest goes first: stopped half-way, the files left
+    disagree with it and are refused, never read as one run."""
+    write_manifest(partial)
     out.mkdir(parents=True, exist_ok=True)
-    for name in RUN_FILES:
+    for name in (MANIFEST, *RUN_FILES):
         os.replace(partial / name, out / name)
 
 

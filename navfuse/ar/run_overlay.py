@@ -29,6 +29,7 @@ from navfuse.io.frames import load_image, read_frames
 from navfuse.io.logs import LogReader
 from navfuse.io.route import read_route, read_targets, route_from_mission_items
 from navfuse.report.runio import load_fixes, load_innovations, load_run
+from navfuse.rundir import manifest_problem
 from navfuse.terrain.world import load_world
 from navfuse.types import MissionItem
 
@@ -166,6 +167,9 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
 
 def _run_world_frames(run_dir: Path, frames_dir: Optional[str]):
     """The run's config.json, its world and its frames (``frames_dir`` instead of the run's own)."""
+    mixed = manifest_problem(run_dir)
+    if mixed is not None:
+        raise OverlayError(mixed)
     try:
         config = json.loads((run_dir / "config.json").read_text())
     except (OSError, json.JSONDecodeError) as e:

@@ -13,6 +13,7 @@ import numpy as np
 from navfuse.geo import LocalFrame
 from navfuse.gnss.attacks import apply_attacks, parse_spec
 from navfuse.io.logs import LogReader
+from navfuse.rundir import manifest_problem
 from navfuse.types import AttitudeRef, GnssFix, OnboardEstimate, Truth
 
 
@@ -77,6 +78,9 @@ def load_run(run_dir) -> Run:
     d = Path(run_dir)
     if not d.is_dir():
         raise RunError(f"{d}: not a run directory")
+    mixed = manifest_problem(d)
+    if mixed is not None:
+        raise RunError(mixed)
     try:
         summary = json.loads((d / "summary.json").read_text())
         config = json.loads((d / "config.json").read_text())
