@@ -6,6 +6,7 @@ naming the file and the problem, never a traceback); 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import sys
 from typing import Optional
 
@@ -21,10 +22,18 @@ COMMANDS = (inspect, replay, report, serve, overlay, bench, simulate, demo)
 
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="navfuse", description="GPS-denied navigation and AR overlay for UAV ground stations")
+    p.add_argument("--version", action="version", version=f"navfuse {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.add_parser(sub)
     return p
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("navfuse")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "(not installed)"
 
 
 def main(argv: Optional[list] = None) -> int:

@@ -141,3 +141,10 @@ def test_replay_of_a_log_that_cannot_be_navigated_exits_2_and_leaves_nothing(tmp
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and problem in err[0] and str(path) in err[0], err
     assert not out.exists()
+
+
+def test_version(capsys):
+    import importlib.metadata
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"navfuse {importlib.metadata.version('navfuse')}"

@@ -41,9 +41,22 @@ SLICE_BYTES = 300_000
 VALUES = [math.inf, -math.inf, math.nan, 1e30, -1e38, 1e-45, 4e9]
 
 
-def corpus(logs_dir: Path) -> list[tuple[str, bytes]]:
+def dataflash_seeds(tmp: Path) -> list[Path]:
+    """ArduPilot DataFlash logs, binary and text (none is among the shared logs): written by the tests'
+    log factory, 60 s of IMU, GPS, BARO and ATT records."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from logfactory import write_dataflash
+
+    paths = [tmp / "dataflash.bin", tmp / "dataflash_text.log"]
+    write_dataflash(paths[0], duration_s=60.0)
+    write_dataflash(paths[1], duration_s=60.0, text=True)
+    return paths
+
+
+def corpus(logs_dir: Path, extra=(), only=None) -> list[tuple[str, bytes]]:
     files = sorted(p for p in logs_dir.glob("*") if p.is_file()) + sorted((REPO / "logs").glob("*.*log")) + \
-        sorted((REPO / "logs").glob("*.ulg"))
+        sorted((REPO / "logs").glob("*.ulg")) + list(extra)
+    files = [p for p in files if only is None or only in p.name]
     seen, out = set(), []
     for p in files:
         if p.name not in seen and p.suffix in (".tlog", ".px4log", ".ulg", ".bin", ".log"):
@@ -157,11 +170,18 @@ def main(argv=None) -> int:
     ap.add_argument("--logs", default=str(REPO.parent / "shared" / "data" / "logs"))
     ap.add_argument("--timeout", type=float, default=20.0, help="seconds a case may take (default 20)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--dataflash", action="store_true", help="add binary and text DataFlash logs to the corpus")
+    ap.add_argument("--only", metavar="TEXT", help="only the corpus files whose name holds TEXT")
     a = ap.parse_args(argv)
     if a.cases < 1:
         print(f"fuzz_readers: error: --cases {a.cases}: expected a positive number", file=sys.stderr)
         return 2
-    logs = corpus(Path(a.logs))
+    seeds_dir = tempfile.TemporaryDirectory()
+    logs = corpus(Path(a.logs), dataflash_seeds(Path(seeds_dir.name)) if a.dataflash else (), a.only)
+    if not logs:
+        print(f"fuzz_readers: error: no log in the corpus{' holds ' + repr(a.only) if a.only else ''}",
+              file=sys.stderr)
+        return 2
     rng = np.random.default_rng(a.seed)
     totals, examples, per_log = Counter(), {}, Counter()
     signal.signal(signal.SIGALRM, _alarm)

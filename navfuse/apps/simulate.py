@@ -34,8 +34,8 @@ def command(args) -> int:
           f"{s['distance_m'] / 1000:.1f} km, {s['frames']} frames, "
           f"{s['height_above_truth_terrain_m']['min']:.0f}-{s['height_above_truth_terrain_m']['max']:.0f} m "
           f"above the terrain, in {s['timings']['total_s']:.1f} s")
-    print(f"written: {out / 'flight.tlog'}, {out / 'truth.csv'}, {out / 'frames.csv'}, {out / 'frames'}/, "
-          f"{out / 'world.json'}")
+    frames = f"{out / 'frames.csv'}, {out / 'frames'}/, " if not args.no_frames else ""
+    print(f"written: {out / 'flight.tlog'}, {out / 'truth.csv'}, {frames}{out / 'world.json'}")
     return 0
 
 
