@@ -73,3 +73,56 @@ def test_page_renders_in_headless_chromium(px4_run, tmp_path):
     img = mpimg.imread(str(shot))[:, :, :3]
     coloured = np.mean((img.max(axis=2) - img.min(axis=2)) > 0.2)  # saturated pixels: plot lines, not text
     assert coloured > 0.002, coloured
+
+
+def test_exports_open_in_evo_pyproj_and_an_xml_parser(px4_run, tmp_path):
+    """The report's exports, read back by the tools they are for: evo reads both TUM files with the estimate's
+    attitude (its yaw is trajectory.csv's), the UTM poses project back to trajectory.csv's latitude and
+    longitude, GeoJSON and KML hold the estimate from its first row to its last."""
+    import csv
+    import math
+    import xml.etree.ElementTree as ET
+
+    import numpy as np
+    from evo.tools import file_interface
+    from pyproj import Proj, Transformer
+
+    from navfuse.geo import euler_from_R_enu_frd, quat_to_R
+
+    out = tmp_path / "rep"
+    assert main(["report", str(px4_run), "--out", str(out)]) == 0
+    with open(px4_run / "trajectory.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    enu = file_interface.read_tum_trajectory_file(str(out / f"{px4_run.name}.tum"))
+    utm = file_interface.read_tum_trajectory_file(str(out / f"{px4_run.name}.utm.tum"))
+    assert enu.num_poses == utm.num_poses == len(rows)
+    for k in (0, len(rows) // 2, len(rows) - 1):
+        r = rows[k]
+        assert np.allclose(enu.positions_xyz[k], [float(r[c]) for c in "enu"], atol=1e-6)
+        roll, pitch, yaw = euler_from_R_enu_frd(quat_to_R(enu.orientations_quat_wxyz[k]))
+        assert math.degrees(yaw) == pytest.approx(float(r["yaw"]), abs=1e-3)
+        assert math.degrees(roll) == pytest.approx(float(r["roll"]), abs=1e-3)
+    origin = json.loads((out / "origin.json").read_text())
+    back = Transformer.from_crs(f"EPSG:{origin['utm_epsg']}", "EPSG:4326", always_xy=True)
+    lon, lat = back.transform(utm.positions_xyz[:, 0], utm.positions_xyz[:, 1])
+    lat_csv = np.array([float(r["lat"]) for r in rows])
+    lon_csv = np.array([float(r["lon"]) for r in rows])
+    assert np.max(np.abs(lat - lat_csv)) < 2e-7 and np.max(np.abs(lon - lon_csv)) < 2e-7  # the CSV's 7 decimals
+    # The UTM attitude is the ENU one turned about the vertical by the grid's meridian convergence, as PROJ
+    # gives it at the origin.
+    turn = quat_to_R(utm.orientations_quat_wxyz[0]) @ quat_to_R(enu.orientations_quat_wxyz[0]).T
+    convergence = Proj(f"EPSG:{origin['utm_epsg']}").get_factors(origin["lon"], origin["lat"]).meridian_convergence
+    assert np.allclose(turn[2], [0, 0, 1], atol=1e-7)
+    assert math.degrees(math.atan2(turn[1, 0], turn[0, 0])) == pytest.approx(convergence, abs=2e-5)
+    gj = json.loads((out / "track.geojson").read_text())
+    est = next(f for f in gj["features"] if f["properties"]["kind"] == "estimate")
+    first, last = est["geometry"]["coordinates"][0], est["geometry"]["coordinates"][-1]
+    assert first[:2] == pytest.approx([lon_csv[0], lat_csv[0]], abs=1e-7)
+    assert last[:2] == pytest.approx([lon_csv[-1], lat_csv[-1]], abs=1e-7)
+    assert {f["properties"]["kind"] for f in gj["features"]} >= {"estimate", "reference", "gnss"}
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    doc = ET.parse(out / "track.kml").getroot()
+    marks = doc.findall(".//k:Placemark", ns)
+    assert len(marks) == len(gj["features"])
+    coords = marks[0].find(".//k:coordinates", ns).text.split()
+    assert [float(x) for x in coords[0].split(",")[:2]] == pytest.approx([lon_csv[0], lat_csv[0]], abs=1e-7)

@@ -7,6 +7,7 @@ from typing import Optional
 
 import numpy as np
 
+from navfuse.report import export as ex
 from navfuse.report import metrics as m
 from navfuse.report import plots
 from navfuse.report.html import page
@@ -206,8 +207,26 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = (), 
               "events": {k: sum(1 for e in run.events if e["kind"] == k) for k in {e["kind"] for e in run.events}}}
     (out / "report.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     (out / "report.html").write_text(page(f"navfuse report: {run.path.name}", label, rows, COLUMNS, figures, notes))
-    for r in runs:
-        m.write_tum(out / f"{r.path.name}.tum", r.online.t, r.online.p_enu)
-    if ref is not None:
-        m.write_tum(out / "reference.tum", ref.t, ref.p_enu)
+    _write_exports(out, run, runs, ref, gnss, fx)
     return result
+
+
+def _write_exports(out: Path, run: Run, runs: list, ref: Optional[Track], gnss: Optional[Track], fx) -> None:
+    """GeoJSON and KML of the run; TUM (ENU and UTM, with attitude) of every run and the reference, and the
+    origin that places them (:mod:`navfuse.report.export`)."""
+    layers = ex.layers_of(run.frame, [("estimate", run.online), ("reference", ref), ("gnss", gnss)], run.attacks,
+                          fx)
+    (out / "track.geojson").write_text(json.dumps(ex.geojson(layers)) + "\n")
+    (out / "track.kml").write_text(ex.kml(layers, f"navfuse run {run.path.name}"))
+    f = run.frame
+    epsg = ex.utm_epsg(f.lat0_deg, f.lon0_deg)
+    for name, tr in [(r.path.name, r.online) for r in runs] + ([("reference", ref)] if ref is not None else []):
+        q = ex.quats_wxyz(tr.rpy_deg) if tr.rpy_deg is not None else None
+        m.write_tum(out / f"{name}.tum", tr.t, tr.p_enu, q)
+        p_utm, convergence = ex.to_utm(f, tr.p_enu, epsg)
+        m.write_tum(out / f"{name}.utm.tum", tr.t, p_utm,
+                    ex.utm_quats_wxyz(tr.rpy_deg, convergence) if tr.rpy_deg is not None else None)
+    (out / "origin.json").write_text(json.dumps(
+        {"lat": f.lat0_deg, "lon": f.lon0_deg, "alt": f.alt0_m, "tum": "x east, y north, z up (m) from the origin",
+         "utm_tum": f"x easting, y northing (EPSG:{epsg}), z height (m)", "utm_epsg": epsg,
+         "evo": f"evo_traj tum NAME.utm.tum --plot --plot_mode xy --map_tile EPSG:{epsg}"}, indent=1) + "\n")

@@ -31,6 +31,7 @@ class Track:
     sigma_enu: Optional[np.ndarray] = None  # (N, 3) 1-sigma, when the source gives it
     gnss_state: Optional[list] = None
     has_height: bool = True  # False for references without heights (ArduPilot's SIMSTATE)
+    rpy_deg: Optional[np.ndarray] = None  # (N, 3) roll, pitch, yaw of R_enu_body (MAVLink's), when given
 
 
 @dataclass
@@ -68,10 +69,12 @@ def _track(path: Path, name: str) -> Optional[Track]:
         a = np.array([[float(r[ix[c]]) for c in ("t", "e", "n", "u")] for r in rows])
         sig = (np.array([[float(r[ix[c]]) for c in ("sigma_e", "sigma_n", "sigma_u")] for r in rows])
                if "sigma_e" in ix else None)
+        rpy = (np.array([[float(r[ix[c]]) for c in ("roll", "pitch", "yaw")] for r in rows])
+               if "yaw" in ix else None)
     except (ValueError, IndexError) as e:
         raise RunError(f"{path}: a row is not numeric where it must be ({e})") from None
     states = [r[ix["gnss_state"]] for r in rows] if "gnss_state" in ix else None
-    return Track(name, a[:, 0], a[:, 1:4], sig, states)
+    return Track(name, a[:, 0], a[:, 1:4], sig, states, rpy_deg=rpy)
 
 
 def load_run(run_dir) -> Run:
