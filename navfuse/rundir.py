@@ -9,6 +9,7 @@
     events.jsonl      one event a line, in time order   {"t", "kind", "detail", ..., "from"}
     config.json       every setting, to run it again    (navfuse.pipeline.config.RunConfig, plus the inputs)
     summary.json      the figures of the run
+    estimate.tlog     the estimate as MAVLink (--tlog-out) navfuse.feed.mavlink_out.TlogSink
     manifest.json     the SHA-256 of each file above     {"files": {name: hex digest}}
 
 The manifest makes a run one thing: ``replay`` moves a finished run in over
@@ -74,6 +75,8 @@ def innovation_row(item: tuple) -> list:
 RUN_FILES = ("trajectory.csv", "smoothed.csv", "fixes.csv", "innovations.csv", "events.jsonl", "summary.json",
              "config.json")
 MANIFEST = "manifest.json"
+TLOG = "estimate.tlog"  # the estimate as MAVLink, when asked for (replay --tlog-out)
+OPTIONAL_RUN_FILES = (TLOG,)
 
 
 def _sha256(path: Path) -> str:
@@ -87,7 +90,7 @@ def _sha256(path: Path) -> str:
 def write_manifest(run_dir) -> None:
     """``manifest.json``: the digest of each run file in ``run_dir``."""
     d = Path(run_dir)
-    files = {name: _sha256(d / name) for name in RUN_FILES if (d / name).is_file()}
+    files = {name: _sha256(d / name) for name in RUN_FILES + OPTIONAL_RUN_FILES if (d / name).is_file()}
     (d / MANIFEST).write_text(json.dumps({"files": files}, indent=1) + "\n")
 
 
@@ -102,7 +105,7 @@ def manifest_problem(run_dir) -> Optional[str]:
     except (ValueError, KeyError, TypeError):
         return f"{d / MANIFEST}: not a manifest written by navfuse replay"
     for name, digest in files.items():
-        if name not in RUN_FILES:
+        if name not in RUN_FILES + OPTIONAL_RUN_FILES:
             continue
         if not (d / name).is_file():
             return f"{d / name}: missing, though the run's manifest names it (an interrupted replay?)"

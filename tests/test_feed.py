@@ -72,7 +72,8 @@ def test_serve_end_to_end_matches_the_offline_replay(tmp_path):
 
     def collect():  # a ground station reading as the messages come (a UDP buffer holds only so many)
         while not stop.is_set():
-            msg = listener.recv_match(type="ODOMETRY", blocking=True, timeout=0.2)
+            msg = listener.recv_match(type=["ODOMETRY", "GPS_INPUT", "HEARTBEAT", "GLOBAL_POSITION_INT"],
+                                      blocking=True, timeout=0.2)
             if msg is not None:
                 odo.append(msg)
 
@@ -98,6 +99,7 @@ def test_serve_end_to_end_matches_the_offline_replay(tmp_path):
         ready = asyncio.Event()
         task = asyncio.create_task(serve(str(BUNDLED_PX4LOG), port=ws_port, speed=0.0, token=None,
                                          mavlink_out=f"udpout:127.0.0.1:{mav_port}", max_queue=100_000,
+                                         gps_input=True,
                                          wait_for_clients=1, ready=ready))
         await ready.wait()
         await client()
@@ -128,7 +130,20 @@ def test_serve_end_to_end_matches_the_offline_replay(tmp_path):
     schemas["subscribe"].validate({"type": "subscribe", "kinds": ["pose", "event"], "rate_hz": {"pose": 1000}})
     assert len(errors) == 1 and "not JSON" in errors[0]["detail"] and stats["bad_messages"] == 1
     # ODOMETRY: parsed by pymavlink, >= 4 Hz of log time, the feed's position in NED
-    assert len(odo) == stats["odometry_sent"] > 0
+    by_type = {k: [m for m in odo if m.get_type() == k] for k in ("ODOMETRY", "GPS_INPUT", "HEARTBEAT")}
+    assert {k: len(v) for k, v in by_type.items()} == {k: stats["mavlink_sent"][k] for k in by_type}
+    gps_in, beats, odo = by_type["GPS_INPUT"], by_type["HEARTBEAT"], by_type["ODOMETRY"]
+    assert len(odo) == stats["odometry_sent"] > 0 and len(gps_in) == len(odo)
+    assert len(beats) >= 0.9 * (odo[-1].time_usec - odo[0].time_usec) * 1e-6  # 1 Hz of log time
+    assert all(b.type == 18 and b.autopilot == 8 and b.get_srcComponent() == 197 for b in beats)
+    # GPS_INPUT is the pose a receiver would give: where the feed's pose is, as sure as its covariance says
+    by_lat = {round(m["t"], 6): m for m in received if m["type"] == "pose"}
+    g = gps_in[len(gps_in) // 2]
+    p = by_lat[round(odo[len(odo) // 2].time_usec * 1e-6, 6)]
+    assert g.lat * 1e-7 == pytest.approx(p["lat"], abs=2e-7) and g.lon * 1e-7 == pytest.approx(p["lon"], abs=2e-7)
+    assert g.horiz_accuracy == pytest.approx(np.hypot(*p["sigma_enu"][:2]) / np.sqrt(2), rel=1e-3)
+    assert g.fix_type == 3 and g.satellites_visible == 255 and g.time_week > 2000
+    assert all(1 <= o.quality <= 100 for o in odo) and odo[-1].reset_counter >= 1  # "initialised" counted
     span = (odo[-1].time_usec - odo[0].time_usec) * 1e-6
     assert (len(odo) - 1) / span >= 4.0
     by_t = {round(m["t"], 6): m for m in poses}
@@ -459,3 +474,23 @@ def test_the_hub_keeps_a_bounded_memory_of_clients_that_left():
         hub.remove(c)
     assert len(hub.latencies_ms) == DEPARTED_KEPT and hub.latencies_ms[-1] == [3.0 * DEPARTED_KEPT - 1]
     assert not hub.clients
+
+
+def test_gps_time_quality_and_fix_type_of_the_mavlink_out():
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from navfuse.feed.mavlink_out import fix_type_of, gps_week_ms, quality_percent
+
+    # 2017-01-01T00:00:00Z began GPS week 1930, 18 leap seconds after its start (IS-GPS-200 / IERS bulletin C)
+    assert gps_week_ms(1483228800.0) == (1930, 18_000)
+    assert gps_week_ms(315964800.0 - 18.0) == (0, 0)  # the GPS epoch, 1980-01-06, in today's UTC
+    assert [quality_percent(s) for s in (0.2, 1.0, 2.0, 10.0, 100.0, 1e6, float("nan"))] == [100, 100, 50, 10, 1, 1, -1]
+    assert [fix_type_of(s) for s in (0.5, 10.0, 10.1, 50.0, 51.0, float("inf"))] == [3, 3, 2, 2, 1, 1]
+
+    @given(st.floats(0.0, 1e6), st.floats(0.0, 1e6))
+    def monotone(a, b):
+        lo, hi = sorted((a, b))
+        assert quality_percent(lo) >= quality_percent(hi) and fix_type_of(lo) >= fix_type_of(hi)
+
+    monotone()

@@ -208,7 +208,7 @@ def test_who_may_connect(monkeypatch):
 def test_hostile_clients_cost_the_others_nothing_and_never_reach_the_vehicle():
     """While 200 connections idle and others send floods, binary and oversized frames, deep JSON, absurd rates
     and garbage HTTP, a well-behaved client gets exactly the poses it gets alone, and the vehicle's link
-    carries only navfuse's ODOMETRY."""
+    carries only navfuse's own messages (HEARTBEAT, ODOMETRY, GLOBAL_POSITION_INT)."""
     import websockets
     from pymavlink.dialects.v20 import common as mavlink2
 
@@ -332,9 +332,10 @@ def test_hostile_clients_cost_the_others_nothing_and_never_reach_the_vehicle():
     assert bad_code == 1008 and "binary" in errors[0] and "deep" in errors[1] and "rate_hz" in errors[2]
     assert oversized_code == 1009
     assert all(c in (None, 400, 403, 405, 431, 413) for c in http_codes), http_codes
-    # the vehicle hears navfuse's ODOMETRY and nothing else
+    # the vehicle hears navfuse's own messages and nothing else
     parser = mavlink2.MAVLink(None)
     msgs = [m for d in datagrams for m in (parser.parse_buffer(d) or [])]
-    assert len(msgs) == stats["odometry_sent"] == clean_stats["odometry_sent"] > 0
-    assert {(m.get_type(), m.get_srcSystem(), m.get_srcComponent()) for m in msgs} == {("ODOMETRY", 42, 197)}
+    assert len(msgs) == sum(stats["mavlink_sent"].values()) and stats["mavlink_sent"] == clean_stats["mavlink_sent"]
+    assert {(m.get_type(), m.get_srcSystem(), m.get_srcComponent()) for m in msgs} == \
+        {(k, 42, 197) for k in ("ODOMETRY", "HEARTBEAT", "GLOBAL_POSITION_INT")}
     assert stats["bad_messages"] >= 100 and stats["clients"] == 0

@@ -123,6 +123,40 @@ def test_bad_spoof_spec_one_line(tmp_path, capsys):
     assert len(err) == 1 and "ramp needs dur, rate" in err[0]
 
 
+def test_the_estimate_as_a_tlog_reads_back_with_pymavlink(tmp_path):
+    """replay --tlog-out: estimate.tlog, parsed by pymavlink, holds navfuse's HEARTBEAT (1 Hz), ODOMETRY and
+    GLOBAL_POSITION_INT (10 Hz) stamped with the solutions' times, at trajectory.csv's positions; the manifest
+    names it."""
+    from pymavlink import mavutil
+
+    run = tmp_path / "run"
+    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(run), "--tlog-out"]) == 0
+    with open(run / "trajectory.csv", newline="") as f:
+        rows = {round(float(r["t"]), 4): r for r in csv.DictReader(f)}
+    log = mavutil.mavlink_connection(str(run / "estimate.tlog"), dialect="common")
+    msgs = []
+    while (m := log.recv_msg()) is not None:
+        msgs.append(m)
+    kinds = {m.get_type() for m in msgs}
+    assert kinds == {"HEARTBEAT", "ODOMETRY", "GLOBAL_POSITION_INT"}
+    pos = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"]
+    span = pos[-1]._timestamp - pos[0]._timestamp
+    gaps = np.diff([m._timestamp for m in pos])
+    assert gaps.min() >= 0.1 - 1e-6 and 9.0 <= (len(pos) - 1) / span <= 10.0  # 10 Hz, on the IMU's instants
+    beats = [m for m in msgs if m.get_type() == "HEARTBEAT"]
+    assert len(beats) == pytest.approx(span, abs=2)
+    for m in pos[::50]:
+        r = rows[round(m._timestamp, 4)]
+        assert m.lat * 1e-7 == pytest.approx(float(r["lat"]), abs=1e-7)
+        assert m.lon * 1e-7 == pytest.approx(float(r["lon"]), abs=1e-7)
+        assert m.relative_alt * 1e-3 == pytest.approx(float(r["u"]), abs=2e-3)
+        assert m.time_boot_ms == round(m._timestamp * 1e3)
+    assert "estimate.tlog" in json.loads((run / "manifest.json").read_text())["files"]
+    # the same directory replayed without --tlog-out keeps no tlog of the run before
+    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(run)]) == 0
+    assert not (run / "estimate.tlog").exists()
+
+
 def test_files_of_two_runs_are_refused_not_mixed(tmp_path, capsys):
     """A run directory whose trajectory.csv is another run's (what a replay stopped between two of its moves
     leaves): report and overlay refuse it, naming the file; the manifest of a whole run passes."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from navfuse.apps.common import attacks_of, frames_and_world, run_config, video_as_frames, warn_damage
 from navfuse.console import number, progress_bar
+from navfuse.feed.mavlink_out import TlogSink
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
@@ -28,14 +29,15 @@ from navfuse.io.logs import LogError, LogReader
 from navfuse.pipeline.config import RunConfig
 from navfuse.pipeline.run import Pipeline, run
 from navfuse.report.online import OnlineMetrics
-from navfuse.rundir import MANIFEST, RUN_FILES, RunDirWriter, write_manifest
+from navfuse.rundir import MANIFEST, OPTIONAL_RUN_FILES, RUN_FILES, TLOG, RunDirWriter, write_manifest
 from navfuse.types import Event
 
 
 def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, None] = None,
            estimator: Optional[str] = None, progress: Optional[Callable[[int], None]] = None,
            config_path: Optional[str] = None, attacks: Optional[list] = None, frames: Optional[list] = None,
-           world=None, frames_source: Optional[str] = None, fix_delay_s: Optional[float] = None) -> dict:
+           world=None, frames_source: Optional[str] = None, fix_delay_s: Optional[float] = None,
+           tlog: bool = False) -> dict:
     """Run ``log`` through the estimator; write the run directory; return the summary.
 
     ``config`` gives every setting; ``estimator``, ``attacks`` (parsed
@@ -43,7 +45,8 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     ``estimator``, ``spoof`` and ``fixes.delay_s`` when given. ``frames`` and
     ``world``: the camera frames to register and the world to register them
     against; ``frames_source`` (a frames.csv or its directory) is recorded in
-    config.json for the overlay video.
+    config.json for the overlay video. ``tlog``: the estimate also as ``estimate.tlog`` (MAVLink, for
+    MAVExplorer, mavkml, QGroundControl; :class:`~navfuse.feed.mavlink_out.TlogSink`).
     """
     cfg = RunConfig.of(config)
     if estimator is not None:
@@ -62,7 +65,8 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     shutil.rmtree(partial, ignore_errors=True)
     try:
         writer, online = RunDirWriter(partial), OnlineMetrics()
-        pipe = Pipeline(est, cfg.estimator, [writer, online], frames, world, cfg.fixes,
+        sinks = [writer, online] + ([TlogSink(partial / TLOG, cfg.estimator)] if tlog else [])
+        pipe = Pipeline(est, cfg.estimator, sinks, frames, world, cfg.fixes,
                         faults=CameraFaults(attacks))
         t0 = time.perf_counter()
         run(pipe, apply_attacks(reader, attacks))
@@ -101,8 +105,11 @@ def _move_in(partial: Path, out: Path) -> None:
     disagree with it and are refused, never read as one run."""
     write_manifest(partial)
     out.mkdir(parents=True, exist_ok=True)
-    for name in (MANIFEST, *RUN_FILES):
-        os.replace(partial / name, out / name)
+    for name in (MANIFEST, *RUN_FILES, *OPTIONAL_RUN_FILES):
+        if (partial / name).is_file():
+            os.replace(partial / name, out / name)
+        elif name in OPTIONAL_RUN_FILES and (out / name).is_file():
+            os.remove(out / name)  # the old run's: not this run's
 
 
 def _summary(log, cfg: RunConfig, reader, est, pipe: Pipeline, online: OnlineMetrics, events, windows,
@@ -164,7 +171,7 @@ def command(args) -> int:
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with progress_bar(size, "replay") as progress:
         summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world,
-                         frames_source=args.frames, fix_delay_s=args.fix_delay)
+                         frames_source=args.frames, fix_delay_s=args.fix_delay, tlog=args.tlog_out)
     print_replay(summary, args.out)
     warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
@@ -211,4 +218,7 @@ def add_parser(sub) -> None:
                     help="fuse each frame's fix S seconds (log time) after the frame, as serve does "
                          "(default: the config's fixes.delay_s, 0)")
     sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
+    sp.add_argument("--tlog-out", action="store_true",
+                    help="also write the estimate as RUN/estimate.tlog (HEARTBEAT, ODOMETRY, GLOBAL_POSITION_INT "
+                         "at 10 Hz of log time: MAVExplorer, mavkml, QGroundControl's replay)")
     sp.set_defaults(func=command)

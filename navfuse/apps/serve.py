@@ -39,6 +39,8 @@ def command(args) -> int:
     if not live and not os.path.isfile(args.source):
         raise UsageError(f"{args.source}: no such file (SOURCE is a log, or a live link such as udpin:0.0.0.0:14550)")
     video_as_frames(args)
+    if args.gps_input and not args.mavlink_out:
+        raise UsageError("--gps-input needs --mavlink-out (where the autopilot listens, e.g. udpout:127.0.0.1:14550)")
     if args.klv_out and not args.frames:
         raise UsageError("--klv-out needs --frames or --video (one ST 0601 packet per camera frame)")
     config.fixes.delay_s = args.fix_delay
@@ -55,7 +57,7 @@ def command(args) -> int:
                                          mavlink_out, exit_at_end=not args.forever, frames=frames,
                                          idle_timeout_s=args.idle_timeout, reorder_window_s=args.reorder_window,
                                          allow_origins=args.allow_origin or (), max_clients=args.max_clients,
-                                         ready=ready))
+                                         ready=ready, gps_input=args.gps_input))
         waiting = asyncio.create_task(ready.wait())
         await asyncio.wait([task, waiting], return_when=asyncio.FIRST_COMPLETED)
         if ready.is_set():  # bound and listening: only now is the address worth printing
@@ -130,6 +132,9 @@ def add_parser(sub) -> None:
                          "http://localhost:3000; '*': any); repeat for more")
     sp.add_argument("--max-clients", type=number(int, 1), default=256, help="WebSocket clients at once (default 256)")
     sp.add_argument("--mavlink-out", help="send ODOMETRY here, e.g. udpout:127.0.0.1:14550")
+    sp.add_argument("--gps-input", action="store_true",
+                    help="also send GPS_INPUT to --mavlink-out: the pose as a GNSS receiver for ArduPilot's GPS_TYPE 14 "
+                         "(or MAVProxy's GPSInput)")
     sp.add_argument("--klv-out", help="one ST 0601 packet per frame: udp://HOST:PORT or a file")
     sp.add_argument("--config", help="JSON or TOML settings, as for replay")
     sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")

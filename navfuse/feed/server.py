@@ -49,7 +49,7 @@ from navfuse.feed.access import (AUTH_WAIT_S, AccessError, check_token, host_all
                                  presented_token, token_matches, token_of_message)
 from navfuse.feed.addresses import numeric_url
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
-from navfuse.feed.mavlink_out import OdometrySender
+from navfuse.feed.mavlink_out import MavlinkOut
 from navfuse.fusion.estimator import make_estimator
 from navfuse.gnss.attacks import apply_attacks
 from navfuse.register.faults import CameraFaults
@@ -336,6 +336,8 @@ class FeedSink(Sink):
             self.odometry.offer(sol)
 
     def on_events(self, events: list) -> None:
+        if self.odometry is not None:
+            self.odometry.on_events([e for e in events if e.origin == self.estimator])
         for e in events:
             if e.origin == self.estimator:
                 self.hub.publish({"type": "event", "v": SCHEMA_VERSION, "t": e.t, "kind": e.kind,
@@ -383,7 +385,7 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
                 max_queue: int = 256, wait_for_clients: int = 0, exit_at_end: bool = True,
                 ready: Optional[asyncio.Event] = None, frames=None, idle_timeout_s: Optional[float] = None,
                 reorder_window_s: float = 0.05, allow_origins=(), max_clients: int = 256,
-                hub: Optional[Hub] = None) -> dict:
+                hub: Optional[Hub] = None, gps_input: bool = False) -> dict:
     """Serve until the source ends (``exit_at_end``) or forever; ``wait_for_clients``: start when that many joined.
 
     ``source``: a log file, or a live link URL (``udpin:HOST:PORT``; it ends
@@ -391,7 +393,8 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
     time order over ``reorder_window_s``, which every record waits). ``frames``: a
     :class:`~navfuse.feed.frames.FrameOutputs` (frames, world, AR stage, KLV). ``allow_origins``: browser
     origins besides the feed's own that may connect (``*``: any). ``hub``: the Hub to publish to (a caller
-    that watches it), else a new one of ``max_queue``.
+    that watches it), else a new one of ``max_queue``. ``gps_input``: GPS_INPUT to ``mavlink_out`` too
+    (:mod:`navfuse.feed.mavlink_out`).
     """
     check_bind(bind, token)
     hub = Hub(max_queue) if hub is None else hub
@@ -402,7 +405,7 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
             mavlink_out = await asyncio.get_running_loop().run_in_executor(None, numeric_url, mavlink_out)
         except ValueError as e:
             raise ServeError(f"--mavlink-out {e}") from None
-        odometry = OdometrySender(mavlink_out)
+        odometry = MavlinkOut(mavlink_out, gps_input=gps_input)
     live = LiveReader(source, idle_timeout_s=idle_timeout_s, reorder_window_s=reorder_window_s) \
         if is_live_url(source) else None
     if frames is not None:  # warm (and the registration worker's world loaded) before anyone is told we are ready
@@ -437,7 +440,8 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
         if lat else {}
     return {**counts, **hub.stats(), "latency_ms": latency, "refused": server.refused,
             "refused_requests": dict(server.refused_request),
-            "http_requests": server.http_requests, "odometry_sent": odometry.sent if odometry is not None else 0,
+            "http_requests": server.http_requests, "odometry_sent": odometry.sent["ODOMETRY"] if odometry is not None else 0,
+            "mavlink_sent": dict(odometry.sent) if odometry is not None else {},
             "klv_sent": frames.klv.sent if frames is not None and frames.klv is not None else 0,
             "frame_worker_failures": frames.worker_failures if frames is not None else 0,
             "live": None if live is None else {"decode_errors": live.stats.decode_errors, "lost": live.lost,
