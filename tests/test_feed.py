@@ -14,6 +14,7 @@ from conftest import BUNDLED_PX4LOG
 
 from navfuse.feed.hub import ClientState, SubscribeError, parse_client_message
 from navfuse.feed.server import ServeError, check_bind, serve
+from navfuse.gnss.attacks import parse_spec
 from navfuse.pipeline.config import FixesConfig
 
 
@@ -299,7 +300,6 @@ def test_frames_registered_in_a_worker_give_replay_fix_delay_poses(nadir_flight,
     whatever the worker's speed; and the late fixes hold the track as well as inline ones."""
     from navfuse.apps.replay import replay
     from navfuse.feed.frames import FrameOutputs
-    from navfuse.gnss.attacks import parse_spec
 
     log = nadir_flight / "flight.tlog"
     denial = [parse_spec("denial:start=20,dur=20")]
@@ -494,3 +494,37 @@ def test_gps_time_quality_and_fix_type_of_the_mavlink_out():
         assert quality_percent(lo) >= quality_percent(hi) and fix_type_of(lo) >= fix_type_of(hi)
 
     monotone()
+
+
+def test_a_late_joiner_gets_the_recent_events_and_the_latest_pose():
+    """A page opened after the log was served still learns what happened: the events so far (the spoof's
+    confirmation among them) and where the vehicle is, before anything new."""
+    import websockets
+
+    port = _free_port()
+
+    async def read_all(url):
+        got = []
+        async with websockets.connect(url) as ws:
+            try:
+                async for text in ws:
+                    got.append(json.loads(text))
+            except websockets.ConnectionClosed:
+                pass
+        return got
+
+    async def main():
+        ready = asyncio.Event()
+        task = asyncio.create_task(serve(str(BUNDLED_PX4LOG), port=port, speed=0.0, ready=ready, exit_at_end=False,
+                                         wait_for_clients=1, attacks=[parse_spec("step:start=20,dur=30,north=80")]))
+        await ready.wait()
+        first = await read_all(f"ws://127.0.0.1:{port}/feed")  # there from the start, to the end of the log
+        late = await read_all(f"ws://127.0.0.1:{port}/feed")
+        task.cancel()
+        return first, late
+
+    first, late = asyncio.run(asyncio.wait_for(main(), 120))
+    events = [m for m in first if m["type"] == "event"]
+    assert any(e["kind"] == "spoof_confirmed" for e in events)
+    assert [m for m in late if m["type"] == "event"] == events[-50:]
+    assert late[-1]["type"] == "pose" and late[-1] == [m for m in first if m["type"] == "pose"][-1]

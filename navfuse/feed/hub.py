@@ -9,7 +9,9 @@ to its socket at once when nothing of that client's is waiting (its ``direct``
 writer, given by the server, says whether it could); otherwise it joins the
 client's queue, which the client's own writer task drains. When a queue is
 full the oldest message is dropped and counted, so a client that stops
-reading costs the others nothing.
+reading costs the others nothing. A client that joins late is first sent the
+latest :data:`RECENT_EVENTS` events and the latest pose: a spoof confirmed
+before the page was opened is on it at once.
 
 Messages (JSON objects, ``"v": SCHEMA_VERSION``; the schemas are in
 ``navfuse/feed/schema/``): ``pose``, ``event``, ``fix``, ``frame`` from the
@@ -124,6 +126,7 @@ def parse_client_message(text) -> dict:
 
 
 DEPARTED_KEPT = 64
+RECENT_EVENTS = 50
 
 
 class Hub:
@@ -135,9 +138,16 @@ class Hub:
         # Per client that left, its message latencies: the latest DEPARTED_KEPT of them (a feed that runs for
         # days, browsers coming and going, must not keep every one).
         self.latencies_ms: deque = deque(maxlen=DEPARTED_KEPT)
+        self.recent_events: deque = deque(maxlen=RECENT_EVENTS)  # their texts, for late joiners
+        self.last_pose: Optional[str] = None
 
     def add(self) -> ClientState:
+        """A new client, its queue holding the recent events and the latest pose (the state it joins)."""
         c = ClientState(max_queue=self.max_queue)
+        for text in self.recent_events:
+            c.enqueue(text)
+        if self.last_pose is not None:
+            c.enqueue(self.last_pose)
         self.clients.append(c)
         return c
 
@@ -152,6 +162,10 @@ class Hub:
         """Offer ``msg`` to every client; returns how many queued it."""
         self.published += 1
         text = json.dumps(msg)
+        if msg["type"] == "event":
+            self.recent_events.append(text)
+        elif msg["type"] == "pose":
+            self.last_pose = text
         return sum(c.offer(msg, t_in, text) for c in self.clients)
 
     def stats(self) -> dict:
