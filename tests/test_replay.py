@@ -152,8 +152,10 @@ def test_the_estimate_as_a_tlog_reads_back_with_pymavlink(tmp_path):
         assert m.relative_alt * 1e-3 == pytest.approx(float(r["u"]), abs=2e-3)
         assert m.time_boot_ms == round(m._timestamp * 1e3)
     assert "estimate.tlog" in json.loads((run / "manifest.json").read_text())["files"]
-    # the same directory replayed without --tlog-out keeps no tlog of the run before
-    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(run)]) == 0
+    # the same directory: refused without --force; replayed with it but without --tlog-out, no tlog of the run
+    # before is left
+    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(run)]) == 2
+    assert main(["replay", str(BUNDLED_PX4LOG), "--out", str(run), "--force"]) == 0
     assert not (run / "estimate.tlog").exists()
 
 
@@ -190,7 +192,7 @@ def test_an_interrupted_replay_leaves_the_run_that_was_there(tmp_path):
     replay(str(BUNDLED_PX4LOG), str(run))
     before = {p.name: p.read_bytes() for p in run.iterdir()}
     proc = subprocess.Popen([sys.executable, "-m", "navfuse.cli", "replay", str(BUNDLED_PX4LOG), "--out", str(run),
-                             "--spoof", "step:start=20,dur=20,north=50"], stdout=subprocess.DEVNULL,
+                             "--force", "--spoof", "step:start=20,dur=20,north=50"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while not any(p.name.startswith(".run.partial") for p in tmp_path.iterdir()) and time.time() < deadline:

@@ -19,7 +19,7 @@ from typing import Callable, Optional, Union
 import numpy as np
 
 from navfuse.apps.common import attacks_of, frames_and_world, run_config, video_as_frames, warn_damage
-from navfuse.console import number, progress_bar
+from navfuse.console import UsageError, number, progress_bar
 from navfuse.feed.mavlink_out import TlogSink
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
@@ -167,6 +167,9 @@ def command(args) -> int:
     config = run_config(args.config)
     attacks = attacks_of(args.spoof) if args.spoof else None  # else the config's
     video_as_frames(args)
+    if not args.force and any((Path(args.out) / name).is_file() for name in (MANIFEST, "summary.json")):
+        raise UsageError(f"{args.out}: already holds a run; --force replaces it (whole: a replay that fails or is "
+                         f"interrupted leaves the old one)")
     frames, world = frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
     with progress_bar(size, "replay") as progress:
@@ -218,6 +221,7 @@ def add_parser(sub) -> None:
                     help="fuse each frame's fix S seconds (log time) after the frame, as serve does "
                          "(default: the config's fixes.delay_s, 0)")
     sp.add_argument("--world", help="world directory (world.json) for --frames; default: the frames' directory")
+    sp.add_argument("--force", action="store_true", help="replace the run already in --out")
     sp.add_argument("--tlog-out", action="store_true",
                     help="also write the estimate as RUN/estimate.tlog (HEARTBEAT, ODOMETRY, GLOBAL_POSITION_INT "
                          "at 10 Hz of log time: MAVExplorer, mavkml, QGroundControl's replay)")
