@@ -472,7 +472,7 @@ def test_the_hub_keeps_a_bounded_memory_of_clients_that_left():
         c = hub.add()
         c.latency_ms.append(float(i))
         hub.remove(c)
-    assert len(hub.latencies_ms) == DEPARTED_KEPT and hub.latencies_ms[-1] == [3.0 * DEPARTED_KEPT - 1]
+    assert len(hub.latencies_ms) == DEPARTED_KEPT and list(hub.latencies_ms[-1]) == [3.0 * DEPARTED_KEPT - 1]
     assert not hub.clients
 
 
@@ -528,3 +528,21 @@ def test_a_late_joiner_gets_the_recent_events_and_the_latest_pose():
     assert any(e["kind"] == "spoof_confirmed" for e in events)
     assert [m for m in late if m["type"] == "event"] == events[-50:]
     assert late[-1]["type"] == "pose" and late[-1] == [m for m in first if m["type"] == "pose"][-1]
+
+
+def test_the_latency_ring_keeps_the_latest_in_order():
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from navfuse.feed.hub import LatencyRing
+
+    @given(st.integers(1, 50), st.lists(st.floats(0, 1e4, width=32), max_size=200), st.integers(0, 250))
+    def check(capacity, xs, before):
+        ring = LatencyRing(capacity)
+        for x in xs:
+            ring.append(x)
+        assert list(ring.values()) == xs[-capacity:] and len(ring) == min(len(xs), capacity)
+        before = min(before, len(xs))
+        assert list(ring.since(before)) == xs[before:][-capacity:]
+
+    check()

@@ -149,9 +149,8 @@ async def watch(hub: Hub, samples: list, n_readers: int) -> None:
         lat = []
         readers = [c for c in hub.clients if c.rate_hz.get("pose") == 50.0][:n_readers]
         for c in readers:
-            n = seen.get(id(c), 0)
-            lat += list(c.latency_ms)[n:]
-            seen[id(c)] = len(c.latency_ms)
+            lat += c.latency_ms.since(seen.get(id(c), 0)).tolist()
+            seen[id(c)] = c.latency_ms.total
         samples.append({"t_s": time.monotonic() - t0, "rss_mb": proc.memory_info().rss / 2**20,
                         "latencies_ms": lat, "clients": len(hub.clients),
                         "reader_drops": sum(c.dropped for c in readers)})

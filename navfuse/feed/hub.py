@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
+import numpy as np
+
 from navfuse.geo import euler_from_R_enu_frd
 
 SCHEMA_VERSION = 1
@@ -47,6 +49,33 @@ def pose_message(sol, lla: Optional[tuple] = None) -> dict:
             "sigma_enu": [float(x) for x in sol.sigma_enu_m], "gnss_state": sol.gnss_state}
 
 
+class LatencyRing:
+    """A client's latest ``capacity`` message latencies (ms) in a float32 ring: 400 kB at the default, however
+    long the feed runs (a deque of Python floats costs 32 bytes each: 3 MB a client, which a 30-minute soak
+    showed as RSS growing 12 %). ``total``: how many were ever appended."""
+
+    def __init__(self, capacity: int = 100_000):
+        self._a = np.empty(capacity, np.float32)
+        self.total = 0
+
+    def append(self, latency_ms: float) -> None:
+        self._a[self.total % len(self._a)] = latency_ms
+        self.total += 1
+
+    def __len__(self) -> int:
+        return min(self.total, len(self._a))
+
+    def values(self) -> np.ndarray:
+        """The latencies held, oldest first."""
+        n, cap = len(self), len(self._a)
+        return self._a[:n].copy() if self.total <= cap else np.roll(self._a, -(self.total % cap))
+
+    def since(self, total_before: int) -> np.ndarray:
+        """The latencies appended after the ``total_before``-th (those still held)."""
+        new = min(self.total - total_before, len(self))
+        return self.values()[len(self) - new:] if new > 0 else np.empty(0, np.float32)
+
+
 @dataclass(eq=False)  # identity: one per connection, a dict key of the server's
 class ClientState:
     kinds: set = field(default_factory=lambda: set(KINDS))
@@ -57,7 +86,7 @@ class ClientState:
     dropped: int = 0
     sent: int = 0
     bad_messages: int = 0
-    latency_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))  # entered -> left, per message
+    latency_ms: LatencyRing = field(default_factory=LatencyRing)  # entered -> left, per message
     direct: Optional[Callable[[str], bool]] = None  # write now if nothing waits; False: it could not
 
     def wants(self, msg: dict) -> bool:
@@ -126,6 +155,7 @@ def parse_client_message(text) -> dict:
 
 
 DEPARTED_KEPT = 64
+DEPARTED_SAMPLES = 10_000  # latencies kept of each client that left (evenly spread over its last ones)
 RECENT_EVENTS = 50
 
 
@@ -156,7 +186,8 @@ class Hub:
             self.clients.remove(c)
             for k in self._gone:
                 self._gone[k] += getattr(c, k)
-            self.latencies_ms.append(list(c.latency_ms))
+            lat = c.latency_ms.values()
+            self.latencies_ms.append(lat[::-(-len(lat) // DEPARTED_SAMPLES)] if len(lat) > DEPARTED_SAMPLES else lat)
 
     def publish(self, msg: dict, t_in: Optional[float] = None) -> int:
         """Offer ``msg`` to every client; returns how many queued it."""

@@ -434,10 +434,11 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
         while any(c.queue for c in hub.clients):  # let the writers flush
             await asyncio.sleep(0.01)
         ws_server.close()
-    lat = [x for per in hub.latencies_ms for x in per]
+    per_client = list(hub.latencies_ms)
+    lat = np.concatenate(per_client) if per_client else np.empty(0)
     latency = {"p50": float(np.percentile(lat, 50)), "p95": float(np.percentile(lat, 95)),
-               "per_client_p95": [float(np.percentile(per, 95)) if per else None for per in hub.latencies_ms]} \
-        if lat else {}
+               "per_client_p95": [float(np.percentile(per, 95)) if len(per) else None for per in per_client]} \
+        if len(lat) else {}
     return {**counts, **hub.stats(), "latency_ms": latency, "refused": server.refused,
             "refused_requests": dict(server.refused_request),
             "http_requests": server.http_requests, "odometry_sent": odometry.sent["ODOMETRY"] if odometry is not None else 0,
