@@ -160,3 +160,59 @@ def test_the_page_draws_the_route_in_its_state_colours(nadir_flight, tmp_path):
     # the HUD: a black box with white text in the top-left corner
     box = shot[6:8 + 18 * len(prims["hud"]), 6:240]
     assert (box.max(axis=2) < 30).mean() > 0.6 and (box.min(axis=2) > 200).sum() > 50
+
+
+def _video_verdict(driver, url: str) -> dict:
+    """What Chromium makes of the video at ``url``: its error code, size, duration, and whether it plays."""
+    driver.get(url.rsplit("/", 1)[0] + "/")
+    return driver.execute_async_script("""
+        const done = arguments[arguments.length - 1];
+        const v = document.createElement('video');
+        v.muted = true;
+        v.onerror = () => done({error: v.error ? v.error.code : -1});
+        v.oncanplay = () => { v.play().then(() => setTimeout(() => done({error: null, w: v.videoWidth,
+            h: v.videoHeight, duration: v.duration, t: v.currentTime}), 500), e => done({error: String(e)})); };
+        v.src = arguments[0];
+        document.body.appendChild(v);
+    """, url)
+
+
+def test_the_overlay_video_plays_in_chromium(tmp_path):
+    """H264Writer's MP4 loads and plays in headless Chromium (its size and length as written); OpenCV's mp4v,
+    what the overlay wrote before, is refused by the same browser (so this test can fail)."""
+    import functools
+    import http.server
+
+    import cv2
+
+    from navfuse.ar.video_out import H264Writer
+
+    frames = []
+    for k in range(60):
+        img = np.full((241, 321, 3), 40, np.uint8)  # odd sizes: the writer makes them even
+        cv2.rectangle(img, (5 + 4 * k, 100), (45 + 4 * k, 140), (0, 200, 255), -1)
+        frames.append(img)
+    w = H264Writer(tmp_path / "h264.mp4", fps=20.0)
+    for img in frames:
+        w.write(img)
+    w.close()
+    old = cv2.VideoWriter(str(tmp_path / "mp4v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (321, 241))
+    for img in frames:
+        old.write(img)
+    old.release()
+    (tmp_path / "index.html").write_text("<!doctype html><body></body>")
+    port = _free_port()
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    driver = _browser()
+    try:
+        driver.set_script_timeout(30)
+        good = _video_verdict(driver, f"http://127.0.0.1:{port}/h264.mp4")
+        bad = _video_verdict(driver, f"http://127.0.0.1:{port}/mp4v.mp4")
+    finally:
+        driver.quit()
+        httpd.shutdown()
+    assert good["error"] is None and (good["w"], good["h"]) == (320, 240), good
+    assert good["duration"] == pytest.approx(3.0, abs=0.1) and good["t"] > 0.0
+    assert bad["error"] is not None, bad

@@ -23,6 +23,7 @@ from tqdm import tqdm
 from navfuse.ar.klv_out import frame_packet
 from navfuse.ar.overlay import LineOfSight, View, draw, primitives
 from navfuse.ar.scene import RouteProgress, scene_from_files
+from navfuse.ar.video_out import H264Writer
 from navfuse.console import interactive
 from navfuse.geo import R_enu_cam_of_gimbal, euler_zyx_to_R
 from navfuse.io.frames import load_image, read_frames
@@ -110,7 +111,6 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
                 targets_file: Optional[str] = None, klv_out: Optional[str] = None) -> dict:
     """``klv_out``: also write one MISB ST 0601 packet per frame there (navfuse's pose, the gimbal's
     attitude, the frame centre and corners on the reference DEM; time stamps on the log's clock)."""
-    import cv2
 
     run_dir = Path(run_dir)
     config, world, frames = _run_world_frames(run_dir, frames_dir)
@@ -146,16 +146,15 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         drawn = draw(img, prims)
         ms.append((time.perf_counter() - t0) * 1e3)
         if writer is None:
-            writer = cv2.VideoWriter(str(out_mp4), cv2.VideoWriter_fourcc(*"mp4v"),
-                                     max(1.0, 1.0 / max(np.median(np.diff([f.t for f in frames[:20]])), 1e-3)),
-                                     (drawn.shape[1], drawn.shape[0]))
+            writer = H264Writer(out_mp4, max(1.0, 1.0 / max(np.median(np.diff([f.t for f in frames[:20]])), 1e-3))
+                                if len(frames) > 1 else 1.0)
         writer.write(drawn)
         prims_all.append(prims)
         if klv_file is not None:
             klv_file.write(frame_packet(world, fr, tuple(float(x) for x in world.frame.enu_to_lla(p_tr[k])), R_body[k]))
     if writer is None:
         raise OverlayError(f"{run_dir}: no frame overlaps the run's trajectory")
-    writer.release()
+    writer.close()
     if klv_file is not None:
         klv_file.close()
     (out_mp4.with_suffix(".jsonl")).write_text("".join(json.dumps(p) + "\n" for p in prims_all))
