@@ -78,6 +78,11 @@ CASES = [
  (["simulate", "--world", "/nonexistent", "--out", "{O}/s"], "/nonexistent"),
  (["simulate", "--route", "/nonexistent.plan", "--out", "{O}/s"], "nonexistent"),
  (["simulate", "--imu-grade", "bogus", "--out", "{O}/s"], "bogus"),
+ (["simulate", "--world", "{D}/badworld", "--out", "{O}/s"], "world.json:1:"),
+ (["simulate", "--route", "{D}/bad.plan", "--out", "{O}/s"], "bad.plan: line 1"),
+ (["simulate", "--route", "{D}/bad.waypoints", "--out", "{O}/s"], "bad.waypoints: not a QGC .plan, a QGC WPL file or a JSON waypoint list"),
+ (["replay", LOG, "--out", "{O}/r", "--frames", "{D}/adir"], "no frames.csv"),
+ (["replay", LOG, "--out", "{O}/r", "--config", "{D}/bad.toml"], "not valid TOML"),
  (["simulate", "--gimbal", "sideways", "--out", "{O}/s"], "sideways"),
  (["simulate", "--out", "{D}/afile"], "afile"),
  (["demo", "--duration", "-1", "--out", "{O}/d"], "--duration"),
@@ -100,6 +105,11 @@ def bad_inputs(tmp_path_factory):
     (d / "afile").write_text("hi\n")
     (d / "tok.txt").write_text("short\n")
     (d / "notavideo.txt").write_text("x\n")
+    (d / "badworld").mkdir()
+    (d / "badworld" / "world.json").write_text("{not json")
+    (d / "bad.plan").write_text("{mission: 1}")
+    (d / "bad.waypoints").write_text("hello\n")
+    (d / "bad.toml").write_text("[navigator\nlag_s = 1\n")
     replay(LOG, str(d / "run"))
     return d
 

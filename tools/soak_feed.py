@@ -13,9 +13,11 @@ one that leaves and comes back every 20 s.
 
 Every 10 s the server's own process samples its RSS and the latencies of the
 messages its readers were sent since the last sample (a pose's IMU record
-entering the estimator to the return of its send). The verdict compares each
-5-minute window with the first: RSS within 10 % and p95 latency within 20 %
-(issue 25), and counts what the readers lost.
+entering the estimator to the return of its send), added to its window's
+histogram (0.01 ms bins: what the tool itself holds stays constant; keeping
+every latency as a Python float made RSS grow 0.5 MB a minute, all of it the
+tool's). The verdict compares each 5-minute window with the first: RSS within
+10 % and p95 latency within 20 % (issue 25), and counts what the readers lost.
 """
 from __future__ import annotations
 
@@ -38,6 +40,8 @@ from navfuse.feed.server import serve
 
 WINDOW_S = 300.0
 SAMPLE_S = 10.0
+BIN_MS = 0.01
+N_BINS = 20_000  # 0-200 ms; a latency beyond lands in the last bin
 
 
 def _free_port(kind) -> int:
@@ -139,24 +143,36 @@ def clients_process(port: int, n: int, seconds: float, q) -> None:
     q.put(asyncio.run(_clients(port, n, seconds)))
 
 
-async def watch(hub: Hub, samples: list, n_readers: int) -> None:
-    """Every SAMPLE_S: the RSS and the new latencies of the first ``n_readers`` clients (the steady readers)."""
+def percentile_of(hist: np.ndarray, q: float) -> float:
+    """The ``q``-th percentile (ms) of a latency histogram (bin centres)."""
+    c = np.cumsum(hist)
+    return float((np.searchsorted(c, q / 100.0 * c[-1]) + 0.5) * BIN_MS)
+
+
+async def watch(hub: Hub, samples: list, windows: dict, n_readers: int, window_s: float) -> None:
+    """Every SAMPLE_S: the RSS and the new latencies of the first ``n_readers`` clients (the steady readers),
+    those into their window's histogram."""
     proc = psutil.Process()
     seen: dict = {}
     t0 = time.monotonic()
     while True:
         await asyncio.sleep(SAMPLE_S)
+        t = time.monotonic() - t0
         lat = []
         readers = [c for c in hub.clients if c.rate_hz.get("pose") == 50.0][:n_readers]
         for c in readers:
-            lat += c.latency_ms.since(seen.get(id(c), 0)).tolist()
+            lat.append(c.latency_ms.since(seen.get(id(c), 0)))
             seen[id(c)] = c.latency_ms.total
-        samples.append({"t_s": time.monotonic() - t0, "rss_mb": proc.memory_info().rss / 2**20,
-                        "latencies_ms": lat, "clients": len(hub.clients),
+        lat = np.concatenate(lat) if lat else np.empty(0)
+        k = int((t - 1e-9) // window_s)
+        hist = windows.setdefault(k, np.zeros(N_BINS, np.int64))
+        np.add.at(hist, np.minimum((lat / BIN_MS).astype(np.int64), N_BINS - 1), 1)
+        samples.append({"t_s": t, "rss_mb": proc.memory_info().rss / 2**20, "messages": int(len(lat)),
+                        "p95_ms": float(np.percentile(lat, 95)) if len(lat) else None, "clients": len(hub.clients),
                         "reader_drops": sum(c.dropped for c in readers)})
 
 
-async def soak(tlog: Path, minutes: float, n_readers: int, seed: int) -> dict:
+async def soak(tlog: Path, minutes: float, n_readers: int, seed: int, window_s: float) -> dict:
     seconds = minutes * 60.0
     ws_port, udp_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
     hub = Hub()
@@ -172,27 +188,27 @@ async def soak(tlog: Path, minutes: float, n_readers: int, seed: int) -> dict:
         await asyncio.sleep(0.05)
     sender = ctx.Process(target=send_damaged, args=(str(tlog), udp_port, seed, seconds), daemon=True)
     sender.start()
-    samples: list = []
-    watcher = asyncio.create_task(watch(hub, samples, n_readers))
+    samples, windows = [], {}
+    watcher = asyncio.create_task(watch(hub, samples, windows, n_readers, window_s))
     stats = await task  # ends 30 s after the sender stops
     watcher.cancel()
     counts = await asyncio.get_running_loop().run_in_executor(None, q.get)
     sender.join(timeout=10)
     clients.join(timeout=10)
-    return {"stats": stats, "client_counts": counts, "samples": samples}
+    return {"stats": stats, "client_counts": counts, "samples": samples, "histograms": windows}
 
 
-def verdict(samples: list, sender_s: float, window_s: float = WINDOW_S) -> dict:
+def verdict(samples: list, histograms: dict, sender_s: float, window_s: float = WINDOW_S) -> dict:
     """Per window (5 minutes) of the sender's time: RSS (max) and p95 latency, each against the first window."""
     windows = []
     for k in range(int(sender_s // window_s)):
         inside = [s for s in samples if k * window_s < s["t_s"] <= (k + 1) * window_s]
-        lat = [x for s in inside for x in s["latencies_ms"]]
-        if not inside or not lat:
+        hist = histograms.get(k)
+        if not inside or hist is None or hist.sum() == 0:
             continue
         windows.append({"window": k, "rss_mb": max(s["rss_mb"] for s in inside),
-                        "p50_ms": float(np.percentile(lat, 50)), "p95_ms": float(np.percentile(lat, 95)),
-                        "messages": len(lat), "clients_min": min(s["clients"] for s in inside)})
+                        "p50_ms": percentile_of(hist, 50), "p95_ms": percentile_of(hist, 95),
+                        "messages": int(hist.sum()), "clients_min": min(s["clients"] for s in inside)})
     first = windows[0]
     for w in windows:
         w["rss_ratio"] = w["rss_mb"] / first["rss_mb"]
@@ -211,13 +227,9 @@ def main() -> None:
     ap.add_argument("--json")
     a = ap.parse_args()
     tlog = flight(Path(a.flight), a.minutes)
-    out = asyncio.run(soak(tlog, a.minutes, a.clients, a.seed))
-    out["verdict"] = verdict(out["samples"], a.minutes * 60.0, a.window_s)
+    out = asyncio.run(soak(tlog, a.minutes, a.clients, a.seed, a.window_s))
+    out["verdict"] = verdict(out["samples"], out.pop("histograms"), a.minutes * 60.0, a.window_s)
     out.update({"minutes": a.minutes, "clients": a.clients, "seed": a.seed})
-    for s in out["samples"]:
-        lat = s.pop("latencies_ms")
-        s["p95_ms"] = float(np.percentile(lat, 95)) if lat else None
-        s["messages"] = len(lat)
     for w in out["verdict"]["windows"]:
         print(f"window {w['window']}: RSS {w['rss_mb']:.0f} MB ({w['rss_ratio']:.3f}), p50 {w['p50_ms']:.2f} ms, "
               f"p95 {w['p95_ms']:.2f} ms ({w['p95_ratio']:.3f}), {w['messages']} messages")
