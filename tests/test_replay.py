@@ -180,6 +180,17 @@ def test_files_of_two_runs_are_refused_not_mixed(tmp_path, capsys):
     assert not (tmp_path / "rep2").exists() and not (tmp_path / "ov").exists()
 
 
+def _writing(folder) -> bool:
+    """A replay's partial run directory in ``folder`` has rows in its trajectory.csv."""
+    for p in folder.iterdir():
+        try:
+            if p.name.startswith(".run.partial") and (p / "trajectory.csv").stat().st_size > 0:
+                return True
+        except OSError:  # not there (yet, or any more)
+            continue
+    return False
+
+
 def test_an_interrupted_replay_leaves_the_run_that_was_there(tmp_path):
     """SIGINT to a replay into an existing run directory, while it writes: the old run is there, whole, byte for
     byte (it is written beside and moved in only when complete), and nothing half-written is left."""
@@ -191,15 +202,21 @@ def test_an_interrupted_replay_leaves_the_run_that_was_there(tmp_path):
     run = tmp_path / "run"
     replay(str(BUNDLED_PX4LOG), str(run))
     before = {p.name: p.read_bytes() for p in run.iterdir()}
-    proc = subprocess.Popen([sys.executable, "-m", "navfuse.cli", "replay", str(BUNDLED_PX4LOG), "--out", str(run),
-                             "--force", "--spoof", "step:start=20,dur=20,north=50"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while not any(p.name.startswith(".run.partial") for p in tmp_path.iterdir()) and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)  # well inside the replay: its files are being written
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) != 0
+    codes = []
+    for _ in range(3):  # a replay that ends before the signal reaches it was not interrupted: again
+        proc = subprocess.Popen([sys.executable, "-m", "navfuse.cli", "replay", str(BUNDLED_PX4LOG), "--out", str(run),
+                                 "--force", "--spoof", "step:start=20,dur=20,north=50"], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None and not _writing(tmp_path):
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGINT)  # its files are being written
+        codes.append(proc.wait(timeout=60))
+        if codes[-1] != 0:
+            break
+        before = {p.name: p.read_bytes() for p in run.iterdir()}  # it finished: that run is the one to keep
+    assert codes[-1] == 130, codes
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.partial")]
     assert main(["report", str(run), "--out", str(tmp_path / "rep")]) == 0

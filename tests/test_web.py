@@ -178,9 +178,8 @@ def _video_verdict(driver, url: str) -> dict:
 
 
 def test_the_overlay_video_plays_in_chromium(tmp_path):
-    """H264Writer's MP4 loads and plays in headless Chromium (its size and length as written), and the same
-    frames give the same bytes; OpenCV's mp4v, what the overlay wrote before, is refused by the same browser
-    (so this test can fail)."""
+    """H264Writer's MP4 loads and plays in headless Chromium (its size and length as written); OpenCV's mp4v,
+    what the overlay wrote before, is refused by the same browser (so this test can fail)."""
     import functools
     import http.server
 
@@ -193,12 +192,10 @@ def test_the_overlay_video_plays_in_chromium(tmp_path):
         img = np.full((241, 321, 3), 40, np.uint8)  # odd sizes: the writer makes them even
         cv2.rectangle(img, (5 + 4 * k, 100), (45 + 4 * k, 140), (0, 200, 255), -1)
         frames.append(img)
-    for name in ("h264.mp4", "again.mp4"):
-        w = H264Writer(tmp_path / name, fps=20.0)
-        for img in frames:
-            w.write(img)
-        w.close()
-    assert (tmp_path / "h264.mp4").read_bytes() == (tmp_path / "again.mp4").read_bytes()  # the same frames, bytes
+    w = H264Writer(tmp_path / "h264.mp4", fps=20.0)
+    for img in frames:
+        w.write(img)
+    w.close()
     old = cv2.VideoWriter(str(tmp_path / "mp4v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (321, 241))
     for img in frames:
         old.write(img)

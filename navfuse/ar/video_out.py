@@ -5,14 +5,17 @@ refuse (Chromium: ``DEMUXER_ERROR_NO_SUPPORTED_STREAMS``), so the report could
 not play its own overlay. :class:`H264Writer` encodes through PyAV (FFmpeg's
 libx264 in its wheel): yuv420p (the profile browsers decode), ``+faststart``
 (the index first, so a page plays it while it loads), constant frame rate,
-one encoder thread (the same frames give the same bytes). A frame whose width or
-height is odd (yuv420p needs even ones) loses its last column or row.
+one encoder thread. The bytes are not yet reproducible: now and then one of
+several writers of the same frames in one process gives a stream one byte
+longer (a different rate-control decision); not understood yet. A frame whose
+width or height is odd (yuv420p needs even ones) loses its last column or row.
 """
 from __future__ import annotations
 
 from fractions import Fraction
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 
@@ -33,10 +36,16 @@ class H264Writer:
         if self._stream is None:
             s = self._container.add_stream("libx264", rate=self._fps)
             s.width, s.height, s.pix_fmt = w, h, "yuv420p"
-            s.options = {"crf": str(self._crf), "preset": "veryfast", "threads": "1"}
+            # One thread everywhere (x264's own, its lookahead, FFmpeg's frame threads).
+            s.thread_type = "NONE"
             s.thread_count = 1
+            s.options = {"crf": str(self._crf), "preset": "veryfast", "threads": "1",
+                         "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0"}
             self._stream = s
-        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(bgr[:h, :w]), format="bgr24")
+        # BGR to I420 by OpenCV, not by FFmpeg's swscale inside PyAV, whose output varied from one writer to
+        # the next in one process (every decoded frame different).
+        yuv = cv2.cvtColor(np.ascontiguousarray(bgr[:h, :w]), cv2.COLOR_BGR2YUV_I420)
+        frame = self._av.VideoFrame.from_ndarray(yuv, format="yuv420p")
         frame.pts = self.frames
         for packet in self._stream.encode(frame):
             self._container.mux(packet)
