@@ -57,6 +57,7 @@ CASES = [
  (["serve", LOG, "--idle-timeout", "-5"], "--idle-timeout"),
  (["serve", LOG, "--mavlink-out", "udpout:nosuch.invalid:14550"], "nosuch.invalid"),
  (["serve", LOG, "--klv-out", "udp://127.0.0.1"], "--klv-out"),
+ (["serve", LOG, "--ts-out", "udp://127.0.0.1:5600"], "--ts-out needs --frames"),
  (["serve", LOG, "--gps-input"], "--gps-input needs --mavlink-out"),
  (["serve", LOG, "--config", "{D}/range.json"], "navigator.smoother.lag_s"),
  (["bench", "kitti", "--gps-every", "0"], "--gps-every"),

@@ -173,19 +173,23 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
     import websockets
     from test_web import _frame_outputs
 
+    from test_ts_out import read_metadata, verify
+
     from navfuse.apps.replay import replay
     from navfuse.ar.run_overlay import overlay_run
+    from navfuse.ar.ts_out import Stanag4609Writer
     from navfuse.io.klv import decode_packet
 
     st = pytest.importorskip("stanag4609", reason="stanag4609 (dev extra) is the KLV oracle")
     log, route = nadir_flight / "flight.tlog", str(nadir_flight / "ground_route.json")
     fo = _frame_outputs(nadir_flight)
-    from navfuse.feed.frames import KlvSink
+    from navfuse.io.addresses import ByteSink
 
     klv_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     klv_rx.bind(("127.0.0.1", 0))
     klv_rx.settimeout(0.2)
-    fo.klv = KlvSink(f"udp://127.0.0.1:{klv_rx.getsockname()[1]}")
+    fo.klv = ByteSink(f"udp://127.0.0.1:{klv_rx.getsockname()[1]}")
+    fo.ts = Stanag4609Writer(str(tmp_path / "served.ts"))  # serve --ts-out
     port = _free_port()
     msgs = []
 
@@ -212,7 +216,8 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
 
     frames, world = fo.frames, fo.world
     replay(str(log), str(tmp_path / "run"), frames=frames, world=world, frames_source=str(nadir_flight))
-    ov = overlay_run(tmp_path / "run", tmp_path / "ov.mp4", n_stills=0, progress=False, route_file=route)
+    ov = overlay_run(tmp_path / "run", tmp_path / "ov.mp4", n_stills=0, progress=False, route_file=route,
+                     ts_out=str(tmp_path / "ov.ts"))
     with open(tmp_path / "run" / "trajectory.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     with open(tmp_path / "run" / "fixes.csv", newline="") as f:
@@ -269,6 +274,15 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
         pose = by_t[fr["pose_t"]]
         assert oracle[13] == pytest.approx(pose["lat"], abs=1e-6) and oracle[14] == pytest.approx(pose["lon"], abs=1e-6)
         assert pkt.values["sensor_latitude_deg"] == pytest.approx(oracle[13], abs=1e-12)
+    # STANAG 4609 TS, served and offline: valid, and carrying those same packets, one per frame at least
+    assert stats["ts"]["frames"] == len(served) and ov["ts"]["frames"] == ov["frames"]
+    for path, sent in ((tmp_path / "served.ts", datagrams), (tmp_path / "ov.ts", None)):
+        v = verify(path)
+        assert v["code"] == 0 and v["errors"] == [], (path.name, v["errors"])
+        firsts = list(dict.fromkeys(packet for _, packet in read_metadata(path)))
+        assert len(firsts) == len(served)
+        if sent is not None:
+            assert firsts == sent
 
 
 def _served_poses_and_fixes(log, fo, on_ready=None, **serve_kw):

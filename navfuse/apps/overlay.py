@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from navfuse.ar.run_overlay import OverlayError, overlay_run
+from navfuse.ar.ts_out import TsOutError
 from navfuse.console import UsageError, interactive, number
 from navfuse.io.frames import FramesError
 from navfuse.io.route import RouteError
@@ -12,11 +13,16 @@ from navfuse.terrain.dem import TerrainError
 def command(args) -> int:
     try:
         result = overlay_run(args.run_dir, args.out, args.frames, args.stills, progress=interactive(),
-                             route_file=args.route, targets_file=args.targets, klv_out=args.klv_out)
-    except (OverlayError, FramesError, TerrainError, RouteError, RunError) as e:
+                             route_file=args.route, targets_file=args.targets, klv_out=args.klv_out,
+                             ts_out=args.ts_out)
+    except (OverlayError, FramesError, TerrainError, RouteError, RunError, TsOutError) as e:
         raise UsageError(str(e)) from None
     print(f"{result['video']}: {result['frames']} frames, overlay {result['overlay_ms']['median']:.1f} ms median "
           f"per frame; primitives in {result['primitives']}; stills: {', '.join(st['path'] for st in result['stills'])}")
+    if result["ts"]:
+        ts = result["ts"]
+        print(f"{ts['target']}: STANAG 4609 MPEG-TS, {ts['frames']} frames ({ts['access_units']} pictures at "
+              f"{ts['rate_hz']:g} Hz), {ts['klv_packets']} ST 0601 packets")
     return 0
 
 
@@ -29,4 +35,6 @@ def add_parser(sub) -> None:
     sp.add_argument("--route", help="QGC .plan, WPL 110 or JSON waypoints (default: the world's, else the log's)")
     sp.add_argument("--targets", help="GeoJSON targets (default: the world's)")
     sp.add_argument("--klv-out", help="also write one MISB ST 0601 KLV packet per frame to this file")
+    sp.add_argument("--ts-out", metavar="FILE|udp://HOST:PORT",
+                    help="also the STANAG 4609 MPEG-TS: the overlay video with its ST 0601 KLV (QGIS FMV opens it)")
     sp.set_defaults(func=command)

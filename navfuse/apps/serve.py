@@ -8,10 +8,11 @@ import sys
 from typing import Optional
 
 from navfuse.apps.common import attacks_of, run_config, video_as_frames
+from navfuse.ar.ts_out import Stanag4609Writer
 from navfuse.console import UsageError, number
-from navfuse.feed.addresses import numeric_url
-from navfuse.feed.frames import FrameOutputs, KlvSink
+from navfuse.feed.frames import FrameOutputs
 from navfuse.feed.server import ServeError, check_bind, serve
+from navfuse.io.addresses import ByteSink, numeric_url
 from navfuse.io.frames import FramesError
 from navfuse.io.logs.live import is_live_url
 from navfuse.io.route import RouteError
@@ -41,15 +42,17 @@ def command(args) -> int:
     video_as_frames(args)
     if args.gps_input and not args.mavlink_out:
         raise UsageError("--gps-input needs --mavlink-out (where the autopilot listens, e.g. udpout:127.0.0.1:14550)")
-    if args.klv_out and not args.frames:
-        raise UsageError("--klv-out needs --frames or --video (one ST 0601 packet per camera frame)")
+    for option, given in (("--klv-out", args.klv_out), ("--ts-out", args.ts_out)):
+        if given and not args.frames:
+            raise UsageError(f"{option} needs --frames or --video (one ST 0601 packet per camera frame)")
     config.fixes.delay_s = args.fix_delay
     frames = _frame_outputs(args, None if live else args.source, config)
     banner = (f"navfuse: overlay page http://{args.bind}:{args.port}/{'?token=...' if token else ''}, "
               f"feed ws://{args.bind}:{args.port}/feed; "
               f"{'live link ' + args.source if live else f'{args.speed:g}x real time'}"
               f"{', ODOMETRY to ' + args.mavlink_out if args.mavlink_out else ''}"
-              f"{', KLV to ' + args.klv_out if args.klv_out else ''}; Ctrl-C stops")
+              f"{', KLV to ' + args.klv_out if args.klv_out else ''}"
+              f"{', STANAG 4609 TS to ' + args.ts_out if args.ts_out else ''}; Ctrl-C stops")
 
     async def run() -> dict:
         ready = asyncio.Event()
@@ -92,15 +95,17 @@ def _token(args) -> Optional[str]:
 
 
 def _frame_outputs(args, log: Optional[str], config):
-    """``--frames``/``--world``/``--route``/``--targets``/``--klv-out`` of serve as a FrameOutputs (None: no frames)."""
+    """``--frames``/``--world``/``--route``/``--targets``/``--klv-out``/``--ts-out`` of serve as a FrameOutputs
+    (None: no frames)."""
     if not args.frames:
         if args.world:
             raise UsageError("--world is used with --frames or --video (the frames to register against it)")
         return None
 
     try:
-        klv = KlvSink(args.klv_out) if args.klv_out else None
-        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv, config.fixes)
+        klv = ByteSink(args.klv_out) if args.klv_out else None
+        ts = Stanag4609Writer(args.ts_out) if args.ts_out else None
+        return FrameOutputs.open(args.frames, args.world, args.route, args.targets, log, klv, config.fixes, ts)
     except (FramesError, TerrainError, RouteError, ValueError, OSError) as e:
         raise UsageError(str(e)) from None
 
@@ -136,6 +141,8 @@ def add_parser(sub) -> None:
                     help="also send GPS_INPUT to --mavlink-out: the pose as a GNSS receiver for ArduPilot's GPS_TYPE 14 "
                          "(or MAVProxy's GPSInput)")
     sp.add_argument("--klv-out", help="one ST 0601 packet per frame: udp://HOST:PORT or a file")
+    sp.add_argument("--ts-out", metavar="FILE|udp://HOST:PORT",
+                    help="the drawn frames and their KLV as STANAG 4609 MPEG-TS (QGIS FMV, VLC: udp://@:PORT)")
     sp.add_argument("--config", help="JSON or TOML settings, as for replay")
     sp.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario, as for replay")
     sp.add_argument("--idle-timeout", type=number(float, 0, lo_open=True), help="a live link ends after this many seconds of silence")

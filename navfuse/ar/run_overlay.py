@@ -23,6 +23,7 @@ from tqdm import tqdm
 from navfuse.ar.klv_out import frame_packet
 from navfuse.ar.overlay import LineOfSight, View, draw, primitives
 from navfuse.ar.scene import RouteProgress, scene_from_files
+from navfuse.ar.ts_out import Stanag4609Writer
 from navfuse.ar.video_out import H264Writer
 from navfuse.console import interactive
 from navfuse.geo import R_enu_cam_of_gimbal, euler_zyx_to_R
@@ -108,9 +109,12 @@ def route_for(world, config: dict, route_file: Optional[str] = None):
 
 def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: int = 4,
                 progress: Optional[bool] = None, route_file: Optional[str] = None,
-                targets_file: Optional[str] = None, klv_out: Optional[str] = None) -> dict:
+                targets_file: Optional[str] = None, klv_out: Optional[str] = None,
+                ts_out: Optional[str] = None) -> dict:
     """``klv_out``: also write one MISB ST 0601 packet per frame there (navfuse's pose, the gimbal's
-    attitude, the frame centre and corners on the reference DEM; time stamps on the log's clock)."""
+    attitude, the frame centre and corners on the reference DEM; time stamps on the log's clock).
+    ``ts_out`` (a file or ``udp://HOST:PORT``): also the STANAG 4609 MPEG-TS, the overlay video with those
+    packets multiplexed, frame by frame (:mod:`navfuse.ar.ts_out`)."""
 
     run_dir = Path(run_dir)
     config, world, frames = _run_world_frames(run_dir, frames_dir)
@@ -120,14 +124,16 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
     stage = OverlayStage(world, route, targets)
     t_tr, p_tr, s_tr, states = track_world_enu(run_dir, world)
     klv_file = None
+    R_body = track_attitudes(run_dir) if klv_out or ts_out else None
     if klv_out:
-        R_body = track_attitudes(run_dir)
         Path(klv_out).parent.mkdir(parents=True, exist_ok=True)
         klv_file = open(klv_out, "wb")
     t_gnss, fixes = _gnss_times_and_fixes(run_dir, world)
     t_fix = [f[0] for f in fixes]
     out_mp4 = Path(out_mp4)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)
+    fps = max(1.0, 1.0 / max(np.median(np.diff([f.t for f in frames[:20]])), 1e-3)) if len(frames) > 1 else 1.0
+    ts = Stanag4609Writer(ts_out, rate_hz=fps) if ts_out else None  # a bad target is refused before any work
     writer = None
     prims_all, ms = [], []
     it = frames
@@ -146,21 +152,27 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         drawn = draw(img, prims)
         ms.append((time.perf_counter() - t0) * 1e3)
         if writer is None:
-            writer = H264Writer(out_mp4, max(1.0, 1.0 / max(np.median(np.diff([f.t for f in frames[:20]])), 1e-3))
-                                if len(frames) > 1 else 1.0)
+            writer = H264Writer(out_mp4, fps)
         writer.write(drawn)
         prims_all.append(prims)
+        packet = None if R_body is None else frame_packet(
+            world, fr, tuple(float(x) for x in world.frame.enu_to_lla(p_tr[k])), R_body[k])
         if klv_file is not None:
-            klv_file.write(frame_packet(world, fr, tuple(float(x) for x in world.frame.enu_to_lla(p_tr[k])), R_body[k]))
+            klv_file.write(packet)
+        if ts is not None:
+            ts.write(drawn, fr.t, packet)
     if writer is None:
+        if ts is not None:
+            ts.abort()
         raise OverlayError(f"{run_dir}: no frame overlaps the run's trajectory")
     writer.close()
+    ts_stats = ts.close() if ts is not None else None
     if klv_file is not None:
         klv_file.close()
     (out_mp4.with_suffix(".jsonl")).write_text("".join(json.dumps(p) + "\n" for p in prims_all))
     still_paths = _write_stills(out_mp4, prims_all, frames, n_stills)
     return {"video": str(out_mp4), "primitives": str(out_mp4.with_suffix(".jsonl")), "frames": len(prims_all),
-            "klv": klv_out,
+            "klv": klv_out, "ts": ts_stats,
             "stills": still_paths, "overlay_ms": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}}
 
 

@@ -7,7 +7,9 @@ the estimator's prediction and the fix fused or refused (a ``fix`` message
 with its verdict); then the AR stage draws the scene at the newest output (the
 pose ``navfuse overlay`` would use for that frame: the last one at or before
 the frame's time) into a ``frame`` message keyed by the frame's timestamp, with
-the URL of its image; and one MISB ST 0601 packet goes to the KLV sink.
+the URL of its image; one MISB ST 0601 packet goes to the KLV sink; and
+with a STANAG 4609 writer (``serve --ts-out``) the drawn frame and that packet
+go out as MPEG-TS (:mod:`navfuse.ar.ts_out`).
 
 With a fix delay (``serve --fix-delay``, the default there) the registration
 runs in a worker process instead, so the estimator's loop goes on publishing
@@ -17,56 +19,24 @@ the same record as ``navfuse replay --fix-delay``, whatever the worker's speed).
 """
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 from typing import Optional
-from urllib.parse import urlparse
 
 import numpy as np
 
 from navfuse.ar.klv_out import frame_packet
+from navfuse.ar.overlay import draw
 from navfuse.ar.run_overlay import OverlayStage, hud_of, route_for
-from navfuse.feed.addresses import numeric_url
+from navfuse.ar.ts_out import Stanag4609Writer
+from navfuse.io.addresses import ByteSink
 from navfuse.feed.hub import SCHEMA_VERSION
 from navfuse.geo import R_NED_ENU
-from navfuse.io.frames import read_frames
+from navfuse.io.frames import load_image, read_frames
 from navfuse.io.route import read_targets
 from navfuse.pipeline.config import FixesConfig
 from navfuse.pipeline.frames import PoolRegistrar
 from navfuse.pipeline.run import Sink
 from navfuse.terrain.world import load_world
-
-
-class KlvSink:
-    """ST 0601 packets to ``udp://HOST:PORT`` (one datagram each) or appended to a file."""
-
-    def __init__(self, target: str):
-        self.target = target
-        self.sent = 0
-        u = urlparse(target)
-        if u.scheme == "udp":
-            if not u.hostname or not u.port:
-                raise ValueError(f"{target}: expected udp://HOST:PORT")
-            self._addr = (urlparse(numeric_url(target)).hostname, u.port)  # looked up once, not per datagram
-            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._file = None
-        else:
-            Path(target).parent.mkdir(parents=True, exist_ok=True)
-            self._sock = None
-            self._file = open(target, "wb")
-
-    def send(self, packet: bytes) -> None:
-        if self._sock is not None:
-            self._sock.sendto(packet, self._addr)
-        else:
-            self._file.write(packet)
-        self.sent += 1
-
-    def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-        if self._file is not None:
-            self._file.close()
 
 
 class FrameOutputs(Sink):
@@ -77,8 +47,9 @@ class FrameOutputs(Sink):
     process (:meth:`registrar`, started by :meth:`warm_up`).
     """
 
-    def __init__(self, frames, world, route=None, targets=(), klv: Optional[KlvSink] = None,
-                 fixes: Optional[FixesConfig] = None, world_dir: Optional[str] = None):
+    def __init__(self, frames, world, route=None, targets=(), klv: Optional[ByteSink] = None,
+                 fixes: Optional[FixesConfig] = None, world_dir: Optional[str] = None,
+                 ts: Optional[Stanag4609Writer] = None):
         self.frames = list(frames)
         self.world = world
         self.fixes = fixes or FixesConfig()
@@ -86,6 +57,8 @@ class FrameOutputs(Sink):
         self._pool: Optional[PoolRegistrar] = None
         self.stage = OverlayStage(world, route, targets)
         self.klv = klv
+        self.ts = ts
+        self.ts_stats: Optional[dict] = None
         self.publish = None  # set by the producer
         self.served: list = []  # the CameraFrames sent, by sequence number, for the page's image requests
         self.last_fix: Optional[tuple] = None  # (t, front end) of the newest accepted fix
@@ -93,8 +66,8 @@ class FrameOutputs(Sink):
 
     @classmethod
     def open(cls, frames_source, world_dir=None, route_file: Optional[str] = None,
-             targets_file: Optional[str] = None, log: Optional[str] = None, klv: Optional[KlvSink] = None,
-             fixes: Optional[FixesConfig] = None):
+             targets_file: Optional[str] = None, log: Optional[str] = None, klv: Optional[ByteSink] = None,
+             fixes: Optional[FixesConfig] = None, ts: Optional[Stanag4609Writer] = None):
         """From a frames.csv (or its directory) and the world (default: the frames' directory); the route to
         draw is ``route_file``, else the world's, else ``log``'s mission; the targets ``targets_file`` or the
         world's. Raises FramesError, TerrainError or RouteError naming the file."""
@@ -103,7 +76,7 @@ class FrameOutputs(Sink):
         world = load_world(world_dir or fdir)
         targets_path = targets_file or world.targets_path
         return cls(frames, world, route_for(world, {"log": log}, route_file),
-                   read_targets(targets_path) if targets_path else [], klv, fixes, str(world_dir or fdir))
+                   read_targets(targets_path) if targets_path else [], klv, fixes, str(world_dir or fdir), ts)
 
     @property
     def worker_failures(self) -> int:
@@ -123,6 +96,13 @@ class FrameOutputs(Sink):
     def stop_worker(self) -> None:
         if self._pool is not None:
             self._pool.close()
+
+    def close_outputs(self) -> None:
+        """Close the KLV sink and finish the MPEG-TS (its counts in ``ts_stats``)."""
+        if self.klv is not None:
+            self.klv.close()
+        if self.ts is not None:
+            self.ts_stats = self.ts.close()
 
     def on_fix(self, frame, row: dict, context: tuple) -> None:
         """The ``fix`` and ``frame`` messages of ``frame``; ``context``: (newest output, newest GNSS fix time)."""
@@ -146,7 +126,11 @@ class FrameOutputs(Sink):
         self.served.append(frame)
         out.append({"type": "frame", "v": SCHEMA_VERSION, "t": float(frame.t), "seq": seq,
                     "image": f"/frames/{seq}.jpg", "pose_t": float(latest.t), "prims": prims})
-        if self.klv is not None:
-            self.klv.send(frame_packet(self.world, frame, tuple(float(x) for x in latest.lla),
-                                       R_NED_ENU @ latest.R_enu_body))
+        if self.klv is not None or self.ts is not None:
+            packet = frame_packet(self.world, frame, tuple(float(x) for x in latest.lla), R_NED_ENU @ latest.R_enu_body)
+            if self.klv is not None:
+                self.klv.send(packet)
+            img = load_image(frame) if self.ts is not None else None
+            if img is not None:
+                self.ts.write(draw(img, prims), frame.t, packet)
         return out

@@ -47,7 +47,7 @@ from websockets.protocol import State
 from navfuse.ar.scene import COLOURS
 from navfuse.feed.access import (AUTH_WAIT_S, AccessError, check_token, host_allowed, is_loopback, origin_allowed,
                                  presented_token, token_matches, token_of_message)
-from navfuse.feed.addresses import numeric_url
+from navfuse.io.addresses import numeric_url
 from navfuse.feed.hub import SCHEMA_VERSION, Hub, SubscribeError, parse_client_message, pose_message
 from navfuse.feed.mavlink_out import MavlinkOut
 from navfuse.fusion.estimator import make_estimator
@@ -427,8 +427,7 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
             server.wake_all()
             if frames is not None:
                 frames.stop_worker()
-                if frames.klv is not None:
-                    frames.klv.close()
+                frames.close_outputs()
         if not exit_at_end:
             await asyncio.Future()
         while any(c.queue for c in hub.clients):  # let the writers flush
@@ -444,6 +443,7 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
             "http_requests": server.http_requests, "odometry_sent": odometry.sent["ODOMETRY"] if odometry is not None else 0,
             "mavlink_sent": dict(odometry.sent) if odometry is not None else {},
             "klv_sent": frames.klv.sent if frames is not None and frames.klv is not None else 0,
+            "ts": frames.ts_stats if frames is not None else None,
             "frame_worker_failures": frames.worker_failures if frames is not None else 0,
             "live": None if live is None else {"decode_errors": live.stats.decode_errors, "lost": live.lost,
                                                "imu_source": live.stats.imu_source,
