@@ -1,6 +1,8 @@
 """``navfuse report``: the page and its numbers from real replays; the reference is stated."""
 import json
 
+import numpy as np
+
 import pytest
 from conftest import BUNDLED_PX4LOG
 
@@ -26,12 +28,13 @@ def test_report_without_truth_states_its_reference(px4_run, tmp_path, capsys):
     assert row["h_rmse"] == pytest.approx(s["vs_onboard_estimate"]["horizontal_rmse_m"], abs=0.15)
     assert row["v_rmse"] is None  # another height datum: not compared
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 3 and "no truth in this log" in html
+    assert html.count("<img ") >= 2 and "no truth in this log" in html  # the CDF and the events
+    assert 'id="time"' in html and 'id="map"' in html and "Plotly.newPlot" in html  # the interactive figures
     assert "<script src" not in html and "<link" not in html  # self-contained: no external resources
     assert (out / "reference.tum").is_file() and (out / f"{px4_run.name}.tum").is_file()
     # The heading against the autopilot's ATT: the magnetometer holds it within the issue's 5 deg RMS.
     assert row["yaw_rms"] is not None and row["yaw_rms"] <= 5.0
-    assert "yaw error against the autopilot&#x27;s attitude (DF:ATT)" in html
+    assert "attitude error against the autopilot&#x27;s attitude (DF:ATT)" in html
 
 
 def test_report_compares_runs(px4_run, tmp_path):
@@ -126,3 +129,85 @@ def test_exports_open_in_evo_pyproj_and_an_xml_parser(px4_run, tmp_path):
     assert len(marks) == len(gj["features"])
     coords = marks[0].find(".//k:coordinates", ns).text.split()
     assert [float(x) for x in coords[0].split(",")[:2]] == pytest.approx([lon_csv[0], lat_csv[0]], abs=1e-7)
+
+
+def test_the_page_zooms_all_time_panels_together_and_fetches_nothing(px4_run, tmp_path):
+    """In headless Chromium: a drag across the first time panel zooms the shared time axis of every panel (the
+    error, attitude, NEES, speed and NIS panels all sit on it); every request the page made is the file itself
+    or a data: URI (plotly.js and the images are inline)."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+    from test_web import _browser
+
+    out = tmp_path / "rep"
+    assert main(["report", str(px4_run), "--out", str(out)]) == 0
+    driver = _browser(network_log=True)
+    try:
+        driver.get((out / "report.html").as_uri())
+        WebDriverWait(driver, 60).until(lambda d: d.execute_script(
+            "var g = document.getElementById('time'); return g && g._fullLayout && g._fullLayout.xaxis != null;"))
+        layout = driver.execute_script("""var L = document.getElementById('time')._fullLayout;
+            return {range: L.xaxis.range.slice(), subplots: L._subplots.cartesian.slice(),
+                    titles: Object.keys(L).filter(k => /^yaxis[0-9]*$/.test(k)).map(k => L[k].title.text)};""")
+        assert len(layout["subplots"]) >= 5 and all(sp.startswith("xy") for sp in layout["subplots"])
+        assert any("NEES" in t for t in layout["titles"]) and any("attitude" in t for t in layout["titles"])
+        drag = driver.find_elements(By.CSS_SELECTOR, "#time .nsewdrag")[0]
+        w = drag.size["width"]
+        ActionChains(driver).move_to_element_with_offset(drag, int(-0.3 * w), 0).click_and_hold() \
+            .move_by_offset(int(0.2 * w), 0).release().perform()
+        WebDriverWait(driver, 10).until(lambda d: d.execute_script(
+            "return document.getElementById('time')._fullLayout.xaxis.range[1]") != layout["range"][1])
+        zoomed = driver.execute_script("return document.getElementById('time')._fullLayout.xaxis.range.slice();")
+        span0, span1 = layout["range"][1] - layout["range"][0], zoomed[1] - zoomed[0]
+        assert 0.1 * span0 < span1 < 0.35 * span0, (layout["range"], zoomed)
+        assert layout["range"][0] < zoomed[0] < zoomed[1] < layout["range"][1]
+        requests = [json.loads(e["message"])["message"] for e in driver.get_log("performance")]
+        urls = [r["params"]["request"]["url"] for r in requests if r["method"] == "Network.requestWillBeSent"]
+        assert urls and all(u.startswith(("file://", "data:")) for u in urls), urls
+        assert driver.execute_script("return document.querySelector('.warn') === null;")  # a clean run: no warning
+    finally:
+        driver.quit()
+
+
+def test_warnings_name_what_a_reader_must_see_first():
+    from navfuse.report.build import warnings_of
+
+    ok = {"run": "a", "nees99": 0.97, "h_max": 3.0, "integrity": {"windows": [{"spec": "ramp:start=5",
+                                                                                "recovered_after_end_s": 4.0}]}}
+    assert warnings_of([ok]) == []
+    bad = {"run": "b", "nees99": 0.42, "h_max": 3400.0,
+           "integrity": {"windows": [{"spec": "ramp:start=60,dur=120,rate=2", "recovered_after_end_s": None}]}}
+    w = warnings_of([ok, bad])
+    assert len(w) == 3 and all(x.startswith("b: ") for x in w)
+    assert "never recovered after the attack ramp:start=60,dur=120,rate=2" in w[0]
+    assert "42 %" in w[1] and "3400 m" in w[2]
+
+
+def test_the_drift_curve_counts_only_fused_fixes(tmp_path):
+    """GNSS fixes the monitor refused (used 0) do not reset the time since the last fix."""
+    from navfuse.geo import LocalFrame
+    from navfuse.report.build import fused_fix_times
+    from navfuse.report.runio import Run
+
+    rows = ["t,source,nis,dof,used"] + [f"{t},gnss,1.0,2,{int(t < 10 or t >= 20)}" for t in range(30)] + \
+           [f"{t}.5,gnss_velocity,1.0,3,1" for t in range(30)]
+    (tmp_path / "innovations.csv").write_text("\n".join(rows) + "\n")
+    run = Run(tmp_path, LocalFrame(60.0, 22.0, 0.0), None, None, [], {}, {})
+    assert fused_fix_times(run).tolist() == [float(t) for t in range(30) if t < 10 or t >= 20]
+
+
+def test_thinning_keeps_every_peak_and_bands_cover_each_untrusted_stretch():
+    from navfuse.report.interactive import state_bands, thin_index
+
+    rng = np.random.default_rng(3)
+    y = rng.normal(size=100_000)
+    y[[777, 55_555]] = [50.0, -60.0]
+    idx = thin_index(y, 1000)
+    assert len(idx) <= 2001 and 777 in idx and 55_555 in idx and idx[0] == 0 and idx[-1] == len(y) - 1
+    assert np.all(np.diff(idx) > 0)
+    assert thin_index(y[:10], 1000).tolist() == list(range(10))
+    t = np.arange(8.0)
+    states = ["trusted", "suspect", "suspect", "rejected", "rejected", "probation", "trusted", "trusted"]
+    assert state_bands(t, states) == [(1.0, 3.0, "suspect"), (3.0, 5.0, "rejected"), (5.0, 6.0, "probation")]
+    assert state_bands(t, ["rejected"] * 8) == [(0.0, 7.0, "rejected")]

@@ -23,7 +23,8 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 
 
-def _browser():
+def _browser(network_log: bool = False):
+    """Headless Chromium under selenium; with ``network_log`` its DevTools performance log (every request)."""
     try:
         from selenium import webdriver
         from selenium.webdriver.chrome.options import Options
@@ -39,6 +40,8 @@ def _browser():
               "--disable-background-networking", "--disable-component-update", "--disable-sync",
               "--window-size=1200,800", "--force-device-scale-factor=1"):
         o.add_argument(a)
+    if network_log:
+        o.set_capability("goog:loggingPrefs", {"performance": "ALL"})
     return webdriver.Chrome(service=Service(CHROMEDRIVER), options=o)
 
 

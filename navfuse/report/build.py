@@ -1,4 +1,10 @@
-"""``navfuse report``: the numbers (:mod:`metrics`) and figures (:mod:`plots`) of one or more runs, as HTML + JSON."""
+"""``navfuse report``: the numbers (:mod:`metrics`) and figures (:mod:`interactive`, :mod:`plots`) of one or more
+runs, as one self-contained HTML page + JSON.
+
+At the top of the page, the warnings a reader must not miss (:func:`warnings_of`):
+a run that never recovered after an attack, a covariance that is not honest
+(the error inside the 99 % NEES bound less than 90 % of the time), a run that
+diverged (worst horizontal error over 1 km)."""
 from __future__ import annotations
 
 import json
@@ -8,6 +14,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.report import export as ex
+from navfuse.report import interactive as ia
 from navfuse.report import metrics as m
 from navfuse.report import plots
 from navfuse.report.html import page
@@ -37,7 +44,7 @@ def _errors(track: Track, ref: Track):
     return ref.t[ok], e_h, e_v, p[ok], ok
 
 
-def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional[tuple]]:
+def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional[ia.ErrorSeries]]:
     row = {"run": run.path.name, "estimator": run.config.get("estimator", "?")}
     if ref is None:
         return row, None
@@ -48,7 +55,7 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     row["v_rmse"] = m.percentile_summary(e_v)["rmse"] if vertical_valid and len(e_v) else None
     rpe = m.rpe_per_distance(p[:, :2], ref.p_enu[ok][:, :2], 100.0)
     row["rpe100"] = float(np.sqrt(np.mean(rpe ** 2))) if len(rpe) else None
-    sigma3 = None
+    sigma3 = nees = None
     if run.online.sigma_enu is not None:
         sig = m.interp_positions(run.online.t, run.online.sigma_enu, t)
         cov = np.zeros((len(t), 3, 3))
@@ -57,7 +64,8 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
         err = p - ref.p_enu[ok]
         if not vertical_valid:
             cov[:, 2, 2], err[:, 2] = 1.0, 0.0  # only the horizontal part is referenced
-        row["nees99"] = m.nees_coverage(m.nees(err, cov), 0.99)
+        nees = m.nees(err, cov)
+        row["nees99"] = m.nees_coverage(nees, 0.99)
         sigma3 = 3.0 * np.hypot(sig[:, 0], sig[:, 1]) / np.sqrt(2.0)
     if run.smoothed is not None and len(run.smoothed.t) > 1:
         _, sh, _, _, _ = _errors(run.smoothed, ref)
@@ -69,7 +77,49 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     row["visual_fixes"] = _fix_rows(run, ref)
     inn = load_innovations(run)
     row["nis"] = None if inn is None else {src: m.nis_summary(v[1], int(v[2][0])) for src, v in inn.items()}
-    return row, (run.online.name, t, e_h, sigma3)
+    e_enu = p - ref.p_enu[ok]
+    if not vertical_valid:
+        e_enu[:, 2] = np.nan
+    return row, ia.ErrorSeries(run.online.name, t, e_enu, e_h, sigma3, nees, 3 if vertical_valid else 2)
+
+
+def _attitude_errors(run: Run, rpy_ref: Optional[tuple]) -> Optional[tuple]:
+    """``(name, t, (N, 3) roll/pitch/yaw error deg)`` of the run's online output against the log's attitude."""
+    tr = run.online
+    if rpy_ref is None or tr.rpy_deg is None:
+        return None
+    _, t_ref, rpy = rpy_ref
+    e = np.stack([m.yaw_errors_deg(tr.t, np.radians(tr.rpy_deg[:, i]), t_ref, rpy[:, i]) for i in range(3)], -1)
+    ok = np.isfinite(e).any(axis=1)
+    return (tr.name, tr.t[ok], e[ok]) if ok.any() else None
+
+
+def warnings_of(rows: list[dict]) -> list[str]:
+    """What must be read first, per run: never recovered after an attack, a dishonest covariance, divergence."""
+    out = []
+    for row in rows:
+        for w in (row.get("integrity") or {}).get("windows", []):
+            if w.get("recovered_after_end_s") is None:
+                out.append(f"{row['run']}: never recovered after the attack {w['spec']} (the error did not come back "
+                           f"under 5 m)")
+        c = row.get("nees99")
+        if c is not None and np.isfinite(c) and c < 0.90:
+            out.append(f"{row['run']}: the covariance is not honest: the error was inside its 99 % NEES bound only "
+                       f"{100 * c:.0f} % of the time (expected about 99 %, 90 % at least)")
+        if row.get("h_max") is not None and row["h_max"] > 1000.0:
+            out.append(f"{row['run']}: diverged: {row['h_max']:.0f} m off at worst")
+    return out
+
+
+def fused_fix_times(run: Run) -> np.ndarray:
+    """Times of the absolute position fixes the estimator fused: GNSS (innovations.csv ``used``) and the
+    accepted camera fixes (fixes.csv)."""
+    inn = load_innovations(run) or {}
+    t = [inn["gnss"][0][inn["gnss"][3] == 1]] if "gnss" in inn else []
+    fx = load_fixes(run, run.frame)
+    if fx is not None:
+        t.append(fx["t"][fx["accepted"] == 1])
+    return np.sort(np.concatenate(t)) if t else np.array([])
 
 
 def _yaw_errors(run: Run, yaw_ref: Optional[tuple]) -> Optional[tuple]:
@@ -158,40 +208,26 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = (), 
     if truth:
         ref, label = reference_from_csv(truth, run.frame), f"truth file {truth}"
     runs = [run] + [load_run(v) for v in vs]
-    rows, series, yaw_series = [], [], []
+    rows, series, attitude = [], [], []
     for r in runs:
         row, ser = _run_row(r, ref, label)
         yaw = _yaw_errors(r, refs.yaw)
         row["yaw_rms"] = float(np.sqrt(np.nanmean(yaw[2] ** 2))) if yaw is not None else None
         rows.append(row)
-        if ser:
+        if ser is not None:
             series.append(ser)
-        if yaw is not None:
-            yaw_series.append(yaw)
+        att = _attitude_errors(r, refs.rpy)
+        if att is not None:
+            attitude.append(att)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fixes = gnss.t if gnss is not None else np.array([])
-    attack_free = fixes
-    for w in run.attacks:
-        attack_free = attack_free[(attack_free < w["start_t"]) | (attack_free >= w["end_t"])]
-    drift = m.error_vs_time_since_fix(series[0][1], series[0][2], attack_free) if series and len(attack_free) else []
+    drift = m.error_vs_time_since_fix(series[0].t, series[0].e_h, fused_fix_times(run)) if series else []
     fx = load_fixes(run, run.frame)
     fixes_en = fx["p_enu"][fx["accepted"] == 1][:, :2] if fx is not None else None
-    figures = [("map: estimate, reference, GNSS as received and the camera fixes" +
-                (", over the run's orthophoto" if run.config.get("world") else ""),
-                plots.map_png([run.online] + [r.online for r in runs[1:]] + [ref, gnss], run.attacks,
-                              _background(run, ref), fixes_en))]
+    interactive = _interactive_figures(run, runs, ref, gnss, refs, series, attitude, fixes_en)
+    figures = []
     if series:
-        figures.append(("horizontal error against time, with the 3-sigma envelope; attack windows shaded",
-                        plots.error_time_png(series, run.attacks)))
-        figures.append(("error distribution", plots.cdf_png([(s[0], s[2]) for s in series])))
-    if yaw_series:
-        figures.append((f"yaw error against the {refs.yaw[0]}; fault windows shaded",
-                        plots.yaw_error_png(yaw_series, refs.yaw[0].split(" (")[0], run.attacks)))
-    inn = load_innovations(run)
-    if inn:
-        figures.append(("normalised innovations of the absolute measurements against the chi-square 95 % bound",
-                        plots.nis_png(inn, run.attacks)))
+        figures.append(("error distribution", plots.cdf_png([(s.name, s.e_h) for s in series])))
     if run.events:
         t_ev = [e["t"] for e in run.events]
         figures.append(("events", plots.timeline_png(run.events, min(t_ev + [float(run.online.t[0])]) - 1.0,
@@ -203,12 +239,34 @@ def build_report(run_dir, out_dir, truth: Optional[str] = None, vs: tuple = (), 
     notes += [f"attack {w['spec']} from {w['start_t']:.1f} to {w['end_t']:.1f} s" for w in run.attacks]
     for row in rows:
         notes += _integrity_notes(row) + _fix_notes(row) + _nis_notes(row)
-    result = {"reference": label, "runs": rows, "drift_curve": drift, "attacks": run.attacks,
+    warnings = warnings_of(rows)
+    result = {"reference": label, "runs": rows, "warnings": warnings, "drift_curve": drift,
+              "drift_curve_by": "time since the last fused absolute fix (GNSS used, camera fix accepted)",
+              "attacks": run.attacks,
               "events": {k: sum(1 for e in run.events if e["kind"] == k) for k in {e["kind"] for e in run.events}}}
     (out / "report.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
-    (out / "report.html").write_text(page(f"navfuse report: {run.path.name}", label, rows, COLUMNS, figures, notes))
+    (out / "report.html").write_text(page(f"navfuse report: {run.path.name}", label, rows, COLUMNS, figures, notes,
+                                          warnings, interactive, ia.plotly_js()))
     _write_exports(out, run, runs, ref, gnss, fx)
     return result
+
+
+def _interactive_figures(run: Run, runs: list, ref, gnss, refs, series: list, attitude: list, fixes_en) -> list:
+    """``(caption, div id, figure)`` of the linked time panels and the map."""
+    velocity = [(r.online.name, r.online.t, r.online.v_enu) for r in runs if r.online.v_enu is not None]
+    time_fig, titles = ia.time_figure(series, run.attacks, ia.state_bands(run.online.t, run.online.gnss_state),
+                                      (refs.rpy[0], attitude) if attitude else None, velocity, load_innovations(run))
+    out = [("time, linked (zoom or pan one panel, all follow; GNSS suspect/probation/rejected as orange/yellow/red "
+            "bands, attack windows outlined): " + "; ".join(titles), "time", time_fig)]
+    main = series[0] if series else None
+    p_est = m.interp_positions(run.online.t, run.online.p_enu, main.t)[:, :2] if main is not None else None
+    tracks = [r.online for r in runs[1:]] + [ref, gnss]
+    if main is None:
+        tracks = [run.online] + tracks
+    out.append(("map: the estimate coloured by its horizontal error, the reference, the GNSS as received and the "
+                "camera fixes" + (", over the run's orthophoto" if run.config.get("world") else ""), "map",
+                ia.map_figure(main, tracks, _background(run, ref), fixes_en, p_est)))
+    return out
 
 
 def _write_exports(out: Path, run: Run, runs: list, ref: Optional[Track], gnss: Optional[Track], fx) -> None:

@@ -32,6 +32,7 @@ class Track:
     gnss_state: Optional[list] = None
     has_height: bool = True  # False for references without heights (ArduPilot's SIMSTATE)
     rpy_deg: Optional[np.ndarray] = None  # (N, 3) roll, pitch, yaw of R_enu_body (MAVLink's), when given
+    v_enu: Optional[np.ndarray] = None  # (N, 3) velocity (m/s), when given
 
 
 @dataclass
@@ -71,10 +72,12 @@ def _track(path: Path, name: str) -> Optional[Track]:
                if "sigma_e" in ix else None)
         rpy = (np.array([[float(r[ix[c]]) for c in ("roll", "pitch", "yaw")] for r in rows])
                if "yaw" in ix else None)
+        vel = (np.array([[float(r[ix[c]]) for c in ("ve", "vn", "vu")] for r in rows])
+               if "ve" in ix else None)
     except (ValueError, IndexError) as e:
         raise RunError(f"{path}: a row is not numeric where it must be ({e})") from None
     states = [r[ix["gnss_state"]] for r in rows] if "gnss_state" in ix else None
-    return Track(name, a[:, 0], a[:, 1:4], sig, states, rpy_deg=rpy)
+    return Track(name, a[:, 0], a[:, 1:4], sig, states, rpy_deg=rpy, v_enu=vel)
 
 
 def load_run(run_dir) -> Run:
@@ -118,6 +121,7 @@ class LogReferences:
     gnss: Optional[Track]
     label: str
     yaw: Optional[tuple] = None  # (label, t, yaw rad): the truth's attitude, else the autopilot's
+    rpy: Optional[tuple] = None  # (label, t, (N, 3) roll, pitch, yaw rad) of the same source
 
 
 def reference_from_log(run: Run) -> tuple[Optional[Track], Optional[Track], str]:
@@ -138,9 +142,9 @@ def log_references(run: Run) -> LogReferences:
         if isinstance(rec, Truth):
             truth.append(rec)
             if rec.rpy_rad is not None:
-                yaw_truth.append((rec.t, rec.rpy_rad[2], rec.source))
+                yaw_truth.append((rec.t, tuple(rec.rpy_rad), rec.source))
         elif isinstance(rec, AttitudeRef):
-            yaw_att.append((rec.t, rec.rpy_rad[2], rec.source))
+            yaw_att.append((rec.t, tuple(rec.rpy_rad), rec.source))
         elif isinstance(rec, OnboardEstimate):
             onboard.append(rec)
         elif isinstance(rec, GnssFix) and rec.fix_type >= 3:
@@ -153,20 +157,22 @@ def log_references(run: Run) -> LogReferences:
         p = run.frame.lla_to_enu([r.lat_deg for r in recs], [r.lon_deg for r in recs], alt)
         return Track(name, np.array([r.t for r in recs]), p, has_height=any(math.isfinite(r.alt_m) for r in recs))
 
-    yaw_src = yaw_truth or yaw_att
-    yaw = None
-    if yaw_src:
+    att_src = yaw_truth or yaw_att
+    yaw = rpy = None
+    if att_src:
         kind = "truth" if yaw_truth else "autopilot's attitude"
-        yaw = (f"{kind} ({yaw_src[0][2]})", np.array([x[0] for x in yaw_src]), np.array([x[1] for x in yaw_src]))
+        label = f"{kind} ({att_src[0][2]})"
+        t_att, rpy_rad = np.array([x[0] for x in att_src]), np.array([x[1] for x in att_src], float)
+        yaw, rpy = (label, t_att, rpy_rad[:, 2]), (label, t_att, rpy_rad)
     g = track(gnss, "GNSS as received")
     if truth:
         return LogReferences(track(truth, f"truth ({truth[0].source})"), g, f"truth: {truth[0].source} from the log",
-                             yaw)
+                             yaw, rpy)
     if onboard:
         return LogReferences(track(onboard, f"onboard estimate ({onboard[0].source})"), g,
                              f"no truth in this log: the autopilot's own estimate ({onboard[0].source}) is the "
-                             f"reference", yaw)
-    return LogReferences(g, g, "no truth and no onboard estimate: GNSS as received is the reference", yaw)
+                             f"reference", yaw, rpy)
+    return LogReferences(g, g, "no truth and no onboard estimate: GNSS as received is the reference", yaw, rpy)
 
 
 def load_yaw(run: Run) -> Optional[tuple]:
