@@ -14,6 +14,7 @@ from navfuse.apps import demo, inspect, overlay, replay, report, serve, simulate
 from navfuse.bench import command as bench
 from navfuse.config import ConfigError
 from navfuse.console import OneLineParser, UsageError
+from navfuse.extras import ExtraMissing
 from navfuse.io.datasets import DatasetError
 from navfuse.io.logs import LogError
 
@@ -43,7 +44,7 @@ def main(argv: Optional[list] = None) -> int:
         return e.code if isinstance(e.code, int) else 2
     try:
         return args.func(args)
-    except (LogError, UsageError, ConfigError, DatasetError) as e:
+    except (LogError, UsageError, ConfigError, DatasetError, ExtraMissing) as e:
         print(f"navfuse: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # an output directory we cannot write, a disk that is full

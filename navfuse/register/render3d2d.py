@@ -52,6 +52,7 @@ from typing import Annotated, Optional
 import numpy as np
 
 from navfuse.config import Count, Items, NonNegative, NonNegativeInt, Positive, Range
+from navfuse.extras import have, missing_reason
 from navfuse.register.base import FixResult, GateConfig, R_enu_cam_of, gated, settled, with_floors
 from navfuse.register.features import feature_homography
 from navfuse.register.fix import camera_position_covariance, frame_gray, pnp_with_attitude_prior
@@ -219,10 +220,15 @@ class RenderFrontEnd:
     def __init__(self, world, cfg: Optional[RenderFixConfig] = None):
         self.world = world
         self.cfg = cfg or RenderFixConfig()
-        self.renderer = world.reference_renderer
+
+    @property
+    def renderer(self):
+        return self.world.reference_renderer  # built at the first use (Open3D, the vision extra)
 
     def suits(self, frame, p_enu: np.ndarray) -> tuple[bool, str]:
-        """Any view: rendering the terrain model follows obliquity and relief alike."""
+        """Any view: rendering the terrain model follows obliquity and relief alike; not without Open3D."""
+        if not have("open3d"):
+            return False, missing_reason("open3d", "the rendering front end")
         return True, ""
 
     def register(self, frame, prior_p_enu: np.ndarray, prior_cov_p: Optional[np.ndarray] = None,
@@ -232,6 +238,8 @@ class RenderFrontEnd:
 
         cfg = self.cfg
         q: dict = {}
+        if not have("open3d"):
+            return FixResult(frame.t, None, missing_reason("open3d", "the rendering front end"), q)
         if self.renderer.ortho is None:
             return FixResult(frame.t, None, "no orthophoto: shaded relief cannot be registered", q)
         K, width, height = frame.intrinsics.K, frame.intrinsics.width, frame.intrinsics.height

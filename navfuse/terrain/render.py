@@ -26,6 +26,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from navfuse.extras import require
 from navfuse.terrain.ortho import Orthophoto
 
 
@@ -65,9 +66,9 @@ class TerrainRenderer:
     def __init__(self, vertices_enu: np.ndarray, triangles: np.ndarray,
                  hit_texcoord: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
                  ortho: Optional[Orthophoto], triangle_valid: Optional[np.ndarray] = None):
-        """``triangle_valid`` (M,) marks triangles of measured terrain; a hit elsewhere (a DEM void) is not valid."""
-        import open3d as o3d
-
+        """``triangle_valid`` (M,) marks triangles of measured terrain; a hit elsewhere (a DEM void) is not valid.
+        ExtraMissing without Open3D."""
+        o3d = require("open3d", "ray casting on the terrain (rendering, occlusion)")
         self._o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices_enu, np.float32)),
