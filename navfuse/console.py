@@ -75,9 +75,10 @@ def interactive() -> bool:
 
 @contextmanager
 def progress_bar(total_bytes: int, desc: str):
-    """A byte-count progress bar on a terminal (yields its ``update``); None in CI or a pipe."""
+    """A byte-count progress bar on a terminal, with its ETA (yields the tqdm bar: ``update(n_bytes)``, and a
+    postfix such as the log time); None in CI or a pipe."""
     if not interactive() or total_bytes <= 0:
         yield None
         return
     with tqdm(total=total_bytes, unit="B", unit_scale=True, desc=desc, leave=False) as bar:
-        yield bar.update
+        yield bar

@@ -1,12 +1,14 @@
 """``navfuse replay``: the run directory on real logs, against the truth or the autopilot they carry."""
 import csv
+import io
 import json
 
 import numpy as np
 import pytest
 from conftest import BUNDLED_PX4LOG
+from tqdm import tqdm
 
-from navfuse.apps.replay import replay
+from navfuse.apps.replay import ProgressSink, replay
 from navfuse.cli import main
 from navfuse.gnss.attacks import parse_spec
 from navfuse.rundir import TRAJECTORY_COLUMNS
@@ -14,7 +16,9 @@ from navfuse.rundir import TRAJECTORY_COLUMNS
 
 def test_px4log_run_directory(tmp_path):
     out = tmp_path / "run"
-    s = replay(str(BUNDLED_PX4LOG), str(out))
+    log_tty = io.StringIO()
+    with tqdm(total=BUNDLED_PX4LOG.stat().st_size, file=log_tty) as bar:  # what a terminal would show
+        s = replay(str(BUNDLED_PX4LOG), str(out), progress=bar.update, sinks=[ProgressSink(bar, every_s=0.0)])
     for name in ("trajectory.csv", "smoothed.csv", "events.jsonl", "fixes.csv", "config.json", "summary.json"):
         assert (out / name).is_file(), name
     rows = list(csv.DictReader(open(out / "trajectory.csv")))
@@ -22,6 +26,8 @@ def test_px4log_run_directory(tmp_path):
     assert len(rows) > 3000  # IMU rate output after alignment
     t = [float(r["t"]) for r in rows]
     assert t == sorted(t)
+    shown = log_tty.getvalue()  # the bar's postfix followed the log's time to its last output
+    assert f"log t {t[0]:.1f} s" in shown and f"log t {t[-1]:.1f} s" in shown and "100%" in shown
     # No truth in a real log: the autopilot's own estimate is the reference, and we agree with it.
     assert s["truth"] is None
     assert s["vs_onboard_estimate"]["source"] == "DF:GPOS"

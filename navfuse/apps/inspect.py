@@ -14,8 +14,8 @@ from navfuse.io.logs import LogError
 def command(args) -> int:
     path = args.log
     size = os.path.getsize(path) if os.path.isfile(path) else 0
-    with progress_bar(size, "inspect") as progress:
-        summary = summarize(path, progress=progress, sysid=args.sysid)
+    with progress_bar(size, "inspect") as bar:
+        summary = summarize(path, progress=bar.update if bar is not None else None, sysid=args.sysid)
     if sum(m["count"] for m in summary["messages"].values()) == 0:
         raise LogError(path, f"no complete message found ({summary['skipped_bytes']} bytes, all skipped)")
     if args.json:

@@ -10,6 +10,7 @@ bytes.
 """
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import time
@@ -27,7 +28,7 @@ from navfuse.gnss.attacks import apply_attacks, attack_windows, parse_spec
 from navfuse.register.faults import CameraFaults
 from navfuse.io.logs import LogError, LogReader
 from navfuse.pipeline.config import RunConfig
-from navfuse.pipeline.run import Pipeline, run
+from navfuse.pipeline.run import Pipeline, Sink, run
 from navfuse.report.online import OnlineMetrics
 from navfuse.rundir import MANIFEST, OPTIONAL_RUN_FILES, RUN_FILES, TLOG, RunDirWriter, write_manifest
 from navfuse.types import Event
@@ -37,7 +38,7 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
            estimator: Optional[str] = None, progress: Optional[Callable[[int], None]] = None,
            config_path: Optional[str] = None, attacks: Optional[list] = None, frames: Optional[list] = None,
            world=None, frames_source: Optional[str] = None, fix_delay_s: Optional[float] = None,
-           tlog: bool = False) -> dict:
+           tlog: bool = False, sinks: tuple = ()) -> dict:
     """Run ``log`` through the estimator; write the run directory; return the summary.
 
     ``config`` gives every setting; ``estimator``, ``attacks`` (parsed
@@ -46,7 +47,8 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     ``world``: the camera frames to register and the world to register them
     against; ``frames_source`` (a frames.csv or its directory) is recorded in
     config.json for the overlay video. ``tlog``: the estimate also as ``estimate.tlog`` (MAVLink, for
-    MAVExplorer, mavkml, QGroundControl; :class:`~navfuse.feed.mavlink_out.TlogSink`).
+    MAVExplorer, mavkml, QGroundControl; :class:`~navfuse.feed.mavlink_out.TlogSink`). ``sinks``: more
+    pipeline sinks (the command line's :class:`ProgressSink`).
     """
     cfg = RunConfig.of(config)
     if estimator is not None:
@@ -65,8 +67,8 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
     shutil.rmtree(partial, ignore_errors=True)
     try:
         writer, online = RunDirWriter(partial), OnlineMetrics()
-        sinks = [writer, online] + ([TlogSink(partial / TLOG, cfg.estimator)] if tlog else [])
-        pipe = Pipeline(est, cfg.estimator, sinks, frames, world, cfg.fixes,
+        all_sinks = [writer, online] + ([TlogSink(partial / TLOG, cfg.estimator)] if tlog else []) + list(sinks)
+        pipe = Pipeline(est, cfg.estimator, all_sinks, frames, world, cfg.fixes,
                         faults=CameraFaults(attacks))
         t0 = time.perf_counter()
         run(pipe, apply_attacks(reader, attacks))
@@ -163,6 +165,39 @@ def _count_kinds(events: list) -> dict:
 
 
 
+class ProgressSink(Sink):
+    """The replay's place on its progress bar's postfix: the log time of the newest output and, with frames,
+    the camera fixes accepted of those tried (at most four refreshes a second)."""
+
+    def __init__(self, bar, every_s: float = 0.25):
+        self.bar, self.every_s = bar, every_s
+        self.t: Optional[float] = None
+        self.frames = self.fixes = 0
+        self._shown = -math.inf
+
+    def on_solution(self, sol) -> None:
+        self.t = sol.t
+        self._show()
+
+    def on_fix(self, frame, row: dict, context: tuple) -> None:
+        self.frames += 1
+        self.fixes += int(bool(row["accepted"]))
+        self._show()
+
+    def text(self) -> str:
+        out = f"log t {self.t:.1f} s" if self.t is not None else "aligning"
+        return out + (f", camera fixes {self.fixes}/{self.frames}" if self.frames else "")
+
+    def _show(self) -> None:
+        now = time.monotonic()
+        if now - self._shown >= self.every_s:
+            self._shown = now
+            self.bar.set_postfix_str(self.text())
+
+    def close(self, pipeline) -> None:
+        self.bar.set_postfix_str(self.text())
+
+
 def command(args) -> int:
     config = run_config(args.config)
     attacks = attacks_of(args.spoof) if args.spoof else None  # else the config's
@@ -172,9 +207,10 @@ def command(args) -> int:
                          f"interrupted leaves the old one)")
     frames, world = frames_and_world(args)
     size = os.path.getsize(args.log) if os.path.isfile(args.log) else 0
-    with progress_bar(size, "replay") as progress:
-        summary = replay(args.log, args.out, config, args.estimator, progress, args.config, attacks, frames, world,
-                         frames_source=args.frames, fix_delay_s=args.fix_delay, tlog=args.tlog_out)
+    with progress_bar(size, "replay") as bar:
+        summary = replay(args.log, args.out, config, args.estimator, bar.update if bar is not None else None,
+                         args.config, attacks, frames, world, frames_source=args.frames, fix_delay_s=args.fix_delay,
+                         tlog=args.tlog_out, sinks=[ProgressSink(bar)] if bar is not None else ())
     print_replay(summary, args.out)
     warn_damage(args.log, summary["reader"]["warnings"], summary["reader"]["skipped_bytes"])
     return 0
