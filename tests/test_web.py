@@ -219,3 +219,46 @@ def test_the_overlay_video_plays_in_chromium(tmp_path):
     assert good["error"] is None and (good["w"], good["h"]) == (320, 240), good
     assert good["duration"] == pytest.approx(3.0, abs=0.1) and good["t"] > 0.0
     assert bad["error"] is not None, bad
+
+
+def test_without_frames_the_page_draws_the_track_on_a_metric_grid():
+    """A log served without camera frames: the canvas shows the track from above (in the GNSS state's colour),
+    the newest position as a white dot, grid lines; not a black canvas."""
+    import cv2
+
+    from conftest import BUNDLED_PX4LOG
+
+    driver = _browser()
+    port = _free_port()
+    server = _ServeThread(BUNDLED_PX4LOG, None, port)
+    server.start()
+    try:
+        assert server.ready.wait(60)
+        driver.get(f"http://127.0.0.1:{port}/")
+        assert server.client_done.wait(240), "the feed did not end"
+        deadline, view, n = time.time() + 30, None, -1
+        while time.time() < deadline:  # until the last pose is drawn
+            st = driver.execute_script("return window.navfuse")
+            if st["mapView"] and st["mapDrawn"] == n:
+                view = st["mapView"]
+                break
+            n = st["mapDrawn"]
+            time.sleep(0.5)
+        assert view is not None and st["framesReceived"] == 0 and st["poses"] > 100 and not st["errors"], st
+        shot = cv2.imdecode(np.frombuffer(driver.find_element("id", "overlay").screenshot_as_png, np.uint8),
+                            cv2.IMREAD_COLOR)
+    finally:
+        driver.quit()
+        server.stop()
+
+    def px(e, n):
+        return view["x0"] + (e - view["e0"]) * view["scale"], view["y0"] - (n - view["n0"]) * view["scale"]
+
+    assert _near(shot, px(*view["pose"]), (255, 255, 255), radius=1, tol=30)  # the newest position
+    trusted_bgr = (0x66, 0xCC, 0x66)
+    pts = [q for q in view["track"][1:-1:10] if q[2] == "trusted"]
+    on_track = sum(_near(shot, px(q[0], q[1]), trusted_bgr, radius=2, tol=40) for q in pts)
+    assert len(pts) >= 10 and on_track >= 0.8 * len(pts), (on_track, len(pts))
+    grid = (np.abs(shot.astype(int) - (0x3A, 0x4A, 0x2A)).max(axis=2) <= 12).mean()
+    assert grid > 0.003, grid  # grid lines, over a dark background: not a black canvas
+    assert (shot.max(axis=2) < 5).mean() < 0.05

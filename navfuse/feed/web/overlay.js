@@ -13,9 +13,12 @@ const POSE_BUFFER_S = 30.0;
 const CUBE_EDGES = [[0, 1], [1, 3], [3, 2], [2, 0], [4, 5], [5, 7], [7, 6], [6, 4], [0, 4], [1, 5], [2, 6], [3, 7]];
 const HUD_STATE = { trusted: "trusted", probation: "probation", suspect: "SUSPECT", rejected: "SPOOFED" };
 
-// What a test (or a curious user in the console) can read: counts and the last frame drawn.
+const STATE_CSS = { trusted: "#66cc66", probation: "#ffcc33", suspect: "#ff9933", rejected: "#ff4444" };
+
+// What a test (or a curious user in the console) can read: counts, the last frame drawn, the map's view.
 const state = window.navfuse = { connected: false, poses: 0, events: 0, fixes: 0, framesReceived: 0,
-                                 framesDrawn: 0, lastFrame: null, errors: [] };
+                                 framesDrawn: 0, lastFrame: null, errors: [], mapDrawn: 0, mapView: null };
+const track = [];  // {t, e, n, s} every 0.5 s of pose: the map drawn while no frame has come
 let colours = null;
 const poses = [];  // recent pose messages, in time order
 let newestSeq = -1;
@@ -120,6 +123,67 @@ function showPose(p) {
   document.getElementById("s-pos").textContent = `${p.lat.toFixed(6)}, ${p.lon.toFixed(6)}, ${p.alt.toFixed(1)} m`;
 }
 
+// A "nice" grid step (1, 2 or 5 x 10^k m) giving at least four lines over `span` metres.
+function gridStep(span) {
+  const raw = span / 4;
+  const k = Math.pow(10, Math.floor(Math.log10(raw)));
+  return [5, 2, 1].map((m) => m * k).find((s) => s <= raw) || k;
+}
+
+// Without camera frames: the track from above on a metric grid (east right, north up), coloured by the GNSS
+// state, the newest position with its 95 % circle. Canvas pixel of (e, n): x = x0 + (e - e0) * scale,
+// y = y0 - (n - n0) * scale (state.mapView holds e0, n0, x0, y0, scale).
+function drawMap(p) {
+  const W = canvas.width, H = canvas.height;
+  const es = track.map((q) => q.e).concat([p.enu[0]]), ns = track.map((q) => q.n).concat([p.enu[1]]);
+  const r95 = 2.45 * Math.hypot(p.sigma_enu[0], p.sigma_enu[1]) / Math.SQRT2;
+  const e0 = (Math.min(...es) + Math.max(...es)) / 2, n0 = (Math.min(...ns) + Math.max(...ns)) / 2;
+  const span = Math.max(100, 1.3 * (Math.max(...es) - Math.min(...es)), 1.3 * (Math.max(...ns) - Math.min(...ns)) * W / H,
+                        2.6 * r95);
+  const scale = W / span, x0 = W / 2, y0 = H / 2;
+  const px = (e, n) => [x0 + (e - e0) * scale, y0 - (n - n0) * scale];
+  ctx.fillStyle = "#0b1a12";
+  ctx.fillRect(0, 0, W, H);
+  const step = gridStep(span);
+  for (let e = Math.ceil((e0 - W / 2 / scale) / step) * step; e <= e0 + W / 2 / scale; e += step) {
+    line(px(e, n0 + H / scale), px(e, n0 - H / scale), "#2a4a3a", 1, false);
+  }
+  for (let n = Math.ceil((n0 - H / 2 / scale) / step) * step; n <= n0 + H / 2 / scale; n += step) {
+    line(px(e0 - W / scale, n), px(e0 + W / scale, n), "#2a4a3a", 1, false);
+  }
+  for (let i = 1; i < track.length; i++) {
+    line(px(track[i - 1].e, track[i - 1].n), px(track[i].e, track[i].n), STATE_CSS[track[i].s] || "#aaaaaa", 2, false);
+  }
+  const [cx, cy] = px(p.enu[0], p.enu[1]);
+  ctx.strokeStyle = STATE_CSS[p.gnss_state] || "#aaaaaa";
+  ctx.lineWidth = 1.5;
+  ctx.beginPath();
+  ctx.arc(cx, cy, Math.max(r95 * scale, 2), 0, 2 * Math.PI);
+  ctx.stroke();
+  ctx.fillStyle = "#ffffff";
+  ctx.beginPath();
+  ctx.arc(cx, cy, 4, 0, 2 * Math.PI);
+  ctx.fill();
+  label(`grid ${step} m`, 10, H - 12, "#cccccc", 12);
+  label("N \u2191", W - 40, 20, "#cccccc", 13);
+  drawHud([`no camera frames: the track from above`, `GNSS ${HUD_STATE[p.gnss_state] || p.gnss_state}`,
+           `95 % radius ${r95.toFixed(1)} m`]);
+  state.mapView = { e0, n0, x0, y0, scale, step, pose: [p.enu[0], p.enu[1]], track: track.map((q) => [q.e, q.n, q.s]) };
+  state.mapDrawn += 1;
+}
+
+let mapQueued = false;
+function onPoseForMap(p) {
+  if (!track.length || p.t - track[track.length - 1].t >= 0.5) {
+    track.push({ t: p.t, e: p.enu[0], n: p.enu[1], s: p.gnss_state });
+    if (track.length > 20000) track.splice(0, 10000);
+  }
+  if (newestSeq < 0 && !mapQueued) {
+    mapQueued = true;
+    requestAnimationFrame(() => { mapQueued = false; if (newestSeq < 0) drawMap(poses[poses.length - 1]); });
+  }
+}
+
 function onFrame(msg) {
   state.framesReceived += 1;
   if (msg.seq <= newestSeq) return;
@@ -158,6 +222,7 @@ function onMessage(ev) {
     poses.push(msg);
     while (poses.length && poses[0].t < msg.t - POSE_BUFFER_S) poses.shift();
     if (newestSeq < 0) showPose(msg);
+    onPoseForMap(msg);
   } else if (msg.type === "frame") {
     onFrame(msg);
   } else if (msg.type === "event") {
