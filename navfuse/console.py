@@ -82,3 +82,9 @@ def progress_bar(total_bytes: int, desc: str):
         return
     with tqdm(total=total_bytes, unit="B", unit_scale=True, desc=desc, leave=False) as bar:
         yield bar
+
+
+def examples(*commands: str) -> dict:
+    """``add_parser`` keywords for a help that ends with worked examples (kept as written)."""
+    return {"epilog": "examples:\n" + "\n".join(f"  {c}" for c in commands),
+            "formatter_class": argparse.RawDescriptionHelpFormatter}

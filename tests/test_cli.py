@@ -148,3 +148,34 @@ def test_version(capsys):
 
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.strip() == f"navfuse {importlib.metadata.version('navfuse')}"
+
+
+def _subparsers(parser, name="navfuse"):
+    """(name, parser) of every command and benchmark."""
+    import argparse
+
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for n, sp in a.choices.items():
+                yield f"{name} {n}", sp
+                yield from _subparsers(sp, f"{name} {n}")
+
+
+def test_every_help_gives_its_defaults_and_examples_that_parse():
+    import argparse
+    import shlex
+
+    from navfuse.cli import build_parser
+
+    commands = list(_subparsers(build_parser()))
+    assert len(commands) >= 14
+    for name, sp in commands:
+        assert sp.epilog and sp.epilog.startswith("examples:"), name
+        for a in sp._actions:
+            if a.option_strings and a.default not in (None, False, argparse.SUPPRESS):
+                assert "default" in (a.help or ""), (name, a.option_strings)
+        for line in sp.epilog.splitlines()[1:]:
+            argv = shlex.split(line, comments=True)
+            assert argv[0] == "navfuse" and " ".join(argv[1:]).startswith(name.split(" ", 1)[1]), line
+            if "NAME" not in argv:
+                build_parser().parse_args(argv[1:])  # argparse exits on a wrong option or value

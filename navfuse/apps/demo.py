@@ -7,7 +7,7 @@ from pathlib import Path
 from navfuse.apps.common import BUNDLED_LOG
 from navfuse.apps.replay import print_replay, replay
 from navfuse.ar.run_overlay import overlay_run
-from navfuse.console import UsageError, interactive, number, output_dir
+from navfuse.console import UsageError, examples, interactive, number, output_dir
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
@@ -97,7 +97,8 @@ def _first_event(run_dir: Path, kind: str):
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("demo", help="the whole chain on the bundled default")
+    sp = sub.add_parser("demo", help="the whole chain on the bundled default",
+                        **examples('navfuse demo --out out/demo', 'navfuse demo --out out/demo --duration 120'))
     sp.add_argument("--out", required=True, help="output directory")
     sp.add_argument("--duration", type=number(float, 120), default=240.0, help="seconds of simulated flight (default 240)")
     sp.set_defaults(func=command)

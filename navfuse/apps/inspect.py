@@ -6,7 +6,7 @@ import os
 import sys
 
 from navfuse.apps.common import damage_text, warn_damage
-from navfuse.console import number, progress_bar
+from navfuse.console import examples, number, progress_bar
 from navfuse.io.inspect import format_summary, summarize
 from navfuse.io.logs import LogError
 
@@ -32,7 +32,8 @@ def command(args) -> int:
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("inspect", help="message types, rates, duration and sensors of a log")
+    sp = sub.add_parser("inspect", help="message types, rates, duration and sensors of a log",
+                        **examples('navfuse inspect logs/px4_octo_2015-06-11.px4log', 'navfuse inspect flight.tlog --json'))
     sp.add_argument("log", help=".tlog, DataFlash .bin/.log or PX4 .px4log")
     sp.add_argument("--json", action="store_true", help="print JSON instead of text")
     sp.add_argument("--sysid", type=number(int, 1, 255), default=None, help="vehicle system id in a multi-vehicle tlog")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from navfuse.ar.run_overlay import OverlayError, overlay_run
 from navfuse.ar.ts_out import TsOutError
-from navfuse.console import UsageError, interactive, number
+from navfuse.console import UsageError, examples, interactive, number
 from navfuse.io.frames import FramesError
 from navfuse.io.route import RouteError
 from navfuse.report.runio import RunError
@@ -27,7 +27,8 @@ def command(args) -> int:
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)")
+    sp = sub.add_parser("overlay", help="the augmented video of a replay run (route, targets, occlusion, HUD)",
+                        **examples('navfuse overlay out/run --out out/run/overlay.mp4', 'navfuse overlay out/run --out o.mp4 --klv-out o.klv --ts-out o.ts   # STANAG 4609 for QGIS FMV'))
     sp.add_argument("run_dir")
     sp.add_argument("--out", required=True, help="the MP4 to write (primitives .jsonl and PNG stills beside it)")
     sp.add_argument("--frames", help="frames.csv or its directory, or a video with its sidecar (default: the run's own)")

@@ -20,7 +20,7 @@ from typing import Callable, Optional, Union
 import numpy as np
 
 from navfuse.apps.common import attacks_of, frames_and_world, run_config, video_as_frames, warn_damage
-from navfuse.console import UsageError, number, progress_bar
+from navfuse.console import UsageError, examples, number, progress_bar
 from navfuse.feed.mavlink_out import TlogSink
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.estimator import make_estimator
@@ -241,7 +241,8 @@ def print_replay(summary: dict, out) -> None:
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("replay", help="run a log through the estimator into a run directory")
+    sp = sub.add_parser("replay", help="run a log through the estimator into a run directory",
+                        **examples('navfuse replay logs/px4_octo_2015-06-11.px4log --out out/px4', 'navfuse replay flight.tlog --out out/ramp --spoof ramp:start=60,dur=120,rate=2', 'navfuse replay flight.tlog --frames frames/ --out out/fixes --estimator ekf --force'))
     sp.add_argument("log")
     sp.add_argument("--out", required=True, help="run directory to write")
     sp.add_argument("--estimator", choices=["navfuse", "ekf", "gnss"], default=None,

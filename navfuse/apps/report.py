@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from navfuse.console import UsageError
+from navfuse.console import UsageError, examples
 from navfuse.report.build import build_report
 from navfuse.report.runio import RunError
 
@@ -23,7 +23,8 @@ def command(args) -> int:
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("report", help="accuracy report (HTML + JSON) of a run directory")
+    sp = sub.add_parser("report", help="accuracy report (HTML + JSON) of a run directory",
+                        **examples('navfuse report out/px4 --out out/px4/report', 'navfuse report out/ramp --out out/cmp --vs out/ekf --truth truth.csv'))
     sp.add_argument("run_dir")
     sp.add_argument("--out", required=True)
     sp.add_argument("--truth", help="truth CSV (t,lat,lon,alt,...); default: the log's truth or onboard estimate")

@@ -9,7 +9,7 @@ from typing import Optional
 
 from navfuse.apps.common import attacks_of, run_config, video_as_frames
 from navfuse.ar.ts_out import Stanag4609Writer
-from navfuse.console import UsageError, number
+from navfuse.console import UsageError, examples, number
 from navfuse.feed.frames import FrameOutputs
 from navfuse.feed.server import ServeError, check_bind, serve
 from navfuse.io.addresses import ByteSink, numeric_url
@@ -112,7 +112,8 @@ def _frame_outputs(args, log: Optional[str], config):
 
 def add_parser(sub) -> None:
     sp = sub.add_parser("serve", help="a log replayed in real time, or a live MAVLink link, through the Navigator: "
-                                      "a WebSocket feed and the browser overlay page")
+                                      "a WebSocket feed and the browser overlay page",
+                        **examples('navfuse serve logs/px4_octo_2015-06-11.px4log --speed 2   # then open http://127.0.0.1:8765/', 'navfuse serve udpin:0.0.0.0:14550 --mavlink-out udpout:127.0.0.1:14551 --gps-input', 'navfuse serve flight.tlog --frames frames/ --ts-out udp://127.0.0.1:5600'))
     sp.add_argument("source", metavar="SOURCE", help="a log, or a live link as pymavlink names it (udpin:HOST:PORT)")
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--frames", help="frames.csv or its directory: visual fixes, overlay primitives, the page's video")
@@ -124,9 +125,9 @@ def add_parser(sub) -> None:
     sp.add_argument("--world", help="world directory (default: the frames' directory)")
     sp.add_argument("--route", help="route file to draw (default: the world's, else the log's mission)")
     sp.add_argument("--targets", help="GeoJSON targets to draw (default: the world's)")
-    sp.add_argument("--speed", type=number(float, 0), default=1.0, help="times real time for a log (0: as fast as it goes)")
+    sp.add_argument("--speed", type=number(float, 0), default=1.0, help="times real time for a log (0: as fast as it goes; default 1)")
     sp.add_argument("--port", type=number(int, 1, 65535), default=8765, help="TCP port (default 8765)")
-    sp.add_argument("--bind", default="127.0.0.1", help="address to listen on (other than loopback: needs --token)")
+    sp.add_argument("--bind", default="127.0.0.1", help="address to listen on (other than loopback: needs --token; default 127.0.0.1)")
     sp.add_argument("--token-file", metavar="FILE",
                     help="clients must show the token on this file's first line (at least 16 characters): "
                          "?token=TOKEN in the URL, an 'Authorization: Bearer TOKEN' header, or a first message "

@@ -19,7 +19,7 @@ from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
 from navfuse.bench.register import run_register_bench
 from navfuse.bench.render import run as run_render_bench
-from navfuse.console import UsageError, interactive, number
+from navfuse.console import UsageError, examples, interactive, number
 
 
 def kitti(args) -> dict:
@@ -110,19 +110,24 @@ def _shared(sub: str):
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, integrity, quadrotor, ar, register, render)")
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, integrity, quadrotor, ar, register, render)",
+                        **examples("navfuse bench kitti --json kitti.json", "navfuse bench integrity --no-kitti",
+                                   "navfuse bench NAME --help   # each benchmark's own options"))
     benches = sp.add_subparsers(dest="what", required=True, metavar="NAME")
 
-    def bench(name: str, run, help_text: str):
-        b = benches.add_parser(name, help=help_text)
+    def bench(name: str, run, help_text: str, *example_args: str):
+        b = benches.add_parser(name, help=help_text,
+                               **examples(*(f"navfuse bench {name} {a}".rstrip() for a in example_args)))
         b.add_argument("--json", help="write the result here too")
         b.set_defaults(func=command, bench=run)
         return b
 
-    b = bench("kitti", kitti, "real KITTI IMU + GPS from the gtsam wheel: online accuracy, GNSS integrity")
+    b = bench("kitti", kitti, "real KITTI IMU + GPS from the gtsam wheel: online accuracy, GNSS integrity", "",
+              "--gps-every 10", "--spoof step:start=60,north=50 --spoof ramp:start=60,rate=2")
     b.add_argument("--gps-every", type=number(int, 1), default=1, help="use 1 GPS fix in N, the others held out (default 1)")
     b.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario to score (repeatable)")
-    b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack")
+    b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack",
+              "--no-kitti --table integrity.md", "--only px4 --json px4.json", "--flights out/flights --seeds 1")
     b.add_argument("--logs", default=_shared("logs"), help="directory of logs (default: ../shared/data/logs)")
     b.add_argument("--quadrotor", default=_shared("imu/quadrotor_rtk"),
                    help="directory of quadrotor *_GT.csv / *_IMU_N.csv (default: ../shared/data/imu/quadrotor_rtk)")
@@ -135,18 +140,20 @@ def add_parser(sub) -> None:
     b.add_argument("--seeds", type=number(int, 1), default=3, help="flights per world (default 3)")
     b.add_argument("--frame-step", type=number(int, 1), default=2, help="register every Nth frame of a flight (default 2)")
     b.add_argument("--table", metavar="FILE", help="write the Markdown table here")
-    b = bench("quadrotor", quadrotor, "a real quadrotor flight with RTK truth, GNSS denied")
+    b = bench("quadrotor", quadrotor, "a real quadrotor flight with RTK truth, GNSS denied",
+              "--gt PATH_GT.csv --imu PATH_IMU_1.csv --deny-after 20")
     b.add_argument("--gt", required=True, help="truth CSV")
     b.add_argument("--imu", required=True, help="IMU CSV")
     b.add_argument("--deny-after", type=number(float, 0), default=None, metavar="S", help="GNSS denied after S seconds")
-    b = bench("ar", ar, "the camera chain against real MISB KLV; the overlay on a simulated flight")
+    b = bench("ar", ar, "the camera chain against real MISB KLV; the overlay on a simulated flight",
+              "--klv ../shared/data/klv/FILE.klv --no-sim", "--klv out/demo/overlay.klv --duration 90")
     b.add_argument("--klv", required=True, help="MISB ST 0601 KLV file (frame centre and corners recomputed)")
     b.add_argument("--no-sim", action="store_true", help="the KLV check only, not the simulated flight")
     b.add_argument("--duration", type=number(float, 60), default=180.0, help="seconds of simulated flight (default 180)")
     b.add_argument("--work", help="directory for the simulated flight and its runs (default: a temp dir)")
-    b = bench("register", register, "the thesis's registration protocol, 5 methods")
+    b = bench("register", register, "the thesis's registration protocol, 5 methods", "--trials 4")
     b.add_argument("--trials", type=number(int, 1), default=8, help="trials per cell (default 8)")
-    b = bench("render", render, "the rendering front end over the mountains")
+    b = bench("render", render, "the rendering front end over the mountains", "--trials 20 --seed 1")
     b.add_argument("--trials", type=number(int, 1), default=100, help="poses (default 100)")
     b.add_argument("--seed", type=int, default=0, help="seed of the poses and prior errors (default 0)")
     b.add_argument("--world", help="world directory (default: the bundled Swellendam world)")
