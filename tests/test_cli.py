@@ -179,3 +179,26 @@ def test_every_help_gives_its_defaults_and_examples_that_parse():
             assert argv[0] == "navfuse" and " ".join(argv[1:]).startswith(name.split(" ", 1)[1]), line
             if "NAME" not in argv:
                 build_parser().parse_args(argv[1:])  # argparse exits on a wrong option or value
+
+
+def test_every_typed_option_refuses_a_bad_value_in_one_line(capsys):
+    """Walks every option that converts its value (numbers, choices): "abc", "nan" and "-1e309" where a
+    number is expected, a word outside the choices: exit 2, one line naming the option, no traceback."""
+    from navfuse.cli import build_parser
+
+    checked = 0
+    for name, sp in _subparsers(build_parser()):
+        prefix = name.split(" ")[1:]
+        for a in sp._actions:
+            if not a.option_strings or a.nargs == 0:
+                continue
+            bad = ["not-a-choice"] if a.choices else (["abc", "nan", "-1e309"] if a.type not in (None, str) else [])
+            for value in bad:
+                capsys.readouterr()
+                rc = main(prefix + [a.option_strings[-1], value])
+                err = capsys.readouterr().err
+                assert rc == 2 and err.count("\n") == 1 and a.option_strings[-1] in err, (name, a.option_strings,
+                                                                                           value, err)
+                assert "Traceback" not in err
+                checked += 1
+    assert checked >= 60, checked
