@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import socket
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,13 @@ BUNDLED_PX4LOG = REPO / "logs" / "px4_octo_2015-06-11.px4log"
 BUNDLED_ULOG = REPO / "logs" / "px4_sitl_groundtruth.ulg"
 SITL_TLOG = SHARED_DATA / "logs" / "arducopter_sitl_autotest.tlog"
 QUAD_DIR = SHARED_DATA / "imu" / "quadrotor_rtk"
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    """A loopback port free at the time of asking (TCP, or UDP with ``socket.SOCK_DGRAM``)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def need_shared(path: Path) -> Path:

@@ -10,18 +10,12 @@ import time
 
 import numpy as np
 import pytest
-from conftest import BUNDLED_PX4LOG
+from conftest import BUNDLED_PX4LOG, free_port
 
 from navfuse.feed.hub import ClientState, SubscribeError, parse_client_message
 from navfuse.feed.server import ServeError, check_bind, serve
 from navfuse.gnss.attacks import parse_spec
 from navfuse.pipeline.config import FixesConfig
-
-
-def _free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_decimation_and_drop_oldest():
@@ -63,7 +57,7 @@ def test_serve_end_to_end_matches_the_offline_replay(tmp_path):
     import websockets
     from pymavlink import mavutil
 
-    ws_port, mav_port = _free_port(), _free_port(socket.SOCK_DGRAM)
+    ws_port, mav_port = free_port(), free_port(socket.SOCK_DGRAM)
     from pymavlink.dialects.v20 import common as mavlink2
 
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{mav_port}")
@@ -190,7 +184,7 @@ def test_a_flight_with_frames_served_at_10x_matches_replay_and_overlay(nadir_fli
     klv_rx.settimeout(0.2)
     fo.klv = ByteSink(f"udp://127.0.0.1:{klv_rx.getsockname()[1]}")
     fo.ts = Stanag4609Writer(str(tmp_path / "served.ts"))  # serve --ts-out
-    port = _free_port()
+    port = free_port()
     msgs = []
 
     async def main():
@@ -289,7 +283,7 @@ def _served_poses_and_fixes(log, fo, on_ready=None, **serve_kw):
     """``serve`` of ``log`` with frames ``fo`` as fast as it goes, one client taking every pose and fix."""
     import websockets
 
-    port = _free_port()
+    port = free_port()
     msgs = []
 
     async def main():
@@ -370,7 +364,7 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     from navfuse.io.logs.live import play_tlog
 
     log = nadir_flight / "flight.tlog"
-    mav_port, ws_port = _free_port(socket.SOCK_DGRAM), _free_port()
+    mav_port, ws_port = free_port(socket.SOCK_DGRAM), free_port()
     sent = []
 
     def vehicle():
@@ -432,7 +426,7 @@ def test_http_side_of_the_feed_port(nadir_flight):
 
     from test_web import _frame_outputs
 
-    port = _free_port()
+    port = free_port()
     got = {}
 
     async def main():
@@ -515,7 +509,7 @@ def test_a_late_joiner_gets_the_recent_events_and_the_latest_pose():
     confirmation among them) and where the vehicle is, before anything new."""
     import websockets
 
-    port = _free_port()
+    port = free_port()
 
     async def read_all(url):
         got = []

@@ -11,7 +11,7 @@ import socket
 import threading
 
 import pytest
-from conftest import BUNDLED_PX4LOG
+from conftest import BUNDLED_PX4LOG, free_port
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,12 +21,6 @@ from navfuse.feed.hub import Hub, SubscribeError, parse_client_message
 from navfuse.feed.server import ServeError, check_bind, serve
 
 TOKEN = "feed-token-for-tests-0123"
-
-
-def _free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ----------------------------------------------------------------------------------------------- the rules
@@ -116,7 +110,7 @@ def _get(port: int, path: str, headers: str = "") -> bytes:
 async def _open_server(port: int, **kw):
     """A feed on ``port`` whose source is a live link that stays silent: it serves until cancelled."""
     ready = asyncio.Event()
-    task = asyncio.create_task(serve(f"udpin:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}", port=port, ready=ready,
+    task = asyncio.create_task(serve(f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}", port=port, ready=ready,
                                      **kw))
     await ready.wait()
     return task
@@ -145,7 +139,7 @@ def test_who_may_connect(monkeypatch):
     import websockets
 
     monkeypatch.setattr(server, "AUTH_WAIT_S", 0.5)
-    port = _free_port()
+    port = free_port()
     url = f"ws://127.0.0.1:{port}/feed"
     out = {}
 
@@ -213,7 +207,7 @@ def test_hostile_clients_cost_the_others_nothing_and_never_reach_the_vehicle():
     from pymavlink.dialects.v20 import common as mavlink2
 
     def run(hostile: bool):
-        port, mav_port = _free_port(), _free_port(socket.SOCK_DGRAM)
+        port, mav_port = free_port(), free_port(socket.SOCK_DGRAM)
         vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         vehicle.bind(("127.0.0.1", mav_port))
         vehicle.settimeout(0.2)

@@ -11,13 +11,13 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
-import socket
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import BUNDLED_PX4LOG, free_port
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -43,12 +43,6 @@ def _browser(network_log: bool = False):
     if network_log:
         o.set_capability("goog:loggingPrefs", {"performance": "ALL"})
     return webdriver.Chrome(service=Service(CHROMEDRIVER), options=o)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _ServeThread(threading.Thread):
@@ -118,7 +112,7 @@ def test_the_page_draws_the_route_in_its_state_colours(nadir_flight, tmp_path):
     from navfuse.ar.scene import COLOURS
 
     driver = _browser()
-    port = _free_port()
+    port = free_port()
     server = _ServeThread(nadir_flight / "flight.tlog", _frame_outputs(nadir_flight), port)
     server.start()
     try:
@@ -204,7 +198,7 @@ def test_the_overlay_video_plays_in_chromium(tmp_path):
         old.write(img)
     old.release()
     (tmp_path / "index.html").write_text("<!doctype html><body></body>")
-    port = _free_port()
+    port = free_port()
     handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
     httpd = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
@@ -226,10 +220,8 @@ def test_without_frames_the_page_draws_the_track_on_a_metric_grid():
     the newest position as a white dot, grid lines; not a black canvas."""
     import cv2
 
-    from conftest import BUNDLED_PX4LOG
-
     driver = _browser()
-    port = _free_port()
+    port = free_port()
     server = _ServeThread(BUNDLED_PX4LOG, None, port)
     server.start()
     try:

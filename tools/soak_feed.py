@@ -37,6 +37,7 @@ import psutil
 
 from navfuse.feed.hub import Hub
 from navfuse.feed.server import serve
+from navfuse.io.logs.live import paced_messages
 
 WINDOW_S = 300.0
 SAMPLE_S = 10.0
@@ -59,35 +60,24 @@ def flight(path: Path, minutes: float) -> Path:
     return tlog
 
 
+def stalls(period_s: float = 120.0, hold_s: float = 5.0):
+    """``due(t_log)`` of a link that stalls ``hold_s`` every ``period_s`` of log time, then bursts: what it
+    held goes out at the stall's end."""
+    def due(t_log: float) -> float:
+        k = int(t_log // period_s)
+        start = k * period_s
+        return start + hold_s if k >= 1 and t_log < start + hold_s else t_log
+    return due
+
+
 def send_damaged(tlog: str, port: int, seed: int, seconds: float) -> None:
     """The tlog to udp 127.0.0.1:port in real time, dropped, doubled, swapped and stalled (see the module)."""
-    from pymavlink import mavutil
-
     rng = random.Random(seed)
-    src = mavutil.mavlink_connection(tlog, dialect="all", robust_parsing=True)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    t0 = w0 = None
     held = None
-    stall_until = -1.0
-    next_stall = 120.0
-    while (m := src.recv_msg()) is not None:
-        if m.get_type() == "BAD_DATA":
-            continue
-        if t0 is None:
-            t0, w0 = m._timestamp, time.monotonic()
-        t_log = m._timestamp - t0
+    for t_log, buf in paced_messages(tlog, due=stalls()):
         if t_log > seconds:
             break
-        if t_log >= next_stall:
-            stall_until, next_stall = t_log + 5.0, next_stall + 120.0
-        if t_log < stall_until:
-            continue_at = w0 + stall_until
-        else:
-            continue_at = w0 + t_log
-        delay = continue_at - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        buf = m.get_msgbuf()
         u = rng.random()
         if u < 0.01:
             continue  # dropped
@@ -100,6 +90,7 @@ def send_damaged(tlog: str, port: int, seed: int, seconds: float) -> None:
         if held is not None:
             out.sendto(held, ("127.0.0.1", port))
             held = None
+    out.close()
 
 
 async def _reader(port: int, stop_at: float, counts: dict, key: str) -> None:

@@ -336,13 +336,13 @@ class FeedSink(Sink):
             self.odometry.offer(sol)
 
     def on_events(self, events: list) -> None:
+        own = [e for e in events if e.origin == self.estimator]  # the reader's events are not the feed's
         if self.odometry is not None:
-            self.odometry.on_events([e for e in events if e.origin == self.estimator])
-        for e in events:
-            if e.origin == self.estimator:
-                self.hub.publish({"type": "event", "v": SCHEMA_VERSION, "t": e.t, "kind": e.kind,
-                                  "detail": e.detail, **dict(e.extra)}, self.t_in)
-                self.events += 1
+            self.odometry.on_events(own)
+        for e in own:
+            self.hub.publish({"type": "event", "v": SCHEMA_VERSION, "t": e.t, "kind": e.kind,
+                              "detail": e.detail, **dict(e.extra)}, self.t_in)
+        self.events += len(own)
 
 
 async def produce(records, hub: Hub, server: FeedServer, config=None, odometry=None,

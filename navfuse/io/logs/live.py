@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
-from typing import Any, Iterator, Optional
+from typing import Any, Callable, Iterator, Optional
 
 from navfuse.io.logs.base import PRESCAN_IMU_FRAMES, ReaderStats, ordered_stream
 from navfuse.io.logs.tlog import MAV_GNSS_TYPES, MAV_IMU_TYPES, MavDecoder, _dialect, choose_mav_sources
@@ -140,24 +140,36 @@ class LiveReader:
             yield from dec.records_of(*fr)
 
 
-def play_tlog(path, url: str, speed: float = 1.0) -> int:
-    """Send a tlog's messages to ``url`` (``udpout:HOST:PORT``), each at its recorded arrival time over
-    ``speed``: a recorded vehicle as a live link, for a ground station or ``serve udpin:``. Returns the count."""
+def paced_messages(path, speed: float = 1.0, due: Optional[Callable[[float], float]] = None
+                   ) -> Iterator[tuple[float, bytes]]:
+    """A tlog's messages as ``(log time since the first, raw bytes)``, each yielded when ``due(log time) /
+    speed`` seconds of wall time have passed since the first (``due``: the identity, the recorded arrival
+    times; a sender that stalls holds messages back with it). Damaged stretches are skipped."""
     from pymavlink import mavutil
 
     src = mavutil.mavlink_connection(str(path), dialect="all", robust_parsing=True)
-    out = mavutil.mavlink_connection(url, dialect="all")
     t0 = w0 = None
-    n = 0
     while (m := src.recv_msg()) is not None:
         if m.get_type() == "BAD_DATA":
             continue
         if t0 is None:
             t0, w0 = m._timestamp, time.monotonic()
-        delay = (m._timestamp - t0) / speed - (time.monotonic() - w0)
+        t_log = m._timestamp - t0
+        delay = (due(t_log) if due is not None else t_log) / speed - (time.monotonic() - w0)
         if delay > 0:
             time.sleep(delay)
-        out.write(m.get_msgbuf())
+        yield t_log, m.get_msgbuf()
+
+
+def play_tlog(path, url: str, speed: float = 1.0) -> int:
+    """Send a tlog's messages to ``url`` (``udpout:HOST:PORT``), each at its recorded arrival time over
+    ``speed``: a recorded vehicle as a live link, for a ground station or ``serve udpin:``. Returns the count."""
+    from pymavlink import mavutil
+
+    out = mavutil.mavlink_connection(url, dialect="all")
+    n = 0
+    for _, buf in paced_messages(path, speed):
+        out.write(buf)
         n += 1
     out.close()
     return n
