@@ -44,23 +44,22 @@ def test_px4log_run_directory(tmp_path):
 
 
 def test_px4log_with_the_monitor_rejects_no_position_fix(tmp_path):
-    """The monitor is on by default. On this real flight it rejects no position fix. In a turn the receiver's
-    velocity disagrees with the IMU prediction several fixes in a row (the prediction's yaw is off: no
-    magnetometer); from the third on it is fused Huber-weighted."""
+    """The monitor is on by default. On this real flight it rejects no position fix. In the fast turn at
+    619-621 s the IMU prediction drifts beyond its own covariance (the receiver's velocity NIS climbs 11, 14,
+    32, ... 71): the velocity gate's learnt scale follows it, so every receiver velocity is still fused."""
     s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"))
     c = s["estimator_counters"]
-    assert "gnss_rejected" not in c and c.get("gnss_velocity_downweighted", 0) >= 1, c
+    assert "gnss_rejected" not in c and "gnss_velocity_rejected" not in c, c
 
 
-@pytest.mark.xfail(strict=True, reason="open in issue 20: 0.58 m with the monitor against 0.46 m without (1.26x): "
-                                       "its velocity gate leaves out 4 and down-weights 4 of the 344 receiver "
-                                       "velocities in a fast turn at 619-621 s, where the receiver's velocity lags")
-def test_px4log_monitor_costs_at_most_15_percent(tmp_path):
+def test_px4log_monitor_costs_at_most_10_percent(tmp_path):
+    """Issue 20's rule for a clean log: the RMSE with the monitor at most 1.1x the one without it (it was
+    0.58 against 0.46 m when the velocity gate left out the turn's velocities)."""
     from navfuse.fusion.config import NavigatorConfig
 
     s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"))
     plain = replay(str(BUNDLED_PX4LOG), str(tmp_path / "plain"), NavigatorConfig(integrity=False))
-    assert s["vs_onboard_estimate"]["horizontal_rmse_m"] <= 1.15 * plain["vs_onboard_estimate"]["horizontal_rmse_m"]
+    assert s["vs_onboard_estimate"]["horizontal_rmse_m"] <= 1.10 * plain["vs_onboard_estimate"]["horizontal_rmse_m"]
 
 
 def test_replay_is_deterministic(tmp_path):

@@ -16,6 +16,17 @@ position. A jump is one fix, though: when the velocity disagrees
 while the positions are admitted and the monitor has nothing else against the
 GNSS (``quiet``), it is the prediction that is off (a yaw error in a turn), so
 it is fused Huber-weighted. A spoofer's velocity step is far outside that band.
+
+The gate also learns how far the prediction's covariance can be trusted: ``S``
+is scaled by ``lambda``, an exponential mean (weight ``VELOCITY_NIS_MEMORY``)
+of ``NIS / dof`` over the velocities it admitted, bounded to ``[1,
+VELOCITY_SCALE_MAX]``. Where the prediction is as good as its covariance says,
+``lambda`` stays 1 and the gate is the chi-square one; in a manoeuvre the
+inertial prediction drifts beyond its covariance over several fixes (NIS 11,
+14, 32, ... on the real px4log's turn), ``lambda`` follows, and the receiver
+keeps correcting it instead of being left out; a single jump after a quiet
+stretch still meets ``lambda`` near 1. Only the test is scaled: an admitted
+velocity is fused at its own sigma (the prediction is what is off).
 """
 from __future__ import annotations
 
@@ -30,6 +41,8 @@ from navfuse.types import GnssFix
 VELOCITY_ALPHA = 1e-4  # the gate: chi-square(dof) at this false-alarm probability
 VELOCITY_RUN = 3  # this many disagreeing velocities in a row: the prediction is off, not the receiver
 VELOCITY_SOFT_BAND = 4.0  # ... if they are within this many times the gate
+VELOCITY_NIS_MEMORY = 0.3  # weight of the newest admitted velocity in the running NIS / dof
+VELOCITY_SCALE_MAX = 4.0  # the gate's covariance scale lambda at most
 
 
 def velocity_enu(g: GnssFix) -> Optional[np.ndarray]:
@@ -53,10 +66,16 @@ class VelocityGate:
 
     def __init__(self):
         self.bad_run = 0  # receiver velocities in a row that disagreed with the prediction
+        self.nis_per_dof = 1.0  # running mean over the admitted velocities
+        self.scale = 1.0  # lambda: the gate's covariance scale
 
     def reset(self) -> None:
         """A fix left out altogether: "in a row" counts admitted fixes."""
         self.bad_run = 0
+
+    def _learn(self, x: float, n: int) -> None:
+        self.nis_per_dof += VELOCITY_NIS_MEMORY * (x / n - self.nis_per_dof)
+        self.scale = min(max(self.nis_per_dof, 1.0), VELOCITY_SCALE_MAX)
 
     def weigh(self, v_gnss: np.ndarray, v_pred: np.ndarray, P_v: np.ndarray, sigma_mps: float,
               quiet: bool) -> tuple[Optional[float], float, int]:
@@ -69,8 +88,11 @@ class VelocityGate:
         x = nis(d, S)
         if not math.isfinite(x):
             return 1.0, math.nan, n
-        gate = chi2_threshold(n, VELOCITY_ALPHA)
+        gate = chi2_threshold(n, VELOCITY_ALPHA) * self.scale
         ok = x <= gate
         self.bad_run = 0 if ok else self.bad_run + 1
         run = self.bad_run >= VELOCITY_RUN and x <= VELOCITY_SOFT_BAND * gate and quiet
-        return (1.0 if ok else math.sqrt(x / gate) if run else None), x, n
+        weight = 1.0 if ok else math.sqrt(x / gate) if run else None
+        if weight is not None:
+            self._learn(x, n)
+        return weight, x, n
