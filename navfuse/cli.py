@@ -10,7 +10,7 @@ import importlib.metadata
 import sys
 from typing import Optional
 
-from navfuse.apps import demo, inspect, overlay, replay, report, serve, simulate
+from navfuse.apps import campaign, demo, inspect, overlay, replay, report, serve, simulate
 from navfuse.bench import command as bench
 from navfuse.config import ConfigError
 from navfuse.console import OneLineParser, UsageError
@@ -18,7 +18,7 @@ from navfuse.extras import ExtraMissing
 from navfuse.io.datasets import DatasetError
 from navfuse.io.logs import LogError
 
-COMMANDS = (inspect, replay, report, serve, overlay, bench, simulate, demo)
+COMMANDS = (inspect, replay, report, serve, overlay, bench, simulate, demo, campaign)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -13,7 +13,8 @@ from __future__ import annotations
 import importlib
 import importlib.util
 
-INSTALL = {"open3d": "pip install 'navfuse[vision]'"}
+INSTALL = {"open3d": "pip install 'navfuse[vision]'", "ray": "pip install 'navfuse[campaign]'",
+           "pyarrow": "pip install 'navfuse[campaign]'", "duckdb": "pip install 'navfuse[campaign]'"}
 
 
 class ExtraMissing(RuntimeError):

@@ -37,5 +37,5 @@ if [ ! -x "$venv/bin/python" ]; then
   echo "setup: creating $venv"
   "$py" -m venv "$venv"
 fi
-"$venv/bin/python" -m pip install -q --disable-pip-version-check -e ".[dev,vision]"
+"$venv/bin/python" -m pip install -q --disable-pip-version-check -e ".[dev,vision,campaign]"
 echo "setup: ready ($("$venv/bin/python" --version), $venv)"

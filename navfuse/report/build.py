@@ -83,6 +83,15 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     return row, ia.ErrorSeries(run.online.name, t, e_enu, e_h, sigma3, nees, 3 if vertical_valid else 2)
 
 
+def run_figures(run_dir) -> dict:
+    """The report's figures of one run against its log's reference, without a page (a campaign's row)."""
+    run = load_run(run_dir)
+    refs = log_references(run)
+    row, _ = _run_row(run, refs.position, refs.label)
+    row["reference"] = refs.label
+    return row
+
+
 def _attitude_errors(run: Run, rpy_ref: Optional[tuple]) -> Optional[tuple]:
     """``(name, t, (N, 3) roll/pitch/yaw error deg)`` of the run's online output against the log's attitude."""
     tr = run.online

@@ -1,0 +1,70 @@
+"""``navfuse campaign SPEC --out DIR``: many replays (logs x attacks x settings x repeats) on Ray."""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from navfuse.apps.replay import replay
+from navfuse.campaign.run import failed_row, row_of, run_campaign
+from navfuse.campaign.spec import CampaignError, RunSpec, load_campaign
+from navfuse.console import UsageError, examples, interactive, number
+from navfuse.extras import require
+from navfuse.report.build import run_figures
+
+
+def run_one(spec: RunSpec, runs_dir: str) -> dict:
+    """One campaign run (a Ray task): replay ``spec`` into ``runs_dir/KEY``, score it against the log's
+    reference; never raises (a failure is a row saying why, and its directory is removed)."""
+    t0 = time.perf_counter()
+    out = Path(runs_dir) / spec.key[:16]
+    try:
+        summary = replay(spec.input, str(out), spec.run_config())
+        return row_of(spec, summary, run_figures(out), str(out), time.perf_counter() - t0)
+    except Exception as e:  # every failure of one run is that run's row, never the campaign's end
+        shutil.rmtree(out, ignore_errors=True)
+        return failed_row(spec, f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}", time.perf_counter() - t0)
+
+
+def command(args) -> int:
+    try:
+        campaign = load_campaign(args.spec)
+    except CampaignError as e:
+        raise UsageError(str(e)) from None
+    require("ray", "navfuse campaign")
+    require("pyarrow", "navfuse campaign")
+    bar = None
+    if interactive():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(campaign.runs), desc="campaign", unit="run")
+
+    def progress(done: int, failed: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(1)
+            bar.set_postfix_str(f"{failed} failed")
+
+    print(f"{campaign.name}: {len(campaign.runs)} runs ({args.spec})", file=sys.stderr)
+    result = run_campaign(campaign, args.out, run_one, args.address, args.workers, args.resume, progress)
+    if bar is not None:
+        bar.close()
+    print(json.dumps(result))
+    return 0
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("campaign", help="many replays (logs x attacks x settings x repeats) as Ray tasks",
+                        **examples("navfuse campaign campaigns/quick.toml --out out/quick",
+                                   "navfuse campaign campaigns/integrity.toml --out out/integrity --resume",
+                                   "navfuse campaign campaigns/integrity.toml --out /shared/out --address auto"))
+    sp.add_argument("spec", help="the campaign's TOML (navfuse/campaign/spec.py shows its tables)")
+    sp.add_argument("--out", required=True, help="results.parquet, results.jsonl and the kept run directories")
+    sp.add_argument("--address", help="a Ray cluster: auto (this machine's) or ray://HOST:PORT (default: a local "
+                                      "Ray of --workers CPUs)")
+    sp.add_argument("--workers", type=number(int, 1), default=2, help="CPUs of the local Ray (default 2)")
+    sp.add_argument("--resume", action="store_true", help="skip the runs already in --out's results")
+    sp.set_defaults(func=command)

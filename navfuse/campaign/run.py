@@ -1,0 +1,128 @@
+"""A campaign's runs as Ray tasks: one run = one RunSpec in, one run directory and one results row out.
+
+The task itself (replay, then score) is the caller's (``navfuse.apps.campaign.run_one``: the apps compose
+the pipeline; this room only schedules, records and prunes).
+
+Ray is the engine (the ``campaign`` extra): local by default (``ray.init`` with
+``--workers`` CPUs), a cluster by ``--address`` (``auto`` or
+``ray://HOST:PORT``). Each run is a task of one CPU with ``max_retries``
+for a lost worker (a killed process, a lost node); a run that raises is not
+retried (a replay is deterministic: it would fail again) but recorded as a
+failed row with its error, and the others go on. Rows are appended to
+``results.jsonl`` as they come (so an interrupted campaign loses no finished
+run, and ``--resume`` skips every key already there); ``results.parquet`` is
+written from them at the end (:mod:`navfuse.campaign.results`).
+
+Run directories go under ``DIR/runs/KEY``; at the end only the worst
+``keep_runs`` by error and the failures are kept (disk stays bounded), the
+others' rows keep their figures with ``run_dir`` empty.
+"""
+from __future__ import annotations
+
+import json
+import resource
+import shutil
+import sys
+from pathlib import Path
+from typing import Callable, Optional
+
+from navfuse.campaign.results import append_row, read_rows, write_parquet
+from navfuse.campaign.spec import Campaign, RunSpec
+
+MAX_RETRIES = 2  # a lost worker's task runs again this many times
+
+
+def _rss_mb() -> float:
+    """Peak RSS of this process (a Ray worker runs one task at a time, so it is the run's)."""
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0, 1)
+
+
+def row_of(spec: RunSpec, summary: dict, figures: dict, run_dir: str, wall_s: float) -> dict:
+    """The results row: the run's identity, its figures flattened (first attack window's integrity)."""
+    windows = (figures.get("integrity") or {}).get("windows") or [{}]
+    w = windows[0]
+    integ = summary.get("integrity") or {}
+    fixes = integ.get("fixes") or 0
+    return {
+        "key": spec.key, "input": Path(spec.input).name, "scenario": spec.scenario, "family": spec.family,
+        "settings": spec.settings, "seed": spec.seed, "status": "ok", "error": None, "run_dir": run_dir,
+        "wall_s": round(wall_s, 3), "rss_mb": _rss_mb(), "duration_s": summary.get("duration_s"),
+        "h_rmse_m": figures.get("h_rmse"), "h_max_m": figures.get("h_max"), "cep95_m": figures.get("cep95"),
+        "nees99_coverage": figures.get("nees99"), "max_error_in_attack_m": figures.get("max_in_attack"),
+        "suspected_after_s": w.get("suspected_after_s"), "confirmed_after_s": w.get("confirmed_after_s"),
+        "recovered_after_end_s": w.get("recovered_after_end_s"),
+        "false_alarms": (figures.get("integrity") or {}).get("false_alarms"),
+        "gnss_rejected_fraction": (integ.get("rejected", 0) / fixes) if fixes else None,
+        "reference": figures.get("reference"),
+    }
+
+
+def failed_row(spec: RunSpec, error: str, wall_s: float = 0.0) -> dict:
+    return {"key": spec.key, "input": Path(spec.input).name, "scenario": spec.scenario, "family": spec.family,
+            "settings": spec.settings, "seed": spec.seed, "status": "failed", "error": error[-2000:],
+            "run_dir": None, "wall_s": round(wall_s, 3), "rss_mb": _rss_mb()}
+
+
+def prune(rows: list[dict], keep: int) -> list[dict]:
+    """Keep the run directories of the failures and the ``keep`` worst runs (by the error in the attack
+    window, else the largest error); remove the others' and clear their ``run_dir``."""
+    ok = [r for r in rows if r["status"] == "ok" and r.get("run_dir")]
+    score = lambda r: r.get("max_error_in_attack_m") or r.get("h_max_m") or 0.0  # noqa: E731
+    worst = {r["key"] for r in sorted(ok, key=score, reverse=True)[:keep]}
+    for r in ok:
+        if r["key"] not in worst:
+            shutil.rmtree(r["run_dir"], ignore_errors=True)
+            r["run_dir"] = None
+    return rows
+
+
+def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], dict], address: Optional[str] = None,
+                 workers: int = 2, resume: bool = False,
+                 progress: Optional[Callable[[int, int, int], None]] = None) -> dict:
+    """Every run of ``campaign`` not yet in ``out_dir``'s results (all of them without ``resume``), on Ray;
+    ``task_fn(spec, runs_dir) -> row`` is one run (it must not raise: a failure is a :func:`failed_row`).
+
+    ``progress(done, failed, total)`` after each run. Returns ``{"runs", "ran", "skipped", "failed",
+    "results"}``."""
+    import ray  # the campaign extra (pip install 'navfuse[campaign]')
+
+    out = Path(out_dir)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    jsonl = out / "results.jsonl"
+    if not resume and jsonl.exists():
+        jsonl.unlink()
+    have = {r["key"] for r in read_rows(jsonl) if r["status"] == "ok"} if resume else set()
+    todo = [s for s in campaign.runs if s.key not in have]
+    (out / "campaign.json").write_text(json.dumps({"name": campaign.name, "spec": str(campaign.path),
+                                                   "runs": len(campaign.runs)}, indent=1) + "\n")
+    if address:
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    else:
+        ray.init(num_cpus=workers, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(task_fn)
+    pending = {task.remote(s, str(out / "runs")): s for s in todo}
+    done = failed = 0
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            spec = pending.pop(ready[0])
+            try:
+                row = ray.get(ready[0])
+            except Exception as e:  # the task's worker was lost more than MAX_RETRIES times
+                row = failed_row(spec, f"{type(e).__name__}: {e}")
+            append_row(jsonl, row)
+            done += 1
+            failed += row["status"] != "ok"
+            if progress is not None:
+                progress(done, failed, len(todo))
+    finally:
+        if not address:
+            ray.shutdown()
+    rows = {r["key"]: r for r in read_rows(jsonl)}  # the last row of a key wins (a resumed failure)
+    ordered = [rows[s.key] for s in campaign.runs if s.key in rows]
+    prune(ordered, campaign.keep_runs)
+    write_parquet(out / "results.parquet", ordered)
+    jsonl.write_text("".join(json.dumps(r) + "\n" for r in ordered))
+    return {"runs": len(campaign.runs), "ran": len(todo), "skipped": len(campaign.runs) - len(todo),
+            "failed": sum(r["status"] != "ok" for r in ordered), "results": str(out / "results.parquet")}

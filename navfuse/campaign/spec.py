@@ -1,0 +1,218 @@
+"""A campaign's specification (TOML) and its expansion into runs: inputs x scenarios x settings x repeats.
+
+```toml
+name = "quick"
+seed = 0                        # the random draws' seed
+repeats = 1                     # each combination this many times (seed, seed + 1, ...)
+
+[inputs]
+logs = ["../logs/*.px4log"]     # globs, relative to this file
+
+[scenarios]
+spoof = ["clean", "step:start=20,dur=20,north=50", "ramp:start=20,dur=30,rate={rate}"]
+grid = { rate = [0.5, 1, 2] }  # every {name} of a spec, each value in turn
+
+[[scenarios.random]]            # seeded draws: n specs, each {name} uniform in [lo, hi]
+n = 4
+spoof = "ramp:start={start},dur=30,rate={rate}"
+start = [10, 30]
+rate = [0.2, 3]
+
+[[settings]]                    # RunConfig overrides (the replay --config table), one run each
+name = "monitor"
+[[settings]]
+name = "no-monitor"
+config = { navigator = { integrity = false } }
+```
+
+A run is :class:`RunSpec`: one input, one scenario (``clean`` or one spoof
+spec), one named settings table and a seed; its ``key`` is the SHA-256 of
+all of it as canonical JSON (with the input file's size and modification
+time, so an edited log is a new run), which ``--resume`` matches against the
+results. Every spoof spec and settings table is checked (the grammar of
+:mod:`navfuse.gnss.attacks`, the schema of :class:`~navfuse.pipeline.config.RunConfig`)
+before any run starts: a mistake is one :class:`CampaignError` naming the
+spec file and the key.
+"""
+from __future__ import annotations
+
+import glob
+import hashlib
+import itertools
+import json
+import random
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from navfuse.config import ConfigError, from_dict, read_file
+from navfuse.gnss.attacks import SpecError, parse_spec
+from navfuse.pipeline.config import RunConfig
+
+CLEAN = "clean"
+_FIELD = re.compile(r"\{([a-z_][a-z0-9_]*)\}")
+KNOWN_KEYS = {"name", "seed", "repeats", "inputs", "scenarios", "settings", "keep_runs"}
+
+
+class CampaignError(ValueError):
+    """A campaign specification that cannot be run; the text names the file and the key."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign."""
+
+    input: str  # a log's path
+    scenario: str  # "clean" or a spoof spec
+    settings: str  # the settings table's name
+    config: dict = field(default_factory=dict)  # its RunConfig overrides
+    seed: int = 0
+    input_stamp: str = ""  # size and mtime of the input: an edited log is another run
+
+    @property
+    def key(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+    @property
+    def family(self) -> str:
+        """The scenario's kind (``clean``, ``ramp``, ...): the campaign report's grouping."""
+        return self.scenario.split(":", 1)[0]
+
+    def run_config(self) -> RunConfig:
+        cfg = from_dict(RunConfig, self.config, "settings")
+        cfg.spoof = () if self.scenario == CLEAN else (self.scenario,)
+        return cfg
+
+
+@dataclass
+class Campaign:
+    name: str
+    path: Path
+    runs: list
+    keep_runs: int = 10  # run directories kept: the worst N by error, and every failure
+
+
+def _fill(template: str, values: dict) -> str:
+    return _FIELD.sub(lambda m: f"{values[m.group(1)]:g}" if isinstance(values[m.group(1)], float)
+                      else str(values[m.group(1)]), template)
+
+
+def expand_grid(spec: str, grid: dict) -> list[str]:
+    """Every filling of ``spec``'s ``{name}`` fields from ``grid`` (name -> list of values); ``spec`` itself
+    when it has none."""
+    names = sorted(set(_FIELD.findall(spec)))
+    missing = [n for n in names if n not in grid]
+    if missing:
+        raise CampaignError(f"scenario {spec!r}: no grid values for {', '.join(missing)}")
+    return [_fill(spec, dict(zip(names, combo))) for combo in itertools.product(*(grid[n] for n in names))]
+
+
+def random_draws(table: dict, rng: random.Random, where: str) -> list[str]:
+    """``n`` specs from ``table["spoof"]``, each field uniform in its ``[lo, hi]`` (rounded to 0.01)."""
+    try:
+        n, template = int(table["n"]), str(table["spoof"])
+    except (KeyError, TypeError, ValueError):
+        raise CampaignError(f"{where}: expected n (a count) and spoof (a spec with {{fields}})") from None
+    names = sorted(set(_FIELD.findall(template)))
+    out = []
+    for _ in range(n):
+        values = {}
+        for name in names:
+            lohi = table.get(name)
+            if not (isinstance(lohi, list) and len(lohi) == 2 and all(isinstance(x, (int, float)) for x in lohi)
+                    and lohi[0] <= lohi[1]):
+                raise CampaignError(f"{where}.{name}: expected [lo, hi]")
+            values[name] = round(rng.uniform(float(lohi[0]), float(lohi[1])), 2)
+        out.append(_fill(template, values))
+    return out
+
+
+def _inputs(data: dict, base: Path, where: str) -> list[Path]:
+    logs = data.get("logs", [])
+    if not isinstance(logs, list) or not all(isinstance(x, str) for x in logs):
+        raise CampaignError(f"{where}.logs: expected a list of globs")
+    unknown = set(data) - {"logs"}
+    if unknown:
+        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (the inputs so far are logs)")
+    found: list[Path] = []
+    for pattern in logs:
+        hits = sorted(glob.glob(str(base / pattern)))
+        if not hits:
+            raise CampaignError(f"{where}.logs: {pattern!r} matches no file (relative to {base})")
+        found += [Path(h) for h in hits if Path(h).is_file()]
+    if not found:
+        raise CampaignError(f"{where}: no input")
+    return list(dict.fromkeys(found))
+
+
+def _scenarios(data: dict, rng: random.Random, where: str) -> list[str]:
+    specs = data.get("spoof", [CLEAN])
+    if not isinstance(specs, list) or not all(isinstance(x, str) for x in specs):
+        raise CampaignError(f"{where}.spoof: expected a list of spoof specs (or \"clean\")")
+    grid = data.get("grid", {})
+    if not isinstance(grid, dict) or not all(isinstance(v, list) and v for v in grid.values()):
+        raise CampaignError(f"{where}.grid: expected name = [values]")
+    out = [s for spec in specs for s in expand_grid(spec, grid)]
+    for k, table in enumerate(data.get("random", [])):
+        out += random_draws(table, rng, f"{where}.random[{k}]")
+    for s in out:
+        if s != CLEAN:
+            try:
+                parse_spec(s)
+            except SpecError as e:
+                raise CampaignError(f"{where}: {e}") from None
+    return list(dict.fromkeys(out))
+
+
+def _settings(data, where: str) -> list[tuple[str, dict]]:
+    tables = data if data is not None else [{"name": "default"}]
+    if not isinstance(tables, list) or not tables:
+        raise CampaignError(f"{where}: expected [[settings]] tables")
+    out = []
+    for k, t in enumerate(tables):
+        if not isinstance(t, dict) or not isinstance(t.get("name"), str):
+            raise CampaignError(f"{where}[{k}]: expected a table with a name")
+        cfg = t.get("config", {})
+        try:
+            from_dict(RunConfig, cfg, f"{where}[{k}].config")
+        except ConfigError as e:
+            raise CampaignError(str(e)) from None
+        out.append((t["name"], cfg))
+    names = [n for n, _ in out]
+    if len(set(names)) != len(names):
+        raise CampaignError(f"{where}: two settings tables share a name")
+    return out
+
+
+def _stamp(p: Path) -> str:
+    st = p.stat()
+    return f"{st.st_size}:{int(st.st_mtime)}"
+
+
+def load_campaign(path) -> Campaign:
+    """The campaign in the TOML file ``path``, expanded into its runs; CampaignError naming file and key."""
+    p = Path(path)
+    try:
+        data = read_file(p)
+    except ConfigError as e:
+        raise CampaignError(str(e)) from None
+    unknown = set(data) - KNOWN_KEYS
+    if unknown:
+        raise CampaignError(f"{p}: unknown keys {sorted(unknown)} (expected {', '.join(sorted(KNOWN_KEYS))})")
+    try:
+        seed, repeats = int(data.get("seed", 0)), int(data.get("repeats", 1))
+        keep = int(data.get("keep_runs", 10))
+    except (TypeError, ValueError):
+        raise CampaignError(f"{p}: seed, repeats and keep_runs are integers") from None
+    if repeats < 1 or keep < 0:
+        raise CampaignError(f"{p}: repeats >= 1 and keep_runs >= 0")
+    rng = random.Random(seed)
+    try:
+        inputs = _inputs(data.get("inputs", {}), p.parent, f"{p}: inputs")
+        scenarios = _scenarios(data.get("scenarios", {}), rng, f"{p}: scenarios")
+        settings = _settings(data.get("settings"), f"{p}: settings")
+    except CampaignError:
+        raise
+    runs = [RunSpec(str(i.resolve()), sc, name, cfg, seed + r, _stamp(i))
+            for i in inputs for sc in scenarios for name, cfg in settings for r in range(repeats)]
+    return Campaign(str(data.get("name", p.stem)), p, runs, keep)
