@@ -33,7 +33,7 @@ MAX_RETRIES = 2  # a lost worker's task runs again this many times
 
 
 def _rss_mb() -> float:
-    """Peak RSS of this process (a Ray worker runs one task at a time, so it is the run's)."""
+    """Peak RSS of this process: a run's own, each task having a fresh worker (``max_calls=1``)."""
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return round(kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0, 1)
 
@@ -100,7 +100,8 @@ def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], 
         ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     else:
         ray.init(num_cpus=workers, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False)
-    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(task_fn)
+    # max_calls=1: a fresh worker process a run, so each row's peak RSS is its own run's
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, max_calls=1)(task_fn)
     pending = {task.remote(s, str(out / "runs")): s for s in todo}
     done = failed = 0
     try:

@@ -43,7 +43,7 @@ class GnssAdmission:
         flagged = g.spoofing_state == FLAG_DETECTED or g.jamming_state == FLAG_DETECTED
         decision = self.monitor.check(g.t, (p_enu - sol.p_enu)[:2], sol.covariance[3:5, 3:5], sigma_h_m,
                                       spoof_flag=flagged, p_pred_en=sol.p_enu[:2], quality=(g.h_acc_m, g.n_sats),
-                                      P_vel_en=sol.covariance[6:8, 6:8])
+                                      P_vel_en=sol.covariance[6:8, 6:8] * self.gate.scale)
         self._innovations((g.t, "gnss", decision.nis, 2, bool(decision.use)))
         if not decision.use:
             self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1
