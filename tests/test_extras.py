@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import BUNDLED_PX4LOG, SHARED_DATA
+from conftest import BUNDLED_PX4LOG
 
 from navfuse.extras import ExtraMissing, have, missing_reason, require
 
@@ -35,8 +35,7 @@ def test_the_missing_extra_is_named_with_its_install_line(monkeypatch):
 
 
 def test_replay_report_exports_and_the_ekf_work_without_open3d(tmp_path):
-    log = SHARED_DATA / "logs" / "arducopter_sitl_autotest.tlog"
-    log = log if log.is_file() else BUNDLED_PX4LOG  # the SITL log when ../shared is here
+    log = BUNDLED_PX4LOG  # tools/venv_sizes.py does the same with the SITL tlog in a fresh venv
     for est in ("navfuse", "ekf"):
         r = navfuse_without_open3d("replay", log, "--out", tmp_path / est, "--estimator", est)
         assert r.returncode == 0, r.stderr

@@ -43,21 +43,17 @@ def test_px4log_run_directory(tmp_path):
     assert 0.05 < np.median(nis) < 5.0
 
 
-def test_px4log_with_the_monitor_rejects_no_position_fix(tmp_path):
+def test_px4log_with_the_monitor_rejects_nothing_and_costs_at_most_10_percent(tmp_path):
     """The monitor is on by default. On this real flight it rejects no position fix. In the fast turn at
     619-621 s the IMU prediction drifts beyond its own covariance (the receiver's velocity NIS climbs 11, 14,
-    32, ... 71): the velocity gate's learnt scale follows it, so every receiver velocity is still fused."""
-    s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"))
-    c = s["estimator_counters"]
-    assert "gnss_rejected" not in c and "gnss_velocity_rejected" not in c, c
-
-
-def test_px4log_monitor_costs_at_most_10_percent(tmp_path):
-    """Issue 20's rule for a clean log: the RMSE with the monitor at most 1.1x the one without it (it was
-    0.58 against 0.46 m when the velocity gate left out the turn's velocities)."""
+    32, ... 71): the velocity gate's learnt scale follows it, so every receiver velocity is still fused, and
+    issue 20's rule for a clean log holds: the RMSE with the monitor at most 1.1x the one without it (it was
+    0.58 against 0.46 m when the gate left the turn's velocities out)."""
     from navfuse.fusion.config import NavigatorConfig
 
     s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"))
+    c = s["estimator_counters"]
+    assert "gnss_rejected" not in c and "gnss_velocity_rejected" not in c, c
     plain = replay(str(BUNDLED_PX4LOG), str(tmp_path / "plain"), NavigatorConfig(integrity=False))
     assert s["vs_onboard_estimate"]["horizontal_rmse_m"] <= 1.10 * plain["vs_onboard_estimate"]["horizontal_rmse_m"]
 
