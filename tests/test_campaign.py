@@ -86,7 +86,14 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     c = load_campaign(spec)
     out = tmp_path / "out"
     seen = []
-    r = run_campaign(c, out, run_one, workers=2, progress=lambda d, f, t: seen.append((d, f, t)))
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local Ray for both campaigns
+    try:
+        r = run_campaign(c, out, run_one, workers=2, progress=lambda d, f, t: seen.append((d, f, t)))
+        r2 = run_campaign(c, out, run_one, workers=2, resume=True)
+    finally:
+        ray.shutdown()
     assert r == {"runs": 4, "ran": 4, "skipped": 0, "failed": 2, "results": str(out / "results.parquet")}
     assert seen[-1] == (4, 2, 4)
     rows = pq.read_table(out / "results.parquet").to_pylist()
@@ -100,8 +107,8 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     assert "damaged.tlog" in by[("damaged.tlog", "clean")]["error"]
     kept = [row for row in rows if row["run_dir"]]
     assert len(kept) == 1 and kept[0]["key"] == step["key"]  # keep_runs = 1: the worst
+    # (the resume ran in the same Ray session, before these checks: it re-ran only the failures)
 
-    r2 = run_campaign(c, out, run_one, workers=2, resume=True)
     assert r2["ran"] == 2 and r2["skipped"] == 2 and r2["failed"] == 2  # the failures again, nothing else
     assert len(pq.read_table(out / "results.parquet")) == 4
 

@@ -96,10 +96,11 @@ def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], 
     todo = [s for s in campaign.runs if s.key not in have]
     (out / "campaign.json").write_text(json.dumps({"name": campaign.name, "spec": str(campaign.path),
                                                    "runs": len(campaign.runs)}, indent=1) + "\n")
-    if address:
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    else:
-        ray.init(num_cpus=workers, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False)
+    ours = not ray.is_initialized()  # a caller's own Ray (a notebook, a test) is used as it is, and left up
+    if ours and address:
+        ray.init(address=address, log_to_driver=False)
+    elif ours:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     # max_calls=1: a fresh worker process a run, so each row's peak RSS is its own run's
     task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, max_calls=1)(task_fn)
     pending = {task.remote(s, str(out / "runs")): s for s in todo}
@@ -118,7 +119,7 @@ def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], 
             if progress is not None:
                 progress(done, failed, len(todo))
     finally:
-        if not address:
+        if ours:
             ray.shutdown()
     rows = {r["key"]: r for r in read_rows(jsonl)}  # the last row of a key wins (a resumed failure)
     ordered = [rows[s.key] for s in campaign.runs if s.key in rows]
