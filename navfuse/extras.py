@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 
 INSTALL = {"open3d": "pip install 'navfuse[vision]'", "ray": "pip install 'navfuse[campaign]'",
            "pyarrow": "pip install 'navfuse[campaign]'", "duckdb": "pip install 'navfuse[campaign]'"}
@@ -24,8 +25,6 @@ class ExtraMissing(RuntimeError):
 def have(module: str) -> bool:
     """Whether ``module`` can be imported (without importing it). False also when it is blocked (None in
     ``sys.modules``)."""
-    import sys
-
     if module in sys.modules:
         return sys.modules[module] is not None
     try:

@@ -45,6 +45,8 @@ def test_a_prediction_drifting_over_several_fixes_is_followed_a_lone_jump_is_not
 @given(st.lists(st.floats(0.0, 1e4), min_size=1, max_size=60))
 def test_the_scale_stays_within_its_bounds(nis_values):
     g = VelocityGate()
+    scales = []
     for x in nis_values:
         g.weigh(_offset_for_nis(x), np.zeros(3), P_V, SIGMA, quiet=bool(int(x) % 2))
-        assert 1.0 <= g.scale <= VELOCITY_SCALE_MAX
+        scales.append(g.scale)
+    assert len(scales) == len(nis_values) and min(scales) >= 1.0 and max(scales) <= VELOCITY_SCALE_MAX

@@ -108,11 +108,20 @@ class Stanag4609Writer:
 
     def __init__(self, target: str, rate_hz: Optional[float] = None, min_rate_hz: float = 10.0,
                  max_fill_s: float = 10.0, crf: int = 23):
+        # Imported here, once: the stanag4609 package takes a second to import, which every command would pay
         import av
+        from stanag4609.st0604 import encode_avc_timestamp_sei, encode_time_status
         from stanag4609.transport.metadata import synchronous_klv_stream
+        from stanag4609.transport.processor import TimedKLVPacket
+        from stanag4609.transport.psi import KLVCarriage
         from stanag4609.transport.transformer import LiveTransportTransformer
 
         self._av = av
+        self._sei_of = encode_avc_timestamp_sei
+        self._time_status = encode_time_status(locked=False)  # the log's clock, not a UTC reference
+        self._klv_event = lambda packet, program, pts: TimedKLVPacket.from_bytes(
+            packet, program_number=program, pid=KLV_PID, carriage=KLVCarriage.SYNCHRONOUS, pts=pts,
+            metadata_service_id=0, random_access=True)
         base = rate_hz if rate_hz and rate_hz > 0 else min_rate_hz
         self.rate_hz = base * max(1, math.ceil(min_rate_hz / base - 1e-9))
         self.max_fill_s = max_fill_s
@@ -176,12 +185,10 @@ class Stanag4609Writer:
         return START_PTS + int(round(tick * PTS_HZ / self.rate_hz))
 
     def _encode(self, yuv: np.ndarray, time_us: int, tick: int, klv: Optional[bytes]) -> None:
-        from stanag4609.st0604 import encode_avc_timestamp_sei, encode_time_status
-
-        frame = self._av.VideoFrame.from_ndarray(yuv, format="yuv420p")
-        frame.pts, frame.time_base = self._pts(tick), Fraction(1, PTS_HZ)
-        sei = encode_avc_timestamp_sei(time_us, time_status=encode_time_status(locked=False))
         pts = self._pts(tick)
+        frame = self._av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+        frame.pts, frame.time_base = pts, Fraction(1, PTS_HZ)
+        sei = self._sei_of(time_us, time_status=self._time_status)
         if klv is None and self._klv is not None and pts - self._klv[1] >= PTS_HZ // 2:
             klv = self._klv[0]  # ST 1402: metadata PTS at most 0.7 s apart
         for packet in self._stream.encode(frame):
@@ -201,18 +208,13 @@ class Stanag4609Writer:
 
     def _pump(self, klv: Optional[bytes], pts: Optional[int]) -> None:
         """The muxer's new bytes through the transformer, the frame's KLV ahead of its video."""
-        from stanag4609.transport.processor import TimedKLVPacket
-        from stanag4609.transport.psi import KLVCarriage
-
         data, out = self._tap.take(), []
         k = 0
         while self._transformer.program is None and k < len(data):  # the first PAT/PMT, before any video
             out.append(self._transformer.feed(data[k:k + TS_PACKET]).transport)
             k += TS_PACKET
         if klv is not None and self._transformer.program is not None:
-            event = TimedKLVPacket.from_bytes(klv, program_number=self._transformer.program.program_number,
-                                              pid=KLV_PID, carriage=KLVCarriage.SYNCHRONOUS, pts=pts,
-                                              metadata_service_id=0, random_access=True)
+            event = self._klv_event(klv, self._transformer.program.program_number, pts)
             out.append(self._transformer.emit_metadata(event).transport)
             self.klv_packets += 1
         if k < len(data):

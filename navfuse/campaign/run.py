@@ -45,8 +45,7 @@ def row_of(spec: RunSpec, summary: dict, figures: dict, run_dir: str, wall_s: fl
     integ = summary.get("integrity") or {}
     fixes = integ.get("fixes") or 0
     return {
-        "key": spec.key, "input": Path(spec.input).name, "scenario": spec.scenario, "family": spec.family,
-        "settings": spec.settings, "seed": spec.seed, "status": "ok", "error": None, "run_dir": run_dir,
+        **_identity(spec), "status": "ok", "error": None, "run_dir": run_dir,
         "wall_s": round(wall_s, 3), "rss_mb": _rss_mb(), "duration_s": summary.get("duration_s"),
         "h_rmse_m": figures.get("h_rmse"), "h_max_m": figures.get("h_max"), "cep95_m": figures.get("cep95"),
         "nees99_coverage": figures.get("nees99"), "max_error_in_attack_m": figures.get("max_in_attack"),
@@ -59,9 +58,14 @@ def row_of(spec: RunSpec, summary: dict, figures: dict, run_dir: str, wall_s: fl
 
 
 def failed_row(spec: RunSpec, error: str, wall_s: float = 0.0) -> dict:
+    return {**_identity(spec), "status": "failed", "error": error[-2000:], "run_dir": None,
+            "wall_s": round(wall_s, 3), "rss_mb": _rss_mb()}
+
+
+def _identity(spec: RunSpec) -> dict:
+    """The columns that name a run, in every row, failed or not."""
     return {"key": spec.key, "input": Path(spec.input).name, "scenario": spec.scenario, "family": spec.family,
-            "settings": spec.settings, "seed": spec.seed, "status": "failed", "error": error[-2000:],
-            "run_dir": None, "wall_s": round(wall_s, 3), "rss_mb": _rss_mb()}
+            "settings": spec.settings, "seed": spec.seed}
 
 
 def prune(rows: list[dict], keep: int) -> list[dict]:

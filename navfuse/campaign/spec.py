@@ -207,12 +207,9 @@ def load_campaign(path) -> Campaign:
     if repeats < 1 or keep < 0:
         raise CampaignError(f"{p}: repeats >= 1 and keep_runs >= 0")
     rng = random.Random(seed)
-    try:
-        inputs = _inputs(data.get("inputs", {}), p.parent, f"{p}: inputs")
-        scenarios = _scenarios(data.get("scenarios", {}), rng, f"{p}: scenarios")
-        settings = _settings(data.get("settings"), f"{p}: settings")
-    except CampaignError:
-        raise
+    inputs = _inputs(data.get("inputs", {}), p.parent, f"{p}: inputs")
+    scenarios = _scenarios(data.get("scenarios", {}), rng, f"{p}: scenarios")
+    settings = _settings(data.get("settings"), f"{p}: settings")
     runs = [RunSpec(str(i.resolve()), sc, name, cfg, seed + r, _stamp(i))
             for i in inputs for sc in scenarios for name, cfg in settings for r in range(repeats)]
     return Campaign(str(data.get("name", p.stem)), p, runs, keep)
