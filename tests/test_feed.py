@@ -357,7 +357,7 @@ def test_a_registration_worker_that_dies_costs_fixes_not_the_feed(nadir_flight):
 
 def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink (as a vehicle's
-    telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost."""
+    telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost. (The link ends after 5 s of silence: under a loaded CI the sender thread can stall over a second.)"""
     import websockets
 
     from navfuse.apps.replay import replay
@@ -374,7 +374,7 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
 
     async def main():
         ready = asyncio.Event()
-        task = asyncio.create_task(serve(f"udpin:127.0.0.1:{mav_port}", port=ws_port, idle_timeout_s=1.5,
+        task = asyncio.create_task(serve(f"udpin:127.0.0.1:{mav_port}", port=ws_port, idle_timeout_s=5.0,
                                          max_queue=100_000, wait_for_clients=1, ready=ready))
         await ready.wait()
         async with websockets.connect(f"ws://127.0.0.1:{ws_port}/feed") as ws:
