@@ -356,19 +356,25 @@ def test_a_registration_worker_that_dies_costs_fixes_not_the_feed(nadir_flight):
 
 
 def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
-    """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink (as a vehicle's
-    telemetry arrives); every pose equals the offline replay of the tlog, and no message was lost. (The link ends after 5 s of silence: under a loaded CI the sender thread can stall over a second.)"""
+    """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink from another
+    process (as a vehicle's telemetry arrives); every pose equals the offline replay of the tlog, and no message
+    was lost. (The link ends after 5 s of silence: a loaded CI can stall the sender that long.)"""
+    import subprocess
+    import sys
+
     import websockets
 
     from navfuse.apps.replay import replay
-    from navfuse.io.logs.live import play_tlog
 
     log = nadir_flight / "flight.tlog"
     mav_port, ws_port = free_port(socket.SOCK_DGRAM), free_port()
     sent = []
 
     def vehicle():
-        sent.append(play_tlog(log, f"udpout:127.0.0.1:{mav_port}", speed=10.0))
+        out = subprocess.run([sys.executable, "-c", "import sys; from navfuse.io.logs.live import play_tlog; "
+                              f"print(play_tlog(sys.argv[1], 'udpout:127.0.0.1:{mav_port}', speed=10.0))", str(log)],
+                             capture_output=True, text=True, check=True)
+        sent.append(int(out.stdout))
 
     poses = []
 
@@ -388,7 +394,9 @@ def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     replay(str(log), str(tmp_path / "offline"))
     with open(tmp_path / "offline" / "trajectory.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert stats["live"] == {"decode_errors": 0, "lost": 0, "imu_source": "HIGHRES_IMU", "gnss_source": "GPS_RAW_INT"}
+    live = stats["live"]
+    assert live.pop("receive_buffer_bytes") >= 200_000
+    assert live == {"decode_errors": 0, "lost": 0, "imu_source": "HIGHRES_IMU", "gnss_source": "GPS_RAW_INT"}
     assert sent[0] > 10_000 and len(poses) == len(rows) == stats["poses"]
     for m, r in zip(poses, rows):
         assert abs(m["t"] - float(r["t"])) <= 0.5e-6 + 1e-9
@@ -554,3 +562,33 @@ def test_the_latency_ring_keeps_the_latest_in_order():
         assert list(ring.since(before)) == xs[before:][-capacity:]
 
     check()
+
+
+def test_a_busy_link_reader_keeps_what_its_receive_buffer_holds():
+    """3 000 MAVLink-sized datagrams sent while the reader is busy: all of them wait in the buffer the kernel
+    granted when it holds them (SO_RCVBUFFORCE where permitted; CAP_NET_ADMIN here), and the kernel's default
+    (about 200 KB) would not have: the 8 MB asked for is what keeps a stalled estimator from losing the link."""
+    from navfuse.io.logs.live import enlarge_receive_buffer
+
+    def received_after_a_stall(grow: bool) -> tuple[int, int]:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            granted = enlarge_receive_buffer(rx) if grow else rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+            rx.bind(("127.0.0.1", 0))
+            for _ in range(3000):  # the reader is "busy": nothing is read while they arrive
+                tx.sendto(b"\xfd" + bytes(59), rx.getsockname())
+            rx.setblocking(False)
+            n = 0
+            try:
+                while rx.recv(300):
+                    n += 1
+            except BlockingIOError:
+                pass
+            return n, granted
+
+    n_default, default = received_after_a_stall(False)
+    n, granted = received_after_a_stall(True)
+    assert granted >= default and n_default < 3000
+    if granted >= 4 << 20:
+        assert n == 3000
+    else:  # no CAP_NET_ADMIN and a low rmem_max: the reader says so (LiveReader's warning), and keeps what fits
+        assert n >= n_default

@@ -447,4 +447,5 @@ async def serve(source: str, bind: str = "127.0.0.1", port: int = 8765, speed: f
             "frame_worker_failures": frames.worker_failures if frames is not None else 0,
             "live": None if live is None else {"decode_errors": live.stats.decode_errors, "lost": live.lost,
                                                "imu_source": live.stats.imu_source,
-                                               "gnss_source": live.stats.gnss_source}}
+                                               "gnss_source": live.stats.gnss_source,
+                                               "receive_buffer_bytes": live.receive_buffer_bytes}}

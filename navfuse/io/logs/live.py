@@ -15,6 +15,8 @@ without a message (None: never).
 """
 from __future__ import annotations
 
+import socket
+import sys
 import threading
 import time
 from collections import Counter
@@ -31,21 +33,26 @@ def is_live_url(source: str) -> bool:
     return source.split(":", 1)[0] in ("udpin", "udp", "udpout", "tcp", "tcpin", "serial")
 
 
-def _enlarge_receive_buffer(sock, n_bytes: int = 8 << 20) -> None:
-    """A UDP socket's receive buffer of ``n_bytes``: an IMU burst while the estimator holds the
-    interpreter must wait in the kernel, not be dropped (the kernel's default holds ~0.1 s at 200 Hz)."""
-    import socket
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)  # Python lacks it
 
+
+def enlarge_receive_buffer(sock, n_bytes: int = 8 << 20) -> Optional[int]:
+    """Ask for a UDP socket's receive buffer of ``n_bytes`` and return what the kernel gave (None: not a UDP
+    socket). An IMU burst while the estimator holds the interpreter must wait in the kernel, not be dropped:
+    the default (about 200 KB, some 500 datagrams) holds a quarter of a second at 2 000 messages/s.
+    SO_RCVBUFFORCE passes ``net.core.rmem_max`` where the process may (CAP_NET_ADMIN); otherwise SO_RCVBUF,
+    which the kernel caps there."""
     if not isinstance(sock, socket.socket) or sock.type != socket.SOCK_DGRAM:
-        return
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):  # FORCE: past rmem_max, as root
+        return None
+    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
         if opt is None:
             continue
         try:
             sock.setsockopt(socket.SOL_SOCKET, opt, n_bytes)
-            return
+            break
         except OSError:
             continue
+    return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
 
 
 class LiveReader:
@@ -63,6 +70,7 @@ class LiveReader:
         self._stop = threading.Event()
         self._conn = None
         self.bad_frames = 0
+        self.receive_buffer_bytes: Optional[int] = None
 
     def open(self) -> None:
         """Open the link now (a ``udpin:`` socket is bound when this returns)."""
@@ -72,7 +80,11 @@ class LiveReader:
             self._conn = mavutil.mavlink_connection(self.url)
             self._conn.mav = _dialect().MAVLink(self._conn)  # MAVLink 1 and 2, every message we know
             self._conn.mav.robust_parsing = True
-            _enlarge_receive_buffer(getattr(self._conn, "port", None))
+            self.receive_buffer_bytes = enlarge_receive_buffer(getattr(self._conn, "port", None))
+            if self.receive_buffer_bytes is not None and self.receive_buffer_bytes < 1 << 20:
+                self.stats.warnings.append(
+                    f"the link's UDP receive buffer is {self.receive_buffer_bytes // 1024} KB (net.core.rmem_max): "
+                    "messages that arrive while the estimator is busy may be lost (raise rmem_max)")
 
     @property
     def lost(self) -> int:
