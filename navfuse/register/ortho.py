@@ -106,25 +106,49 @@ def conditional_medians(hist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return med, counts
 
 
+def _median_of_cumulative(c: np.ndarray) -> float:
+    """:func:`histogram_median` of the counts whose running sum is ``c`` (bin counts are whole numbers, so
+    differences of running sums are exact)."""
+    half = 0.5 * c[-1]
+    k = int(np.searchsorted(c, half))
+    below = c[k - 1] if k > 0 else 0.0
+    n_k = c[k] - below
+    return (k + ((half - below) / n_k if n_k > 0 else 0.5)) / len(c)
+
+
+def _row_medians(c: np.ndarray) -> np.ndarray:
+    """:func:`_median_of_cumulative` of every row of ``c`` at once (the same arithmetic)."""
+    half = 0.5 * c[:, -1]
+    k = np.sum(c < half[:, None], axis=1)  # searchsorted, left side, per row
+    r = np.arange(len(c))
+    below = np.where(k > 0, c[r, np.maximum(k - 1, 0)], 0.0)
+    n_k = c[r, k] - below
+    frac = np.divide(half - below, n_k, out=np.full(len(c), 0.5), where=n_k > 0)
+    return (k + frac) / c.shape[1]
+
+
 def isotonic_l1(hist: np.ndarray) -> np.ndarray:
     """Monotone non-decreasing ``phi`` per ``I`` level minimising the L1 cost of the joint histogram.
 
     Pool-adjacent-violators: levels are merged into blocks while a block's
     weighted median exceeds its successor's; a block's value is the median of
     its pooled distribution (the L1 optimum for a constant on the block).
-    Empty levels take the value of their block.
+    Empty levels take the value of their block. A block's pooled running sum
+    is the sum of its levels' running sums (exact: the counts are whole numbers).
     """
-    rows = [i for i in range(hist.shape[0]) if hist[i].sum() > 0]
-    blocks: list[list] = []  # [first_level, last_level, pooled_counts, median]
-    for i in rows:
-        blocks.append([i, i, hist[i].copy(), histogram_median(hist[i])])
-        while len(blocks) > 1 and blocks[-2][3] > blocks[-1][3]:
+    c = np.cumsum(np.asarray(hist, np.float64), axis=1)  # each level's running sum over the T bins
+
+    rows = np.flatnonzero(c[:, -1] > 0)
+    blocks: list[list] = []  # [first_level, last_level, median]
+    for i, m in zip(rows.tolist(), _row_medians(c[rows]).tolist()):
+        blocks.append([i, i, m])
+        while len(blocks) > 1 and blocks[-2][2] > blocks[-1][2]:
             b = blocks.pop()
             a = blocks[-1]
-            a[1], a[2] = b[1], a[2] + b[2]
-            a[3] = histogram_median(a[2])
+            a[1] = b[1]
+            a[2] = _median_of_cumulative(c[a[0]:a[1] + 1].sum(axis=0))
     phi = np.full(hist.shape[0], math.nan)
-    for first, last, _, m in blocks:
+    for first, last, m in blocks:
         phi[first:last + 1] = m
     return _fill_nan_levels(phi)
 
@@ -403,7 +427,14 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
     Ninv = np.linalg.inv(L.N)
     B = None if cfg.motion == "homography" else MOTION_BASES[cfg.motion].astype(np.float32)
     ys, xs = L.idx
+    # The warp's own Jacobian: J = tx Gx + ty Gy (tx, ty: the photometric image gradient), with Gx, Gy the
+    # derivatives of the normalised warp's x and y by p1..p8, reduced to the motion's subspace once per level.
     xn, yn = L.xn, L.yn
+    one, zero = np.ones_like(xn), np.zeros_like(xn)
+    Gx = np.stack([xn, yn, one, zero, zero, zero, -xn * xn, -xn * yn], axis=1)
+    Gy = np.stack([zero, zero, zero, xn, yn, one, -xn * yn, -yn * yn], axis=1)
+    if B is not None:
+        Gx, Gy = Gx @ B, Gy @ B
     conv = False
     it = 0
     state = None
@@ -425,10 +456,7 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
         gy = cv2.Sobel(Iw, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)[ys, xs]
         d = photometric_slope(phi, vals) * np.float32(L.s)
         tx, ty = gx * d, gy * d
-        J = np.stack([tx * xn, tx * yn, tx, ty * xn, ty * yn, ty,
-                      -(tx * xn + ty * yn) * xn, -(tx * xn + ty * yn) * yn], axis=1)
-        if B is not None:
-            J = J @ B
+        J = tx[:, None] * Gx + ty[:, None] * Gy
         if cfg.norm == "l1":
             delta = cfg.delta
             if cfg.huber_k > 0:

@@ -26,20 +26,17 @@ def ray_terrain(frame: LocalFrame, dem: Dem, p_enu: np.ndarray, d_enu: np.ndarra
     below = above <= 0
     first = np.where(below.any(axis=1), np.argmax(below, axis=1), -1)
     out = np.full((len(d), 3), np.nan)
-    for i, k in enumerate(first):
-        if k <= 0:
-            if k == 0:
-                out[i] = p[0]  # starts under the ground
-            continue
-        lo, hi = s[k - 1], s[k]
-        while hi - lo > tol_m:
-            mid = 0.5 * (lo + hi)
-            q = p[0] + mid * d[i]
-            if q[2] - dem.height_enu(frame, q[0], q[1]) > 0:
-                lo = mid
-            else:
-                hi = mid
-        out[i] = p[0] + 0.5 * (lo + hi) * d[i]
+    out[first == 0] = p[0]  # starts under the ground
+    hit = np.flatnonzero(first > 0)
+    # Every bracket is one step wide: all rays are bisected together, the same number of halvings each.
+    lo, hi = s[first[hit] - 1], s[first[hit]]
+    while hit.size and np.max(hi - lo) > tol_m:
+        mid = 0.5 * (lo + hi)
+        q = p[0] + mid[:, None] * d[hit]
+        up = q[:, 2] - dem.height_enu(frame, q[:, 0], q[:, 1]) > 0
+        open_ = hi - lo > tol_m
+        lo, hi = np.where(open_ & up, mid, lo), np.where(open_ & ~up, mid, hi)
+    out[hit] = p[0] + (0.5 * (lo + hi))[:, None] * d[hit]
     return out
 
 
