@@ -193,10 +193,12 @@ def _example_arrays(ds):
     return gps_t, gps_p, imu_t, imu_a, imu_w, np.r_[0.0, np.diff(imu_t)]
 
 
-def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress=None) -> dict:
+def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress=None,
+                    horizon_s: Optional[float] = None) -> dict:
     """``bench kitti --spoof SPEC ...``: each attack scored with every estimator (:mod:`navfuse.bench.spoof`).
 
     ``gate_nis``: the EKF baseline's gate, by default the monitor's (chi-square 2 dof at 1e-4).
+    ``horizon_s``: each attack's runs stop this long after its end (None: the whole drive).
     """
     ds = read_kitti()
     if gate_nis is None:
@@ -215,7 +217,7 @@ def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress
     out.update(clean_run(ds, make_nav, truth))
     out["attacks"] = []
     for spec in specs:
-        out["attacks"].append(run_attack(ds, spec, make_nav, make_ekf, truth))
+        out["attacks"].append(run_attack(ds, spec, make_nav, make_ekf, truth, horizon_s))
         if progress is not None:
             progress(out["attacks"][-1])
     return out

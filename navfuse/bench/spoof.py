@@ -21,7 +21,10 @@ for a denial) inside the window (the GNSS snapping back at its end is not a dete
 """
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -123,31 +126,40 @@ def detection(events: list[dict], attack: Attack, start_t: float, end_t: float):
     return min(hits) if hits else None
 
 
-def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix]) -> dict:
-    """One attack scenario, every estimator, in this process."""
+def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix], horizon_s: Optional[float] = None) -> dict:
+    """One attack scenario, every estimator, in this process.
+
+    ``horizon_s``: each run stops this long after the attack's end (the estimators are causal, so every figure
+    up to there is the whole drive's); None: the whole drive. Figures past the horizon are then None."""
     attack = parse_spec(spec)
     t0 = ds.stream_start()
     start_t, end_t = t0 + attack.start_s, t0 + attack.end_s
+    t_stop = math.inf if horizon_s is None else end_t + horizon_s
+
+
+    def stream():  # the drive, cut at the horizon
+        return itertools.takewhile(lambda rec: rec.t <= t_stop, ds.stream())
+
     out: dict = {"spec": spec, "start_s": attack.start_s, "end_s": attack.end_s}
     nav = make_nav(True)
-    tr = trace_online(nav, apply_attacks(ds.stream(), [attack], t0), truth, ds.frame)
+    tr = trace_online(nav, apply_attacks(stream(), [attack], t0), truth, ds.frame)
     det = detection(nav.events, attack, start_t, end_t)
     out["detected_at_s"] = round(det - t0, 3) if det is not None else None
     out["detect_delay_s"] = round(det - start_t, 3) if det is not None else None
     out.update(window_figures(tr, start_t, end_t))
     out["events"] = [e for e in nav.events if start_t - 30 <= e["t"] <= end_t + 60]
     dr = make_nav(False)
-    trd = trace_online(dr, apply_attacks(ds.stream(), [parse_spec(f"denial:start={attack.start_s},dur={attack.dur_s}")], t0),
+    trd = trace_online(dr, apply_attacks(stream(), [parse_spec(f"denial:start={attack.start_s},dur={attack.dur_s}")], t0),
                        truth, ds.frame)
     out["dr_max_error_in_window_m"] = window_figures(trd, start_t, end_t)["max_error_in_window_m"]
-    pure = pure_imu_errors(ds, _state_at(make_nav(False), ds.stream(), start_t), start_t, end_t, truth)
+    pure = pure_imu_errors(ds, _state_at(make_nav(False), stream(), start_t), start_t, end_t, truth)
     out["pure_imu_max_error_in_window_m"] = round(max(pure), 3) if pure else None
     base = {}
     naive = make_nav(False)
-    base["naive"] = window_figures(trace_online(naive, apply_attacks(ds.stream(), [attack], t0), truth, ds.frame),
+    base["naive"] = window_figures(trace_online(naive, apply_attacks(stream(), [attack], t0), truth, ds.frame),
                                    start_t, end_t)
     ekf = make_ekf()
-    base["ekf_gate_reset"] = window_figures(trace_online(ekf, apply_attacks(ds.stream(), [attack], t0), truth, ds.frame),
+    base["ekf_gate_reset"] = window_figures(trace_online(ekf, apply_attacks(stream(), [attack], t0), truth, ds.frame),
                                             start_t, end_t)
     base["ekf_gate_reset"]["resets"] = sum(1 for e in ekf.events if e["kind"] == "gnss_reset")
     out["baselines"] = base
