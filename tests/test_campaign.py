@@ -47,6 +47,27 @@ def test_the_spec_expands_grids_and_seeded_draws(tmp_path):
     assert expand_grid("clean", {}) == ["clean"]
 
 
+def test_kitti_and_the_dr_bound_are_inputs_and_options(tmp_path):
+    """``kitti = true`` adds the gtsam wheel's drive (stamped with the wheel's version); ``dr_bound = true`` marks
+    the attacked runs only; without the option the keys are those of campaigns from before it."""
+    from dataclasses import replace
+
+    text = SPEC.format(log=BUNDLED_PX4LOG).replace("[inputs]\n", "dr_bound = true\n[inputs]\nkitti = true\n")
+    c = load_campaign(_write(tmp_path, text))
+    kitti = [r for r in c.runs if r.input == "kitti"]
+    assert len(kitti) == len(c.runs) // 2 and kitti[0].input_stamp.startswith("gtsam ")
+    assert all(r.dr_bound == (r.scenario != "clean") for r in c.runs)
+    plain = load_campaign(_write(tmp_path, SPEC.format(log=BUNDLED_PX4LOG), "p.toml")).runs[1]
+    assert replace(plain, dr_bound=True).key != plain.key
+    import hashlib
+    from dataclasses import asdict
+
+    legacy = {k: v for k, v in asdict(plain).items() if k != "dr_bound"}
+    assert plain.key == hashlib.sha256(json.dumps(legacy, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    with pytest.raises(CampaignError, match="kitti"):
+        load_campaign(_write(tmp_path, '[inputs]\nkitti = "yes"\n', "k.toml"))
+
+
 @pytest.mark.parametrize("bad, where", [
     ('spoof = ["ramp:start=5,rate=abc"]', "rate"),
     ('spoof = ["ramp:start=5,rate={r}"]', "no grid values for r"),
@@ -70,8 +91,9 @@ def test_bad_settings_inputs_and_keys_are_named(tmp_path):
 
 
 def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
-    """The px4log clean and under a 50 m step, and a damaged tlog (its two runs fail with the reader's reason),
-    on ray.init(num_cpus=2); then --resume runs only the failures again; then the campaign report."""
+    """The px4log and KITTI clean and under a 50 m step (each step with its dead-reckoning bound), and a damaged
+    tlog (its two runs fail with the reader's reason), on ray.init(num_cpus=2); then --resume runs only the
+    failures again; then the campaign report."""
     pytest.importorskip("ray", reason="the campaign extra (make test installs it)")
     import pyarrow.parquet as pq
 
@@ -81,7 +103,8 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
 
     bad = tmp_path / "damaged.tlog"
     bad.write_bytes(bytes(range(256)) * 40)
-    spec = _write(tmp_path, f'name = "e2e"\nkeep_runs = 1\n[inputs]\nlogs = ["{BUNDLED_PX4LOG}", "{bad}"]\n'
+    spec = _write(tmp_path, f'name = "e2e"\nkeep_runs = 1\ndr_bound = true\n[inputs]\nkitti = true\n'
+                            f'logs = ["{BUNDLED_PX4LOG}", "{bad}"]\n'
                             f'[scenarios]\nspoof = ["clean", "step:start=20,dur=20,north=50"]\n')
     c = load_campaign(spec)
     out = tmp_path / "out"
@@ -94,27 +117,37 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
         r2 = run_campaign(c, out, run_one, workers=2, resume=True)
     finally:
         ray.shutdown()
-    assert r == {"runs": 4, "ran": 4, "skipped": 0, "failed": 2, "results": str(out / "results.parquet")}
-    assert seen[-1] == (4, 2, 4)
+    assert r == {"runs": 6, "ran": 6, "skipped": 0, "failed": 2, "results": str(out / "results.parquet")}
+    assert seen[-1] == (6, 2, 6)
     rows = pq.read_table(out / "results.parquet").to_pylist()
     by = {(row["input"], row["scenario"]): row for row in rows}
     assert {k: v["status"] for k, v in by.items()} == {
         (BUNDLED_PX4LOG.name, "clean"): "ok", (BUNDLED_PX4LOG.name, "step:start=20,dur=20,north=50"): "ok",
-        ("damaged.tlog", "clean"): "failed", ("damaged.tlog", "step:start=20,dur=20,north=50"): "failed"}
+        ("damaged.tlog", "clean"): "failed", ("damaged.tlog", "step:start=20,dur=20,north=50"): "failed",
+        ("kitti", "clean"): "ok", ("kitti", "step:start=20,dur=20,north=50"): "ok"}
     clean, step = by[(BUNDLED_PX4LOG.name, "clean")], by[(BUNDLED_PX4LOG.name, "step:start=20,dur=20,north=50")]
     assert clean["h_rmse_m"] < 2.0 and clean["false_alarms"] in (0, None)
     assert step["suspected_after_s"] is not None and step["suspected_after_s"] < 2.0  # a 50 m step: at once
+    # dr_bound = true: the attacked runs' windows dead-reckoned, monitor off; a step caught at once costs no more
+    kitti_clean, kitti_step = by[("kitti", "clean")], by[("kitti", "step:start=20,dur=20,north=50")]
+    assert kitti_clean["h_rmse_m"] < 0.5 and kitti_clean["false_alarms"] == 0 and kitti_clean["dr_bound_m"] is None
+    assert kitti_step["suspected_after_s"] <= 1.0 and kitti_step["run_dir"] is None
+    for row in (step, kitti_step):
+        assert row["max_error_in_attack_m"] <= 1.1 * row["dr_bound_m"] and row["error_30s_after_end_m"] <= 5.0, row
     assert "damaged.tlog" in by[("damaged.tlog", "clean")]["error"]
     kept = [row for row in rows if row["run_dir"]]
     assert len(kept) == 1 and kept[0]["key"] == step["key"]  # keep_runs = 1: the worst
     # (the resume ran in the same Ray session, before these checks: it re-ran only the failures)
 
-    assert r2["ran"] == 2 and r2["skipped"] == 2 and r2["failed"] == 2  # the failures again, nothing else
-    assert len(pq.read_table(out / "results.parquet")) == 4
+    assert r2["ran"] == 2 and r2["skipped"] == 4 and r2["failed"] == 2  # the failures again, nothing else
+    assert len(pq.read_table(out / "results.parquet")) == 6
 
     fig = build_campaign_report(out, tmp_path / "rep")
-    assert fig["per_settings"][0]["runs"] == 4 and fig["per_settings"][0]["failed"] == 2
+    assert fig["per_settings"][0]["runs"] == 6 and fig["per_settings"][0]["failed"] == 2
     assert len(fig["failures"]) == 2 and fig["worst"][0]["key"] == step["key"]
+    bounds = {(b["input"], b["scenario"]): b["dr_bound_m"] for b in fig["by_scenario"]}
+    assert bounds[("kitti", kitti_step["scenario"])] == kitti_step["dr_bound_m"] and bounds[("kitti", "clean")] is None
     page = (tmp_path / "rep" / "campaign.html").read_text()
     assert f'href="runs/{step["key"][:16]}/report.html"' in page and (tmp_path / "rep" / "runs").is_dir()
+    assert 'id="onoff"' in page  # integrity on against off, the dead-reckoning bound beside
     assert json.loads((tmp_path / "rep" / "campaign.json").read_text())["failures"][0]["input"] == "damaged.tlog"

@@ -7,26 +7,47 @@ import sys
 import time
 import traceback
 from pathlib import Path
+from typing import Optional
 
 from navfuse.apps.replay import replay
-from navfuse.campaign.run import failed_row, row_of, run_campaign
-from navfuse.campaign.spec import CampaignError, RunSpec, load_campaign
+from navfuse.bench.kitti import kitti_scored_run
+from navfuse.campaign.run import failed_row, row_of, run_campaign, scored_row
+from navfuse.campaign.spec import CLEAN, KITTI, CampaignError, RunSpec, load_campaign
 from navfuse.console import UsageError, examples, interactive, number
 from navfuse.extras import require
+from navfuse.gnss.attacks import parse_spec
 from navfuse.report.build import run_figures
 
 
 def run_one(spec: RunSpec, runs_dir: str) -> dict:
-    """One campaign run (a Ray task): replay ``spec`` into ``runs_dir/KEY``, score it against the log's
-    reference; never raises (a failure is a row saying why, and its directory is removed)."""
+    """One campaign run (a Ray task): replay ``spec`` into ``runs_dir/KEY`` and score it against the log's
+    reference (KITTI: the bench's own run, no directory); never raises (a failure is a row saying why, and its
+    directory is removed)."""
     t0 = time.perf_counter()
     out = Path(runs_dir) / spec.key[:16]
     try:
+        if spec.input == KITTI:
+            columns = kitti_scored_run(None if spec.scenario == CLEAN else spec.scenario, spec.config, spec.dr_bound)
+            return scored_row(spec, columns, None, time.perf_counter() - t0)
         summary = replay(spec.input, str(out), spec.run_config())
-        return row_of(spec, summary, run_figures(out), str(out), time.perf_counter() - t0)
+        dr = _dr_bound(spec, Path(runs_dir) / f"{spec.key[:16]}.dr") if spec.dr_bound else None
+        return row_of(spec, summary, run_figures(out), str(out), time.perf_counter() - t0, dr)
     except Exception as e:  # every failure of one run is that run's row, never the campaign's end
         shutil.rmtree(out, ignore_errors=True)
         return failed_row(spec, f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}", time.perf_counter() - t0)
+
+
+def _dr_bound(spec: RunSpec, scratch: Path) -> Optional[float]:
+    """The dead-reckoning bound of ``spec``'s attack: the largest error in its window denied, monitor off,
+    against the log's reference (a replay into ``scratch``, removed)."""
+    a = parse_spec(spec.scenario)
+    cfg = spec.run_config()
+    cfg.spoof, cfg.navigator.integrity = (f"denial:start={a.start_s:g},dur={a.dur_s:g}",), False
+    try:
+        replay(spec.input, str(scratch), cfg)
+        return run_figures(scratch).get("max_in_attack")
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def command(args) -> int:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 COLUMNS = ["key", "input", "scenario", "family", "settings", "seed", "status", "error", "run_dir", "wall_s",
            "rss_mb", "duration_s", "h_rmse_m", "h_max_m", "cep95_m", "nees99_coverage", "max_error_in_attack_m",
-           "suspected_after_s", "confirmed_after_s", "recovered_after_end_s", "false_alarms",
-           "gnss_rejected_fraction", "reference"]
+           "error_30s_after_end_m", "dr_bound_m", "suspected_after_s", "confirmed_after_s", "recovered_after_end_s",
+           "false_alarms", "gnss_rejected_fraction", "reference"]
 
 
 def append_row(path: Path, row: dict) -> None:

@@ -38,23 +38,31 @@ def _rss_mb() -> float:
     return round(kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0, 1)
 
 
-def row_of(spec: RunSpec, summary: dict, figures: dict, run_dir: str, wall_s: float) -> dict:
-    """The results row: the run's identity, its figures flattened (first attack window's integrity)."""
+def row_of(spec: RunSpec, summary: dict, figures: dict, run_dir: str, wall_s: float,
+           dr_bound_m: Optional[float] = None) -> dict:
+    """The results row of a replay: the run's identity, its figures flattened (the first attack window's)."""
     windows = (figures.get("integrity") or {}).get("windows") or [{}]
     w = windows[0]
     integ = summary.get("integrity") or {}
     fixes = integ.get("fixes") or 0
-    return {
-        **_identity(spec), "status": "ok", "error": None, "run_dir": run_dir,
-        "wall_s": round(wall_s, 3), "rss_mb": _rss_mb(), "duration_s": summary.get("duration_s"),
+    return scored_row(spec, {
+        "duration_s": summary.get("duration_s"),
         "h_rmse_m": figures.get("h_rmse"), "h_max_m": figures.get("h_max"), "cep95_m": figures.get("cep95"),
         "nees99_coverage": figures.get("nees99"), "max_error_in_attack_m": figures.get("max_in_attack"),
+        "error_30s_after_end_m": w.get("error_30s_after_end_m"), "dr_bound_m": dr_bound_m,
         "suspected_after_s": w.get("suspected_after_s"), "confirmed_after_s": w.get("confirmed_after_s"),
         "recovered_after_end_s": w.get("recovered_after_end_s"),
         "false_alarms": (figures.get("integrity") or {}).get("false_alarms"),
         "gnss_rejected_fraction": (integ.get("rejected", 0) / fixes) if fixes else None,
         "reference": figures.get("reference"),
-    }
+    }, run_dir, wall_s)
+
+
+def scored_row(spec: RunSpec, columns: dict, run_dir: Optional[str], wall_s: float) -> dict:
+    """A finished run's row: its identity, ``columns`` (of :data:`~navfuse.campaign.results.COLUMNS`), its
+    wall time and peak RSS."""
+    return {**_identity(spec), "status": "ok", "error": None, "run_dir": run_dir, "wall_s": round(wall_s, 3),
+            "rss_mb": _rss_mb(), **columns}
 
 
 def failed_row(spec: RunSpec, error: str, wall_s: float = 0.0) -> dict:

@@ -5,8 +5,11 @@ name = "quick"
 seed = 0                        # the random draws' seed
 repeats = 1                     # each combination this many times (seed, seed + 1, ...)
 
+dr_bound = false                # each attacked run also dead-reckons its window (monitor off): the DR bound
+
 [inputs]
 logs = ["../logs/*.px4log"]     # globs, relative to this file
+kitti = false                   # the KITTI drive of the gtsam wheel (its own profile; truth = the clean GPS)
 
 [scenarios]
 spoof = ["clean", "step:start=20,dur=20,north=50", "ramp:start=20,dur=30,rate={rate}"]
@@ -28,8 +31,8 @@ config = { navigator = { integrity = false } }
 A run is :class:`RunSpec`: one input, one scenario (``clean`` or one spoof
 spec), one named settings table and a seed; its ``key`` is the SHA-256 of
 all of it as canonical JSON (with the input file's size and modification
-time, so an edited log is a new run), which ``--resume`` matches against the
-results. Every spoof spec and settings table is checked (the grammar of
+time, so an edited log is a new run; for KITTI the gtsam wheel's version),
+which ``--resume`` matches against the results. Every spoof spec and settings table is checked (the grammar of
 :mod:`navfuse.gnss.attacks`, the schema of :class:`~navfuse.pipeline.config.RunConfig`)
 before any run starts: a mistake is one :class:`CampaignError` naming the
 spec file and the key.
@@ -50,8 +53,9 @@ from navfuse.gnss.attacks import SpecError, parse_spec
 from navfuse.pipeline.config import RunConfig
 
 CLEAN = "clean"
+KITTI = "kitti"  # the input name of the gtsam wheel's KITTI drive
 _FIELD = re.compile(r"\{([a-z_][a-z0-9_]*)\}")
-KNOWN_KEYS = {"name", "seed", "repeats", "inputs", "scenarios", "settings", "keep_runs"}
+KNOWN_KEYS = {"name", "seed", "repeats", "inputs", "scenarios", "settings", "keep_runs", "dr_bound"}
 
 
 class CampaignError(ValueError):
@@ -62,16 +66,20 @@ class CampaignError(ValueError):
 class RunSpec:
     """One run of a campaign."""
 
-    input: str  # a log's path
+    input: str  # a log's path, or KITTI
     scenario: str  # "clean" or a spoof spec
     settings: str  # the settings table's name
     config: dict = field(default_factory=dict)  # its RunConfig overrides
     seed: int = 0
     input_stamp: str = ""  # size and mtime of the input: an edited log is another run
+    dr_bound: bool = False  # also dead-reckon the attack window with the monitor off
 
     @property
     def key(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+        d = asdict(self)
+        if not d["dr_bound"]:
+            del d["dr_bound"]  # the keys of campaigns from before the option stay theirs
+        return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
     @property
     def family(self) -> str:
@@ -127,22 +135,37 @@ def random_draws(table: dict, rng: random.Random, where: str) -> list[str]:
     return out
 
 
-def _inputs(data: dict, base: Path, where: str) -> list[Path]:
-    logs = data.get("logs", [])
+def _inputs(data: dict, base: Path, where: str) -> list[tuple[str, str]]:
+    """``(input, stamp)`` of every input: the logs the globs match, and KITTI when asked for."""
+    logs, kitti = data.get("logs", []), data.get("kitti", False)
     if not isinstance(logs, list) or not all(isinstance(x, str) for x in logs):
         raise CampaignError(f"{where}.logs: expected a list of globs")
-    unknown = set(data) - {"logs"}
+    if not isinstance(kitti, bool):
+        raise CampaignError(f"{where}.kitti: expected true or false")
+    unknown = set(data) - {"logs", "kitti"}
     if unknown:
-        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (the inputs so far are logs)")
+        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (expected logs, kitti)")
     found: list[Path] = []
     for pattern in logs:
         hits = sorted(glob.glob(str(base / pattern)))
         if not hits:
             raise CampaignError(f"{where}.logs: {pattern!r} matches no file (relative to {base})")
         found += [Path(h) for h in hits if Path(h).is_file()]
-    if not found:
+    out = [(str(p.resolve()), _stamp(p)) for p in dict.fromkeys(found)]
+    if kitti:
+        out.append((KITTI, f"gtsam {_version('gtsam')}"))
+    if not out:
         raise CampaignError(f"{where}: no input")
-    return list(dict.fromkeys(found))
+    return out
+
+
+def _version(dist: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "missing"
 
 
 def _scenarios(data: dict, rng: random.Random, where: str) -> list[str]:
@@ -206,10 +229,13 @@ def load_campaign(path) -> Campaign:
         raise CampaignError(f"{p}: seed, repeats and keep_runs are integers") from None
     if repeats < 1 or keep < 0:
         raise CampaignError(f"{p}: repeats >= 1 and keep_runs >= 0")
+    dr_bound = data.get("dr_bound", False)
+    if not isinstance(dr_bound, bool):
+        raise CampaignError(f"{p}: dr_bound: expected true or false")
     rng = random.Random(seed)
     inputs = _inputs(data.get("inputs", {}), p.parent, f"{p}: inputs")
     scenarios = _scenarios(data.get("scenarios", {}), rng, f"{p}: scenarios")
     settings = _settings(data.get("settings"), f"{p}: settings")
-    runs = [RunSpec(str(i.resolve()), sc, name, cfg, seed + r, _stamp(i))
-            for i in inputs for sc in scenarios for name, cfg in settings for r in range(repeats)]
+    runs = [RunSpec(i, sc, name, cfg, seed + r, stamp, dr_bound and sc != CLEAN)
+            for i, stamp in inputs for sc in scenarios for name, cfg in settings for r in range(repeats)]
     return Campaign(str(data.get("name", p.stem)), p, runs, keep)

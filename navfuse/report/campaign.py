@@ -12,8 +12,10 @@ an estimator):
 - **detection probability against the ramp rate** (ramps only);
 - **the error's distribution per scenario family** (the largest error in the
   attack window; the whole run's for clean runs), as CDFs;
-- **integrity on against off**: the same scenarios' worst error side by side
-  when the campaign has both;
+- **integrity on against off**: every scenario's worst error under each
+  settings table side by side (bars), with its dead-reckoning bound (the
+  largest error of the window denied, monitor off) when the campaign has
+  ``dr_bound = true``, and the error 30 s after the attack's end;
 - **the worst runs**, each with its own run report, and **every failure** with
   its error.
 """
@@ -67,12 +69,13 @@ def figures_of(con) -> dict:
                          for (s, rate), v in sorted(by_rate.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0))]
     errors = _query(con, """SELECT settings, family, coalesce(max_error_in_attack_m, h_max_m) AS err FROM runs
                             WHERE status = 'ok'""")
-    on_off = _query(con, """SELECT scenario, input, settings, max(coalesce(max_error_in_attack_m, h_max_m)) AS err
+    on_off = _query(con, """SELECT scenario, input, settings, max(coalesce(max_error_in_attack_m, h_max_m)) AS err,
+                                   max(dr_bound_m) AS dr_bound_m, max(error_30s_after_end_m) AS err_30s_after_m
                             FROM runs WHERE status = 'ok' GROUP BY scenario, input, settings
                             ORDER BY input, scenario, settings""")
     worst = _query(con, """SELECT key, input, scenario, settings, coalesce(max_error_in_attack_m, h_max_m) AS err,
-                                  recovered_after_end_s, run_dir FROM runs WHERE status = 'ok'
-                           ORDER BY err DESC NULLS LAST LIMIT 10""")
+                                  dr_bound_m, error_30s_after_end_m, recovered_after_end_s, run_dir
+                           FROM runs WHERE status = 'ok' ORDER BY err DESC NULLS LAST LIMIT 10""")
     failures = _query(con, "SELECT key, input, scenario, settings, error FROM runs WHERE status <> 'ok'")
     return {"per_settings": per_settings, "detection_vs_ramp_rate": detection_vs_rate, "errors": errors,
             "by_scenario": on_off, "worst": worst, "failures": failures}
@@ -98,7 +101,21 @@ def _figures(fig: dict) -> list[tuple[str, str, dict]]:
                      "x": sorted(v), "y": [(i + 1) / len(v) for i in range(len(v))]} for k, v in sorted(groups.items())],
            "layout": {"height": 420, "xaxis": {"title": {"text": "error (m)"}, "type": "log"},
                       "yaxis": {"title": {"text": "fraction of runs"}}}}
+    cases = list(dict.fromkeys(f"{r['input']} {r['scenario']}" for r in fig["by_scenario"]))
+    tables = sorted({r["settings"] for r in fig["by_scenario"]})
+    worst = {(f"{r['input']} {r['scenario']}", r["settings"]): r["err"] for r in fig["by_scenario"]}
+    dr = {f"{r['input']} {r['scenario']}": r["dr_bound_m"] for r in fig["by_scenario"] if r["dr_bound_m"] is not None}
+    bars = {"data": [{"type": "bar", "name": n, "y": cases, "x": [worst.get((c, n)) for c in cases], "orientation": "h"}
+                     for n in tables]
+                    + ([{"type": "scatter", "mode": "markers", "name": "dead-reckoning bound", "y": list(dr),
+                         "x": list(dr.values()), "marker": {"symbol": "line-ns-open", "size": 14, "color": "black"}}]
+                       if dr else []),
+            "layout": {"height": max(300, 22 * len(cases) * max(len(tables), 1) + 120), "barmode": "group",
+                       "xaxis": {"title": {"text": "largest error (m): in the attack window, the whole run's when clean"},
+                                 "type": "log"}, "yaxis": {"automargin": True, "autorange": "reversed"}}}
     return [("detection delay against false alarms, one point per settings table", "roc", roc),
+            ("every scenario under every settings table side by side (integrity on against off), with the "
+             "dead-reckoning bound where the campaign measured it", "onoff", bars),
             ("detection probability against the ramp rate", "pd", pd),
             ("error per scenario family and settings: the largest in the attack window (the whole run's when "
              "clean)", "cdf", cdf)]
@@ -133,7 +150,8 @@ def build_campaign_report(campaign_dir, out_dir, run_reports: bool = True) -> di
             build_report(w["run_dir"], out / "runs" / w["key"][:16])
             w["report"] = f"runs/{w['key'][:16]}/report.html"
     (out / "campaign.json").write_text(json.dumps(fig, indent=1, default=float) + "\n")
-    worst_html = _table(fig["worst"], ["input", "scenario", "settings", "err", "recovered_after_end_s", "report"])
+    worst_html = _table(fig["worst"], ["input", "scenario", "settings", "err", "dr_bound_m", "error_30s_after_end_m",
+                                       "recovered_after_end_s", "report"])
     for w in fig["worst"]:  # the report's cell as a link
         if w["report"]:
             worst_html = worst_html.replace(f"<td>{html.escape(w['report'])}</td>",
@@ -148,7 +166,8 @@ td, th {{ border: 1px solid #ccc; padding: 3px 6px; }} th {{ background: #f0f0f0
 <h1>navfuse campaign</h1>
 <h2>Per settings table</h2>{_table(fig["per_settings"], list(fig["per_settings"][0]) if fig["per_settings"] else [])}
 {plots}
-<h2>Worst error per scenario and settings</h2>{_table(fig["by_scenario"], ["input", "scenario", "settings", "err"])}
+<h2>Worst error per scenario and settings</h2>{_table(fig["by_scenario"], ["input", "scenario", "settings", "err",
+                                                                                "dr_bound_m", "err_30s_after_m"])}
 <h2>The worst runs</h2>{worst_html}
 <h2>Failures ({len(fig["failures"])})</h2>{_table(fig["failures"], ["input", "scenario", "settings", "error"])}
 </body></html>

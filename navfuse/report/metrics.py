@@ -140,7 +140,8 @@ def integrity_figures(windows: list, events: list, t: np.ndarray, e_h: np.ndarra
 
     Per window ``[start, end)``: the delay from ``start`` to the first
     ``spoof_suspected`` and to the first ``spoof_confirmed`` event inside it
-    (None if never); the time from ``end`` until the horizontal error ``e_h``
+    (None if never); the largest horizontal error ``e_h`` in it, and the last
+    one in the 30 s after its end; the time from ``end`` until the error
     (at times ``t``) is below ``recover_m`` and stays there for ``hold_s``
     (0 if it never left; None if it never comes back). False alarms: alarm
     events outside every window and its ``grace_s`` after the end.
@@ -163,8 +164,11 @@ def integrity_figures(windows: list, events: list, t: np.ndarray, e_h: np.ndarra
                     if ta[-1] - ta[i] >= hold_s and not bad[good].any():
                         rec = float(ta[i] - e)
                         break
+        in_w, after30 = (t >= s) & (t < e), (t >= e) & (t < e + 30.0)
         out.append({"spec": w.get("spec"), "suspected_after_s": first["spoof_suspected"],
-                    "confirmed_after_s": first["spoof_confirmed"], "recovered_after_end_s": rec})
+                    "confirmed_after_s": first["spoof_confirmed"], "recovered_after_end_s": rec,
+                    "max_error_in_window_m": float(e_h[in_w].max()) if in_w.any() else None,
+                    "error_30s_after_end_m": float(e_h[after30][-1]) if after30.any() else None})
     def covered(x):
         return any(w["start_t"] <= x < w["end_t"] + grace_s for w in windows)
     false_alarms = [ev for ev in events if ev["kind"] in ALARM_KINDS and not covered(ev["t"])]
