@@ -62,7 +62,7 @@ def test_kitti_and_the_dr_bound_are_inputs_and_options(tmp_path):
     import hashlib
     from dataclasses import asdict
 
-    legacy = {k: v for k, v in asdict(plain).items() if k != "dr_bound"}
+    legacy = {k: v for k, v in asdict(plain).items() if k not in ("dr_bound", "sim")}
     assert plain.key == hashlib.sha256(json.dumps(legacy, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     with pytest.raises(CampaignError, match="kitti"):
         load_campaign(_write(tmp_path, '[inputs]\nkitti = "yes"\n', "k.toml"))
@@ -88,16 +88,20 @@ def test_bad_settings_inputs_and_keys_are_named(tmp_path):
         load_campaign(_write(tmp_path, '[inputs]\nlogs = ["nothing*.tlog"]\n'))
     with pytest.raises(CampaignError, match="unknown keys"):
         load_campaign(_write(tmp_path, base + 'speed = 3\n'))
+    with pytest.raises(CampaignError, match=r"simulated\[0\]\.seeds"):
+        load_campaign(_write(tmp_path, '[[inputs.simulated]]\nseeds = ["a"]\n'))
+    with pytest.raises(CampaignError, match=r"simulated\[0\]\.config\.duration_s"):
+        load_campaign(_write(tmp_path, '[[inputs.simulated]]\nconfig = { duration_s = 0 }\n'))
 
 
 def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
-    """The px4log and KITTI clean and under a 50 m step (each step with its dead-reckoning bound), and a damaged
-    tlog (its two runs fail with the reader's reason), on ray.init(num_cpus=2); then --resume runs only the
-    failures again; then the campaign report."""
+    """The px4log, KITTI and a simulated flight clean and under a 50 m step (each step with its dead-reckoning
+    bound), a damaged tlog and a flight that cannot be simulated (their runs fail with the reason), on
+    ray.init(num_cpus=2); then --resume runs only the failures again; then the campaign report."""
     pytest.importorskip("ray", reason="the campaign extra (make test installs it)")
     import pyarrow.parquet as pq
 
-    from navfuse.apps.campaign import run_one
+    from navfuse.apps.campaign import prepare_sim, run_one
     from navfuse.campaign.run import run_campaign
     from navfuse.report.campaign import build_campaign_report
 
@@ -105,6 +109,9 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     bad.write_bytes(bytes(range(256)) * 40)
     spec = _write(tmp_path, f'name = "e2e"\nkeep_runs = 1\ndr_bound = true\n[inputs]\nkitti = true\n'
                             f'logs = ["{BUNDLED_PX4LOG}", "{bad}"]\n'
+                            '[[inputs.simulated]]\nname = "tiny"\nseeds = [4]\n'
+                            'config = { duration_s = 45, frames = false }\n'
+                            '[[inputs.simulated]]\nname = "bad"\nconfig = { duration_s = 45, vehicle = "boat" }\n'
                             f'[scenarios]\nspoof = ["clean", "step:start=20,dur=20,north=50"]\n')
     c = load_campaign(spec)
     out = tmp_path / "out"
@@ -113,18 +120,21 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local Ray for both campaigns
     try:
-        r = run_campaign(c, out, run_one, workers=2, progress=lambda d, f, t: seen.append((d, f, t)))
-        r2 = run_campaign(c, out, run_one, workers=2, resume=True)
+        r = run_campaign(c, out, run_one, workers=2, progress=lambda d, f, t: seen.append((d, f, t)),
+                         prepare_fn=prepare_sim)
+        r2 = run_campaign(c, out, run_one, workers=2, resume=True, prepare_fn=prepare_sim)
     finally:
         ray.shutdown()
-    assert r == {"runs": 6, "ran": 6, "skipped": 0, "failed": 2, "results": str(out / "results.parquet")}
-    assert seen[-1] == (6, 2, 6)
+    assert r == {"runs": 10, "ran": 10, "skipped": 0, "failed": 4, "results": str(out / "results.parquet")}
+    assert seen[-1] == (10, 4, 10)
     rows = pq.read_table(out / "results.parquet").to_pylist()
     by = {(row["input"], row["scenario"]): row for row in rows}
     assert {k: v["status"] for k, v in by.items()} == {
         (BUNDLED_PX4LOG.name, "clean"): "ok", (BUNDLED_PX4LOG.name, "step:start=20,dur=20,north=50"): "ok",
         ("damaged.tlog", "clean"): "failed", ("damaged.tlog", "step:start=20,dur=20,north=50"): "failed",
-        ("kitti", "clean"): "ok", ("kitti", "step:start=20,dur=20,north=50"): "ok"}
+        ("kitti", "clean"): "ok", ("kitti", "step:start=20,dur=20,north=50"): "ok",
+        ("sim:tiny:seed4", "clean"): "ok", ("sim:tiny:seed4", "step:start=20,dur=20,north=50"): "ok",
+        ("sim:bad:seed1", "clean"): "failed", ("sim:bad:seed1", "step:start=20,dur=20,north=50"): "failed"}
     clean, step = by[(BUNDLED_PX4LOG.name, "clean")], by[(BUNDLED_PX4LOG.name, "step:start=20,dur=20,north=50")]
     assert clean["h_rmse_m"] < 2.0 and clean["false_alarms"] in (0, None)
     assert step["suspected_after_s"] is not None and step["suspected_after_s"] < 2.0  # a 50 m step: at once
@@ -132,19 +142,24 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     kitti_clean, kitti_step = by[("kitti", "clean")], by[("kitti", "step:start=20,dur=20,north=50")]
     assert kitti_clean["h_rmse_m"] < 0.5 and kitti_clean["false_alarms"] == 0 and kitti_clean["dr_bound_m"] is None
     assert kitti_step["suspected_after_s"] <= 1.0 and kitti_step["run_dir"] is None
-    for row in (step, kitti_step):
+    # a simulated input: flown once (cached in DIR/sims), scored against its truth; one that cannot be flown
+    # fails its runs with the simulator's reason
+    sim_step = by[("sim:tiny:seed4", "step:start=20,dur=20,north=50")]
+    assert by[("sim:tiny:seed4", "clean")]["reference"].startswith("truth") and len(list((out / "sims").iterdir())) == 1
+    assert "the simulated input failed" in by[("sim:bad:seed1", "clean")]["error"] and "boat" in by[("sim:bad:seed1", "clean")]["error"]
+    for row in (step, kitti_step, sim_step):
         assert row["max_error_in_attack_m"] <= 1.1 * row["dr_bound_m"] and row["error_30s_after_end_m"] <= 5.0, row
     assert "damaged.tlog" in by[("damaged.tlog", "clean")]["error"]
     kept = [row for row in rows if row["run_dir"]]
     assert len(kept) == 1 and kept[0]["key"] == step["key"]  # keep_runs = 1: the worst
     # (the resume ran in the same Ray session, before these checks: it re-ran only the failures)
 
-    assert r2["ran"] == 2 and r2["skipped"] == 4 and r2["failed"] == 2  # the failures again, nothing else
-    assert len(pq.read_table(out / "results.parquet")) == 6
+    assert r2["ran"] == 4 and r2["skipped"] == 6 and r2["failed"] == 4  # the failures again, nothing else
+    assert len(pq.read_table(out / "results.parquet")) == 10
 
     fig = build_campaign_report(out, tmp_path / "rep")
-    assert fig["per_settings"][0]["runs"] == 6 and fig["per_settings"][0]["failed"] == 2
-    assert len(fig["failures"]) == 2 and fig["worst"][0]["key"] == step["key"]
+    assert fig["per_settings"][0]["runs"] == 10 and fig["per_settings"][0]["failed"] == 4
+    assert len(fig["failures"]) == 4 and fig["worst"][0]["key"] == step["key"]
     bounds = {(b["input"], b["scenario"]): b["dr_bound_m"] for b in fig["by_scenario"]}
     assert bounds[("kitti", kitti_step["scenario"])] == kitti_step["dr_bound_m"] and bounds[("kitti", "clean")] is None
     page = (tmp_path / "rep" / "campaign.html").read_text()

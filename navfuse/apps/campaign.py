@@ -11,12 +11,16 @@ from typing import Optional
 
 from navfuse.apps.replay import replay
 from navfuse.bench.kitti import kitti_scored_run
-from navfuse.campaign.run import failed_row, row_of, run_campaign, scored_row
+from navfuse.campaign.run import failed_row, row_of, run_campaign, scored_row, sim_path
 from navfuse.campaign.spec import CLEAN, KITTI, CampaignError, RunSpec, load_campaign
+from navfuse.config import from_dict
 from navfuse.console import UsageError, examples, interactive, number
 from navfuse.extras import require
 from navfuse.gnss.attacks import parse_spec
 from navfuse.report.build import run_figures
+from navfuse.io.frames import read_frames_csv
+from navfuse.sim.simulate import SimConfig, simulate
+from navfuse.terrain.world import load_world
 
 
 def run_one(spec: RunSpec, runs_dir: str) -> dict:
@@ -29,22 +33,53 @@ def run_one(spec: RunSpec, runs_dir: str) -> dict:
         if spec.input == KITTI:
             columns = kitti_scored_run(None if spec.scenario == CLEAN else spec.scenario, spec.config, spec.dr_bound)
             return scored_row(spec, columns, None, time.perf_counter() - t0)
-        summary = replay(spec.input, str(out), spec.run_config())
-        dr = _dr_bound(spec, Path(runs_dir) / f"{spec.key[:16]}.dr") if spec.dr_bound else None
+        log, inputs = _log_and_frames(spec, runs_dir)
+        summary = replay(log, str(out), spec.run_config(), **inputs)
+        gnss_attack = not spec.family.startswith("cam")  # a camera fault leaves the GNSS alone: no DR bound
+        dr = (_dr_bound(spec, log, inputs, Path(runs_dir) / f"{spec.key[:16]}.dr") if spec.dr_bound and gnss_attack
+              else None)
         return row_of(spec, summary, run_figures(out), str(out), time.perf_counter() - t0, dr)
     except Exception as e:  # every failure of one run is that run's row, never the campaign's end
         shutil.rmtree(out, ignore_errors=True)
         return failed_row(spec, f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}", time.perf_counter() - t0)
 
 
-def _dr_bound(spec: RunSpec, scratch: Path) -> Optional[float]:
+def _log_and_frames(spec: RunSpec, runs_dir: str) -> tuple[str, dict]:
+    """The log a run replays and, for a simulated input, its frames and world (the flight in the cache)."""
+    if not spec.sim:
+        return spec.input, {}
+    d = sim_path(runs_dir, spec)
+    inputs = {"world": load_world(d)}
+    if (d / "frames.csv").is_file():
+        inputs.update(frames=read_frames_csv(d)[0], frames_source=str(d))
+    return str(d / "flight.tlog"), inputs
+
+
+def prepare_sim(sim: dict, dest: str) -> Optional[str]:
+    """A simulated input's flight written to ``dest`` (a Ray task, once per flight); kept if already there.
+    Returns None, or the error that stopped it (its partial directory removed)."""
+    d = Path(dest)
+    if (d / "simulation.json").is_file():
+        return None
+    tmp = d.with_name(d.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        simulate(from_dict(SimConfig, sim, "simulated"), tmp, progress=False)
+        tmp.rename(d)
+        return None
+    except Exception as e:  # a flight that cannot be made fails its runs, not the campaign
+        shutil.rmtree(tmp, ignore_errors=True)
+        return f"{type(e).__name__}: {e}"
+
+
+def _dr_bound(spec: RunSpec, log: str, inputs: dict, scratch: Path) -> Optional[float]:
     """The dead-reckoning bound of ``spec``'s attack: the largest error in its window denied, monitor off,
     against the log's reference (a replay into ``scratch``, removed)."""
     a = parse_spec(spec.scenario)
     cfg = spec.run_config()
     cfg.spoof, cfg.navigator.integrity = (f"denial:start={a.start_s:g},dur={a.dur_s:g}",), False
     try:
-        replay(spec.input, str(scratch), cfg)
+        replay(log, str(scratch), cfg, **inputs)
         return run_figures(scratch).get("max_in_attack")
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -70,7 +105,7 @@ def command(args) -> int:
             bar.set_postfix_str(f"{failed} failed")
 
     print(f"{campaign.name}: {len(campaign.runs)} runs ({args.spec})", file=sys.stderr)
-    result = run_campaign(campaign, args.out, run_one, args.address, args.workers, args.resume, progress)
+    result = run_campaign(campaign, args.out, run_one, args.address, args.workers, args.resume, progress, prepare_sim)
     if bar is not None:
         bar.close()
     print(json.dumps(result))

@@ -89,11 +89,41 @@ def prune(rows: list[dict], keep: int) -> list[dict]:
     return rows
 
 
+def sim_path(runs_dir, spec: RunSpec) -> Path:
+    """Where a simulated input's flight is cached: ``DIR/sims/SIM_KEY`` beside ``DIR/runs``."""
+    return Path(runs_dir).parent / "sims" / spec.sim_key
+
+
+def _prepare(todo: list, runs_dir: Path, prepare_fn) -> dict:
+    """Each simulated input of ``todo`` made once, as Ray tasks: ``{sim_key: error}`` of those that failed."""
+    import ray
+
+    sims = {s.sim_key: s for s in todo if s.sim}
+    if not sims:
+        return {}
+    if prepare_fn is None:
+        return {k: "no simulator was given for the simulated inputs" for k in sims}
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(prepare_fn)
+    refs = {k: task.remote(s.sim, str(sim_path(runs_dir, s))) for k, s in sims.items()}
+    errors = {}
+    for k, ref in refs.items():
+        try:
+            err = ray.get(ref)
+        except Exception as e:  # the worker was lost more than MAX_RETRIES times
+            err = f"{type(e).__name__}: {e}"
+        if err:
+            errors[k] = err
+    return errors
+
+
 def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], dict], address: Optional[str] = None,
                  workers: int = 2, resume: bool = False,
-                 progress: Optional[Callable[[int, int, int], None]] = None) -> dict:
+                 progress: Optional[Callable[[int, int, int], None]] = None,
+                 prepare_fn: Optional[Callable[[dict, str], Optional[str]]] = None) -> dict:
     """Every run of ``campaign`` not yet in ``out_dir``'s results (all of them without ``resume``), on Ray;
     ``task_fn(spec, runs_dir) -> row`` is one run (it must not raise: a failure is a :func:`failed_row`).
+    ``prepare_fn(sim, dest) -> error or None`` makes a simulated input's flight in ``dest`` (:func:`sim_path`;
+    kept there for a resume), once before the runs that replay it; a run whose flight failed is a failed row.
 
     ``progress(done, failed, total)`` after each run. Returns ``{"runs", "ran", "skipped", "failed",
     "results"}``."""
@@ -115,9 +145,15 @@ def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], 
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     # max_calls=1: a fresh worker process a run, so each row's peak RSS is its own run's
     task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, max_calls=1)(task_fn)
-    pending = {task.remote(s, str(out / "runs")): s for s in todo}
     done = failed = 0
     try:
+        sim_errors = _prepare(todo, out / "runs", prepare_fn)
+        for spec in [s for s in todo if s.sim and s.sim_key in sim_errors]:
+            append_row(jsonl, failed_row(spec, f"the simulated input failed: {sim_errors[spec.sim_key]}"))
+            done, failed = done + 1, failed + 1
+            if progress is not None:
+                progress(done, failed, len(todo))
+        pending = {task.remote(s, str(out / "runs")): s for s in todo if not (s.sim and s.sim_key in sim_errors)}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             spec = pending.pop(ready[0])

@@ -11,6 +11,11 @@ dr_bound = false                # each attacked run also dead-reckons its window
 logs = ["../logs/*.px4log"]     # globs, relative to this file
 kitti = false                   # the KITTI drive of the gtsam wheel (its own profile; truth = the clean GPS)
 
+[[inputs.simulated]]            # flights simulated once per seed (cached in DIR/sims), replayed with frames
+name = "nadir"
+seeds = [1, 2]
+config = { duration_s = 60, gimbal = "nadir", camera = { width = 320, height = 240 } }  # SimConfig
+
 [scenarios]
 spoof = ["clean", "step:start=20,dur=20,north=50", "ramp:start=20,dur=30,rate={rate}"]
 grid = { rate = [0.5, 1, 2] }  # every {name} of a spec, each value in turn
@@ -73,13 +78,20 @@ class RunSpec:
     seed: int = 0
     input_stamp: str = ""  # size and mtime of the input: an edited log is another run
     dr_bound: bool = False  # also dead-reckon the attack window with the monitor off
+    sim: dict = field(default_factory=dict)  # a simulated input's SimConfig (its seed in), else empty
 
     @property
     def key(self) -> str:
         d = asdict(self)
-        if not d["dr_bound"]:
-            del d["dr_bound"]  # the keys of campaigns from before the option stay theirs
-        return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+        for name in ("dr_bound", "sim"):
+            if not d[name]:
+                del d[name]  # the keys of campaigns from before these options stay theirs
+        return _sha(d)
+
+    @property
+    def sim_key(self) -> str:
+        """The simulated input's cache name: every run of the same flight shares it."""
+        return _sha(self.sim)[:16]
 
     @property
     def family(self) -> str:
@@ -135,25 +147,59 @@ def random_draws(table: dict, rng: random.Random, where: str) -> list[str]:
     return out
 
 
-def _inputs(data: dict, base: Path, where: str) -> list[tuple[str, str]]:
-    """``(input, stamp)`` of every input: the logs the globs match, and KITTI when asked for."""
+def _sha(d: dict) -> str:
+    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _simulated(tables, base: Path, where: str) -> list[tuple[str, str, dict]]:
+    """``(input, stamp, SimConfig dict)`` per table and seed; world, route and targets relative to the spec."""
+    from navfuse.sim.simulate import SimConfig
+
+    if not isinstance(tables, list):
+        raise CampaignError(f"{where}: expected [[inputs.simulated]] tables")
+    out = []
+    for k, t in enumerate(tables):
+        w = f"{where}[{k}]"
+        if not isinstance(t, dict) or set(t) - {"name", "seeds", "config"}:
+            raise CampaignError(f"{w}: expected a table of name, seeds and config")
+        seeds, cfg = t.get("seeds", [1]), dict(t.get("config", {}))
+        if not (isinstance(seeds, list) and seeds and all(isinstance(x, int) for x in seeds)):
+            raise CampaignError(f"{w}.seeds: expected a list of integers")
+        for name in ("world", "route", "targets"):
+            if isinstance(cfg.get(name), str):
+                cfg[name] = str((base / cfg[name]).resolve())
+        try:
+            sim = from_dict(SimConfig, {**cfg, "seed": seeds[0]}, f"{w}.config")
+        except ConfigError as e:
+            raise CampaignError(str(e)) from None
+        if not sim.duration_s > 0:
+            raise CampaignError(f"{w}.config.duration_s: expected a positive duration")
+        label = str(t.get("name", f"sim{k}"))
+        out += [(f"sim:{label}:seed{seed}", "", {**asdict(sim), "seed": seed}) for seed in seeds]
+    return out
+
+
+def _inputs(data: dict, base: Path, where: str) -> list[tuple[str, str, dict]]:
+    """``(input, stamp, sim)`` of every input: the logs the globs match, KITTI when asked for, the simulated
+    flights (``sim`` their SimConfig, empty for the others)."""
     logs, kitti = data.get("logs", []), data.get("kitti", False)
     if not isinstance(logs, list) or not all(isinstance(x, str) for x in logs):
         raise CampaignError(f"{where}.logs: expected a list of globs")
     if not isinstance(kitti, bool):
         raise CampaignError(f"{where}.kitti: expected true or false")
-    unknown = set(data) - {"logs", "kitti"}
+    unknown = set(data) - {"logs", "kitti", "simulated"}
     if unknown:
-        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (expected logs, kitti)")
+        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (expected logs, kitti, simulated)")
     found: list[Path] = []
     for pattern in logs:
         hits = sorted(glob.glob(str(base / pattern)))
         if not hits:
             raise CampaignError(f"{where}.logs: {pattern!r} matches no file (relative to {base})")
         found += [Path(h) for h in hits if Path(h).is_file()]
-    out = [(str(p.resolve()), _stamp(p)) for p in dict.fromkeys(found)]
+    out = [(str(p.resolve()), _stamp(p), {}) for p in dict.fromkeys(found)]
     if kitti:
-        out.append((KITTI, f"gtsam {_version('gtsam')}"))
+        out.append((KITTI, f"gtsam {_version('gtsam')}", {}))
+    out += _simulated(data.get("simulated", []), base, f"{where}.simulated")
     if not out:
         raise CampaignError(f"{where}: no input")
     return out
@@ -236,6 +282,6 @@ def load_campaign(path) -> Campaign:
     inputs = _inputs(data.get("inputs", {}), p.parent, f"{p}: inputs")
     scenarios = _scenarios(data.get("scenarios", {}), rng, f"{p}: scenarios")
     settings = _settings(data.get("settings"), f"{p}: settings")
-    runs = [RunSpec(i, sc, name, cfg, seed + r, stamp, dr_bound and sc != CLEAN)
-            for i, stamp in inputs for sc in scenarios for name, cfg in settings for r in range(repeats)]
+    runs = [RunSpec(i, sc, name, cfg, seed + r, stamp, dr_bound and sc != CLEAN, sim)
+            for i, stamp, sim in inputs for sc in scenarios for name, cfg in settings for r in range(repeats)]
     return Campaign(str(data.get("name", p.stem)), p, runs, keep)
