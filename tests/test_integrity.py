@@ -287,3 +287,29 @@ def test_a_sudden_change_in_the_receivers_quality_is_evidence_not_a_verdict():
     assert run((2.5, 8), (2.5, 12), np.zeros(2)).use  # evidence, not a verdict
     assert run((2.5, 8), (2.5, 12), nu, dt_last=20.0).use  # faded
     assert run((None, 0), (None, 0), nu).use and run((2.5, 0), (2.5, 12), nu).use  # 0: not reported
+
+
+def _readmitted_on_motion(P_vel_en, speed_mps=1.5, t_end=60.0):
+    """A vehicle driving east at ``speed_mps``, its receiver frozen from 5 s (the offset grows, the CUSUM rejects
+    it) and the estimate dead-reckoned from then (its position sigma growing 0.3 m/s to 10 m): the times the frozen GNSS
+    was re-admitted *on its motion*."""
+    mon = IntegrityMonitor()
+    for k in range(int(t_end * 10)):
+        t = k * 0.1
+        p = np.array([speed_mps * t, 0.0])
+        mon.record(t, p)
+        if k % 10:
+            continue
+        fix = p if t < 5.0 else np.array([speed_mps * 5.0, 0.0])
+        cov = P if t < 5.0 else np.eye(2) * min(0.5 + 0.3 * (t - 5.0), 10.0) ** 2
+        mon.check(t, fix - p, cov, SIG, p_pred_en=p, P_vel_en=P if t < 5.0 else P_vel_en)
+    return [e["t"] for e in mon.events if e["kind"] == "gnss_probation" and "moved as the IMU" in e["detail"]]
+
+
+def test_a_frozen_receiver_is_not_readmitted_on_its_motion():
+    """A frozen receiver repeats its fix: it passes the motion test whenever the estimate's own 10 s displacement
+    (15 m) is inside the test's uncertainty (velocity sigma 1 m/s: W^2 P_v = 100 m^2), but a GNSS that did not
+    move at all while the estimate moved beyond the fixes' noise is no evidence, and it stays out (it was
+    re-admitted on it, and followed). With a velocity sigma of 0.1 m/s the test fails it outright."""
+    assert _readmitted_on_motion(np.eye(2) * 1.0) == []
+    assert _readmitted_on_motion(np.eye(2) * 0.01) == []

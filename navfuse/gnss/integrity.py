@@ -355,8 +355,10 @@ class IntegrityMonitor:
         if self.faults and t - self.t_jump > c.jump_memory_s:
             self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
         persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != GnssState.TRUSTED else None
-        motion = self._motion_nis(t, nu, p_pred_en, sigma_h_m, P_vel_en)
+        motion, stale = self._motion_nis(t, nu, p_pred_en, sigma_h_m, P_vel_en) or (None, False)
         apart = motion is not None and motion > gate
+        if stale and not apart:
+            motion = None  # a repeated fix passed: no evidence for re-admission (motion.py)
         inconsistent = (nis > gate or self.g > c.cusum_h or (evidence and nis > chi2_threshold(2, 1e-2))
                         or camera_disagrees or persists is not None or apart)
         if self.state == GnssState.TRUSTED and not inconsistent and self.g == 0.0 and self.n_fix_bad == 0:
@@ -388,9 +390,10 @@ class IntegrityMonitor:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why)
 
-    def _motion_nis(self, t, nu, p_pred_en, sigma_h_m, P_vel_en) -> Optional[float]:
-        """The motion test's NIS (:mod:`navfuse.gnss.motion`) while the GNSS is out; None when trusted, or
-        without the prediction, or before its window is covered."""
+    def _motion_nis(self, t, nu, p_pred_en, sigma_h_m, P_vel_en) -> Optional[tuple[float, bool]]:
+        """The motion test's NIS and whether the GNSS repeated its fix, ``(NIS_d, stale)``
+        (:mod:`navfuse.gnss.motion`), while the GNSS is out; None when trusted, or without the prediction, or
+        before its window is covered."""
         if p_pred_en is None:
             return None
         self.motion.add(t, p_pred_en + nu)

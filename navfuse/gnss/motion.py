@@ -18,6 +18,15 @@ window's). ``NIS_d = d^T S_d^-1 d`` is chi-square with 2 degrees of freedom when
 the GNSS and the IMU move alike. A carry-off at rate ``r`` gives ``|d| = r W``:
 the test also keeps a detected ramp out while it lasts, where the gate alone
 would let it back once the dead reckoning's covariance covered its offset.
+
+A pass is no evidence from a receiver that has stopped: one that froze
+repeats its last fix, which passes whenever the estimate's own displacement
+is inside the test's uncertainty (a dead reckoning whose ``W^2 P_v`` is
+large). :meth:`MotionCheck.nis` says so beside ``NIS_d``: the GNSS did not
+move at all over the window (under ``STALE_M``, the resolution of MAVLink's
+1e-7 degrees) while the estimate moved more than the fixes' own noise
+(``3 sqrt(2) sigma_h``). A live receiver on a vehicle at rest still moves by
+its noise, and a frozen one on a vehicle at rest is where the vehicle is.
 """
 from __future__ import annotations
 
@@ -28,6 +37,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from navfuse.stats import nis as nis_of
+
+STALE_M = 0.01  # a GNSS that moved less than this over the window repeated its fix
 
 
 @dataclass
@@ -48,8 +59,8 @@ class MotionCheck:
         return best if best is not None and abs(best[0] - t) <= self.tol_s else None
 
     def nis(self, t: float, p_g_en: np.ndarray, p_e_en: np.ndarray, track_at: Callable[[float], Optional[np.ndarray]],
-            sigma_h_m: float, P_v_en: np.ndarray) -> Optional[float]:
-        """``NIS_d`` of the module doc for the fix ``p_g_en`` at ``t`` (``p_e_en`` the estimate then,
+            sigma_h_m: float, P_v_en: np.ndarray) -> Optional[tuple[float, bool]]:
+        """``(NIS_d, stale)`` of the module doc for the fix ``p_g_en`` at ``t`` (``p_e_en`` the estimate then,
         ``track_at(t')`` the estimate's recorded track); None until the window is covered."""
         then = self._fix_at(t - self.window_s)
         if then is None:
@@ -58,6 +69,8 @@ class MotionCheck:
         if p_e_then is None:
             return None
         W = t - then[0]
-        d = (np.asarray(p_g_en, float)[:2] - then[1]) - (np.asarray(p_e_en, float)[:2] - p_e_then)
+        dg = np.asarray(p_g_en, float)[:2] - then[1]
+        de = np.asarray(p_e_en, float)[:2] - p_e_then
         S = 2.0 * sigma_h_m**2 * np.eye(2) + W * W * np.asarray(P_v_en, float)[:2, :2]
-        return nis_of(d, S)
+        stale = bool(np.hypot(*dg) < STALE_M and np.hypot(*de) > 3.0 * np.sqrt(2.0) * sigma_h_m)
+        return nis_of(dg - de, S), stale
