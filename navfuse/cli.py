@@ -1,4 +1,5 @@
-"""The ``navfuse`` command: parsing and dispatch only; each command lives in its module under ``navfuse.apps``.
+"""The ``navfuse`` command: parsing and dispatch only; each command lives in its module under ``navfuse.apps``
+(``bench`` and ``campaign``, which compose the apps, under ``navfuse.bench``).
 
 Exit codes: 0 success; 2 unusable input or a usage error (one line on stderr
 naming the file and the problem, never a traceback); 130 interrupted.
@@ -10,7 +11,8 @@ import importlib.metadata
 import sys
 from typing import Optional
 
-from navfuse.apps import campaign, demo, inspect, overlay, replay, report, serve, simulate
+from navfuse.apps import demo, inspect, overlay, replay, report, serve, simulate
+from navfuse.bench import campaign
 from navfuse.bench import command as bench
 from navfuse.config import ConfigError
 from navfuse.console import OneLineParser, UsageError

@@ -101,7 +101,7 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     pytest.importorskip("ray", reason="the campaign extra (make test installs it)")
     import pyarrow.parquet as pq
 
-    from navfuse.apps.campaign import prepare_sim, run_one
+    from navfuse.bench.campaign import prepare_sim, run_one
     from navfuse.campaign.run import run_campaign
     from navfuse.report.campaign import build_campaign_report
 

@@ -38,14 +38,15 @@ from typing import Optional
 import numpy as np
 
 from navfuse.bench.online import OnlineResult, heldout_rmse_at, rmse, run_online, summarize_online
-from navfuse.bench.spoof import clean_run, run_attack
+from navfuse.bench.spoof import clean_run, run_attack, trace_online, window_figures
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.imu import ImuNoise
 from navfuse.fusion.navigator import Navigator
 from navfuse.io.datasets import read_kitti
-from navfuse.report.metrics import interp_positions
-from navfuse.stats import chi2_threshold
+from navfuse.gnss.attacks import apply_attacks, parse_spec
+from navfuse.report.metrics import integrity_figures, interp_positions
+from navfuse.stats import chi2_quantile, chi2_threshold
 
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
@@ -273,11 +274,6 @@ def kitti_scored_run(scenario: Optional[str], settings: Optional[dict] = None, d
     (:func:`navfuse.report.metrics.integrity_figures`) and, with ``dr_bound``, the monitor-free Navigator's
     largest error over the same window denied (the dead-reckoning bound).
     """
-    from navfuse.bench.spoof import trace_online, window_figures
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
-    from navfuse.report.metrics import integrity_figures
-    from navfuse.stats import chi2_quantile
-
     settings = dict(settings or {})
     estimator = settings.pop("estimator", "navfuse")
     nav_over = settings.pop("navigator", {})

@@ -1,6 +1,6 @@
 """A campaign's runs as Ray tasks: one run = one RunSpec in, one run directory and one results row out.
 
-The task itself (replay, then score) is the caller's (``navfuse.apps.campaign.run_one``: the apps compose
+The task itself (replay, then score) is the caller's (``navfuse.bench.campaign.run_one``: the benches compose
 the pipeline; this room only schedules, records and prunes).
 
 Ray is the engine (the ``campaign`` extra): local by default (``ray.init`` with

@@ -56,6 +56,7 @@ from pathlib import Path
 from navfuse.config import ConfigError, from_dict, read_file
 from navfuse.gnss.attacks import SpecError, parse_spec
 from navfuse.pipeline.config import RunConfig
+from navfuse.sim.simulate import SimConfig
 
 CLEAN = "clean"
 KITTI = "kitti"  # the input name of the gtsam wheel's KITTI drive
@@ -153,8 +154,6 @@ def _sha(d: dict) -> str:
 
 def _simulated(tables, base: Path, where: str) -> list[tuple[str, str, dict]]:
     """``(input, stamp, SimConfig dict)`` per table and seed; world, route and targets relative to the spec."""
-    from navfuse.sim.simulate import SimConfig
-
     if not isinstance(tables, list):
         raise CampaignError(f"{where}: expected [[inputs.simulated]] tables")
     out = []

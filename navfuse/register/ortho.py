@@ -411,6 +411,16 @@ def restart_spread(template: np.ndarray, image: np.ndarray, H: np.ndarray, shift
     return worst
 
 
+def warp_derivatives(xn: np.ndarray, yn: np.ndarray, B: Optional[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(Gx, Gy)``, ``(N, m)``: the derivatives of the normalised warp's x and y at ``(xn, yn)`` by p1..p8 at
+    ``p = 0``, in the motion's subspace ``p = B q`` (``B`` None: all eight). The Jacobian of a residual is
+    then ``J = tx Gx + ty Gy`` with ``(tx, ty)`` the image gradient scaled by the photometric slope."""
+    one, zero = np.ones_like(xn), np.zeros_like(xn)
+    Gx = np.stack([xn, yn, one, zero, zero, zero, -xn * xn, -xn * yn], axis=1)
+    Gy = np.stack([zero, zero, zero, xn, yn, one, -xn * yn, -yn * yn], axis=1)
+    return (Gx, Gy) if B is None else (Gx @ B, Gy @ B)
+
+
 def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, cfg: RegisterConfig):
     """Forward-compositional IRLS Gauss-Newton at one level: ``H <- H N^-1 W(dp) N``.
 
@@ -427,14 +437,7 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
     Ninv = np.linalg.inv(L.N)
     B = None if cfg.motion == "homography" else MOTION_BASES[cfg.motion].astype(np.float32)
     ys, xs = L.idx
-    # The warp's own Jacobian: J = tx Gx + ty Gy (tx, ty: the photometric image gradient), with Gx, Gy the
-    # derivatives of the normalised warp's x and y by p1..p8, reduced to the motion's subspace once per level.
-    xn, yn = L.xn, L.yn
-    one, zero = np.ones_like(xn), np.zeros_like(xn)
-    Gx = np.stack([xn, yn, one, zero, zero, zero, -xn * xn, -xn * yn], axis=1)
-    Gy = np.stack([zero, zero, zero, xn, yn, one, -xn * yn, -yn * yn], axis=1)
-    if B is not None:
-        Gx, Gy = Gx @ B, Gy @ B
+    Gx, Gy = warp_derivatives(L.xn, L.yn, B)
     conv = False
     it = 0
     state = None

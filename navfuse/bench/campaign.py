@@ -1,4 +1,7 @@
-"""``navfuse campaign SPEC --out DIR``: many replays (logs x attacks x settings x repeats) on Ray."""
+"""``navfuse campaign SPEC --out DIR``: many replays (logs x attacks x settings x repeats) on Ray.
+
+Here rather than in ``apps``: a run is a replay or a KITTI bench run, so the task composes both rooms.
+"""
 from __future__ import annotations
 
 import json
