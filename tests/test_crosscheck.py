@@ -111,3 +111,24 @@ def test_an_overconfident_stream_is_scaled_to_the_spread_it_shows_and_an_honest_
         o = rng.normal(0, 1.0, (2000, 2))
         S = k * claimed ** 2 + 0.25
         assert np.mean((o ** 2).sum(axis=1) / S <= 4.61) >= 0.85
+
+
+def test_a_step_during_a_gap_is_seen_across_it():
+    """Fixes every 0.5 s for 6 s, then none for 6.5 s (registrations refused), then a wrong map 30 m east: the
+    extrapolation bridges the gap from a baseline as long as it (a 0.5 s one would multiply the noise by 13 and
+    pass the step), and the step is a jump."""
+    trust = CameraTrust()
+    times = np.arange(0.0, 6.0, 0.5)
+    assert feed(trust, times, [(0, 0)] * len(times))[-1].vouched
+    v = feed(trust, [12.0], [(30, 0)], seed=5)[0]
+    assert v.jump and not v.vouched, v
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.1, 3.0), min_size=2, max_size=7), st.floats(0.1, 20.0))
+def test_the_extrapolation_baseline_covers_the_gap_where_the_history_allows(steps, gap):
+    ts = list(np.cumsum(steps))
+    offs, covs = [np.zeros(2)] * len(ts), [np.eye(2)] * len(ts)
+    _, C = extrapolated(ts, offs, covs, ts[-1] + gap)
+    r_best = gap / (ts[-1] - ts[0]) if ts[-1] - ts[0] < gap else 1.0
+    assert C[0, 0] <= (1 + r_best) ** 2 + r_best ** 2 + 1e-9

@@ -10,13 +10,17 @@ stream's *offset* from the prediction at each fix,
 is noise about zero for an honest pair, and a smooth function of time while a
 carry-off pulls the estimate (the GNSS's offset grows at its rate, the IMU feels
 no jump). A registration that lands in the wrong place (a wrong map, a wrong
-match) makes ``o`` *jump*. The continuity test extrapolates the last two offsets
-linearly (one: held) and gates the newest,
+match) makes ``o`` *jump*. The continuity test extrapolates the last offset
+linearly from an earlier one ``j`` (one offset alone: held) and gates the newest,
 
-    nu = o_k - o_hat(t_k),   S = C_k + (1 + r)^2 C_{k-1} + r^2 C_{k-2},
-    r = (t_k - t_{k-1}) / (t_{k-1} - t_{k-2}),   C = R_fix + P_pred,
+    nu = o_k - o_hat(t_k),   S = C_k + (1 + r)^2 C_{k-1} + r^2 C_j,
+    r = (t_k - t_{k-1}) / (t_{k-1} - t_j),   C = R_fix + P_pred,
 
-``nu^T S^-1 nu > chi2_2(1 - alpha)`` being a jump. The linear extrapolation
+``nu^T S^-1 nu > chi2_2(1 - alpha)`` being a jump. ``j`` is the latest of the
+recent offsets whose baseline is at least the gap being bridged (``r <= 1``),
+else the oldest: after a gap of a few seconds (registrations refused over
+water, low texture), two offsets half a second apart would multiply their
+noise by ``r`` ~ 10 and let a 30 m jump through. The linear extrapolation
 cancels a constant velocity error of the prediction, which is what a ramp
 gives. A stream is *vouched* once ``vouch_n`` fixes in a row agreed with the
 prediction (``o^T C^-1 o <= chi2_2(1 - alpha)``) while the GNSS was trusted and
@@ -64,6 +68,9 @@ from navfuse.stats import chi2_threshold, fit_variance_scale, integrated_autocor
 from navfuse.stats import nis as nis_of
 
 
+HISTORY_N = 8  # recent offsets kept per stream: the baselines the continuity test can choose from
+
+
 @dataclass
 class CrossCheckConfig:
     alpha: float = 1e-4  # false-alarm probability of the agreement and continuity gates, per fix
@@ -87,12 +94,15 @@ class Verdict:
 
 
 def extrapolated(ts: list, offsets: list, covs: list, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(o_hat, C_hat)``: the offset at ``t`` from the last one or two (module docstring), its covariance."""
-    if len(ts) < 2 or ts[-1] - ts[-2] < 1e-3:
+    """``(o_hat, C_hat)``: the offset at ``t`` from the last one and the earlier one of the module docstring
+    (the last one alone: held), its covariance; ``ts`` ascending."""
+    gap = t - ts[-1]
+    j = next((i for i in range(len(ts) - 2, -1, -1) if ts[-1] - ts[i] >= gap), 0)
+    if len(ts) < 2 or ts[-1] - ts[j] < 1e-3:
         return np.asarray(offsets[-1]), np.asarray(covs[-1])
-    r = (t - ts[-1]) / (ts[-1] - ts[-2])
-    o_hat = offsets[-1] + r * (offsets[-1] - offsets[-2])
-    return o_hat, (1 + r) ** 2 * covs[-1] + r ** 2 * covs[-2]
+    r = gap / (ts[-1] - ts[j])
+    o_hat = offsets[-1] + r * (offsets[-1] - offsets[j])
+    return o_hat, (1 + r) ** 2 * covs[-1] + r ** 2 * covs[j]
 
 
 class CameraTrust:
@@ -133,7 +143,7 @@ class CameraTrust:
         o = np.asarray(p_fix_en, float)[:2] - np.asarray(p_pred_en, float)[:2]
         C = self.scale(source) * np.asarray(R_fix_en, float)[:2, :2] + np.asarray(P_pred_en, float)[:2, :2]
         nis_a = nis_of(o, C)
-        hist = self._hist.setdefault(source, deque(maxlen=2))
+        hist = self._hist.setdefault(source, deque(maxlen=HISTORY_N))
         if t - self._t_last.get(source, -np.inf) > self.cfg.window_s:  # unheard for long: start again
             self._vouched[source], self._agree[source] = False, 0
             hist.clear()

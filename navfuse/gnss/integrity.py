@@ -290,7 +290,9 @@ class IntegrityMonitor:
             return None
         c = self.cfg
         self.stats["cross_checks"] += 1
-        self.gx = max(0.0, self.gx + min(nis, 10 * self.gate) - 2.0 - c.cusum_drift)
+        # One fix of either sensor can be the wrong one: a disagreement adds at most the gate, so the camera
+        # convicts the GNSS on three fixes at least, never on one (a wrong map, a misregistration).
+        self.gx = max(0.0, self.gx + min(nis, self.gate) - 2.0 - c.cusum_drift)
         bad = nis > self.gate or self.gx > c.cusum_h
         self.n_fix_bad = self.n_fix_bad + 1 if bad else 0
         if bad:
