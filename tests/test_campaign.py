@@ -166,3 +166,20 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     assert f'href="runs/{step["key"][:16]}/report.html"' in page and (tmp_path / "rep" / "runs").is_dir()
     assert 'id="onoff"' in page  # integrity on against off, the dead-reckoning bound beside
     assert json.loads((tmp_path / "rep" / "campaign.json").read_text())["failures"][0]["input"] == "damaged.tlog"
+
+
+def test_a_quadrotor_path_is_an_input_scored_against_its_rtk_truth(quad_dir, tmp_path):
+    """``inputs.quadrotor``: each IMU file beside its RTK truth (the GNSS synthesised around it) is an input; a
+    run of a 50 m step on it is caught at once, held to its dead-reckoning bound, and back within 5 s."""
+    from navfuse.bench.campaign import run_one
+
+    spec = _write(tmp_path, f'dr_bound = true\n[inputs]\nquadrotor = "{quad_dir}"\n'
+                            '[scenarios]\nspoof = ["step:start=20,dur=15,north=50"]\n')
+    runs = load_campaign(spec).runs
+    assert sorted(r.input_name for r in runs) == ["quadrotor:h11_IMU_1", "quadrotor:h11_IMU_2"]
+    row = run_one(runs[0], str(tmp_path / "runs"))
+    assert row["status"] == "ok" and row["input"] == "quadrotor:h11_IMU_1" and row["run_dir"] is None, row
+    assert row["suspected_after_s"] < 0.5 and row["max_error_in_attack_m"] <= 1.1 * row["dr_bound_m"]
+    assert row["recovered_after_end_s"] is not None and row["recovered_after_end_s"] <= 5.0 and row["false_alarms"] == 0
+    with pytest.raises(CampaignError, match="quadrotor"):
+        load_campaign(_write(tmp_path, f'[inputs]\nquadrotor = "{tmp_path}"\n', "q.toml"))

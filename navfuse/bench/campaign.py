@@ -14,8 +14,9 @@ from typing import Optional
 
 from navfuse.apps.replay import replay
 from navfuse.bench.kitti import kitti_scored_run
+from navfuse.bench.quadrotor import quadrotor_scored_run
 from navfuse.campaign.run import failed_row, row_of, run_campaign, scored_row, sim_path
-from navfuse.campaign.spec import CLEAN, KITTI, CampaignError, RunSpec, load_campaign
+from navfuse.campaign.spec import CLEAN, KITTI, QUADROTOR, CampaignError, RunSpec, load_campaign
 from navfuse.config import from_dict
 from navfuse.console import UsageError, examples, interactive, number
 from navfuse.extras import require
@@ -28,13 +29,17 @@ from navfuse.terrain.world import load_world
 
 def run_one(spec: RunSpec, runs_dir: str) -> dict:
     """One campaign run (a Ray task): replay ``spec`` into ``runs_dir/KEY`` and score it against the log's
-    reference (KITTI: the bench's own run, no directory); never raises (a failure is a row saying why, and its
+    reference (KITTI, a quadrotor path: the bench's own scored run, no directory); never raises (a failure is a row saying why, and its
     directory is removed)."""
     t0 = time.perf_counter()
     out = Path(runs_dir) / spec.key[:16]
     try:
+        scenario = None if spec.scenario == CLEAN else spec.scenario
         if spec.input == KITTI:
-            columns = kitti_scored_run(None if spec.scenario == CLEAN else spec.scenario, spec.config, spec.dr_bound)
+            columns = kitti_scored_run(scenario, spec.config, spec.dr_bound)
+            return scored_row(spec, columns, None, time.perf_counter() - t0)
+        if spec.input.startswith(QUADROTOR):
+            columns = quadrotor_scored_run(spec.input[len(QUADROTOR):], scenario, spec.config, spec.dr_bound)
             return scored_row(spec, columns, None, time.perf_counter() - t0)
         log, inputs = _log_and_frames(spec, runs_dir)
         summary = replay(log, str(out), spec.run_config(), **inputs)

@@ -40,7 +40,7 @@ from typing import Callable, Optional
 from navfuse.bench.flights import flight_specs, flight_table_rows, run_flight
 from navfuse.bench.kitti import kitti_config
 from navfuse.bench.quadrotor import build_records, calibrate, quadrotor_config
-from navfuse.bench.spoof import clean_run, run_attack
+from navfuse.bench.spoof import RecordStream, clean_run, run_attack
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.navigator import Navigator, gnss_fix_usable
@@ -78,19 +78,13 @@ class FlightsConfig:
 
 
 @dataclass
-class LogRecords:
+class LogRecords(RecordStream):
     """A log read into memory, in the shape :mod:`navfuse.bench.spoof` scores (``stream``, ``frame``, ``imu``)."""
 
     name: str
     records: list
     frame: LocalFrame
     imu: list
-
-    def stream(self):
-        return iter(self.records)
-
-    def stream_start(self) -> float:
-        return self.records[0].t
 
 
 @dataclass

@@ -32,21 +32,19 @@ following 10 s at GPS every 10.
 """
 from __future__ import annotations
 
-import itertools
 from typing import Optional
 
 import numpy as np
 
 from navfuse.bench.online import OnlineResult, heldout_rmse_at, rmse, run_online, summarize_online
-from navfuse.bench.spoof import clean_run, run_attack, trace_online, window_figures
+from navfuse.bench.spoof import clean_run, run_attack, scored_run
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.imu import ImuNoise
 from navfuse.fusion.navigator import Navigator
 from navfuse.io.datasets import read_kitti
-from navfuse.gnss.attacks import apply_attacks, parse_spec
-from navfuse.report.metrics import integrity_figures, interp_positions
-from navfuse.stats import chi2_quantile, chi2_threshold
+from navfuse.report.metrics import interp_positions
+from navfuse.stats import chi2_threshold
 
 
 def kitti_config(nonholonomic: bool = True) -> NavigatorConfig:
@@ -256,61 +254,9 @@ def run_kitti(gps_every: int = 1, estimators=("navfuse", "ekf", "gtsam_example")
     return out
 
 
-def _merged(base: dict, over: dict) -> dict:
-    """``base`` with ``over``'s values in, table by table."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def kitti_scored_run(scenario: Optional[str], settings: Optional[dict] = None, dr_bound: bool = False) -> dict:
-    """One campaign run on KITTI: the columns of its results row (:mod:`navfuse.campaign.results`).
-
-    ``settings``: a ``RunConfig`` table (``estimator``: navfuse or ekf; ``navigator``: overrides of
-    :func:`kitti_config`, the data set's profile). ``scenario``: one spoof spec, or None for the clean drive.
-    Scored at every clean GPS fix (the truth here) by the online prediction: RMSE and largest error, the 99 %
-    2-D NEES coverage, and for an attack its window's largest error, the error 30 s after its end, the alarms
-    (:func:`navfuse.report.metrics.integrity_figures`) and, with ``dr_bound``, the monitor-free Navigator's
-    largest error over the same window denied (the dead-reckoning bound).
-    """
-    settings = dict(settings or {})
-    estimator = settings.pop("estimator", "navfuse")
-    nav_over = settings.pop("navigator", {})
-    if settings or estimator not in ("navfuse", "ekf"):
-        raise ValueError(f"KITTI runs take estimator (navfuse or ekf) and navigator settings, not "
-                         f"{sorted(settings) or estimator!r}")
+    """One campaign run on KITTI (:func:`navfuse.bench.spoof.scored_run`): the data set's profile
+    (:func:`kitti_config`; the EKF's without the car prior), truth = the clean GPS."""
     ds = read_kitti()
-    truth, t0 = list(ds.gnss), ds.stream_start()
-
-    def make(integrity: bool):
-        cfg = NavigatorConfig.from_dict(_merged(kitti_config(estimator == "navfuse").to_dict(), nav_over), "navigator")
-        cfg.integrity = integrity and cfg.integrity
-        return Navigator(cfg, frame=ds.frame) if estimator == "navfuse" else Ekf(cfg, frame=ds.frame)
-
-    attacks = [parse_spec(scenario)] if scenario else []
-    est = make(True)
-    tr = trace_online(est, apply_attacks(ds.stream(), attacks, t0), truth, ds.frame)
-    t, e, nees, _ = tr.arrays()
-    stats = getattr(est, "integrity_stats", None) or {}
-    rejected = len(getattr(est, "rejected_fixes", ()))
-    row = {"duration_s": round(float(truth[-1].t - truth[0].t), 3), "h_rmse_m": rmse(e.tolist()),
-           "h_max_m": round(float(e.max()), 3), "nees99_coverage": round(float(np.mean(nees <= chi2_quantile(2, 0.99))), 4),
-           "gnss_rejected_fraction": rejected / stats["fixes"] if stats.get("fixes") else None,
-           "reference": "KITTI clean GPS (OXTS RTK)"}
-    windows = [{"spec": scenario, "start_t": t0 + a.start_s, "end_t": t0 + a.end_s} for a in attacks]
-    ig = integrity_figures(windows, list(est.events), t, e)
-    row["false_alarms"] = ig["false_alarms"]
-    if attacks:
-        w, a = ig["windows"][0], attacks[0]
-        fig = window_figures(tr, t0 + a.start_s, t0 + a.end_s)
-        row.update({"max_error_in_attack_m": fig["max_error_in_window_m"],
-                    "error_30s_after_end_m": fig["error_30s_after_end_m"],
-                    "suspected_after_s": w["suspected_after_s"], "confirmed_after_s": w["confirmed_after_s"],
-                    "recovered_after_end_s": w["recovered_after_end_s"]})
-        if dr_bound:
-            denial = parse_spec(f"denial:start={a.start_s},dur={a.dur_s}")
-            stream = itertools.takewhile(lambda rec: rec.t <= t0 + a.end_s, apply_attacks(ds.stream(), [denial], t0))
-            row["dr_bound_m"] = window_figures(trace_online(make(False), stream, truth, ds.frame),
-                                               t0 + a.start_s, t0 + a.end_s)["max_error_in_window_m"]
-    return row
+    return scored_run(ds, list(ds.gnss), lambda ekf: kitti_config(nonholonomic=not ekf), scenario, settings,
+                      dr_bound, "KITTI clean GPS (OXTS RTK)")

@@ -17,10 +17,14 @@ Steps, all in one run:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
+from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
+from navfuse.bench.spoof import HeldRecords, scored_run
 from navfuse.fusion.calib import body_rates, mounting_rotation, time_offset
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
@@ -164,3 +168,17 @@ def run_quadrotor(gt_csv, imu_csv, deny_after=None, seed: int = 7) -> dict:
 
 
 __all__ = ["run_quadrotor", "calibrate", "build_records"]
+
+
+def quadrotor_scored_run(imu_csv, scenario: Optional[str], settings: Optional[dict] = None,
+                         dr_bound: bool = False) -> dict:
+    """One campaign run on a quadrotor path (:func:`navfuse.bench.spoof.scored_run`): its IMU file beside its
+    ``*_GT.csv``, the GNSS synthesised around the RTK truth (:func:`build_records`), :func:`quadrotor_config`."""
+    imu_csv = Path(imu_csv)
+    gt = imu_csv.with_name(imu_csv.name.split("_IMU_")[0] + "_GT.csv")
+    ds = read_quadrotor(gt, imu_csv)
+    recs = build_records(ds, calibrate(ds), deny_after=math.inf)
+    held = HeldRecords(recs, ds.frame)
+    return scored_run(held, [r for r in recs if isinstance(r, GnssFix)], lambda ekf: quadrotor_config(), scenario,
+                      settings, dr_bound, "RTK truth (the synthesised GNSS's centre)")
+

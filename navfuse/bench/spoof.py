@@ -28,8 +28,12 @@ from typing import Optional
 
 import numpy as np
 
+from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.ekf import Ekf
 from navfuse.fusion.imu import strapdown
+from navfuse.fusion.navigator import Navigator
 from navfuse.gnss.attacks import Attack, apply_attacks, parse_spec
+from navfuse.report.metrics import integrity_figures
 from navfuse.stats import chi2_quantile
 from navfuse.types import GnssFix
 
@@ -48,6 +52,25 @@ class Trace:
 
     def arrays(self):
         return np.array(self.t), np.array(self.err_h_m), np.array(self.nees_h), np.array(self.sigma_h_m)
+
+
+class RecordStream:
+    """What the scoring here reads of a data set held in memory, from its ``records``: ``stream()`` and
+    ``stream_start()``."""
+
+    records: list
+
+    def stream(self):
+        return iter(self.records)
+
+    def stream_start(self) -> float:
+        return self.records[0].t
+
+
+@dataclass
+class HeldRecords(RecordStream):
+    records: list
+    frame: object
 
 
 def trace_online(estimator, stream, truth: list[GnssFix], frame) -> Trace:
@@ -182,3 +205,65 @@ def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
             "clean_online_rmse_m": rmse(tr.err_h_m), "clean_online_rmse_no_monitor_m": rmse(ref.err_h_m),
             "clean_events": [e for e in nav.events if e["kind"].startswith(("spoof", "gnss"))],
             "first_scored_t": tr.t[0] if tr.t else None}
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s values in, table by table."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def scored_run(ds, truth: list[GnssFix], config_of, scenario: Optional[str], settings: Optional[dict] = None,
+               dr_bound: bool = False, reference: str = "the clean GNSS") -> dict:
+    """One campaign run on a data set held in memory: the columns of its results row (:mod:`navfuse.campaign.results`).
+
+    ``ds``: ``stream()``, ``stream_start()`` and ``frame``; ``truth``: its clean fixes; ``config_of(ekf)``: its
+    profile, a NavigatorConfig (for the EKF when ``ekf``). ``settings``: a ``RunConfig`` table (``estimator``:
+    navfuse or ekf; ``navigator``: overrides of the profile). ``scenario``: one spoof spec, or None for the
+    clean run. Scored at every truth fix by the online prediction: RMSE and largest error, the 99 % 2-D NEES
+    coverage, and for an attack its window's largest error, the error 30 s after its end, the alarms
+    (:func:`navfuse.report.metrics.integrity_figures`) and, with ``dr_bound``, the monitor-free Navigator's
+    largest error over the same window denied (the dead-reckoning bound).
+    """
+    settings = dict(settings or {})
+    estimator = settings.pop("estimator", "navfuse")
+    nav_over = settings.pop("navigator", {})
+    if settings or estimator not in ("navfuse", "ekf"):
+        raise ValueError(f"these runs take estimator (navfuse or ekf) and navigator settings, not "
+                         f"{sorted(settings) or estimator!r}")
+    t0 = ds.stream_start()
+
+    def make(integrity: bool):
+        cfg = NavigatorConfig.from_dict(_merged(config_of(estimator == "ekf").to_dict(), nav_over), "navigator")
+        cfg.integrity = integrity and cfg.integrity
+        return Navigator(cfg, frame=ds.frame) if estimator == "navfuse" else Ekf(cfg, frame=ds.frame)
+
+    attacks = [parse_spec(scenario)] if scenario else []
+    est = make(True)
+    tr = trace_online(est, apply_attacks(ds.stream(), attacks, t0), truth, ds.frame)
+    t, e, nees, _ = tr.arrays()
+    stats = getattr(est, "integrity_stats", None) or {}
+    rejected = len(getattr(est, "rejected_fixes", ()))
+    row = {"duration_s": round(float(truth[-1].t - truth[0].t), 3), "h_rmse_m": float(np.sqrt(np.mean(e ** 2))),
+           "h_max_m": round(float(e.max()), 3),
+           "nees99_coverage": round(float(np.mean(nees <= chi2_quantile(2, 0.99))), 4),
+           "gnss_rejected_fraction": rejected / stats["fixes"] if stats.get("fixes") else None,
+           "reference": reference}
+    windows = [{"spec": scenario, "start_t": t0 + a.start_s, "end_t": t0 + a.end_s} for a in attacks]
+    ig = integrity_figures(windows, list(est.events), t, e)
+    row["false_alarms"] = ig["false_alarms"]
+    if attacks:
+        w, a = ig["windows"][0], attacks[0]
+        fig = window_figures(tr, t0 + a.start_s, t0 + a.end_s)
+        row.update({"max_error_in_attack_m": fig["max_error_in_window_m"],
+                    "error_30s_after_end_m": fig["error_30s_after_end_m"],
+                    "suspected_after_s": w["suspected_after_s"], "confirmed_after_s": w["confirmed_after_s"],
+                    "recovered_after_end_s": w["recovered_after_end_s"]})
+        if dr_bound and not a.kind.startswith("cam"):
+            denial = parse_spec(f"denial:start={a.start_s},dur={a.dur_s}")
+            stream = itertools.takewhile(lambda rec: rec.t <= t0 + a.end_s, apply_attacks(ds.stream(), [denial], t0))
+            row["dr_bound_m"] = window_figures(trace_online(make(False), stream, truth, ds.frame),
+                                               t0 + a.start_s, t0 + a.end_s)["max_error_in_window_m"]
+    return row

@@ -72,7 +72,7 @@ def failed_row(spec: RunSpec, error: str, wall_s: float = 0.0) -> dict:
 
 def _identity(spec: RunSpec) -> dict:
     """The columns that name a run, in every row, failed or not."""
-    return {"key": spec.key, "input": Path(spec.input).name, "scenario": spec.scenario, "family": spec.family,
+    return {"key": spec.key, "input": spec.input_name, "scenario": spec.scenario, "family": spec.family,
             "settings": spec.settings, "seed": spec.seed}
 
 

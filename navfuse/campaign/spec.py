@@ -10,6 +10,7 @@ dr_bound = false                # each attacked run also dead-reckons its window
 [inputs]
 logs = ["../logs/*.px4log"]     # globs, relative to this file
 kitti = false                   # the KITTI drive of the gtsam wheel (its own profile; truth = the clean GPS)
+quadrotor = "../imu/quadrotor_rtk"  # every *_IMU_N.csv beside a *_GT.csv: GNSS synthesised around the RTK truth
 
 [[inputs.simulated]]            # flights simulated once per seed (cached in DIR/sims), replayed with frames
 name = "nadir"
@@ -60,6 +61,7 @@ from navfuse.sim.simulate import SimConfig
 
 CLEAN = "clean"
 KITTI = "kitti"  # the input name of the gtsam wheel's KITTI drive
+QUADROTOR = "quadrotor:"  # the prefix of a quadrotor path's input (its IMU file's path follows)
 _FIELD = re.compile(r"\{([a-z_][a-z0-9_]*)\}")
 KNOWN_KEYS = {"name", "seed", "repeats", "inputs", "scenarios", "settings", "keep_runs", "dr_bound"}
 
@@ -88,6 +90,13 @@ class RunSpec:
             if not d[name]:
                 del d[name]  # the keys of campaigns from before these options stay theirs
         return _sha(d)
+
+    @property
+    def input_name(self) -> str:
+        """The input as the results name it: a log's file name, ``kitti``, ``quadrotor:STEM``, ``sim:NAME:seedN``."""
+        if self.input.startswith(QUADROTOR):
+            return QUADROTOR + Path(self.input[len(QUADROTOR):]).stem
+        return self.input if self.input == KITTI or self.sim else Path(self.input).name
 
     @property
     def sim_key(self) -> str:
@@ -186,9 +195,9 @@ def _inputs(data: dict, base: Path, where: str) -> list[tuple[str, str, dict]]:
         raise CampaignError(f"{where}.logs: expected a list of globs")
     if not isinstance(kitti, bool):
         raise CampaignError(f"{where}.kitti: expected true or false")
-    unknown = set(data) - {"logs", "kitti", "simulated"}
+    unknown = set(data) - {"logs", "kitti", "quadrotor", "simulated"}
     if unknown:
-        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (expected logs, kitti, simulated)")
+        raise CampaignError(f"{where}: unknown keys {sorted(unknown)} (expected logs, kitti, quadrotor, simulated)")
     found: list[Path] = []
     for pattern in logs:
         hits = sorted(glob.glob(str(base / pattern)))
@@ -198,10 +207,24 @@ def _inputs(data: dict, base: Path, where: str) -> list[tuple[str, str, dict]]:
     out = [(str(p.resolve()), _stamp(p), {}) for p in dict.fromkeys(found)]
     if kitti:
         out.append((KITTI, f"gtsam {_version('gtsam')}", {}))
+    out += _quadrotor_paths(data.get("quadrotor"), base, f"{where}.quadrotor")
     out += _simulated(data.get("simulated", []), base, f"{where}.simulated")
     if not out:
         raise CampaignError(f"{where}: no input")
     return out
+
+
+def _quadrotor_paths(folder, base: Path, where: str) -> list[tuple[str, str, dict]]:
+    """Every ``*_IMU_N.csv`` of ``folder`` (relative to the spec) whose ``*_GT.csv`` is beside it."""
+    if folder is None:
+        return []
+    d = base / str(folder)
+    if not isinstance(folder, str) or not d.is_dir():
+        raise CampaignError(f"{where}: expected a directory of *_GT.csv and *_IMU_N.csv (relative to {base})")
+    imus = [p for gt in sorted(d.glob("*_GT.csv")) for p in sorted(d.glob(gt.name.replace("_GT.csv", "_IMU_*.csv")))]
+    if not imus:
+        raise CampaignError(f"{where}: {d} has no *_IMU_N.csv beside a *_GT.csv")
+    return [(QUADROTOR + str(p.resolve()), _stamp(p), {}) for p in imus]
 
 
 def _version(dist: str) -> str:
