@@ -7,8 +7,9 @@ an estimator):
 
 - **detection delay against false alarms**: the median delay from an attack's
   start to ``spoof_suspected`` over the attacked runs it detected, against the
-  false-alarm rate (runs with an alarm outside any attack window, over all
-  runs): one point per settings table, the ROC of the campaign;
+  false alarms per hour of the clean runs (an alarm after an attack's end is
+  the attack's doing: the true GNSS snapping back): one point per settings
+  table, the ROC of the campaign;
 - **detection probability against the ramp rate** (ramps only);
 - **the error's distribution per scenario family** (the largest error in the
   attack window; the whole run's for clean runs), as CDFs;
@@ -51,8 +52,9 @@ def figures_of(con) -> dict:
     """The campaign's aggregates (the JSON), from the ``runs`` view of ``con``."""
     per_settings = _query(con, """
         SELECT settings, count(*) AS runs, sum(CASE WHEN status = 'ok' THEN 0 ELSE 1 END) AS failed,
-               avg(CASE WHEN status = 'ok' AND false_alarms > 0 THEN 1.0 WHEN status = 'ok' THEN 0.0 END)
-                 AS false_alarm_rate,
+               3600.0 * sum(CASE WHEN status = 'ok' AND family = 'clean' THEN false_alarms END)
+                 / nullif(sum(CASE WHEN status = 'ok' AND family = 'clean' AND false_alarms IS NOT NULL
+                                   THEN duration_s END), 0) AS false_alarms_per_hour,
                median(CASE WHEN family <> 'clean' THEN suspected_after_s END) AS median_detection_delay_s,
                avg(CASE WHEN family <> 'clean' AND status = 'ok'
                         THEN CASE WHEN suspected_after_s IS NULL THEN 0.0 ELSE 1.0 END END) AS detection_probability,
@@ -83,9 +85,9 @@ def figures_of(con) -> dict:
 
 def _figures(fig: dict) -> list[tuple[str, str, dict]]:
     roc = {"data": [{"type": "scatter", "mode": "markers+text", "name": s["settings"], "text": [s["settings"]],
-                     "textposition": "top center", "x": [s["false_alarm_rate"]], "y": [s["median_detection_delay_s"]]}
+                     "textposition": "top center", "x": [s["false_alarms_per_hour"]], "y": [s["median_detection_delay_s"]]}
                     for s in fig["per_settings"]],
-           "layout": {"height": 420, "xaxis": {"title": {"text": "false-alarm rate (runs with an alarm)"}},
+           "layout": {"height": 420, "xaxis": {"title": {"text": "false alarms per hour of the clean runs"}},
                       "yaxis": {"title": {"text": "median detection delay (s)"}}, "showlegend": False}}
     names = sorted({d["settings"] for d in fig["detection_vs_ramp_rate"]})
     pd = {"data": [{"type": "scatter", "mode": "lines+markers", "name": n,
