@@ -21,25 +21,21 @@ from navfuse.config import from_dict
 from navfuse.console import UsageError, examples, interactive, number
 from navfuse.extras import require
 from navfuse.gnss.attacks import parse_spec
-from navfuse.report.build import run_figures
 from navfuse.io.frames import read_frames_csv
+from navfuse.report.build import run_figures
 from navfuse.sim.simulate import SimConfig, simulate
 from navfuse.terrain.world import load_world
 
 
 def run_one(spec: RunSpec, runs_dir: str) -> dict:
     """One campaign run (a Ray task): replay ``spec`` into ``runs_dir/KEY`` and score it against the log's
-    reference (KITTI, a quadrotor path: the bench's own scored run, no directory); never raises (a failure is a row saying why, and its
-    directory is removed)."""
+    reference (KITTI, a quadrotor path: the bench's own scored run, no directory); never raises (a failure is
+    a row saying why, and its directory is removed)."""
     t0 = time.perf_counter()
     out = Path(runs_dir) / spec.key[:16]
     try:
-        scenario = None if spec.scenario == CLEAN else spec.scenario
-        if spec.input == KITTI:
-            columns = kitti_scored_run(scenario, spec.config, spec.dr_bound)
-            return scored_row(spec, columns, None, time.perf_counter() - t0)
-        if spec.input.startswith(QUADROTOR):
-            columns = quadrotor_scored_run(spec.input[len(QUADROTOR):], scenario, spec.config, spec.dr_bound)
+        columns = _held_data_set_run(spec)
+        if columns is not None:
             return scored_row(spec, columns, None, time.perf_counter() - t0)
         log, inputs = _log_and_frames(spec, runs_dir)
         summary = replay(log, str(out), spec.run_config(), **inputs)
@@ -50,6 +46,16 @@ def run_one(spec: RunSpec, runs_dir: str) -> dict:
     except Exception as e:  # every failure of one run is that run's row, never the campaign's end
         shutil.rmtree(out, ignore_errors=True)
         return failed_row(spec, f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}", time.perf_counter() - t0)
+
+
+def _held_data_set_run(spec: RunSpec) -> Optional[dict]:
+    """The columns of a run on KITTI or a quadrotor path (the benches' scored run); None for a log or a flight."""
+    scenario = None if spec.scenario == CLEAN else spec.scenario
+    if spec.input == KITTI:
+        return kitti_scored_run(scenario, spec.config, spec.dr_bound)
+    if spec.input.startswith(QUADROTOR):
+        return quadrotor_scored_run(spec.input[len(QUADROTOR):], scenario, spec.config, spec.dr_bound)
+    return None
 
 
 def _log_and_frames(spec: RunSpec, runs_dir: str) -> tuple[str, dict]:
