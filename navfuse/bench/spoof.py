@@ -143,6 +143,17 @@ def window_figures(trace: Trace, start_t: float, end_t: float) -> dict:
     }
 
 
+def dr_bound(ds, attack: Attack, estimator, truth: list[GnssFix]) -> Optional[float]:
+    """The dead-reckoning bound of ``attack``: ``estimator``'s (the monitor off) largest error over its window
+    with the GNSS denied there; the run stops at the window's end (causal: nothing after it counts)."""
+    t0 = ds.stream_start()
+    end_t = t0 + attack.end_s
+    denial = parse_spec(f"denial:start={attack.start_s},dur={attack.dur_s}")
+    stream = itertools.takewhile(lambda rec: rec.t <= end_t, apply_attacks(ds.stream(), [denial], t0))
+    return window_figures(trace_online(estimator, stream, truth, ds.frame), t0 + attack.start_s,
+                          end_t)["max_error_in_window_m"]
+
+
 def detection(events: list[dict], attack: Attack, start_t: float, end_t: float):
     kinds = DETECT_KINDS.get(attack.kind, ("spoof_suspected", "spoof_confirmed"))
     hits = [e["t"] for e in events if e["kind"] in kinds and start_t - 1e-6 <= e["t"] < end_t]
@@ -171,10 +182,7 @@ def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix], horizon_
     out["detect_delay_s"] = round(det - start_t, 3) if det is not None else None
     out.update(window_figures(tr, start_t, end_t))
     out["events"] = [e for e in nav.events if start_t - 30 <= e["t"] <= end_t + 60]
-    dr = make_nav(False)
-    trd = trace_online(dr, apply_attacks(stream(), [parse_spec(f"denial:start={attack.start_s},dur={attack.dur_s}")], t0),
-                       truth, ds.frame)
-    out["dr_max_error_in_window_m"] = window_figures(trd, start_t, end_t)["max_error_in_window_m"]
+    out["dr_max_error_in_window_m"] = dr_bound(ds, attack, make_nav(False), truth)
     pure = pure_imu_errors(ds, _state_at(make_nav(False), stream(), start_t), start_t, end_t, truth)
     out["pure_imu_max_error_in_window_m"] = round(max(pure), 3) if pure else None
     base = {}
@@ -262,8 +270,5 @@ def scored_run(ds, truth: list[GnssFix], config_of, scenario: Optional[str], set
                     "suspected_after_s": w["suspected_after_s"], "confirmed_after_s": w["confirmed_after_s"],
                     "recovered_after_end_s": w["recovered_after_end_s"]})
         if dr_bound and not a.kind.startswith("cam"):
-            denial = parse_spec(f"denial:start={a.start_s},dur={a.dur_s}")
-            stream = itertools.takewhile(lambda rec: rec.t <= t0 + a.end_s, apply_attacks(ds.stream(), [denial], t0))
-            row["dr_bound_m"] = window_figures(trace_online(make(False), stream, truth, ds.frame),
-                                               t0 + a.start_s, t0 + a.end_s)["max_error_in_window_m"]
+            row["dr_bound_m"] = dr_bound(ds, a, make(False), truth)
     return row
