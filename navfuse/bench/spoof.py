@@ -143,7 +143,7 @@ def window_figures(trace: Trace, start_t: float, end_t: float) -> dict:
     }
 
 
-def dr_bound(ds, attack: Attack, estimator, truth: list[GnssFix]) -> Optional[float]:
+def dr_max_error(ds, attack: Attack, estimator, truth: list[GnssFix]) -> Optional[float]:
     """The dead-reckoning bound of ``attack``: ``estimator``'s (the monitor off) largest error over its window
     with the GNSS denied there; the run stops at the window's end (causal: nothing after it counts)."""
     t0 = ds.stream_start()
@@ -182,7 +182,7 @@ def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix], horizon_
     out["detect_delay_s"] = round(det - start_t, 3) if det is not None else None
     out.update(window_figures(tr, start_t, end_t))
     out["events"] = [e for e in nav.events if start_t - 30 <= e["t"] <= end_t + 60]
-    out["dr_max_error_in_window_m"] = dr_bound(ds, attack, make_nav(False), truth)
+    out["dr_max_error_in_window_m"] = dr_max_error(ds, attack, make_nav(False), truth)
     pure = pure_imu_errors(ds, _state_at(make_nav(False), stream(), start_t), start_t, end_t, truth)
     out["pure_imu_max_error_in_window_m"] = round(max(pure), 3) if pure else None
     base = {}
@@ -270,5 +270,5 @@ def scored_run(ds, truth: list[GnssFix], config_of, scenario: Optional[str], set
                     "suspected_after_s": w["suspected_after_s"], "confirmed_after_s": w["confirmed_after_s"],
                     "recovered_after_end_s": w["recovered_after_end_s"]})
         if dr_bound and not a.kind.startswith("cam"):
-            row["dr_bound_m"] = dr_bound(ds, a, make(False), truth)
+            row["dr_bound_m"] = dr_max_error(ds, a, make(False), truth)
     return row
