@@ -136,7 +136,7 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
         ("sim:tiny:seed4", "clean"): "ok", ("sim:tiny:seed4", "step:start=20,dur=20,north=50"): "ok",
         ("sim:bad:seed1", "clean"): "failed", ("sim:bad:seed1", "step:start=20,dur=20,north=50"): "failed"}
     clean, step = by[(BUNDLED_PX4LOG.name, "clean")], by[(BUNDLED_PX4LOG.name, "step:start=20,dur=20,north=50")]
-    assert clean["h_rmse_m"] < 2.0 and clean["false_alarms"] in (0, None)
+    assert clean["h_rmse_m"] < 2.0 and clean["false_alarms"] == 0  # a clean replay counts its alarms (it gave None)
     assert step["suspected_after_s"] is not None and step["suspected_after_s"] < 2.0  # a 50 m step: at once
     # dr_bound = true: the attacked runs' windows dead-reckoned, monitor off; a step caught at once costs no more
     kitti_clean, kitti_step = by[("kitti", "clean")], by[("kitti", "step:start=20,dur=20,north=50")]

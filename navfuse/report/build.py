@@ -73,7 +73,8 @@ def _run_row(run: Run, ref: Optional[Track], label: str) -> tuple[dict, Optional
     worst = [float(e_h[(t >= w["start_t"]) & (t < w["end_t"])].max()) for w in run.attacks
              if ((t >= w["start_t"]) & (t < w["end_t"])).any()]
     row["max_in_attack"] = max(worst) if worst else None
-    row["integrity"] = m.integrity_figures(run.attacks, run.events, t, e_h) if run.attacks else None
+    # A clean run too: its alarms are the false ones (the campaign's false-alarm rate counts them).
+    row["integrity"] = m.integrity_figures(run.attacks, run.events, t, e_h)
     row["visual_fixes"] = _fix_rows(run, ref)
     inn = load_innovations(run)
     row["nis"] = None if inn is None else {src: m.nis_summary(v[1], int(v[2][0])) for src, v in inn.items()}
@@ -170,7 +171,7 @@ def _fmt_s(x) -> str:
 
 def _integrity_notes(row: dict) -> list[str]:
     ig = row.get("integrity")
-    if not ig:
+    if not ig or not (ig["windows"] or ig["false_alarms"]):
         return []
     out = [f"{row['run']}: {w['spec']}: suspected after {_fmt_s(w['suspected_after_s'])}, confirmed after "
            f"{_fmt_s(w['confirmed_after_s'])}, error back under 5 m {_fmt_s(w['recovered_after_end_s'])} after its end"
