@@ -313,3 +313,65 @@ def test_a_frozen_receiver_is_not_readmitted_on_its_motion():
     re-admitted on it, and followed). With a velocity sigma of 0.1 m/s the test fails it outright."""
     assert _readmitted_on_motion(np.eye(2) * 1.0) == []
     assert _readmitted_on_motion(np.eye(2) * 0.01) == []
+
+
+def _ramp_run(P_vel, rate=3.0, end_t=70.0):
+    """Trusted 1 Hz fixes to 10 s, then a carry-off at ``rate`` m/s north until ``end_t``, then the truth; the
+    prediction is the truth plus a dead reckoning drift of 0.2 m/s east, its position sigma growing 1.5 m a second
+    (so that from about 25 s the ramp's offset alone passes the gate), its velocity sigma ``P_vel`` (None: not
+    given, no ramp fit)."""
+    mon = IntegrityMonitor()
+    out = []
+    for k in range(1, 120):
+        t = float(k)
+        out_since = max(0.0, t - 10.0)
+        drift = np.array([0.2 * out_since, 0.0]) if mon.state != "trusted" else np.zeros(2)
+        off = np.array([0.0, rate * (t - 10.0)]) if 10.0 <= t < end_t else np.zeros(2)
+        cov = P if mon.state == "trusted" else np.eye(2) * (0.5 + 1.5 * out_since) ** 2
+        d = mon.check(t, off - drift, cov, SIG, p_pred_en=np.zeros(2) + drift,
+                      P_vel_en=None if P_vel is None else np.eye(2) * P_vel)
+        out.append((t, d))
+    return mon, out
+
+
+def test_a_ramp_caught_early_is_remembered_by_its_rate():
+    """A 3 m/s carry-off caught at its start: the dead reckoning's covariance soon covers its offset and the plain
+    test lets it back (and it is followed); remembered as a rate (its line fitted while the velocity sigma was
+    0.3 m/s), the fixes stay out until the GNSS is back at the truth, which is re-admitted at once."""
+    mon, out = _ramp_run(P_vel=0.09)
+    assert any(e["kind"] == "gnss_carry_off" for e in mon.events)
+    assert not any(d.use for t, d in out if 12.0 <= t < 70.0)  # caught at 12 s (6 m off, NIS 72)
+    back = [t for t, d in out if t >= 70.0 and d.use]
+    assert back and back[0] <= 70.0 + IntegrityConfig().probation_n + 1, back[:3]
+    _, blind = _ramp_run(P_vel=None)
+    assert any(d.use for t, d in blind if 12.0 <= t < 70.0)
+
+
+def test_a_rate_the_dead_reckoning_could_drift_is_no_ramp():
+    """The same run with a velocity sigma of 3 m/s: a 3 m/s rate is inside it, no carry-off is remembered."""
+    mon, _ = _ramp_run(P_vel=9.0)
+    assert not any(e["kind"] == "gnss_carry_off" for e in mon.events)
+
+
+def test_a_slow_vehicles_frozen_receiver_stays_out_while_it_repeats_its_fix():
+    """A car at 3 m/s whose receiver freezes at 10 s; the dead reckoning's sigma grows 2 m a second from the last
+    fused fix, so the car's own displacement never passes the gate against it and "the fix holds" cannot be told
+    from "no fault" that way (it was re-admitted, and followed: the estimate stopped with the frozen fix). A
+    receiver that repeats its fix to the centimetre while the estimate moves beyond the fixes' noise is told at
+    once."""
+    mon = IntegrityMonitor()
+    uses, told, t_fused = {}, [], 0.0
+    for k in range(1, 60):
+        t = float(k)
+        p = np.array([3.0 * t, 0.0])
+        fix = np.array([30.0, 0.0]) if 10.0 <= t < 40.0 else p
+        cov = np.eye(2) * (0.5 + 2.0 * (t - t_fused)) ** 2 if t - t_fused > 1.0 else P
+        uses[t] = mon.check(t, fix - p, cov, SIG, p_pred_en=p).use
+        t_fused = t if uses[t] else t_fused
+        hold = next((f for f in mon.faults if f.kind == "hold"), None)
+        if hold is not None:
+            told.append(mon.gate >= (p - hold.pred_en) @ np.linalg.solve(cov + np.eye(2) * SIG**2, p - hold.pred_en))
+    assert told and all(told)  # the gate alone never tells the hold
+    assert not any(u for t, u in uses.items() if 12.0 <= t < 40.0), uses
+    back = [t for t, u in uses.items() if t >= 40.0 and u]
+    assert back and back[0] <= 40.0 + IntegrityConfig().probation_n + 1, back[:3]

@@ -232,6 +232,27 @@ def test_sitl_denial_is_covered_and_the_gnss_comes_back():
     assert any(e["kind"] == "imu_noise_calibrated" for e in nav.events)
 
 
+@pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
+def test_a_sitl_ramp_caught_early_is_kept_out_for_its_whole_length():
+    """The issue's 2 m/s carry-off on the 10 Hz SITL log, 120 s: caught 1.4 s in, remembered by its rate, the
+    estimate rolled back to before it pulled (the receiver's velocity follows the fake track): the error stays
+    within 1.1 x the dead-reckoning bound for the whole ramp and the GNSS is back 30 s after its end (before: let
+    back in once the dead reckoning's covariance covered the offset, and followed to 240 m)."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import dr_max_error, trace_online, window_figures
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+
+    case = log_case(SITL_TLOG)
+    attack, t0 = parse_spec("ramp:start=60,dur=120,rate=2"), case.ds.stream_start()
+    nav = case.make_nav(True)
+    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
+    bound = dr_max_error(case.ds, attack, case.make_nav(False), case.truth)
+    assert any(e["kind"] == "gnss_carry_off" for e in nav.events)
+    assert fig["max_error_in_window_m"] <= 1.1 * bound, (fig, bound)
+    assert fig["error_30s_after_end_m"] <= 1.0, fig
+
+
 def test_px4log_step_readmitted_then_its_end_too():
     """A 50 m step on the real px4log's hover, 28.6 s: caught at once; 18 s in, the dead reckoning's honest
     covariance covers it and the GNSS is fused again without a restart (the smoother keeps what the dead

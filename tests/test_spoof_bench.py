@@ -53,11 +53,13 @@ def test_kitti_step_denial_and_clean_run():
     dead-reckoning bound + 10 %, 5 m 30 s after its end; the naive Gaussian factor follows it. A 60 s denial:
     the 3-sigma ellipse holds the truth at >= 99 % of the fixes (the issue's "done when" items that hold).
     Meaconing (fixes 2 s late) is kept out for its whole window, within the same bound, and so is a receiver
-    frozen from 300 s. (Each attack's runs stop 31 s after its end: every figure asserted is then final.)"""
+    frozen from 300 s, and one frozen from 200 s while the car is slow (its displacement never passed the gate
+    against the dead reckoning's covariance: re-admitted and followed, 185 m; now told by the repeated fix). (Each attack's runs stop 31 s after its end: every figure asserted is then final.)"""
     from navfuse.bench.kitti import run_kitti_spoof
 
     out = run_kitti_spoof(["step:start=200,dur=30,north=50", "denial:start=200,dur=60",
-                           "delay:start=200,dur=60,lag=2", "freeze:start=300,dur=30"], horizon_s=31.0)
+                           "delay:start=200,dur=60,lag=2", "freeze:start=300,dur=30", "freeze:start=200,dur=30"],
+                          horizon_s=31.0)
     assert out["false_rejection_rate"] <= 0.01, out["false_rejection_rate"]
     assert out["clean_online_rmse_m"] <= 1.1 * out["clean_online_rmse_no_monitor_m"], out
     d = out["attacks"][1]
@@ -76,5 +78,8 @@ def test_kitti_step_denial_and_clean_run():
     f = out["attacks"][3]  # a frozen receiver: kept out as a hold, re-admitted when it thaws (a 1 s lag kept: 37 m)
     assert f["max_error_in_window_m"] <= 1.1 * f["dr_max_error_in_window_m"], f
     assert f["error_30s_after_end_m"] <= 5.0 and f["baselines"]["naive"]["max_error_in_window_m"] > 100.0, f
+    s = out["attacks"][4]
+    assert s["max_error_in_window_m"] <= 1.1 * s["dr_max_error_in_window_m"], s
+    assert s["error_30s_after_end_m"] <= 5.0 and s["baselines"]["naive"]["max_error_in_window_m"] > 100.0, s
     for key in ("false_rejection_rate", "clean_online_rmse_m", "attacks"):
         assert key in out

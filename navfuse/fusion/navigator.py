@@ -58,8 +58,12 @@ A spoof the camera caught has been pulling the estimate until then: its
 position, velocity and their tight covariance are not to be trusted, and a
 Huber factor against a confident wrong estimate pulls only weakly, so the
 smoother restarts with weak priors (attitude and biases kept). A spoof the
-GNSS gate caught at once has not: no restart, or the loosened prediction would
-let the spoofer straight back in. A GNSS in probation after a rejection has
+GNSS monitor caught has too, unless it opened on a jump (a step, caught at
+once): a ramp caught by the gate has been fused for the fixes before (a
+10 Hz receiver whose velocity follows the fake track pulls the estimate
+within a second), so the smoother restarts from the dead reckoning of a probe
+started before the GNSS was first in doubt, where there is one. After a jump,
+no restart, or the loosened prediction would let the spoofer straight back in. A GNSS in probation after a rejection has
 passed the monitor against the dead reckoning's covariance: its first fix
 would move a tight estimate only partway and the next would look inconsistent
 again, so the smoother restarts weakly there too and the fix is taken whole
@@ -417,15 +421,19 @@ class Navigator(LateFixes, AttitudeSources):
         probation = any(e["kind"] == "gnss_probation" for e in self._monitor.events)
         self.events.extend(self._monitor.events)
         self._monitor.events.clear()
-        crept = by_gnss and self._monitor.crept  # a carry-off the CUSUM caught had been pulling the estimate
-        rollback = self._fit.rollback(self._monitor.t_clean - ROLLBACK_MARGIN_S) if crept else None
+        # A carry-off caught by the CUSUM, or by the gate only after some fixes, has been pulling the estimate
+        # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
+        pulled = by_gnss and not self._monitor.jumped
+        rollback = self._fit.rollback(self._monitor.t_clean - ROLLBACK_MARGIN_S) if pulled else None
         if rollback is not None and self.mode == "running":
             self._graph.restart(t, f"GNSS rejected: restarting from the dead reckoning of {rollback[2]:.1f} s, "
                                    f"before the GNSS was first in doubt", keep_attitude_bias=True,
                                 rollback=rollback[:2])
+            self._monitor.estimate_restarted()
         elif confirmed and self.mode == "running":
             self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
                                 keep_attitude_bias=True)
+            self._monitor.estimate_restarted()
         elif probation and self.mode == "running" and gnss_nis <= self._covered_gate:
             self._event(t, "gnss_probation_fused", f"the estimate's covariance covers the GNSS back in probation "
                                                    f"(NIS {gnss_nis:.1f} <= {self._covered_gate:.1f}): fused, no restart")

@@ -55,6 +55,18 @@ kept, would hold out the truth when the receiver thaws.
 The memory lasts ``jump_memory_s`` at most: after a carry-off that was never
 detected, the GNSS's return to the truth also looks like a jump, and
 remembering it forever would lock the GNSS out for good.
+A hold is told at once, whatever the gate says, while the receiver repeats
+the opening fix to the centimetre (``STALE_M``) and the estimate has moved
+beyond the fixes' noise: a slow vehicle's displacement may never pass the gate
+against a dead reckoning's growing covariance.
+
+Ramps: an episode not opened on a jump may be a carry-off the gate caught
+early. Its fixes' innovations against the dead reckoning are fitted with a
+line (:mod:`navfuse.gnss.ramp`); a rate that stands out from the dead
+reckoning's velocity error (``NIS_b`` over the gate) is remembered like a jump
+(``gnss_carry_off``), for ``ramp_memory_s``: without it the covariance soon
+covers the offset and the ramp is let back in and followed. The truth coming
+back is a jump, not a ramp, so this memory can be long.
 
 Cross-check with independent absolute fixes (the camera's, ``check_fix``): the
 GNSS track, carried to the fix time with its own velocity, against the fix,
@@ -79,7 +91,8 @@ from typing import Annotated, Optional
 import numpy as np
 
 from navfuse.config import Count, NonNegative, Positive, Probability, Range
-from navfuse.gnss.motion import MotionCheck
+from navfuse.gnss.motion import STALE_M, MotionCheck
+from navfuse.gnss.ramp import fit_ramp
 from navfuse.stats import chi2_threshold
 from navfuse.stats import nis as nis_of
 from navfuse.types import GnssState
@@ -97,6 +110,9 @@ class IntegrityConfig:
     lost_s: Positive = 3.0
     jump_factor: Annotated[float, Range(1.0)] = 10.0  # an episode opened by NIS > jump_factor * gate is a jump, remembered
     jump_memory_s: NonNegative = 60.0  # for this long at most: a jump back to the truth after an undetected carry-off
+    # A carry-off's rate (ramp.py) is remembered this long: the truth coming back is a jump, not a ramp, so the
+    # lock-out that limits a jump's memory does not arise; an episode opened on a jump remembers no ramp.
+    ramp_memory_s: NonNegative = 300.0
     soft_band: Annotated[float, Range(1.0)] = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
     lag_min_s: Positive = 0.2  # a jump is also tried as meaconing: the fix where the track was this long ago ...
     lag_max_s: Positive = 5.0  # ... up to this long
@@ -133,6 +149,8 @@ class Fault:
     ``jump``: the GNSS moved by ``offset_en`` at once (a step); its innovation stays that offset.
     ``lag``: the fix is where the vehicle was ``lag_s`` ago (meaconing); its innovation at ``t`` is
     ``p_track(t - lag_s) - p_pred(t)``, from the estimator's own recent track.
+    ``ramp``: the GNSS is carried off at ``rate_enps`` (m/s); its innovation is
+    ``offset_en + rate_enps (t - t_ref)``, the line fitted to the episode's first fixes (:mod:`navfuse.gnss.ramp`).
     ``hold``: the fix stays at ``fix_en``, the fix that opened the episode (a frozen receiver); its
     innovation is ``fix_en - p_pred(t)``. It is evidence only once the prediction has moved away from
     where it was at the opening, ``pred_en``, by more than the gate (a vehicle at rest holds still too).
@@ -143,10 +161,13 @@ class Fault:
     lag_s: float = 0.0
     fix_en: Optional[np.ndarray] = None
     pred_en: Optional[np.ndarray] = None
+    rate_enps: Optional[np.ndarray] = None
+    t_ref: float = 0.0
 
     def describe(self) -> str:
         return {"jump": lambda: f"the jump of {np.hypot(*self.offset_en):.1f} m",
                 "lag": lambda: f"a lag of {self.lag_s:.2f} s (meaconing)",
+                "ramp": lambda: f"a carry-off at {np.hypot(*self.rate_enps):.2f} m/s",
                 "hold": lambda: "the fix held where it was (a frozen receiver)"}[self.kind]()
 
 
@@ -177,6 +198,9 @@ class IntegrityMonitor:
     t_clean: float = -np.inf  # the newest fix judged trusted with nothing building up against the GNSS
     t_readmitted: float = -np.inf  # the newest re-admission (probation) from a rejection
     crept: bool = False  # the episode opened on the CUSUM alone (a carry-off that had been pulling the estimate)
+    jumped: bool = False  # the episode opened on a jump (NIS > jump_factor * gate): caught before it pulled the estimate
+    episode: deque = field(default_factory=lambda: deque(maxlen=1200))  # (t, nu_en, sigma_h^2) of the episode's fixes
+    ramp_fitted: bool = False  # the episode has had its ramp (kept or since ruled out): one per episode
 
     def __post_init__(self):
         self.motion = MotionCheck(self.cfg.motion_window_s)
@@ -221,22 +245,33 @@ class IntegrityMonitor:
         """The innovation fault ``f`` predicts for a fix at ``t``; None when the track does not reach back."""
         if f.kind == "jump":
             return f.offset_en
+        if f.kind == "ramp":
+            return f.offset_en + f.rate_enps * (t - f.t_ref)
         if f.kind == "hold":
             return None if p_pred_en is None else f.fix_en - p_pred_en
         past = self._track_at(t - f.lag_s) if p_pred_en is not None else None
         return None if past is None else past - p_pred_en
 
     def _persisting(self, t: float, nu: np.ndarray, S: np.ndarray, nis: float,
-                    p_pred_en: Optional[np.ndarray]) -> Optional[Fault]:
+                    p_pred_en: Optional[np.ndarray], sigma_h_m: float) -> Optional[Fault]:
         """The remembered fault that explains this fix at least as well as no fault does, if any.
+
+        A hold persists outright while the receiver repeats the opening fix (to ``STALE_M``) and the estimate has
+        moved more than the fixes' own noise since (``3 sqrt(2) sigma_h``): a repetition is no noise, and
+        waiting for the displacement to pass the gate against a dead reckoning's growing covariance would let a
+        slow vehicle's frozen receiver back in.
 
         Faults that explain it worse than the best one by more than the gate are forgotten: they were the
         wrong reading of the opening (a freeze first looks like a lag of one second, then like none).
         A fault whose innovation cannot be formed here (the track does not reach back) persists.
         """
+        repeating = next((f for f in self.faults if f.kind == "hold" and p_pred_en is not None
+                          and np.hypot(*(p_pred_en + nu - f.fix_en)) < STALE_M
+                          and np.hypot(*(p_pred_en - f.pred_en)) > 3.0 * np.sqrt(2.0) * sigma_h_m), None)
         unjudged, untold, scored = [], [], []
         for f in self.faults:
-            if f.kind == "hold" and (p_pred_en is None or nis_of(p_pred_en - f.pred_en, S) <= self.gate):
+            if f.kind == "hold" and f is not repeating and (p_pred_en is None
+                                                            or nis_of(p_pred_en - f.pred_en, S) <= self.gate):
                 untold.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
                 continue
             j = self._fault_nu(f, t, p_pred_en)
@@ -246,6 +281,8 @@ class IntegrityMonitor:
                 scored.append((f, nis_of(nu - j, S)))
         best = min((n for _, n in scored), default=None)
         self.faults = tuple(unjudged + untold + [f for f, n in scored if n <= best + self.gate])
+        if repeating is not None and repeating in self.faults:
+            return repeating
         if unjudged:
             return unjudged[0]
         return next((f for f, n in scored if n == best), None) if best is not None and best <= nis else None
@@ -355,8 +392,11 @@ class IntegrityMonitor:
         # A step the gate caught at once stays a step while the dead reckoning's covariance grows to
         # cover it: the fix is credited only if "no offset" explains it better than each remembered fault.
         if self.faults and t - self.t_jump > c.jump_memory_s:
-            self.faults = ()  # the GNSS may have jumped back to the truth after fooling us: do not lock out
-        persists = self._persisting(t, nu, S, nis, p_pred_en) if self.state != GnssState.TRUSTED else None
+            # The GNSS may have jumped back to the truth after fooling us: do not lock out.
+            self.faults = tuple(f for f in self.faults if f.kind == "ramp" and t - self.t_jump <= c.ramp_memory_s)
+        if self.state in (GnssState.SUSPECT, GnssState.REJECTED) and P_vel_en is not None:
+            self._remember_ramp(t, P_vel_en)
+        persists = self._persisting(t, nu, S, nis, p_pred_en, sigma_h_m) if self.state != GnssState.TRUSTED else None
         motion, stale = self._motion_nis(t, nu, p_pred_en, sigma_h_m, P_vel_en) or (None, False)
         apart = motion is not None and motion > gate
         if stale and not apart:
@@ -372,6 +412,11 @@ class IntegrityMonitor:
             self.faults = self._open_faults(t, nu, S, p_pred_en, jump=nis > c.jump_factor * gate)
             self.t_jump = t
             self.crept = nis <= gate
+            self.jumped = nis > c.jump_factor * gate
+            self.episode.clear()
+            self.ramp_fitted = False
+        if self.state in (GnssState.SUSPECT, GnssState.REJECTED) or self.t_jump == t:
+            self.episode.append((t, nu.copy(), sigma_h_m ** 2))
         if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not evidence):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
@@ -391,6 +436,25 @@ class IntegrityMonitor:
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why)
+
+    def _remember_ramp(self, t: float, P_vel_en: np.ndarray) -> None:
+        """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
+        velocity error (:mod:`navfuse.gnss.ramp`), joins the remembered faults: once, fitted while ``jump_memory_s``
+        lasts, kept for ``ramp_memory_s``; not after a jump (the dead reckoning then carries whatever pulled the
+        estimate before it, and the jump's own memory covers the episode)."""
+        if self.jumped or self.ramp_fitted or t - self.t_jump > self.cfg.jump_memory_s or not self.episode:
+            return
+        ts, nus, variances = zip(*self.episode)
+        fit = fit_ramp(ts, nus, variances, P_vel_en)
+        if fit is None or fit.nis_rate <= self.gate:
+            return
+        self.faults += (Fault("ramp", offset_en=fit.offset_en, rate_enps=fit.rate_enps, t_ref=fit.t_ref),)
+        self.ramp_fitted = True
+        e, n = fit.rate_enps
+        self._event(t, "gnss_carry_off", f"over {len(ts)} fixes since the episode opened the GNSS moves off the dead "
+                                         f"reckoning at {np.hypot(e, n):.2f} m/s towards {np.degrees(np.arctan2(e, n)) % 360:.0f} "
+                                         f"deg (rate NIS {fit.nis_rate:.1f} > {self.gate:.1f}): kept out while the "
+                                         f"carry-off explains its fixes")
 
     def _motion_nis(self, t, nu, p_pred_en, sigma_h_m, P_vel_en) -> Optional[tuple[float, bool]]:
         """The motion test's NIS and whether the GNSS repeated its fix, ``(NIS_d, stale)``
@@ -427,6 +491,13 @@ class IntegrityMonitor:
         self.stats["nis_sum"] += nis
         return Decision(True, c.probation_inflation, self.state, nis, "re-admitted on its motion")
 
+    def estimate_restarted(self) -> None:
+        """The estimator restarted (rolled back, or weak priors): its track and the innovations so far jump, so the
+        motion window, the recent track and the episode's fixes for the ramp fit start again."""
+        self.motion.clear()
+        self.track.clear()
+        self.episode.clear()
+
     def _enter_probation(self, t: float, why: str) -> None:
         self.t_readmitted = t
         self.state = GnssState.PROBATION
@@ -434,8 +505,7 @@ class IntegrityMonitor:
         self.g = 0.0
         self.faults = ()
         self.t_moving = None
-        self.motion.clear()  # the estimator restarts on the GNSS: its track jumps
-        self.track.clear()
+        self.estimate_restarted()  # the estimator restarts on the GNSS (or is pulled to it): its track jumps
         self._event(t, "gnss_probation", why)
 
     def _advance(self, t: float, inconsistent: bool, nis: float, why: str) -> Decision:

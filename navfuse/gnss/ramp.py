@@ -1,0 +1,84 @@
+"""Is the GNSS carried off at a steady rate? The ramp a detected episode may be.
+
+A carry-off the gate caught early (a fast ramp) is out of the estimate, but
+the dead reckoning's covariance soon grows to cover its offset, and the fixes
+then pass the gate one by one: the ramp is let back in and followed. A jump is
+remembered as its offset; a ramp has to be remembered as its *rate*. Over the
+episode's fixes so far, the innovations against the dead reckoning
+``nu_k = p_gnss(t_k) - p_pred(t_k)`` are fitted with a line per axis,
+
+    nu(t) = a + b (t - t_ref),    t_ref = sum w_k t_k / sum w_k,
+
+weighted least squares with ``w_k = 1 / var_k`` (``var_k = sigma_h^2``, the
+fix's own variance: the dead reckoning's error is no noise about the line but
+an offset, absorbed by ``a``, and a drift, judged below), so ``a`` and ``b``
+are uncorrelated:
+
+    a = sum w_k nu_k / sum w_k,   b = sum w_k dt_k nu_k / sum w_k dt_k^2,   dt_k = t_k - t_ref.
+
+The slope's variance is ``1 / sum w_k dt_k^2`` scaled by the residuals'
+chi-square per degree of freedom where that exceeds one (a curved dead
+reckoning error is no line), and never below ``2 var_min / T^2`` (``T`` the
+span): consecutive fixes share their errors (a receiver's slow wander), so the
+slope is known no better than from two independent fixes at the ends.
+
+The dead reckoning itself drifts at the rate of its velocity error, so the
+rate is a fault only when it is *significant* against both:
+
+    NIS_b = b^T (P_b + P_v)^-1 b > gate,
+
+``P_v`` the prediction's horizontal velocity covariance now. That is decided
+while the episode is young and ``P_v`` small, which is when a ramp stands out
+from the drift; the monitor then keeps the fitted line, as it keeps a jump's
+offset, and a later fix is credited only if "no offset" explains it at least
+as well as the line's extrapolation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from navfuse.stats import nis as nis_of
+
+MIN_FIXES = 3
+MIN_SPAN_S = 1.0  # a rate needs this much time: at 10 Hz three fixes span 0.2 s
+
+
+@dataclass(frozen=True)
+class RampFit:
+    """``nu(t) = offset_en + rate_enps (t - t_ref)``, the slope's 2x2 covariance ``P_rate`` and ``NIS_b``."""
+
+    t_ref: float
+    offset_en: np.ndarray
+    rate_enps: np.ndarray
+    P_rate: np.ndarray
+    nis_rate: float
+
+    def at(self, t: float) -> np.ndarray:
+        return self.offset_en + self.rate_enps * (t - self.t_ref)
+
+
+def fit_ramp(t_s: Sequence[float], nu_en: Sequence[np.ndarray], var_m2: Sequence[float],
+             P_v_en: np.ndarray) -> Optional[RampFit]:
+    """The line of the module doc through the innovations ``nu_en`` at ``t_s`` (variances ``var_m2``), with
+    ``NIS_b`` against the velocity covariance ``P_v_en``; None for fewer than ``MIN_FIXES`` fixes or a span
+    under ``MIN_SPAN_S``."""
+    t = np.asarray(t_s, float)
+    if len(t) < MIN_FIXES or t[-1] - t[0] < MIN_SPAN_S:
+        return None
+    nu = np.asarray(nu_en, float).reshape(len(t), 2)
+    var = np.asarray(var_m2, float)
+    w = 1.0 / var
+    t_ref = float(np.sum(w * t) / np.sum(w))
+    dt = t - t_ref
+    sxx = float(np.sum(w * dt * dt))
+    a = (w @ nu) / np.sum(w)
+    b = ((w * dt) @ nu) / sxx
+    resid = nu - a - np.outer(dt, b)
+    chi2_dof = float(np.sum(w[:, None] * resid ** 2)) / (2 * (len(t) - 2)) if len(t) > 2 else 1.0
+    span = float(t[-1] - t[0])
+    var_b = max(max(1.0, chi2_dof) / sxx, 2.0 * float(var.min()) / span ** 2)
+    P_b = var_b * np.eye(2)
+    return RampFit(t_ref, a, b, P_b, nis_of(b, P_b + np.asarray(P_v_en, float)[:2, :2]))
