@@ -375,3 +375,20 @@ def test_a_slow_vehicles_frozen_receiver_stays_out_while_it_repeats_its_fix():
     assert not any(u for t, u in uses.items() if 12.0 <= t < 40.0), uses
     back = [t for t, u in uses.items() if t >= 40.0 and u]
     assert back and back[0] <= 40.0 + IntegrityConfig().probation_n + 1, back[:3]
+
+
+def test_a_ramp_that_misses_a_fix_by_more_than_the_gate_is_forgotten():
+    """A remembered line is an extrapolation: a fix it misses by more than the gate (the innovations curved away:
+    a dead reckoning diverging, or a spoofer that stopped) rules it out, and "no offset" is judged alone."""
+    from navfuse.gnss.integrity import Fault
+
+    mon = IntegrityMonitor()
+    mon.state, mon.t_jump = "rejected", 0.0
+    ramp = Fault("ramp", offset_en=np.zeros(2), rate_enps=np.array([0.0, 2.0]), t_ref=0.0)
+    S = np.eye(2) * 5.0**2
+    mon.faults = (ramp,)
+    near = np.array([0.0, 20.5])  # at 10 s the line says 20 m north: explained, it persists
+    assert mon._persisting(10.0, near, S, near @ np.linalg.solve(S, near), np.zeros(2), SIG) is ramp
+    off = np.array([0.0, 3.0])  # at 20 s the line says 40 m: missed by 37 m (NIS 55), forgotten
+    assert mon._persisting(20.0, off, S, off @ np.linalg.solve(S, off), np.zeros(2), SIG) is None
+    assert mon.faults == ()

@@ -261,8 +261,8 @@ class IntegrityMonitor:
         waiting for the displacement to pass the gate against a dead reckoning's growing covariance would let a
         slow vehicle's frozen receiver back in.
 
-        Faults that explain it worse than the best one by more than the gate are forgotten: they were the
-        wrong reading of the opening (a freeze first looks like a lag of one second, then like none).
+        Faults that explain it worse than the best one by more than the gate are forgotten (a ramp also when it
+        misses the fix by more than the gate): they were the wrong reading of the opening (a freeze first looks like a lag of one second, then like none).
         A fault whose innovation cannot be formed here (the track does not reach back) persists.
         """
         repeating = next((f for f in self.faults if f.kind == "hold" and p_pred_en is not None
@@ -279,6 +279,9 @@ class IntegrityMonitor:
                 unjudged.append(f)
             else:
                 scored.append((f, nis_of(nu - j, S)))
+        # A ramp is a line extrapolated: once it misses a fix by more than the gate it is no explanation (a dead
+        # reckoning diverging against an overconfident velocity covariance first looked like one, then curves away).
+        scored = [(f, n) for f, n in scored if f.kind != "ramp" or n <= self.gate]
         best = min((n for _, n in scored), default=None)
         self.faults = tuple(unjudged + untold + [f for f, n in scored if n <= best + self.gate])
         if repeating is not None and repeating in self.faults:
