@@ -3,6 +3,7 @@ run and a resume included, then the campaign report."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from conftest import BUNDLED_PX4LOG
@@ -183,3 +184,20 @@ def test_a_quadrotor_path_is_an_input_scored_against_its_rtk_truth(quad_dir, tmp
     assert row["recovered_after_end_s"] is not None and row["recovered_after_end_s"] <= 5.0 and row["false_alarms"] == 0
     with pytest.raises(CampaignError, match="quadrotor"):
         load_campaign(_write(tmp_path, f'[inputs]\nquadrotor = "{tmp_path}"\n', "q.toml"))
+
+
+def test_a_reused_worker_reports_each_runs_own_peak_memory():
+    """Workers run many tasks: the peak RSS starts again at each (Linux clear_refs), so a run after a big one
+    does not report the big one's peak."""
+    import numpy as np
+
+    from navfuse.campaign.run import _rss_mb, reset_peak_rss
+
+    if not Path("/proc/self/clear_refs").exists():
+        pytest.skip("no /proc here: the peak is the worker's lifetime one")
+    big = np.ones(40_000_000)  # 320 MB
+    big[::4096] = 2.0
+    peak = _rss_mb()
+    del big
+    reset_peak_rss()
+    assert _rss_mb() < peak - 250.0, (peak, _rss_mb())

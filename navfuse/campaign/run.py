@@ -6,7 +6,10 @@ the pipeline; this room only schedules, records and prunes).
 Ray is the engine (the ``campaign`` extra): local by default (``ray.init`` with
 ``--workers`` CPUs), a cluster by ``--address`` (``auto`` or
 ``ray://HOST:PORT``). Each run is a task of one CPU with ``max_retries``
-for a lost worker (a killed process, a lost node); a run that raises is not
+for a lost worker (a killed process, a lost node); workers are reused from
+run to run (a fresh process a run cost a 2 s KITTI run 25 % more,
+``tools/bench_campaign.py``), each row's peak RSS still its own run's
+(:func:`reset_peak_rss`); a run that raises is not
 retried (a replay is deterministic: it would fail again) but recorded as a
 failed row with its error, and the others go on. Rows are appended to
 ``results.jsonl`` as they come (so an interrupted campaign loses no finished
@@ -32,10 +35,34 @@ from navfuse.campaign.spec import Campaign, RunSpec
 MAX_RETRIES = 2  # a lost worker's task runs again this many times
 
 
+def reset_peak_rss() -> None:
+    """Start this process's peak RSS again from its current RSS (Linux: ``clear_refs`` 5, proc(5)), so that a
+    worker running many tasks reports each run's own peak. Elsewhere a no-op: the peak is the worker's."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+
+
 def _rss_mb() -> float:
-    """Peak RSS of this process: a run's own, each task having a fresh worker (``max_calls=1``)."""
+    """Peak RSS of this process since :func:`reset_peak_rss` (``VmHWM``; the process's lifetime peak where
+    there is no ``/proc``)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024.0, 1)
+    except OSError:
+        pass
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return round(kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0, 1)
+
+
+def _timed_task(task_fn: Callable[[RunSpec, str], dict]) -> Callable[[RunSpec, str], dict]:
+    """``task_fn`` with the peak RSS reset before it (the row's ``rss_mb`` is then its own run's)."""
+    def task(spec: RunSpec, runs_dir: str) -> dict:
+        reset_peak_rss()
+        return task_fn(spec, runs_dir)
+    return task
 
 
 def row_of(spec: RunSpec, summary: dict, figures: dict, run_dir: str, wall_s: float,
@@ -143,8 +170,9 @@ def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], 
         ray.init(address=address, log_to_driver=False)
     elif ours:
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    # max_calls=1: a fresh worker process a run, so each row's peak RSS is its own run's
-    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, max_calls=1)(task_fn)
+    # Workers are reused (a fresh process a run cost a KITTI run more than the run itself: imports, the drive's
+    # read); each run's peak RSS is its own all the same (reset_peak_rss).
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_timed_task(task_fn))
     done = failed = 0
     try:
         sim_errors = _prepare(todo, out / "runs", prepare_fn)
