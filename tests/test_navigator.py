@@ -10,7 +10,7 @@ from scenario import FRAME, circle_records
 from navfuse.fusion.align import align_from_positions
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
-from navfuse.fusion.navigator import Navigator
+from navfuse.fusion.navigator import Navigator, rollback_plausible
 from navfuse.geo import R_NED_ENU, R_to_euler_zyx
 from navfuse.types import ImuSample
 
@@ -433,3 +433,14 @@ def test_one_absurd_sample_never_moves_the_estimate(make):
     assert len(common) > 0.9 * len(clean)
     worst = max(float(np.linalg.norm(clean[t] - damaged[t])) for t in common)
     assert worst < 0.5, worst
+
+
+def test_a_rollback_is_plausible_only_as_far_as_the_pull_explains():
+    """The spoofer pulled the estimate by less than the GNSS was off: a dead reckoning further away than that
+    plus three sigma is the IMU's own error (the px4log's 2.8 s probe, 23 m off a pull of 14 m), refused."""
+    P = np.eye(2) * 1.0  # 1 m sigma each: 3 sqrt(2) = 4.24 m combined
+    assert rollback_plausible([3.0, 0, 0], P, [0.0, 0, 0], P, pull_m=4.0)
+    assert rollback_plausible([0.0, 8.2, 0], P, [0.0, 0, 0], P, pull_m=4.0)  # 8.2 <= 4 + 4.24
+    assert not rollback_plausible([0.0, 8.3, 0], P, [0.0, 0, 0], P, pull_m=4.0)
+    assert not rollback_plausible([23.0, 0, 0], P, [0.0, 0, 0], P, pull_m=14.0)
+    assert rollback_plausible([23.0, 0, 0], np.eye(2) * 9.0, [0.0, 0, 0], P, pull_m=14.0)  # 14 + 3 sqrt(10) = 23.5

@@ -62,7 +62,9 @@ GNSS monitor caught has too, unless it opened on a jump (a step, caught at
 once): a ramp caught by the gate has been fused for the fixes before (a
 10 Hz receiver whose velocity follows the fake track pulls the estimate
 within a second), so the smoother restarts from the dead reckoning of a probe
-started before the GNSS was first in doubt, where there is one. After a jump,
+started before the GNSS was first in doubt, where there is one and it is no
+further from the estimate than the GNSS pulled it (``rollback_refused``
+otherwise: the IMU alone is worse than the smoother's own dead reckoning). After a jump,
 no restart, or the loosened prediction would let the spoofer straight back in. A GNSS in probation after a rejection has
 passed the monitor against the dead reckoning's covariance: its first fix
 would move a tight estimate only partway and the next would look inconsistent
@@ -114,6 +116,22 @@ from navfuse.stats import chi2_threshold
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, MagSample, NavSolution, PoseFix
 
 ROLLBACK_MARGIN_S = 1.0  # a rejected GNSS's last clean fix may already carry the spoofer's velocity
+
+
+def rollback_plausible(p_rb_enu, P_rb_h, p_est_enu, P_est_h, pull_m: float) -> bool:
+    """Whether a rollback's position is one the spoofer's pull explains: the horizontal distance from the
+    current estimate is at most the pull (``pull_m``, how far the GNSS was off when confirmed: the estimate
+    moved towards it by less) plus three sigma of the two positions' combined covariance,
+
+        |p_rb - p_est| <= pull + 3 sqrt(lambda_max(P_rb + P_est)).
+
+    A dead reckoning from the IMU alone that is further off is the IMU's error, not the spoofer's undone
+    (the px4log's: 10 m/s off after 2.8 s, where the smoother's own dead reckoning, with the barometer and the
+    magnetometer, held).
+    """
+    d = np.asarray(p_rb_enu, float)[:2] - np.asarray(p_est_enu, float)[:2]
+    lam = float(np.linalg.eigvalsh(np.asarray(P_rb_h, float) + np.asarray(P_est_h, float)).max())
+    return bool(np.hypot(*d) <= pull_m + 3.0 * np.sqrt(max(lam, 0.0)))
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
@@ -425,6 +443,10 @@ class Navigator(LateFixes, AttitudeSources):
         # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
         pulled = by_gnss and not self._monitor.jumped
         rollback = self._fit.rollback(self._monitor.t_clean - ROLLBACK_MARGIN_S) if pulled else None
+        if rollback is not None and self.mode == "running" and not self._rollback_plausible(t, rollback):
+            self._event(t, "rollback_refused", f"the dead reckoning of {rollback[2]:.1f} s is further from the "
+                                               f"estimate than the GNSS pulled it: the IMU alone is not trusted")
+            rollback = None
         if rollback is not None and self.mode == "running":
             self._graph.restart(t, f"GNSS rejected: restarting from the dead reckoning of {rollback[2]:.1f} s, "
                                    f"before the GNSS was first in doubt", keep_attitude_bias=True,
@@ -441,6 +463,16 @@ class Navigator(LateFixes, AttitudeSources):
             self._graph.restart(t, "GNSS back in probation: restarting with weak priors on position and velocity, "
                                    "so that its fixes pull the dead reckoning all the way (the output glides)",
                                 keep_attitude_bias=True)
+
+    def _rollback_plausible(self, t: float, rollback: tuple) -> bool:
+        """A rollback undoes the pull of the fixes since the GNSS was first in doubt, so it moves the estimate by
+        no more than they were off (:func:`rollback_plausible`, the confirming fix's innovation)."""
+        est = self._estimate(t)
+        if est is None or not self._monitor.episode:
+            return True
+        state, P9, _ = rollback
+        pull_m = float(np.hypot(*self._monitor.episode[-1][1]))
+        return rollback_plausible(np.asarray(state.position()), P9[3:5, 3:5], est.p_enu, est.covariance[3:5, 3:5], pull_m)
 
     def soften(self, t: float, why: str) -> None:
         """Restart the smoother at the current state with weak priors (an estimate found overconfident)."""
