@@ -95,17 +95,20 @@ def test_bad_settings_inputs_and_keys_are_named(tmp_path):
         load_campaign(_write(tmp_path, '[[inputs.simulated]]\nconfig = { duration_s = 0 }\n'))
 
 
-def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
+@pytest.fixture(scope="module")
+def e2e(tmp_path_factory):
     """The px4log, KITTI and a simulated flight clean and under a 50 m step (each step with its dead-reckoning
     bound), a damaged tlog and a flight that cannot be simulated (their runs fail with the reason), on
-    ray.init(num_cpus=2); then --resume runs only the failures again; then the campaign report."""
+    ray.init(num_cpus=2); then --resume runs only the failures again; then the same spec again from scratch
+    into another directory; then the campaign report of the first."""
     pytest.importorskip("ray", reason="the campaign extra (make test installs it)")
-    import pyarrow.parquet as pq
+    import ray
 
     from navfuse.bench.campaign import prepare_sim, run_one
     from navfuse.campaign.run import run_campaign
     from navfuse.report.campaign import build_campaign_report
 
+    tmp_path = tmp_path_factory.mktemp("e2e")
     bad = tmp_path / "damaged.tlog"
     bad.write_bytes(bytes(range(256)) * 40)
     spec = _write(tmp_path, f'name = "e2e"\nkeep_runs = 1\ndr_bound = true\n[inputs]\nkitti = true\n'
@@ -115,17 +118,25 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
                             '[[inputs.simulated]]\nname = "bad"\nconfig = { duration_s = 45, vehicle = "boat" }\n'
                             f'[scenarios]\nspoof = ["clean", "step:start=20,dur=20,north=50"]\n')
     c = load_campaign(spec)
-    out = tmp_path / "out"
+    out, again = tmp_path / "out", tmp_path / "again"
     seen = []
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local Ray for both campaigns
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local Ray for the three campaigns
     try:
         r = run_campaign(c, out, run_one, workers=2, progress=lambda d, f, t: seen.append((d, f, t)),
                          prepare_fn=prepare_sim)
         r2 = run_campaign(c, out, run_one, workers=2, resume=True, prepare_fn=prepare_sim)
+        run_campaign(c, again, run_one, workers=2, prepare_fn=prepare_sim)
     finally:
         ray.shutdown()
+    fig = build_campaign_report(out, tmp_path / "rep")
+    return {"out": out, "again": again, "rep": tmp_path / "rep", "r": r, "r2": r2, "seen": seen, "fig": fig}
+
+
+def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(e2e):
+    """The rows of every run, the failures with their reasons, the resume, the report's figures (fixture e2e)."""
+    import pyarrow.parquet as pq
+
+    out, r, r2, seen, tmp_path = e2e["out"], e2e["r"], e2e["r2"], e2e["seen"], e2e["rep"].parent
     assert r == {"runs": 10, "ran": 10, "skipped": 0, "failed": 4, "results": str(out / "results.parquet")}
     assert seen[-1] == (10, 4, 10)
     rows = pq.read_table(out / "results.parquet").to_pylist()
@@ -158,7 +169,7 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     assert r2["ran"] == 4 and r2["skipped"] == 6 and r2["failed"] == 4  # the failures again, nothing else
     assert len(pq.read_table(out / "results.parquet")) == 10
 
-    fig = build_campaign_report(out, tmp_path / "rep")
+    fig = e2e["fig"]
     assert fig["per_settings"][0]["runs"] == 10 and fig["per_settings"][0]["failed"] == 4
     assert len(fig["failures"]) == 4 and fig["worst"][0]["key"] == step["key"]
     bounds = {(b["input"], b["scenario"]): b["dr_bound_m"] for b in fig["by_scenario"]}
@@ -167,6 +178,42 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(tmp_path):
     assert f'href="runs/{step["key"][:16]}/report.html"' in page and (tmp_path / "rep" / "runs").is_dir()
     assert 'id="onoff"' in page  # integrity on against off, the dead-reckoning bound beside
     assert json.loads((tmp_path / "rep" / "campaign.json").read_text())["failures"][0]["input"] == "damaged.tlog"
+
+
+def test_the_same_spec_twice_gives_the_same_table(e2e):
+    """Run again from scratch, the campaign's rows are the same but for the timing and memory columns and where
+    the run directories went."""
+    def table(out):
+        rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "rss_mb", "run_dir")} | {"kept": bool(r["run_dir"])}
+                for r in rows]
+
+    first, second = table(e2e["out"]), table(e2e["again"])
+    assert len(first) == 10 and first == second
+
+
+def test_the_campaign_page_draws_in_chromium(e2e):
+    """In headless Chromium the campaign page draws its four figures (the ROC, detection against ramp rate, the
+    error CDFs, integrity on against off) with their data (the CDFs: clean and step; on against off: the
+    settings and the DR bounds), says why the ramp panel is empty, and logs no script error."""
+    from selenium.webdriver.support.ui import WebDriverWait
+    from test_web import _browser
+
+    driver = _browser()
+    try:
+        driver.get((e2e["rep"] / "campaign.html").as_uri())
+        ids = ["roc", "pd", "cdf", "onoff"]
+        WebDriverWait(driver, 60).until(lambda d: d.execute_script(
+            "return arguments[0].every(i => { var g = document.getElementById(i); return g && g._fullLayout; });",
+            ids))
+        traces = driver.execute_script("return arguments[0].map(i => document.getElementById(i).data.length);", ids)
+        assert dict(zip(ids, traces)) == {"roc": 1, "pd": 0, "cdf": 2, "onoff": 2}  # one settings table, no ramp
+        note = driver.execute_script("return document.getElementById('pd')._fullLayout.annotations.map(a => a.text);")
+        assert note == ["no ramp scenario in this campaign"]  # not an empty plot that reads "nothing detected"
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, errors
+    finally:
+        driver.quit()
 
 
 def test_a_quadrotor_path_is_an_input_scored_against_its_rtk_truth(quad_dir, tmp_path):

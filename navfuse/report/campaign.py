@@ -95,6 +95,9 @@ def _figures(fig: dict) -> list[tuple[str, str, dict]]:
                     "y": [d["detected"] for d in fig["detection_vs_ramp_rate"] if d["settings"] == n]} for n in names],
           "layout": {"height": 380, "xaxis": {"title": {"text": "ramp rate (m/s)"}},
                      "yaxis": {"title": {"text": "detection probability"}, "range": [0, 1.05]}}}
+    if not names:  # an empty plot would read as "nothing detected"
+        pd["layout"]["annotations"] = [{"text": "no ramp scenario in this campaign", "showarrow": False,
+                                        "xref": "paper", "yref": "paper", "x": 0.5, "y": 0.5}]
     groups: dict = {}
     for e in fig["errors"]:
         if e["err"] is not None:
