@@ -132,6 +132,16 @@ def rollback_plausible(p_rb_enu, P_rb_h, p_est_enu, P_est_h, pull_m: float) -> b
     d = np.asarray(p_rb_enu, float)[:2] - np.asarray(p_est_enu, float)[:2]
     lam = float(np.linalg.eigvalsh(np.asarray(P_rb_h, float) + np.asarray(P_est_h, float)).max())
     return bool(np.hypot(*d) <= pull_m + 3.0 * np.sqrt(max(lam, 0.0)))
+
+
+def _rollback_explained(rollback: tuple, est: Optional[NavSolution], episode) -> bool:
+    """:func:`rollback_plausible` for a probe's ``(NavState, P9, t0)`` against the estimate ``est``, the pull
+    being the confirming fix's innovation (the newest of the monitor's ``episode``)."""
+    if est is None or not episode:
+        return True
+    state, P9, _ = rollback
+    return rollback_plausible(np.asarray(state.position()), P9[3:5, 3:5], est.p_enu, est.covariance[3:5, 3:5],
+                              float(np.hypot(*episode[-1][1])))
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
@@ -443,7 +453,8 @@ class Navigator(LateFixes, AttitudeSources):
         # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
         pulled = by_gnss and not self._monitor.jumped
         rollback = self._fit.rollback(self._monitor.t_clean - ROLLBACK_MARGIN_S) if pulled else None
-        if rollback is not None and self.mode == "running" and not self._rollback_plausible(t, rollback):
+        if rollback is not None and self.mode == "running" and not _rollback_explained(rollback, self._estimate(t),
+                                                                                        self._monitor.episode):
             self._event(t, "rollback_refused", f"the dead reckoning of {rollback[2]:.1f} s is further from the "
                                                f"estimate than the GNSS pulled it: the IMU alone is not trusted")
             rollback = None
@@ -463,16 +474,6 @@ class Navigator(LateFixes, AttitudeSources):
             self._graph.restart(t, "GNSS back in probation: restarting with weak priors on position and velocity, "
                                    "so that its fixes pull the dead reckoning all the way (the output glides)",
                                 keep_attitude_bias=True)
-
-    def _rollback_plausible(self, t: float, rollback: tuple) -> bool:
-        """A rollback undoes the pull of the fixes since the GNSS was first in doubt, so it moves the estimate by
-        no more than they were off (:func:`rollback_plausible`, the confirming fix's innovation)."""
-        est = self._estimate(t)
-        if est is None or not self._monitor.episode:
-            return True
-        state, P9, _ = rollback
-        pull_m = float(np.hypot(*self._monitor.episode[-1][1]))
-        return rollback_plausible(np.asarray(state.position()), P9[3:5, 3:5], est.p_enu, est.covariance[3:5, 3:5], pull_m)
 
     def soften(self, t: float, why: str) -> None:
         """Restart the smoother at the current state with weak priors (an estimate found overconfident)."""
