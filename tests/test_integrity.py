@@ -392,3 +392,17 @@ def test_a_ramp_that_misses_a_fix_by_more_than_the_gate_is_forgotten():
     off = np.array([0.0, 3.0])  # at 20 s the line says 40 m: missed by 37 m (NIS 55), forgotten
     assert mon._persisting(20.0, off, S, off @ np.linalg.solve(S, off), np.zeros(2), SIG) is None
     assert mon.faults == ()
+
+
+def test_no_ramp_is_remembered_against_a_dead_reckoning_the_gnss_had_been_pulling():
+    """A 0.6 m/s carry-off builds the CUSUM up from 11 s and passes the gate only at 16 s: the estimate had taken
+    the doubtful fixes in by then, and its dead reckoning's drift would be a line too (the px4log's delay: a
+    9 m/s one, remembered, locked the truth out). The same rate caught at its first fix is remembered."""
+    from navfuse.gnss.ramp import fit_ramp
+
+    mon, _ = _ramp_run(P_vel=1e-4, rate=0.6)
+    opened = next(e for e in mon.events if e["kind"] == "spoof_suspected")
+    assert opened["t"] >= 15.0 and not any(e["kind"] == "gnss_carry_off" for e in mon.events)
+    ts = np.arange(16.0, 26.0)  # what the fit would have seen: significant, but not clean
+    fit = fit_ramp(ts, [np.array([0.0, 0.6 * (t - 10.0)]) for t in ts], [SIG**2] * len(ts), np.eye(2) * 1e-4)
+    assert fit.nis_rate > mon.gate

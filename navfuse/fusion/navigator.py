@@ -116,6 +116,7 @@ from navfuse.stats import chi2_threshold
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, MagSample, NavSolution, PoseFix
 
 ROLLBACK_MARGIN_S = 1.0  # a rejected GNSS's last clean fix may already carry the spoofer's velocity
+ROLLBACK_MAX_AGE_S = 4.0  # a gate-caught carry-off rolls back to a probe at most this much older (two probes)
 
 
 def rollback_plausible(p_rb_enu, P_rb_h, p_est_enu, P_est_h, pull_m: float) -> bool:
@@ -132,6 +133,24 @@ def rollback_plausible(p_rb_enu, P_rb_h, p_est_enu, P_est_h, pull_m: float) -> b
     d = np.asarray(p_rb_enu, float)[:2] - np.asarray(p_est_enu, float)[:2]
     lam = float(np.linalg.eigvalsh(np.asarray(P_rb_h, float) + np.asarray(P_est_h, float)).max())
     return bool(np.hypot(*d) <= pull_m + 3.0 * np.sqrt(max(lam, 0.0)))
+
+
+def _usable_rollback(fit, monitor, est: Optional[NavSolution]) -> tuple[Optional[tuple], str]:
+    """The dead reckoning a carry-off the monitor confirmed rolls back to (module doc, "Restarts"): the newest
+    probe from before the GNSS was first in doubt, or None and why not ("" where there is no probe at all).
+    Caught by the gate, the pull was short, so a probe from much longer before it (none starts at rest) would be
+    the IMU's alone over that long; and one further from the estimate than the pull is the IMU's error."""
+    t_before = monitor.t_clean - ROLLBACK_MARGIN_S
+    rb = fit.rollback(t_before)
+    if rb is None:
+        return None, ""
+    if not monitor.crept and t_before - rb[2] > ROLLBACK_MAX_AGE_S:
+        return None, (f"the newest dead reckoning from before the doubt started {t_before - rb[2]:.1f} s before it: "
+                      f"the IMU alone over that long is not trusted")
+    if not _rollback_explained(rb, est, monitor.episode):
+        return None, (f"the dead reckoning of {rb[2]:.1f} s is further from the estimate than the GNSS pulled it: "
+                      f"the IMU alone is not trusted")
+    return rb, ""
 
 
 def _rollback_explained(rollback: tuple, est: Optional[NavSolution], episode) -> bool:
@@ -451,13 +470,10 @@ class Navigator(LateFixes, AttitudeSources):
         self._monitor.events.clear()
         # A carry-off caught by the CUSUM, or by the gate only after some fixes, has been pulling the estimate
         # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
-        pulled = by_gnss and not self._monitor.jumped
-        rollback = self._fit.rollback(self._monitor.t_clean - ROLLBACK_MARGIN_S) if pulled else None
-        if rollback is not None and self.mode == "running" and not _rollback_explained(rollback, self._estimate(t),
-                                                                                        self._monitor.episode):
-            self._event(t, "rollback_refused", f"the dead reckoning of {rollback[2]:.1f} s is further from the "
-                                               f"estimate than the GNSS pulled it: the IMU alone is not trusted")
-            rollback = None
+        pulled = by_gnss and not self._monitor.jumped and self.mode == "running"
+        rollback, refused = _usable_rollback(self._fit, self._monitor, self._estimate(t)) if pulled else (None, "")
+        if refused:
+            self._event(t, "rollback_refused", refused)
         if rollback is not None and self.mode == "running":
             self._graph.restart(t, f"GNSS rejected: restarting from the dead reckoning of {rollback[2]:.1f} s, "
                                    f"before the GNSS was first in doubt", keep_attitude_bias=True,

@@ -201,6 +201,7 @@ class IntegrityMonitor:
     jumped: bool = False  # the episode opened on a jump (NIS > jump_factor * gate): caught before it pulled the estimate
     episode: deque = field(default_factory=lambda: deque(maxlen=1200))  # (t, nu_en, sigma_h^2) of the episode's fixes
     ramp_fitted: bool = False  # the episode has had its ramp (kept or since ruled out): one per episode
+    dr_clean: bool = False  # the dead reckoning of this episode started before the GNSS was in doubt
 
     def __post_init__(self):
         self.motion = MotionCheck(self.cfg.motion_window_s)
@@ -375,7 +376,7 @@ class IntegrityMonitor:
         c = self.cfg
         if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
-        self.t_last = t
+        t_prev, self.t_last = self.t_last, t
         self.lost_reported = False
         S = np.asarray(P_pred_en, dtype=float) + np.eye(2) * sigma_h_m**2
         nu = np.asarray(nu_en, dtype=float)
@@ -418,6 +419,8 @@ class IntegrityMonitor:
             self.jumped = nis > c.jump_factor * gate
             self.episode.clear()
             self.ramp_fitted = False
+            # Opened right after a clean fix, the estimate took nothing doubtful in (a later rollback also cleans it).
+            self.dr_clean = t_prev is not None and t - self.t_clean <= 2.0 * (t - t_prev) + 1e-6
         if self.state in (GnssState.SUSPECT, GnssState.REJECTED) or self.t_jump == t:
             self.episode.append((t, nu.copy(), sigma_h_m ** 2))
         if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
@@ -443,9 +446,13 @@ class IntegrityMonitor:
     def _remember_ramp(self, t: float, P_vel_en: np.ndarray) -> None:
         """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
         velocity error (:mod:`navfuse.gnss.ramp`), joins the remembered faults: once, fitted while ``jump_memory_s``
-        lasts, kept for ``ramp_memory_s``; not after a jump (the dead reckoning then carries whatever pulled the
-        estimate before it, and the jump's own memory covers the episode)."""
-        if self.jumped or self.ramp_fitted or t - self.t_jump > self.cfg.jump_memory_s or not self.episode:
+        lasts, kept for ``ramp_memory_s``; not after a jump (the jump's own memory covers the episode), and only
+        against a clean dead reckoning: the episode opened right after a clean fix, or the estimate was rolled back
+        to before it. An estimate the GNSS had been pulling for a while dead-reckons with the pull in its velocity,
+        and its divergence is a line too (the px4log's delay: 9 m/s, remembered, locked the truth out after the
+        attack's end)."""
+        if (self.jumped or self.ramp_fitted or not self.dr_clean or t - self.t_jump > self.cfg.jump_memory_s
+                or not self.episode):
             return
         ts, nus, variances = zip(*self.episode)
         fit = fit_ramp(ts, nus, variances, P_vel_en)
@@ -496,7 +503,9 @@ class IntegrityMonitor:
 
     def estimate_restarted(self) -> None:
         """The estimator restarted (rolled back, or weak priors): its track and the innovations so far jump, so the
-        motion window, the recent track and the episode's fixes for the ramp fit start again."""
+        motion window, the recent track and the episode's fixes for the ramp fit start again, against a dead
+        reckoning from before the doubt."""
+        self.dr_clean = True
         self.motion.clear()
         self.track.clear()
         self.episode.clear()
