@@ -57,7 +57,7 @@ def _rss_mb() -> float:
     return round(kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0, 1)
 
 
-def _timed_task(task_fn: Callable[[RunSpec, str], dict]) -> Callable[[RunSpec, str], dict]:
+def _with_own_peak_rss(task_fn: Callable[[RunSpec, str], dict]) -> Callable[[RunSpec, str], dict]:
     """``task_fn`` with the peak RSS reset before it (the row's ``rss_mb`` is then its own run's)."""
     def task(spec: RunSpec, runs_dir: str) -> dict:
         reset_peak_rss()
@@ -172,7 +172,7 @@ def run_campaign(campaign: Campaign, out_dir, task_fn: Callable[[RunSpec, str], 
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     # Workers are reused (a fresh process a run cost a KITTI run more than the run itself: imports, the drive's
     # read); each run's peak RSS is its own all the same (reset_peak_rss).
-    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_timed_task(task_fn))
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_with_own_peak_rss(task_fn))
     done = failed = 0
     try:
         sim_errors = _prepare(todo, out / "runs", prepare_fn)

@@ -64,8 +64,9 @@ once): a ramp caught by the gate has been fused for the fixes before (a
 within a second), so the smoother restarts from the dead reckoning of a probe
 started before the GNSS was first in doubt, where there is one and it is no
 further from the estimate than the GNSS pulled it (``rollback_refused``
-otherwise: the IMU alone is worse than the smoother's own dead reckoning). After a jump,
-no restart, or the loosened prediction would let the spoofer straight back in. A GNSS in probation after a rejection has
+otherwise: the IMU alone is worse than the smoother's own dead reckoning).
+After a jump, no restart, or the loosened prediction would let the spoofer
+straight back in. A GNSS in probation after a rejection has
 passed the monitor against the dead reckoning's covariance: its first fix
 would move a tight estimate only partway and the next would look inconsistent
 again, so the smoother restarts weakly there too and the fix is taken whole
@@ -147,20 +148,13 @@ def _usable_rollback(fit, monitor, est: Optional[NavSolution]) -> tuple[Optional
     if not monitor.crept and t_before - rb[2] > ROLLBACK_MAX_AGE_S:
         return None, (f"the newest dead reckoning from before the doubt started {t_before - rb[2]:.1f} s before it: "
                       f"the IMU alone over that long is not trusted")
-    if not _rollback_explained(rb, est, monitor.episode):
-        return None, (f"the dead reckoning of {rb[2]:.1f} s is further from the estimate than the GNSS pulled it: "
+    state, P9, t0 = rb
+    pull_m = float(np.hypot(*monitor.episode[-1][1])) if monitor.episode else None  # the confirming fix's offset
+    if est is not None and pull_m is not None and not rollback_plausible(
+            np.asarray(state.position()), P9[3:5, 3:5], est.p_enu, est.covariance[3:5, 3:5], pull_m):
+        return None, (f"the dead reckoning of {t0:.1f} s is further from the estimate than the GNSS pulled it: "
                       f"the IMU alone is not trusted")
     return rb, ""
-
-
-def _rollback_explained(rollback: tuple, est: Optional[NavSolution], episode) -> bool:
-    """:func:`rollback_plausible` for a probe's ``(NavState, P9, t0)`` against the estimate ``est``, the pull
-    being the confirming fix's innovation (the newest of the monitor's ``episode``)."""
-    if est is None or not episode:
-        return True
-    state, P9, _ = rollback
-    return rollback_plausible(np.asarray(state.position()), P9[3:5, 3:5], est.p_enu, est.covariance[3:5, 3:5],
-                              float(np.hypot(*episode[-1][1])))
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
