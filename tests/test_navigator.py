@@ -131,9 +131,11 @@ def test_alignment_window_never_spans_made_up_samples():
     sols = [sol for r in _made_up_stretch(recs, 1.0, 3.0, True) for sol in nav.step(r)]
     init = [e for e in nav.events if e["kind"] == "initialised"]
     assert len(init) == 1
-    # Five fixes and window_s (5 s) after the fill, not before it.
+    # Five fixes and window_s (5 s) after the fill, not before it; a provisional output no sooner than
+    # provisional_after_s after it.
     assert init[0]["t"] >= 3.0 + NavigatorConfig().align.window_s
-    first = sols[0]
+    assert all(s.t >= 3.0 + NavigatorConfig().align.provisional_after_s for s in sols)
+    first = next(s for s in sols if "aligning" not in s.flags)
     d = np.degrees(np.array(R_to_euler_zyx(R_NED_ENU @ first.R_enu_body))
                    - np.array(R_to_euler_zyx(R_NED_ENU @ sc.pose(first.t).rotation().matrix())))
     # A window spanning the fill starts 1.8 deg off in yaw.
@@ -350,6 +352,8 @@ def _denial_run(**cfg):
     for r in apply_attacks(recs, [parse_spec("denial:start=30,dur=40")], t0=0.0):
         for s in nav.step(r):
             raw = nav.predict(s.t)
+            if raw is None:  # a provisional output: before the smoother starts
+                continue
             out.append((s.t, s.p_enu.copy(), s.v_enu.copy(), np.asarray(s.covariance)[3:5, 3:5], raw.p_enu.copy(),
                         np.asarray(sc.pose(s.t).translation()), s.flags))
     return nav, out
@@ -444,3 +448,41 @@ def test_a_rollback_is_plausible_only_as_far_as_the_pull_explains():
     assert not rollback_plausible([0.0, 8.3, 0], P, [0.0, 0, 0], P, pull_m=4.0)
     assert not rollback_plausible([23.0, 0, 0], P, [0.0, 0, 0], P, pull_m=14.0)
     assert rollback_plausible([23.0, 0, 0], np.eye(2) * 9.0, [0.0, 0, 0], P, pull_m=14.0)  # 14 + 3 sqrt(10) = 23.5
+
+
+def _attitude_error_rad(R_est, R_true) -> np.ndarray:
+    """The rotation vector of ``R_true^T R_est`` (the body-frame error, as the covariance's attitude block)."""
+    import gtsam
+
+    return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R_true.T @ R_est)))
+
+
+def test_a_provisional_output_while_the_alignment_waits():
+    """The circle's alignment starts the smoother after some seconds; before that, from 2 s after the first fix,
+    the fit's state comes out once a second, flagged "aligning", and the truth is inside its 3-sigma: position
+    and attitude (each axis); published only once the yaw is known to 20 deg (the output is usable, not a shrug)."""
+    recs, sc = circle_records(duration_s=14.0)
+    nav = Navigator(NavigatorConfig(), frame=FRAME)
+    sols = [s for r in recs for s in nav.step(r)]
+    init_t = next(e["t"] for e in nav.events if e["kind"] == "initialised")
+    prov = [s for s in sols if "aligning" in s.flags]
+    t_fix0 = next(r.t for r in recs if not isinstance(r, ImuSample))
+    assert prov and prov[0].t <= t_fix0 + 4.5, (prov[0].t if prov else None, t_fix0)  # a 16 deg yaw sigma at 4 s
+    assert init_t > prov[-1].t >= prov[0].t + 1.0  # more than one, all before the smoother starts
+    assert all(s.t <= init_t for s in prov) and [s.t for s in sols] == sorted(s.t for s in sols)
+    for s in prov:
+        sig = np.sqrt(np.diag(s.covariance))
+        e_p = s.p_enu - np.asarray(sc.pose(s.t).translation())
+        e_R = _attitude_error_rad(s.R_enu_body, sc.pose(s.t).rotation().matrix())
+        assert np.all(np.abs(e_p) < 3 * sig[3:6]), (s.t, e_p, sig[3:6])
+        assert np.all(np.abs(e_R) < 3 * sig[:3]), (s.t, np.degrees(e_R), np.degrees(sig[:3]))
+        assert float(e_R @ np.linalg.solve(s.covariance[:3, :3], e_R)) < 14.16  # chi-square(3) at 3 sigma
+        assert np.degrees(sig[:3]).max() <= 21.0  # the 20 deg of the fit and the priors
+        assert np.all(np.isfinite(s.lla))
+    # Off: nothing until the smoother starts, and the smoother's outputs are the same either way.
+    c = NavigatorConfig()
+    quiet = Navigator(dataclasses.replace(c, align=dataclasses.replace(c.align, provisional_after_s=0.0)), frame=FRAME)
+    later = [s for r in recs for s in quiet.step(r)]
+    assert not any("aligning" in s.flags for s in later)
+    same = [s for s in sols if "aligning" not in s.flags]
+    assert len(same) == len(later) and np.allclose([s.p_enu for s in same], [s.p_enu for s in later])

@@ -86,6 +86,25 @@ def track_world_enu(run_dir: Path, world):
     return t, p, s, [r["gnss_state"] for r in rows]
 
 
+def provisional_spans(run_dir: Path) -> list[tuple[float, float]]:
+    """``[(t_from, t_to)]``: where the run's outputs were provisional (an ``aligning`` event to the next
+    ``initialised``; :mod:`navfuse.fusion.provisional`). An overlay draws none of them: the attitude is still
+    a fit's, its yaw known to 20 deg at best, too loose to place a route on a picture."""
+    spans, t_from = [], None
+    path = run_dir / "events.jsonl"
+    for line in (path.read_text().splitlines() if path.exists() else []):
+        try:
+            e = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if e.get("kind") == "aligning" and t_from is None:
+            t_from = float(e["t"])
+        elif e.get("kind") == "initialised" and t_from is not None:
+            spans.append((t_from, float(e["t"])))
+            t_from = None
+    return spans + ([(t_from, np.inf)] if t_from is not None else [])
+
+
 def track_attitudes(run_dir: Path) -> np.ndarray:
     """(N, 3, 3) ``R_ned_body`` of trajectory.csv (its roll, pitch, yaw: ZYX in NED, degrees)."""
 
@@ -130,6 +149,7 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         klv_file = open(klv_out, "wb")
     t_gnss, fixes = _gnss_times_and_fixes(run_dir, world)
     t_fix = [f[0] for f in fixes]
+    provisional = provisional_spans(run_dir)
     out_mp4 = Path(out_mp4)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)
     fps = max(1.0, 1.0 / max(np.median(np.diff([f.t for f in frames[:20]])), 1e-3)) if len(frames) > 1 else 1.0
@@ -141,8 +161,10 @@ def overlay_run(run_dir, out_mp4, frames_dir: Optional[str] = None, n_stills: in
         it = tqdm(frames, desc="overlay", unit="frame", leave=False)
     for fr in it:
         k = int(np.searchsorted(t_tr, fr.t, side="right")) - 1
+        if k < 0 or any(a <= t_tr[k] < b for a, b in provisional):
+            continue
         img = load_image(fr)
-        if k < 0 or img is None:
+        if img is None:
             continue
         j = bisect.bisect_right(t_fix, fr.t) - 1
         denied = len(t_gnss) == 0 or not np.any((t_gnss <= fr.t) & (t_gnss > fr.t - 2.0))

@@ -116,7 +116,7 @@ class FrameOutputs(Sink):
         out = [{"type": "fix", "v": SCHEMA_VERSION, **{k: v for k, v in row.items() if k != "quality"}}]
         if row["accepted"]:
             self.last_fix = (row["t"], row["source"])
-        if latest is None:
+        if latest is None or "aligning" in latest.flags:  # no overlay on a provisional pose (run_overlay.py)
             return out
         p_enu = self.world.frame.lla_to_enu(*latest.lla)
         sigma = np.asarray(latest.sigma_enu_m, float)

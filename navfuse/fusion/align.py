@@ -55,6 +55,9 @@ class Alignment:
     residual_rms_m: float
     method: str  # "wahba_ls", "wahba_ls+ba" (with the accelerometer bias) or "course"
     accel_bias_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # The covariance of the attitude's error ``delta`` (``R = Exp(delta) R_fit``, about the ENU axes: the
+    # last is yaw), rad^2, from the fit; None: not measured. It holds at every time of the window.
+    att_cov_enu: Optional[np.ndarray] = None
 
 
 def _polar_so3(M: np.ndarray) -> np.ndarray:
@@ -202,11 +205,11 @@ def align_from_positions(t_s: np.ndarray, p_enu: np.ndarray, dP_body: np.ndarray
     rms = float(np.sqrt(np.mean(res**2)))
     sigma2 = max(sigma_m, rms) ** 2
     try:
-        cov = np.linalg.inv(H) * sigma2
-        yaw_sigma = float(np.sqrt(max(cov[8, 8], 0.0)))
+        att_cov = np.linalg.inv(H)[6:9, 6:9] * sigma2
     except np.linalg.LinAlgError:
-        yaw_sigma = float("inf")
-    return Alignment(R0, p0, v0, yaw_sigma, rms, "wahba_ls" if dP_dba is None else "wahba_ls+ba", ba)
+        att_cov = np.full((3, 3), np.inf)
+    return Alignment(R0, p0, v0, float(np.sqrt(max(att_cov[2, 2], 0.0))), rms,
+                     "wahba_ls" if dP_dba is None else "wahba_ls+ba", ba, att_cov)
 
 
 def to_last_body_frame(imu: list, gyro_bias) -> tuple[np.ndarray, np.ndarray]:
@@ -265,13 +268,22 @@ class AlignmentWindow:
     below ``max_yaw_sigma_rad``. Past ``max_window_s`` a moving vehicle falls
     back on the course over ground (``course_fallback``: cars, fixed wings; not
     multirotors, which fly sideways); a still one keeps a bounded window and waits.
+
+    Until then, from ``provisional_after_s`` (None: never) of fixes on, each fit that starts nothing (once a
+    second) and knows the yaw to ``provisional_max_yaw_sigma_rad`` (``provisional``: both) leaves the
+    window's state at its last fix as :attr:`provisional`, with the fit's attitude sigmas (with the receiver's velocities where it gives them, even when ``use_velocity`` is off: this
+    state starts nothing, so their effect on the first keyframes does not apply): an output the caller may
+    publish, as sure as the fit says, while the alignment waits for a turn.
     """
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),
                  min_speed_mps: float = 2.0, gravity_mps2: float = G0_MPS2, course_fallback: bool = True,
                  accel_bias_prior_mps2: Optional[float] = None, mag_yaw_sigma_rad: float = np.radians(5.0),
-                 use_velocity: bool = True):
+                 use_velocity: bool = True, provisional: tuple = (2.0, np.radians(20.0))):
         self.window_s = window_s
+        self.provisional_after_s, self.provisional_max_yaw_sigma_rad = provisional
+        self.provisional: Optional[InitialState] = None
+        self._last_provisional_t = -np.inf
         self.mag_yaw_sigma_rad = mag_yaw_sigma_rad
         self.declination_rad: Optional[float] = None
         self._mags: deque = deque()  # (t, field FRD) over the last still_s
@@ -307,6 +319,7 @@ class AlignmentWindow:
         """
         if filled:
             self.imu, self.fixes = [], []
+            self.provisional = None
             self._recent.clear()
             self._still_n = 0
             return
@@ -369,11 +382,22 @@ class AlignmentWindow:
             if state is not None:
                 return state
         if len(self.fixes) < 5 or self.fixes[-1][0] - self.fixes[0][0] < self.window_s:
+            self._early_provisional(t)
             return None
         if t - self._last_try_t < 1.0:  # a try costs a window's preintegration: once a second
             return None
         self._last_try_t = t
         return self._try()
+
+    def _early_provisional(self, t: float) -> None:
+        """Before the window is full: a provisional state once a second from ``provisional_after_s`` on."""
+        if self.provisional_after_s is None or len(self.fixes) < 5 or t - self._last_provisional_t < 1.0 or \
+                self.fixes[-1][0] - self.fixes[0][0] < self.provisional_after_s:
+            return
+        rows = self._preintegrate()
+        if len(rows) >= 5 and rows[-1][0] >= self.provisional_after_s:  # a fit was tried: the next in 1 s
+            self._last_provisional_t = t
+            self._note_provisional(rows, None)
 
     def _level_mag(self, t: float) -> Optional[InitialState]:
         """The start from a still or hovering window and the magnetometer (class docstring), or None."""
@@ -450,17 +474,14 @@ class AlignmentWindow:
                 t_cur = t
         return rows
 
-    def _try(self) -> Optional[InitialState]:
-        rows = self._preintegrate()
-        if len(rows) < 5:
-            return None
+    def _fit(self, rows: list, use_velocity: bool) -> Optional[Alignment]:
+        """The alignment over the window's ``rows`` (:meth:`_preintegrate`), or None if degenerate."""
         ts = np.array([r[0] for r in rows])
-        # Over a long window an accelerometer bias bends the track by b t^2 / 2: estimate it.
         p = np.array([r[1] for r in rows])
         dP_all = np.array([r[3] for r in rows])
         sigma = float(np.median([r[2] for r in rows]))
         vel = {}
-        if self.use_velocity:
+        if use_velocity:
             vel = {"dV_body": np.array([r[4] for r in rows]), "v_enu": np.array([r[8] for r in rows]),
                    "sigma_v_mps": self.sigma_v_mps}
         al = align_from_positions(ts, p, dP_all, sigma_m=sigma, gravity_mps2=self.gravity_mps2, **vel)
@@ -473,10 +494,55 @@ class AlignmentWindow:
                                         dV_dba=np.array([r[7] for r in rows]) if vel else None, **vel)
             if al_b is not None and (al is None or al_b.yaw_sigma_rad <= max(al.yaw_sigma_rad, self.max_yaw_sigma_rad)):
                 al = al_b
+        return al
+
+    def _state_at_end(self, al: Alignment, rows: list) -> InitialState:
+        """The alignment's state carried to the window's last fix, with the IMU samples after it."""
+        tj, _, _, dP, dV, dR, Jp, Jv, _ = rows[-1]
+        dP, dV = dP + Jp @ al.accel_bias_mps2, dV + Jv @ al.accel_bias_mps2
+        g = np.array([0.0, 0.0, -self.gravity_mps2])
+        t_end = self.fixes[0][0] + tj
+        return InitialState(
+            t=t_end,
+            R_enu_body=al.R_enu_body_0 @ dR,
+            p_enu=al.p_enu_0 + al.v_enu_0 * tj + 0.5 * g * tj**2 + al.R_enu_body_0 @ dP,
+            v_enu=al.v_enu_0 + g * tj + al.R_enu_body_0 @ dV,
+            alignment=al,
+            imu_after=[s for s in self.imu if s[0] > t_end],
+            gyro_bias_radps=self.gyro_bias.copy(),
+            gyro_bias_sigma_radps=self.gyro_bias_sigma,
+        )
+
+    def _note_provisional(self, rows: list, al: Optional[Alignment]) -> bool:
+        """Keep the window's best state so far as :attr:`provisional` (class doc): the fit ``al`` when it had the
+        receiver's velocities, else one with them (they sharpen the attitude; this state starts nothing)."""
+        if self.provisional_after_s is None or not rows or rows[-1][0] < self.provisional_after_s:
+            return False
+        has_v = any(np.isfinite(r[8][:2]).all() for r in rows)
+        if al is None or (has_v and not self.use_velocity):
+            al = self._fit(rows, has_v)
+        if al is None or not np.all(np.isfinite(al.att_cov_enu)) or \
+                al.yaw_sigma_rad > self.provisional_max_yaw_sigma_rad:
+            return False
+        self.provisional = self._state_at_end(al, rows)
+        return True
+
+    def take_provisional(self) -> Optional[InitialState]:
+        """The provisional state noted since the last call (:attr:`provisional`), or None; it is taken once."""
+        st, self.provisional = self.provisional, None
+        return st
+
+    def _try(self) -> Optional[InitialState]:
+        rows = self._preintegrate()
+        if len(rows) < 5:
+            return None
+        al = self._fit(rows, self.use_velocity)
         if al is None:
+            self._note_provisional(rows, al)
             return None
         span = self.fixes[-1][0] - self.fixes[0][0]
         if al.yaw_sigma_rad > self.max_yaw_sigma_rad:
+            self._note_provisional(rows, al)
             if span < self.max_window_s or not self.course_fallback:
                 # Wait for a turn or a speed change. A multirotor may fly sideways:
                 # its course says nothing of its heading, so it only ever waits.
@@ -489,19 +555,7 @@ class AlignmentWindow:
                 self.imu = [s for s in self.imu if s[0] >= self.fixes[0][0] - 1.0]
                 return None
             al = course_yaw(al)
-        tj, _, _, dP, dV, dR, Jp, Jv, _ = rows[-1]
-        dP, dV = dP + Jp @ al.accel_bias_mps2, dV + Jv @ al.accel_bias_mps2
-        g = np.array([0.0, 0.0, -self.gravity_mps2])
-        t_end = self.fixes[0][0] + tj
-        state = InitialState(
-            t=t_end,
-            R_enu_body=al.R_enu_body_0 @ dR,
-            p_enu=al.p_enu_0 + al.v_enu_0 * tj + 0.5 * g * tj**2 + al.R_enu_body_0 @ dP,
-            v_enu=al.v_enu_0 + g * tj + al.R_enu_body_0 @ dV,
-            alignment=al,
-            imu_after=[s for s in self.imu if s[0] > t_end],
-            gyro_bias_radps=self.gyro_bias.copy(),
-            gyro_bias_sigma_radps=self.gyro_bias_sigma,
-        )
+        state = self._state_at_end(al, rows)
         self.imu, self.fixes = [], []
+        self.provisional = None
         return state

@@ -72,6 +72,11 @@ class AlignConfig:
     # sigma at 5 s falls from 14 to 1.4 deg. Off by default: starting sooner (the same 5 deg rule is met
     # sooner) changes every run's first seconds, and the flight and integrity benches are yet to be re-run on it.
     use_velocity: bool = False
+    # While the alignment waits (for the window, for a turn), from this long after the first fix on, the
+    # fit's state is published once a second, flagged "aligning", with the fit's own sigmas (0: never), once
+    # its yaw is known to this (beyond it the linear sigma means little, and the attitude is a shrug).
+    provisional_after_s: NonNegative = 2.0
+    provisional_max_yaw_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 20.0
 
     def config_problems(self) -> list:
         return [("window_s", f"expected at most max_window_s ({self.max_window_s:g}), got {self.window_s:g}")] \

@@ -108,6 +108,7 @@ from navfuse.fusion.mag_aid import MagAid
 from navfuse.fusion.noise_fit import NoiseFit
 from navfuse.fusion.pose_fixes import LateFixes, fix_position, nis_against, pose_fix_factors
 from navfuse.fusion.propagation import Propagator, propagate_covariance
+from navfuse.fusion.provisional import START_ATT_SIGMA_RAD, ProvisionalOutput
 from navfuse.fusion.smoother import V, X
 from navfuse.geo import LocalFrame
 from navfuse.gnss.admission import GnssAdmission
@@ -158,7 +159,7 @@ def _usable_rollback(fit, monitor, est: Optional[NavSolution]) -> tuple[Optional
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
-class Navigator(LateFixes, AttitudeSources):
+class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
     """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`.
 
     An :class:`~navfuse.fusion.estimator.Estimator` with every optional capability.
@@ -202,6 +203,7 @@ class Navigator(LateFixes, AttitudeSources):
     # ------------------------------------------------------------------ state
     def _reset_runtime(self) -> None:
         self.mode = "waiting"  # waiting -> aligning -> running
+        self._provisional_said = False
         self._last_imu: Optional[tuple[float, np.ndarray, np.ndarray]] = None
         c = self.cfg
         self._aligner = AlignmentWindow(c.align.window_s, c.align.max_window_s,
@@ -209,7 +211,9 @@ class Navigator(LateFixes, AttitudeSources):
                                         course_fallback=c.align.course_fallback,
                                         accel_bias_prior_mps2=c.imu.accel_bias_prior_mps2,
                                         mag_yaw_sigma_rad=math.radians(c.mag.align_yaw_sigma_deg),
-                                        use_velocity=c.align.use_velocity and c.gnss.use_velocity)
+                                        use_velocity=c.align.use_velocity and c.gnss.use_velocity,
+                                        provisional=(c.align.provisional_after_s or None,
+                                                     math.radians(c.align.provisional_max_yaw_sigma_deg)))
         self._aligner.declination_rad = self._mag.declination_rad
         self._graph.reset()
         self._prop.clear()
@@ -255,6 +259,7 @@ class Navigator(LateFixes, AttitudeSources):
             return self._on_imu(m)
         if isinstance(m, GnssFix):
             self._on_gnss(m)
+            return self._provisional()
         elif isinstance(m, BaroSample):
             if m.alt_m is not None and math.isfinite(m.alt_m):
                 self._graph.baro = m
@@ -611,7 +616,7 @@ def start_priors(init: InitialState, c: NavigatorConfig) -> tuple:
     pitch 0.02 rad, yaw as the alignment knows it), its position (the fit's residual, floored), its biases
     (the accelerometer's from the fit; the gyro's from a still period, when there was one, with its sigma)."""
     al = init.alignment
-    att_sigma = np.array([0.02, 0.02, max(al.yaw_sigma_rad, 0.01)])
+    att_sigma = np.r_[START_ATT_SIGMA_RAD[:2], max(al.yaw_sigma_rad, START_ATT_SIGMA_RAD[2])]
     pos_sigma = max(al.residual_rms_m, c.align.init_pos_sigma_floor_m)
     pose = gtsam.Pose3(gtsam.Rot3(init.R_enu_body), gtsam.Point3(*init.p_enu))
     gb, gb_sigma = init.gyro_bias_radps, init.gyro_bias_sigma_radps
