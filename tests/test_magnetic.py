@@ -135,3 +135,79 @@ def test_mean_angle_across_the_wrap(c, spread):
     """The circular mean of angles symmetric about ``c`` is ``c``, also where they straddle +-pi."""
     got = _mean_angle([c - spread, c, c + spread])
     assert abs(math.atan2(math.sin(got - c), math.cos(got - c))) < 1e-9
+
+
+def _turned_fields(R_list, c, seed, sigma=0.002):
+    """Readings ``R^T m_earth + c + noise`` of the default frame's Earth field (gauss) at the rotations."""
+    rng = np.random.default_rng(seed)
+    m_earth = np.array([0.08, 0.21, -0.42])
+    return np.array([R.T @ m_earth for R in R_list]) + c + rng.normal(0.0, sigma, (len(R_list), 3))
+
+
+def _tumbling(n, seed):
+    rng = np.random.default_rng(seed)
+    return [euler_zyx_to_R(*rng.uniform([-0.6, -0.6, -np.pi], [0.6, 0.6, np.pi])) for _ in range(n)]
+
+
+def test_the_hard_iron_fit_finds_the_offset_and_only_a_real_one():
+    """Turns about every axis (roll and pitch within 35 deg, any yaw): the fit finds the offset, within its own
+    3-sigma (NEES of chi-square(3) below 14.2, its 99.7 % point, in 19 of 20 runs), and calls an offset of 0
+    insignificant (at most 1 of 20 at alpha 1e-3). Turns about the vertical only: an axis is unseen, no offset."""
+    from navfuse.fusion.hard_iron import sphere_fit
+
+    c = np.array([0.06, -0.04, 0.03])
+    nees, false = [], 0
+    for seed in range(20):
+        R = _tumbling(300, seed)
+        fit = sphere_fit(_turned_fields(R, c, seed))
+        assert fit.observable == 3 and fit.significant
+        e = fit.offset_frd - c
+        nees.append(float(e @ np.linalg.solve(fit.cov, e)))
+        assert abs(fit.radius - np.linalg.norm([0.08, 0.21, -0.42])) < 0.002
+        false += sphere_fit(_turned_fields(R, np.zeros(3), seed + 100)).significant
+    assert sum(n < 14.2 for n in nees) >= 19, nees
+    assert false <= 1
+    yaw_only = [rot_z(a) for a in np.linspace(-np.pi, np.pi, 300)]
+    fit = sphere_fit(_turned_fields(yaw_only, c, 1))
+    assert fit.observable == 2 and not fit.significant
+    # A motor's current bends a tenth of the readings: rejected as outliers, the offset still found.
+    R = _tumbling(300, 5)
+    m = _turned_fields(R, c, 5)
+    m[::10] *= 1.3
+    fit = sphere_fit(m)
+    assert fit.significant and np.linalg.norm(fit.offset_frd - c) < 0.003 and fit.n < 285
+
+
+def test_a_hard_iron_offset_is_found_in_flight_and_the_headings_fit_again():
+    """A vehicle turning about all three axes, a hard-iron offset of a fifth of the field on its magnetometer.
+    Uncorrected, the yaw is some 30 deg off and many headings fail the gate; with the fit on, the offset is
+    found (within its 3-sigma, chi-square(3)), the estimate restarts at the corrected heading, and after 60 s
+    the headings pass and the yaw is within 3 deg RMS."""
+    from scenario import wobble_records
+
+    c = np.array([0.07, -0.06, 0.04])
+    recs, sc = wobble_records(90.0, imu_hz=100)
+    recs = [MagSample(r.t, r.field_frd + c, r.source) if isinstance(r, MagSample) else r for r in recs]
+    out = {}
+    for on in (False, True):
+        cfg = NavigatorConfig()
+        cfg.mag.hard_iron = on
+        nav = Navigator(cfg, frame=FRAME)
+        yaw_err = []
+        for r in recs:
+            for sol in nav.step(r):
+                if sol.t > 60.0 and int(round(sol.t * 100)) % 50 == 0:
+                    d = yaw_of(sol.R_enu_body) - yaw_of(sc.pose(sol.t).rotation().matrix())
+                    yaw_err.append(math.degrees(math.atan2(math.sin(d), math.cos(d))))
+        nav.finish()
+        found = [e for e in nav.events if e["kind"] == "mag_hard_iron" and "read less it" in e["detail"]]
+        t_cal = found[0]["t"] if found else 0.0
+        nis = [n for t, src, n, _, _ in nav.innovations if src == "mag" and t > max(t_cal, 60.0)]
+        out[on] = (found, np.array(nis), np.sqrt(np.mean(np.square(yaw_err))), nav)
+    found, nis, yaw_rms, nav = out[True]
+    assert len(found) == 1 and found[0]["t"] < 60.0
+    e = nav._mag.hard_iron_frd - c
+    assert float(e @ np.linalg.solve(nav._mag.hard_iron_cov, e)) < 14.16, e
+    assert any(x["kind"] == "smoother_reset" and "corrected heading" in x["detail"] for x in nav.events)
+    assert np.mean(nis < 10.83) > 0.95 and yaw_rms < 3.0, (np.mean(nis < 10.83), yaw_rms)
+    assert not out[False][0] and np.mean(out[False][1] < 10.83) < 0.9 and out[False][2] > 10.0, out[False][1:3]

@@ -27,16 +27,23 @@ class AttitudeSources:
 
     def _on_mag(self, m: MagSample) -> None:
         if self.mode != "running":
-            self._aligner.add_mag(m.t, m.field_frd)
+            self._aligner.add_mag(m.t, self._mag.corrected(m.field_frd))
             self._mag.observe_norm(m)
             return
         if not self._between_keyframe_and_imu(m.t) or self._aid.on:
             return  # aided by the autopilot's attitude, whose yaw has the magnetometer in it already
         make, innovation, event = self._mag.take(m, self._estimate(m.t))
+        for e in (self._mag.event, event):
+            if e:
+                self._event(m.t, *e)
+        if self._mag.refit_yaw and self._mag.refit_attitude is not None:
+            self._mag.refit_yaw = False
+            self._graph.restart(m.t, "the magnetometer's hard-iron offset found: the yaw its headings held is in "
+                                     "doubt; restarting at the corrected heading", keep_attitude_bias=True,
+                                attitude=self._mag.refit_attitude)
+            return  # the heading is the restart's yaw: not fused twice
         if innovation is not None:
             self.innovations.append(innovation)
-        if event:
-            self._event(m.t, *event)
         if make is not None:
             self._measurement_at(m.t, make)
 

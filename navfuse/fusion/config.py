@@ -156,6 +156,13 @@ class MagConfig:
     field_tolerance: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.15  # relative change of the norm that marks a disturbance
     step_n: Count = 4  # fused headings whose mean innovation a disturbance's step is measured from
     align_yaw_sigma_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 5.0  # the yaw of a start from stillness and the magnetometer
+    # The hard-iron offset from the log's own turns (fusion/hard_iron.py): fitted every hard_iron_every
+    # samples (one per every_s) once there are hard_iron_min_n, over the latest hard_iron_window, until found.
+    hard_iron: bool = True
+    hard_iron_min_n: Annotated[int, Range(10)] = 60
+    hard_iron_every: Count = 20
+    hard_iron_window: Annotated[int, Range(10)] = 1200
+    hard_iron_max_sigma: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.02  # an axis is seen: its sigma over the field's size
 
 
 @dataclass

@@ -259,7 +259,8 @@ class Keyframes:
     def reset_pim(self, bias) -> None:
         self.prop.reset(bias, self._last_gyro())
 
-    def restart(self, t: float, why: str, keep_attitude_bias: bool = False, rollback: Optional[tuple] = None) -> None:
+    def restart(self, t: float, why: str, keep_attitude_bias: bool = False, rollback: Optional[tuple] = None,
+                attitude: Optional[tuple] = None) -> None:
         """Restart the smoother at ``t`` from the latest good state with weak priors.
 
         ``rollback = (NavState, P9)``: from this state instead, with its own covariance as the priors (a dead
@@ -268,6 +269,8 @@ class Keyframes:
         The state is the newest keyframe's propagated to ``t`` by the IMU
         integrated since (a restart called between keyframes, at a fix, must
         not throw that motion away: up to a second of it).
+        ``attitude = (R_enu_body, yaw_sigma_rad)``: start from this attitude instead, its yaw that well known
+        (the magnetometer's heading, once a hard-iron offset found makes the yaw held before doubtful).
         ``keep_attitude_bias``: only position and velocity are in doubt (a
         spoof pulled them, or camera fixes found them off): attitude and IMU
         bias keep their own uncertainty, twice their marginal sigmas, instead
@@ -291,6 +294,9 @@ class Keyframes:
         if keep_attitude_bias:
             bias_sigma = np.minimum(bias_sigma, 2.0 * self.smoother.bias_sigma(kf.k, bias_sigma))
             att_sigma = np.minimum(att_sigma, 2.0 * np.sqrt(np.maximum(np.diag(P_t)[:3], 0.0)))
+        if attitude is not None:
+            state = gtsam.NavState(gtsam.Rot3(attitude[0]), state.position(), state.velocity())
+            att_sigma = np.r_[att_sigma[:2], attitude[1]]
         self.smoother.discard_queue()  # what waited goes with the old smoother (a late fix then moves)
         self.finish(running=False)
         k = self.k_next

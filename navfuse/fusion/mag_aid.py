@@ -30,6 +30,16 @@ fused less it (their changes still hold the yaw, which in a hover nothing
 else does). It is over when a heading fits better without the offset than
 with it and passes the gate without it (``mag_offset`` events).
 
+The hard-iron offset is fitted from the samples themselves, as the vehicle
+turns (:mod:`navfuse.fusion.hard_iron`): once a fit sees all three axes and
+finds a significant offset, every later sample is read less it, and the
+field's undisturbed size becomes the fit's radius (``mag_hard_iron`` events:
+the first verdict, and the offset when one is found). The headings fused
+before were read with the offset, and so was the yaw they held: the caller
+restarts the estimate from the attitude with the corrected heading
+(``refit_yaw``, ``refit_attitude``), or the gate, sure of a wrong yaw, would
+refuse the right headings.
+
 Each judged sample's NIS goes to innovations.csv (source ``mag``); a run of
 refusals is one event (``mag_rejected``) with its reason.
 """
@@ -42,9 +52,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from navfuse.fusion.config import MagConfig
+from navfuse.fusion.hard_iron import sphere_fit
 from navfuse.fusion.magnetic import DEFAULT_YEAR, decimal_year, earth_field, heading_rad, yaw_factor, yaw_of, yaw_variance
 from navfuse.fusion.smoother import X
-from navfuse.geo import euler_from_R_enu_frd, wrap_pi
+from navfuse.geo import R_enu_frd_from_euler, euler_from_R_enu_frd, wrap_pi
 from navfuse.stats import chi2_threshold
 from navfuse.types import GnssFix, MagSample, NavSolution
 
@@ -65,6 +76,56 @@ class MagAid:
         self._after: Optional[list] = None  # the innovations since a step, while it is measured
         self._t_step = math.nan
         self.counts = {"mag_fused": 0, "mag_disturbed": 0, "mag_rejected": 0}
+        self.hard_iron_frd: Optional[np.ndarray] = None  # the offset found, subtracted from every later sample
+        self.hard_iron_cov: Optional[np.ndarray] = None  # its covariance
+        self._cal: deque = deque(maxlen=cfg.hard_iron_window)  # raw fields, one per every_s, for the fit
+        self._cal_verdict = False  # the first verdict was said
+        self._cal_n = 0  # samples collected in all
+        self.event: Optional[tuple] = None  # the hard-iron fit's event of the last sample taken
+        self.refit_yaw = False  # an offset was found after headings were fused without it (the caller clears it)
+        self.refit_attitude: Optional[tuple] = None  # then, at the sample: (R_enu_frd with its heading, yaw sigma)
+
+    def corrected(self, field_frd) -> np.ndarray:
+        """A raw reading less the hard-iron offset found (as it is, before one is)."""
+        f = np.asarray(field_frd, float)
+        return f if self.hard_iron_frd is None else f - self.hard_iron_frd
+
+    def calibrate(self, t: float, raw_frd: np.ndarray, pred: NavSolution) -> Optional[tuple]:
+        """Keep a raw reading whose heading was just judged (fused or not: an offset puts some headings out of
+        the gate) with no disturbance held or being measured (a step is not a turn; the field's size was in
+        bounds) for the hard-iron fit (module doc), and fit when due; the event, if any. An offset found after headings
+        were fused sets :attr:`refit_yaw` and :attr:`refit_attitude` (``pred``'s roll and pitch, the
+        corrected heading)."""
+        if not self.cfg.hard_iron or self.hard_iron_frd is not None:
+            return None
+        self._cal.append(np.asarray(raw_frd, float))
+        self._cal_n += 1
+        n = len(self._cal)
+        if n < self.cfg.hard_iron_min_n or (self._cal_n - self.cfg.hard_iron_min_n) % self.cfg.hard_iron_every:
+            return None
+        fit = sphere_fit(np.array(self._cal), self.cfg.hard_iron_max_sigma, self.cfg.alpha)
+        if fit is not None and fit.significant:
+            self.hard_iron_frd, self.hard_iron_cov, self.reference_norm = fit.offset_frd, fit.cov, fit.radius
+            # What was measured against the offset's headings (a step held, the innovations before) goes.
+            self.offset_rad, self._after, self._before = None, None, deque(maxlen=self.cfg.step_n)
+            self.refit_yaw = self.counts["mag_fused"] > 0
+            roll, pitch, _ = euler_from_R_enu_frd(pred.R_enu_body)
+            yaw_m = heading_rad(self.corrected(raw_frd), roll, pitch, self.declination_rad)
+            self.refit_attitude = (R_enu_frd_from_euler(roll, pitch, yaw_m), self._sigma)
+            sig = np.sqrt(np.diag(fit.cov))
+            return ("mag_hard_iron", f"magnetometer hard-iron offset {np.round(fit.offset_frd, 4).tolist()} "
+                                     f"(sigma {np.round(sig, 4).tolist()}, field {fit.radius:.4g}, residual "
+                                     f"{fit.rms:.2g} against the norms' {fit.raw_spread:.2g}) from {fit.n} "
+                                     f"samples: read less it from {t:.1f} s")
+        if self._cal_verdict:
+            return None
+        self._cal_verdict = True
+        why = "the fit failed" if fit is None else \
+            (f"the turns so far show {fit.observable} of 3 axes" if fit.observable < 3 else
+             f"none explains the field's size (residual {fit.rms:.2g} against the norms' {fit.raw_spread:.2g}: "
+             f"the field's own calibration holds)")
+        return ("mag_hard_iron", f"no magnetometer hard-iron offset from {n} samples: {why}; tried again every "
+                                 f"{self.cfg.hard_iron_every} samples")
 
     def place(self, g: GnssFix) -> Optional[str]:
         """The declination at the first fix (its date from the receiver's time, or the log's own Unix stamps);
@@ -94,12 +155,23 @@ class MagAid:
     def take(self, m: MagSample, pred: Optional[NavSolution]) -> tuple[Optional[Callable[[int], list]],
                                                                         Optional[tuple], Optional[tuple]]:
         """``(make_factors or None, innovation (t, source, NIS, dof, used) or None, (event kind, text) or
-        None)``."""
-        self.observe_norm(m)
+        None)``; the hard-iron fit's event, if it made one, is left in :attr:`event`."""
+        self.event, self.refit_attitude = None, None
         if (pred is None or self.declination_rad is None or not self.cfg.enabled
                 or m.t < self._t_last + self.cfg.every_s or not np.all(np.isfinite(m.field_frd))):
+            self.observe_norm(m)
             return None, None, None
         self._t_last = m.t
+        raw = np.asarray(m.field_frd, float)
+        m = MagSample(m.t, self.corrected(raw), m.source)
+        self.observe_norm(m)
+        make, innovation, event = self.take_sample(m, pred)
+        if innovation is not None and self.offset_rad is None and self._after is None:
+            self.event = self.calibrate(m.t, raw, pred)
+        return make, innovation, event
+
+    def take_sample(self, m: MagSample, pred: NavSolution) -> tuple:
+        """:meth:`take` of a sample due, its field corrected."""
         if self.disturbed(m):
             self.counts["mag_disturbed"] += 1
             self._last_fused = False
