@@ -271,9 +271,10 @@ class AlignmentWindow:
 
     Until then, from ``provisional_after_s`` (None: never) of fixes on, each fit that starts nothing (once a
     second) and knows the yaw to ``provisional_max_yaw_sigma_rad`` (``provisional``: both) leaves the
-    window's state at its last fix as :attr:`provisional`, with the fit's attitude sigmas (with the receiver's velocities where it gives them, even when ``use_velocity`` is off: this
-    state starts nothing, so their effect on the first keyframes does not apply): an output the caller may
-    publish, as sure as the fit says, while the alignment waits for a turn.
+    window's state at its last fix as :attr:`provisional`, with the fit's attitude covariance. The fit has
+    the receiver's velocities where it gives them, even when ``use_velocity`` is off: this state starts
+    nothing, so their cost to the first keyframes does not apply. It is an output the caller may publish,
+    as sure as the fit says, while the alignment waits for a turn.
     """
 
     def __init__(self, window_s: float = 5.0, max_window_s: float = 60.0, max_yaw_sigma_rad: float = np.radians(5.0),

@@ -91,11 +91,12 @@ class MagAid:
         return f if self.hard_iron_frd is None else f - self.hard_iron_frd
 
     def calibrate(self, t: float, raw_frd: np.ndarray, pred: NavSolution) -> Optional[tuple]:
-        """Keep a raw reading whose heading was just judged (fused or not: an offset puts some headings out of
-        the gate) with no disturbance held or being measured (a step is not a turn; the field's size was in
-        bounds) for the hard-iron fit (module doc), and fit when due; the event, if any. An offset found after headings
-        were fused sets :attr:`refit_yaw` and :attr:`refit_attitude` (``pred``'s roll and pitch, the
-        corrected heading)."""
+        """Keep a raw reading for the hard-iron fit (module doc), and fit when due; the event, if any.
+
+        The reading's heading was just judged (fused or not: an offset puts some headings out of the gate)
+        with no disturbance held or being measured (a step is not a turn; the field's size was in bounds).
+        An offset found after headings were fused sets :attr:`refit_yaw` and :attr:`refit_attitude`
+        (``pred``'s roll and pitch, the corrected heading)."""
         if not self.cfg.hard_iron or self.hard_iron_frd is not None:
             return None
         self._cal.append(np.asarray(raw_frd, float))
