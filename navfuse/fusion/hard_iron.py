@@ -43,8 +43,8 @@ from navfuse.stats import chi2_threshold
 
 @dataclass(frozen=True)
 class HardIronFit:
-    """The verdict of one fit: the offset (body FRD, the field's units; 0 along what the turns did not show),
-    its covariance, the sphere's radius, the observable directions' count, and the residuals' RMS."""
+    """The verdict of one fit: the offset (body FRD, the field's units), its covariance, the sphere's radius,
+    the count of the offset's axes the turns showed (module doc), the residuals' RMS, the readings used."""
 
     offset_frd: np.ndarray
     cov: np.ndarray
@@ -57,8 +57,7 @@ class HardIronFit:
 
 
 def sphere_fit(fields_frd: np.ndarray, max_sigma: float = 0.02, alpha: float = 1e-3) -> Optional[HardIronFit]:
-    """The hard-iron fit of ``N x 3`` readings (module doc), or None if there are too few or they are degenerate
-    (fewer than 10, or not one observable direction)."""
+    """The hard-iron fit of ``N x 3`` readings (module doc), or None with fewer than 10 or where the fit fails."""
     m = np.asarray(fields_frd, float)
     m = m[np.all(np.isfinite(m), axis=1)]
     if len(m) < 10:
@@ -78,6 +77,7 @@ def sphere_fit(fields_frd: np.ndarray, max_sigma: float = 0.02, alpha: float = 1
 
 
 def _fit(m: np.ndarray, max_sigma: float, alpha: float, prior: float = 0.5) -> Optional[HardIronFit]:
+    """One fit (:func:`_geometric`) and its verdict: the axes seen, and the two significance tests."""
     c, r, P = _geometric(m, prior)
     if P is None:
         return None
@@ -92,28 +92,27 @@ def _fit(m: np.ndarray, max_sigma: float, alpha: float, prior: float = 0.5) -> O
                        spread)
 
 
-def _geometric(m: np.ndarray, prior: Optional[float]) -> tuple:
-    """``(centre, radius, covariance of (centre, radius))`` of the sphere (or, for 2-D points, circle) through
-    ``m``: Gauss-Newton on the distances ``e_i = |m_i - c| - r`` from the linear fit, their noise ``s`` measured
-    from the residuals; ``prior``: a prior ``c ~ N(0, (prior r)^2)`` (a sphere whose turns leave an axis
-    unseen stays solvable). The covariance is None when the fit fails."""
-    dim = m.shape[1]
+def _geometric(m: np.ndarray, prior: float) -> tuple:
+    """``(centre, radius, covariance of (centre, radius))`` of the sphere through ``m``: Gauss-Newton on the
+    distances ``e_i = |m_i - c| - r`` from the prior's centre and the linear fit's noise, that noise ``s``
+    then measured from the fit's own residuals, with a prior ``c ~ N(0, (prior r)^2)`` (a sphere whose turns
+    leave an axis unseen stays solvable). The covariance is None when the fit fails."""
     A = np.hstack([2.0 * m, np.ones((len(m), 1))])
     x, *_ = np.linalg.lstsq(A, np.sum(m * m, axis=1), rcond=None)
-    if not np.all(np.isfinite(x)) or len(m) <= dim + 1:
+    if not np.all(np.isfinite(x)) or len(m) <= 4:
         return None, 0.0, None
-    c = np.zeros(dim) if prior else x[:dim]  # the linear c is arbitrary along an unseen axis
-    r = float(np.mean(np.linalg.norm(m - c, axis=1)))
-    s = max(float(np.std(np.linalg.norm(m - x[:dim], axis=1))), 1e-9 * r)
+    c = np.zeros(3)  # the linear c is arbitrary along an unseen axis
+    r = float(np.mean(np.linalg.norm(m, axis=1)))
+    s = max(float(np.std(np.linalg.norm(m - x[:3], axis=1))), 1e-9 * r)
     for _ in range(3):  # s from the fit's own residuals, then again
         for _ in range(20):
-            J, e = _whitened(m, c, r, s, prior and prior * r)
+            J, e = _whitened(m, c, r, s, prior * r)
             step, *_ = np.linalg.lstsq(J, -e, rcond=None)
-            c, r = c + step[:dim], r + float(step[dim])
+            c, r = c + step[:3], r + float(step[3])
             if np.linalg.norm(step) < 1e-10 * r:
                 break
-        s = max(float(np.sqrt(np.sum((np.linalg.norm(m - c, axis=1) - r) ** 2) / (len(m) - dim - 1))), 1e-9 * r)
-    J, _ = _whitened(m, c, r, s, prior and prior * r)
+        s = max(float(np.sqrt(np.sum((np.linalg.norm(m - c, axis=1) - r) ** 2) / (len(m) - 4))), 1e-9 * r)
+    J, _ = _whitened(m, c, r, s, prior * r)
     try:
         P = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
@@ -123,13 +122,9 @@ def _geometric(m: np.ndarray, prior: Optional[float]) -> tuple:
 
 
 def _whitened(m, c, r, s, sigma_prior):
-    """The whitened Jacobian and residuals of the distances, and of the prior on ``c`` if ``sigma_prior``."""
-    dim = m.shape[1]
+    """The whitened Jacobian and residuals of the distances and of the prior on ``c``."""
     d = m - c
     n = np.linalg.norm(d, axis=1)
-    J = np.hstack([-d / n[:, None], -np.ones((len(m), 1))]) / s
-    e = (n - r) / s
-    if sigma_prior:
-        J = np.vstack([J, np.hstack([np.eye(dim), np.zeros((dim, 1))]) / sigma_prior])
-        e = np.r_[e, c / sigma_prior]
-    return J, e
+    J = np.vstack([np.hstack([-d / n[:, None], -np.ones((len(m), 1))]) / s,
+                   np.hstack([np.eye(3), np.zeros((3, 1))]) / sigma_prior])
+    return J, np.r_[(n - r) / s, c / sigma_prior]
