@@ -280,7 +280,9 @@ class OrthoFrontEnd:
         if rms > cfg.max_reprojection_px:
             raise Refusal(f"reprojection RMS {rms:.1f} px: the registered view is not a camera's over this terrain")
         cov_C = with_floors(camera_position_covariance(cov_pose, R_cam_enu, tvec), cfg, q)
-        return gated(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q)
+        camera_fix = PoseFix(frame.t, *pose_covariance_T_enu_cam(rvec, tvec, cov_pose, origin), SOURCE, q)
+        return gated(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q,
+                     camera_fix)
 
 
 def _quad_area(pts: np.ndarray) -> float:
@@ -342,3 +344,27 @@ def camera_position_covariance(cov_pose: np.ndarray, R_cam_enu: np.ndarray, tvec
         dC_dr[:, k] = (-Rp.T @ tvec + Rm.T @ tvec) / (2 * eps)
     G = np.hstack([dC_dr, -R_cam_enu.T])
     return G @ cov_pose @ G.T
+
+
+def pose_covariance_T_enu_cam(rvec: np.ndarray, tvec: np.ndarray, cov_x: np.ndarray, origin: np.ndarray):
+    """``(Pose3 T_enu_cam, 6x6 covariance in its tangent)`` from OpenCV's ``(rvec, tvec)`` and its covariance.
+
+    ``T_enu_cam = [R^T | origin - R^T t]`` with ``R = Rodrigues(rvec)``; the
+    Jacobian of ``Log(T0^-1 T(x))`` is taken by central differences.
+    """
+    import cv2
+    import gtsam
+
+    def pose(x):
+        R = cv2.Rodrigues(x[:3])[0]
+        return gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ x[3:] + origin)
+
+    x0 = np.concatenate([rvec, tvec]).astype(float)
+    T0 = pose(x0)
+    J = np.zeros((6, 6))
+    eps = 1e-6
+    for k in range(6):
+        dx = np.zeros(6)
+        dx[k] = eps
+        J[:, k] = (T0.localCoordinates(pose(x0 + dx)) - T0.localCoordinates(pose(x0 - dx))) / (2 * eps)
+    return T0, J @ cov_x @ J.T

@@ -55,7 +55,12 @@ from navfuse.config import Count, Items, NonNegative, NonNegativeInt, Positive, 
 from navfuse.extras import have, missing_reason
 from navfuse.register.base import FixResult, GateConfig, R_enu_cam_of, gated, settled, with_floors
 from navfuse.register.features import feature_homography
-from navfuse.register.fix import camera_position_covariance, frame_gray, pnp_with_attitude_prior
+from navfuse.register.fix import (
+    camera_position_covariance,
+    frame_gray,
+    pnp_with_attitude_prior,
+    pose_covariance_T_enu_cam,
+)
 from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register
 from navfuse.types import PoseFix
 
@@ -128,30 +133,6 @@ def smooth_depth_mask(depth_m: np.ndarray, valid: np.ndarray, rel: float) -> np.
     ok = cv2.erode(valid.astype(np.uint8), k) > 0
     with np.errstate(invalid="ignore"):
         return ok & ((dmax - dmin) < rel * np.abs(d))
-
-
-def pose_covariance_T_enu_cam(rvec: np.ndarray, tvec: np.ndarray, cov_x: np.ndarray, origin: np.ndarray):
-    """``(Pose3 T_enu_cam, 6x6 covariance in its tangent)`` from OpenCV's ``(rvec, tvec)`` and its covariance.
-
-    ``T_enu_cam = [R^T | origin - R^T t]`` with ``R = Rodrigues(rvec)``; the
-    Jacobian of ``Log(T0^-1 T(x))`` is taken by central differences.
-    """
-    import cv2
-    import gtsam
-
-    def pose(x):
-        R = cv2.Rodrigues(x[:3])[0]
-        return gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ x[3:] + origin)
-
-    x0 = np.concatenate([rvec, tvec]).astype(float)
-    T0 = pose(x0)
-    J = np.zeros((6, 6))
-    eps = 1e-6
-    for k in range(6):
-        dx = np.zeros(6)
-        dx[k] = eps
-        J[:, k] = (T0.localCoordinates(pose(x0 + dx)) - T0.localCoordinates(pose(x0 - dx))) / (2 * eps)
-    return T0, J @ cov_x @ J.T
 
 
 @dataclass
