@@ -11,7 +11,7 @@ import importlib.metadata
 import sys
 from typing import Optional
 
-from navfuse.apps import demo, inspect, overlay, replay, report, serve, simulate
+from navfuse.apps import demo, inspect, locate, overlay, replay, report, serve, simulate
 from navfuse.bench import campaign
 from navfuse.bench import command as bench
 from navfuse.config import ConfigError
@@ -20,7 +20,7 @@ from navfuse.extras import ExtraMissing
 from navfuse.io.datasets import DatasetError
 from navfuse.io.logs import LogError
 
-COMMANDS = (inspect, replay, report, serve, overlay, bench, simulate, demo, campaign)
+COMMANDS = (inspect, replay, report, serve, overlay, locate, bench, simulate, demo, campaign)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,6 +17,7 @@ from navfuse.bench.ar_sim import run_ar_sim
 from navfuse.bench.integrity import FlightsConfig, run_integrity, table
 from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
+from navfuse.bench.real import RealDataError, run_brighton
 from navfuse.bench.register import run_register_bench
 from navfuse.bench.render import run as run_render_bench
 from navfuse.console import UsageError, examples, interactive, number
@@ -68,6 +69,22 @@ def quadrotor(args) -> dict:
     return run_quadrotor(args.gt, args.imu, args.deny_after)
 
 
+def real(args) -> dict:
+    if not args.data or not Path(args.data).is_dir():
+        raise UsageError(f"--data {args.data}: not a directory (the layout of ../shared/data/real)")
+
+    def show(row):
+        if interactive():
+            what = f"{row['error_h_m']:.2f} m off" if row["accepted"] else f"refused: {row['reason']}"
+            print(f"  {row['file']} {row['offset_m']:g} m seed {row['seed']}: {what} ({row['ms']:.0f} ms)",
+                  file=sys.stderr)
+
+    try:
+        return run_brighton(Path(args.data), seeds=args.seeds, progress=show)
+    except RealDataError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def integrity(args) -> dict:
     logs = Path(args.logs) if args.logs else None
     quad = Path(args.quadrotor) if args.quadrotor else None
@@ -110,7 +127,7 @@ def _shared(sub: str):
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, integrity, quadrotor, ar, register, render)",
+    sp = sub.add_parser("bench", help="benchmarks on real data (kitti, integrity, quadrotor, real, ar, register, render)",
                         **examples("navfuse bench kitti --json kitti.json", "navfuse bench integrity --no-kitti",
                                    "navfuse bench NAME --help   # each benchmark's own options"))
     benches = sp.add_subparsers(dest="what", required=True, metavar="NAME")
@@ -126,6 +143,10 @@ def add_parser(sub) -> None:
               "--gps-every 10", "--spoof step:start=60,north=50 --spoof ramp:start=60,rate=2")
     b.add_argument("--gps-every", type=number(int, 1), default=1, help="use 1 GPS fix in N, the others held out (default 1)")
     b.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario to score (repeatable)")
+    b = bench("real", real, "real photos located against a real map, scored against structure from motion",
+              "", "--data ../shared/data/real --seeds 1 --json real.json")
+    b.add_argument("--data", default=_shared("real"), help="directory with brighton_beach/ (default: ../shared/data/real)")
+    b.add_argument("--seeds", type=number(int, 1), default=2, help="priors per offset per photo (default 2)")
     b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack",
               "--no-kitti --table integrity.md", "--only px4 --json px4.json", "--flights out/flights --seeds 1")
     b.add_argument("--logs", default=_shared("logs"), help="directory of logs (default: ../shared/data/logs)")

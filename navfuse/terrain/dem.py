@@ -228,7 +228,14 @@ def open_geographic(path):
         raise TerrainError(f"{path}: the raster has no coordinate reference system")
     if not ds.crs.is_geographic:
         ds = WarpedVRT(ds, crs="EPSG:4326")
-    return ds, _grid_from_transform(path, ds.transform, ds.width, ds.height)
+    grid = _grid_from_transform(path, ds.transform, ds.width, ds.height)
+    w, s, e, n = grid.bounds
+    if not (-180.0 - 1e-6 <= w < e <= 360.0 + 1e-6 and -90.0 - 1e-6 <= s < n <= 90.0 + 1e-6) or grid.dlon_deg > 1.0:
+        ds.close()
+        raise TerrainError(f"{path}: the raster is tagged {ds.crs} (degrees) but its transform spans "
+                           f"{w:.6g}..{e:.6g} by {s:.6g}..{n:.6g} with {grid.dlon_deg:.6g} per pixel: not longitudes "
+                           f"and latitudes (metres tagged as degrees?); fix its CRS")
+    return ds, grid
 
 
 def read_dem(path, bounds: Optional[tuple[float, float, float, float]] = None) -> Dem:

@@ -206,6 +206,13 @@ def _resolve_paths(manifest: dict, base: Path) -> dict:
     return out
 
 
+def world_from_geotiff(path, ground_alt_m: float) -> World:
+    """A World of one orthophoto GeoTIFF over flat ground at ``ground_alt_m`` (no terrain model)."""
+    p = Path(path)
+    return world_from_manifest({"name": p.stem, "orthophotos": [p.name], "flat_height_m": float(ground_alt_m)},
+                               p.parent, p)
+
+
 def load_world(path=None) -> World:
     """A World from a directory holding ``world.json`` (or the manifest itself); default: the bundled one."""
     p = Path(path) if path is not None else DEFAULT_WORLD_DIR

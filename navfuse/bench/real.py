@@ -1,0 +1,169 @@
+"""``navfuse bench real``: real photos located against a real map, scored against structure from motion.
+
+``DIR/brighton_beach/`` (the layout of ``../shared/data/real``): ``images/*.JPG``, ``photos.csv`` (the
+photos' XMP fields: GPS position, absolute and relative altitude, gimbal yaw), ``shots.geojson`` (each
+photo's structure-from-motion camera: position in lon/lat/alt, rotation as OpenCV's camera-from-world
+angle-axis in a local east-north-up frame) and ``orthophoto_0p5m.tif``.
+
+**Priors** (seeded): the true position moved ``d`` = 5, 10, 20, 30 m along a random bearing, the true
+attitude turned by a random 1-5 deg about a random axis; given with sigmas 30 m and 5 deg. The ground is
+flat at the take-off point's altitude (absolute less relative altitude, the photos' median).
+
+**Inside**: a photo whose footprint from its own XMP prior (position, nadir, its height above the take-off
+point) lies at least 75 % on the map's valid pixels. The success rate counts only those; every other photo
+must be fixed or refused with a reason.
+
+Figures: success rate, horizontal error (median, the largest accepted), the accepted fixes inside their own
+3-sigma (``d^T P^-1 d <= chi2(2, 0.9973)``), the attitude error (it includes the ~0.7 deg between the
+reconstruction's frame and true north if that frame is UTM grid north), time per photo.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from navfuse.geo import rot_axis
+from navfuse.io.camera_csv import Intrinsics
+from navfuse.io.photo_meta import read_photo_meta
+from navfuse.register.locate import LocateConfig, PhotoLocator, PhotoPrior, R_enu_cam_of_angles, angles_of_R_enu_cam
+from navfuse.stats import chi2_threshold
+from navfuse.terrain.world import world_from_geotiff
+
+OFFSETS_M = (5.0, 10.0, 20.0, 30.0)
+INSIDE_FRACTION = 0.75
+
+
+class RealDataError(ValueError):
+    pass
+
+
+def _truth(shots_path: Path) -> dict:
+    """``name -> (lat, lon, alt, R_enu_cam)`` from shots.geojson (module doc)."""
+    import cv2
+
+    out = {}
+    for f in json.loads(shots_path.read_text())["features"]:
+        lon, lat, alt = f["geometry"]["coordinates"]
+        R_cam_world = cv2.Rodrigues(np.asarray(f["properties"]["rotation"], float))[0]
+        out[f["properties"]["filename"]] = (float(lat), float(lon), float(alt), R_cam_world.T)
+    return out
+
+
+def footprint_inside(world, lat: float, lon: float, alt: float, agl_m: float, K: np.ndarray, width: int,
+                     height: int, yaw_deg: float) -> float:
+    """The fraction of a nadir footprint (a 9 x 9 grid of its pixels on flat ground ``agl_m`` below) that lands
+    on valid map pixels."""
+    p = world.frame.lla_to_enu(lat, lon, alt)
+    R = R_enu_cam_of_angles(yaw_deg, -90.0, 0.0)
+    u, v = np.meshgrid(np.linspace(0, width - 1, 9), np.linspace(0, height - 1, 9))
+    rays = R @ np.linalg.solve(K, np.stack([u.ravel(), v.ravel(), np.ones(u.size)]))
+    g = p[:, None] + rays * (agl_m / -rays[2])
+    la, lo, _ = world.frame.enu_to_lla(g.T)
+    c, r = world.ortho.grid.colrow(la, lo)
+    c, r = np.round(c).astype(int), np.round(r).astype(int)
+    ok = (c >= 0) & (r >= 0) & (c < world.ortho.grid.width) & (r < world.ortho.grid.height)
+    inside = np.zeros(c.shape, bool)
+    inside[ok] = world.ortho.valid[r[ok], c[ok]]
+    return float(inside.mean())
+
+
+def perturbed_prior(world, truth: tuple, d_m: float, rng: np.random.Generator, sigma_h_m: float = 30.0,
+                    sigma_ang_deg: float = 5.0) -> PhotoPrior:
+    """The truth moved ``d_m`` along a random bearing and turned 1-5 deg about a random axis (module doc)."""
+    lat, lon, alt, R_enu_cam = truth
+    b = rng.uniform(0.0, 2.0 * math.pi)
+    p = world.frame.lla_to_enu(lat, lon, alt) + np.array([d_m * math.sin(b), d_m * math.cos(b), 0.0])
+    axis = rng.normal(size=3)
+    R = rot_axis(axis, math.radians(rng.uniform(1.0, 5.0))) @ R_enu_cam
+    yaw, pitch, roll = angles_of_R_enu_cam(R)
+    la, lo, al = world.frame.enu_to_lla(p)
+    return PhotoPrior(float(la), float(lo), float(al), yaw, pitch, roll, sigma_h_m, sigma_ang_deg)
+
+
+def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[LocateConfig] = None,
+                 progress: Optional[Callable] = None) -> dict:
+    """The Brighton photos (module doc): ``seeds`` priors per offset per photo."""
+    import cv2
+
+    d = Path(data) / "brighton_beach"
+    need = [d / "images", d / "photos.csv", d / "shots.geojson", d / "orthophoto_0p5m.tif"]
+    missing = [str(p) for p in need if not p.exists()]
+    if missing:
+        raise RealDataError(f"{d}: missing {', '.join(missing)} (the layout of ../shared/data/real/brighton_beach)")
+    with open(d / "photos.csv", newline="") as f:
+        rows = {r["name"]: r for r in csv.DictReader(f)}
+    truth = _truth(d / "shots.geojson")
+    ground = float(np.median([float(r["abs_alt"]) - float(r["rel_alt"]) for r in rows.values()]))
+    world = world_from_geotiff(d / "orthophoto_0p5m.tif", ground)
+    loc = PhotoLocator(world, cfg)
+    gate = chi2_threshold(2, 1.0 - 0.9973)
+    photos, trials = [], []
+    for name in sorted(truth):
+        meta = read_photo_meta(d / "images" / name)
+        K = meta.K()
+        r = rows[name]
+        frac = footprint_inside(world, float(r["lat"]), float(r["lon"]), float(r["abs_alt"]), float(r["rel_alt"]),
+                                K, meta.width, meta.height, float(r["gimbal_yaw"]))
+        img = cv2.imread(str(d / "images" / name), cv2.IMREAD_GRAYSCALE)
+        t = truth[name]
+        p_true = world.frame.lla_to_enu(t[0], t[1], t[2])
+        photos.append({"file": name, "footprint_inside": round(frac, 3), "inside": frac >= INSIDE_FRACTION})
+        for k, off in enumerate(offsets):
+            for s in range(seeds):
+                rng = np.random.default_rng([hash_name(name), k, s])
+                res = loc.locate(img, Intrinsics(K, meta.width, meta.height), perturbed_prior(world, t, off, rng))
+                row = {"file": name, "inside": frac >= INSIDE_FRACTION, "offset_m": off, "seed": s,
+                       "accepted": res.accepted, "reason": res.reason, "ms": res.ms}
+                if res.accepted:
+                    e = (res.p_enu - p_true)[:2]
+                    R = R_enu_cam_of_angles(res.yaw_deg, res.pitch_deg, res.roll_deg)
+                    dR = R.T @ t[3]
+                    row.update(error_h_m=round(float(np.hypot(*e)), 3), sigma_h_m=round(res.sigma_h_m, 3),
+                               within_3sigma=bool(e @ np.linalg.solve(res.cov_enu[:2, :2], e) <= gate),
+                               attitude_error_deg=round(math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2,
+                                                                                         -1, 1))), 3))
+                trials.append(row)
+                if progress:
+                    progress(row)
+    return {"brighton": summarize(photos, trials), "photos": photos, "trials": trials}
+
+
+def hash_name(name: str) -> int:
+    """A stable seed from a file name (Python's ``hash`` of a string changes between runs)."""
+    return int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
+
+
+def summarize(photos: list, trials: list) -> dict:
+    """The issue's figures over the trials (module doc)."""
+    inside = [t for t in trials if t["inside"]]
+    acc = [t for t in trials if t["accepted"]]
+    acc_in = [t for t in inside if t["accepted"]]
+    errs = [t["error_h_m"] for t in acc]
+    by_offset = {}
+    for t in inside:
+        b = by_offset.setdefault(f"{t['offset_m']:g}", [0, 0])
+        b[0] += 1
+        b[1] += t["accepted"]
+    reasons: dict = {}
+    for t in trials:
+        if not t["accepted"]:
+            key = t["reason"].split(":")[0].split("(")[0].strip()
+            reasons[key] = reasons.get(key, 0) + 1
+    return {"photos": len(photos), "photos_inside": sum(p["inside"] for p in photos), "trials": len(trials),
+            "success_rate": round(len(acc_in) / len(inside), 3) if inside else None,
+            "success_by_offset_m": {k: round(v[1] / v[0], 3) for k, v in by_offset.items()},
+            "accepted_outside": sum(1 for t in acc if not t["inside"]),
+            "horizontal_error_median_m": round(float(np.median(errs)), 3) if errs else None,
+            "horizontal_error_p90_m": round(float(np.percentile(errs, 90)), 3) if errs else None,
+            "inside_3sigma": round(float(np.mean([t["within_3sigma"] for t in acc])), 3) if acc else None,
+            "sigma_h_median_m": round(float(np.median([t["sigma_h_m"] for t in acc])), 3) if acc else None,
+            "max_accepted_error_m": round(max(errs), 3) if errs else None,
+            "attitude_error_median_deg": round(float(np.median([t["attitude_error_deg"] for t in acc])), 3)
+            if acc else None,
+            "ms_median": round(float(np.median([t["ms"] for t in trials])), 1) if trials else None,
+            "refusals": reasons}

@@ -1,0 +1,195 @@
+"""Photos located against a map (navfuse.register.locate, navfuse locate): the search's maths, the geometry on
+a photo made from the map at a known pose, and real DJI photos against a real orthophoto (skipped without
+../shared/data)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from navfuse.cli import main
+from navfuse.io.camera_csv import Intrinsics
+from navfuse.io.photo_meta import read_photo_meta, xmp_fields
+from navfuse.register.global_search import ground_to_image, highpass, masked_ncc
+from navfuse.register.locate import PhotoLocator, PhotoPrior, R_enu_cam_of_angles, angles_of_R_enu_cam
+from navfuse.terrain.world import DEFAULT_WORLD_DIR, world_from_manifest
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "brighton_beach"
+needs_real = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real/brighton_beach is not here")
+
+
+def _texture(seed: int, shape=(90, 110)) -> np.ndarray:
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.normal(size=shape).astype(np.float32), (0, 0), 2.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 50), st.integers(0, 60), st.floats(0.2, 5.0), st.floats(-3.0, 3.0))
+def test_masked_ncc_finds_a_cut_of_the_image_at_its_place_whatever_its_brightness(seed, r, c, gain, bias):
+    """A template cut from the image (under a disk mask), its brightness changed by any gain and bias: the
+    NCC peaks at the cut's offset with 1, and offsets too little of it overlaps score -1."""
+    img = _texture(seed)
+    T = img[r:r + 40, c:c + 50] * gain + bias
+    yy, xx = np.mgrid[0:40, 0:50]
+    M = ((yy - 20) ** 2 + (xx - 25) ** 2 <= 19 ** 2).astype(np.float32)
+    valid = np.ones_like(img)
+    S = masked_ncc(img, valid, T, M, min_cover=0.5)
+    assert np.unravel_index(int(np.argmax(S)), S.shape) == (r, c)
+    assert S[r, c] == pytest.approx(1.0, abs=1e-3)
+    valid[:, :] = 0
+    valid[:, :30] = 1  # only the left 30 columns are map
+    S = masked_ncc(img, valid, T, M, min_cover=0.9)
+    assert (S[:, 25:] == -1).all()  # the disk is at most a quarter on the map there
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.floats(-5.0, 5.0))
+def test_highpass_ignores_a_brightness_offset_and_is_zero_off_the_mask(seed, offset):
+    a = _texture(seed)
+    m = np.zeros_like(a)
+    m[10:70, 5:90] = 1
+    h = highpass(a, m, 4.0)
+    assert np.allclose(highpass(a + offset, m, 4.0), h, atol=1e-4)
+    assert (h[m == 0] == 0).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-179.0, 179.0), st.floats(-89.0, 0.0), st.floats(-80.0, 80.0))
+def test_gimbal_angles_round_trip(yaw, pitch, roll):
+    R = R_enu_cam_of_angles(yaw, pitch, roll)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+    back = angles_of_R_enu_cam(R)
+    assert np.allclose(R_enu_cam_of_angles(*back), R, atol=1e-9)
+    assert abs(back[2]) <= 90.0 + 1e-9  # the representation that keeps |roll| <= 90
+    if abs(pitch) < 88.0:
+        assert back == pytest.approx((yaw, pitch, roll), abs=1e-6)
+
+
+def test_nadir_looks_down_with_the_image_top_towards_the_yaw():
+    R = R_enu_cam_of_angles(30.0, -90.0, 0.0)
+    assert np.allclose(R[:, 2], [0, 0, -1], atol=1e-12)  # boresight down
+    up = -R[:, 1]  # the image's top edge, on the ground
+    assert math.degrees(math.atan2(up[0], up[1])) == pytest.approx(30.0)
+
+
+@pytest.fixture(scope="module")
+def flat_swellendam():
+    return world_from_manifest({"orthophotos": ["ortho_south_3420B.tif"], "flat_height_m": 0.0}, DEFAULT_WORLD_DIR)
+
+
+def _photo_of_map(world, loc, C, yaw_deg, K, size=(640, 480)):
+    """The map as a nadir camera at ``C`` with ``yaw_deg`` sees it over flat ground at 0 m (through the plane
+    homography of navfuse.register.global_search)."""
+    import cv2
+
+    fe = loc._front_end(2.0)
+    A = np.vstack([loc._px_to_en(C), [0, 0, 1]])
+    H = ground_to_image(K, R_enu_cam_of_angles(yaw_deg, -90.0, 0.0), C, 0.0) @ A
+    return np.clip(cv2.warpPerspective(fe.map_gray, H, size, flags=cv2.INTER_LINEAR) * 255, 0, 255).astype(np.uint8)
+
+
+def test_a_photo_made_from_the_map_is_found_from_a_prior_40_m_and_5_deg_off(flat_swellendam):
+    """Nadir, 400 m above flat ground, yaw 30 deg: from a prior 40 m and 5 deg off the position comes back
+    within one map pixel (2.3-2.8 m), the attitude within 1 deg, the truth inside the 3-sigma; from a prior whose
+    footprint is off the map, and for a blank photo, a refusal that says why."""
+    w = flat_swellendam
+    loc = PhotoLocator(w)
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    C = w.frame.lla_to_enu(-34.035, 20.512, 400.0)
+    img = _photo_of_map(w, loc, C, 30.0, K)
+    intr = Intrinsics(K, 640, 480)
+    lat, lon, alt = w.frame.enu_to_lla(C + np.array([32.0, -24.0, 0.0]))
+    r = loc.locate(img, intr, PhotoPrior(float(lat), float(lon), float(alt), 35.0, sigma_h_m=30.0, sigma_ang_deg=2.0))
+    assert r.accepted, r.reason
+    e = (r.p_enu - C)[:2]
+    assert np.hypot(*e) < 2.5, e
+    # Near nadir yaw and roll trade (gimbal lock): the rotation is what must come back.
+    dR = R_enu_cam_of_angles(r.yaw_deg, r.pitch_deg, r.roll_deg).T @ R_enu_cam_of_angles(30.0, -90.0, 0.0)
+    assert math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 1.0
+    assert e @ np.linalg.solve(r.cov_enu[:2, :2], e) < 11.83  # chi2(2) at 3 sigma
+    far = w.frame.enu_to_lla(C + np.array([0.0, -8000.0, 0.0]))
+    off = loc.locate(img, intr, PhotoPrior(float(far[0]), float(far[1]), 400.0, 30.0, sigma_h_m=20.0))
+    assert not off.accepted and "footprint" in off.reason
+    blank = loc.locate(np.full_like(img, 128), intr, PhotoPrior(float(lat), float(lon), float(alt), 35.0))
+    assert not blank.accepted and blank.reason
+
+
+def test_xmp_fields_are_read_from_attributes_and_elements():
+    raw = (b'<x drone-dji:GimbalYawDegree="-140.0" drone-dji:RelativeAltitude="+39.90">'
+           b'<drone-dji:GimbalPitchDegree>-89.9</drone-dji:GimbalPitchDegree>')
+    assert xmp_fields(raw) == {"gimbal_yaw_deg": -140.0, "relative_alt_m": 39.9, "gimbal_pitch_deg": -89.9}
+
+
+def test_a_photo_without_exif_needs_a_prior_and_a_bad_option_is_one_line(tmp_path, capsys):
+    import cv2
+
+    photo = tmp_path / "plain.png"
+    cv2.imwrite(str(photo), np.zeros((48, 64), np.uint8))
+    world = str(DEFAULT_WORLD_DIR)
+    assert main(["locate", str(photo), "--world", world]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(photo) in err[0] and "--prior" in err[0] and "Traceback" not in err[0]
+    assert main(["locate", str(photo), "--world", world, "--prior", "1,2"]) == 2
+    assert "--prior" in capsys.readouterr().err
+    assert main(["locate", str(photo), "--world", world, "--prior=-34.03,20.51,400", "--intrinsics", "0,1,2,3"]) == 2
+    assert "--intrinsics" in capsys.readouterr().err
+
+
+def test_a_geotiff_tagged_degrees_with_a_transform_in_metres_is_refused(tmp_path, capsys):
+    import rasterio
+    from rasterio.transform import Affine
+
+    bad = tmp_path / "mislabelled.tif"
+    with rasterio.open(bad, "w", driver="GTiff", width=20, height=20, count=3, dtype="uint8", crs="EPSG:4326",
+                       transform=Affine(0.5, 0.0, 576667.0, 0.0, -0.5, 5188223.0)) as ds:
+        ds.write(np.full((3, 20, 20), 100, np.uint8))
+    photo = tmp_path / "p.png"
+    import cv2
+
+    cv2.imwrite(str(photo), np.zeros((48, 64), np.uint8))
+    assert main(["locate", str(photo), "--world", str(bad), "--ground-alt", "0",
+                 "--prior", "46.8,-91.99,200", "--intrinsics", "50,50,32,24"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0] and "degrees" in err[0], err
+
+
+@needs_real
+def test_the_exif_of_a_real_dji_photo():
+    m = read_photo_meta(REAL / "images" / "DJI_0026.JPG")
+    assert (m.width, m.height) == (1000, 562)
+    assert m.fx_px == pytest.approx(20.0 / 36.0 * 1000.0)  # FocalLengthIn35mmFilm 20 mm; SfM says 558.3
+    import csv
+
+    row = next(r for r in csv.DictReader(open(REAL / "photos.csv")) if r["name"] == "DJI_0026.JPG")
+    assert m.lat_deg == pytest.approx(float(row["lat"]), abs=2e-6) and m.lon_deg == pytest.approx(float(row["lon"]), abs=2e-6)
+
+
+@needs_real
+def test_locate_a_real_photo_from_its_exif_within_2_m_of_structure_from_motion(tmp_path, capsys):
+    """DJI_0026 (inside the map), its EXIF position and focal length only (no attitude: nadir, yaw unknown):
+    within 2 m of its structure-from-motion position, inside its 3-sigma, in the JSON with the issue's keys.
+    DJI_0018, whose footprint hangs over the map's edge, is refused with a reason."""
+    out = tmp_path / "loc.json"
+    assert main(["locate", str(REAL / "images" / "DJI_0026.JPG"), str(REAL / "images" / "DJI_0018.JPG"),
+                 "--world", str(REAL / "orthophoto_0p5m.tif"), "--ground-alt", "158.5", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["photos"]
+    assert {"file", "accepted", "reason", "lat", "lon", "alt_m", "yaw_deg", "pitch_deg", "roll_deg", "sigma_h_m",
+            "ms"} <= set(rows[0])
+    shots = {f["properties"]["filename"]: f["geometry"]["coordinates"]
+             for f in json.loads((REAL / "shots.geojson").read_text())["features"]}
+    lon, lat, _ = shots["DJI_0026.JPG"]
+    r = rows[0]
+    assert r["accepted"], r["reason"]
+    d_n = (r["lat"] - lat) * 111_132.0
+    d_e = (r["lon"] - lon) * 111_320.0 * math.cos(math.radians(lat))
+    err = math.hypot(d_e, d_n)
+    assert err < 2.0 and err < 3.0 * r["sigma_h_m"], (err, r)
+    assert not rows[1]["accepted"] and rows[1]["reason"]
+    assert "DJI_0026.JPG: lat" in capsys.readouterr().out
