@@ -355,6 +355,32 @@ def test_a_registration_worker_that_dies_costs_fixes_not_the_feed(nadir_flight):
     assert fo.worker_failures == len(failed) >= 40 and not any(m["accepted"] for m in failed)
 
 
+def test_a_link_that_comes_up_after_the_warm_up_is_still_navigated(nadir_flight):
+    """A vehicle whose first message arrives after the reader's warm-up time (powered after navfuse started,
+    or a sender slow to start): the IMU and GNSS are chosen from its first messages, not from the silence
+    before them (the choice was made on nothing and no record ever came: the 30-minute soak saw 0 poses)."""
+    from navfuse.io.logs.live import LiveReader, paced_messages
+    from navfuse.types import GnssFix, ImuSample
+
+    port = free_port(socket.SOCK_DGRAM)
+    reader = LiveReader(f"udpin:127.0.0.1:{port}", idle_timeout_s=1.5, warmup_s=0.3)
+    reader.open()
+
+    def vehicle():
+        time.sleep(1.0)  # three warm-ups of silence
+        out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for t_log, buf in paced_messages(nadir_flight / "flight.tlog", speed=20.0):
+            out.sendto(buf, ("127.0.0.1", port))
+            if t_log > 3.0:
+                break
+        out.close()
+
+    threading.Thread(target=vehicle, daemon=True).start()
+    kinds = {type(r) for r in reader}
+    assert {ImuSample, GnssFix} <= kinds, kinds
+    assert reader.stats.imu_source == "HIGHRES_IMU" and reader.stats.gnss_source == "GPS_RAW_INT"
+
+
 def test_a_live_udp_link_is_navigated_like_its_log(nadir_flight, tmp_path):
     """`serve udpin:...`: the flight's tlog sent message by message over UDP at 10x by pymavlink from another
     process (as a vehicle's telemetry arrives); every pose equals the offline replay of the tlog, and no message

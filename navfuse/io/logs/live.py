@@ -55,6 +55,9 @@ def enlarge_receive_buffer(sock, n_bytes: int = 8 << 20) -> Optional[int]:
     return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
 
 
+MAX_WARMUP_FRAMES = 20_000  # frames held while no IMU has been heard
+
+
 class LiveReader:
     def __init__(self, url: str, sysid: Optional[int] = None, imu_source: Optional[str] = None,
                  gnss_source: Optional[str] = None, reorder_window_s: float = 0.05,
@@ -136,14 +139,21 @@ class LiveReader:
 
     def _decoded(self, vehicle) -> Iterator[tuple]:
         frames = self._frames()
-        held, t0, alive_n = [], time.monotonic(), Counter()
+        # The warm-up counts from the first frame, and ends only once an IMU is alive: a link that comes up
+        # after navfuse (a vehicle powered later, a sender slow to start) must not be judged on its silence,
+        # and a choice made on nothing would stand for the whole link.
+        held, t0, alive_n = [], None, Counter()
         for fr in frames:
             held.append(fr)
+            t0 = time.monotonic() if t0 is None else t0
             name, msg = fr[4], fr[5]
             if name in MAV_IMU_TYPES and (msg.xacc ** 2 + msg.yacc ** 2 + msg.zacc ** 2) > 0:
                 alive_n[(fr[1], fr[2], name)] += 1
-            if max(alive_n.values(), default=0) >= self._warmup_imu or time.monotonic() - t0 > self._warmup_s:
+            n_alive = max(alive_n.values(), default=0)
+            if n_alive >= self._warmup_imu or (n_alive and time.monotonic() - t0 > self._warmup_s):
                 break
+            if len(held) > MAX_WARMUP_FRAMES:  # no IMU yet: keep the newest half (bounded memory)
+                del held[:MAX_WARMUP_FRAMES // 2]
         self._choose(held)
         dec = MavDecoder(vehicle, self.stats, self._sysid, self._compid, self._imu_source, self._gnss_source)
         for fr in held:
