@@ -193,3 +193,36 @@ def test_locate_a_real_photo_from_its_exif_within_2_m_of_structure_from_motion(t
     assert err < 2.0 and err < 3.0 * r["sigma_h_m"], (err, r)
     assert not rows[1]["accepted"] and rows[1]["reason"]
     assert "DJI_0026.JPG: lat" in capsys.readouterr().out
+
+
+def test_a_palette_geotiff_in_metres_reads_with_its_colours_and_its_black_fill_masked(tmp_path):
+    import rasterio
+    from rasterio.transform import Affine
+
+    from navfuse.terrain.ortho import read_projected_map
+
+    p = tmp_path / "pal.tif"
+    idx = np.full((30, 40), 255, np.uint8)
+    idx[5:25, 8:32] = np.arange(20 * 24).reshape(20, 24) % 200 + 1
+    with rasterio.open(p, "w", driver="GTiff", width=40, height=30, count=1, dtype="uint8", crs="EPSG:32643",
+                       transform=Affine(0.5, 0.0, 313101.0, 0.0, -0.5, 3724912.0)) as ds:
+        ds.write(idx, 1)
+        ds.write_colormap(1, {i: (i, i, i, 255) for i in range(255)} | {255: (0, 0, 0, 255)})
+    m = read_projected_map(p)
+    assert m.gsd_m == pytest.approx(0.5) and m.crs == "EPSG:32643"
+    assert m.valid[5:25, 8:32].all() and not m.valid[0].any()  # the corners' pure black is the fill
+    assert m.gray[6, 9] == pytest.approx(idx[6, 9] / 255.0, abs=1e-3)
+    assert np.allclose(m.xy(0, 0), [313101.25, 3724911.75])
+
+
+def test_the_track_figures_see_a_jump():
+    from navfuse.bench.real import summarize_track
+
+    rows = [{"t_s": 0.5 * i, "fixed": True, "x_m": 5.0 * i, "y_m": 0.0, "ms": 1.0} for i in range(30)]
+    clean = summarize_track(rows)
+    assert clean["fixed_fraction"] == 1.0 and clean["p95_track_deviation_m"] < 0.5
+    assert clean["max_speed_ratio"] == pytest.approx(1.0, abs=0.05) and clean["track_speed_median_mps"] == pytest.approx(10.0)
+    rows[15] = dict(rows[15], y_m=40.0)  # one fix 40 m off the line
+    rows[20] = dict(rows[20], fixed=False)
+    bad = summarize_track(rows)
+    assert bad["fixed_fraction"] == pytest.approx(29 / 30, abs=1e-3) and bad["max_speed_ratio"] > 3.0

@@ -17,7 +17,7 @@ from navfuse.bench.ar_sim import run_ar_sim
 from navfuse.bench.integrity import FlightsConfig, run_integrity, table
 from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
-from navfuse.bench.real import RealDataError, run_brighton
+from navfuse.bench.real import RealDataError, run_brighton, run_video
 from navfuse.bench.register import run_register_bench
 from navfuse.bench.render import run as run_render_bench
 from navfuse.console import UsageError, examples, interactive, number
@@ -79,8 +79,16 @@ def real(args) -> dict:
             print(f"  {row['file']} {row['offset_m']:g} m seed {row['seed']}: {what} ({row['ms']:.0f} ms)",
                   file=sys.stderr)
 
+    def show_video(row):
+        if interactive():
+            print(f"  video {row['t_s']:.1f} s: {'fixed' if row['fixed'] else 'not fixed'} (ncc {row['ncc']:.2f} "
+                  f"against {row['elsewhere']:.2f} elsewhere, {row['ms']:.0f} ms)", file=sys.stderr)
+
     try:
-        return run_brighton(Path(args.data), seeds=args.seeds, progress=show)
+        out = run_brighton(Path(args.data), seeds=args.seeds, progress=show)
+        if not args.no_video:
+            out.update(run_video(Path(args.data), progress=show_video))
+        return out
     except RealDataError as exc:
         raise UsageError(str(exc)) from None
 
@@ -147,6 +155,7 @@ def add_parser(sub) -> None:
               "", "--data ../shared/data/real --seeds 1 --json real.json")
     b.add_argument("--data", default=_shared("real"), help="directory with brighton_beach/ (default: ../shared/data/real)")
     b.add_argument("--seeds", type=number(int, 1), default=2, help="priors per offset per photo (default 2)")
+    b.add_argument("--no-video", action="store_true", help="leave the real video out")
     b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack",
               "--no-kitti --table integrity.md", "--only px4 --json px4.json", "--flights out/flights --seeds 1")
     b.add_argument("--logs", default=_shared("logs"), help="directory of logs (default: ../shared/data/logs)")

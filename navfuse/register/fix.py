@@ -175,8 +175,7 @@ class OrthoFrontEnd:
         cfg, width, height, map_pts = self.cfg, view.width, view.height, view.map_pts
         footprint_m = np.linalg.norm(view.ground[0] - view.ground[5])  # across the top row of the grid
         frame_gsd = footprint_m / (0.9 * (width - 1))
-        scale = min(1.0, frame_gsd / self.gsd_m)  # template px per frame px
-        scale = max(scale, cfg.template_min_side / min(width, height))
+        scale = template_scale(frame_gsd, self.gsd_m, cfg.template_min_side, width, height)
         tw, th = int(round(width * scale)), int(round(height * scale))
         img = frame_gray(frame)
         if img is None:
@@ -283,6 +282,12 @@ class OrthoFrontEnd:
         camera_fix = PoseFix(frame.t, *pose_covariance_T_enu_cam(rvec, tvec, cov_pose, origin), SOURCE, q)
         return gated(frame.t, PoseFix(frame.t, C, cov_C, SOURCE, q), prior_p_enu, prior_cov_p, gate, cfg, q,
                      camera_fix)
+
+
+def template_scale(frame_gsd_m: float, map_gsd_m: float, min_side: int, width: int, height: int) -> float:
+    """Template pixels per frame pixel: the frame reduced to the map's resolution, never below ``min_side``
+    pixels on its short side and never enlarged."""
+    return max(min(1.0, frame_gsd_m / map_gsd_m), min_side / min(width, height))
 
 
 def _quad_area(pts: np.ndarray) -> float:

@@ -113,59 +113,119 @@ def padded_window(a: np.ndarray, c0: int, r0: int, w: int, h: int) -> np.ndarray
     return out
 
 
+@dataclass
+class Slide:
+    """The best hypothesis of :func:`slide`, its map-pixel offset ``(d_col, d_row)`` from where it was put,
+    its score, the best score elsewhere, and the number of hypotheses."""
+
+    hypothesis: object
+    offset_px: np.ndarray
+    ncc: float
+    second_ncc: float
+    hypotheses: int
+
+
+def slide(photo: np.ndarray, hypotheses: Sequence, H_of: Callable, map_gray: np.ndarray, map_valid: np.ndarray,
+          centre_px: tuple, half_px: int, radius_px: int, min_cover: float, highpass_px: float = 0.0) -> Slide:
+    """Each hypothesis's view of the photo on a map window, slid over the map around ``centre_px``.
+
+    The template is the map window of ``2 half_px + 1`` pixels square centred on ``centre_px``;
+    ``H_of(hypothesis, T)`` is the homography from template pixels to photo pixels, given ``T`` the shift from
+    template to map pixels. The photo is warped onto the template by it (its footprint is the mask) and
+    scored by :func:`masked_ncc` at every offset up to ``radius_px`` either way. "Elsewhere" is the best score
+    of any hypothesis beyond a quarter of the window (at most half the radius) from the best place (the same
+    place under a neighbouring hypothesis is the same match).
+    """
+    import cv2
+
+    c, r = int(round(centre_px[0])), int(round(centre_px[1]))
+    hi = half_px + radius_px
+    img_ok = padded_window(map_valid.astype(np.float32), c - hi, r - hi, 2 * hi + 1, 2 * hi + 1)
+    img = highpass(padded_window(map_gray, c - hi, r - hi, 2 * hi + 1, 2 * hi + 1), img_ok, highpass_px)
+    T_shift = np.array([[1.0, 0.0, c - half_px], [0.0, 1.0, r - half_px], [0.0, 0.0, 1.0]])
+    size = (2 * half_px + 1, 2 * half_px + 1)
+    ones = np.ones(photo.shape, np.uint8)
+    tried = []
+    for hyp in hypotheses:
+        H = H_of(hyp, T_shift)
+        T = cv2.warpPerspective(photo, H, size, flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
+        M = cv2.warpPerspective(ones, H, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        S = masked_ncc(img, img_ok, highpass(T, M, highpass_px), M, min_cover)
+        k = np.unravel_index(int(np.argmax(S)), S.shape)
+        tried.append((float(S[k]), hyp, k, S))
+    best = max(range(len(tried)), key=lambda i: tried[i][0])
+    score, hyp, k, _ = tried[best]
+    excl = max(min(int(0.25 * half_px), radius_px // 2), 1)  # never the whole search: then nothing is elsewhere
+    elsewhere = -1.0
+    for _, _, _, S in tried:
+        S2 = S.copy()
+        S2[max(k[0] - excl, 0):k[0] + excl + 1, max(k[1] - excl, 0):k[1] + excl + 1] = -1.0
+        elsewhere = max(elsewhere, float(S2.max()))
+    # Offset (radius, radius) is the template where it was put.
+    return Slide(hyp, np.array([k[1] - radius_px, k[0] - radius_px], float), score, elsewhere, len(tried))
+
+
 def search(photo: np.ndarray, K: np.ndarray, prior_p_enu: np.ndarray, R_enu_cam_for_yaw: Callable[[float], np.ndarray],
            yaws_deg: Sequence[float], h0_m: float, map_gray: np.ndarray, map_valid: np.ndarray,
            px_to_en: np.ndarray, gsd_m: float, radius_m: float, min_cover: float,
            highpass_m: float = 0.0) -> SearchResult:
-    """The exhaustive search of the module doc.
+    """The camera search of the module doc: :func:`slide` over yaw hypotheses of a calibrated camera.
 
     ``photo`` float32 gray; ``R_enu_cam_for_yaw(yaw)`` the prior's attitude turned to ``yaw`` (deg);
     ``px_to_en`` the 2x3 affine from map pixels ``(col, row, 1)`` to ground ``(e, n)`` (local to the prior),
     ``gsd_m`` the map's pixel size; ``radius_m`` how far from the prior to look; ``highpass_m`` > 0 correlates
     the structure finer than it (:func:`highpass`) instead of the intensities.
     """
-    import cv2
-
     A_map = np.vstack([px_to_en, [0.0, 0.0, 1.0]])
-    c, r = (np.linalg.solve(A_map, [prior_p_enu[0], prior_p_enu[1], 1.0])[:2]).round().astype(int)
-    ht = int(math.ceil(_footprint_half_m(photo.shape, K, prior_p_enu[2] - h0_m) / gsd_m))
-    rs = int(math.ceil(radius_m / gsd_m))
-    hi = ht + rs
-    img = padded_window(map_gray, c - hi, r - hi, 2 * hi + 1, 2 * hi + 1)
-    img_ok = padded_window(map_valid.astype(np.float32), c - hi, r - hi, 2 * hi + 1, 2 * hi + 1)
-    hp_px = highpass_m / gsd_m
-    img = highpass(img, img_ok, hp_px)
-    A_tpl = A_map @ np.array([[1.0, 0.0, c - ht], [0.0, 1.0, r - ht], [0.0, 0.0, 1.0]])  # template px -> (e, n, 1)
-    size = (2 * ht + 1, 2 * ht + 1)
-    ones = np.ones(photo.shape, np.uint8)
-    tried = []
-    for yaw in yaws_deg:
-        H = ground_to_image(K, R_enu_cam_for_yaw(float(yaw)), prior_p_enu, h0_m) @ A_tpl  # template px -> photo px
-        T = cv2.warpPerspective(photo, H, size, flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
-        M = cv2.warpPerspective(ones, H, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
-        S = masked_ncc(img, img_ok, highpass(T, M, hp_px), M, min_cover)
-        k = np.unravel_index(int(np.argmax(S)), S.shape)
-        tried.append((float(S[k]), float(yaw), k, S))
-    tried.sort(key=lambda b: -b[0])
-    score, yaw, k, _ = tried[0]
-    # Elsewhere: the best score of any yaw beyond a quarter footprint from the best place (the same place at
-    # a neighbouring yaw is the same match).
-    excl = max(int(0.25 * ht), 1)
-    elsewhere = -1.0
-    for _, _, _, S in tried:
-        S2 = S.copy()
-        S2[max(k[0] - excl, 0):k[0] + excl + 1, max(k[1] - excl, 0):k[1] + excl + 1] = -1.0
-        elsewhere = max(elsewhere, float(S2.max()))
-    # Offset (rs, rs) is the template where the prior put it; the best one moves it by (k - rs) map pixels.
-    d_en = px_to_en[:, :2] @ np.array([k[1] - rs, k[0] - rs], float)
+    centre = np.linalg.solve(A_map, [prior_p_enu[0], prior_p_enu[1], 1.0])[:2]
+    half = int(math.ceil(_footprint_half_m(photo.shape, K, prior_p_enu[2] - h0_m) / gsd_m))
+
+    def H_of(yaw, T_shift):  # template px -> map px -> ground -> photo px
+        return ground_to_image(K, R_enu_cam_for_yaw(float(yaw)), prior_p_enu, h0_m) @ A_map @ T_shift
+
+    found = slide(photo, [float(y) for y in yaws_deg], H_of, map_gray, map_valid, tuple(centre), half,
+                  int(math.ceil(radius_m / gsd_m)), min_cover, highpass_m / gsd_m)
+    d_en = px_to_en[:, :2] @ found.offset_px
     p = np.array([prior_p_enu[0] + d_en[0], prior_p_enu[1] + d_en[1], prior_p_enu[2]])
-    return SearchResult(p, yaw, score, elsewhere, len(tried))
+    return SearchResult(p, found.hypothesis, found.ncc, found.second_ncc, found.hypotheses)
 
 
-def _footprint_half_m(shape: tuple, K: np.ndarray, agl_m: float) -> float:
-    """Half the diagonal of a nadir view's ground footprint (m)."""
-    h, w = shape[:2]
-    return math.hypot(0.5 * w / K[0, 0], 0.5 * h / K[1, 1]) * max(agl_m, 1.0)
+def similarity_of(centre_px, scale: float, yaw_deg: float, photo_shape: tuple) -> np.ndarray:
+    """Photo pixels -> map pixels: the photo's centre onto ``centre_px``, ``scale`` map pixels per photo pixel,
+    the photo's top edge turned ``yaw_deg`` clockwise from the map's north (map rows grow southwards)."""
+    h, w = photo_shape[:2]
+    a = math.radians(yaw_deg)
+    R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]) * scale
+    S = np.eye(3)
+    S[:2, :2] = R
+    S[:2, 2] = np.asarray(centre_px, float) - R @ np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    return S
+
+
+def similarity_search(photo: np.ndarray, centre_px, scales: Sequence[float], yaws_deg: Sequence[float],
+                      map_gray: np.ndarray, map_valid: np.ndarray, radius_px: int, min_cover: float,
+                      highpass_px: float = 0.0) -> tuple:
+    """For a photo with no camera model (a video frame): :func:`slide` over (scale, yaw) similarities, one
+    slide per scale (its template just covers the photo at that scale). Returns ``(S photo px -> map px,
+    Slide)``; the Slide's "elsewhere" also counts another scale's best when it lies beyond a quarter of the
+    best's window."""
+    h, w = photo.shape[:2]
+    c = np.asarray(centre_px, float)
+    per_scale = []
+    for sc in scales:
+        half = int(math.ceil(0.5 * math.hypot(w, h) * float(sc)))
+
+        def H_of(yaw, T_shift, sc=float(sc)):
+            return np.linalg.inv(similarity_of(c, sc, yaw, photo.shape)) @ T_shift
+
+        found = slide(photo, [float(y) for y in yaws_deg], H_of, map_gray, map_valid, tuple(c), half, radius_px,
+                      min_cover, highpass_px)
+        per_scale.append((float(sc), half, found))
+    sc, half, best = max(per_scale, key=lambda x: x[2].ncc)
+    others = [f.ncc for s2, _, f in per_scale if f is not best and np.hypot(*(f.offset_px - best.offset_px)) > 0.25 * half]
+    second = max([best.second_ncc] + others)
+    out = Slide((sc, best.hypothesis), best.offset_px, best.ncc, second, sum(f.hypotheses for _, _, f in per_scale))
+    return similarity_of(c + best.offset_px, sc, best.hypothesis, photo.shape), out
 
 
 def downsampled(map_gray: np.ndarray, map_valid: np.ndarray, px_to_en: np.ndarray, f: int) -> tuple:
@@ -178,3 +238,9 @@ def downsampled(map_gray: np.ndarray, map_valid: np.ndarray, px_to_en: np.ndarra
     v = cv2.resize(map_valid[:h, :w].astype(np.float32), (w // f, h // f), interpolation=cv2.INTER_AREA) > 0.999
     S = np.array([[f, 0.0, 0.5 * (f - 1)], [0.0, f, 0.5 * (f - 1)], [0.0, 0.0, 1.0]])
     return g, v, (np.vstack([px_to_en, [0.0, 0.0, 1.0]]) @ S)[:2]
+def _footprint_half_m(shape: tuple, K: np.ndarray, agl_m: float) -> float:
+    """Half the diagonal of a nadir view's ground footprint (m)."""
+    h, w = shape[:2]
+    return math.hypot(0.5 * w / K[0, 0], 0.5 * h / K[1, 1]) * max(agl_m, 1.0)
+
+

@@ -21,7 +21,8 @@ with its covariance and its attitude, or a refusal that says why.
    gates. The camera's tilt is the prior's, with the prior's angular sigma:
    over flat ground a tilt ``dtheta`` and a shift ``h dtheta`` look alike, so
    the registration (a similarity) cannot tell them apart and the covariance
-   carries the tilt's share. (Tried: a free 6-DoF direct fit of the pose on the
+   carries the tilt's share; and the basin's: the distance at which restarts
+   of the registration end from it (``restart_spread``), in metres. (Tried: a free 6-DoF direct fit of the pose on the
    real photos put the tilt 3-5 deg off and the position 2-3 m off with a
    sigma of 5 cm: the trees' relief, which a flat-ground model cannot follow,
    pulled it. The prior's tilt is the honest choice.)
@@ -46,7 +47,7 @@ from navfuse.config import Positive, Range
 from navfuse.geo import R_NED_ENU, R_SENSOR_CV, R_enu_cam_of_gimbal, R_to_euler_zyx, euler_zyx_to_R
 from navfuse.io.camera_csv import Intrinsics
 from navfuse.register.base import gated
-from navfuse.register.fix import FixConfig, OrthoFrontEnd
+from navfuse.register.fix import FixConfig, OrthoFrontEnd, template_scale
 from navfuse.register.global_search import SearchResult, downsampled, search
 from navfuse.types import CameraFrame
 
@@ -68,8 +69,9 @@ class PhotoPrior:
 
 def _default_fix() -> FixConfig:
     # A real photo's direct minimum is flatter than a rendered frame's: restarted 3 % of the template off, the
-    # Brighton photos come back within 0.5-3 map px; beyond 3 px the match is not one place.
-    return FixConfig(basin_tol_px=3.0, feature_seed=False)
+    # Brighton photos come back within 0.5-4 map px. The spread goes into the covariance (_refine); beyond
+    # 6 px (3 m on a 0.5 m map) the match is not one place.
+    return FixConfig(basin_tol_px=6.0, feature_seed=False)
 
 
 @dataclass
@@ -229,8 +231,13 @@ class PhotoLocator:
         # the PnP's attitude sigma does not reach the position, so the tilt's share is added here.
         agl = float(p[2] - float(self.world.height_reference(p[0], p[1])))
         tilt_m = max(agl, 0.0) * math.tan(math.radians(prior.sigma_ang_deg))
-        cov = cov + np.diag([tilt_m ** 2, tilt_m ** 2, 0.0])
-        q["tilt_share_m"] = round(tilt_m, 3)
+        # How far restarts of the registration ended from it is how flat its minimum is: its share, in metres.
+        frame_gsd_m = max(agl, 0.0) / intrinsics.K[0, 0]
+        tpl_gsd_m = frame_gsd_m / template_scale(frame_gsd_m, fe.gsd_m, fe.cfg.template_min_side, intrinsics.width,
+                                                 intrinsics.height)
+        basin_m = float(q.get("restart_spread_px") or 0.0) * tpl_gsd_m  # the spread is in template pixels
+        cov = cov + np.diag([tilt_m ** 2 + basin_m ** 2, tilt_m ** 2 + basin_m ** 2, 0.0])
+        q["tilt_share_m"], q["basin_share_m"] = round(tilt_m, 3), round(basin_m, 3)
         if float(np.linalg.norm(p - p_prior)) < 1e-6:
             return Located(False, "the fix is the prior itself: no measurement", quality=q)
         sv = max(prior.sigma_h_m, 10.0)  # a receiver's altitude is no better than its horizontal position

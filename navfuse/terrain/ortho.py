@@ -43,13 +43,34 @@ class Orthophoto:
                           self.valid[r0:r1, c0:c1].copy(), self.sources)
 
 
+def _palette(path) -> Optional[np.ndarray]:
+    """The (256, 4) RGBA colour table of a one-band palette raster, or None."""
+    import rasterio
+    from rasterio.enums import ColorInterp
+
+    with rasterio.open(path) as src:
+        if src.count != 1 or src.colorinterp[0] != ColorInterp.palette:
+            return None
+        table = src.colormap(1)
+    lut = np.zeros((256, 4), np.uint8)
+    for i, rgba in table.items():
+        if 0 <= i < 256:
+            lut[i] = rgba
+    return lut
+
+
 def read_geotiff_rgb(path) -> Orthophoto:
+    """An orthophoto from a GeoTIFF of 3 or 4 bands (RGB[A]), or of one palette band (its colour table)."""
+    lut = _palette(path) if Path(path).is_file() else None
     ds, grid = open_geographic(path)
     with ds:
-        if ds.count < 3:
-            raise TerrainError(f"{path}: an orthophoto needs 3 or 4 bands (RGB[A]); it has {ds.count}")
+        if ds.count < 3 and lut is None:
+            raise TerrainError(f"{path}: an orthophoto needs 3 or 4 bands (RGB[A]) or a palette band; it has "
+                               f"{ds.count}")
         bands = ds.read()
         valid = ds.read_masks(1) > 0
+    if lut is not None and bands.dtype == np.uint8:
+        bands = np.transpose(lut[bands[0]], (2, 0, 1))
     if bands.dtype != np.uint8:
         raise TerrainError(f"{path}: 8-bit bands expected, found {bands.dtype}")
     rgb = np.ascontiguousarray(np.transpose(bands[:3], (1, 2, 0)))
@@ -135,3 +156,71 @@ def mosaic(parts: list[Orthophoto], max_pixels: int = 60_000_000) -> Orthophoto:
         rgb[take] = warped[take]
         valid |= take
     return Orthophoto(grid, rgb, valid, tuple(s for p in parts for s in p.sources))
+
+
+@dataclass
+class ProjectedMap:
+    """A map kept in its own projected CRS (square metres): gray in [0, 1], the valid mask, and the affine
+    ``(x, y) = A (col + 0.5, row + 0.5)`` of pixel centres (rasterio's transform, as a 2x3 matrix)."""
+
+    gray: np.ndarray
+    valid: np.ndarray
+    px_to_xy: np.ndarray
+    crs: str
+    source: str
+
+    @property
+    def gsd_m(self) -> float:
+        return float(math.sqrt(abs(np.linalg.det(self.px_to_xy[:, :2]))))
+
+    def xy(self, col, row) -> np.ndarray:
+        """Map coordinates (m) of fractional pixel centres ``(col, row)``."""
+        return (self.px_to_xy @ np.stack([np.asarray(col, float) + 0.5, np.asarray(row, float) + 0.5,
+                                          np.ones(np.shape(col))]))
+
+
+def _corner_fill(rgb: np.ndarray) -> np.ndarray:
+    """Where a raster with no mask of its own holds its fill: the colour of all four corners when they agree
+    and it is pure black or pure white (orthomosaics written without nodata or alpha); else nothing."""
+    corners = rgb[[0, 0, -1, -1], [0, -1, 0, -1]]
+    c = corners[0]
+    if not (corners == c).all() or not (c.max() == 0 or c.min() == 255):
+        return np.zeros(rgb.shape[:2], bool)
+    return (rgb == c).all(axis=2)
+
+
+def read_projected_map(path) -> ProjectedMap:
+    """A GeoTIFF in a projected CRS (RGB[A] or a palette band) as a :class:`ProjectedMap`; TerrainError naming
+    the file when it is geographic, rotated or unreadable."""
+    import rasterio
+
+    p = Path(path)
+    if not p.is_file():
+        raise TerrainError(f"{p}: no such file")
+    lut = _palette(p)
+    try:
+        with rasterio.open(p) as ds:
+            if ds.crs is None or ds.crs.is_geographic:
+                raise TerrainError(f"{p}: a projected CRS (metres) is needed here; it has {ds.crs}")
+            t = ds.transform
+            if abs(t.b) > 1e-12 or abs(t.d) > 1e-12 or abs(abs(t.a) - abs(t.e)) > 1e-6 * abs(t.a):
+                raise TerrainError(f"{p}: a north-up raster with square pixels is needed (transform {tuple(t)[:6]})")
+            bands = ds.read()
+            valid = ds.read_masks(1) > 0
+            crs = str(ds.crs)
+    except rasterio.errors.RasterioIOError as exc:
+        raise TerrainError(f"{p}: not a raster GDAL can read ({exc})") from None
+    if lut is not None:
+        rgba = lut[bands[0]]
+        rgb, valid = rgba[..., :3], valid & (rgba[..., 3] > 0)
+    elif bands.shape[0] >= 3:
+        rgb = np.transpose(bands[:3], (1, 2, 0))
+        if bands.shape[0] >= 4:
+            valid &= bands[3] > 0
+    else:
+        raise TerrainError(f"{p}: 3 or 4 bands (RGB[A]) or a palette band expected; it has {bands.shape[0]}")
+    if valid.all():
+        valid &= ~_corner_fill(rgb)
+    gray = (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)) / 255.0
+    A = np.array([[t.a, t.b, t.c], [t.d, t.e, t.f]], float)
+    return ProjectedMap(gray, valid, A, crs, str(p))
