@@ -20,12 +20,13 @@ with its covariance and its attitude, or a refusal that says why.
    joint geometric and photometric registration, then PnP), with all of its
    gates. The camera's tilt is the prior's, with the prior's angular sigma:
    over flat ground a tilt ``dtheta`` and a shift ``h dtheta`` look alike, so
-   the registration (a similarity) cannot tell them apart and the covariance
-   carries the tilt's share; and the basin's: the distance at which restarts
-   of the registration end from it (``restart_spread``), in metres. (Tried: a free 6-DoF direct fit of the pose on the
-   real photos put the tilt 3-5 deg off and the position 2-3 m off with a
-   sigma of 5 cm: the trees' relief, which a flat-ground model cannot follow,
-   pulled it. The prior's tilt is the honest choice.)
+   the registration (a similarity) cannot tell them apart, and the covariance
+   carries the tilt's share; and the basin's, the distance at which restarts
+   of the registration end from it (``restart_spread``), in metres. (Tried: a
+   free 6-DoF direct fit of the pose on the real photos put the tilt 3-5 deg
+   off and the position 2-3 m off with a sigma of 5 cm: the trees' relief,
+   which a flat-ground model cannot follow, pulled it. The prior's tilt is the
+   honest choice.)
 3. **Prior gate**: a fix further from the prior than the prior's and the fix's
    covariances allow (chi-square, ``fix.prior_gate_alpha``) is refused, and so
    is one that did not move from the prior at all (no measurement).
