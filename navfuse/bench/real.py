@@ -163,11 +163,11 @@ def _track_step(frame, S_prev, levels: dict, min_cover: float, highpass_m: float
         Sc, found = similarity_search(small, ((g.shape[1] - 1) / 2.0, (g.shape[0] - 1) / 2.0), scales,
                                       np.arange(0.0, 360.0, 12.0), g, v, int(max(g.shape) / 2), min_cover,
                                       max(highpass_m / gsd, 3.0))  # at least 3 px: finer is pixel noise
-        if found.ncc <= -1.0:
-            return Sc, found
         # Frame px -> fine map px: the small frame's pixels are (w / 64) frame px; the coarse ones fc fine px.
         k = small.shape[1] / w
         S_prev = np.diag([fc, fc, 1.0]) @ Sc @ np.diag([k, k, 1.0])
+        if found.ncc <= -1.0:
+            return S_prev, found
     g, v, gsd = levels[ft]
     S_t = np.diag([1.0 / ft, 1.0 / ft, 1.0]) @ S_prev
     scale = math.sqrt(abs(np.linalg.det(S_t[:2, :2])))
@@ -204,12 +204,14 @@ def run_video(data: Path, every_s: float = 0.5, min_ratio: float = 1.25, min_cov
     step = max(int(round(every_s * fps)), 1)
     rows, S, k = [], None, 0
     while True:
+        if k % step:  # a frame between the sampled ones: demuxed and decoded, not converted
+            if not cap.grab():
+                break
+            k += 1
+            continue
         ok, img = cap.read()
         if not ok:
             break
-        if k % step:
-            k += 1
-            continue
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         frame = _resized(g.astype(np.float32) / 255.0, VIDEO_WIDTH_PX)
         t0 = time.perf_counter()
@@ -233,8 +235,9 @@ def run_video(data: Path, every_s: float = 0.5, min_ratio: float = 1.25, min_cov
 
 def summarize_track(rows: list, window: int = 9) -> dict:
     """Fixed fraction; each fix's distance from a smoothed track (a centred running median of ``window``
-    fixes, then a running mean of 3, both narrowing symmetrically at the ends); the largest speed between consecutive fixes over the smoothed track's
-    speed there (the issue's "no jump faster than 3x the track's speed")."""
+    fixes, then a running mean of 3, both narrowing symmetrically at the ends); the largest speed between
+    consecutive fixes over the smoothed track's speed there (the issue's "no jump faster than 3x the track's
+    speed")."""
     fx = [r for r in rows if r["fixed"]]
     out = {"frames": len(rows), "fixed_fraction": round(len(fx) / len(rows), 3) if rows else None,
            "p95_track_deviation_m": None, "max_speed_ratio": None, "ms_median": None}
