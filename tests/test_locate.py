@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from navfuse.cli import main
 from navfuse.io.camera_csv import Intrinsics
 from navfuse.io.photo_meta import read_photo_meta, xmp_fields
-from navfuse.register.global_search import ground_to_image, highpass, masked_ncc
+from navfuse.register.global_search import MaskedNCC, ground_to_image, highpass, masked_ncc
 from navfuse.register.locate import PhotoLocator, PhotoPrior, R_enu_cam_of_angles, angles_of_R_enu_cam
 from navfuse.terrain.world import DEFAULT_WORLD_DIR, world_from_manifest
 
@@ -47,6 +47,29 @@ def test_masked_ncc_finds_a_cut_of_the_image_at_its_place_whatever_its_brightnes
     valid[:, :30] = 1  # only the left 30 columns are map
     S = masked_ncc(img, valid, T, M, min_cover=0.9)
     assert (S[:, 25:] == -1).all()  # the disk is at most a quarter on the map there
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000))
+def test_one_scorer_for_many_templates_is_the_ncc_summed_out_at_every_offset(seed):
+    """The image's spectra taken once and reused: each template's scores are the masked NCC written out as
+    sums (at sampled offsets), whatever the templates scored before it."""
+    rng = np.random.default_rng(seed)
+    img = _texture(seed, (70, 83))
+    valid = (rng.random(img.shape) > 0.15).astype(np.float32)
+    scorer = MaskedNCC(img, valid)
+    for k in range(3):
+        T = _texture(seed + k + 1, (21 + 4 * k, 30 - 3 * k)) * rng.uniform(0.5, 3.0)
+        M = (rng.random(T.shape) > 0.3).astype(np.float32)
+        S = scorer.scores(T, M, min_cover=0.0)
+        assert S.shape == (img.shape[0] - T.shape[0] + 1, img.shape[1] - T.shape[1] + 1)
+        for r, c in rng.integers(0, S.shape, size=(6, 2)):
+            W = (M * valid[r:r + T.shape[0], c:c + T.shape[1]]).astype(np.float64)
+            a, b = T.astype(np.float64), img[r:r + T.shape[0], c:c + T.shape[1]].astype(np.float64)
+            n = W.sum()
+            da, db = a - (W * a).sum() / n, b - (W * b).sum() / n
+            want = (W * da * db).sum() / math.sqrt((W * da * da).sum() * (W * db * db).sum())
+            assert S[r, c] == pytest.approx(want, abs=1e-4)
 
 
 @settings(max_examples=30, deadline=None)

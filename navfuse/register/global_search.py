@@ -17,7 +17,7 @@ pixel -> ``(e, n, 1)``). Warping the photo by ``(H A)^-1`` gives the photo as
 the map would show it from the prior's pose: one warp per yaw hypothesis.
 
 **Search.** Each warp is slid over the map around the prior (grown by three
-prior sigmas) and scored by :func:`masked_ncc`, the normalised
+prior sigmas) and scored by :class:`MaskedNCC`, the normalised
 cross-correlation over the pixels both masks cover (the photo's footprint,
 the map's valid area), for every offset at once. The best offset and yaw
 move the prior; the best score elsewhere (at any yaw, beyond a quarter of the
@@ -34,41 +34,70 @@ from typing import Callable, Sequence
 import numpy as np
 
 
-def masked_ncc(image: np.ndarray, image_mask: np.ndarray, template: np.ndarray, template_mask: np.ndarray,
-               min_cover: float) -> np.ndarray:
-    """Normalised cross-correlation of ``template`` at every offset of ``image``, over the overlap of masks.
+class MaskedNCC:
+    """The normalised cross-correlation of templates at every offset of one ``image``, over the overlap of masks.
 
     At offset ``x`` the weights are ``W(u) = M_T(u) M_I(x + u)`` (``n = sum W``); with the sums
     ``S_T = sum W T``, ``S_I = sum W I``, ``S_TI``, ``S_TT``, ``S_II`` (each a correlation of the masked
-    arrays, so every offset costs one FFT per sum)::
+    arrays)::
 
         ncc(x) = (S_TI - S_T S_I / n) / sqrt((S_TT - S_T^2 / n) (S_II - S_I^2 / n)).
 
-    Offsets where ``n`` is below ``min_cover`` of the template's mask get -1. The result has the shape of
-    OpenCV's ``matchTemplate`` ("valid" offsets: image minus template plus one).
+    Every sum is a correlation ``A * B``, done as ``IDFT(DFT(A) conj(DFT(B)))`` on a grid at least as large
+    as the image, where the "valid" offsets (image minus template plus one: OpenCV's ``matchTemplate``
+    shape) never wrap. The image's three spectra (``M_I``, ``M_I I``, ``M_I I^2``) are taken once, here:
+    a search scores many templates (one per heading) against the same map window, and each then costs
+    three transforms and six inverse ones instead of twelve and six.
     """
-    import cv2
 
-    def corr(a, b):
-        return cv2.matchTemplate(np.ascontiguousarray(a, np.float32), np.ascontiguousarray(b, np.float32),
-                                 cv2.TM_CCORR)
+    def __init__(self, image: np.ndarray, image_mask: np.ndarray):
+        import cv2
 
-    Mi = np.asarray(image_mask, np.float32)
-    Mt = np.asarray(template_mask, np.float32)
-    # NCC ignores offsets: centring both first keeps the float32 sums from cancelling.
-    I0 = np.asarray(image, np.float64)
-    T0 = np.asarray(template, np.float64)
-    Iv = ((I0 - (I0 * Mi).sum() / max(float(Mi.sum()), 1.0)) * Mi).astype(np.float32)
-    Tm = ((T0 - (T0 * Mt).sum() / max(float(Mt.sum()), 1.0)) * Mt).astype(np.float32)
-    n = corr(Mi, Mt)
-    s_t, s_i = corr(Mi, Tm), corr(Iv, Mt)
-    s_ti, s_tt, s_ii = corr(Iv, Tm), corr(Mi, Tm * Tm), corr(Iv * Iv, Mt)
-    nn = np.maximum(n, 1.0)
-    v_t = np.maximum(s_tt - s_t * s_t / nn, 1e-12)
-    v_i = np.maximum(s_ii - s_i * s_i / nn, 1e-12)
-    out = (s_ti - s_t * s_i / nn) / np.sqrt(v_t * v_i)
-    out[n < min_cover * float(Mt.sum())] = -1.0
-    return out
+        Mi = np.asarray(image_mask, np.float32)
+        I0 = np.asarray(image, np.float64)
+        # NCC ignores offsets: centring first keeps the float32 sums from cancelling.
+        Iv = ((I0 - (I0 * Mi).sum() / max(float(Mi.sum()), 1.0)) * Mi).astype(np.float32)
+        self.shape = Mi.shape
+        self.grid = (cv2.getOptimalDFTSize(Mi.shape[0]), cv2.getOptimalDFTSize(Mi.shape[1]))
+        self._F_m, self._F_i, self._F_ii = (self._dft(a) for a in (Mi, Iv, Iv * Iv))
+
+    def _dft(self, a: np.ndarray) -> np.ndarray:
+        import cv2
+
+        out = np.zeros(self.grid, np.float32)
+        out[:a.shape[0], :a.shape[1]] = a
+        return cv2.dft(out)  # packed real spectrum (CCS)
+
+    def _corr(self, F_a: np.ndarray, F_b: np.ndarray, valid: tuple) -> np.ndarray:
+        import cv2
+
+        c = cv2.idft(cv2.mulSpectrums(F_a, F_b, 0, conjB=True), flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
+        return c[:valid[0], :valid[1]]
+
+    def scores(self, template: np.ndarray, template_mask: np.ndarray, min_cover: float) -> np.ndarray:
+        """The NCC at every valid offset; offsets where ``n`` is below ``min_cover`` of the template's mask
+        get -1."""
+        Mt = np.asarray(template_mask, np.float32)
+        T0 = np.asarray(template, np.float64)
+        Tm = ((T0 - (T0 * Mt).sum() / max(float(Mt.sum()), 1.0)) * Mt).astype(np.float32)
+        valid = (self.shape[0] - Mt.shape[0] + 1, self.shape[1] - Mt.shape[1] + 1)
+        F_mt, F_t, F_tt = self._dft(Mt), self._dft(Tm), self._dft(Tm * Tm)
+        n = self._corr(self._F_m, F_mt, valid)
+        s_t, s_i = self._corr(self._F_m, F_t, valid), self._corr(self._F_i, F_mt, valid)
+        s_ti, s_tt, s_ii = (self._corr(self._F_i, F_t, valid), self._corr(self._F_m, F_tt, valid),
+                            self._corr(self._F_ii, F_mt, valid))
+        nn = np.maximum(n, 1.0)
+        v_t = np.maximum(s_tt - s_t * s_t / nn, 1e-12)
+        v_i = np.maximum(s_ii - s_i * s_i / nn, 1e-12)
+        out = (s_ti - s_t * s_i / nn) / np.sqrt(v_t * v_i)
+        out[n < min_cover * float(Mt.sum())] = -1.0
+        return out
+
+
+def masked_ncc(image: np.ndarray, image_mask: np.ndarray, template: np.ndarray, template_mask: np.ndarray,
+               min_cover: float) -> np.ndarray:
+    """:class:`MaskedNCC` of one template: the NCC of ``template`` at every offset of ``image``."""
+    return MaskedNCC(image, image_mask).scores(template, template_mask, min_cover)
 
 
 def highpass(a: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -132,7 +161,7 @@ def slide(photo: np.ndarray, hypotheses: Sequence, H_of: Callable, map_gray: np.
     The template is the map window of ``2 half_px + 1`` pixels square centred on ``centre_px``;
     ``H_of(hypothesis, T)`` is the homography from template pixels to photo pixels, given ``T`` the shift from
     template to map pixels. The photo is warped onto the template by it (its footprint is the mask) and
-    scored by :func:`masked_ncc` at every offset up to ``radius_px`` either way. "Elsewhere" is the best score
+    scored by :class:`MaskedNCC` at every offset up to ``radius_px`` either way. "Elsewhere" is the best score
     of any hypothesis beyond a quarter of the window (at most half the radius) from the best place (the same
     place under a neighbouring hypothesis is the same match).
     """
@@ -145,12 +174,13 @@ def slide(photo: np.ndarray, hypotheses: Sequence, H_of: Callable, map_gray: np.
     T_shift = np.array([[1.0, 0.0, c - half_px], [0.0, 1.0, r - half_px], [0.0, 0.0, 1.0]])
     size = (2 * half_px + 1, 2 * half_px + 1)
     ones = np.ones(photo.shape, np.uint8)
+    scorer = MaskedNCC(img, img_ok)
     tried = []
     for hyp in hypotheses:
         H = H_of(hyp, T_shift)
         T = cv2.warpPerspective(photo, H, size, flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
         M = cv2.warpPerspective(ones, H, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
-        S = masked_ncc(img, img_ok, highpass(T, M, highpass_px), M, min_cover)
+        S = scorer.scores(highpass(T, M, highpass_px), M, min_cover)
         k = np.unravel_index(int(np.argmax(S)), S.shape)
         tried.append((float(S[k]), hyp, k, S))
     best = max(range(len(tried)), key=lambda i: tried[i][0])

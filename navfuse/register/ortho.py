@@ -139,16 +139,17 @@ def isotonic_l1(hist: np.ndarray) -> np.ndarray:
     c = np.cumsum(np.asarray(hist, np.float64), axis=1)  # each level's running sum over the T bins
 
     rows = np.flatnonzero(c[:, -1] > 0)
-    blocks: list[list] = []  # [first_level, last_level, median]
+    blocks: list[list] = []  # [first_level, last_level, median, pooled running sum (None: the level's own)]
     for i, m in zip(rows.tolist(), _row_medians(c[rows]).tolist()):
-        blocks.append([i, i, m])
+        blocks.append([i, i, m, None])
         while len(blocks) > 1 and blocks[-2][2] > blocks[-1][2]:
             b = blocks.pop()
             a = blocks[-1]
+            a[3] = (c[a[0]] if a[3] is None else a[3]) + (c[b[0]] if b[3] is None else b[3])
             a[1] = b[1]
-            a[2] = _median_of_cumulative(c[a[0]:a[1] + 1].sum(axis=0))
+            a[2] = _median_of_cumulative(a[3])
     phi = np.full(hist.shape[0], math.nan)
-    for first, last, m in blocks:
+    for first, last, m, _ in blocks:
         phi[first:last + 1] = m
     return _fill_nan_levels(phi)
 
