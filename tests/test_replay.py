@@ -14,6 +14,13 @@ from navfuse.gnss.attacks import parse_spec
 from navfuse.rundir import TRAJECTORY_COLUMNS
 
 
+@pytest.fixture(scope="module")
+def px4log_run(tmp_path_factory):
+    """The bundled px4log replayed with the defaults: ``(run directory, summary)``; tests read it, never write."""
+    out = tmp_path_factory.mktemp("px4log") / "run"
+    return out, replay(str(BUNDLED_PX4LOG), str(out))
+
+
 def test_px4log_run_directory(tmp_path):
     out = tmp_path / "run"
     log_tty = io.StringIO()
@@ -43,7 +50,7 @@ def test_px4log_run_directory(tmp_path):
     assert 0.05 < np.median(nis) < 5.0
 
 
-def test_px4log_with_the_monitor_rejects_nothing_and_costs_at_most_10_percent(tmp_path):
+def test_px4log_with_the_monitor_rejects_nothing_and_costs_at_most_10_percent(px4log_run, tmp_path):
     """The monitor is on by default. On this real flight it rejects no position fix. In the fast turn at
     619-621 s the IMU prediction drifts beyond its own covariance (the receiver's velocity NIS climbs 11, 14,
     32, ... 71): the velocity gate's learnt scale follows it, so every receiver velocity is still fused, and
@@ -51,17 +58,18 @@ def test_px4log_with_the_monitor_rejects_nothing_and_costs_at_most_10_percent(tm
     0.58 against 0.46 m when the gate left the turn's velocities out)."""
     from navfuse.fusion.config import NavigatorConfig
 
-    s = replay(str(BUNDLED_PX4LOG), str(tmp_path / "run"))
+    s = px4log_run[1]
     c = s["estimator_counters"]
     assert "gnss_rejected" not in c and "gnss_velocity_rejected" not in c, c
     plain = replay(str(BUNDLED_PX4LOG), str(tmp_path / "plain"), NavigatorConfig(integrity=False))
     assert s["vs_onboard_estimate"]["horizontal_rmse_m"] <= 1.10 * plain["vs_onboard_estimate"]["horizontal_rmse_m"]
 
 
-def test_replay_is_deterministic(tmp_path):
-    replay(str(BUNDLED_PX4LOG), str(tmp_path / "a"))
+def test_replay_is_deterministic(px4log_run, tmp_path):
+    """The same log replayed again in the same process (other replays between them): the same bytes."""
     replay(str(BUNDLED_PX4LOG), str(tmp_path / "b"))
-    assert (tmp_path / "a" / "trajectory.csv").read_bytes() == (tmp_path / "b" / "trajectory.csv").read_bytes()
+    for name in ("trajectory.csv", "smoothed.csv", "innovations.csv"):
+        assert (px4log_run[0] / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
 def test_sitl_tlog_against_simstate(sitl_tlog, tmp_path):
@@ -160,13 +168,13 @@ def test_the_estimate_as_a_tlog_reads_back_with_pymavlink(tmp_path):
     assert not (run / "estimate.tlog").exists()
 
 
-def test_files_of_two_runs_are_refused_not_mixed(tmp_path, capsys):
+def test_files_of_two_runs_are_refused_not_mixed(px4log_run, tmp_path, capsys):
     """A run directory whose trajectory.csv is another run's (what a replay stopped between two of its moves
     leaves): report and overlay refuse it, naming the file; the manifest of a whole run passes."""
     import json
     import shutil
 
-    replay(str(BUNDLED_PX4LOG), str(tmp_path / "a"))
+    shutil.copytree(px4log_run[0], tmp_path / "a")
     replay(str(BUNDLED_PX4LOG), str(tmp_path / "b"), attacks=[parse_spec("step:start=20,dur=20,north=50")])
     manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())["files"]
     assert set(manifest) == {p.name for p in (tmp_path / "a").iterdir()} - {"manifest.json"}
