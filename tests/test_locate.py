@@ -249,3 +249,31 @@ def test_the_track_figures_see_a_jump():
     rows[20] = dict(rows[20], fixed=False)
     bad = summarize_track(rows)
     assert bad["fixed_fraction"] == pytest.approx(29 / 30, abs=1e-3) and bad["max_speed_ratio"] > 3.0
+
+
+@pytest.mark.parametrize("turn_deg, found", [(15.0, True), (6.0, False)])
+def test_a_frame_turned_12_deg_since_the_last_fix_is_tracked_when_the_window_covers_the_turn(turn_deg, found):
+    """A video frame cut from the map at a heading 12 deg on from the previous fix's (what the real video's
+    drone turns between two 2 Hz samples): searched within 15 deg it is found at its place and heading;
+    within 6 deg the best is at the window's edge, the heading at least 6 deg off."""
+    import cv2
+
+    from navfuse.bench.real import _track_step
+    from navfuse.register.global_search import downsampled, similarity_of
+
+    fine = _texture(5, (420, 420))
+    fine = (fine - fine.min()) / (fine.max() - fine.min())
+    ok = np.ones(fine.shape, bool)
+    A = np.array([[0.5, 0.0, 0.0], [0.0, -0.5, 0.0]])  # 0.5 m pixels
+    levels = {f: (*downsampled(fine, ok, A, f)[:2], 0.5 * f) for f in (2, 8)}
+    shape = (60, 106)
+    S_true = similarity_of((212.0, 205.0), 1.6, 52.0, shape)  # frame px -> fine map px
+    frame = cv2.warpPerspective(fine, S_true, shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    S_prev = similarity_of((208.0, 209.0), 1.6, 40.0, shape)
+    S, res = _track_step(frame, S_prev, levels, 0.75, 0.0, turn_deg)
+    heading = math.degrees(math.atan2(S[1, 0], S[0, 0]))
+    centre = S @ np.array([(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0, 1.0])
+    if found:
+        assert abs(heading - 52.0) <= 1.5 + 1e-9 and np.hypot(centre[0] - 212.0, centre[1] - 205.0) <= 2.5
+    else:
+        assert abs(heading - 52.0) >= 6.0 - 1e-9

@@ -21,7 +21,9 @@ reconstruction's frame and true north if that frame is UTM grid north), time per
 
 **Video** (``DIR/aerial_template_matching/``: a nadir video and an orthomosaic of another flight, no camera
 model and no per-frame truth): frames at 2 Hz searched as similarities of the map (scale, heading, place),
-the first over the whole map, each later one within 30 m of the previous fix; a frame is fixed when its best
+the first over the whole map, each later one within 30 m of the previous fix, 5 % of its scale, and the
+heading a multirotor turns to at 30 deg/s since it (the video's drone turns more than 6 deg between two
+samples at the roundabout); a frame is fixed when its best
 match beats the best one more than 15 m away by Lowe's ratio. Figures: the fixed fraction, each fix's
 distance from a smoothed track (p95), and the largest speed between consecutive fixes over the track's.
 """
@@ -147,11 +149,14 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
 VIDEO_WIDTH_PX = 213  # frames are searched at this width (the 852 px video at a quarter)
 
 
-def _track_step(frame, S_prev, levels: dict, min_cover: float, highpass_m: float):
+TRACK_HEADING_STEP_DEG = 3.0
+
+
+def _track_step(frame, S_prev, levels: dict, min_cover: float, highpass_m: float, turn_deg: float):
     """One frame's similarity to the map (``S`` frame px -> fine map px) and its search result. The first
     frame: every scale (footprints of 80-800 m) and heading over the whole map at its coarsest level, then a
-    refinement at the tracking level; a later frame: around the previous fix at the tracking level
-    (``levels``: factor -> (gray, valid, gsd_m))."""
+    refinement at the tracking level; a later frame: around the previous fix at the tracking level, headings
+    within ``turn_deg`` of its heading (``levels``: factor -> (gray, valid, gsd_m))."""
     h, w = frame.shape
     centre_frame = np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
     ft = min(levels)
@@ -172,8 +177,9 @@ def _track_step(frame, S_prev, levels: dict, min_cover: float, highpass_m: float
     S_t = np.diag([1.0 / ft, 1.0 / ft, 1.0]) @ S_prev
     scale = math.sqrt(abs(np.linalg.det(S_t[:2, :2])))
     yaw = math.degrees(math.atan2(S_t[1, 0], S_t[0, 0]))
+    half = TRACK_HEADING_STEP_DEG * max(math.ceil(turn_deg / TRACK_HEADING_STEP_DEG), 1)
     S, found = similarity_search(frame, (S_t @ centre_frame)[:2], scale * np.array([0.95, 1.0, 1.05]),
-                                 yaw + np.arange(-6.0, 6.1, 3.0), g, v, int(30.0 / gsd), min_cover,
+                                 yaw + np.arange(-half, half + 1e-9, TRACK_HEADING_STEP_DEG), g, v, int(30.0 / gsd), min_cover,
                                  max(highpass_m / gsd, 3.0))
     return np.diag([ft, ft, 1.0]) @ S, found
 
@@ -186,10 +192,11 @@ def _resized(frame: np.ndarray, width: int) -> np.ndarray:
 
 
 def run_video(data: Path, every_s: float = 0.5, min_ratio: float = 1.25, min_cover: float = 0.75,
-              highpass_m: float = 4.0, progress: Optional[Callable] = None) -> dict:
+              highpass_m: float = 4.0, max_turn_dps: float = 30.0, progress: Optional[Callable] = None) -> dict:
     """``DIR/aerial_template_matching/``: the video's frames every ``every_s`` against the orthomosaic of
     another flight (module doc): the first by a search of the whole map (scale, heading, place), each later one
-    around the previous fix. A frame is fixed when its best match beats the best elsewhere by ``min_ratio``."""
+    around the previous fix, its heading within what a multirotor turns at ``max_turn_dps`` since that fix. A
+    frame is fixed when its best match beats the best elsewhere by ``min_ratio``."""
     import cv2
 
     d = Path(data) / "aerial_template_matching"
@@ -202,7 +209,7 @@ def run_video(data: Path, every_s: float = 0.5, min_ratio: float = 1.25, min_cov
     cap = cv2.VideoCapture(str(video))
     fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
     step = max(int(round(every_s * fps)), 1)
-    rows, S, k = [], None, 0
+    rows, S, k, t_fix = [], None, 0, 0.0
     while True:
         if k % step:  # a frame between the sampled ones: demuxed and decoded, not converted
             if not cap.grab():
@@ -215,17 +222,18 @@ def run_video(data: Path, every_s: float = 0.5, min_ratio: float = 1.25, min_cov
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         frame = _resized(g.astype(np.float32) / 255.0, VIDEO_WIDTH_PX)
         t0 = time.perf_counter()
-        S_new, found = _track_step(frame, S, levels, min_cover, highpass_m)
+        S_new, found = _track_step(frame, S, levels, min_cover, highpass_m, max_turn_dps * (k / fps - t_fix))
         fixed = found.ncc > 0 and found.ncc >= min_ratio * max(found.second_ncc, 0.0)
         h, w = frame.shape
         c = S_new @ np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
         xy = m.xy(c[0], c[1])
         row = {"frame": k, "t_s": round(k / fps, 3), "fixed": bool(fixed), "ncc": round(found.ncc, 3),
                "elsewhere": round(found.second_ncc, 3), "x_m": round(float(xy[0]), 2), "y_m": round(float(xy[1]), 2),
+               "heading_deg": round(math.degrees(math.atan2(S_new[1, 0], S_new[0, 0])) % 360.0, 1),
                "ms": round((time.perf_counter() - t0) * 1e3, 1)}
         rows.append(row)
         if fixed:
-            S = S_new
+            S, t_fix = S_new, k / fps
         if progress:
             progress(row)
         k += 1
