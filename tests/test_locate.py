@@ -239,15 +239,15 @@ def test_a_palette_geotiff_in_metres_reads_with_its_colours_and_its_black_fill_m
 
 
 def test_the_track_figures_see_a_jump():
-    from navfuse.bench.real import summarize_track
+    from navfuse.register.video_track import track_figures
 
     rows = [{"t_s": 0.5 * i, "fixed": True, "x_m": 5.0 * i, "y_m": 0.0, "ms": 1.0} for i in range(30)]
-    clean = summarize_track(rows)
+    clean = track_figures(rows)
     assert clean["fixed_fraction"] == 1.0 and clean["p95_track_deviation_m"] < 0.5
     assert clean["max_speed_ratio"] == pytest.approx(1.0, abs=0.05) and clean["track_speed_median_mps"] == pytest.approx(10.0)
     rows[15] = dict(rows[15], y_m=40.0)  # one fix 40 m off the line
     rows[20] = dict(rows[20], fixed=False)
-    bad = summarize_track(rows)
+    bad = track_figures(rows)
     assert bad["fixed_fraction"] == pytest.approx(29 / 30, abs=1e-3) and bad["max_speed_ratio"] > 3.0
 
 
@@ -258,8 +258,8 @@ def test_a_frame_turned_12_deg_since_the_last_fix_is_tracked_when_the_window_cov
     within 6 deg the best is at the window's edge, the heading at least 6 deg off."""
     import cv2
 
-    from navfuse.bench.real import _track_step
     from navfuse.register.global_search import downsampled, similarity_of
+    from navfuse.register.video_track import TrackConfig, track_step
 
     fine = _texture(5, (420, 420))
     fine = (fine - fine.min()) / (fine.max() - fine.min())
@@ -270,10 +270,60 @@ def test_a_frame_turned_12_deg_since_the_last_fix_is_tracked_when_the_window_cov
     S_true = similarity_of((212.0, 205.0), 1.6, 52.0, shape)  # frame px -> fine map px
     frame = cv2.warpPerspective(fine, S_true, shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     S_prev = similarity_of((208.0, 209.0), 1.6, 40.0, shape)
-    S, res = _track_step(frame, S_prev, levels, 0.75, 0.0, turn_deg)
+    S, res = track_step(frame, S_prev, levels, TrackConfig(highpass_m=0.0), turn_deg)
     heading = math.degrees(math.atan2(S[1, 0], S[0, 0]))
     centre = S @ np.array([(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0, 1.0])
     if found:
         assert abs(heading - 52.0) <= 1.5 + 1e-9 and np.hypot(centre[0] - 212.0, centre[1] - 205.0) <= 2.5
     else:
         assert abs(heading - 52.0) >= 6.0 - 1e-9
+
+
+def test_locate_video_tracks_frames_cut_from_a_map_along_a_turning_path(tmp_path, capsys):
+    """``navfuse locate --video``: an MP4 of frames cut from a projected GeoTIFF along a path that flies 12 m/s
+    and turns 20 deg/s (10 deg between two samples): every sampled frame fixed, its centre within 1.5 m and
+    its heading within 3 deg of where it was cut; the JSON's rows carry WGS84 and the track's figures."""
+    import cv2
+    import rasterio
+    from rasterio.transform import Affine
+
+    from navfuse.register.global_search import similarity_of
+
+    rng = np.random.default_rng(11)
+    n = 700
+    tex = sum(cv2.GaussianBlur(rng.normal(size=(n, n)).astype(np.float32), (0, 0), s) * s for s in (2.0, 6.0, 18.0))
+    gray = np.clip(128 + 60 * tex / tex.std(), 0, 255).astype(np.uint8)
+    x0, y0 = 500000.0, 4000000.0
+    tif = tmp_path / "map.tif"
+    with rasterio.open(tif, "w", driver="GTiff", width=n, height=n, count=3, dtype="uint8", crs="EPSG:32633",
+                       transform=Affine(0.5, 0.0, x0, 0.0, -0.5, y0)) as ds:
+        ds.write(np.stack([gray] * 3))
+    fps, every, shape = 10, 0.5, (108, 192)
+    vid = tmp_path / "flight.mp4"
+    out = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"mp4v"), fps, shape[::-1])
+    truth = {}
+    for k in range(int(9 * fps)):
+        t = k / fps
+        heading = 30.0 + 20.0 * max(t - 2.0, 0.0)  # straight for 2 s, then turning at 20 deg/s
+        # The centre flies 12 m/s along its heading (the frame's top edge), from the map's middle.
+        if k == 0:
+            c = np.array([n / 2.0, n / 2.0 + 60.0])
+        else:
+            a = math.radians(heading)
+            c = c + 24.0 / fps * np.array([math.sin(a), -math.cos(a)])  # 12 m/s = 24 map px/s; rows grow south
+        S = similarity_of(c, 0.7, heading, shape)
+        img = cv2.warpPerspective(gray, S, shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        out.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+        truth[k] = (x0 + 0.5 * (c[0] + 0.5), y0 - 0.5 * (c[1] + 0.5), heading)
+    out.release()
+    js = tmp_path / "track.json"
+    assert main(["locate", "--video", str(vid), "--world", str(tif), "--every", str(every), "--json", str(js)]) == 0
+    d = json.loads(js.read_text())
+    rows = d["frames"]
+    assert len(rows) == 18 and d["track"]["fixed_fraction"] == 1.0 and d["map_crs"] == "EPSG:32633"
+    for r in rows:
+        x, y, h = truth[r["frame"]]
+        assert math.hypot(r["x_m"] - x, r["y_m"] - y) <= 1.5, r
+        assert abs((r["heading_deg"] - h + 180.0) % 360.0 - 180.0) <= 3.0, r
+        assert 36.0 < r["lat"] < 36.2 and 14.9 < r["lon"] < 15.1  # UTM 33N, 500 km E, 4000 km N
+    assert capsys.readouterr().out.count("heading") == 18

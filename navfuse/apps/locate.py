@@ -1,10 +1,16 @@
-"""``navfuse locate PHOTO... --world PATH``: each photo's camera pose from the map, with its covariance.
+"""``navfuse locate PHOTO... --world PATH``: each photo's camera pose from the map, with its covariance;
+``navfuse locate --video FILE --world MAP.tif``: a video's frames tracked on the map.
 
 The prior is ``--prior`` or the photo's own EXIF GPS (altitude and gimbal attitude from its DJI XMP when
 present; otherwise nadir with the yaw unknown); the intrinsics ``--intrinsics`` or the EXIF focal length
 (:mod:`navfuse.io.photo_meta`). The world is a directory with ``world.json``, or one orthophoto GeoTIFF over
 flat ground at ``--ground-alt`` (or at the photo's XMP take-off altitude). The method:
 :mod:`navfuse.register.locate`.
+
+A video needs no camera model and no telemetry: its frames every ``--every`` seconds are similarities of an
+orthophoto GeoTIFF in a projected CRS, the first searched over the whole map, each later one from the last
+fix (:mod:`navfuse.register.video_track`). Each frame's line and JSON row give the frame centre's ground
+point (map coordinates and WGS84), its heading, or why it was refused; the JSON adds the track's figures.
 """
 from __future__ import annotations
 
@@ -17,7 +23,9 @@ from navfuse.console import UsageError, examples, number
 from navfuse.io.camera_csv import Intrinsics
 from navfuse.io.photo_meta import PhotoError, PhotoMeta, read_photo_meta
 from navfuse.register.locate import PhotoLocator, PhotoPrior
+from navfuse.register.video_track import TrackConfig, track_figures, track_video
 from navfuse.terrain.dem import TerrainError
+from navfuse.terrain.ortho import read_projected_map
 from navfuse.terrain.world import load_world, world_from_geotiff
 
 GEOTIFF_SUFFIXES = (".tif", ".tiff", ".gtiff")
@@ -92,6 +100,45 @@ def row_of(name: str, r) -> dict:
 
 
 def command(args) -> int:
+    if bool(args.photos) == bool(args.video):
+        raise UsageError("give PHOTO... or --video FILE (one of them)")
+    return video_command(args) if args.video else photos_command(args)
+
+
+def video_command(args) -> int:
+    """``--video``: every sampled frame's line, then the JSON (module doc)."""
+    from rasterio.warp import transform
+
+    if Path(args.world).suffix.lower() not in GEOTIFF_SUFFIXES:
+        raise UsageError(f"--world {args.world}: --video needs an orthophoto GeoTIFF in a projected CRS (UTM)")
+    if not Path(args.video).is_file():
+        raise UsageError(f"--video {args.video}: no such file")
+    try:
+        m = read_projected_map(args.world)
+    except TerrainError as exc:
+        raise UsageError(str(exc)) from None
+
+    def show(row):
+        lon, lat = transform(m.crs, "EPSG:4326", [row["x_m"]], [row["y_m"]])
+        row["lat"], row["lon"] = round(lat[0], 8), round(lon[0], 8)
+        where = (f"lat {row['lat']:.7f} lon {row['lon']:.7f} (x {row['x_m']:.1f} y {row['y_m']:.1f} m), "
+                 f"heading {row['heading_deg']:.0f} deg")
+        print(f"frame {row['frame']} at {row['t_s']:.1f} s: " + (where if row["fixed"] else f"refused: {row['reason']}")
+              + f" ({row['ms']:.0f} ms)")
+
+    try:
+        rows = track_video(args.video, m, TrackConfig(every_s=args.every, max_turn_dps=args.max_turn), show)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if not rows:
+        raise UsageError(f"--video {args.video}: no frame could be decoded")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"map_crs": m.crs, "frames": rows, "track": track_figures(rows)},
+                                              indent=1) + "\n")
+    return 0
+
+
+def photos_command(args) -> int:
     import cv2
 
     try:
@@ -129,9 +176,17 @@ def add_parser(sub) -> None:
                         **examples("navfuse locate DJI_0026.JPG --world orthophoto.tif --ground-alt 158.5",
                                    "navfuse locate photos/*.JPG --world worlds/site --json located.json",
                                    "navfuse locate a.jpg --world site --prior 46.84,-91.99,198,45,-90,0 "
-                                   "--prior-sigma 20,5 --intrinsics 556,556,499.5,280.5"))
-    sp.add_argument("photos", nargs="+", metavar="PHOTO", help="JPEG/PNG/TIFF photos")
-    sp.add_argument("--world", required=True, help="a world directory (world.json) or an orthophoto GeoTIFF")
+                                   "--prior-sigma 20,5 --intrinsics 556,556,499.5,280.5",
+                                   "navfuse locate --video flight.mp4 --world orthomosaic.tif --json track.json"))
+    sp.add_argument("photos", nargs="*", metavar="PHOTO", help="JPEG/PNG/TIFF photos (or --video)")
+    sp.add_argument("--world", required=True, help="a world directory (world.json) or an orthophoto GeoTIFF "
+                                                   "(with --video: a GeoTIFF in a projected CRS)")
+    sp.add_argument("--video", default=None, metavar="FILE", help="track a video's frames on the map instead "
+                                                                  "(no camera model, no telemetry)")
+    sp.add_argument("--every", type=number(float, lo=0.0, lo_open=True), default=0.5, metavar="S",
+                    help="--video: a frame every S seconds (default 0.5)")
+    sp.add_argument("--max-turn", type=number(float, lo=0.0, lo_open=True), default=30.0, metavar="DPS",
+                    help="--video: the fastest turn searched between fixes, deg/s (default 30)")
     sp.add_argument("--ground-alt", type=number(float), default=None,
                     help="ground altitude (m) under a GeoTIFF world (default: the photo's XMP take-off altitude)")
     sp.add_argument("--prior", default=None, help="LAT,LON,ALT_M[,YAW,PITCH,ROLL] (deg, MAVLink gimbal angles; "
@@ -139,5 +194,6 @@ def add_parser(sub) -> None:
                                                   "write --prior=-34.0,... when it starts with a minus)")
     sp.add_argument("--prior-sigma", default=None, help="H_M,ANG_DEG: the prior's sigmas (default 30,5)")
     sp.add_argument("--intrinsics", default=None, help="FX,FY,CX,CY in pixels (default: from the EXIF focal length)")
-    sp.add_argument("--json", default=None, help="write {\"photos\": [...]} here")
+    sp.add_argument("--json", default=None, help="write {\"photos\": [...]} (with --video: {\"frames\": [...], "
+                                                 "\"track\": {...}}) here")
     sp.set_defaults(func=command)

@@ -20,7 +20,8 @@ Figures: success rate, horizontal error (median, the largest accepted), the acce
 reconstruction's frame and true north if that frame is UTM grid north), time per photo.
 
 **Video** (``DIR/aerial_template_matching/``: a nadir video and an orthomosaic of another flight, no camera
-model and no per-frame truth): frames at 2 Hz searched as similarities of the map (scale, heading, place),
+model and no per-frame truth; :mod:`navfuse.register.video_track`, as ``navfuse locate --video`` runs it):
+frames at 2 Hz searched as similarities of the map (scale, heading, place),
 the first over the whole map, each later one within 30 m of the previous fix, 5 % of its scale, and the
 heading a multirotor turns to at 30 deg/s since it (the video's drone turns more than 6 deg between two
 samples at the roundabout); a frame is fixed when its best
@@ -32,7 +33,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import time
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -41,8 +41,8 @@ import numpy as np
 from navfuse.geo import rot_axis
 from navfuse.io.camera_csv import Intrinsics
 from navfuse.io.photo_meta import read_photo_meta
-from navfuse.register.global_search import downsampled, similarity_search
 from navfuse.register.locate import LocateConfig, PhotoLocator, PhotoPrior, R_enu_cam_of_angles, angles_of_R_enu_cam
+from navfuse.register.video_track import TrackConfig, track_figures, track_video
 from navfuse.stats import chi2_threshold
 from navfuse.terrain.ortho import read_projected_map
 from navfuse.terrain.world import world_from_geotiff
@@ -146,133 +146,17 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
     return {"brighton": summarize(photos, trials), "photos": photos, "trials": trials}
 
 
-VIDEO_WIDTH_PX = 213  # frames are searched at this width (the 852 px video at a quarter)
-
-
-TRACK_HEADING_STEP_DEG = 3.0
-
-
-def _track_step(frame, S_prev, levels: dict, min_cover: float, highpass_m: float, turn_deg: float):
-    """One frame's similarity to the map (``S`` frame px -> fine map px) and its search result. The first
-    frame: every scale (footprints of 80-800 m) and heading over the whole map at its coarsest level, then a
-    refinement at the tracking level; a later frame: around the previous fix at the tracking level, headings
-    within ``turn_deg`` of its heading (``levels``: factor -> (gray, valid, gsd_m))."""
-    h, w = frame.shape
-    centre_frame = np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
-    ft = min(levels)
-    if S_prev is None:
-        fc = max(levels)
-        g, v, gsd = levels[fc]
-        small = _resized(frame, 64)
-        scales = np.geomspace(80.0, 800.0, 8) / (gsd * small.shape[1])  # coarse px per frame px
-        Sc, found = similarity_search(small, ((g.shape[1] - 1) / 2.0, (g.shape[0] - 1) / 2.0), scales,
-                                      np.arange(0.0, 360.0, 12.0), g, v, int(max(g.shape) / 2), min_cover,
-                                      max(highpass_m / gsd, 3.0))  # at least 3 px: finer is pixel noise
-        # Frame px -> fine map px: the small frame's pixels are (w / 64) frame px; the coarse ones fc fine px.
-        k = small.shape[1] / w
-        S_prev = np.diag([fc, fc, 1.0]) @ Sc @ np.diag([k, k, 1.0])
-        if found.ncc <= -1.0:
-            return S_prev, found
-    g, v, gsd = levels[ft]
-    S_t = np.diag([1.0 / ft, 1.0 / ft, 1.0]) @ S_prev
-    scale = math.sqrt(abs(np.linalg.det(S_t[:2, :2])))
-    yaw = math.degrees(math.atan2(S_t[1, 0], S_t[0, 0]))
-    half = TRACK_HEADING_STEP_DEG * max(math.ceil(turn_deg / TRACK_HEADING_STEP_DEG), 1)
-    S, found = similarity_search(frame, (S_t @ centre_frame)[:2], scale * np.array([0.95, 1.0, 1.05]),
-                                 yaw + np.arange(-half, half + 1e-9, TRACK_HEADING_STEP_DEG), g, v, int(30.0 / gsd), min_cover,
-                                 max(highpass_m / gsd, 3.0))
-    return np.diag([ft, ft, 1.0]) @ S, found
-
-
-def _resized(frame: np.ndarray, width: int) -> np.ndarray:
-    import cv2
-
-    return cv2.resize(frame, (width, max(int(round(frame.shape[0] * width / frame.shape[1])), 1)),
-                      interpolation=cv2.INTER_AREA)
-
-
-def run_video(data: Path, every_s: float = 0.5, min_ratio: float = 1.25, min_cover: float = 0.75,
-              highpass_m: float = 4.0, max_turn_dps: float = 30.0, progress: Optional[Callable] = None) -> dict:
-    """``DIR/aerial_template_matching/``: the video's frames every ``every_s`` against the orthomosaic of
-    another flight (module doc): the first by a search of the whole map (scale, heading, place), each later one
-    around the previous fix, its heading within what a multirotor turns at ``max_turn_dps`` since that fix. A
-    frame is fixed when its best match beats the best elsewhere by ``min_ratio``."""
-    import cv2
-
+def run_video(data: Path, cfg: Optional[TrackConfig] = None, progress: Optional[Callable] = None) -> dict:
+    """``DIR/aerial_template_matching/``: the video's frames against the orthomosaic of another flight, tracked
+    by :func:`navfuse.register.video_track.track_video` (module doc), and the track's figures."""
     d = Path(data) / "aerial_template_matching"
     video, ortho = d / "flight_nadir.mp4", d / "orthomosaic_0p5m.tif"
     missing = [str(p) for p in (video, ortho) if not p.exists()]
     if missing:
         raise RealDataError(f"{d}: missing {', '.join(missing)}")
     m = read_projected_map(ortho)
-    levels = {f: (*downsampled(m.gray, m.valid, m.px_to_xy, f)[:2], f * m.gsd_m) for f in (2, 8)}
-    cap = cv2.VideoCapture(str(video))
-    fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
-    step = max(int(round(every_s * fps)), 1)
-    rows, S, k, t_fix = [], None, 0, 0.0
-    while True:
-        if k % step:  # a frame between the sampled ones: demuxed and decoded, not converted
-            if not cap.grab():
-                break
-            k += 1
-            continue
-        ok, img = cap.read()
-        if not ok:
-            break
-        g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        frame = _resized(g.astype(np.float32) / 255.0, VIDEO_WIDTH_PX)
-        t0 = time.perf_counter()
-        S_new, found = _track_step(frame, S, levels, min_cover, highpass_m, max_turn_dps * (k / fps - t_fix))
-        fixed = found.ncc > 0 and found.ncc >= min_ratio * max(found.second_ncc, 0.0)
-        h, w = frame.shape
-        c = S_new @ np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
-        xy = m.xy(c[0], c[1])
-        row = {"frame": k, "t_s": round(k / fps, 3), "fixed": bool(fixed), "ncc": round(found.ncc, 3),
-               "elsewhere": round(found.second_ncc, 3), "x_m": round(float(xy[0]), 2), "y_m": round(float(xy[1]), 2),
-               "heading_deg": round(math.degrees(math.atan2(S_new[1, 0], S_new[0, 0])) % 360.0, 1),
-               "ms": round((time.perf_counter() - t0) * 1e3, 1)}
-        rows.append(row)
-        if fixed:
-            S, t_fix = S_new, k / fps
-        if progress:
-            progress(row)
-        k += 1
-    cap.release()
-    return {"video": summarize_track(rows), "video_frames": rows, "video_map_crs": m.crs}
-
-
-def summarize_track(rows: list, window: int = 9) -> dict:
-    """Fixed fraction; each fix's distance from a smoothed track (a centred running median of ``window``
-    fixes, then a running mean of 3, both narrowing symmetrically at the ends); the largest speed between
-    consecutive fixes over the smoothed track's speed there (the issue's "no jump faster than 3x the track's
-    speed")."""
-    fx = [r for r in rows if r["fixed"]]
-    out = {"frames": len(rows), "fixed_fraction": round(len(fx) / len(rows), 3) if rows else None,
-           "p95_track_deviation_m": None, "max_speed_ratio": None, "ms_median": None}
-    if rows:
-        out["ms_median"] = round(float(np.median([r["ms"] for r in rows])), 1)
-    if len(fx) < window:
-        return out
-    t = np.array([r["t_s"] for r in fx])
-    p = np.array([[r["x_m"], r["y_m"]] for r in fx])
-    n = len(p)
-
-    def centred(a, i, half):  # the window shrinks symmetrically at the ends, so a straight track stays on itself
-        k = min(half, i, n - 1 - i)
-        return a[i - k:i + k + 1]
-
-    med = np.array([np.median(centred(p, i, window // 2), axis=0) for i in range(n)])
-    smooth = np.array([centred(med, i, 1).mean(axis=0) for i in range(n)])
-    dev = np.linalg.norm(p - smooth, axis=1)
-    dt = np.diff(t)
-    v = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
-    v_track = np.linalg.norm(np.diff(smooth, axis=0), axis=1) / dt
-    ratio = v / np.maximum(v_track, 0.5)  # below 0.5 m/s the track is a hover: a ratio of noise
-    out.update(p95_track_deviation_m=round(float(np.percentile(dev, 95)), 3),
-               max_speed_ratio=round(float(ratio.max()), 3),
-               track_speed_median_mps=round(float(np.median(v_track)), 3),
-               track_length_m=round(float(np.sum(np.linalg.norm(np.diff(smooth, axis=0), axis=1))), 1))
-    return out
+    rows = track_video(str(video), m, cfg, progress)
+    return {"video": track_figures(rows), "video_frames": rows, "video_map_crs": m.crs}
 
 
 def hash_name(name: str) -> int:
