@@ -109,6 +109,10 @@ def video_command(args) -> int:
     """``--video``: every sampled frame's line, then the JSON (module doc)."""
     from rasterio.warp import transform
 
+    photo_only = [o for o, v in (("--prior", args.prior), ("--prior-sigma", args.prior_sigma),
+                                 ("--intrinsics", args.intrinsics), ("--ground-alt", args.ground_alt)) if v is not None]
+    if photo_only:
+        raise UsageError(f"{', '.join(photo_only)}: for photos; a video is tracked without a prior or a camera model")
     if Path(args.world).suffix.lower() not in GEOTIFF_SUFFIXES:
         raise UsageError(f"--world {args.world}: --video needs an orthophoto GeoTIFF in a projected CRS (UTM)")
     if not Path(args.video).is_file():

@@ -21,12 +21,11 @@ reconstruction's frame and true north if that frame is UTM grid north), time per
 
 **Video** (``DIR/aerial_template_matching/``: a nadir video and an orthomosaic of another flight, no camera
 model and no per-frame truth; :mod:`navfuse.register.video_track`, as ``navfuse locate --video`` runs it):
-frames at 2 Hz searched as similarities of the map (scale, heading, place),
-the first over the whole map, each later one within 30 m of the previous fix, 5 % of its scale, and the
-heading a multirotor turns to at 30 deg/s since it (the video's drone turns more than 6 deg between two
-samples at the roundabout); a frame is fixed when its best
-match beats the best one more than 15 m away by Lowe's ratio. Figures: the fixed fraction, each fix's
-distance from a smoothed track (p95), and the largest speed between consecutive fixes over the track's.
+frames at 2 Hz searched as similarities of the map (scale, heading, place), the first over the whole map, each
+later one within 30 m of the previous fix, 5 % of its scale, and the heading a multirotor turns to at 30 deg/s
+since it (the video's drone turns more than 6 deg between two samples at the roundabout); a frame is fixed
+when its best match beats the best one more than 15 m away by Lowe's ratio. Figures: the fixed fraction, each
+fix's distance from a smoothed track (p95), and the largest speed between consecutive fixes over the track's.
 """
 from __future__ import annotations
 

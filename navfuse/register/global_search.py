@@ -46,8 +46,9 @@ class MaskedNCC:
     Every sum is a correlation ``A * B``, done as ``IDFT(DFT(A) conj(DFT(B)))`` on a grid at least as large
     as the image, where the "valid" offsets (image minus template plus one: OpenCV's ``matchTemplate``
     shape) never wrap. The image's three spectra (``M_I``, ``M_I I``, ``M_I I^2``) are taken once, here:
-    a search scores many templates (one per heading) against the same map window, and each then costs
-    three transforms and six inverse ones instead of twelve and six.
+    a search scores many templates (one per heading) against the same map window, and each template then
+    costs its own three transforms and six inverse ones (1.25x on the Brighton searches against taking the
+    image's again for each: tools/bench_locate_search.py).
     """
 
     def __init__(self, image: np.ndarray, image_mask: np.ndarray):
