@@ -10,6 +10,7 @@ bytes.
 """
 from __future__ import annotations
 
+import errno
 import math
 import os
 import shutil
@@ -59,6 +60,9 @@ def replay(log: str, out_dir: str, config: Union[RunConfig, NavigatorConfig, Non
         cfg.fixes.delay_s = float(fix_delay_s)
     attacks = [parse_spec(s) for s in cfg.spoof]
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():  # before the replay, not after it: the run could not be moved in
+        raise NotADirectoryError(errno.ENOTDIR, "exists and is not a directory (expected an output directory)",
+                                 str(out))
     reader = LogReader(log, progress=progress)
     est = make_estimator(cfg.estimator, cfg.navigator)
     # Written beside ``out`` and moved in when complete: a failed or interrupted replay leaves the run that
