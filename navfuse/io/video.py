@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 import numpy as np
 
@@ -123,3 +123,30 @@ def decode_frame(path: str, index: int) -> Optional[np.ndarray]:
             _READERS.pop(next(iter(_READERS))).cap.release()
         r = _READERS[path] = _Reader(path)
     return r.frame(index)
+
+
+def sampled_frames(video_path, every_s: float) -> Iterator[tuple]:
+    """``(frame index, t_s, gray float32 in [0, 1])`` every ``every_s`` of a video; the frames between are
+    demuxed and decoded (``grab``), not converted. FramesError naming the file when OpenCV cannot open it."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(video_path))
+    if not cap.isOpened():
+        raise FramesError(f"{video_path}: OpenCV cannot open this video")
+    try:
+        fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+        step = max(int(round(every_s * fps)), 1)
+        k = 0
+        while True:
+            if k % step:
+                if not cap.grab():
+                    return
+                k += 1
+                continue
+            ok, img = cap.read()
+            if not ok:
+                return
+            yield k, k / fps, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
+            k += 1
+    finally:
+        cap.release()

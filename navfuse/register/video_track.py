@@ -21,10 +21,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterator, Optional
+from typing import Callable, Optional
 
 import numpy as np
 
+from navfuse.io.video import sampled_frames
 from navfuse.register.global_search import downsampled, similarity_search
 
 HEADING_STEP_DEG = 3.0  # the tracking pass's heading grid
@@ -87,33 +88,6 @@ def track_step(frame, S_prev, levels: dict, cfg: TrackConfig, turn_deg: float):
     return np.diag([ft, ft, 1.0]) @ S, found
 
 
-def frames_of(video_path: str, every_s: float) -> Iterator[tuple]:
-    """``(frame index, t_s, gray float32 in [0, 1])`` every ``every_s`` of a video; the frames between are
-    demuxed and decoded (``grab``), not converted. ValueError naming the file when OpenCV cannot open it."""
-    import cv2
-
-    cap = cv2.VideoCapture(str(video_path))
-    if not cap.isOpened():
-        raise ValueError(f"{video_path}: OpenCV cannot open this video")
-    try:
-        fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
-        step = max(int(round(every_s * fps)), 1)
-        k = 0
-        while True:
-            if k % step:
-                if not cap.grab():
-                    return
-                k += 1
-                continue
-            ok, img = cap.read()
-            if not ok:
-                return
-            yield k, k / fps, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
-            k += 1
-    finally:
-        cap.release()
-
-
 def track_video(video_path: str, projected_map, cfg: Optional[TrackConfig] = None,
                 progress: Optional[Callable] = None) -> list:
     """Every sampled frame's row (module doc): ``frame``, ``t_s``, ``fixed``, ``reason``, ``ncc``,
@@ -124,7 +98,7 @@ def track_video(video_path: str, projected_map, cfg: Optional[TrackConfig] = Non
     levels = {f: (*downsampled(m.gray, m.valid, m.px_to_xy, f)[:2], f * m.gsd_m)
               for f in (cfg.track_factor, cfg.search_factor)}
     rows, S, t_fix = [], None, 0.0
-    for k, t, gray in frames_of(video_path, cfg.every_s):
+    for k, t, gray in sampled_frames(video_path, cfg.every_s):
         frame = _resized(gray, cfg.width_px)
         t0 = time.perf_counter()
         S_new, found = track_step(frame, S, levels, cfg, cfg.max_turn_dps * (t - t_fix))
