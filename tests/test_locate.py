@@ -279,6 +279,39 @@ def test_a_frame_turned_12_deg_since_the_last_fix_is_tracked_when_the_window_cov
         assert abs(heading - 52.0) >= 6.0 - 1e-9
 
 
+def test_a_first_frame_between_the_search_grids_cells_is_found_at_its_heading_and_scale():
+    """A first frame (no fix yet) cut from the map where the all-round search's grid is worst: its heading
+    half a step between two of the grid's, its footprint midway (geometric) between two searched scales. The
+    tracking pass over that grid cell finds its heading within 1.5 deg, its scale within 3 % and its centre
+    within 2.5 px (before: it searched only +-3 deg and +-5 % around the grid's best, and on a grid of 12 deg
+    and 8 scales 39 % apart a frame there did not correlate at all: found 144 deg off)."""
+    import cv2
+
+    from navfuse.register.global_search import downsampled, similarity_of
+    from navfuse.register.video_track import (FIRST_FOOTPRINTS_M, FIRST_HEADING_STEP_DEG, FIRST_SCALES, TrackConfig,
+                                              track_step)
+
+    rng = np.random.default_rng(7)  # structure at every scale the two levels see (3-30 m)
+    fine = sum(cv2.GaussianBlur(rng.normal(size=(800, 800)).astype(np.float32), (0, 0), s) * s for s in (6.0, 20.0, 60.0))
+    fine = (fine - fine.min()) / (fine.max() - fine.min())
+    ok = np.ones(fine.shape, bool)
+    A = np.array([[0.5, 0.0, 0.0], [0.0, -0.5, 0.0]])  # 0.5 m pixels
+    levels = {f: (*downsampled(fine, ok, A, f)[:2], 0.5 * f) for f in (2, 8)}
+    shape = (60, 106)
+    grid_m = np.geomspace(*FIRST_FOOTPRINTS_M, FIRST_SCALES)
+    footprint_m = math.sqrt(grid_m[2] * grid_m[3])  # about 135 m
+    heading = 4 * FIRST_HEADING_STEP_DEG + FIRST_HEADING_STEP_DEG / 2
+    scale = footprint_m / 0.5 / shape[1]  # fine px per frame px
+    S_true = similarity_of((410.0, 385.0), scale, heading, shape)
+    frame = cv2.warpPerspective(fine, S_true, shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    S, res = track_step(frame, None, levels, TrackConfig(highpass_m=0.0), 0.0)
+    found_deg = math.degrees(math.atan2(S[1, 0], S[0, 0]))
+    centre = S @ np.array([(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0, 1.0])
+    assert abs(found_deg - heading) <= 1.5 + 1e-9, found_deg
+    assert math.sqrt(abs(np.linalg.det(S[:2, :2]))) == pytest.approx(scale, rel=0.03)
+    assert np.hypot(centre[0] - 410.0, centre[1] - 385.0) <= 2.5, centre
+
+
 def test_locate_video_tracks_frames_cut_from_a_map_along_a_turning_path(tmp_path, capsys):
     """``navfuse locate --video``: an MP4 of frames cut from a projected GeoTIFF along a path that flies 12 m/s
     and turns 20 deg/s (10 deg between two samples): every sampled frame fixed, its centre within 1.5 m and

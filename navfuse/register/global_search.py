@@ -269,6 +269,8 @@ def downsampled(map_gray: np.ndarray, map_valid: np.ndarray, px_to_en: np.ndarra
     v = cv2.resize(map_valid[:h, :w].astype(np.float32), (w // f, h // f), interpolation=cv2.INTER_AREA) > 0.999
     S = np.array([[f, 0.0, 0.5 * (f - 1)], [0.0, f, 0.5 * (f - 1)], [0.0, 0.0, 1.0]])
     return g, v, (np.vstack([px_to_en, [0.0, 0.0, 1.0]]) @ S)[:2]
+
+
 def _footprint_half_m(shape: tuple, K: np.ndarray, agl_m: float) -> float:
     """Half the diagonal of a nadir view's ground footprint (m)."""
     h, w = shape[:2]

@@ -4,9 +4,10 @@ Each sampled frame is a similarity of the map, ``S``: frame pixels -> map pixels
 scale), found by :func:`navfuse.register.global_search.similarity_search` (masked NCC of high-passed images,
 Lowe's ratio against the best match elsewhere).
 
-* **The first frame** (and every frame until one is fixed): every scale for footprints of 80-800 m and every
-  heading (12 deg steps) over the whole map, on a map ``search_factor`` times coarser, the frame at 64 px
-  wide; then the tracking pass below around the best.
+* **The first frame** (and every frame until one is fixed): every scale for footprints of 80-800 m (12,
+  geometric) and every heading (12 deg steps) over the whole map, on a map ``search_factor`` times coarser,
+  the frame at 64 px wide; then the tracking pass below around the best, over that grid cell: headings
+  within half a heading step, scales within half a scale step (5 % steps).
 * **A later frame**: within ``track_radius_m`` of the last fix, its scale within 5 %, and its heading within
   what a multirotor turns to at ``max_turn_dps`` since that fix (3 deg steps; the window grows after a refused
   frame), on a map ``track_factor`` times coarser, the frame at ``width_px``.
@@ -29,8 +30,10 @@ from navfuse.io.video import sampled_frames
 from navfuse.register.global_search import downsampled, similarity_search
 
 HEADING_STEP_DEG = 3.0  # the tracking pass's heading grid
-FIRST_HEADING_STEP_DEG = 12.0  # the first frame's, all round
-FIRST_FOOTPRINTS_M = (80.0, 800.0)  # the first frame's footprint widths searched (8 scales, geometric)
+FIRST_HEADING_STEP_DEG = 9.0  # the first frame's, all round (with the scales' 23 %: a frame at a cell's corner
+# still correlates; 12 deg did not, on a map with structure at 3-30 m)
+FIRST_FOOTPRINTS_M = (80.0, 800.0)  # the first frame's footprint widths searched ...
+FIRST_SCALES = 12  # ... at this many scales, geometric (23 % apart: a frame between two still correlates)
 
 
 @dataclass
@@ -64,11 +67,12 @@ def track_step(frame, S_prev, levels: dict, cfg: TrackConfig, turn_deg: float):
     h, w = frame.shape
     centre_frame = np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
     ft = min(levels)
+    rel_scales = np.array([0.95, 1.0, 1.05])  # a later frame's scale within 5 % of the last fix's
     if S_prev is None:
         fc = max(levels)
         g, v, gsd = levels[fc]
         small = _resized(frame, 64)
-        scales = np.geomspace(*FIRST_FOOTPRINTS_M, 8) / (gsd * small.shape[1])  # coarse px per frame px
+        scales = np.geomspace(*FIRST_FOOTPRINTS_M, FIRST_SCALES) / (gsd * small.shape[1])  # coarse px per frame px
         Sc, found = similarity_search(small, ((g.shape[1] - 1) / 2.0, (g.shape[0] - 1) / 2.0), scales,
                                       np.arange(0.0, 360.0, FIRST_HEADING_STEP_DEG), g, v, int(max(g.shape) / 2),
                                       cfg.min_cover, max(cfg.highpass_m / gsd, 3.0))  # finer is pixel noise
@@ -77,12 +81,17 @@ def track_step(frame, S_prev, levels: dict, cfg: TrackConfig, turn_deg: float):
         S_prev = np.diag([fc, fc, 1.0]) @ Sc @ np.diag([k, k, 1.0])
         if found.ncc <= -1.0:
             return S_prev, found
+        # The tracking pass then covers the search grid's cells around the best: half a heading step either
+        # side, and half a scale step (in ratio) either side in 5 % steps.
+        turn_deg = max(turn_deg, FIRST_HEADING_STEP_DEG / 2.0)
+        half_step = math.sqrt(scales[1] / scales[0])
+        rel_scales = np.geomspace(1.0 / half_step, half_step, 2 * math.ceil(math.log(half_step) / math.log(1.05)) + 1)
     g, v, gsd = levels[ft]
     S_t = np.diag([1.0 / ft, 1.0 / ft, 1.0]) @ S_prev
     scale = math.sqrt(abs(np.linalg.det(S_t[:2, :2])))
     yaw = math.degrees(math.atan2(S_t[1, 0], S_t[0, 0]))
     half = HEADING_STEP_DEG * max(math.ceil(turn_deg / HEADING_STEP_DEG), 1)
-    S, found = similarity_search(frame, (S_t @ centre_frame)[:2], scale * np.array([0.95, 1.0, 1.05]),
+    S, found = similarity_search(frame, (S_t @ centre_frame)[:2], scale * rel_scales,
                                  yaw + np.arange(-half, half + 1e-9, HEADING_STEP_DEG), g, v,
                                  int(cfg.track_radius_m / gsd), cfg.min_cover, max(cfg.highpass_m / gsd, 3.0))
     return np.diag([ft, ft, 1.0]) @ S, found
