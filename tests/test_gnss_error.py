@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scenario import FRAME, circle_records
 
 from navfuse.fusion.config import NavigatorConfig
-from navfuse.fusion.gnss_error import carried_after_fix, white_fraction
+from navfuse.fusion.gnss_error import carried_after_fix, tail_scale, white_fraction
 from navfuse.fusion.navigator import Navigator
 from navfuse.stats import integrated_autocorrelation
 
@@ -31,6 +31,31 @@ def test_white_fraction_ignores_bad_samples_and_bounds():
     assert white_fraction([np.nan, np.inf], [0.1, 0.1], [1.0, 1.0]) == 0.0
     assert white_fraction(np.full(100, 50.0), np.zeros(100), np.ones(100)) == 1.0  # noisier than it claims
     assert white_fraction(np.zeros(100), np.full(100, 0.2), np.ones(100)) == 0.0
+
+
+@settings(max_examples=25, deadline=None)
+@given(c=st.floats(0.3, 20.0), seed=st.integers(0, 10_000))
+def test_tail_scale_brings_a_scaled_chi_square_back_to_its_quantile(c, seed):
+    """NIS that are c times chi-square(2): k = max(1, c) within the 99th percentile's sampling error (about 5 %
+    of it for 5000 samples); the scaled NIS then exceed the 1e-4 gate about as often as chi-square does."""
+    rng = np.random.default_rng(seed)
+    nis = c * rng.chisquare(2, 5000)
+    k = tail_scale(nis)
+    assert k >= 1.0
+    assert k == pytest.approx(max(1.0, c), rel=0.1)
+
+
+def test_tail_scale_of_a_heavy_tail_and_of_nothing():
+    rng = np.random.default_rng(2)
+    nis = rng.chisquare(2, 4000)
+    nis[:200] *= 6.0  # 5 % outliers six times wider: the tail, not the median, sets k
+    # The mixture's 99th percentile x: 0.95 exp(-x / 2) + 0.05 exp(-x / 12) = 0.01 (chi2_2's survival exp(-x / 2)).
+    from scipy.optimize import brentq
+
+    x99 = brentq(lambda x: 0.95 * math.exp(-x / 2) + 0.05 * math.exp(-x / 12) - 0.01, 1.0, 100.0)
+    assert tail_scale(nis) == pytest.approx(x99 / 9.2103, rel=0.1)
+    assert np.mean(nis / tail_scale(nis) > 9.2104) <= 0.0101  # chi2_2 at 0.99: 9.2103
+    assert tail_scale([]) == 1.0 and tail_scale([np.nan, np.inf]) == 1.0
 
 
 def test_carried_after_fix_is_the_kalman_complement():

@@ -1,7 +1,9 @@
 """The integrity monitor's tests and state machine, on innovations made for the purpose."""
 import numpy as np
+import pytest
 
 from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
+from navfuse.types import GnssState
 
 P = np.eye(2) * 0.25  # prediction covariance: 0.5 m sigma
 SIG = 0.5
@@ -319,14 +321,16 @@ def _ramp_run(P_vel, rate=3.0, end_t=70.0):
     """Trusted 1 Hz fixes to 10 s, then a carry-off at ``rate`` m/s north until ``end_t``, then the truth; the
     prediction is the truth plus a dead reckoning drift of 0.2 m/s east, its position sigma growing 1.5 m a second
     (so that from about 25 s the ramp's offset alone passes the gate), its velocity sigma ``P_vel`` (None: not
-    given, no ramp fit)."""
+    given, no ramp fit). The receiver's noise is 2 cm (a fix repeated to the centimetre would earn no credit)."""
     mon = IntegrityMonitor()
     out = []
+    rng = np.random.default_rng(0)
     for k in range(1, 120):
         t = float(k)
         out_since = max(0.0, t - 10.0)
         drift = np.array([0.2 * out_since, 0.0]) if mon.state != "trusted" else np.zeros(2)
         off = np.array([0.0, rate * (t - 10.0)]) if 10.0 <= t < end_t else np.zeros(2)
+        off = off + rng.normal(0.0, 0.02, 2)
         cov = P if mon.state == "trusted" else np.eye(2) * (0.5 + 1.5 * out_since) ** 2
         d = mon.check(t, off - drift, cov, SIG, p_pred_en=np.zeros(2) + drift,
                       P_vel_en=None if P_vel is None else np.eye(2) * P_vel)
@@ -406,3 +410,63 @@ def test_no_ramp_is_remembered_against_a_dead_reckoning_the_gnss_had_been_pullin
     ts = np.arange(16.0, 26.0)  # what the fit would have seen: significant, but not clean
     fit = fit_ramp(ts, [np.array([0.0, 0.6 * (t - 10.0)]) for t in ts], [SIG**2] * len(ts), np.eye(2) * 1e-4)
     assert fit.nis_rate > mon.gate
+
+
+def test_the_measured_covariance_catches_a_pull_the_whole_sigma_hides_and_a_jump_stays_a_jump():
+    """Trusted fixes tested against the log's measured ``k (P + f sigma^2 I)`` (integrity.py, "Measured S"):
+    with a 1 m receiver of which nothing is white (f = 0) and a 0.1 m prediction, a 1 m innovation is NIS 100
+    (rejected) where the whole sigma makes it 1.0; still no jump (a jump is beyond the receiver's whole error:
+    NIS 1.0 against it), so the episode remembers only the hold. A 20 m step is a jump either way. Rejected, the
+    test adds the shared error's walk since the last clean fix (none here: all of it, ``2 sigma_b^2``); a camera
+    that pulled the estimate off the receiver's shared error (C = 0) brings the whole sigma back too."""
+    P_small = np.eye(2) * 0.01
+    measured = (1.0, 0.0, 1.0)  # k, f, C: the estimate carries the receiver's shared error whole
+    mon = IntegrityMonitor()
+    d = mon.check(0.0, np.array([1.0, 0.0]), P_small, 1.0, p_pred_en=np.zeros(2), measured=measured)
+    assert not d.use and d.nis == pytest.approx(1.0 / 0.01)
+    assert [f.kind for f in mon.faults] == ["hold"]
+    assert IntegrityMonitor().check(0.0, np.array([1.0, 0.0]), P_small, 1.0).use  # the whole sigma: NIS 0.99
+    mon = IntegrityMonitor()
+    mon.check(0.0, np.array([20.0, 0.0]), P_small, 1.0, p_pred_en=np.zeros(2), measured=measured)
+    assert "jump" in [f.kind for f in mon.faults]
+    for i in range(1, 4):
+        d = mon.check(float(i), np.array([20.0, 0.0]), P_small, 1.0, p_pred_en=np.zeros(2), measured=measured)
+    assert mon.state == GnssState.REJECTED
+    d = mon.check(4.0, np.array([0.5, 0.0]), P_small, 1.0, p_pred_en=np.zeros(2), measured=measured)
+    assert d.nis == pytest.approx(0.25 / 2.01)  # rejected, no clean fix ever: the shared error's whole walk, 2 sigma_b^2
+    # A camera pulled the estimate off the shared error (C = 0): the innovation sees all of it again.
+    d = IntegrityMonitor().check(0.0, np.array([1.0, 0.0]), P_small, 1.0, measured=(1.0, 0.0, 0.0))
+    assert d.use and d.nis == pytest.approx(1.0 / 1.01)
+
+
+def test_a_frozen_receiver_earns_no_credit_towards_re_admission():
+    """Rejected on a step, the GNSS then repeats one fix to the centimetre (a frozen receiver; in a hover it is
+    consistent with any dead reckoning): no probation however long it repeats; the same fixes with their noise
+    (an honest receiver back) are in probation after ``probation_n``."""
+    rng = np.random.default_rng(3)
+    for frozen in (True, False):
+        mon = IntegrityMonitor()
+        p = np.zeros(2)
+        for i in range(4):
+            mon.check(float(i), np.array([50.0, 0.0]), P, SIG, p_pred_en=p)
+        assert mon.state == GnssState.REJECTED
+        fix = np.array([0.3, -0.2])
+        for i in range(4, 30):
+            nu = fix - p if frozen else fix + rng.normal(0.0, 0.1, 2) - p
+            mon.check(float(i), nu, P * 4.0, SIG, p_pred_en=p)
+        assert (mon.state == GnssState.REJECTED) == frozen, mon.state
+
+
+def test_the_measured_covariance_grows_with_the_time_out_to_the_shared_errors_whole_walk():
+    """``measured_S`` (integrity.py, "Measured S"): none measured, the whole sigma; measured, k (P + f s^2) plus
+    the shared error's walk ``2 (1 - f) s^2 (1 - exp(-dt / tau))``: nil at once, 63 % of it after tau, all of
+    it long after."""
+    from navfuse.gnss.integrity import measured_S
+
+    P2, s, f = np.eye(2) * 0.04, 1.5, 0.2
+    assert np.allclose(measured_S(P2, s, None), P2 + np.eye(2) * s * s)
+    m = (1.3, f, (1 - f) * s * s)  # the estimate carries the shared error whole
+    at = [measured_S(P2, s, m, dt, 60.0)[0, 0] for dt in (0.0, 60.0, 1e6)]
+    base = 1.3 * (0.04 + f * s * s)
+    walk = 2.0 * (1 - f) * s * s
+    assert at == pytest.approx([base, base + walk * (1 - np.exp(-1.0)), base + walk])

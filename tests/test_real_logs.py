@@ -253,6 +253,40 @@ def test_a_sitl_ramp_caught_early_is_kept_out_for_its_whole_length():
     assert fig["error_30s_after_end_m"] <= 1.0, fig
 
 
+@pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
+@pytest.mark.parametrize("measured", [True, False])
+def test_a_slow_sitl_carry_off_is_caught_against_the_innovations_the_log_measured(measured):
+    """A 0.5 m/s carry-off at 45 deg on the 10 Hz SITL log, 120 s. The receiver's error is all shared by
+    consecutive fixes (the log's split: 0 % white), so against the receiver's whole sigma its per-fix pull is
+    invisible (largest NIS 3.0, the gate 18.4) and the estimate follows it (``measured_test`` off: never
+    detected, 60 m off at the end, 76 m 30 s after). Against the covariance the log's clean fixes measured
+    (integrity.py, "Measured S") it is caught within 5 s of its onset (2.8 s measured), and 30 s after its end
+    the estimate is within 1 m of the clean GNSS."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import trace_online, window_figures
+    from navfuse.fusion.config import NavigatorConfig
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+
+    def cfg():
+        c = NavigatorConfig()
+        c.monitor.measured_test = measured
+        return c
+
+    case = log_case(SITL_TLOG, cfg)
+    attack, t0 = parse_spec("ramp:start=43,dur=120,rate=0.5,bearing=45"), case.ds.stream_start()
+    nav = case.make_nav(True)
+    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
+    caught = [e["t"] - t0 - attack.start_s for e in nav.events if e["kind"] == "spoof_suspected"
+              and e["t"] >= t0 + attack.start_s]
+    if measured:
+        assert caught and caught[0] <= 5.0, caught
+        assert fig["error_30s_after_end_m"] <= 1.0, fig
+    else:  # the defect this answers
+        assert not caught or caught[0] > attack.dur_s, caught
+        assert fig["error_30s_after_end_m"] > 10.0, fig
+
+
 def test_px4log_step_readmitted_then_its_end_too():
     """A 50 m step on the real px4log's hover, 28.6 s: caught at once; 18 s in, the dead reckoning's honest
     covariance covers it and the GNSS is fused again without a restart (the smoother keeps what the dead

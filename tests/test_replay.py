@@ -45,8 +45,9 @@ def test_px4log_run_directory(tmp_path):
     inn = list(csv.DictReader(open(out / "innovations.csv")))
     nis = np.array([float(r["nis"]) for r in inn if r["source"] == "gnss"])
     assert len(nis) > 200 and np.isfinite(nis).all()
-    # chi-square(2) has median 1.39; measured 0.16: the receiver's EPH (1.6 m) is pessimistic for the
-    # fix-to-fix innovation, its error being slow (correlated). Below 5: nothing is grossly inconsistent.
+    # chi-square(2) has median 1.39; against the receiver's whole EPH (1.6 m) the median was 0.16, its error
+    # being slow (shared by consecutive fixes); against the covariance the log's own fixes measured (integrity.py,
+    # "Measured S") it is 0.7. Below 5: nothing is grossly inconsistent.
     assert 0.05 < np.median(nis) < 5.0
 
 

@@ -33,6 +33,11 @@ whose fixes move far less than it claims gives ``f ~ 0``: its claim is taken as
 the error the estimate shares. (An ``h_acc`` that is simply pessimistic about
 white noise looks the same; only an independent reference could tell, so the
 covariance errs large.) Until ``min_fixes`` trusted fixes are in, ``f = 0``.
+
+The same trusted fixes give the integrity monitor its measured test
+(:mod:`navfuse.gnss.integrity`, "Measured S"): ``f``, ``C`` and ``k``, the
+scale that brings the 99th percentile of their NIS against ``P + f s^2`` to
+chi-square(2)'s (:func:`tail_scale`; at least 1).
 """
 from __future__ import annotations
 
@@ -43,8 +48,10 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.config import GnssErrorConfig
+from navfuse.stats import chi2_threshold
 
 CHI2_1_MEDIAN = 0.454936  # scipy.stats.chi2(1).median()
+TAIL_Q = 0.99  # the measured test's covariance matches chi-square at this quantile of the clean NIS
 
 
 def white_fraction(nu2: np.ndarray, P: np.ndarray, s2: np.ndarray) -> float:
@@ -57,6 +64,16 @@ def white_fraction(nu2: np.ndarray, P: np.ndarray, s2: np.ndarray) -> float:
     nu2, P, s2 = nu2[ok], P[ok], s2[ok]
     rho = float(np.median(nu2 / (P + s2))) / CHI2_1_MEDIAN
     return float(np.clip(np.median((rho * (P + s2) - P) / s2), 0.0, 1.0))
+
+
+def tail_scale(nis: np.ndarray, dof: int = 2, q: float = TAIL_Q) -> float:
+    """``k >= 1`` such that ``nis / k`` has chi-square(``dof``)'s ``q``-quantile: the covariance scale that keeps
+    a chi-square gate's false-alarm rate on innovations whose tail is heavier than Gauss's."""
+    nis = np.asarray(nis, float)
+    nis = nis[np.isfinite(nis)]
+    if nis.size == 0:
+        return 1.0
+    return max(1.0, float(np.quantile(nis, q)) / chi2_threshold(dof, 1.0 - q))
 
 
 def carried_after_fix(C: float, P_graph: float, R_fix: float) -> float:
@@ -76,6 +93,7 @@ class InheritedGnssError:
         self._samples: deque = deque(maxlen=cfg.window)  # (nu_e^2, nu_n^2, P_e, P_n, s^2)
         self._since = 0
         self.fraction = 0.0
+        self.nis_scale = 1.0
         self.measured = False
         self._reported: Optional[float] = None
         self._history: deque = deque()  # (t, C) change points, the newest last
@@ -94,6 +112,8 @@ class InheritedGnssError:
         self._since = 0
         a = np.asarray(self._samples)
         self.fraction = white_fraction(np.r_[a[:, 0], a[:, 1]], np.r_[a[:, 2], a[:, 3]], np.r_[a[:, 4], a[:, 4]])
+        w = self.fraction * a[:, 4]
+        self.nis_scale = tail_scale(a[:, 0] / (a[:, 2] + w) + a[:, 1] / (a[:, 3] + w))
         self.measured = True
         if self._reported is not None and abs(self.fraction - self._reported) < self.cfg.report_change:
             return None
@@ -101,7 +121,8 @@ class InheritedGnssError:
         s = math.sqrt(float(np.median(a[:, 4])))
         return (f"the receiver's {s:.2f} m is {self.fraction:.0%} white (sigma_w {s * math.sqrt(self.fraction):.2f}"
                 f" m) and {1 - self.fraction:.0%} shared by consecutive fixes (sigma_b "
-                f"{s * math.sqrt(1 - self.fraction):.2f} m, carried by the estimate) over {len(a)} trusted fixes")
+                f"{s * math.sqrt(1 - self.fraction):.2f} m, carried by the estimate) over {len(a)} trusted fixes; "
+                f"their innovations' tail scales the monitor's covariance {self.nis_scale:.2f} x")
 
     def gnss_fused(self, t: float, sigma_h_m: float) -> None:
         """A GNSS fix of horizontal sigma ``sigma_h_m`` fused at ``t``: the estimate carries its shared error."""
@@ -127,5 +148,11 @@ class InheritedGnssError:
             self._history.popleft()
 
     @property
+    def test(self) -> Optional[tuple]:
+        """``(k, f, C)`` for the integrity monitor's measured S (:mod:`navfuse.gnss.integrity`), once measured."""
+        return (self.nis_scale, self.fraction, self.C) if self.measured else None
+
+    @property
     def figures(self) -> dict:
-        return {"gnss_white_fraction": round(self.fraction, 3), "gnss_white_measured": self.measured}
+        return {"gnss_white_fraction": round(self.fraction, 3), "gnss_white_measured": self.measured,
+                "gnss_nis_scale": round(self.nis_scale, 3)}

@@ -380,7 +380,7 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
             self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
             scale, vel_scale = 1.0, 1.0
         else:
-            scale = self._admission.position(g, p_g, sh, pred)
+            scale = self._admission.position(g, p_g, sh, pred, self._inherited.test)
             self._absorb_monitor_events(g.t, nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)))
             if scale is None:
                 return

@@ -35,15 +35,18 @@ class GnssAdmission:
     def reset(self) -> None:
         self.gate = VelocityGate()
 
-    def position(self, g: GnssFix, p_enu: np.ndarray, sigma_h_m: float, sol: NavSolution) -> Optional[float]:
+    def position(self, g: GnssFix, p_enu: np.ndarray, sigma_h_m: float, sol: NavSolution,
+                 measured: Optional[tuple] = None) -> Optional[float]:
         """The monitor's verdict on fix ``g`` at ``p_enu`` (ENU, m) against the prediction ``sol``: its sigma
-        scale, or None."""
+        scale, or None (``measured``: the log's innovation statistics, ``(k, f, C)``, for the monitor's measured S;
+        ``k`` times the velocity gate's learnt scale, what the velocities show of the prediction's covariance)."""
         v_g = None if g.vel_ned_mps is None else np.asarray(g.vel_ned_mps, float)[[1, 0, 2]] * [1, 1, -1]
         self.monitor.observe_gnss(g.t, p_enu, v_g, sigma_h_m)
         flagged = g.spoofing_state == FLAG_DETECTED or g.jamming_state == FLAG_DETECTED
         decision = self.monitor.check(g.t, (p_enu - sol.p_enu)[:2], sol.covariance[3:5, 3:5], sigma_h_m,
                                       spoof_flag=flagged, p_pred_en=sol.p_enu[:2], quality=(g.h_acc_m, g.n_sats),
-                                      P_vel_en=sol.covariance[6:8, 6:8] * self.gate.scale)
+                                      P_vel_en=sol.covariance[6:8, 6:8] * self.gate.scale,
+                                      measured=None if measured is None else (measured[0] * self.gate.scale, *measured[1:]))
         self._innovations((g.t, "gnss", decision.nis, 2, bool(decision.use)))
         if not decision.use:
             self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1

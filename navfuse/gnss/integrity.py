@@ -80,9 +80,42 @@ disagreement holds the GNSS out for ``camera_memory_s`` after the last
 disagreeing fix, so a camera that goes quiet (its registrations lost to the
 drift) does not lock the GNSS out. Which camera stream is heard at all is
 :mod:`navfuse.gnss.crosscheck`'s call.
+
+Measured S: most of a receiver's error is shared by consecutive fixes
+(:mod:`navfuse.fusion.gnss_error`), and the estimate, which follows the GNSS,
+carries it; the fix-to-fix innovation holds only its white share ``f``. With
+the receiver's whole sigma in ``S`` a carry-off's per-fix pull stays far under
+the gate (the shared logs: clean NIS per dof 0.005-0.044). Once the log's own
+trusted fixes have measured ``f``, a trusted (or suspect) fix is tested with
+``S = k (P_pred + f sigma_h^2 I) + (sigma_b - sqrt(C))^2 I``, ``k >= 1``
+scaling it so that the clean NIS's 99th percentile is chi-square's (a receiver
+whose tail is heavier than Gauss's raises ``k``, so the gate keeps its
+false-alarm rate); ``sigma_b^2 = (1 - f) sigma_h^2`` the shared part and ``C``
+what of it the estimate still carries (an independent camera fix pulls the
+estimate off the receiver's shared error, and the innovation sees the rest;
+with the GNSS alone ``C = sigma_b^2`` and the term is nil). The CUSUM and the
+jump test keep the whole sigma: the CUSUM's drift is a mean shift that the
+measured test's modest optimism in a turn reaches (NIS 3-6 over a dozen fixes
+on a simulated fixed wing with camera fixes: the honest GNSS convicted), and a
+jump is an offset beyond the receiver's whole error. Out (rejected,
+probation), the receiver's shared error walks on while the estimate keeps the
+one it had: ``2 sigma_b^2 (1 - exp(-dt / shared_tau_s)) I`` more, ``dt`` since
+the last clean fix, so a long outage is judged on the whole error (a tight
+test there would lock the GNSS out) and a short one on what the log showed (the
+whole sigma at once would let a frozen receiver back in a second after it was
+caught, to be caught again, fused in between). The caller scales ``k`` by the
+velocity gate's learnt ``lambda`` (:mod:`navfuse.gnss.velocity`): in a
+manoeuvre an IMU whose noise the log has not yet shown drifts beyond its
+covariance, and the velocities say so before the positions convict the GNSS
+(the px4log's turn at 40 s: NIS 63 against ``P`` alone, none rejected with it).
+While out, a fix that repeats the previous one to the centimetre earns no
+credit towards re-admission: a frozen receiver in a hover is consistent with
+any dead reckoning (the shared logs' honest receivers repeat a fix at most 3
+times in a row).
 """
 from __future__ import annotations
 
+import math
 from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field
@@ -127,10 +160,32 @@ class IntegrityConfig:
     # A camera fix's disagreement holds the GNSS out for this long after it (a camera gone quiet, its basin
     # lost to the drift, must not lock the GNSS out).
     camera_memory_s: NonNegative = 20.0
+    # Trusted (and suspect), a fix is tested against the innovation covariance the log's own clean fixes show
+    # (module doc, "Measured S"); false: against the receiver's whole sigma always.
+    measured_test: bool = True
+    shared_tau_s: Positive = 60.0  # ... and out, the receiver's shared error is taken to decorrelate over this time
 
     def config_problems(self) -> list:
         return [("lag_min_s", f"expected less than lag_max_s ({self.lag_max_s:g}), got {self.lag_min_s:g}")] \
             if self.lag_min_s >= self.lag_max_s else []
+
+
+MEASURED_STATES = (GnssState.TRUSTED, GnssState.SUSPECT)  # where the measured S tests a fix (module doc)
+
+
+def measured_S(P_pred_en: np.ndarray, sigma_h_m: float, measured: Optional[tuple], out_s: float = 0.0,
+               tau_s: float = math.inf) -> np.ndarray:
+    """The innovation covariance a fix is tested with: ``P + sigma_h^2 I`` (the receiver's whole sigma), or,
+    with the log's measured ``(k, f, C)``, ``k (P + f sigma_h^2 I) + (sigma_b - sqrt(C))^2 I
+    + 2 sigma_b^2 (1 - exp(-out_s / tau_s)) I``, ``out_s`` since the last clean fix (module doc, "Measured S")."""
+    P = np.asarray(P_pred_en, dtype=float)
+    if measured is None:
+        return P + np.eye(2) * sigma_h_m ** 2
+    k, f, C = measured
+    shared = max(1.0 - f, 0.0) * sigma_h_m ** 2
+    uncarried = (math.sqrt(shared) - math.sqrt(max(C, 0.0))) ** 2
+    moved = 2.0 * shared * -math.expm1(-max(out_s, 0.0) / tau_s)  # the shared error's walk since the last clean fix
+    return k * (P + np.eye(2) * (f * sigma_h_m ** 2)) + np.eye(2) * (uncarried + moved)
 
 
 @dataclass
@@ -197,6 +252,7 @@ class IntegrityMonitor:
     t_moving: Optional[float] = None  # since when the GNSS, held out, has moved as the IMU does
     t_clean: float = -np.inf  # the newest fix judged trusted with nothing building up against the GNSS
     t_readmitted: float = -np.inf  # the newest re-admission (probation) from a rejection
+    last_fix_en: Optional[np.ndarray] = None  # the previous fix's position (a repeated fix is no evidence)
     crept: bool = False  # the episode opened on the CUSUM alone (a carry-off that had been pulling the estimate)
     jumped: bool = False  # the episode opened on a jump (NIS > jump_factor * gate): caught before it pulled the estimate
     episode: deque = field(default_factory=lambda: deque(maxlen=1200))  # (t, nu_en, sigma_h^2) of the episode's fixes
@@ -368,27 +424,38 @@ class IntegrityMonitor:
 
     def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               spoof_flag: bool = False, p_pred_en: Optional[np.ndarray] = None,
-              quality: Optional[tuple] = None, P_vel_en: Optional[np.ndarray] = None) -> Decision:
+              quality: Optional[tuple] = None, P_vel_en: Optional[np.ndarray] = None,
+              measured: Optional[tuple] = None) -> Decision:
         """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance,
         ``p_pred_en`` the prediction itself (for the lag test; without it a jump is only a jump), ``quality``
         the receiver's ``(h_acc_m, n_sats)`` as reported (for the sudden-change evidence), ``P_vel_en`` the
-        prediction's 2x2 velocity covariance (with ``p_pred_en``: the motion test while the GNSS is out)."""
+        prediction's 2x2 velocity covariance (with ``p_pred_en``: the motion test while the GNSS is out),
+        ``measured`` the log's own innovation statistics ``(k, f, C)`` once measured (module doc, "Measured S")."""
         c = self.cfg
         if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
         t_prev, self.t_last = self.t_last, t
         self.lost_reported = False
-        S = np.asarray(P_pred_en, dtype=float) + np.eye(2) * sigma_h_m**2
+        S = measured_S(P_pred_en, sigma_h_m, measured if c.measured_test else None,
+                       0.0 if self.state in MEASURED_STATES else t - self.t_clean, c.shared_tau_s)
         nu = np.asarray(nu_en, dtype=float)
         nis = nis_of(nu, S)
+        # A jump is one beyond what the receiver's whole error could do: the measured S would make every snap
+        # back of an undetected carry-off one, and its memory would hold the truth out. The CUSUM reads the same
+        # NIS (module doc, "Measured S").
+        nis_whole = nis_of(nu, measured_S(P_pred_en, sigma_h_m, None))
+        jumped = nis_whole > c.jump_factor * self.gate
         if p_pred_en is not None:
             p_pred_en = np.asarray(p_pred_en, float)[:2]
+        repeated = p_pred_en is not None and self.last_fix_en is not None and \
+            float(np.hypot(*(p_pred_en + nu - self.last_fix_en))) < STALE_M
+        self.last_fix_en = None if p_pred_en is None else p_pred_en + nu
         self.stats["fixes"] += 1
         gate = self.gate
         changed = self._quality_evidence(t, *quality) if quality is not None else ""
         evidence = spoof_flag or bool(changed)
         if self.state != GnssState.REJECTED:  # while rejected only the gate decides re-admission
-            self.g = max(0.0, self.g + min(nis, 10 * gate) - 2.0 - c.cusum_drift)
+            self.g = max(0.0, self.g + min(nis_whole, 10 * gate) - 2.0 - c.cusum_drift)
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
         camera_disagrees = (self.n_fix_bad > 0 and t - self.t_fix_bad <= c.camera_memory_s
@@ -413,10 +480,10 @@ class IntegrityMonitor:
         if self._moving_long_enough(t, inconsistent and not attack, motion, apart, camera_disagrees):
             return self._readmit_moving(t, nis, motion, nu)
         if inconsistent and self.state == GnssState.TRUSTED:
-            self.faults = self._open_faults(t, nu, S, p_pred_en, jump=nis > c.jump_factor * gate)
+            self.faults = self._open_faults(t, nu, S, p_pred_en, jump=jumped)
             self.t_jump = t
             self.crept = nis <= gate
-            self.jumped = nis > c.jump_factor * gate
+            self.jumped = jumped
             self.episode.clear()
             self.ramp_fitted = False
             # Opened right after a clean fix, the estimate took nothing doubtful in (a later rollback also cleans it).
@@ -441,7 +508,7 @@ class IntegrityMonitor:
         opened_lag = [f for f in self.faults if f.kind == "lag"] if self.t_jump == t and self.state == GnssState.TRUSTED else []
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
-        return self._advance(t, inconsistent, nis, why)
+        return self._advance(t, inconsistent, nis, why, repeated)
 
     def _remember_ramp(self, t: float, P_vel_en: np.ndarray) -> None:
         """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
@@ -520,7 +587,9 @@ class IntegrityMonitor:
         self.estimate_restarted()  # the estimator restarts on the GNSS (or is pulled to it): its track jumps
         self._event(t, "gnss_probation", why)
 
-    def _advance(self, t: float, inconsistent: bool, nis: float, why: str) -> Decision:
+    def _advance(self, t: float, inconsistent: bool, nis: float, why: str, repeated: bool = False) -> Decision:
+        """The state machine's step (module doc); a ``repeated`` fix (the previous one to the centimetre) earns
+        no credit towards re-admission: a frozen receiver in a hover is consistent with any dead reckoning."""
         c = self.cfg
         if inconsistent:
             self.n_good = 0
@@ -535,7 +604,8 @@ class IntegrityMonitor:
                 self._event(t, "spoof_confirmed", why)
             return Decision(False, 1.0, self.state, nis, why)
         self.n_bad = 0
-        self.n_good += 1
+        if not (repeated and self.state in (GnssState.REJECTED, GnssState.PROBATION)):
+            self.n_good += 1
         if self.state == GnssState.SUSPECT:
             self.state = GnssState.TRUSTED  # a lone outlier
             self.g = 0.0
