@@ -436,20 +436,11 @@ class IntegrityMonitor:
             self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
         t_prev, self.t_last = self.t_last, t
         self.lost_reported = False
-        S = measured_S(P_pred_en, sigma_h_m, measured if c.measured_test else None,
-                       0.0 if self.state in MEASURED_STATES else t - self.t_clean, c.shared_tau_s)
         nu = np.asarray(nu_en, dtype=float)
-        nis = nis_of(nu, S)
-        # A jump is one beyond what the receiver's whole error could do: the measured S would make every snap
-        # back of an undetected carry-off one, and its memory would hold the truth out. The CUSUM reads the same
-        # NIS (module doc, "Measured S").
-        nis_whole = nis_of(nu, measured_S(P_pred_en, sigma_h_m, None))
-        jumped = nis_whole > c.jump_factor * self.gate
         if p_pred_en is not None:
             p_pred_en = np.asarray(p_pred_en, float)[:2]
-        repeated = p_pred_en is not None and self.last_fix_en is not None and \
-            float(np.hypot(*(p_pred_en + nu - self.last_fix_en))) < STALE_M
-        self.last_fix_en = None if p_pred_en is None else p_pred_en + nu
+        S, nis, nis_whole, repeated = self._test(t, nu, P_pred_en, sigma_h_m, p_pred_en, measured)
+        jumped = nis_whole > c.jump_factor * self.gate
         self.stats["fixes"] += 1
         gate = self.gate
         changed = self._quality_evidence(t, *quality) if quality is not None else ""
@@ -509,6 +500,22 @@ class IntegrityMonitor:
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why, repeated)
+
+    def _test(self, t: float, nu: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
+              p_pred_en: Optional[np.ndarray], measured: Optional[tuple]) -> tuple:
+        """``(S, NIS, NIS against the whole sigma, repeated)`` of one fix (module doc, "Measured S"). A jump is one
+        beyond what the receiver's whole error could do (the measured S would make every snap back of an
+        undetected carry-off one, and its memory would hold the truth out); the CUSUM reads the same NIS.
+        ``repeated``: the fix is the previous one to the centimetre."""
+        c = self.cfg
+        S = measured_S(P_pred_en, sigma_h_m, measured if c.measured_test else None,
+                       0.0 if self.state in MEASURED_STATES else t - self.t_clean, c.shared_tau_s)
+        nis_whole = nis_of(nu, measured_S(P_pred_en, sigma_h_m, None))
+        fix = None if p_pred_en is None else p_pred_en + nu
+        repeated = fix is not None and self.last_fix_en is not None and \
+            float(np.hypot(*(fix - self.last_fix_en))) < STALE_M
+        self.last_fix_en = fix
+        return S, nis_of(nu, S), nis_whole, repeated
 
     def _remember_ramp(self, t: float, P_vel_en: np.ndarray) -> None:
         """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
