@@ -3,8 +3,10 @@
 Per fix, the horizontal innovation against the estimator's prediction at the
 fix time, ``nu = p_gnss - p_pred`` (ENU, 2-D), with covariance
 ``S = P_pred + R_fix`` (the prediction's position covariance and the fix's
-reported accuracy), gives the normalised innovation squared
-``NIS = nu^T S^-1 nu``, chi-square with 2 degrees of freedom when all is well.
+reported accuracy; once the log's clean fixes have shown what of that accuracy
+reaches the innovation, the covariance they measured: "Measured S" below),
+gives the normalised innovation squared ``NIS = nu^T S^-1 nu``, chi-square
+with 2 degrees of freedom when all is well.
 
 Two tests, one state machine:
 
