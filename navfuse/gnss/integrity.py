@@ -163,7 +163,8 @@ class IntegrityConfig:
     # lost to the drift, must not lock the GNSS out).
     camera_memory_s: NonNegative = 20.0
     # Trusted (and suspect), a fix is tested against the innovation covariance the log's own clean fixes show
-    # (module doc, "Measured S"); false: against the receiver's whole sigma always.
+    # (module doc, "Measured S"; measured by navigator.gnss_error, so only while that is enabled); false:
+    # against the receiver's whole sigma always.
     measured_test: bool = True
     shared_tau_s: Positive = 60.0  # ... and out, the receiver's shared error is taken to decorrelate over this time
 
