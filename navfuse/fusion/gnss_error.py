@@ -48,6 +48,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.config import GnssErrorConfig
+from navfuse.gnss.integrity import InnovationStats
 from navfuse.stats import chi2_threshold
 
 CHI2_1_MEDIAN = 0.454936  # scipy.stats.chi2(1).median()
@@ -148,9 +149,9 @@ class InheritedGnssError:
             self._history.popleft()
 
     @property
-    def test(self) -> Optional[tuple]:
+    def test(self) -> Optional[InnovationStats]:
         """``(k, f, C)`` for the integrity monitor's measured S (:mod:`navfuse.gnss.integrity`), once measured."""
-        return (self.nis_scale, self.fraction, self.C) if self.measured else None
+        return InnovationStats(self.nis_scale, self.fraction, self.C) if self.measured else None
 
     @property
     def figures(self) -> dict:

@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from navfuse.gnss.integrity import IntegrityMonitor
+from navfuse.gnss.integrity import InnovationStats, IntegrityMonitor
 from navfuse.gnss.velocity import VelocityGate
 from navfuse.types import GnssFix, NavSolution
 
@@ -36,7 +36,7 @@ class GnssAdmission:
         self.gate = VelocityGate()
 
     def position(self, g: GnssFix, p_enu: np.ndarray, sigma_h_m: float, sol: NavSolution,
-                 measured: Optional[tuple] = None) -> Optional[float]:
+                 measured: Optional[InnovationStats] = None) -> Optional[float]:
         """The monitor's verdict on fix ``g`` at ``p_enu`` (ENU, m) against the prediction ``sol``: its sigma
         scale, or None (``measured``: the log's innovation statistics, ``(k, f, C)``, for the monitor's measured S;
         ``k`` times the velocity gate's learnt scale, what the velocities show of the prediction's covariance)."""
@@ -46,7 +46,7 @@ class GnssAdmission:
         decision = self.monitor.check(g.t, (p_enu - sol.p_enu)[:2], sol.covariance[3:5, 3:5], sigma_h_m,
                                       spoof_flag=flagged, p_pred_en=sol.p_enu[:2], quality=(g.h_acc_m, g.n_sats),
                                       P_vel_en=sol.covariance[6:8, 6:8] * self.gate.scale,
-                                      measured=None if measured is None else (measured[0] * self.gate.scale, *measured[1:]))
+                                      measured=None if measured is None else measured.scaled(self.gate.scale))
         self._innovations((g.t, "gnss", decision.nis, 2, bool(decision.use)))
         if not decision.use:
             self.counters["gnss_rejected"] = self.counters.get("gnss_rejected", 0) + 1

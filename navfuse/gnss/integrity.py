@@ -121,7 +121,7 @@ import math
 from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Annotated, Optional
+from typing import Annotated, NamedTuple, Optional
 
 import numpy as np
 
@@ -176,7 +176,19 @@ class IntegrityConfig:
 MEASURED_STATES = (GnssState.TRUSTED, GnssState.SUSPECT)  # where the measured S tests a fix (module doc)
 
 
-def measured_S(P_pred_en: np.ndarray, sigma_h_m: float, measured: Optional[tuple], out_s: float = 0.0,
+class InnovationStats(NamedTuple):
+    """What the log's trusted fixes measured (module doc, "Measured S"; :mod:`navfuse.fusion.gnss_error`)."""
+
+    k: float  # the covariance scale that brings the clean NIS's tail to chi-square's (>= 1)
+    f: float  # the white share of the receiver's claimed variance
+    C: float  # what of its shared variance the estimate carries (m^2, each horizontal axis)
+
+    def scaled(self, lam: float) -> "InnovationStats":
+        """``k`` times ``lam`` (the velocity gate's learnt scale)."""
+        return self._replace(k=self.k * lam)
+
+
+def measured_S(P_pred_en: np.ndarray, sigma_h_m: float, measured: Optional[InnovationStats], out_s: float = 0.0,
                tau_s: float = math.inf) -> np.ndarray:
     """The innovation covariance a fix is tested with: ``P + sigma_h^2 I`` (the receiver's whole sigma), or,
     with the log's measured ``(k, f, C)``, ``k (P + f sigma_h^2 I) + (sigma_b - sqrt(C))^2 I
@@ -428,7 +440,7 @@ class IntegrityMonitor:
     def check(self, t: float, nu_en: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               spoof_flag: bool = False, p_pred_en: Optional[np.ndarray] = None,
               quality: Optional[tuple] = None, P_vel_en: Optional[np.ndarray] = None,
-              measured: Optional[tuple] = None) -> Decision:
+              measured: Optional[InnovationStats] = None) -> Decision:
         """Decide on one fix: ``nu_en`` its 2-D innovation, ``P_pred_en`` the prediction's 2x2 covariance,
         ``p_pred_en`` the prediction itself (for the lag test; without it a jump is only a jump), ``quality``
         the receiver's ``(h_acc_m, n_sats)`` as reported (for the sudden-change evidence), ``P_vel_en`` the
@@ -505,15 +517,16 @@ class IntegrityMonitor:
         return self._advance(t, inconsistent, nis, why, repeated)
 
     def _test(self, t: float, nu: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
-              p_pred_en: Optional[np.ndarray], measured: Optional[tuple]) -> tuple:
+              p_pred_en: Optional[np.ndarray], measured: Optional[InnovationStats]) -> tuple:
         """``(S, NIS, NIS against the whole sigma, repeated)`` of one fix (module doc, "Measured S"). A jump is one
         beyond what the receiver's whole error could do (the measured S would make every snap back of an
         undetected carry-off one, and its memory would hold the truth out); the CUSUM reads the same NIS.
         ``repeated``: the fix is the previous one to the centimetre."""
         c = self.cfg
-        S = measured_S(P_pred_en, sigma_h_m, measured if c.measured_test else None,
-                       0.0 if self.state in MEASURED_STATES else t - self.t_clean, c.shared_tau_s)
-        nis_whole = nis_of(nu, measured_S(P_pred_en, sigma_h_m, None))
+        S_whole = measured_S(P_pred_en, sigma_h_m, None)
+        S = S_whole if measured is None or not c.measured_test else measured_S(
+            P_pred_en, sigma_h_m, measured, 0.0 if self.state in MEASURED_STATES else t - self.t_clean, c.shared_tau_s)
+        nis_whole = nis_of(nu, S_whole)
         fix = None if p_pred_en is None else p_pred_en + nu
         repeated = fix is not None and self.last_fix_en is not None and \
             float(np.hypot(*(fix - self.last_fix_en))) < STALE_M

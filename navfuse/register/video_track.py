@@ -5,7 +5,7 @@ scale), found by :func:`navfuse.register.global_search.similarity_search` (maske
 Lowe's ratio against the best match elsewhere).
 
 * **The first frame** (and every frame until one is fixed): every scale for footprints of 80-800 m (12,
-  geometric) and every heading (12 deg steps) over the whole map, on a map ``search_factor`` times coarser,
+  geometric) and every heading (9 deg steps) over the whole map, on a map ``search_factor`` times coarser,
   the frame at 64 px wide; then the tracking pass below around the best, over that grid cell: headings
   within half a heading step, scales within half a scale step (5 % steps).
 * **A later frame**: within ``track_radius_m`` of the last fix, its scale within 5 %, and its heading within
