@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 from scenario import FRAME, circle_records
 
 from navfuse.fusion.config import NavigatorConfig
-from navfuse.fusion.gnss_error import carried_after_fix, tail_scale, white_fraction
+from navfuse.fusion.gnss_error import carried_after_fix
+from navfuse.gnss.split import InnovationSplit, tail_scale, white_fraction
 from navfuse.fusion.navigator import Navigator
 from navfuse.stats import integrated_autocorrelation
 
@@ -43,6 +44,25 @@ def test_tail_scale_brings_a_scaled_chi_square_back_to_its_quantile(c, seed):
     k = tail_scale(nis)
     assert k >= 1.0
     assert k == pytest.approx(max(1.0, c), rel=0.1)
+
+
+def test_the_split_is_measured_once_enough_trusted_innovations_are_in_and_then_every_so_many():
+    """Innovations of a receiver 20 % white (claimed 1 m, prediction 0.1 m): nothing measured before ``min_n``
+    (f = 0, k = 1), then f near 0.2 and k near 1 (chi-square innovations), re-measured every ``every``."""
+    rng = np.random.default_rng(3)
+    sp = InnovationSplit(min_n=400, window=2000, every=100)
+    P, s2, f_true = 0.01, 1.0, 0.2
+    remeasured = []
+    for i in range(1000):
+        nu = rng.normal(0.0, math.sqrt(P + f_true * s2), 2)
+        if sp.add(nu, np.eye(2) * P, s2):
+            remeasured.append(i + 1)
+        if i + 1 < 400:
+            assert not sp.measured and sp.fraction == 0.0 and sp.nis_scale == 1.0
+    assert remeasured == [400, 500, 600, 700, 800, 900, 1000]
+    assert abs(sp.fraction - f_true) <= 0.05
+    assert 1.0 <= sp.nis_scale <= 1.2
+    assert sp.claimed_sigma() == pytest.approx(1.0) and len(sp) == 1000
 
 
 def test_tail_scale_of_a_heavy_tail_and_of_nothing():

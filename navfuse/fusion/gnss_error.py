@@ -20,24 +20,19 @@ A GNSS innovation never sees ``C`` (the fix carries the same ``b``); what is
 independent of the GNSS does: the published pose, a camera's prior and NIS.
 
 **``sigma_b`` from the log.** The receiver's accuracy ``s`` (``h_acc``, per
-axis) is the total error of one fix: ``s^2 = sigma_w^2 + sigma_b^2``. A
-trusted fix's innovation against the prediction, ``nu = w + (b_k - b_{k-1}) -
-e_pred``, has variance ``P + sigma_w^2`` per axis (``b`` moves little between
-fixes; ``P`` the prediction's variance). So ``r = nu^2 / (P + s^2)`` is
-``rho chi2_1`` with ``rho = (P + sigma_w^2) / (P + s^2)``; the median of
-``chi2_1`` is 0.4549, so ``rho ~ median(r) / 0.4549`` (robust to a few
-outliers), ``sigma_w^2 = rho (P + s^2) - P`` per fix, and the white fraction
-``f = median(sigma_w^2 / s^2)`` clipped to [0, 1]: ``sigma_b^2 = (1 - f) s^2``.
-A receiver whose ``h_acc`` is honest and white gives ``f ~ 1`` (``C ~ 0``); one
-whose fixes move far less than it claims gives ``f ~ 0``: its claim is taken as
-the error the estimate shares. (An ``h_acc`` that is simply pessimistic about
-white noise looks the same; only an independent reference could tell, so the
-covariance errs large.) Until ``min_fixes`` trusted fixes are in, ``f = 0``.
+axis) is the total error of one fix: ``s^2 = sigma_w^2 + sigma_b^2``. The
+trusted fixes' innovations measure the white fraction ``f``
+(:mod:`navfuse.gnss.split`): ``sigma_b^2 = (1 - f) s^2``. A receiver whose
+``h_acc`` is honest and white gives ``f ~ 1`` (``C ~ 0``); one whose fixes move
+far less than it claims gives ``f ~ 0``: its claim is taken as the error the
+estimate shares (an ``h_acc`` that is simply pessimistic about white noise
+looks the same, so the covariance errs large). Until ``min_fixes`` trusted
+fixes are in, ``f = 0``.
 
 The same trusted fixes give the integrity monitor its measured test
 (:mod:`navfuse.gnss.integrity`, "Measured S"): ``f``, ``C`` and ``k``, the
 scale that brings the 99th percentile of their NIS against ``P + f s^2`` to
-chi-square(2)'s (:func:`tail_scale`; at least 1).
+chi-square(2)'s (:func:`~navfuse.gnss.split.tail_scale`; at least 1).
 """
 from __future__ import annotations
 
@@ -49,33 +44,7 @@ import numpy as np
 
 from navfuse.fusion.config import GnssErrorConfig
 from navfuse.gnss.integrity import InnovationStats
-from navfuse.stats import chi2_threshold
-
-CHI2_1_MEDIAN = 0.454936  # scipy.stats.chi2(1).median()
-TAIL_Q = 0.99  # the measured test's covariance matches chi-square at this quantile of the clean NIS
-
-
-def white_fraction(nu2: np.ndarray, P: np.ndarray, s2: np.ndarray) -> float:
-    """The white share of the claimed variance ``s2`` (module doc): per-axis squared innovations ``nu2``, the
-    predictions' variances ``P`` and the fixes' claimed variances ``s2`` (arrays of one length)."""
-    nu2, P, s2 = (np.asarray(x, float) for x in (nu2, P, s2))
-    ok = np.isfinite(nu2) & np.isfinite(P) & np.isfinite(s2) & (s2 > 0) & (P >= 0)
-    if not ok.any():
-        return 0.0
-    nu2, P, s2 = nu2[ok], P[ok], s2[ok]
-    rho = float(np.median(nu2 / (P + s2))) / CHI2_1_MEDIAN
-    return float(np.clip(np.median((rho * (P + s2) - P) / s2), 0.0, 1.0))
-
-
-def tail_scale(nis: np.ndarray, dof: int = 2, q: float = TAIL_Q) -> float:
-    """``k >= 1`` such that ``nis / k`` has chi-square(``dof``)'s ``q``-quantile: the covariance scale that keeps
-    a chi-square gate's false-alarm rate on innovations whose tail is heavier than Gauss's."""
-    nis = np.asarray(nis, float)
-    nis = nis[np.isfinite(nis)]
-    if nis.size == 0:
-        return 1.0
-    return max(1.0, float(np.quantile(nis, q)) / chi2_threshold(dof, 1.0 - q))
-
+from navfuse.gnss.split import InnovationSplit
 
 def carried_after_fix(C: float, P_graph: float, R_fix: float) -> float:
     """What of the inherited variance ``C`` stays after an independent fix of variance ``R_fix`` is fused where
@@ -91,11 +60,7 @@ class InheritedGnssError:
 
     def __init__(self, cfg: GnssErrorConfig, horizon_s: float):
         self.cfg, self.horizon_s = cfg, horizon_s
-        self._samples: deque = deque(maxlen=cfg.window)  # (nu_e^2, nu_n^2, P_e, P_n, s^2)
-        self._since = 0
-        self.fraction = 0.0
-        self.nis_scale = 1.0
-        self.measured = False
+        self.split = InnovationSplit(cfg.min_fixes, cfg.window, cfg.every)
         self._reported: Optional[float] = None
         self._history: deque = deque()  # (t, C) change points, the newest last
         self.C = 0.0
@@ -105,29 +70,21 @@ class InheritedGnssError:
         an event's text when the white fraction was (re)measured and moved."""
         if not self.cfg.enabled:
             return None
-        nu, P = np.asarray(nu_en, float), np.diag(np.asarray(P_en, float))
-        self._samples.append((nu[0] ** 2, nu[1] ** 2, P[0], P[1], sigma_h_m ** 2))
-        self._since += 1
-        if len(self._samples) < self.cfg.min_fixes or self._since < self.cfg.every:
+        if not self.split.add(nu_en, P_en, sigma_h_m ** 2):
             return None
-        self._since = 0
-        a = np.asarray(self._samples)
-        self.fraction = white_fraction(np.r_[a[:, 0], a[:, 1]], np.r_[a[:, 2], a[:, 3]], np.r_[a[:, 4], a[:, 4]])
-        w = self.fraction * a[:, 4]
-        self.nis_scale = tail_scale(a[:, 0] / (a[:, 2] + w) + a[:, 1] / (a[:, 3] + w))
-        self.measured = True
-        if self._reported is not None and abs(self.fraction - self._reported) < self.cfg.report_change:
+        sp = self.split
+        if self._reported is not None and abs(sp.fraction - self._reported) < self.cfg.report_change:
             return None
-        self._reported = self.fraction
-        s = math.sqrt(float(np.median(a[:, 4])))
-        return (f"the receiver's {s:.2f} m is {self.fraction:.0%} white (sigma_w {s * math.sqrt(self.fraction):.2f}"
-                f" m) and {1 - self.fraction:.0%} shared by consecutive fixes (sigma_b "
-                f"{s * math.sqrt(1 - self.fraction):.2f} m, carried by the estimate) over {len(a)} trusted fixes; "
-                f"their innovations' tail scales the monitor's covariance {self.nis_scale:.2f} x")
+        self._reported = sp.fraction
+        s = sp.claimed_sigma()
+        return (f"the receiver's {s:.2f} m is {sp.fraction:.0%} white (sigma_w {s * math.sqrt(sp.fraction):.2f}"
+                f" m) and {1 - sp.fraction:.0%} shared by consecutive fixes (sigma_b "
+                f"{s * math.sqrt(1 - sp.fraction):.2f} m, carried by the estimate) over {len(sp)} trusted fixes; "
+                f"their innovations' tail scales the monitor's covariance {sp.nis_scale:.2f} x")
 
     def gnss_fused(self, t: float, sigma_h_m: float) -> None:
         """A GNSS fix of horizontal sigma ``sigma_h_m`` fused at ``t``: the estimate carries its shared error."""
-        self._set(t, (1.0 - self.fraction) * sigma_h_m ** 2 if self.cfg.enabled else 0.0)
+        self._set(t, (1.0 - self.split.fraction) * sigma_h_m ** 2 if self.cfg.enabled else 0.0)
 
     def fix_fused(self, t: float, P_graph: float, R_fix: float) -> None:
         """An independent fix of horizontal variance ``R_fix`` fused at ``t`` where the graph's is ``P_graph``."""
@@ -151,9 +108,11 @@ class InheritedGnssError:
     @property
     def test(self) -> Optional[InnovationStats]:
         """``(k, f, C)`` for the integrity monitor's measured S (:mod:`navfuse.gnss.integrity`), once measured."""
-        return InnovationStats(self.nis_scale, self.fraction, self.C) if self.measured else None
+        sp = self.split
+        return InnovationStats(sp.nis_scale, sp.fraction, self.C) if sp.measured else None
 
     @property
     def figures(self) -> dict:
-        return {"gnss_white_fraction": round(self.fraction, 3), "gnss_white_measured": self.measured,
-                "gnss_nis_scale": round(self.nis_scale, 3)}
+        sp = self.split
+        return {"gnss_white_fraction": round(sp.fraction, 3), "gnss_white_measured": sp.measured,
+                "gnss_nis_scale": round(sp.nis_scale, 3)}
