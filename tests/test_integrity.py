@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
+from navfuse.gnss.motion import track_at
 from navfuse.types import GnssState
 
 P = np.eye(2) * 0.25  # prediction covariance: 0.5 m sigma
@@ -237,13 +238,13 @@ def test_meaconing_is_remembered_as_a_lag_not_a_jump():
 
 def test_the_track_is_interpolated_and_bounded():
     mon = IntegrityMonitor()
-    assert mon._track_at(0.0) is None
+    assert track_at(mon.track, 0.0) is None
     for k in range(300):
         mon.record(k * 0.05, np.array([k * 0.05, 0.0]))  # every 0.05 s: kept every track_dt_s (0.1 s)
     ts = [r[0] for r in mon.track]
     assert np.all(np.diff(ts) >= mon.cfg.track_dt_s - 1e-9) and len(ts) <= mon.track.maxlen
-    assert abs(mon._track_at(12.33)[0] - 12.33) < 1e-9
-    assert mon._track_at(ts[0] - 1.0) is None and mon._track_at(ts[-1] + 0.1) is None
+    assert abs(track_at(mon.track, 12.33)[0] - 12.33) < 1e-9
+    assert track_at(mon.track, ts[0] - 1.0) is None and track_at(mon.track, ts[-1] + 0.1) is None
 
 
 def test_a_freeze_is_told_from_the_lag_it_first_looks_like():
@@ -396,6 +397,105 @@ def test_a_ramp_that_misses_a_fix_by_more_than_the_gate_is_forgotten():
     off = np.array([0.0, 3.0])  # at 20 s the line says 40 m: missed by 37 m (NIS 55), forgotten
     assert mon._persisting(20.0, off, S, off @ np.linalg.solve(S, off), np.zeros(2), SIG) is None
     assert mon.faults == ()
+
+
+def _drifted_ramp_monitor():
+    """Rejected, a remembered 2 m/s carry-off north; at 9.8 s the previous fix, 7.7 m ahead of a dead reckoning
+    that has drifted 11.9 m the line's way (the line said 19.6 m)."""
+    from navfuse.gnss.integrity import Fault
+
+    mon = IntegrityMonitor()
+    mon.state, mon.t_jump = "rejected", 0.0
+    ramp = Fault("ramp", offset_en=np.zeros(2), rate_enps=np.array([0.0, 2.0]), t_ref=0.0)
+    mon.faults, mon.step_from = (ramp,), (9.8, np.array([0.0, 7.7]))
+    return mon, ramp
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_a_ramp_the_fixes_have_not_left_persists_however_well_no_offset_explains_them(told):
+    """At 10 s the fix is 8 m ahead of the dead reckoning, the line says 20 m: against the dead reckoning's
+    5 m sigma "no offset" explains it better (NIS 2.6 against 5.8), and judged on that alone the GNSS would be
+    credited while the carry-off goes on (the SITL 1 m/s ramp at 45 deg was let back in and followed to 120 m).
+    Its step off the line since the fix before is 0.1 m: the fixes follow the line, the ramp persists. Where the
+    step cannot be told (no fix before it: ``step_from`` None) the comparison decides, as before."""
+    mon, ramp = _drifted_ramp_monitor()
+    if not told:
+        mon.step_from = None
+    S, nu = np.eye(2) * 5.0**2, np.array([0.0, 8.0])
+    got = mon._persisting(10.0, nu, S, nu @ np.linalg.solve(S, nu), np.zeros(2), SIG, np.eye(2) * 0.25)
+    assert got is (ramp if told else None)
+
+
+def test_a_fix_that_leaves_the_line_ends_the_ramp():
+    """The carry-off ends at 10 s: the fix is back at the truth, 12 m behind the dead reckoning. Its step off
+    the line is 20.1 m in 0.2 s (NIS 790 against 2 sigma_h^2 + dt^2 P_v = 0.51 m^2): the ramp is forgotten at once, and "no
+    offset" (NIS 5.8) is judged alone."""
+    mon, _ = _drifted_ramp_monitor()
+    S, nu = np.eye(2) * 5.0**2, np.array([0.0, -12.0])
+    assert mon._ramp_step(mon.faults[0], 10.0, nu, SIG, np.eye(2) * 0.25) == pytest.approx(20.1**2 / 0.51)
+    assert mon._persisting(10.0, nu, S, nu @ np.linalg.solve(S, nu), np.zeros(2), SIG, np.eye(2) * 0.25) is None
+    assert mon.faults == ()
+
+
+def test_the_step_is_told_only_between_fixes_with_nothing_else_moving_the_estimate():
+    """Each check keeps the fix before for the step; a camera fix (which may move the estimate) or a restart
+    leaves none."""
+    mon = IntegrityMonitor()
+    mon.check(1.0, np.array([0.1, 0.0]), P, SIG, p_pred_en=np.zeros(2))
+    mon.check(2.0, np.array([0.2, 0.0]), P, SIG, p_pred_en=np.zeros(2))
+    assert mon.step_from[0] == 1.0 and mon.last_nu[0] == 2.0
+    mon.observe_gnss(2.0, np.zeros(2), None, SIG)
+    mon.check_fix(2.1, np.zeros(3), np.eye(3))
+    mon.check(3.0, np.array([0.3, 0.0]), P, SIG, p_pred_en=np.zeros(2))
+    assert mon.step_from is None
+    mon.estimate_restarted()
+    mon.check(4.0, np.array([0.4, 0.0]), P, SIG, p_pred_en=np.zeros(2))
+    assert mon.step_from is None and mon.last_nu[0] == 4.0
+
+
+def _frozen_run(speed_mps, freeze_t=10.0):
+    """1 Hz fixes of a vehicle moving east at ``speed_mps`` whose receiver freezes at ``freeze_t`` (position and
+    velocity held); the prediction follows the vehicle with a tight covariance. Returns the monitor and the fix
+    times that were left out."""
+    mon = IntegrityMonitor()
+    out = []
+    for k in range(1, 20):
+        t = float(k)
+        truth = np.array([speed_mps * t, 0.0])
+        held = min(t, freeze_t)
+        fix, v = np.array([speed_mps * held, 0.0]), np.array([speed_mps, 0.0])
+        mon.observe_gnss(t, fix, v, SIG, vel_sigma_mps=0.5)
+        if not mon.check(t, fix - truth, P, SIG, p_pred_en=truth).use:
+            out.append(t)
+    return mon, out
+
+
+def test_a_frozen_receiver_that_keeps_its_velocity_tells_on_itself_at_its_first_repeat():
+    """At 3 m/s the first repeated fix already contradicts the receiver's own velocity (3 m in 1 s, NIS 36
+    against its 0.5 m/s sigma), before the prediction has moved away from the frozen fix by more than its
+    covariance; the GNSS is rejected after ``confirm_n`` and the episode counts as caught before it pulled the
+    estimate (no rollback). At rest (0.05 m/s, the shared logs' honest repeats) a repeat is no evidence."""
+    mon, out = _frozen_run(3.0)
+    assert out and out[0] == 11.0, out
+    told = next(e for e in mon.events if e["kind"] == "spoof_suspected")
+    assert "frozen" in told["detail"] and told["t"] == 11.0
+    assert any(e["kind"] == "spoof_confirmed" for e in mon.events) and mon.jumped
+    _, at_rest = _frozen_run(0.05)
+    assert at_rest == [], at_rest
+
+
+def test_the_stale_run_adds_the_receivers_own_displacement_and_ends_when_a_fix_moves():
+    from navfuse.gnss.motion import StaleRun
+
+    run = StaleRun()
+    assert run.add(0.0, np.array([2.0, 0.0]), 0.5, repeated=False) is None
+    x1 = run.add(0.2, np.array([2.0, 0.0]), 0.5, repeated=True)
+    x2 = run.add(0.4, np.array([2.0, 0.0]), 0.5, repeated=True)
+    assert run.T == pytest.approx(0.4) and np.allclose(run.D, [0.8, 0.0])
+    # the shared-error reading: D and its sigma both grow with T, so the NIS stays (2 / 0.5)^2, less STALE_M's
+    assert x1 == pytest.approx(16.0, rel=0.02) and x2 == pytest.approx(16.0, rel=0.01)
+    assert run.add(0.6, np.array([2.0, 0.0]), 0.5, repeated=False) is None and run.T == 0.0
+    assert run.add(0.8, None, 0.5, repeated=True) is None  # no velocity: nothing to tell
 
 
 def test_no_ramp_is_remembered_against_a_dead_reckoning_the_gnss_had_been_pulling():

@@ -287,6 +287,38 @@ def test_a_slow_sitl_carry_off_is_caught_against_the_innovations_the_log_measure
         assert fig["error_30s_after_end_m"] > 10.0, fig
 
 
+@pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
+def test_a_sitl_carry_off_whose_way_the_dead_reckoning_drifts_is_kept_out_to_its_end():
+    """A 1 m/s carry-off at 45 deg on the 10 Hz SITL log, 120 s; the dead reckoning's own drift goes its way (the
+    denial's: 26 m towards 56 deg after 52 s). Before: its onset velocity passed the velocity gate against the
+    default 0.5 m/s sigma (NIS 4) and was fused; caught 0.8 s in and remembered as a ramp, the GNSS was let back
+    in at 96 s, when "no offset" explained a fix as well as the line (NIS 1.28 against 1.33), and followed to
+    120 m. Now the onset's velocity is left out (the measured velocity test, NIS 870), and the ramp persists while
+    the fixes follow its line (integrity.py, "Ramps"): the GNSS stays out to the end, the error stays under half
+    the carry-off's 120 m (41 m, where the dead reckoning from its onset makes 34 m: 0.8 s of its positions were
+    fused before it was caught), and the line's end, a jump back, lets the GNSS back within 30 s."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import trace_online, window_figures
+    from navfuse.gnss.attacks import apply_attacks, parse_spec
+
+    case = log_case(SITL_TLOG)
+    attack, t0 = parse_spec("ramp:start=43,dur=120,rate=1,bearing=45"), case.ds.stream_start()
+    start, end = t0 + attack.start_s, t0 + attack.end_s
+    nav = case.make_nav(True)
+    innovations = []
+    stream = apply_attacks(case.ds.stream(), [attack], t0)
+    tr = trace_online(nav, (innovations.extend(nav.innovations) or nav.innovations.clear() or r for r in stream),
+                      case.truth, case.ds.frame)
+    fig = window_figures(tr, start, end)
+    calibrated = [e for e in nav.events if e["kind"] == "gnss_velocity_calibrated" and e["t"] < start]
+    assert calibrated and calibrated[0]["gnss_velocity_white_fraction"] <= 0.1  # the log's velocity: 0 % white
+    onset = [used for t, src, _, _, used in innovations if src == "gnss_velocity" and start <= t < start + 0.5]
+    assert onset and not any(onset), onset
+    assert not any(e["kind"] == "gnss_probation" for e in nav.events if start <= e["t"] < end)
+    assert fig["max_error_in_window_m"] <= 0.5 * attack.params["rate"] * attack.dur_s, fig
+    assert fig["error_30s_after_end_m"] <= 1.0, fig
+
+
 def test_px4log_step_readmitted_then_its_end_too():
     """A 50 m step on the real px4log's hover, 28.6 s: caught at once; 18 s in, the dead reckoning's honest
     covariance covers it and the GNSS is fused again without a restart (the smoother keeps what the dead

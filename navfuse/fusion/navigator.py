@@ -184,7 +184,8 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
                                 lambda: self._last_imu[2] if self._last_imu is not None else None,
                                 self._reinitialise)
         self._monitor = IntegrityMonitor(c.monitor) if c.integrity else None
-        self._admission = GnssAdmission(self._monitor, self.counters, self.innovations.append) if self._monitor else None
+        self._admission = GnssAdmission(self._monitor, self.counters, self.innovations.append,
+                                        c.gnss_error) if self._monitor else None
         self._screen = ImuScreen(c.imu_checks, self.counters, self._event)
         self._lever = np.asarray(c.gnss.lever_arm_m, dtype=float)
         self._covered_gate = chi2_threshold(2, c.monitor.alpha)  # the monitor's own position gate
@@ -235,9 +236,7 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         self.frame, self._last_imu = frame, last
 
     def _event(self, t: float, kind: str, detail: str = "", **extra) -> None:
-        ev = {"t": round(float(t), 6), "kind": kind, "detail": detail}
-        ev.update(extra)
-        self.events.append(ev)
+        self.events.append({"t": round(float(t), 6), "kind": kind, "detail": detail, **extra})
 
     @property
     def smoothed(self) -> list:
@@ -380,7 +379,7 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
             self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
             scale, vel_scale = 1.0, 1.0
         else:
-            scale = self._admission.position(g, p_g, sh, pred, self._inherited.test)
+            scale = self._admission.position(g, p_g, sh, pred, self._inherited.test, self._gnss_velocity_sigma(g))
             self._absorb_monitor_events(g.t, nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)))
             if scale is None:
                 return
@@ -402,8 +401,8 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
     @property
     def noise_fit(self) -> dict:
         """The IMU noise in use and where it came from (:class:`~navfuse.fusion.noise_fit.NoiseFit`), and the
-        GNSS's white fraction (:mod:`~navfuse.fusion.gnss_error`)."""
-        return {**self._fit.figures, **self._inherited.figures}
+        GNSS's white fractions (:mod:`~navfuse.fusion.gnss_error`, :mod:`~navfuse.gnss.admission`)."""
+        return {**self._fit.figures, **self._inherited.figures, **(self._admission.figures if self._admission else {})}
 
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
         return velocity_sigma(g, self.cfg.gnss.vel_sigma_default_mps, self.cfg.gnss.vel_sigma_floor_mps, scale)

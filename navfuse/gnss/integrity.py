@@ -61,6 +61,14 @@ A hold is told at once, whatever the gate says, while the receiver repeats
 the opening fix to the centimetre (``STALE_M``) and the estimate has moved
 beyond the fixes' noise: a slow vehicle's displacement may never pass the gate
 against a dead reckoning's growing covariance.
+A frozen receiver may also tell on itself before the estimate has moved at
+all: it repeats its position *and its velocity*, so over a run of repeated
+fixes its own velocity says it moved. Where that displacement is beyond the
+velocity's sigma over the run (:meth:`IntegrityMonitor._frozen`), the fix is
+inconsistent at once, and the episode counts as caught before it pulled the
+estimate, as a jump does (no rollback: the px4log's freeze, told 0.2 s in this
+way instead of 3.0 s by the dead reckoning, stays within its dead-reckoning
+bound, 116 m against 118; rolled back to a pure-IMU probe it was 202 m).
 
 Ramps: an episode not opened on a jump may be a carry-off the gate caught
 early. Its fixes' innovations against the dead reckoning are fitted with a
@@ -68,7 +76,24 @@ line (:mod:`navfuse.gnss.ramp`); a rate that stands out from the dead
 reckoning's velocity error (``NIS_b`` over the gate) is remembered like a jump
 (``gnss_carry_off``), for ``ramp_memory_s``: without it the covariance soon
 covers the offset and the ramp is let back in and followed. The truth coming
-back is a jump, not a ramp, so this memory can be long.
+back is a jump, not a ramp, so this memory can be long. And so a remembered
+ramp is not judged as a jump is, on "no offset" against "the line" alone:
+after tens of seconds out the dead reckoning's own drift can go the line's
+way, and the two then explain a fix equally (the SITL tlog's 1 m/s carry-off
+at 45 deg, 52 s out: NIS 1.28 against 1.33, and the GNSS was let back in and
+followed). What tells a carry-off's end is the step of the fixes off the line
+from one fix to the next, ``delta = (nu_k - J(t_k)) - (nu_{k-1} - J(t_{k-1}))``
+(``J`` the line), which the dead reckoning's drift reaches only through its
+velocity error over one fix interval: against ``2 sigma_h^2 I + dt^2 P_v``
+(the receiver's whole sigma at both fixes, as the jump test: a carry-off's
+end is a jump back; the smoother's own re-estimates move the prediction
+between fixes by more than the measured white share), a NIS over the gate
+has left the line, and the ramp is forgotten; a fix that has not left it is
+the ramp's, however well "no offset" explains it. The step is told between
+consecutive fixes with nothing else moving the estimate (a camera fix, a
+restart start it again). A carry-off ramped back down slowly leaves no step:
+it is forgotten once the line misses a fix by more than the gate, or after
+``ramp_memory_s``.
 
 Cross-check with independent absolute fixes (the camera's, ``check_fix``): the
 GNSS track, carried to the fix time with its own velocity, against the fix,
@@ -118,16 +143,17 @@ times in a row).
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Annotated, NamedTuple, Optional
 
 import numpy as np
 
 from navfuse.config import Count, NonNegative, Positive, Probability, Range
-from navfuse.gnss.motion import STALE_M, MotionCheck
-from navfuse.gnss.ramp import fit_ramp
+from navfuse.gnss.motion import STALE_M, MotionCheck, StaleRun, track_at
+from navfuse.gnss.quality import QualityWatch
+from navfuse.gnss.ramp import fit_ramp, step_off_line_nis
 from navfuse.stats import chi2_threshold
 from navfuse.stats import nis as nis_of
 from navfuse.types import GnssState
@@ -261,13 +287,15 @@ class IntegrityMonitor:
     faults: tuple = ()  # the Faults the episode opened with, less those its fixes ruled out
     t_jump: float = 0.0
     track: deque = field(default_factory=lambda: deque(maxlen=256))  # (t, p_en) of the estimate, recent
-    last_quality: Optional[tuple] = None  # (h_acc_m, n_sats) of the previous fix, None where not reported
-    quality_change: Optional[tuple] = None  # (t, what changed) of the newest sudden change
+    quality: Optional[QualityWatch] = None  # the receiver's own figures (quality.py)
     motion: Optional[MotionCheck] = None
     t_moving: Optional[float] = None  # since when the GNSS, held out, has moved as the IMU does
     t_clean: float = -np.inf  # the newest fix judged trusted with nothing building up against the GNSS
     t_readmitted: float = -np.inf  # the newest re-admission (probation) from a rejection
     last_fix_en: Optional[np.ndarray] = None  # the previous fix's position (a repeated fix is no evidence)
+    last_nu: Optional[tuple] = None  # (t, nu_en) of the latest fix, None once the estimate moved on its own
+    stale: StaleRun = field(default_factory=StaleRun)  # the current run of repeated fixes (motion.py)
+    step_from: Optional[tuple] = None  # the fix before this one, as last_nu was: where a ramp's continuity is told
     crept: bool = False  # the episode opened on the CUSUM alone (a carry-off that had been pulling the estimate)
     jumped: bool = False  # the episode opened on a jump (NIS > jump_factor * gate): caught before it pulled the estimate
     episode: deque = field(default_factory=lambda: deque(maxlen=1200))  # (t, nu_en, sigma_h^2) of the episode's fixes
@@ -275,43 +303,14 @@ class IntegrityMonitor:
     dr_clean: bool = False  # the dead reckoning of this episode started before the GNSS was in doubt
 
     def __post_init__(self):
-        self.motion = MotionCheck(self.cfg.motion_window_s)
-
-    def _quality_evidence(self, t: float, h_acc_m: Optional[float], n_sats: Optional[int]) -> str:
-        """What changed suddenly in the receiver's own figures within ``quality_memory_s`` ("" if nothing).
-
-        Unreported figures (None, or 0 satellites on a fix: KITTI's) are not compared.
-        """
         c = self.cfg
-        h = h_acc_m if h_acc_m and np.isfinite(h_acc_m) and h_acc_m > 0 else None
-        n = n_sats if n_sats else None
-        if self.last_quality is not None:
-            h0, n0 = self.last_quality
-            what = []
-            if h is not None and h0 is not None and max(h / h0, h0 / h) >= c.quality_h_ratio:
-                what.append(f"h_acc {h0:.2f} -> {h:.2f} m")
-            if n is not None and n0 is not None and abs(n - n0) >= c.quality_sats_jump:
-                what.append(f"satellites {n0} -> {n}")
-            if what:
-                self.quality_change = (t, ", ".join(what))
-        self.last_quality = (h, n)
-        if self.quality_change is not None and t - self.quality_change[0] <= c.quality_memory_s:
-            return self.quality_change[1]
-        return ""
+        self.motion = MotionCheck(c.motion_window_s)
+        self.quality = QualityWatch(c.quality_h_ratio, c.quality_sats_jump, c.quality_memory_s)
 
     def record(self, t: float, p_en: np.ndarray) -> None:
         """The estimator's position at ``t`` (called as it runs): the recent track that a lag is tried against."""
         if not self.track or t >= self.track[-1][0] + self.cfg.track_dt_s:
             self.track.append((float(t), np.asarray(p_en, float)[:2].copy()))
-
-    def _track_at(self, t: float) -> Optional[np.ndarray]:
-        """The recorded track at ``t``, linearly interpolated; None outside it."""
-        if len(self.track) < 2 or not self.track[0][0] <= t <= self.track[-1][0]:
-            return None
-        i = min(bisect_right(self.track, t, key=lambda r: r[0]), len(self.track) - 1)
-        (t0, p0), (t1, p1) = self.track[i - 1], self.track[i]
-        w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
-        return p0 + w * (p1 - p0)
 
     def _fault_nu(self, f: Fault, t: float, p_pred_en: Optional[np.ndarray]) -> Optional[np.ndarray]:
         """The innovation fault ``f`` predicts for a fix at ``t``; None when the track does not reach back."""
@@ -321,12 +320,13 @@ class IntegrityMonitor:
             return f.offset_en + f.rate_enps * (t - f.t_ref)
         if f.kind == "hold":
             return None if p_pred_en is None else f.fix_en - p_pred_en
-        past = self._track_at(t - f.lag_s) if p_pred_en is not None else None
+        past = track_at(self.track, t - f.lag_s) if p_pred_en is not None else None
         return None if past is None else past - p_pred_en
 
-    def _persisting(self, t: float, nu: np.ndarray, S: np.ndarray, nis: float,
-                    p_pred_en: Optional[np.ndarray], sigma_h_m: float) -> Optional[Fault]:
-        """The remembered fault that explains this fix at least as well as no fault does, if any.
+    def _persisting(self, t: float, nu: np.ndarray, S: np.ndarray, nis: float, p_pred_en: Optional[np.ndarray],
+                    sigma_h_m: float, P_vel_en: Optional[np.ndarray] = None) -> Optional[Fault]:
+        """The remembered fault that explains this fix at least as well as no fault does, if any; or a ramp the
+        fixes have not left (module doc, "Ramps": :meth:`_ramp_step`), however well no fault explains it.
 
         A hold persists outright while the receiver repeats the opening fix (to ``STALE_M``) and the estimate has
         moved more than the fixes' own noise since (``3 sqrt(2) sigma_h``): a repetition is no noise, and
@@ -340,17 +340,21 @@ class IntegrityMonitor:
         repeating = next((f for f in self.faults if f.kind == "hold" and p_pred_en is not None
                           and np.hypot(*(p_pred_en + nu - f.fix_en)) < STALE_M
                           and np.hypot(*(p_pred_en - f.pred_en)) > 3.0 * np.sqrt(2.0) * sigma_h_m), None)
-        unjudged, untold, scored = [], [], []
+        unjudged, untold, scored, followed = [], [], [], None
         for f in self.faults:
             if f.kind == "hold" and f is not repeating and (p_pred_en is None
                                                             or nis_of(p_pred_en - f.pred_en, S) <= self.gate):
                 untold.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
                 continue
             j = self._fault_nu(f, t, p_pred_en)
+            step = self._ramp_step(f, t, nu, sigma_h_m, P_vel_en) if f.kind == "ramp" else None
             if j is None:
                 unjudged.append(f)
+            elif step is not None and step > self.gate:
+                continue  # the fixes left the line: the carry-off ended (or it never was one)
             else:
                 scored.append((f, nis_of(nu - j, S)))
+                followed = f if step is not None else followed
         # A ramp is a line extrapolated: once it misses a fix by more than the gate it is no explanation (a dead
         # reckoning diverging against an overconfident velocity covariance first looked like one, then curves away).
         scored = [(f, n) for f, n in scored if f.kind != "ramp" or n <= self.gate]
@@ -358,9 +362,18 @@ class IntegrityMonitor:
         self.faults = tuple(unjudged + untold + [f for f, n in scored if n <= best + self.gate])
         if repeating is not None and repeating in self.faults:
             return repeating
+        if followed is not None and followed in self.faults:
+            return followed
         if unjudged:
             return unjudged[0]
         return next((f for f, n in scored if n == best), None) if best is not None and best <= nis else None
+
+    def _ramp_step(self, f: Fault, t: float, nu: np.ndarray, sigma_h_m: float,
+                   P_vel_en: Optional[np.ndarray]) -> Optional[float]:
+        """This fix's step off ramp ``f`` since the fix before (ramp.py); None where that cannot be told."""
+        if self.step_from is None or P_vel_en is None:
+            return None
+        return step_off_line_nis(f.rate_enps, nu, self.step_from[1], t - self.step_from[0], sigma_h_m, P_vel_en)
 
     def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray],
                      jump: bool) -> tuple:
@@ -384,16 +397,18 @@ class IntegrityMonitor:
                 faults.append(best[1])
         return tuple(faults)
 
-    def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float) -> None:
-        """The latest GNSS fix as received (fused or not), for cross-checks with other fixes."""
+    def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float,
+                     vel_sigma_mps: float = math.nan) -> None:
+        """The latest GNSS fix as received (fused or not): cross-checks, and :meth:`_frozen` (``vel_sigma_mps``)."""
         self.last_gnss = (t, np.asarray(p_en, float)[:2], None if v_en is None else np.asarray(v_en, float)[:2],
-                          sigma_h_m)
+                          sigma_h_m, vel_sigma_mps)
 
     def check_fix(self, t: float, p_fix_en: np.ndarray, P_fix_en: np.ndarray, max_age_s: float = 1.0) -> Optional[float]:
         """Cross-check the GNSS with an independent fix; returns its NIS (None without a recent GNSS fix)."""
         if self.last_gnss is None or t - self.last_gnss[0] > max_age_s or t < self.last_gnss[0] - max_age_s:
             return None
-        tg, pg, vg, sg = self.last_gnss
+        tg, pg, vg, sg = self.last_gnss[:4]
+        self.last_nu = None  # the fix may move the estimate: the next GNSS innovation steps with it
         p_g = pg + (vg * (t - tg) if vg is not None else 0.0)
         d = p_g - np.asarray(p_fix_en, float)[:2]
         S = np.asarray(P_fix_en, float)[:2, :2] + np.eye(2) * sg ** 2
@@ -454,11 +469,11 @@ class IntegrityMonitor:
         nu = np.asarray(nu_en, dtype=float)
         if p_pred_en is not None:
             p_pred_en = np.asarray(p_pred_en, float)[:2]
-        S, nis, nis_whole, repeated = self._test(t, nu, P_pred_en, sigma_h_m, p_pred_en, measured)
+        S, nis, nis_whole, repeated, frozen = self._test(t, nu, P_pred_en, sigma_h_m, p_pred_en, measured)
         jumped = nis_whole > c.jump_factor * self.gate
         self.stats["fixes"] += 1
         gate = self.gate
-        changed = self._quality_evidence(t, *quality) if quality is not None else ""
+        changed = self.quality.evidence(t, *quality) if quality is not None else ""
         evidence = spoof_flag or bool(changed)
         if self.state != GnssState.REJECTED:  # while rejected only the gate decides re-admission
             self.g = max(0.0, self.g + min(nis_whole, 10 * gate) - 2.0 - c.cusum_drift)
@@ -473,13 +488,14 @@ class IntegrityMonitor:
             self.faults = tuple(f for f in self.faults if f.kind == "ramp" and t - self.t_jump <= c.ramp_memory_s)
         if self.state in (GnssState.SUSPECT, GnssState.REJECTED) and P_vel_en is not None:
             self._remember_ramp(t, P_vel_en)
-        persists = self._persisting(t, nu, S, nis, p_pred_en, sigma_h_m) if self.state != GnssState.TRUSTED else None
+        persists = self._persisting(t, nu, S, nis, p_pred_en, sigma_h_m, P_vel_en) \
+            if self.state != GnssState.TRUSTED else None
         motion, stale = self._motion_nis(t, nu, p_pred_en, sigma_h_m, P_vel_en) or (None, False)
         apart = motion is not None and motion > gate
         if stale and not apart:
             motion = None  # a repeated fix passed: no evidence for re-admission (motion.py)
         inconsistent = (nis > gate or self.g > c.cusum_h or (evidence and nis > chi2_threshold(2, 1e-2))
-                        or camera_disagrees or persists is not None or apart)
+                        or camera_disagrees or persists is not None or apart or bool(frozen))
         if self.state == GnssState.TRUSTED and not inconsistent and self.g == 0.0 and self.n_fix_bad == 0:
             self.t_clean = t
         attack = persists is not None and self.t_jump - self.t_readmitted > c.unvouched_s
@@ -489,7 +505,7 @@ class IntegrityMonitor:
             self.faults = self._open_faults(t, nu, S, p_pred_en, jump=jumped)
             self.t_jump = t
             self.crept = nis <= gate
-            self.jumped = jumped
+            self.jumped = jumped or bool(frozen)  # told by the receiver itself at once: nothing was fused
             self.episode.clear()
             self.ramp_fitted = False
             # Opened right after a clean fix, the estimate took nothing doubtful in (a later rollback also cleans it).
@@ -504,13 +520,13 @@ class IntegrityMonitor:
             self.stats["downweighted"] = self.stats.get("downweighted", 0) + 1
             self.n_good = 0
             return Decision(True, float(np.sqrt(nis / gate)), self.state, nis, "borderline: down-weighted")
-        why = (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
-               f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
-               "camera fixes still disagree" if camera_disagrees else
-               f"the GNSS moves unlike the IMU over {c.motion_window_s:g} s (NIS {motion:.1f})" if apart else
-               f"{persists.describe()} explains the fix better than none" if persists is not None else
-               "receiver jamming/spoofing flag with a borderline innovation" if inconsistent and spoof_flag else
-               f"receiver quality changed ({changed}) with a borderline innovation" if inconsistent else "")
+        why = frozen or (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
+                         f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
+                         "camera fixes still disagree" if camera_disagrees else
+                         f"the GNSS moves unlike the IMU over {c.motion_window_s:g} s (NIS {motion:.1f})" if apart else
+                         f"{persists.describe()} explains the fix better than none" if persists is not None else
+                         "receiver jamming/spoofing flag with a borderline innovation" if inconsistent and spoof_flag else
+                         f"receiver quality changed ({changed}) with a borderline innovation" if inconsistent else "")
         opened_lag = [f for f in self.faults if f.kind == "lag"] if self.t_jump == t and self.state == GnssState.TRUSTED else []
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
@@ -518,7 +534,8 @@ class IntegrityMonitor:
 
     def _test(self, t: float, nu: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               p_pred_en: Optional[np.ndarray], measured: Optional[InnovationStats]) -> tuple:
-        """``(S, NIS, NIS against the whole sigma, repeated)`` of one fix (module doc, "Measured S"). A jump is one
+        """``(S, NIS, NIS against the whole sigma, repeated, frozen)`` of one fix (module doc, "Measured S"; ``frozen``
+        the reason when the receiver contradicts itself, :meth:`_frozen`, else ""). A jump is one
         beyond what the receiver's whole error could do (the measured S would make every snap back of an
         undetected carry-off one, and its memory would hold the truth out); the CUSUM reads the same NIS.
         ``repeated``: the fix is the previous one to the centimetre."""
@@ -531,7 +548,16 @@ class IntegrityMonitor:
         repeated = fix is not None and self.last_fix_en is not None and \
             float(np.hypot(*(fix - self.last_fix_en))) < STALE_M
         self.last_fix_en = fix
-        return S, nis_of(nu, S), nis_whole, repeated
+        self.step_from, self.last_nu = self.last_nu, (t, nu.copy())
+        return S, nis_of(nu, S), nis_whole, repeated, self._frozen(t, repeated)
+
+    def _frozen(self, t: float, repeated: bool) -> str:
+        """Why the receiver contradicts itself (motion.py's :class:`StaleRun` over the gate), or ""."""
+        g = self.last_gnss if self.last_gnss is not None and self.last_gnss[0] == t else None
+        x = self.stale.add(t, None if g is None else g[2], math.nan if g is None else g[4], repeated)
+        return "" if x is None or not x > self.gate else (
+            f"the receiver repeats its fix while its own velocity moves it {np.hypot(*self.stale.D):.2f} m in "
+            f"{self.stale.T:.1f} s (NIS {x:.1f} > gate {self.gate:.1f}): frozen")
 
     def _remember_ramp(self, t: float, P_vel_en: np.ndarray) -> None:
         """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
@@ -565,7 +591,7 @@ class IntegrityMonitor:
         self.motion.add(t, p_pred_en + nu)
         if self.state not in (GnssState.REJECTED, GnssState.PROBATION) or P_vel_en is None:
             return None
-        return self.motion.nis(t, p_pred_en + nu, p_pred_en, self._track_at, sigma_h_m, P_vel_en)
+        return self.motion.nis(t, p_pred_en + nu, p_pred_en, partial(track_at, self.track), sigma_h_m, P_vel_en)
 
     def _moving_long_enough(self, t, inconsistent, motion, apart, camera_disagrees) -> bool:
         """Rejected on its offset alone, the GNSS has moved as the IMU does for ``motion_readmit_s``.
@@ -599,6 +625,7 @@ class IntegrityMonitor:
         self.motion.clear()
         self.track.clear()
         self.episode.clear()
+        self.last_nu = None
 
     def _enter_probation(self, t: float, why: str) -> None:
         self.t_readmitted = t

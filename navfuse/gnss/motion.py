@@ -27,9 +27,13 @@ move at all over the window (under ``STALE_M``, the resolution of MAVLink's
 1e-7 degrees) while the estimate moved more than the fixes' own noise
 (``3 sqrt(2) sigma_h``). A live receiver on a vehicle at rest still moves by
 its noise, and a frozen one on a vehicle at rest is where the vehicle is.
+A frozen receiver that keeps its velocity contradicts itself, though:
+:class:`StaleRun` compares its run of repeated fixes with the displacement its
+own velocity claims, with no IMU at all.
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -74,3 +78,41 @@ class MotionCheck:
         S = 2.0 * sigma_h_m**2 * np.eye(2) + W * W * np.asarray(P_v_en, float)[:2, :2]
         stale = bool(np.hypot(*dg) < STALE_M and np.hypot(*de) > 3.0 * np.sqrt(2.0) * sigma_h_m)
         return nis_of(dg - de, S), stale
+
+
+def track_at(track, t: float) -> Optional[np.ndarray]:
+    """The recorded ``track`` (``(t, p_en)`` in time order) at ``t``, linearly interpolated; None outside it."""
+    if len(track) < 2 or not track[0][0] <= t <= track[-1][0]:
+        return None
+    i = min(bisect_right(track, t, key=lambda r: r[0]), len(track) - 1)
+    (t0, p0), (t1, p1) = track[i - 1], track[i]
+    w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+    return p0 + w * (p1 - p0)
+
+
+@dataclass
+class StaleRun:
+    """A receiver's run of repeated fixes (to ``STALE_M``) and how far its own velocity says it moved over it.
+
+    A live receiver repeats a fix only at rest (the shared logs' honest repeats: at 0.04-0.14 m/s); a frozen one
+    repeats its position *and its velocity*. Over the run, ``D = sum_k v_k dt_k`` (``v_k`` the mean of the two
+    fixes' velocities, ``T`` the run's span) against the velocity's 1-sigma over the run,
+    ``NIS_D = |D|^2 / ((sigma_v T)^2 + 2 STALE_M^2)``: the velocity's error taken as shared by the whole run (the
+    conservative reading of a receiver whose velocity error is all shared, as on every shared log), so 2 dof
+    however long the run.
+    """
+
+    prev: Optional[tuple] = None  # (t, v_en, sigma_v) the receiver gave with its previous fix
+    T: float = 0.0
+    D: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    def add(self, t: float, v_en: Optional[np.ndarray], sigma_v_mps: float, repeated: bool) -> Optional[float]:
+        """One fix (``repeated``: its position is the previous one's): ``NIS_D`` of the run so far, or None where
+        the fix moved (the run ends) or a velocity is missing."""
+        prev, self.prev = self.prev, None if v_en is None else (t, np.asarray(v_en, float)[:2], sigma_v_mps)
+        if not repeated or prev is None or self.prev is None:
+            self.T, self.D = 0.0, np.zeros(2)
+            return None
+        dt = t - prev[0]
+        self.T, self.D = self.T + dt, self.D + 0.5 * (self.prev[1] + prev[1]) * dt
+        return float(self.D @ self.D) / ((max(prev[2], sigma_v_mps) * self.T) ** 2 + 2.0 * STALE_M ** 2)

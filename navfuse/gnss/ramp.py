@@ -82,3 +82,14 @@ def fit_ramp(t_s: Sequence[float], nu_en: Sequence[np.ndarray], var_m2: Sequence
     var_b = max(max(1.0, chi2_dof) / sxx, 2.0 * float(var.min()) / span ** 2)
     P_b = var_b * np.eye(2)
     return RampFit(t_ref, a, b, P_b, nis_of(b, P_b + np.asarray(P_v_en, float)[:2, :2]))
+
+
+def step_off_line_nis(rate_enps: np.ndarray, nu_en: np.ndarray, nu_prev_en: np.ndarray, dt_s: float,
+                      sigma_h_m: float, P_v_en: np.ndarray) -> float:
+    """How far a fix stepped off a remembered line since the fix ``dt_s`` before it: the NIS of
+    ``delta = (nu - nu') - b dt`` (the line's offset cancels) against ``2 sigma_h^2 I + dt^2 P_v`` (the
+    receiver's whole sigma at both fixes; the dead reckoning's velocity error over the step). A carry-off's
+    end, a jump back, is a step; the dead reckoning's drift reaches it only through ``P_v``."""
+    d = np.asarray(nu_en, float) - np.asarray(nu_prev_en, float) - np.asarray(rate_enps, float) * dt_s
+    S = 2.0 * sigma_h_m ** 2 * np.eye(2) + dt_s ** 2 * np.asarray(P_v_en, float)[:2, :2]
+    return nis_of(d, S)
