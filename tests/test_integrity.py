@@ -426,15 +426,30 @@ def test_a_ramp_the_fixes_have_not_left_persists_however_well_no_offset_explains
     assert got is (ramp if told else None)
 
 
-def test_a_fix_that_leaves_the_line_ends_the_ramp():
-    """The carry-off ends at 10 s: the fix is back at the truth, 12 m behind the dead reckoning. Its step off
-    the line is 20.1 m in 0.2 s (NIS 790 against 2 sigma_h^2 + dt^2 P_v = 0.51 m^2): the ramp is forgotten at once, and "no
-    offset" (NIS 5.8) is judged alone."""
+def test_a_jump_back_off_the_line_ends_the_ramp_at_once():
+    """The carry-off ends at 10 s: the fix is back at the truth, 12 m behind the dead reckoning. Its step off the
+    line going on is 20.1 m in 0.2 s (NIS 790 against 2 sigma_h^2 + dt^2 P_v = 0.51 m^2), and 0.1 m off the jump
+    back to no offset (-J, J = 20 m): the ramp is forgotten at once, though against a dead reckoning of 10 m
+    sigma the line still explains the fix within the gate (NIS 10) and would have been kept."""
     mon, _ = _drifted_ramp_monitor()
-    S, nu = np.eye(2) * 5.0**2, np.array([0.0, -12.0])
-    assert mon._ramp_step(mon.faults[0], 10.0, nu, SIG, np.eye(2) * 0.25) == pytest.approx(20.1**2 / 0.51)
+    S, nu = np.eye(2) * 10.0**2, np.array([0.0, -12.0])
+    on, back = mon._ramp_step(mon.faults[0], 10.0, nu, np.array([0.0, 20.0]), SIG, np.eye(2) * 0.25)
+    assert on == pytest.approx(20.1**2 / 0.51) and back == pytest.approx(0.1**2 / 0.51)
     assert mon._persisting(10.0, nu, S, nu @ np.linalg.solve(S, nu), np.zeros(2), SIG, np.eye(2) * 0.25) is None
     assert mon.faults == ()
+
+
+def test_an_estimate_that_moves_on_its_own_leaves_the_ramp_to_the_comparison():
+    """A 5 cm receiver (KITTI's): the innovation moves 1.8 m between two fixes, the prediction moving on its own (a
+    turn): 1.4 m off the line going on, far beyond the step's 0.12 m sigma, but nowhere near the 20 m jump back. Neither the line going on nor its end: the ramp is
+    judged against "no offset" as before (here no offset explains the fix slightly better, so the fix is not
+    the ramp's), and it stays remembered for the next fix."""
+    mon, ramp = _drifted_ramp_monitor()
+    S, nu = np.eye(2) * 5.0**2, np.array([0.0, 9.5])
+    on, back = mon._ramp_step(ramp, 10.0, nu, np.array([0.0, 20.0]), 0.05, np.eye(2) * 0.25)
+    assert on > mon.gate and back > on
+    assert mon._persisting(10.0, nu, S, nu @ np.linalg.solve(S, nu), np.zeros(2), 0.05, np.eye(2) * 0.25) is None
+    assert mon.faults == (ramp,)
 
 
 def test_the_step_is_told_only_between_fixes_with_nothing_else_moving_the_estimate():

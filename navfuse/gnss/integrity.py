@@ -87,9 +87,15 @@ from one fix to the next, ``delta = (nu_k - J(t_k)) - (nu_{k-1} - J(t_{k-1}))``
 velocity error over one fix interval: against ``2 sigma_h^2 I + dt^2 P_v``
 (the receiver's whole sigma at both fixes, as the jump test: a carry-off's
 end is a jump back; the smoother's own re-estimates move the prediction
-between fixes by more than the measured white share), a NIS over the gate
-has left the line, and the ramp is forgotten; a fix that has not left it is
-the ramp's, however well "no offset" explains it. The step is told between
+between fixes by more than the measured white share). A fix within the gate
+of the line going on is the ramp's, however well "no offset" explains it; a
+step nearer the jump back to no offset (``delta = -J``) than to the line
+going on is the carry-off's end, and the ramp is forgotten; any other step
+(the estimate moved on its own: KITTI's prediction in a turn, 1.8 m in a
+second against the receiver's 5 cm) leaves the ramp to the comparison with
+"no offset", as before. After the jump back the truth's fixes are as
+continuous against the line as the fake ones were (only ``b dt`` a step):
+the end is told at the jump or not at all. The step is told between
 consecutive fixes with nothing else moving the estimate (a camera fix, a
 restart start it again). A carry-off ramped back down slowly leaves no step:
 it is forgotten once the line misses a fix by more than the gate, or after
@@ -326,7 +332,7 @@ class IntegrityMonitor:
     def _persisting(self, t: float, nu: np.ndarray, S: np.ndarray, nis: float, p_pred_en: Optional[np.ndarray],
                     sigma_h_m: float, P_vel_en: Optional[np.ndarray] = None) -> Optional[Fault]:
         """The remembered fault that explains this fix at least as well as no fault does, if any; or a ramp the
-        fixes have not left (module doc, "Ramps": :meth:`_ramp_step`), however well no fault explains it.
+        fixes go on along (module doc, "Ramps": :meth:`_ramp_step`), however well no fault explains it.
 
         A hold persists outright while the receiver repeats the opening fix (to ``STALE_M``) and the estimate has
         moved more than the fixes' own noise since (``3 sqrt(2) sigma_h``): a repetition is no noise, and
@@ -347,14 +353,14 @@ class IntegrityMonitor:
                 untold.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
                 continue
             j = self._fault_nu(f, t, p_pred_en)
-            step = self._ramp_step(f, t, nu, sigma_h_m, P_vel_en) if f.kind == "ramp" else None
+            step = self._ramp_step(f, t, nu, j, sigma_h_m, P_vel_en) if f.kind == "ramp" and j is not None else None
             if j is None:
                 unjudged.append(f)
-            elif step is not None and step > self.gate:
-                continue  # the fixes left the line: the carry-off ended (or it never was one)
+            elif step is not None and step[1] < step[0]:
+                continue  # the fixes jumped back off the line: the carry-off ended
             else:
                 scored.append((f, nis_of(nu - j, S)))
-                followed = f if step is not None else followed
+                followed = f if step is not None and step[0] <= self.gate else followed
         # A ramp is a line extrapolated: once it misses a fix by more than the gate it is no explanation (a dead
         # reckoning diverging against an overconfident velocity covariance first looked like one, then curves away).
         scored = [(f, n) for f, n in scored if f.kind != "ramp" or n <= self.gate]
@@ -368,12 +374,12 @@ class IntegrityMonitor:
             return unjudged[0]
         return next((f for f, n in scored if n == best), None) if best is not None and best <= nis else None
 
-    def _ramp_step(self, f: Fault, t: float, nu: np.ndarray, sigma_h_m: float,
-                   P_vel_en: Optional[np.ndarray]) -> Optional[float]:
-        """This fix's step off ramp ``f`` since the fix before (ramp.py); None where that cannot be told."""
+    def _ramp_step(self, f: Fault, t: float, nu: np.ndarray, j: np.ndarray, sigma_h_m: float,
+                   P_vel_en: Optional[np.ndarray]) -> Optional[tuple]:
+        """This fix's step off ramp ``f`` (line ``j`` now) since the fix before (ramp.py); None where untold."""
         if self.step_from is None or P_vel_en is None:
             return None
-        return step_off_line_nis(f.rate_enps, nu, self.step_from[1], t - self.step_from[0], sigma_h_m, P_vel_en)
+        return step_off_line_nis(f.rate_enps, j, nu, self.step_from[1], t - self.step_from[0], sigma_h_m, P_vel_en)
 
     def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray],
                      jump: bool) -> tuple:

@@ -84,12 +84,14 @@ def fit_ramp(t_s: Sequence[float], nu_en: Sequence[np.ndarray], var_m2: Sequence
     return RampFit(t_ref, a, b, P_b, nis_of(b, P_b + np.asarray(P_v_en, float)[:2, :2]))
 
 
-def step_off_line_nis(rate_enps: np.ndarray, nu_en: np.ndarray, nu_prev_en: np.ndarray, dt_s: float,
-                      sigma_h_m: float, P_v_en: np.ndarray) -> float:
-    """How far a fix stepped off a remembered line since the fix ``dt_s`` before it: the NIS of
-    ``delta = (nu - nu') - b dt`` (the line's offset cancels) against ``2 sigma_h^2 I + dt^2 P_v`` (the
-    receiver's whole sigma at both fixes; the dead reckoning's velocity error over the step). A carry-off's
-    end, a jump back, is a step; the dead reckoning's drift reaches it only through ``P_v``."""
+def step_off_line_nis(rate_enps: np.ndarray, line_en: np.ndarray, nu_en: np.ndarray, nu_prev_en: np.ndarray,
+                      dt_s: float, sigma_h_m: float, P_v_en: np.ndarray) -> tuple[float, float]:
+    """How a fix stepped off a remembered line since the fix ``dt_s`` before it, ``(NIS_on, NIS_back)``:
+    ``delta = (nu - nu') - b dt`` (the line's offset cancels) against ``S = 2 sigma_h^2 I + dt^2 P_v`` (the
+    receiver's whole sigma at both fixes; the dead reckoning's velocity error over the step), as the line
+    going on (``delta ~ 0``) and as the carry-off's end between the two fixes, a jump back to no offset
+    (``delta ~ -J``, ``J = line_en`` the line's innovation now). The dead reckoning's drift reaches ``delta``
+    only through ``P_v``; an estimate that moves on its own between fixes reaches it too, but not as ``-J``."""
     d = np.asarray(nu_en, float) - np.asarray(nu_prev_en, float) - np.asarray(rate_enps, float) * dt_s
     S = 2.0 * sigma_h_m ** 2 * np.eye(2) + dt_s ** 2 * np.asarray(P_v_en, float)[:2, :2]
-    return nis_of(d, S)
+    return nis_of(d, S), nis_of(d + np.asarray(line_en, float), S)
