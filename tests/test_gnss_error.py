@@ -50,16 +50,20 @@ def test_the_split_is_measured_once_enough_trusted_innovations_are_in_and_then_e
     """Innovations of a receiver 20 % white (claimed 1 m, prediction 0.1 m): nothing measured before ``min_n``
     (f = 0, k = 1), then f near 0.2 and k near 1 (chi-square innovations), re-measured every ``every``."""
     rng = np.random.default_rng(3)
-    sp = InnovationSplit(min_n=400, window=2000, every=100)
+    sp = InnovationSplit(min_n=400, window=2000, every=100, report_change=0.0)
+    quiet = InnovationSplit(min_n=400, window=2000, every=100, report_change=0.5)
     P, s2, f_true = 0.01, 1.0, 0.2
-    remeasured = []
+    remeasured, reported = [], []
     for i in range(1000):
         nu = rng.normal(0.0, math.sqrt(P + f_true * s2), 2)
         if sp.add(nu, np.eye(2) * P, s2):
             remeasured.append(i + 1)
+        if quiet.add(nu, np.eye(2) * P, s2):
+            reported.append(i + 1)
         if i + 1 < 400:
             assert not sp.measured and sp.fraction == 0.0 and sp.nis_scale == 1.0
     assert remeasured == [400, 500, 600, 700, 800, 900, 1000]
+    assert reported == [400]  # the fraction never moves by 0.5 after the first measure
     assert abs(sp.fraction - f_true) <= 0.05
     assert 1.0 <= sp.nis_scale <= 1.2
     assert sp.claimed_sigma() == pytest.approx(1.0) and len(sp) == 1000

@@ -46,6 +46,7 @@ from navfuse.fusion.config import GnssErrorConfig
 from navfuse.gnss.integrity import InnovationStats
 from navfuse.gnss.split import InnovationSplit
 
+
 def carried_after_fix(C: float, P_graph: float, R_fix: float) -> float:
     """What of the inherited variance ``C`` stays after an independent fix of variance ``R_fix`` is fused where
     the graph's own variance is ``P_graph``: ``(1 - K)^2 C`` with ``K = P_graph / (P_graph + R_fix)``."""
@@ -60,22 +61,18 @@ class InheritedGnssError:
 
     def __init__(self, cfg: GnssErrorConfig, horizon_s: float):
         self.cfg, self.horizon_s = cfg, horizon_s
-        self.split = InnovationSplit(cfg.min_fixes, cfg.window, cfg.every)
-        self._reported: Optional[float] = None
+        self.split = InnovationSplit(cfg.min_fixes, cfg.window, cfg.every, cfg.report_change)
         self._history: deque = deque()  # (t, C) change points, the newest last
         self.C = 0.0
 
     def observe(self, nu_en: np.ndarray, P_en: np.ndarray, sigma_h_m: float) -> Optional[str]:
         """A trusted fix's horizontal innovation ``nu_en`` against the prediction of covariance ``P_en``;
-        an event's text when the white fraction was (re)measured and moved."""
+        an event's text when the white fraction was measured, or re-measured and moved."""
         if not self.cfg.enabled:
             return None
         if not self.split.add(nu_en, P_en, sigma_h_m ** 2):
             return None
         sp = self.split
-        if self._reported is not None and abs(sp.fraction - self._reported) < self.cfg.report_change:
-            return None
-        self._reported = sp.fraction
         s = sp.claimed_sigma()
         return (f"the receiver's {s:.2f} m is {sp.fraction:.0%} white (sigma_w {s * math.sqrt(sp.fraction):.2f}"
                 f" m) and {1 - sp.fraction:.0%} shared by consecutive fixes (sigma_b "

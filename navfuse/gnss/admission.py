@@ -28,20 +28,18 @@ from navfuse.gnss.velocity import VelocityGate
 from navfuse.types import GnssFix, NavSolution
 
 FLAG_DETECTED = 3  # MAVLink GPS_JAMMING_STATE / GPS_SPOOFING_STATE: detected
-REPORT_CHANGE = 0.1  # a velocity split's event when its white fraction moves this much
 
 
 class GnssAdmission:
     def __init__(self, monitor: IntegrityMonitor, counters: dict, innovations_sink, split=None):
-        """``split``: how the velocity split is measured (``enabled``, ``min_fixes``, ``window``, ``every``, as
-        the navigator's ``gnss_error`` config); None: not measured."""
+        """``split``: how the velocity split is measured (``enabled``, ``min_fixes``, ``window``, ``every``,
+        ``report_change``, as the navigator's ``gnss_error`` config); None: not measured."""
         self.monitor, self.counters = monitor, counters
         self._innovations = innovations_sink  # called with (t, source, NIS, dof, used)
         self.gate = VelocityGate()
         # the log's receiver: kept across resets
-        self.velocity_split = InnovationSplit(split.min_fixes, split.window, split.every) \
+        self.velocity_split = InnovationSplit(split.min_fixes, split.window, split.every, split.report_change) \
             if split is not None and split.enabled else None
-        self._reported: Optional[float] = None
         self._position_scale: Optional[float] = None  # the latest position verdict's
         # (t, state, NIS, reason) of the fixes the monitor kept out, the latest 10 000 (counters: all of them)
         self.rejected: deque = deque(maxlen=10_000)
@@ -102,9 +100,6 @@ class GnssAdmission:
         sp = self.velocity_split
         if sp is None or not sp.add(d_en, P_en, sigma_mps ** 2):
             return
-        if self._reported is not None and abs(sp.fraction - self._reported) < REPORT_CHANGE:
-            return
-        self._reported = sp.fraction
         self.monitor.events.append({
             "t": round(float(t), 6), "kind": "gnss_velocity_calibrated", "state": self.monitor.state,
             "detail": f"the receiver's velocity ({sp.claimed_sigma():.2f} m/s claimed) is {sp.fraction:.0%} white "

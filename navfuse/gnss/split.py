@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Optional
 
 import numpy as np
 
@@ -61,12 +62,14 @@ class InnovationSplit:
     """The latest ``window`` trusted 2-D innovations of one quantity (east, north) with their predictions'
     variances and the receiver's claimed variance; once ``min_n`` are in, every ``every`` more re-measure the
     white ``fraction`` and the tail's ``nis_scale`` (module doc). Until then ``fraction`` is 0 and
-    ``nis_scale`` 1, and ``measured`` is False."""
+    ``nis_scale`` 1, and ``measured`` is False. A re-measure is worth reporting (:meth:`add`'s answer) the first
+    time and whenever the fraction has moved by ``report_change`` since the last one reported."""
 
-    def __init__(self, min_n: int, window: int, every: int):
-        self.min_n, self.every = min_n, every
+    def __init__(self, min_n: int, window: int, every: int, report_change: float):
+        self.min_n, self.every, self.report_change = min_n, every, report_change
         self._samples: deque = deque(maxlen=window)  # (nu_e^2, nu_n^2, P_e, P_n, s^2)
         self._since = 0
+        self._reported: Optional[float] = None  # the fraction last reported
         self.fraction = 0.0
         self.nis_scale = 1.0
         self.measured = False
@@ -76,7 +79,7 @@ class InnovationSplit:
 
     def add(self, nu_en: np.ndarray, P_en: np.ndarray, s2: float) -> bool:
         """One trusted innovation ``nu_en`` against a prediction of 2x2 covariance ``P_en``, from a fix that
-        claims variance ``s2`` per axis; True when this one re-measured the split."""
+        claims variance ``s2`` per axis; True when this one re-measured the split and that is worth reporting."""
         nu, P = np.asarray(nu_en, float), np.diag(np.asarray(P_en, float))
         self._samples.append((nu[0] ** 2, nu[1] ** 2, P[0], P[1], float(s2)))
         self._since += 1
@@ -88,6 +91,9 @@ class InnovationSplit:
         w = self.fraction * a[:, 4]
         self.nis_scale = tail_scale(a[:, 0] / (a[:, 2] + w) + a[:, 1] / (a[:, 3] + w))
         self.measured = True
+        if self._reported is not None and abs(self.fraction - self._reported) < self.report_change:
+            return False
+        self._reported = self.fraction
         return True
 
     def claimed_sigma(self) -> float:
