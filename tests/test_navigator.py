@@ -10,9 +10,10 @@ from scenario import FRAME, circle_records
 from navfuse.fusion.align import align_from_positions
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
-from navfuse.fusion.navigator import Navigator, rollback_plausible
+from navfuse.fusion.navigator import Navigator
+from navfuse.fusion.rollback import rollback_plausible
 from navfuse.geo import R_NED_ENU, R_to_euler_zyx
-from navfuse.types import ImuSample
+from navfuse.types import GnssFix, ImuSample
 
 
 def _run(est, recs, sc, t_min=20.0):
@@ -252,6 +253,60 @@ def test_rebase_keeps_the_estimate():
     pa, pb = a.predict(recs[-1].t), b.predict(recs[-1].t)
     assert np.linalg.norm(pa.p_enu - pb.p_enu) < 0.02
     assert np.allclose(np.sqrt(np.diag(pa.covariance)), np.sqrt(np.diag(pb.covariance)), rtol=0.05)
+    # The GNSS's factors keep their marks through the rebuilds (their indices move: each still names a GNSS
+    # factor), so both retract the same fixes; their 3 s dead reckonings then agree within a quarter sigma
+    # (4 cm: iSAM2 relinearises the two differently; a wrong index would take out an IMU factor).
+    live = a._graph.smoother.sm.getFactors()
+    assert {type(live.at(i)).__name__ for _, i in a._graph.smoother.marked_since(recs[-1].t - 5.0)} == \
+        {"GPSFactor", "PriorFactorVector"}
+    n = a._graph.retract(recs[-1].t - 3.0)
+    assert n == b._graph.retract(recs[-1].t - 3.0) and n >= 10  # 5 Hz
+    pa, pb = a.predict(recs[-1].t), b.predict(recs[-1].t)
+    sigma_h = math.sqrt(max(np.linalg.eigvalsh(pb.covariance[3:5, 3:5])))
+    assert np.linalg.norm(pa.p_enu - pb.p_enu) < 0.25 * sigma_h, (pa.p_enu - pb.p_enu, sigma_h)
+
+
+def _shifted(fix, east_m: float):
+    e, n, u = FRAME.lla_to_enu(fix.lat_deg, fix.lon_deg, fix.alt_m)
+    lat, lon, alt = FRAME.enu_to_lla(np.array([e + east_m, n, u]))
+    return dataclasses.replace(fix, lat_deg=float(lat), lon_deg=float(lon), alt_m=float(alt))
+
+
+def test_retracting_fused_fixes_is_never_having_fused_them():
+    """GNSS fixes 6 m off for a second, fused (no monitor), then taken out of the smoother again
+    (``Keyframes.retract``): the estimate is the one of a Navigator that never saw them, to a centimetre (the
+    same factors; iSAM2's relinearisation is all that differs), where the pulled one was over a metre off. Its
+    position sigmas agree to 10 %: the retracted one is the smoother's marginal at a keyframe made at the
+    retraction, the other the Propagator's covariance over 1.2 s of IMU since the last fix."""
+    recs, sc = circle_records(duration_s=40.0)
+    bad = lambda r: isinstance(r, GnssFix) and 30.0 <= r.t <= 31.0  # noqa: E731
+    cfg = NavigatorConfig.flat(integrity=False)
+    a, b = Navigator(cfg, frame=FRAME), Navigator(cfg, frame=FRAME)
+    for r in recs:
+        if r.t > 31.05:
+            break
+        a.step(_shifted(r, 6.0) if bad(r) else r)
+        if not bad(r):
+            b.step(r)
+    pulled = a.predict(31.05).p_enu
+    assert a._graph.retract(29.95) == 6  # 5 Hz: the fixes at 30.0 ... 31.0
+    pa, pb = a.predict(31.05), b.predict(31.05)
+    assert np.linalg.norm(pa.p_enu - pb.p_enu) < 0.01, (pa.p_enu, pb.p_enu)
+    assert np.allclose(np.sqrt(np.diag(pa.covariance)[3:6]), np.sqrt(np.diag(pb.covariance)[3:6]), rtol=0.1)
+    assert np.linalg.norm(pulled[:2] - pb.p_enu[:2]) > 1.0  # the fixes had pulled it (1.2 m)
+
+
+def test_a_fix_marginalised_already_cannot_be_retracted():
+    """Beyond the smoother's lag the fix is folded into the marginal: ``retract`` refuses (None) and leaves the
+    estimate as it is, and the Navigator then falls back to a dead-reckoning probe."""
+    recs, sc = circle_records(duration_s=40.0)
+    nav = Navigator(NavigatorConfig.flat(integrity=False, lag_s=5.0), frame=FRAME)
+    for r in recs:
+        nav.step(r)
+    before = nav.predict(recs[-1].t).p_enu
+    assert nav._graph.retract(recs[-1].t - 20.0) is None
+    assert np.array_equal(nav.predict(recs[-1].t).p_enu, before)
+    assert nav._graph.retract(recs[-1].t - 2.0) > 0  # within the lag it can
 
 
 def test_still_period_gives_the_gyro_bias():

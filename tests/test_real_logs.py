@@ -235,7 +235,7 @@ def test_sitl_denial_is_covered_and_the_gnss_comes_back():
 @pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
 def test_a_sitl_ramp_caught_early_is_kept_out_for_its_whole_length():
     """The issue's 2 m/s carry-off on the 10 Hz SITL log, 120 s: caught 1.4 s in, remembered by its rate, the
-    estimate rolled back to before it pulled (the receiver's velocity follows the fake track): the error stays
+    fixes it had pulled with retracted (the receiver's velocity follows the fake track): the error stays
     within 1.1 x the dead-reckoning bound for the whole ramp and the GNSS is back 30 s after its end (before: let
     back in once the dead reckoning's covariance covered the offset, and followed to 240 m)."""
     from navfuse.bench.integrity import log_case

@@ -117,18 +117,20 @@ class Keyframes:
         return True
 
     # ------------------------------------------------------------------ add
-    def at(self, t: float, make_factors, imu_hold: tuple) -> None:
+    def at(self, t: float, make_factors, imu_hold: tuple, marked: bool = False) -> None:
         """Factors ``make_factors(k)`` on a keyframe at ``t``: the newest if it is at ``t``, else a new one
-        (the IMU integrated to ``t`` holding ``imu_hold = (accel, gyro)``)."""
+        (the IMU integrated to ``t`` holding ``imu_hold = (accel, gyro)``); ``marked``: they may be taken out
+        again (:meth:`retract`)."""
         if t <= self.kf.t + 1e-9:
-            self._add_to_current(t, make_factors(self.kf.k))
+            self._add_to_current(t, make_factors(self.kf.k), marked)
         else:
             self.prop.integrate_to(t, *imu_hold)
-            self.add(t, make_factors(self.k_next))
+            self.add(t, make_factors(self.k_next), marked=marked)
 
-    def add(self, t: float, factors: list, defer: bool = False) -> None:
+    def add(self, t: float, factors: list, defer: bool = False, marked: bool = False, remove=()) -> None:
         """A keyframe at ``t`` (the IMU integrated to it) with ``factors``; ``defer``: its update waits for the next
-        one (queued), the keyframe holding its predicted state and covariance until then."""
+        one (queued), the keyframe holding its predicted state and covariance until then; ``marked``: the factors
+        may be taken out again; ``remove``: factors taken out in the same update."""
         kf = self.kf
         k = self.k_next
         pred = self.prop.predict(kf)
@@ -145,16 +147,17 @@ class Keyframes:
         stamps = {X(k): t, V(k): t, B(k): t}
         P_pred = self.prop.covariance(kf)
         has_baro = self._baro_factors(graph, values, stamps, kf, k, t, pred, P_pred)
+        marks = [(1 + i, t) for i in range(len(factors))] if marked else []  # after the IMU factor
         self.k_next = k + 1
         self.kf = Keyframe(k, t, pred, kf.bias, P_pred, has_baro)
         if defer:
-            self.smoother.queue(graph, values, stamps)
+            self.smoother.queue(graph, values, stamps, marks)
             self.window.append((k, t))
             self._estimate_cache[k] = (t, pred.pose(), pred.velocity(), P_pred)
             self.reset_pim(kf.bias)
             self.prop.t_integrated = t
             return
-        if self.update(graph, values, stamps, t):
+        if self.update(graph, values, stamps, t, marks, remove):
             self.window.append((k, t))
             # Keys older than the lag at the *next* update (at most one keyframe
             # interval away) are marginalised by it: read them out now, smoothed.
@@ -199,12 +202,12 @@ class Keyframes:
             values.update(Z(k), b + nu)
         return True
 
-    def _add_to_current(self, t: float, factors: list) -> None:
+    def _add_to_current(self, t: float, factors: list, marked: bool = False) -> None:
         """Measurement factors on the newest keyframe (a measurement at its exact time)."""
         graph = gtsam.NonlinearFactorGraph()
         for f in factors:
             graph.add(f)
-        self.update(graph, gtsam.Values(), {}, t)
+        self.update(graph, gtsam.Values(), {}, t, [(i, t) for i in range(len(factors))] if marked else [])
 
     def anchor(self, t: float, imu_hold: tuple) -> tuple:
         """A keyframe kept at ``t`` for a fix that comes later (its update waits for the next one); the
@@ -227,14 +230,15 @@ class Keyframes:
         self.smoother.queue(graph)
 
     # ------------------------------------------------------------------ update
-    def update(self, graph, values, stamps, t) -> bool:
-        """One smoother update; the newest keyframe becomes its estimate. False (restarted) when it failed."""
+    def update(self, graph, values, stamps, t, marks=(), remove=()) -> bool:
+        """One smoother update (``marks``, ``remove``: :meth:`Smoother.update`'s); the newest keyframe becomes its
+        estimate. False (restarted) when it failed."""
         k = self.kf.k
         t0 = time.perf_counter()
         try:
             # iSAM2 takes one Gauss-Newton step per update; a fix after a long
             # dead-reckoning stretch is far from the prediction, so iterate.
-            self.smoother.update(graph, values, stamps, self._iterations())
+            self.smoother.update(graph, values, stamps, self._iterations(), marks, remove)
             pose, vel, bias, Pp, Pv, z = self.smoother.estimate(k, self.kf.has_baro)
             if z is not None:
                 self._estimate_cache[Z(k)], self._z_var = z
@@ -258,6 +262,24 @@ class Keyframes:
 
     def reset_pim(self, bias) -> None:
         self.prop.reset(bias, self._last_gyro())
+
+    def retract(self, t_from: float) -> Optional[int]:
+        """Take the marked factors (the GNSS's) newer than ``t_from`` out of the smoother: its estimate becomes its
+        own dead reckoning from then, with every other factor it holds (the IMU's, the barometer's, a
+        non-holonomic prior), and the marginal covariance of that. The IMU integrated since the newest keyframe
+        becomes a keyframe of its own, in the same update. Returns at how many times factors were taken out (how
+        many fixes); None (nothing done) where one of them is marginalised already."""
+        marked = self.smoother.marked_since(t_from)
+        if marked is None:
+            return None
+        idx = [i for _, i in marked]
+        if idx and self.prop.t_integrated > self.kf.t + 1e-9:
+            self.add(self.prop.t_integrated, [], remove=idx)
+        elif idx:
+            self.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {}, self.kf.t, remove=idx)
+        if idx:  # the estimate moves back by what the factors pulled: Gauss-Newton steps on, as after a gap
+            self.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {}, self.kf.t)
+        return len({t for t, _ in marked})
 
     def restart(self, t: float, why: str, keep_attitude_bias: bool = False, rollback: Optional[tuple] = None,
                 attitude: Optional[tuple] = None) -> None:

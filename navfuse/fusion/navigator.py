@@ -61,10 +61,10 @@ smoother restarts with weak priors (attitude and biases kept). A spoof the
 GNSS monitor caught has too, unless it opened on a jump (a step, caught at
 once): a ramp caught by the gate has been fused for the fixes before (a
 10 Hz receiver whose velocity follows the fake track pulls the estimate
-within a second), so the smoother restarts from the dead reckoning of a probe
-started before the GNSS was first in doubt, where there is one and it is no
-further from the estimate than the GNSS pulled it (``rollback_refused``
-otherwise: the IMU alone is worse than the smoother's own dead reckoning).
+within a second), so those fixes are taken back out of the smoother
+(``gnss_retracted``), or, where they are marginalised already, the smoother
+restarts from the dead reckoning of a probe started before the doubt
+(:mod:`navfuse.fusion.rollback`).
 After a jump, no restart, or the loosened prediction would let the spoofer
 straight back in. A GNSS in probation after a rejection has
 passed the monitor against the dead reckoning's covariance: its first fix
@@ -109,6 +109,7 @@ from navfuse.fusion.noise_fit import NoiseFit
 from navfuse.fusion.pose_fixes import LateFixes, fix_position, nis_against, pose_fix_factors
 from navfuse.fusion.propagation import Propagator, propagate_covariance
 from navfuse.fusion.provisional import START_ATT_SIGMA_RAD, ProvisionalOutput
+from navfuse.fusion.rollback import undo_pull
 from navfuse.fusion.smoother import V, X
 from navfuse.geo import LocalFrame
 from navfuse.gnss.admission import GnssAdmission
@@ -117,45 +118,6 @@ from navfuse.gnss.velocity import velocity_enu, velocity_sigma
 from navfuse.stats import chi2_threshold
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, MagSample, NavSolution, PoseFix
 
-ROLLBACK_MARGIN_S = 1.0  # a rejected GNSS's last clean fix may already carry the spoofer's velocity
-ROLLBACK_MAX_AGE_S = 4.0  # a gate-caught carry-off rolls back to a probe at most this much older (two probes)
-
-
-def rollback_plausible(p_rb_enu, P_rb_h, p_est_enu, P_est_h, pull_m: float) -> bool:
-    """Whether a rollback's position is one the spoofer's pull explains: the horizontal distance from the
-    current estimate is at most the pull (``pull_m``, how far the GNSS was off when confirmed: the estimate
-    moved towards it by less) plus three sigma of the two positions' combined covariance,
-
-        |p_rb - p_est| <= pull + 3 sqrt(lambda_max(P_rb + P_est)).
-
-    A dead reckoning from the IMU alone that is further off is the IMU's error, not the spoofer's undone
-    (the px4log's: 10 m/s off after 2.8 s, where the smoother's own dead reckoning, with the barometer and the
-    magnetometer, held).
-    """
-    d = np.asarray(p_rb_enu, float)[:2] - np.asarray(p_est_enu, float)[:2]
-    lam = float(np.linalg.eigvalsh(np.asarray(P_rb_h, float) + np.asarray(P_est_h, float)).max())
-    return bool(np.hypot(*d) <= pull_m + 3.0 * np.sqrt(max(lam, 0.0)))
-
-
-def _usable_rollback(fit, monitor, est: Optional[NavSolution]) -> tuple[Optional[tuple], str]:
-    """The dead reckoning a carry-off the monitor confirmed rolls back to (module doc, "Restarts"): the newest
-    probe from before the GNSS was first in doubt, or None and why not ("" where there is no probe at all).
-    Caught by the gate, the pull was short, so a probe from much longer before it (none starts at rest) would be
-    the IMU's alone over that long; and one further from the estimate than the pull is the IMU's error."""
-    t_before = monitor.t_clean - ROLLBACK_MARGIN_S
-    rb = fit.rollback(t_before)
-    if rb is None:
-        return None, ""
-    if not monitor.crept and t_before - rb[2] > ROLLBACK_MAX_AGE_S:
-        return None, (f"the newest dead reckoning from before the doubt started {t_before - rb[2]:.1f} s before it: "
-                      f"the IMU alone over that long is not trusted")
-    state, P9, t0 = rb
-    pull_m = float(np.hypot(*monitor.episode[-1][1])) if monitor.episode else None  # the confirming fix's offset
-    if est is not None and pull_m is not None and not rollback_plausible(
-            np.asarray(state.position()), P9[3:5, 3:5], est.p_enu, est.covariance[3:5, 3:5], pull_m):
-        return None, (f"the dead reckoning of {t0:.1f} s is further from the estimate than the GNSS pulled it: "
-                      f"the IMU alone is not trusted")
-    return rb, ""
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
@@ -387,7 +349,7 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
                                                  self._gnss_velocity_sigma(g, scale))
         # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
         self._after_gap = g.t - self._t_gnss_fused >= self.cfg.gnss.readmit_gap_s
-        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale))
+        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale), marked=True)
         self._t_last_gnss_kf = self._t_gnss_fused = g.t
         trusted = scale == 1.0 and (self._monitor is None or self._monitor.quiet)  # the probes measure no attack
         applied = self._fit.after_fusion(g.t, p_g, sh, trusted, self._graph.kf, self._prop)
@@ -410,8 +372,8 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
     def _gnss_velocity_enu(self, g: GnssFix) -> Optional[np.ndarray]:
         return velocity_enu(g) if self.cfg.gnss.use_velocity else None
 
-    def _measurement_at(self, t: float, make_factors) -> None:
-        self._graph.at(t, make_factors, (self._last_imu[1], self._last_imu[2]))
+    def _measurement_at(self, t: float, make_factors, marked: bool = False) -> None:
+        self._graph.at(t, make_factors, (self._last_imu[1], self._last_imu[2]), marked)
 
     def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0, velocity_scale: Optional[float] = 1.0) -> list:
         """GNSS factors on keyframe ``k``, sigmas times ``scale`` (the velocity's also times ``velocity_scale``;
@@ -469,14 +431,8 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         # A carry-off caught by the CUSUM, or by the gate only after some fixes, has been pulling the estimate
         # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
         pulled = by_gnss and not self._monitor.jumped and self.mode == "running"
-        rollback, refused = _usable_rollback(self._fit, self._monitor, self._estimate(t)) if pulled else (None, "")
-        if refused:
-            self._event(t, "rollback_refused", refused)
-        if rollback is not None and self.mode == "running":
-            self._graph.restart(t, f"GNSS rejected: restarting from the dead reckoning of {rollback[2]:.1f} s, "
-                                   f"before the GNSS was first in doubt", keep_attitude_bias=True,
-                                rollback=rollback[:2])
-            self._monitor.estimate_restarted()
+        if pulled and undo_pull(t, self._graph, self._fit, self._monitor, self._estimate(t), self._event):
+            pass
         elif confirmed and self.mode == "running":
             self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
                                 keep_attitude_bias=True)

@@ -7,7 +7,17 @@ barometer, ``Z(k)`` (the barometer's offset, m). ``IncrementalFixedLagSmoother``
 ``lag_s``: keys older than the lag are marginalised, so memory is bounded.
 
 Factors for the next update may be queued (an anchored keyframe waits for the
-next update, so the output's path has one update, not two). iSAM2 keeps a null
+next update, so the output's path has one update, not two).
+
+Factors may be *marked* with a time (the GNSS's): the smoother keeps their
+indices, so that those newer than some time can be taken out again while no
+key of theirs is marginalised yet (:meth:`Smoother.marked_since`; a carry-off
+caught after it was fused is undone this way, and what is left is the
+smoother's own dead reckoning from before it, with every other factor it has).
+Only ``IncrementalFixedLagSmoother`` reports the indices of new factors; the
+batch smoother keeps no marks.
+
+iSAM2 keeps a null
 slot for every factor it marginalises: when the container is mostly empty the
 smoother is rebuilt from its live factors (the same information), so update
 latency does not creep over hours (measured: +4 % per 5 minutes without it).
@@ -102,6 +112,9 @@ class Smoother:
         self.cfg, self.counters = cfg, counters
         self.sm = self._new()
         self._queued: Optional[tuple] = None  # (graph, values, stamps) waiting for the next update
+        self._queued_marks: list[tuple[int, float]] = []  # (position in the queued graph, time) of marked factors
+        self._marked: list[tuple[float, int]] = []  # (time, factor index) of the marked factors in the smoother
+        self._t_lost = -math.inf  # the newest marked factor marginalised so far
 
     def _new(self):
         c = self.cfg
@@ -119,33 +132,56 @@ class Smoother:
     def discard_queue(self) -> None:
         """Drop what waited for the next update (the smoother is being replaced)."""
         self._queued = None
+        self._queued_marks = []
 
     @property
     def has_queue(self) -> bool:
         return self._queued is not None
 
-    def queue(self, graph, values=None, stamps=None) -> None:
-        """Factors (and new keys) for the next update."""
+    def queue(self, graph, values=None, stamps=None, marks=()) -> None:
+        """Factors (and new keys) for the next update; ``marks``: ``(position in graph, time)`` of marked ones."""
         if self._queued is None:
             self._queued = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
         qg, qv, qs = self._queued
+        self._queued_marks += [(qg.size() + i, t) for i, t in marks]
         qg.push_back(graph)
         if values is not None:
             qv.insert(values)
         qs.update(stamps or {})
 
-    def update(self, graph, values, stamps, iterations: int = 0) -> None:
-        """One update with what was queued first, then ``iterations`` more Gauss-Newton steps. Raises
+    def update(self, graph, values, stamps, iterations: int = 0, marks=(), remove=()) -> None:
+        """One update with what was queued first, then ``iterations`` more Gauss-Newton steps. ``marks``:
+        ``(position in graph, time)`` of the factors to mark; ``remove``: indices of factors to take out. Raises
         RuntimeError (an indeterminant system...)."""
+        marks = list(marks)
         if self._queued is not None:  # what waited goes first, in the same update
             qg, qv, qs = self._queued
             self._queued = None
+            marks = self._queued_marks + [(qg.size() + i, t) for i, t in marks]
+            self._queued_marks = []
             qg.push_back(graph)
             qv.insert(values)
             graph, values, stamps = qg, qv, {**qs, **stamps}
-        self.sm.update(graph, values, stamps)
+        self.sm.update(graph, values, stamps, list(remove))
+        if remove:
+            gone = set(remove)
+            self._marked = [m for m in self._marked if m[1] not in gone]
+        if marks and hasattr(self.sm, "getISAM2Result"):
+            new = self.sm.getISAM2Result().getNewFactorsIndices()
+            self._marked += [(t, int(new[i])) for i, t in marks]
         for _ in range(iterations):
             self.sm.update()
+
+    def marked_since(self, t_from: float) -> Optional[list[tuple[float, int]]]:
+        """``(time, index)`` of the marked factors newer than ``t_from``; None when one of them is marginalised
+        already (it can no longer be taken out) or the smoother keeps no marks."""
+        if not hasattr(self.sm, "getISAM2Result"):
+            return None
+        factors = self.sm.getFactors()
+        live = [m for m in self._marked if factors.at(m[1]) is not None]
+        self._t_lost = max([self._t_lost] + [t for t, i in self._marked if factors.at(i) is None])
+        self._marked = live
+        return None if self._t_lost > t_from else [m for m in live if m[0] > t_from]
 
     def estimate(self, k: int, has_baro: bool) -> tuple:
         """``(pose, vel, bias, P_pose 6x6, P_vel 3x3, (z, var z) or None)`` of keyframe ``k``."""
@@ -191,13 +227,17 @@ class Smoother:
         if factors.size() < self.cfg.smoother.rebase_min_slots or factors.size() < 4 * max(factors.nrFactors(), 1):
             return
         graph = gtsam.NonlinearFactorGraph()
+        moved = {}  # old index -> new: the live factors keep their order
         for i in range(factors.size()):
             f = factors.at(i)
             if f is not None:
+                moved[i] = graph.size()
                 graph.add(f)
         fresh = self._new()
         fresh.update(graph, sm.calculateEstimate(), dict(sm.timestamps()))
         self.sm = fresh
+        self._t_lost = max([self._t_lost] + [t for t, i in self._marked if i not in moved])
+        self._marked = [(t, moved[i]) for t, i in self._marked if i in moved]
         self.counters["smoother_rebases"] = self.counters.get("smoother_rebases", 0) + 1
 
 

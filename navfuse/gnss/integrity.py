@@ -616,21 +616,21 @@ class IntegrityMonitor:
     def _readmit_moving(self, t: float, nis: float, motion: float, nu: np.ndarray) -> Decision:
         """Probation for a GNSS that moves as the IMU does, however far off: the dead reckoning is the one taken
         to be wrong (the estimator restarts on it; its output glides)."""
-        c = self.cfg
-        self._enter_probation(t, f"the GNSS has moved as the IMU does for {c.motion_readmit_s:g} s (motion NIS "
-                                 f"{motion:.1f}) though {np.hypot(*nu):.1f} m off the dead reckoning: the dead "
+        self._enter_probation(t, f"the GNSS has moved as the IMU does for {self.cfg.motion_readmit_s:g} s (motion "
+                                 f"NIS {motion:.1f}) though {np.hypot(*nu):.1f} m off the dead reckoning: the dead "
                                  f"reckoning is taken to be wrong")
         self.stats["nis_sum"] += nis
-        return Decision(True, c.probation_inflation, self.state, nis, "re-admitted on its motion")
+        return Decision(True, self.cfg.probation_inflation, self.state, nis, "re-admitted on its motion")
 
-    def estimate_restarted(self) -> None:
-        """The estimator restarted (rolled back, or weak priors): its track and the innovations so far jump, so the
-        motion window, the recent track and the episode's fixes for the ramp fit start again, against a dead
-        reckoning from before the doubt."""
+    def estimate_restarted(self, keep_episode: bool = False) -> None:
+        """The estimator restarted (rolled back, or weak priors): its track jumps, so the motion window and the recent
+        track start again against a dead reckoning from before the doubt, and so do the episode's fixes for the ramp
+        fit unless ``keep_episode`` (only what was fused since before the doubt was taken out: fusion/rollback.py)."""
         self.dr_clean = True
         self.motion.clear()
         self.track.clear()
-        self.episode.clear()
+        if not keep_episode:
+            self.episode.clear()
         self.last_nu = None
 
     def _enter_probation(self, t: float, why: str) -> None:
