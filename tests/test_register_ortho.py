@@ -138,13 +138,17 @@ def test_the_huber_polish_reaches_ecc_accuracy_under_gaussian_noise(base):
 
 def test_a_true_match_is_a_stable_minimum_and_a_wrong_place_is_not():
     """restart_spread (the ortho front end's basin test): restarted 6 px off, a true registration comes back
-    to within a few hundredths of a pixel; the same test from a place 40 px off the truth wanders."""
-    from navfuse.register.ortho import restart_spread
+    to within a few hundredths of a pixel; the same test from a place 40 px off the truth wanders. The restarts
+    share the registration's pyramids, and a registration on pyramids used before is the one on fresh ones, to
+    the bit."""
+    from navfuse.register.ortho import Pyramids, register_pyramids, restart_spread
 
     base = bench_images()["swellendam"]
     T, I, H_true, H0 = make_trial(base, 2.0, "gamma", np.random.default_rng(3))
     reg = register(T, I, H0)
     assert corner_error(reg.H, H_true, T.shape[1], T.shape[0]) < 0.2
-    assert restart_spread(T, I, reg.H, 6.0) < 0.1
+    pyr = Pyramids(T, I)
+    assert restart_spread(pyr, reg.H, 6.0) < 0.1
     wrong = np.array([[1, 0, 40.0], [0, 1, -25.0], [0, 0, 1]]) @ reg.H
-    assert restart_spread(T, I, wrong, 6.0, tol_px=0.5) > 0.5
+    assert restart_spread(pyr, wrong, 6.0, tol_px=0.5) > 0.5
+    assert np.array_equal(register_pyramids(pyr, H0).H, reg.H)

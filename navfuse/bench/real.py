@@ -97,6 +97,24 @@ def perturbed_prior(world, truth: tuple, d_m: float, rng: np.random.Generator, s
     return PhotoPrior(float(la), float(lo), float(al), yaw, pitch, roll, sigma_h_m, sigma_ang_deg)
 
 
+def brighton_inside(data: Path) -> tuple:
+    """``(world, [(name, PhotoMeta, truth)])``: the Brighton map (ground flat at the photos' take-off altitude)
+    and the photos whose footprint is at least ``INSIDE_FRACTION`` on it, for the tools that time them."""
+    d = Path(data) / "brighton_beach"
+    with open(d / "photos.csv", newline="") as f:
+        rows = {r["name"]: r for r in csv.DictReader(f)}
+    truth = _truth(d / "shots.geojson")
+    ground = float(np.median([float(r["abs_alt"]) - float(r["rel_alt"]) for r in rows.values()]))
+    world = world_from_geotiff(d / "orthophoto_0p5m.tif", ground)
+    inside = []
+    for name in sorted(truth):
+        meta, r = read_photo_meta(d / "images" / name), rows[name]
+        if footprint_inside(world, float(r["lat"]), float(r["lon"]), float(r["abs_alt"]), float(r["rel_alt"]), meta.K(),
+                            meta.width, meta.height, float(r["gimbal_yaw"])) >= INSIDE_FRACTION:
+            inside.append((name, meta, truth[name]))
+    return world, inside
+
+
 def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[LocateConfig] = None,
                  progress: Optional[Callable] = None) -> dict:
     """The Brighton photos (module doc): ``seeds`` priors per offset per photo."""
@@ -191,4 +209,5 @@ def summarize(photos: list, trials: list) -> dict:
             "attitude_error_median_deg": round(float(np.median([t["attitude_error_deg"] for t in acc])), 3)
             if acc else None,
             "ms_median": round(float(np.median([t["ms"] for t in trials])), 1) if trials else None,
+            "ms_median_accepted": round(float(np.median([t["ms"] for t in acc])), 1) if acc else None,
             "refusals": reasons}

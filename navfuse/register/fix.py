@@ -59,7 +59,14 @@ from navfuse.register.base import (
     with_floors,
 )
 from navfuse.register.features import feature_homography
-from navfuse.register.ortho import RegisterConfig, apply_photometric, ncc, register, restart_spread
+from navfuse.register.ortho import (
+    Pyramids,
+    RegisterConfig,
+    apply_photometric,
+    ncc,
+    register_pyramids,
+    restart_spread,
+)
 from navfuse.terrain.los import ray_terrain
 from navfuse.types import PoseFix
 
@@ -210,13 +217,14 @@ class OrthoFrontEnd:
         rc = cfg.register
         levels = max(1, min(rc.levels, int(math.floor(math.log2(min(tw, th) / 20.0))) + 1))
         reg_cfg = RegisterConfig(**{**rc.__dict__, "levels": levels})
-        reg = register(T, crop, tpl.H0, image_mask=crop_valid, cfg=reg_cfg)
+        pyr = Pyramids(T, crop, image_mask=crop_valid, cfg=reg_cfg)
+        reg = register_pyramids(pyr, tpl.H0, reg_cfg)
         if cfg.feature_seed and not settled(reg, cfg):
             # Beyond the direct basin (a prior far off): seed with features, then refine directly.
             H_seed, inliers = feature_homography(T, crop, "sift")
             q["feature_inliers"] = inliers
             if H_seed is not None and inliers >= cfg.min_feature_inliers:
-                reg = register(T, crop, H_seed, image_mask=crop_valid, cfg=reg_cfg)
+                reg = register_pyramids(pyr, H_seed, reg_cfg)
                 q["seeded"] = True
         q.update(registration_iterations=reg.iterations, overlap=round(reg.overlap, 3),
                  residual=round(reg.residual_scale, 4) if np.isfinite(reg.residual_scale) else None)
@@ -233,7 +241,7 @@ class OrthoFrontEnd:
         if corr < cfg.min_ncc:
             raise Refusal(f"correlation {corr:.2f} after the photometric map is too low")
         if cfg.basin_tol_px < math.inf:
-            spread = restart_spread(T, crop, reg.H, cfg.basin_shift * tw, crop_valid, reg_cfg, cfg.basin_tol_px)
+            spread = restart_spread(pyr, reg.H, cfg.basin_shift * tw, reg_cfg, cfg.basin_tol_px)
             q["restart_spread_px"] = round(spread, 3) if math.isfinite(spread) else None
             if spread > cfg.basin_tol_px:
                 raise Refusal(f"not a stable match: restarted {cfg.basin_shift * tw:.1f} px off, the registration "

@@ -48,7 +48,7 @@ class MaskedNCC:
     shape) never wrap. The image's three spectra (``M_I``, ``M_I I``, ``M_I I^2``) are taken once, here:
     a search scores many templates (one per heading) against the same map window, and each template then
     costs its own three transforms and six inverse ones (1.25x on the Brighton searches against taking the
-    image's again for each: tools/bench_locate_search.py).
+    image's again for each: tools/bench_locate.py).
     """
 
     def __init__(self, image: np.ndarray, image_mask: np.ndarray):

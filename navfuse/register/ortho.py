@@ -320,31 +320,64 @@ def photometric_slope(phi: np.ndarray, i_vals: np.ndarray) -> np.ndarray:
     return slopes[k].astype(np.float32)
 
 
-def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] = None,
-             template_mask: Optional[np.ndarray] = None, image_mask: Optional[np.ndarray] = None,
-             cfg: RegisterConfig = RegisterConfig()) -> Registration:
-    """Register ``template`` to ``image`` (float32 gray in [0, 1]) from the initial homography ``H0``."""
-    import cv2
+class Pyramids:
+    """The template's and the image's Gaussian pyramids (``cfg.levels``), and the template's levels with their
+    warp derivatives, made once for every registration of the same pair (the basin test restarts it three times:
+    the pyramids and the derivatives were two fifths of its time)."""
 
+    def __init__(self, template: np.ndarray, image: np.ndarray, template_mask: Optional[np.ndarray] = None,
+                 image_mask: Optional[np.ndarray] = None, cfg: RegisterConfig = RegisterConfig()):
+        import cv2
+
+        T0 = np.ascontiguousarray(template, np.float32)
+        I0 = np.ascontiguousarray(image, np.float32)
+        tm0 = np.ones(T0.shape, bool) if template_mask is None else template_mask.astype(bool)
+        im0 = None if image_mask is None else image_mask.astype(bool)
+        self.t, self.i, self.tm, self.im = [T0], [I0], [tm0], [im0]
+        for _ in range(cfg.levels - 1):
+            self.t.append(cv2.pyrDown(self.t[-1]))
+            self.i.append(cv2.pyrDown(self.i[-1]))
+            h, w = self.t[-1].shape
+            self.tm.append(cv2.resize(self.tm[-1].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0)
+            if self.im[-1] is not None:
+                hi, wi = self.i[-1].shape
+                self.im.append(cv2.resize(self.im[-1].astype(np.uint8), (wi, hi), interpolation=cv2.INTER_NEAREST) > 0)
+            else:
+                self.im.append(None)
+        self.levels = cfg.levels
+        self._made: dict = {}
+
+    def level(self, lvl: int, saturation: float, max_pixels: int, motion: str) -> tuple:
+        """``(_Level, Gx, Gy)`` of the template at pyramid level ``lvl`` (:func:`warp_derivatives`), made once."""
+        key = (lvl, saturation, max_pixels, motion)
+        if key not in self._made:
+            L = _Level(self.t[lvl], self.tm[lvl], saturation, max_pixels)
+            B = None if motion == "homography" else MOTION_BASES[motion].astype(np.float32)
+            self._made[key] = (L, *warp_derivatives(L.xn, L.yn, B))
+        return self._made[key]
+
+
+def _check(cfg: RegisterConfig) -> None:
     if cfg.photometric not in PHOTOMETRIC:
         raise ValueError(f"photometric model must be one of {PHOTOMETRIC}, not {cfg.photometric!r}")
     if cfg.motion not in MOTION_BASES:
         raise ValueError(f"motion model must be one of {tuple(MOTION_BASES)}, not {cfg.motion!r}")
-    T0 = np.ascontiguousarray(template, np.float32)
-    I0 = np.ascontiguousarray(image, np.float32)
-    tm0 = np.ones(T0.shape, bool) if template_mask is None else template_mask.astype(bool)
-    im0 = None if image_mask is None else image_mask.astype(bool)
-    pyr_t, pyr_i, pyr_tm, pyr_im = [T0], [I0], [tm0], [im0]
-    for _ in range(cfg.levels - 1):
-        pyr_t.append(cv2.pyrDown(pyr_t[-1]))
-        pyr_i.append(cv2.pyrDown(pyr_i[-1]))
-        h, w = pyr_t[-1].shape
-        pyr_tm.append(cv2.resize(pyr_tm[-1].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0)
-        if pyr_im[-1] is not None:
-            hi, wi = pyr_i[-1].shape
-            pyr_im.append(cv2.resize(pyr_im[-1].astype(np.uint8), (wi, hi), interpolation=cv2.INTER_NEAREST) > 0)
-        else:
-            pyr_im.append(None)
+
+
+def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] = None,
+             template_mask: Optional[np.ndarray] = None, image_mask: Optional[np.ndarray] = None,
+             cfg: RegisterConfig = RegisterConfig()) -> Registration:
+    """Register ``template`` to ``image`` (float32 gray in [0, 1]) from the initial homography ``H0``."""
+    _check(cfg)
+    return register_pyramids(Pyramids(template, image, template_mask, image_mask, cfg), H0, cfg)
+
+
+def register_pyramids(pyr: Pyramids, H0: Optional[np.ndarray] = None,
+                      cfg: RegisterConfig = RegisterConfig()) -> Registration:
+    """:func:`register` on pyramids made already (``pyr.levels`` must be ``cfg.levels``)."""
+    _check(cfg)
+    if pyr.levels != cfg.levels:
+        raise ValueError(f"the pyramids have {pyr.levels} levels, the configuration {cfg.levels}")
     H = np.eye(3) if H0 is None else np.asarray(H0, float).copy()
     total_iter = 0
     converged = False
@@ -352,10 +385,10 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
     for lvl in range(cfg.levels - 1, -1, -1):
         S = np.diag([0.5 ** lvl, 0.5 ** lvl, 1.0])
         Hl = S @ H @ np.linalg.inv(S)
-        L = _Level(pyr_t[lvl], pyr_tm[lvl], cfg.saturation, cfg.max_pixels)
+        made = pyr.level(lvl, cfg.saturation, cfg.max_pixels, cfg.motion)
         max_iter = cfg.max_iter[min(cfg.levels - 1 - lvl, len(cfg.max_iter) - 1)]
         tol = cfg.tol_px if lvl == 0 else cfg.tol_coarse_px
-        Hl, it, conv, reg = _solve_level(L, pyr_i[lvl], pyr_im[lvl], Hl, max_iter, tol, cfg)
+        Hl, it, conv, reg = _solve_level(made, pyr.i[lvl], pyr.im[lvl], Hl, max_iter, tol, cfg)
         total_iter += it
         converged = conv
         H = np.linalg.inv(S) @ Hl @ S
@@ -366,9 +399,9 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
         # L1 costs a third of the efficiency of L2 under Gaussian noise (64 %), and the strongest
         # pixels are not all of them: a Huber iteration on more pixels, from the pyramid's
         # estimate, takes the error to ECC's (L2 on all pixels) where the noise is Gaussian.
-        L = _Level(pyr_t[0], pyr_tm[0], cfg.saturation, cfg.polish_pixels)
+        made = pyr.level(0, cfg.saturation, cfg.polish_pixels, cfg.motion)
         fine = replace(cfg, huber_k=cfg.polish_huber_k)
-        Hp, it, conv, rp = _solve_level(L, pyr_i[0], pyr_im[0], H, cfg.polish_iter, cfg.tol_px, fine)
+        Hp, it, conv, rp = _solve_level(made, pyr.i[0], pyr.im[0], H, cfg.polish_iter, cfg.tol_px, fine)
         total_iter += it
         if rp is not None:
             H, reg, converged = Hp, rp, converged or conv
@@ -376,8 +409,7 @@ def register(template: np.ndarray, image: np.ndarray, H0: Optional[np.ndarray] =
     return Registration(H / H[2, 2], phi, cost, overlap, total_iter, converged, hess, scale, "", last_step)
 
 
-def restart_spread(template: np.ndarray, image: np.ndarray, H: np.ndarray, shift_px: float,
-                   image_mask: Optional[np.ndarray] = None, cfg: RegisterConfig = RegisterConfig(),
+def restart_spread(pyr: Pyramids, H: np.ndarray, shift_px: float, cfg: RegisterConfig = RegisterConfig(),
                    tol_px: float = math.inf, directions: int = 3) -> float:
     """How far registrations restarted ``shift_px`` template pixels off ``H`` end from it: a basin test.
 
@@ -388,9 +420,10 @@ def restart_spread(template: np.ndarray, image: np.ndarray, H: np.ndarray, shift
     the restarts wander off or fall to another minimum. Returns the largest mean
     displacement of the template's corners (in template pixels, through the
     local scale of ``H``) between a restart's result and ``H``; stops at the first
-    restart beyond ``tol_px``; infinity when a restart fails.
+    restart beyond ``tol_px``; infinity when a restart fails. ``pyr``: the pair's :class:`Pyramids` (those of the
+    registration that gave ``H``).
     """
-    h, w = template.shape
+    h, w = pyr.t[0].shape
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [w - 1, h - 1, 1], [0, h - 1, 1]], float).T
 
     def mapped(M):
@@ -403,7 +436,7 @@ def restart_spread(template: np.ndarray, image: np.ndarray, H: np.ndarray, shift
     for k in range(directions):
         a = 2 * math.pi * k / directions
         start = H @ np.array([[1, 0, shift_px * math.cos(a)], [0, 1, shift_px * math.sin(a)], [0, 0, 1.0]])
-        reg = register(template, image, start, image_mask=image_mask, cfg=cfg)
+        reg = register_pyramids(pyr, start, cfg)
         if reg.reason:
             return math.inf
         worst = max(worst, float(np.mean(np.linalg.norm(mapped(reg.H) - ref, axis=0))) / max(scale, 1e-9))
@@ -422,8 +455,9 @@ def warp_derivatives(xn: np.ndarray, yn: np.ndarray, B: Optional[np.ndarray]) ->
     return (Gx, Gy) if B is None else (Gx @ B, Gy @ B)
 
 
-def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, cfg: RegisterConfig):
-    """Forward-compositional IRLS Gauss-Newton at one level: ``H <- H N^-1 W(dp) N``.
+def _solve_level(made: tuple, image, image_mask, H, max_iter: int, tol_px: float, cfg: RegisterConfig):
+    """Forward-compositional IRLS Gauss-Newton at one level: ``H <- H N^-1 W(dp) N``; ``made`` the template's
+    ``(_Level, Gx, Gy)`` there (:meth:`Pyramids.level`).
 
     ``r = phi(I(Hx)) - T(x)``, ``J = phi'(I_w) grad(I_w) dW/dp`` with the
     gradient of the image *warped into the template grid* (so the Jacobian
@@ -433,12 +467,12 @@ def _solve_level(L: _Level, image, image_mask, H, max_iter: int, tol_px: float, 
     """
     import cv2
 
+    L, Gx, Gy = made
     corners = np.array([[0, 0, 1], [L.shape[1] - 1, 0, 1], [L.shape[1] - 1, L.shape[0] - 1, 1],
                         [0, L.shape[0] - 1, 1]], float).T
     Ninv = np.linalg.inv(L.N)
     B = None if cfg.motion == "homography" else MOTION_BASES[cfg.motion].astype(np.float32)
     ys, xs = L.idx
-    Gx, Gy = warp_derivatives(L.xn, L.yn, B)
     conv = False
     it = 0
     state = None
