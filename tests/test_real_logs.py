@@ -249,6 +249,7 @@ def test_a_sitl_ramp_caught_early_is_kept_out_for_its_whole_length():
     fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
     bound = dr_max_error(case.ds, attack, case.make_nav(False), case.truth)
     assert any(e["kind"] == "gnss_carry_off" for e in nav.events)
+    assert any(e["kind"] == "gnss_retracted" for e in nav.events)  # its 6 fused fixes taken out of the smoother
     assert fig["max_error_in_window_m"] <= 1.1 * bound, (fig, bound)
     assert fig["error_30s_after_end_m"] <= 1.0, fig
 

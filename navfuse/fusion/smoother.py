@@ -115,6 +115,7 @@ class Smoother:
         self._queued_marks: list[tuple[int, float]] = []  # (position in the queued graph, time) of marked factors
         self._marked: list[tuple[float, int]] = []  # (time, factor index) of the marked factors in the smoother
         self._t_lost = -math.inf  # the newest marked factor marginalised so far
+        self._n_pruned = 0  # how many marks were left at the last pruning
 
     def _new(self):
         c = self.cfg
@@ -169,6 +170,8 @@ class Smoother:
         if marks and hasattr(self.sm, "getISAM2Result"):
             new = self.sm.getISAM2Result().getNewFactorsIndices()
             self._marked += [(t, int(new[i])) for i, t in marks]
+            if len(self._marked) > 2 * self._n_pruned + 100:  # the marginalised ones go, now and then
+                self._prune()
         for _ in range(iterations):
             self.sm.update()
 
@@ -177,11 +180,15 @@ class Smoother:
         already (it can no longer be taken out) or the smoother keeps no marks."""
         if not hasattr(self.sm, "getISAM2Result"):
             return None
+        self._prune()
+        return None if self._t_lost > t_from else [m for m in self._marked if m[0] > t_from]
+
+    def _prune(self) -> None:
+        """Forget the marks of factors marginalised since (their slots are empty), remembering the newest one's time."""
         factors = self.sm.getFactors()
-        live = [m for m in self._marked if factors.at(m[1]) is not None]
         self._t_lost = max([self._t_lost] + [t for t, i in self._marked if factors.at(i) is None])
-        self._marked = live
-        return None if self._t_lost > t_from else [m for m in live if m[0] > t_from]
+        self._marked = [m for m in self._marked if factors.at(m[1]) is not None]
+        self._n_pruned = len(self._marked)
 
     def estimate(self, k: int, has_baro: bool) -> tuple:
         """``(pose, vel, bias, P_pose 6x6, P_vel 3x3, (z, var z) or None)`` of keyframe ``k``."""
