@@ -51,6 +51,23 @@ def number(kind=float, lo: float = -math.inf, hi: float = math.inf, lo_open: boo
     return parse
 
 
+def numbers(count: tuple = (1, math.inf), lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False):
+    """An argparse ``type`` for ``count[0]`` to ``count[1]`` comma-separated numbers, each as :func:`number`
+    checks it: ``--offsets 30,50``; ``--turn 5,x`` is refused as ``argument --turn: expected a number, got 'x'``."""
+    one = number(float, lo, hi, lo_open)
+
+    def parse(text: str):
+        parts = text.split(",")
+        if not count[0] <= len(parts) <= count[1]:
+            n = f"{count[0]}" if count[0] == count[1] else f"{count[0]} or more" if count[1] == math.inf else \
+                f"{count[0]} to {count[1]}"
+            raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+        return tuple(one(p.strip()) for p in parts)
+
+    parse.__name__ = "numbers"
+    return parse
+
+
 @contextmanager
 def output_dir(path):
     """``path`` as a command's output directory: made if absent, and removed again when the command fails

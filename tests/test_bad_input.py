@@ -73,6 +73,8 @@ CASES = [
  (["bench", "integrity", "--logs", "/nonexistent"], "/nonexistent"),
  (["bench", "integrity", "--seeds", "abc"], "--seeds"),
  (["bench", "integrity", "--frame-step", "0"], "--frame-step"),
+ (["bench", "real", "--turn", "5,1"], "--turn 5,1"),
+ (["bench", "real", "--prior-sigma", "50"], "--prior-sigma"),
  (["bench", "register", "--trials", "0"], "--trials"),
  (["bench", "render", "--trials", "-1"], "--trials"),
  (["bench", "render", "--world", "/nonexistent"], "/nonexistent"),

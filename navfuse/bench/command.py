@@ -17,10 +17,10 @@ from navfuse.bench.ar_sim import run_ar_sim
 from navfuse.bench.integrity import FlightsConfig, run_integrity, table
 from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
-from navfuse.bench.real import RealDataError, run_brighton, run_video
+from navfuse.bench.real import OFFSETS_M, PRIOR_SIGMA, TURN_DEG, RealDataError, run_brighton, run_video
 from navfuse.bench.register import run_register_bench
 from navfuse.bench.render import run as run_render_bench
-from navfuse.console import UsageError, examples, interactive, number
+from navfuse.console import UsageError, examples, interactive, number, numbers
 
 
 def kitti(args) -> dict:
@@ -70,6 +70,8 @@ def quadrotor(args) -> dict:
 
 
 def real(args) -> dict:
+    if args.turn[0] > args.turn[1]:
+        raise UsageError(f"--turn {args.turn[0]:g},{args.turn[1]:g}: the first angle must not exceed the second")
     if not args.data or not Path(args.data).is_dir():
         raise UsageError(f"--data {args.data}: not a directory (the layout of ../shared/data/real)")
 
@@ -85,7 +87,8 @@ def real(args) -> dict:
                   f"against {row['elsewhere']:.2f} elsewhere, {row['ms']:.0f} ms)", file=sys.stderr)
 
     try:
-        out = run_brighton(Path(args.data), seeds=args.seeds, progress=show)
+        out = run_brighton(Path(args.data), seeds=args.seeds, progress=show, offsets=args.offsets,
+                           turn_deg=args.turn, prior_sigma=args.prior_sigma)
         if not args.no_video:
             out.update(run_video(Path(args.data), progress=show_video))
         return out
@@ -155,6 +158,12 @@ def add_parser(sub) -> None:
               "", "--data ../shared/data/real --seeds 1 --json real.json")
     b.add_argument("--data", default=_shared("real"), help="directory with brighton_beach/ (default: ../shared/data/real)")
     b.add_argument("--seeds", type=number(int, 1), default=2, help="priors per offset per photo (default 2)")
+    b.add_argument("--offsets", type=numbers(lo=0.0), default=OFFSETS_M, metavar="M[,M...]",
+                   help="the priors' distances from the truth (default 5,10,20,30)")
+    b.add_argument("--turn", type=numbers((2, 2), lo=0.0), default=TURN_DEG, metavar="FROM,TO",
+                   help="the priors' attitude turned by a uniform angle in this range, deg (default 1,5)")
+    b.add_argument("--prior-sigma", type=numbers((2, 2), lo=0.0, lo_open=True), default=PRIOR_SIGMA,
+                   metavar="H_M,ANG_DEG", help="the sigmas the priors are given with (default 30,5)")
     b.add_argument("--no-video", action="store_true", help="leave the real video out")
     b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack",
               "--no-kitti --table integrity.md", "--only px4 --json px4.json", "--flights out/flights --seeds 1")

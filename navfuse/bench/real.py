@@ -8,7 +8,8 @@ photo's structure-from-motion camera: position in lon/lat/alt, rotation as OpenC
 angle-axis in a local east-north-up frame) and ``orthophoto_0p5m.tif``.
 
 **Priors** (seeded): the true position moved ``d`` = 5, 10, 20, 30 m along a random bearing, the true
-attitude turned by a random 1-5 deg about a random axis; given with sigmas 30 m and 5 deg. The ground is
+attitude turned by a random 1-5 deg about a random axis; given with sigmas 30 m and 5 deg (``navfuse bench
+real --offsets``, ``--turn``, ``--prior-sigma`` widen them: the issue's 50 m and 10 deg). The ground is
 flat at the take-off point's altitude (absolute less relative altitude, the photos' median).
 
 **Inside**: a photo whose footprint from its own XMP prior (position, nadir, its height above the take-off
@@ -47,6 +48,8 @@ from navfuse.terrain.ortho import read_projected_map
 from navfuse.terrain.world import world_from_geotiff
 
 OFFSETS_M = (5.0, 10.0, 20.0, 30.0)
+TURN_DEG = (1.0, 5.0)  # the prior's attitude turned by a uniform angle in this range
+PRIOR_SIGMA = (30.0, 5.0)  # the sigmas the prior is given with: horizontal m, attitude deg
 INSIDE_FRACTION = 0.75
 
 
@@ -85,13 +88,14 @@ def footprint_inside(world, lat: float, lon: float, alt: float, agl_m: float, K:
 
 
 def perturbed_prior(world, truth: tuple, d_m: float, rng: np.random.Generator, sigma_h_m: float = 30.0,
-                    sigma_ang_deg: float = 5.0) -> PhotoPrior:
-    """The truth moved ``d_m`` along a random bearing and turned 1-5 deg about a random axis (module doc)."""
+                    sigma_ang_deg: float = 5.0, turn_deg: tuple = TURN_DEG) -> PhotoPrior:
+    """The truth moved ``d_m`` along a random bearing and turned by a uniform ``turn_deg`` (from, to) about a
+    random axis (module doc)."""
     lat, lon, alt, R_enu_cam = truth
     b = rng.uniform(0.0, 2.0 * math.pi)
     p = world.frame.lla_to_enu(lat, lon, alt) + np.array([d_m * math.sin(b), d_m * math.cos(b), 0.0])
     axis = rng.normal(size=3)
-    R = rot_axis(axis, math.radians(rng.uniform(1.0, 5.0))) @ R_enu_cam
+    R = rot_axis(axis, math.radians(rng.uniform(*turn_deg))) @ R_enu_cam
     yaw, pitch, roll = angles_of_R_enu_cam(R)
     la, lo, al = world.frame.enu_to_lla(p)
     return PhotoPrior(float(la), float(lo), float(al), yaw, pitch, roll, sigma_h_m, sigma_ang_deg)
@@ -116,8 +120,9 @@ def brighton_inside(data: Path) -> tuple:
 
 
 def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[LocateConfig] = None,
-                 progress: Optional[Callable] = None) -> dict:
-    """The Brighton photos (module doc): ``seeds`` priors per offset per photo."""
+                 progress: Optional[Callable] = None, turn_deg: tuple = TURN_DEG, prior_sigma: tuple = PRIOR_SIGMA) -> dict:
+    """The Brighton photos (module doc): ``seeds`` priors per offset per photo, turned by ``turn_deg`` and given
+    with ``prior_sigma`` (m, deg)."""
     import cv2
 
     d = Path(data) / "brighton_beach"
@@ -146,7 +151,8 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
         for k, off in enumerate(offsets):
             for s in range(seeds):
                 rng = np.random.default_rng([hash_name(name), k, s])
-                res = loc.locate(img, Intrinsics(K, meta.width, meta.height), perturbed_prior(world, t, off, rng))
+                prior = perturbed_prior(world, t, off, rng, *prior_sigma, turn_deg)
+                res = loc.locate(img, Intrinsics(K, meta.width, meta.height), prior)
                 row = {"file": name, "inside": frac >= INSIDE_FRACTION, "offset_m": off, "seed": s,
                        "accepted": res.accepted, "reason": res.reason, "ms": res.ms}
                 if res.accepted:
@@ -160,7 +166,9 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
                 trials.append(row)
                 if progress:
                     progress(row)
-    return {"brighton": summarize(photos, trials), "photos": photos, "trials": trials}
+    priors = {"offsets_m": list(offsets), "turn_deg": list(turn_deg), "sigma_h_m": prior_sigma[0],
+              "sigma_ang_deg": prior_sigma[1], "seeds": seeds}
+    return {"brighton": summarize(photos, trials), "priors": priors, "photos": photos, "trials": trials}
 
 
 def run_video(data: Path, cfg: Optional[TrackConfig] = None, progress: Optional[Callable] = None) -> dict:
