@@ -69,8 +69,6 @@ def _match(cv2, small, M, V, make) -> tuple:
 
 
 def main() -> int:
-    import csv
-
     import cv2
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -78,11 +76,9 @@ def main() -> int:
     ap.add_argument("--up", type=float, default=2.0, help="the map upsampled this many times")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    d = Path(a.data) / "brighton_beach"
-    world, inside = real.brighton_inside(Path(a.data))
-    names_inside = {n for n, _, _ in inside}
-    rows = {r["name"]: r for r in csv.DictReader(open(d / "photos.csv", newline=""))}
-    truth = real._truth(d / "shots.geojson")
+    d, rows, truth, world = real._load_brighton(Path(a.data))
+    names_inside = {n for n in truth if real._inside_fraction(world, rows[n], read_photo_meta(d / "images" / n))
+                    >= real.INSIDE_FRACTION}
     loc = PhotoLocator(world)
     fe = loc._front_end(5.0)
     M = cv2.resize((np.clip(fe.map_gray, 0, 1) * 255).astype(np.uint8), None, fx=a.up, fy=a.up,

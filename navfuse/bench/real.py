@@ -101,20 +101,34 @@ def perturbed_prior(world, truth: tuple, d_m: float, rng: np.random.Generator, s
     return PhotoPrior(float(la), float(lo), float(al), yaw, pitch, roll, sigma_h_m, sigma_ang_deg)
 
 
+def _load_brighton(data: Path) -> tuple:
+    """``(d, rows, truth, world)`` of the Brighton set under ``data`` (module doc): its folder, the XMP rows by
+    name, the structure-from-motion truth by name, and the map with the ground flat at the take-off altitude."""
+    d = Path(data) / "brighton_beach"
+    need = [d / "images", d / "photos.csv", d / "shots.geojson", d / "orthophoto_0p5m.tif"]
+    missing = [str(p) for p in need if not p.exists()]
+    if missing:
+        raise RealDataError(f"{d}: missing {', '.join(missing)} (the layout of ../shared/data/real/brighton_beach)")
+    with open(d / "photos.csv", newline="") as f:
+        rows = {r["name"]: r for r in csv.DictReader(f)}
+    ground = float(np.median([float(r["abs_alt"]) - float(r["rel_alt"]) for r in rows.values()]))
+    return d, rows, _truth(d / "shots.geojson"), world_from_geotiff(d / "orthophoto_0p5m.tif", ground)
+
+
+def _inside_fraction(world, row: dict, meta) -> float:
+    """How much of a photo's footprint from its own XMP prior lies on the map (module doc, "Inside")."""
+    return footprint_inside(world, float(row["lat"]), float(row["lon"]), float(row["abs_alt"]), float(row["rel_alt"]),
+                            meta.K(), meta.width, meta.height, float(row["gimbal_yaw"]))
+
+
 def brighton_inside(data: Path) -> tuple:
     """``(world, [(name, PhotoMeta, truth)])``: the Brighton map (ground flat at the photos' take-off altitude)
     and the photos whose footprint is at least ``INSIDE_FRACTION`` on it, for the tools that time them."""
-    d = Path(data) / "brighton_beach"
-    with open(d / "photos.csv", newline="") as f:
-        rows = {r["name"]: r for r in csv.DictReader(f)}
-    truth = _truth(d / "shots.geojson")
-    ground = float(np.median([float(r["abs_alt"]) - float(r["rel_alt"]) for r in rows.values()]))
-    world = world_from_geotiff(d / "orthophoto_0p5m.tif", ground)
+    d, rows, truth, world = _load_brighton(data)
     inside = []
     for name in sorted(truth):
-        meta, r = read_photo_meta(d / "images" / name), rows[name]
-        if footprint_inside(world, float(r["lat"]), float(r["lon"]), float(r["abs_alt"]), float(r["rel_alt"]), meta.K(),
-                            meta.width, meta.height, float(r["gimbal_yaw"])) >= INSIDE_FRACTION:
+        meta = read_photo_meta(d / "images" / name)
+        if _inside_fraction(world, rows[name], meta) >= INSIDE_FRACTION:
             inside.append((name, meta, truth[name]))
     return world, inside
 
@@ -125,25 +139,14 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
     with ``prior_sigma`` (m, deg)."""
     import cv2
 
-    d = Path(data) / "brighton_beach"
-    need = [d / "images", d / "photos.csv", d / "shots.geojson", d / "orthophoto_0p5m.tif"]
-    missing = [str(p) for p in need if not p.exists()]
-    if missing:
-        raise RealDataError(f"{d}: missing {', '.join(missing)} (the layout of ../shared/data/real/brighton_beach)")
-    with open(d / "photos.csv", newline="") as f:
-        rows = {r["name"]: r for r in csv.DictReader(f)}
-    truth = _truth(d / "shots.geojson")
-    ground = float(np.median([float(r["abs_alt"]) - float(r["rel_alt"]) for r in rows.values()]))
-    world = world_from_geotiff(d / "orthophoto_0p5m.tif", ground)
+    d, rows, truth, world = _load_brighton(data)
     loc = PhotoLocator(world, cfg)
     gate = chi2_threshold(2, 1.0 - 0.9973)
     photos, trials = [], []
     for name in sorted(truth):
         meta = read_photo_meta(d / "images" / name)
         K = meta.K()
-        r = rows[name]
-        frac = footprint_inside(world, float(r["lat"]), float(r["lon"]), float(r["abs_alt"]), float(r["rel_alt"]),
-                                K, meta.width, meta.height, float(r["gimbal_yaw"]))
+        frac = _inside_fraction(world, rows[name], meta)
         img = cv2.imread(str(d / "images" / name), cv2.IMREAD_GRAYSCALE)
         t = truth[name]
         p_true = world.frame.lla_to_enu(t[0], t[1], t[2])

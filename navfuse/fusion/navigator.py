@@ -432,8 +432,8 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
         pulled = by_gnss and not self._monitor.jumped and self.mode == "running"
         if pulled and undo_pull(t, self._graph, self._fit, self._monitor, self._estimate(t), self._event):
-            pass
-        elif confirmed and self.mode == "running":
+            return
+        if confirmed and self.mode == "running":
             self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
                                 keep_attitude_bias=True)
             self._monitor.estimate_restarted()

@@ -58,7 +58,7 @@ def rollback_plausible(p_rb_enu, P_rb_h, p_est_enu, P_est_h, pull_m: float) -> b
 
 
 def _usable_rollback(fit, monitor, est: Optional[NavSolution]) -> tuple[Optional[tuple], str]:
-    """The dead reckoning a carry-off the monitor confirmed rolls back to (module doc, "Restarts"): the newest
+    """The dead reckoning a carry-off the monitor confirmed rolls back to (module doc, 2.): the newest
     probe from before the GNSS was first in doubt, or None and why not ("" where there is no probe at all).
     Caught by the gate, the pull was short, so a probe from much longer before it (none starts at rest) would be
     the IMU's alone over that long; and one further from the estimate than the pull is the IMU's error."""

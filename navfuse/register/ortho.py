@@ -322,8 +322,8 @@ def photometric_slope(phi: np.ndarray, i_vals: np.ndarray) -> np.ndarray:
 
 class Pyramids:
     """The template's and the image's Gaussian pyramids (``cfg.levels``), and the template's levels with their
-    warp derivatives, made once for every registration of the same pair (the basin test restarts it three times:
-    the pyramids and the derivatives were two fifths of its time)."""
+    warp derivatives, made once for every registration of the same pair (the basin test restarts it three times;
+    measured on the real photos, tools/bench_locate.py: 1.04x per accepted fix)."""
 
     def __init__(self, template: np.ndarray, image: np.ndarray, template_mask: Optional[np.ndarray] = None,
                  image_mask: Optional[np.ndarray] = None, cfg: RegisterConfig = RegisterConfig()):
