@@ -75,6 +75,7 @@ CASES = [
  (["bench", "integrity", "--frame-step", "0"], "--frame-step"),
  (["bench", "real", "--turn", "5,1"], "--turn 5,1"),
  (["bench", "real", "--prior-sigma", "50"], "--prior-sigma"),
+ (["bench", "real", "--data", "{D}/adir", "--no-sim"], "neither brighton_beach/ nor aerial_template_matching/"),
  (["bench", "register", "--trials", "0"], "--trials"),
  (["bench", "render", "--trials", "-1"], "--trials"),
  (["bench", "render", "--world", "/nonexistent"], "/nonexistent"),

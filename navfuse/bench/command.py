@@ -17,9 +17,10 @@ from navfuse.bench.ar_sim import run_ar_sim
 from navfuse.bench.integrity import FlightsConfig, run_integrity, table
 from navfuse.bench.kitti import run_kitti, run_kitti_spoof
 from navfuse.bench.quadrotor import run_quadrotor
-from navfuse.bench.real import OFFSETS_M, PRIOR_SIGMA, TURN_DEG, RealDataError, run_brighton, run_video
+from navfuse.bench.real import OFFSETS_M, PRIOR_SIGMA, TURN_DEG, RealDataError, run_brighton, run_video, sets_present
 from navfuse.bench.register import run_register_bench
 from navfuse.bench.render import run as run_render_bench
+from navfuse.bench.sim_guard import run_sim_benches
 from navfuse.console import UsageError, examples, interactive, number, numbers
 
 
@@ -86,14 +87,28 @@ def real(args) -> dict:
             print(f"  video {row['t_s']:.1f} s: {'fixed' if row['fixed'] else 'not fixed'} (ncc {row['ncc']:.2f} "
                   f"against {row['elsewhere']:.2f} elsewhere, {row['ms']:.0f} ms)", file=sys.stderr)
 
+    def show_sim(name):
+        if interactive():
+            print(f"  simulated: bench {name} ...", file=sys.stderr)
+
     try:
-        out = run_brighton(Path(args.data), seeds=args.seeds, progress=show, offsets=args.offsets,
-                           turn_deg=args.turn, prior_sigma=args.prior_sigma)
-        if not args.no_video:
+        sets, skipped = sets_present(Path(args.data), video=not args.no_video)
+        out: dict = {}
+        if "photos" in sets:
+            out.update(run_brighton(Path(args.data), seeds=args.seeds, progress=show, offsets=args.offsets,
+                                    turn_deg=args.turn, prior_sigma=args.prior_sigma))
+        if "video" in sets:
             out.update(run_video(Path(args.data), progress=show_video))
-        return out
     except RealDataError as exc:
         raise UsageError(str(exc)) from None
+    for name, why in skipped.items():
+        print(f"navfuse bench real: {name} skipped: {why}", file=sys.stderr)
+    if args.no_sim:
+        skipped["sim"] = "left out (--no-sim)"
+    else:
+        out.update(run_sim_benches(args.work or tempfile.mkdtemp(prefix="navfuse-bench-real-"), show_sim))
+    out["skipped"] = skipped
+    return out
 
 
 def integrity(args) -> dict:
@@ -155,7 +170,7 @@ def add_parser(sub) -> None:
     b.add_argument("--gps-every", type=number(int, 1), default=1, help="use 1 GPS fix in N, the others held out (default 1)")
     b.add_argument("--spoof", action="append", metavar="SPEC", help="spoof scenario to score (repeatable)")
     b = bench("real", real, "real photos located against a real map, scored against structure from motion",
-              "", "--data ../shared/data/real --seeds 1 --json real.json")
+              "", "--data ../shared/data/real --seeds 1 --no-sim --json real.json")
     b.add_argument("--data", default=_shared("real"), help="directory with brighton_beach/ (default: ../shared/data/real)")
     b.add_argument("--seeds", type=number(int, 1), default=2, help="priors per offset per photo (default 2)")
     b.add_argument("--offsets", type=numbers(lo=0.0), default=OFFSETS_M, metavar="M[,M...]",
@@ -165,6 +180,9 @@ def add_parser(sub) -> None:
     b.add_argument("--prior-sigma", type=numbers((2, 2), lo=0.0, lo_open=True), default=PRIOR_SIGMA,
                    metavar="H_M,ANG_DEG", help="the sigmas the priors are given with (default 30,5)")
     b.add_argument("--no-video", action="store_true", help="leave the real video out")
+    b.add_argument("--no-sim", action="store_true", help="leave out the simulated benches run beside the real data "
+                                                         "(register, render, camera fixes end to end: 10-15 min)")
+    b.add_argument("--work", help="directory for the simulated flight of the camera fixes (default: a temp dir)")
     b = bench("integrity", integrity, "the honesty corpus: every log, KITTI, the quadrotor paths x every attack",
               "--no-kitti --table integrity.md", "--only px4 --json px4.json", "--flights out/flights --seeds 1")
     b.add_argument("--logs", default=_shared("logs"), help="directory of logs (default: ../shared/data/logs)")

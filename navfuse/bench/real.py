@@ -27,6 +27,14 @@ later one within 30 m of the previous fix, 5 % of its scale, and the heading a m
 since it (the video's drone turns more than 6 deg between two samples at the roundabout); a frame is fixed
 when its best match beats the best one more than 15 m away by Lowe's ratio. Figures: the fixed fraction, each
 fix's distance from a smoothed track (p95), and the largest speed between consecutive fixes over the track's.
+
+**Either set alone**: ``DIR`` may hold only one of the two folders (another set of photos in the same layout,
+scored the same way); the other is skipped, and the JSON's ``skipped`` says why. A folder that is there but
+lacks a file is an error naming it.
+
+**The simulated benches in the same run** (:mod:`navfuse.bench.sim_guard`; ``--no-sim`` leaves them out):
+``bench register``, ``bench render`` and the camera fixes end to end, so a change made for real photos shows
+what it costs on the simulated frames.
 """
 from __future__ import annotations
 
@@ -40,7 +48,7 @@ import numpy as np
 
 from navfuse.geo import rot_axis
 from navfuse.io.camera_csv import Intrinsics
-from navfuse.io.photo_meta import read_photo_meta
+from navfuse.io.photo_meta import PhotoError, read_photo_meta
 from navfuse.register.locate import LocateConfig, PhotoLocator, PhotoPrior, R_enu_cam_of_angles, angles_of_R_enu_cam
 from navfuse.register.video_track import TrackConfig, track_figures, track_video
 from navfuse.stats import chi2_threshold
@@ -51,6 +59,7 @@ OFFSETS_M = (5.0, 10.0, 20.0, 30.0)
 TURN_DEG = (1.0, 5.0)  # the prior's attitude turned by a uniform angle in this range
 PRIOR_SIGMA = (30.0, 5.0)  # the sigmas the prior is given with: horizontal m, attitude deg
 INSIDE_FRACTION = 0.75
+PHOTOS_DIR, VIDEO_DIR = "brighton_beach", "aerial_template_matching"
 
 
 class RealDataError(ValueError):
@@ -58,15 +67,41 @@ class RealDataError(ValueError):
 
 
 def _truth(shots_path: Path) -> dict:
-    """``name -> (lat, lon, alt, R_enu_cam)`` from shots.geojson (module doc)."""
+    """``name -> (lat, lon, alt, R_enu_cam)`` from shots.geojson (module doc); :class:`RealDataError` naming the
+    feature that lacks what is expected."""
     import cv2
 
+    try:
+        features = json.loads(shots_path.read_text())["features"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RealDataError(f"{shots_path}: expected GeoJSON with a 'features' list ({exc})") from None
     out = {}
-    for f in json.loads(shots_path.read_text())["features"]:
-        lon, lat, alt = f["geometry"]["coordinates"]
-        R_cam_world = cv2.Rodrigues(np.asarray(f["properties"]["rotation"], float))[0]
-        out[f["properties"]["filename"]] = (float(lat), float(lon), float(alt), R_cam_world.T)
+    for i, f in enumerate(features):
+        try:
+            lon, lat, alt = f["geometry"]["coordinates"]
+            R_cam_world = cv2.Rodrigues(np.asarray(f["properties"]["rotation"], float).reshape(3))[0]
+            out[f["properties"]["filename"]] = (float(lat), float(lon), float(alt), R_cam_world.T)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RealDataError(f"{shots_path}: feature {i}: expected geometry.coordinates [lon, lat, alt] and "
+                                f"properties filename and rotation (3 angle-axis values) ({exc!r})") from None
     return out
+
+
+def _rows(csv_path: Path) -> dict:
+    """``name -> row`` of photos.csv; :class:`RealDataError` naming the line whose altitudes are not numbers."""
+    with open(csv_path, newline="") as f:
+        rows = {}
+        for line, r in enumerate(csv.DictReader(f), start=2):
+            try:
+                for key in ("lat", "lon", "abs_alt", "rel_alt", "gimbal_yaw"):
+                    float(r[key])
+            except (KeyError, TypeError, ValueError):
+                raise RealDataError(f"{csv_path}: line {line}: expected numbers in name, lat, lon, abs_alt, "
+                                    f"rel_alt, gimbal_yaw, got {dict(r)}") from None
+            rows[r["name"]] = r
+    if not rows:
+        raise RealDataError(f"{csv_path}: no photos in it")
+    return rows
 
 
 def footprint_inside(world, lat: float, lon: float, alt: float, agl_m: float, K: np.ndarray, width: int,
@@ -104,13 +139,12 @@ def perturbed_prior(world, truth: tuple, d_m: float, rng: np.random.Generator, s
 def _load_brighton(data: Path) -> tuple:
     """``(d, rows, truth, world)`` of the Brighton set under ``data`` (module doc): its folder, the XMP rows by
     name, the structure-from-motion truth by name, and the map with the ground flat at the take-off altitude."""
-    d = Path(data) / "brighton_beach"
+    d = Path(data) / PHOTOS_DIR
     need = [d / "images", d / "photos.csv", d / "shots.geojson", d / "orthophoto_0p5m.tif"]
     missing = [str(p) for p in need if not p.exists()]
     if missing:
         raise RealDataError(f"{d}: missing {', '.join(missing)} (the layout of ../shared/data/real/brighton_beach)")
-    with open(d / "photos.csv", newline="") as f:
-        rows = {r["name"]: r for r in csv.DictReader(f)}
+    rows = _rows(d / "photos.csv")
     ground = float(np.median([float(r["abs_alt"]) - float(r["rel_alt"]) for r in rows.values()]))
     return d, rows, _truth(d / "shots.geojson"), world_from_geotiff(d / "orthophoto_0p5m.tif", ground)
 
@@ -133,21 +167,46 @@ def brighton_inside(data: Path) -> tuple:
     return world, inside
 
 
+def _open_photo(d: Path, name: str, rows: dict):
+    """``(PhotoMeta, grey image)`` of a shot, or the reason it cannot be scored (a str)."""
+    import cv2
+
+    if name not in rows:
+        return "no row in photos.csv"
+    try:
+        meta = read_photo_meta(d / "images" / name)
+    except PhotoError as exc:
+        return str(exc)
+    img = cv2.imread(str(d / "images" / name), cv2.IMREAD_GRAYSCALE)
+    return (meta, img) if img is not None else f"{d / 'images' / name}: not an image OpenCV can read"
+
+
+def _scored(res, truth: tuple, p_true: np.ndarray, gate: float) -> dict:
+    """An accepted fix's error against the truth: horizontal, attitude, and whether inside its own 3 sigma."""
+    e = (res.p_enu - p_true)[:2]
+    dR = R_enu_cam_of_angles(res.yaw_deg, res.pitch_deg, res.roll_deg).T @ truth[3]
+    return {"error_h_m": round(float(np.hypot(*e)), 3), "sigma_h_m": round(res.sigma_h_m, 3),
+            "within_3sigma": bool(e @ np.linalg.solve(res.cov_enu[:2, :2], e) <= gate),
+            "attitude_error_deg": round(math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2, -1, 1))), 3)}
+
+
 def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[LocateConfig] = None,
                  progress: Optional[Callable] = None, turn_deg: tuple = TURN_DEG, prior_sigma: tuple = PRIOR_SIGMA) -> dict:
     """The Brighton photos (module doc): ``seeds`` priors per offset per photo, turned by ``turn_deg`` and given
-    with ``prior_sigma`` (m, deg)."""
-    import cv2
-
+    with ``prior_sigma`` (m, deg). A shot whose photo is missing or unreadable, or has no row in photos.csv, is
+    listed with the reason and not scored."""
     d, rows, truth, world = _load_brighton(data)
     loc = PhotoLocator(world, cfg)
     gate = chi2_threshold(2, 1.0 - 0.9973)
     photos, trials = [], []
     for name in sorted(truth):
-        meta = read_photo_meta(d / "images" / name)
+        opened = _open_photo(d, name, rows)
+        if isinstance(opened, str):
+            photos.append({"file": name, "skipped": opened, "inside": False})
+            continue
+        meta, img = opened
         K = meta.K()
         frac = _inside_fraction(world, rows[name], meta)
-        img = cv2.imread(str(d / "images" / name), cv2.IMREAD_GRAYSCALE)
         t = truth[name]
         p_true = world.frame.lla_to_enu(t[0], t[1], t[2])
         photos.append({"file": name, "footprint_inside": round(frac, 3), "inside": frac >= INSIDE_FRACTION})
@@ -159,16 +218,12 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
                 row = {"file": name, "inside": frac >= INSIDE_FRACTION, "offset_m": off, "seed": s,
                        "accepted": res.accepted, "reason": res.reason, "ms": res.ms}
                 if res.accepted:
-                    e = (res.p_enu - p_true)[:2]
-                    R = R_enu_cam_of_angles(res.yaw_deg, res.pitch_deg, res.roll_deg)
-                    dR = R.T @ t[3]
-                    row.update(error_h_m=round(float(np.hypot(*e)), 3), sigma_h_m=round(res.sigma_h_m, 3),
-                               within_3sigma=bool(e @ np.linalg.solve(res.cov_enu[:2, :2], e) <= gate),
-                               attitude_error_deg=round(math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2,
-                                                                                         -1, 1))), 3))
+                    row.update(_scored(res, t, p_true, gate))
                 trials.append(row)
                 if progress:
                     progress(row)
+    if not trials:
+        raise RealDataError(f"{d}: no photo could be scored ({'; '.join(p['file'] + ': ' + p['skipped'] for p in photos)})")
     priors = {"offsets_m": list(offsets), "turn_deg": list(turn_deg), "sigma_h_m": prior_sigma[0],
               "sigma_ang_deg": prior_sigma[1], "seeds": seeds}
     return {"brighton": summarize(photos, trials), "priors": priors, "photos": photos, "trials": trials}
@@ -177,7 +232,7 @@ def run_brighton(data: Path, seeds: int = 2, offsets=OFFSETS_M, cfg: Optional[Lo
 def run_video(data: Path, cfg: Optional[TrackConfig] = None, progress: Optional[Callable] = None) -> dict:
     """``DIR/aerial_template_matching/``: the video's frames against the orthomosaic of another flight, tracked
     by :func:`navfuse.register.video_track.track_video` (module doc), and the track's figures."""
-    d = Path(data) / "aerial_template_matching"
+    d = Path(data) / VIDEO_DIR
     video, ortho = d / "flight_nadir.mp4", d / "orthomosaic_0p5m.tif"
     missing = [str(p) for p in (video, ortho) if not p.exists()]
     if missing:
@@ -185,6 +240,25 @@ def run_video(data: Path, cfg: Optional[TrackConfig] = None, progress: Optional[
     m = read_projected_map(ortho)
     rows = track_video(str(video), m, cfg, progress)
     return {"video": track_figures(rows), "video_frames": rows, "video_map_crs": m.crs}
+
+
+def sets_present(data: Path, video: bool = True) -> tuple[list, dict]:
+    """``(sets to run, {set: why skipped})`` of ``DIR`` (module doc): ``"photos"`` where ``DIR/brighton_beach/``
+    exists, ``"video"`` where ``DIR/aerial_template_matching/`` does (and ``video``), so that another set of
+    photos in the same layout is scored alone; a folder that exists is checked for its files when it runs.
+    :class:`RealDataError` when neither is there."""
+    data = Path(data)
+    if not (data / PHOTOS_DIR).is_dir() and not (data / VIDEO_DIR).is_dir():
+        raise RealDataError(f"{data}: neither {PHOTOS_DIR}/ nor {VIDEO_DIR}/ in it (the layout of ../shared/data/real)")
+    run, skipped = [], {}
+    for name, sub, wanted in (("photos", PHOTOS_DIR, True), ("video", VIDEO_DIR, video)):
+        if not wanted:
+            skipped[name] = "left out (--no-video)"
+        elif not (data / sub).is_dir():
+            skipped[name] = f"no {data / sub}"
+        else:
+            run.append(name)
+    return run, skipped
 
 
 def hash_name(name: str) -> int:
@@ -208,7 +282,8 @@ def summarize(photos: list, trials: list) -> dict:
         if not t["accepted"]:
             key = t["reason"].split(":")[0].split("(")[0].strip()
             reasons[key] = reasons.get(key, 0) + 1
-    return {"photos": len(photos), "photos_inside": sum(p["inside"] for p in photos), "trials": len(trials),
+    return {"photos": len(photos), "photos_inside": sum(p["inside"] for p in photos),
+            "photos_skipped": sum(1 for p in photos if "skipped" in p), "trials": len(trials),
             "success_rate": round(len(acc_in) / len(inside), 3) if inside else None,
             "success_by_offset_m": {k: round(v[1] / v[0], 3) for k, v in by_offset.items()},
             "accepted_outside": sum(1 for t in acc if not t["inside"]),
