@@ -89,6 +89,7 @@ def test_a_word_and_a_list_are_checked_entry_by_entry():
     ("navigator.smoother.keyframe_min_hz", 20.0, "expected at most keyframe_max_hz (10)"),
     ("navigator.monitor.lag_min_s", 6.0, "expected less than lag_max_s (5)"),
     ("navigator.gnss_error.min_fixes", 700, "expected at most window (600)"),
+    ("navigator.gnss_error.accuracy_min_values", 500, "expected at most accuracy_window (400)"),
     ("spoof", ["step:start=1,dx=oops"], ""),
 ])
 def test_rules_across_keys(key, value, what):
@@ -102,7 +103,8 @@ def test_rules_across_keys(key, value, what):
 def test_a_value_inside_its_range_is_kept(row, u):
     r = next((c for c in row["checks"] if isinstance(c, Range)), None)
     if r is None or row["key"].split(".")[-1] in ("keyframe_min_hz", "keyframe_max_hz", "lag_min_s", "lag_max_s",
-                                                   "min_fixes", "window", "window_s", "max_window_s"):
+                                                   "min_fixes", "window", "window_s", "max_window_s",
+                                                   "accuracy_min_values", "accuracy_window"):
         return  # bounded by another key too (test_rules_across_keys)
     lo = r.lo if r.lo != -math.inf else -1e3
     hi = r.hi if r.hi != math.inf else lo + 1e3

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from navfuse.gnss.integrity import IntegrityConfig, IntegrityMonitor
+from navfuse.gnss.integrity import InnovationStats, IntegrityConfig, IntegrityMonitor
 from navfuse.gnss.motion import track_at
 from navfuse.types import GnssState
 
@@ -535,7 +535,7 @@ def test_the_measured_covariance_catches_a_pull_the_whole_sigma_hides_and_a_jump
     test adds the shared error's walk since the last clean fix (none here: all of it, ``2 sigma_b^2``); a camera
     that pulled the estimate off the receiver's shared error (C = 0) brings the whole sigma back too."""
     P_small = np.eye(2) * 0.01
-    measured = (1.0, 0.0, 1.0)  # k, f, C: the estimate carries the receiver's shared error whole
+    measured = InnovationStats(1.0, 0.0, 1.0)  # k, f, C: the estimate carries the receiver's shared error whole
     mon = IntegrityMonitor()
     d = mon.check(0.0, np.array([1.0, 0.0]), P_small, 1.0, p_pred_en=np.zeros(2), measured=measured)
     assert not d.use and d.nis == pytest.approx(1.0 / 0.01)
@@ -550,7 +550,7 @@ def test_the_measured_covariance_catches_a_pull_the_whole_sigma_hides_and_a_jump
     d = mon.check(4.0, np.array([0.5, 0.0]), P_small, 1.0, p_pred_en=np.zeros(2), measured=measured)
     assert d.nis == pytest.approx(0.25 / 2.01)  # rejected, no clean fix ever: the shared error's whole walk, 2 sigma_b^2
     # A camera pulled the estimate off the shared error (C = 0): the innovation sees all of it again.
-    d = IntegrityMonitor().check(0.0, np.array([1.0, 0.0]), P_small, 1.0, measured=(1.0, 0.0, 0.0))
+    d = IntegrityMonitor().check(0.0, np.array([1.0, 0.0]), P_small, 1.0, measured=InnovationStats(1.0, 0.0, 0.0))
     assert d.use and d.nis == pytest.approx(1.0 / 1.01)
 
 
@@ -580,7 +580,7 @@ def test_the_measured_covariance_grows_with_the_time_out_to_the_shared_errors_wh
 
     P2, s, f = np.eye(2) * 0.04, 1.5, 0.2
     assert np.allclose(measured_S(P2, s, None), P2 + np.eye(2) * s * s)
-    m = (1.3, f, (1 - f) * s * s)  # the estimate carries the shared error whole
+    m = InnovationStats(1.3, f, (1 - f) * s * s)  # the estimate carries the shared error whole
     at = [measured_S(P2, s, m, dt, 60.0)[0, 0] for dt in (0.0, 60.0, 1e6)]
     base = 1.3 * (0.04 + f * s * s)
     walk = 2.0 * (1 - f) * s * s

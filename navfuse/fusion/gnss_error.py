@@ -106,7 +106,7 @@ class InheritedGnssError:
     def test(self) -> Optional[InnovationStats]:
         """``(k, f, C)`` for the integrity monitor's measured S (:mod:`navfuse.gnss.integrity`), once measured."""
         sp = self.split
-        return InnovationStats(sp.nis_scale, sp.fraction, self.C) if sp.measured else None
+        return InnovationStats(sp.nis_scale, sp.fraction, self.C, sp.whole_scale) if sp.measured else None
 
     @property
     def figures(self) -> dict:

@@ -18,8 +18,10 @@ later sees the real residual.
 
 Measurements
 ------------
-* GNSS position: ``GPSFactorArm`` (lever arm in the body frame) or ``GPSFactor``,
-  sigmas = the receiver's h/v accuracy with floors; GNSS velocity, when the
+* GNSS position (:mod:`navfuse.fusion.gnss_fixes`): ``GPSFactorArm`` (lever arm in the body frame) or
+  ``GPSFactor``, sigmas = the receiver's h/v accuracy with floors, the horizontal one times the accuracy
+  scale its fix-to-fix steps show where its claim is short (:mod:`navfuse.gnss.accuracy`: the factors and
+  the monitor's tests alike); GNSS velocity, when the
   receiver gives it, as a prior on ``V(k)`` (a missing vertical component gets
   a huge sigma), gated on the IMU's prediction.
 * Every GNSS fix is judged first by the integrity monitor
@@ -79,7 +81,7 @@ at the start, each interval's noise grown by what its samples change by
 (:class:`~navfuse.fusion.propagation.SampleDifferences`), and a variance scale
 from dead-reckoning probes scored against the fixes fused with full trust.
 Each change is an ``imu_noise_calibrated`` event; the GNSS's split into white and
-shared error is a ``gnss_noise_calibrated`` one.
+shared error is a ``gnss_noise_calibrated`` one, its accuracy scale a ``gnss_accuracy_scaled`` one.
 
 Never dies
 ----------
@@ -100,28 +102,27 @@ import numpy as np
 from navfuse.fusion.aiding import AttitudeSources
 from navfuse.fusion.align import AlignmentWindow, InitialState
 from navfuse.fusion.attitude_aid import AttitudeAid
-from navfuse.fusion.config import NavigatorConfig, gnss_sigmas
+from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.glide import Glide
+from navfuse.fusion.gnss_fixes import GnssFixes
 from navfuse.fusion.keyframes import Keyframes
 from navfuse.fusion.mag_aid import MagAid
 from navfuse.fusion.noise_fit import NoiseFit
 from navfuse.fusion.pose_fixes import LateFixes, fix_position, nis_against, pose_fix_factors
 from navfuse.fusion.propagation import Propagator, propagate_covariance
 from navfuse.fusion.provisional import START_ATT_SIGMA_RAD, ProvisionalOutput
-from navfuse.fusion.rollback import undo_pull
-from navfuse.fusion.smoother import V, X
 from navfuse.geo import LocalFrame
+from navfuse.gnss.accuracy import ReceiverAccuracy
 from navfuse.gnss.admission import GnssAdmission
 from navfuse.gnss.integrity import IntegrityMonitor
-from navfuse.gnss.velocity import velocity_enu, velocity_sigma
 from navfuse.stats import chi2_threshold
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, GnssState, ImuSample, MagSample, NavSolution, PoseFix
 
 READMIT_ITERATIONS = 3  # more Gauss-Newton steps for the first fix after a gap (it is far from the prediction)
 
 
-class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
+class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
     """Feed time-ordered measurements to :meth:`step`; read NavSolutions and :attr:`events`.
 
     An :class:`~navfuse.fusion.estimator.Estimator` with every optional capability.
@@ -141,6 +142,9 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         self._aid = AttitudeAid(c.attitude_aid)
         self._mag = MagAid(c.mag)
         self._inherited = InheritedGnssError(c.gnss_error, c.smoother.lag_s + 5.0)  # the log's receiver: kept
+        ge = c.gnss_error
+        self._accuracy = ReceiverAccuracy(ge.accuracy_scale, ge.accuracy_min_values, ge.accuracy_window,
+                                          ge.accuracy_max_gap_s, ge.accuracy_max)  # the log's receiver too
         self._graph = Keyframes(c, self._prop, self.counters, self._event,
                                 lambda: c.smoother.extra_iterations + (READMIT_ITERATIONS if self._after_gap else 0),
                                 lambda: self._last_imu[2] if self._last_imu is not None else None,
@@ -179,6 +183,7 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
                                                      math.radians(c.align.provisional_max_yaw_sigma_deg)))
         self._aligner.declination_rad = self._mag.declination_rad
         self._graph.reset()
+        self._accuracy.interrupt()
         self._prop.clear()
         self._fit.abandon()
         self._t_last_gnss_kf = -math.inf
@@ -306,82 +311,15 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         self.finish()
         self._reinitialise()
 
-    # ------------------------------------------------------------------ GNSS
-    def _gnss_usable(self, g: GnssFix) -> bool:
-        ok = gnss_fix_usable(g, self.cfg.gnss.min_fix_type)
-        if not ok:
-            self.counters["gnss_unused"] += 1
-        return ok
-
-    def _on_gnss(self, g: GnssFix) -> None:
-        if not self._gnss_usable(g):
-            return
-        if self.frame is None:
-            self.frame = LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
-            self._event(g.t, "origin", f"local ENU origin at {g.lat_deg:.7f}, {g.lon_deg:.7f}, {g.alt_m:.2f} m")
-        if self.cfg.earth_rotation and self._prop.lat_deg is None:
-            self._prop.with_earth_rotation(self.frame.lat0_deg)
-        self._place_mag(g)
-        p_g = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)
-        sh = gnss_sigmas(g, self.cfg)[0]
-        if self.mode != "running":
-            self.mode = "aligning"
-            init = self._aligner.add_fix(g.t, p_g, sh, velocity_enu(g), self._gnss_velocity_sigma(g))
-            if init is not None:
-                self._start_from(init, g)
-            return
-        if g.t < self._t_last_gnss_kf + 1.0 / self.cfg.smoother.keyframe_max_hz - 1e-9 or g.t < self._graph.kf.t - 1e-9:
-            self.counters["gnss_unused"] += 1  # faster than keyframe_max_hz (decimated), or late
-            return
-        if g.t > self._last_imu[0] + 0.5:
-            self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
-            return
-        pred = self._estimate(g.t)  # not the published one: the fix carries the same shared error
-        if self._admission is None:
-            self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
-            scale, vel_scale = 1.0, 1.0
-        else:
-            scale = self._admission.position(g, p_g, sh, pred, self._inherited.test, self._gnss_velocity_sigma(g))
-            self._absorb_monitor_events(g.t, nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)))
-            if scale is None:
-                return
-            vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self._estimate(g.t),
-                                                 self._gnss_velocity_sigma(g, scale))
-        # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
-        self._after_gap = g.t - self._t_gnss_fused >= self.cfg.gnss.readmit_gap_s
-        self._measurement_at(g.t, lambda k: self._gnss_factors(g, k, scale, vel_scale), marked=True)
-        self._t_last_gnss_kf = self._t_gnss_fused = g.t
-        trusted = scale == 1.0 and (self._monitor is None or self._monitor.quiet)  # the probes measure no attack
-        applied = self._fit.after_fusion(g.t, p_g, sh, trusted, self._graph.kf, self._prop)
-        if applied:
-            self._event(g.t, "imu_noise_calibrated", applied, **self._fit.figures)
-        split = self._inherited.observe((p_g - pred.p_enu)[:2], pred.covariance[3:5, 3:5], sh) if trusted else None
-        if split:
-            self._event(g.t, "gnss_noise_calibrated", split, **self._inherited.figures)
-        self._inherited.gnss_fused(g.t, sh)
-
     @property
     def noise_fit(self) -> dict:
         """The IMU noise in use and where it came from (:class:`~navfuse.fusion.noise_fit.NoiseFit`), and the
         GNSS's white fractions (:mod:`~navfuse.fusion.gnss_error`, :mod:`~navfuse.gnss.admission`)."""
-        return {**self._fit.figures, **self._inherited.figures, **(self._admission.figures if self._admission else {})}
-
-    def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
-        return velocity_sigma(g, self.cfg.gnss.vel_sigma_default_mps, self.cfg.gnss.vel_sigma_floor_mps, scale)
-
-    def _gnss_velocity_enu(self, g: GnssFix) -> Optional[np.ndarray]:
-        return velocity_enu(g) if self.cfg.gnss.use_velocity else None
+        return {**self._fit.figures, **self._inherited.figures, **self._accuracy.figures,
+                **(self._admission.figures if self._admission else {})}
 
     def _measurement_at(self, t: float, make_factors, marked: bool = False) -> None:
         self._graph.at(t, make_factors, (self._last_imu[1], self._last_imu[2]), marked)
-
-    def _gnss_factors(self, g: GnssFix, k: int, scale: float = 1.0, velocity_scale: Optional[float] = 1.0) -> list:
-        """GNSS factors on keyframe ``k``, sigmas times ``scale`` (the velocity's also times ``velocity_scale``;
-        None: no velocity factor)."""
-        v_enu = self._gnss_velocity_enu(g) if velocity_scale is not None else None
-        return gnss_factors(k, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
-                            [s * scale for s in gnss_sigmas(g, self.cfg)], self._lever, v_enu,
-                            None if v_enu is None else self._gnss_velocity_sigma(g, scale * velocity_scale))
 
     # ------------------------------------------------------------------ alignment
     def _start_from(self, init: InitialState, last_fix: GnssFix) -> None:
@@ -417,38 +355,11 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         self._monitor.check_fix(fix.t, fix_position(fix), cov[3:6, 3:6] if cov.shape == (6, 6) else cov)
         self._absorb_monitor_events(fix.t)
 
-    def _absorb_monitor_events(self, t: float, gnss_nis: float = math.inf) -> None:
-        """Pass the monitor's events on; a spoof confirmed by the camera, or the GNSS's probation after a
-        rejection, restarts the smoother weakly (module doc, "Restarts"); the probation only where the
-        estimate's covariance does not cover the GNSS (``gnss_nis``, the fix's against it, above the
-        chi-square gate): where it does, the fixes pull it honestly and the restart would only throw away
-        the correlations the dead reckoning built between position, attitude and biases."""
-        confirmed = any(e["kind"] == "spoof_confirmed" and e.get("by") == "camera" for e in self._monitor.events)
-        by_gnss = any(e["kind"] == "spoof_confirmed" and e.get("by") != "camera" for e in self._monitor.events)
-        probation = any(e["kind"] == "gnss_probation" for e in self._monitor.events)
-        self.events.extend(self._monitor.events)
-        self._monitor.events.clear()
-        # A carry-off caught by the CUSUM, or by the gate only after some fixes, has been pulling the estimate
-        # (a 10 Hz receiver whose velocity follows the fake track pulls it within a second); a jump has not.
-        pulled = by_gnss and not self._monitor.jumped and self.mode == "running"
-        if pulled and undo_pull(t, self._graph, self._fit, self._monitor, self._estimate(t), self._event):
-            return
-        if confirmed and self.mode == "running":
-            self._graph.restart(t, "GNSS rejected as spoofed: restarting with weak priors on position and velocity",
-                                keep_attitude_bias=True)
-            self._monitor.estimate_restarted()
-        elif probation and self.mode == "running" and gnss_nis <= self._covered_gate:
-            self._event(t, "gnss_probation_fused", f"the estimate's covariance covers the GNSS back in probation "
-                                                   f"(NIS {gnss_nis:.1f} <= {self._covered_gate:.1f}): fused, no restart")
-        elif probation and self.mode == "running":
-            self._graph.restart(t, "GNSS back in probation: restarting with weak priors on position and velocity, "
-                                   "so that its fixes pull the dead reckoning all the way (the output glides)",
-                                keep_attitude_bias=True)
-
     def soften(self, t: float, why: str) -> None:
         """Restart the smoother at the current state with weak priors (an estimate found overconfident)."""
         if self.mode == "running":
             self._graph.restart(t, why, keep_attitude_bias=True)
+            self._accuracy.interrupt()
 
     @property
     def integrity_stats(self) -> Optional[dict]:
@@ -474,6 +385,7 @@ class Navigator(LateFixes, AttitudeSources, ProvisionalOutput):
         make = self._pose_fix_factors(fix)
         if make is not None:
             self._measurement_at(fix.t, make)
+            self._accuracy.interrupt()  # the next GNSS fix-to-fix step is not the IMU's alone
             self._carried_after(fix, prior)
 
     def _pose_fix_factors(self, fix: PoseFix, shift_enu=None):
@@ -582,31 +494,8 @@ def start_priors(init: InitialState, c: NavigatorConfig) -> tuple:
             np.r_[np.full(3, c.imu.accel_bias_prior_mps2), np.full(3, sg)])
 
 
-def gnss_fix_usable(g: GnssFix, min_fix_type: int = 3) -> bool:
-    """A fix of at least ``min_fix_type`` with a finite position that is not the receiver's 0/0 placeholder."""
-    return (g.fix_type >= min_fix_type and math.isfinite(g.lat_deg) and math.isfinite(g.lon_deg)
-            and math.isfinite(g.alt_m) and not (g.lat_deg == 0.0 and g.lon_deg == 0.0))
-
-
 def imu_sample_ok(m: ImuSample, amax2: float, wmax2: float) -> bool:
     """A sample with 3-vectors whose squared norms are under the bounds, at a finite time (NaN and inf fail
     these comparisons too)."""
     a, w = m.accel_mps2, m.gyro_radps
     return a.shape == (3,) and w.shape == (3,) and float(a @ a) < amax2 and float(w @ w) < wmax2 and math.isfinite(m.t)
-
-
-def gnss_factors(k: int, p_enu: np.ndarray, sigmas_hv: list, lever_m: np.ndarray, v_enu: Optional[np.ndarray],
-                 sigma_v_mps: Optional[float]) -> list:
-    """A GNSS position factor on keyframe ``k`` (``GPSFactorArm`` with a lever arm in the body frame), sigmas
-    (h, h, v); and its velocity as a prior on ``V(k)`` (sigmas (s, s, 1.5 s); a huge vertical one when the
-    receiver gives no vertical velocity)."""
-    sh, sv = sigmas_hv
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sh, sh, sv]))
-    factors = [gtsam.GPSFactorArm(X(k), p_enu, lever_m, noise) if np.any(lever_m != 0) else
-               gtsam.GPSFactor(X(k), p_enu, noise)]
-    if v_enu is not None:
-        s = sigma_v_mps
-        su = s * 1.5 if math.isfinite(v_enu[2]) else 1e3
-        v = np.array([v_enu[0], v_enu[1], v_enu[2] if math.isfinite(v_enu[2]) else 0.0])
-        factors.append(gtsam.PriorFactorVector(V(k), v, gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, su]))))
-    return factors

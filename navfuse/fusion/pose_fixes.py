@@ -69,6 +69,7 @@ class LateFixes:
             self._graph.queue(make(k))  # a GNSS update is due within its interval: ride on it
         else:
             self._measurement_at(self._prop.t_integrated, lambda _newest: make(k))  # on keyframe k, now
+        self._accuracy.interrupt()  # the next GNSS fix-to-fix step is not the IMU's alone
         self._carried_after(fix, prior)
         return True
 

@@ -11,6 +11,8 @@ metres, rates in m/s, bearings in degrees from north towards east::
     denial:start=200,dur=60                          no fixes (jamming)
     delay:start=200,dur=60,lag=2                     meaconing: the fix of ``lag`` s ago
     noise:start=200,dur=60,sigma=20[,seed=0]         Gaussian noise added to the position
+    overclaim:start=0,dur=600,times=2[,seed=0]       no attack: a receiver short of its claim, white noise of
+                                                     (times^2 - 1)^0.5 x its h_acc added (its quality kept)
 
 and two faults of the *camera* fixes, beside them (applied by
 :mod:`navfuse.register.faults`, not to the GNSS stream)::
@@ -53,6 +55,7 @@ KINDS = {
     "denial": {"required": ("start", "dur"), "optional": {}},
     "delay": {"required": ("start", "dur", "lag"), "optional": {}},
     "noise": {"required": ("start", "dur", "sigma"), "optional": {"seed": 0.0}},
+    "overclaim": {"required": ("start", "dur", "times"), "optional": {"seed": 0.0}},
     "camstep": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0}},
     "camburst": {"required": ("start", "dur"), "optional": {"max": 60.0, "seed": 0.0}},
     "magbias": {"required": ("start", "dur"), "optional": {"deg": 30.0}},
@@ -62,7 +65,7 @@ MAG_KINDS = frozenset({"magbias"})  # a disturbed magnetometer: its heading read
 COMMON_OPTIONAL = {"quality": "spoof"}  # "spoof" (fake good quality) or "keep"
 # What a scenario's values may be: a spoofer's offsets within 1000 km, rates and lags of a vehicle's world.
 LIMITS = {"start": 1e7, "dur": 1e7, "north": 1e6, "east": 1e6, "up": 1e5, "rate": 1000.0, "up_rate": 1000.0,
-          "bearing": 360.0, "lag": 3600.0, "sigma": 1e5, "max": 1e5, "deg": 180.0, "seed": 2.0**32}
+          "bearing": 360.0, "lag": 3600.0, "sigma": 1e5, "times": 1e3, "max": 1e5, "deg": 180.0, "seed": 2.0**32}
 
 
 class SpecError(ValueError):
@@ -129,9 +132,12 @@ def parse_spec(spec: str) -> Attack:
         raise SpecError(f"spoof spec {spec!r}: max must be > 0")
     if kind == "noise" and values["sigma"] < 0:
         raise SpecError(f"spoof spec {spec!r}: sigma must be >= 0")
+    if kind == "overclaim" and values["times"] < 1:
+        raise SpecError(f"spoof spec {spec!r}: times must be >= 1 (the receiver's error over its claim)")
     params = dict(KINDS[kind]["optional"])
     params.update({k: v for k, v in values.items() if k not in ("start", "dur", "quality")})
-    return Attack(kind, values["start"], values["dur"], params, values.get("quality", "spoof"), spec)
+    default_quality = "keep" if kind == "overclaim" else "spoof"  # not an attack: the receiver reports as it does
+    return Attack(kind, values["start"], values["dur"], params, values.get("quality", default_quality), spec)
 
 
 def offset_enu_m(attack: Attack, t_rel: float) -> np.ndarray:
@@ -210,6 +216,14 @@ class _AttackState:
                            vel_ned_mps=old.vel_ned_mps)
         if a.kind == "noise":
             lat, lon, alt = _shift(fix, self.rng.normal(0.0, a.params["sigma"], 3))
+            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+        if a.kind == "overclaim":
+            if not fix.h_acc_m or not math.isfinite(fix.h_acc_m):
+                return fix  # no claim to fall short of
+            # Its own error (the claim's worth, at most) plus this makes times x the claim in all.
+            extra = math.sqrt(a.params["times"] ** 2 - 1.0) * fix.h_acc_m
+            e, n = self.rng.normal(0.0, extra, 2)
+            lat, lon, alt = _shift(fix, np.array([e, n, 0.0]))
             return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
         raise AssertionError(a.kind)
 

@@ -14,7 +14,17 @@ Two tests, one state machine:
   once: a step, a jump back, a meaconing lag;
 * a CUSUM for slow carry-off: ``g <- max(0, g + NIS - 2 - drift)``, alarm when
   ``g > h``; a ramp that the gate lets through one fix at a time keeps its NIS
-  above the chi-square mean and accumulates.
+  above the chi-square mean and accumulates. It sums from the time the
+  receiver's claimed accuracy has been checked against its own fix-to-fix
+  steps (:mod:`navfuse.gnss.accuracy`, which scales the claim where it is
+  short; before that the baseline, the claim, is a guess, and a receiver short
+  of it by half adds 4 a fix), and once the log's trusted fixes have measured
+  their innovations ("Measured S") it reads the NIS against the whole sigma
+  over their tail's scale ``k_w >= 1`` (a receiver whose slow error exceeds
+  its claim: the estimate, held by the IMU, does not follow all of it). Armed
+  only when the split is measured, it was not there for KITTI's 1 m/s
+  carry-off from 56 s (the split measured at 59 s, with the carry-off's fixes
+  in it): followed, where the CUSUM armed at 10 s had kept them out of the split.
 
 States ``trusted -> suspect -> rejected -> probation -> trusted`` with
 hysteresis: one inconsistent fix makes the GNSS *suspect* (not fused);
@@ -157,9 +167,10 @@ from typing import Annotated, NamedTuple, Optional
 import numpy as np
 
 from navfuse.config import Count, NonNegative, Positive, Probability, Range
+from navfuse.gnss.faults import Fault, FaultJudgement
 from navfuse.gnss.motion import STALE_M, MotionCheck, StaleRun, track_at
 from navfuse.gnss.quality import QualityWatch
-from navfuse.gnss.ramp import fit_ramp, step_off_line_nis
+from navfuse.gnss.ramp import fit_ramp
 from navfuse.stats import chi2_threshold
 from navfuse.stats import nis as nis_of
 from navfuse.types import GnssState
@@ -214,6 +225,7 @@ class InnovationStats(NamedTuple):
     k: float  # the covariance scale that brings the clean NIS's tail to chi-square's (>= 1)
     f: float  # the white share of the receiver's claimed variance
     C: float  # what of its shared variance the estimate carries (m^2, each horizontal axis)
+    kw: float = 1.0  # the same scale against the receiver's whole sigma: the CUSUM's baseline (>= 1)
 
     def scaled(self, lam: float) -> "InnovationStats":
         """``k`` times ``lam`` (the velocity gate's learnt scale)."""
@@ -228,7 +240,7 @@ def measured_S(P_pred_en: np.ndarray, sigma_h_m: float, measured: Optional[Innov
     P = np.asarray(P_pred_en, dtype=float)
     if measured is None:
         return P + np.eye(2) * sigma_h_m ** 2
-    k, f, C = measured
+    k, f, C = measured.k, measured.f, measured.C
     shared = max(1.0 - f, 0.0) * sigma_h_m ** 2
     uncarried = (math.sqrt(shared) - math.sqrt(max(C, 0.0))) ** 2
     moved = 2.0 * shared * -math.expm1(-max(out_s, 0.0) / tau_s)  # the shared error's walk since the last clean fix
@@ -244,39 +256,8 @@ class Decision:
     reason: str = ""
 
 
-@dataclass(frozen=True)
-class Fault:
-    """What opened an episode, kept to judge the fixes after it: does it explain them better than no fault?
-
-    ``jump``: the GNSS moved by ``offset_en`` at once (a step); its innovation stays that offset.
-    ``lag``: the fix is where the vehicle was ``lag_s`` ago (meaconing); its innovation at ``t`` is
-    ``p_track(t - lag_s) - p_pred(t)``, from the estimator's own recent track.
-    ``ramp``: the GNSS is carried off at ``rate_enps`` (m/s); its innovation is
-    ``offset_en + rate_enps (t - t_ref)``, the line fitted to the episode's first fixes (:mod:`navfuse.gnss.ramp`).
-    ``hold``: the fix stays at ``fix_en``, the fix that opened the episode (a frozen receiver); its
-    innovation is ``fix_en - p_pred(t)``. It is evidence only once the prediction has moved away from
-    where it was at the opening, ``pred_en``, by more than the gate (a vehicle at rest holds still too).
-    """
-
-    kind: str
-    offset_en: Optional[np.ndarray] = None
-    lag_s: float = 0.0
-    fix_en: Optional[np.ndarray] = None
-    pred_en: Optional[np.ndarray] = None
-    rate_enps: Optional[np.ndarray] = None
-    t_ref: float = 0.0
-
-    def describe(self) -> str:
-        return {"jump": lambda: f"the jump of {np.hypot(*self.offset_en):.1f} m",
-                "lag": lambda: f"a lag of {self.lag_s:.2f} s (meaconing)",
-                "ramp": lambda: f"a carry-off at {np.hypot(*self.rate_enps):.2f} m/s",
-                "hold": lambda: "the fix held where it was (a frozen receiver)"}[self.kind]()
-
-
-
-
 @dataclass
-class IntegrityMonitor:
+class IntegrityMonitor(FaultJudgement):
     cfg: IntegrityConfig = field(default_factory=IntegrityConfig)
     state: GnssState = GnssState.TRUSTED
     events: list = field(default_factory=list)
@@ -307,6 +288,9 @@ class IntegrityMonitor:
     episode: deque = field(default_factory=lambda: deque(maxlen=1200))  # (t, nu_en, sigma_h^2) of the episode's fixes
     ramp_fitted: bool = False  # the episode has had its ramp (kept or since ruled out): one per episode
     dr_clean: bool = False  # the dead reckoning of this episode started before the GNSS was in doubt
+    # False until the receiver's claimed accuracy is checked against its steps (navfuse.gnss.accuracy): a CUSUM of
+    # NIS against an unchecked claim has no baseline (short of it by half: 4 a fix); the gate still acts.
+    cusum_armed: bool = True
 
     def __post_init__(self):
         c = self.cfg
@@ -317,91 +301,6 @@ class IntegrityMonitor:
         """The estimator's position at ``t`` (called as it runs): the recent track that a lag is tried against."""
         if not self.track or t >= self.track[-1][0] + self.cfg.track_dt_s:
             self.track.append((float(t), np.asarray(p_en, float)[:2].copy()))
-
-    def _fault_nu(self, f: Fault, t: float, p_pred_en: Optional[np.ndarray]) -> Optional[np.ndarray]:
-        """The innovation fault ``f`` predicts for a fix at ``t``; None when the track does not reach back."""
-        if f.kind == "jump":
-            return f.offset_en
-        if f.kind == "ramp":
-            return f.offset_en + f.rate_enps * (t - f.t_ref)
-        if f.kind == "hold":
-            return None if p_pred_en is None else f.fix_en - p_pred_en
-        past = track_at(self.track, t - f.lag_s) if p_pred_en is not None else None
-        return None if past is None else past - p_pred_en
-
-    def _persisting(self, t: float, nu: np.ndarray, S: np.ndarray, nis: float, p_pred_en: Optional[np.ndarray],
-                    sigma_h_m: float, P_vel_en: Optional[np.ndarray] = None) -> Optional[Fault]:
-        """The remembered fault that explains this fix at least as well as no fault does, if any; or a ramp the
-        fixes go on along (module doc, "Ramps": :meth:`_ramp_step`), however well no fault explains it.
-
-        A hold persists outright while the receiver repeats the opening fix (to ``STALE_M``) and the estimate has
-        moved more than the fixes' own noise since (``3 sqrt(2) sigma_h``): a repetition is no noise, and
-        waiting for the displacement to pass the gate against a dead reckoning's growing covariance would let a
-        slow vehicle's frozen receiver back in.
-
-        Faults that explain it worse than the best one by more than the gate are forgotten (a ramp also when it
-        misses the fix by more than the gate): they were the wrong reading of the opening (a freeze first looks like a lag of one second, then like none).
-        A fault whose innovation cannot be formed here (the track does not reach back) persists.
-        """
-        repeating = next((f for f in self.faults if f.kind == "hold" and p_pred_en is not None
-                          and np.hypot(*(p_pred_en + nu - f.fix_en)) < STALE_M
-                          and np.hypot(*(p_pred_en - f.pred_en)) > 3.0 * np.sqrt(2.0) * sigma_h_m), None)
-        unjudged, untold, scored, followed = [], [], [], None
-        for f in self.faults:
-            if f.kind == "hold" and f is not repeating and (p_pred_en is None
-                                                            or nis_of(p_pred_en - f.pred_en, S) <= self.gate):
-                untold.append(f)  # the vehicle has not moved enough since the opening to tell a hold from none
-                continue
-            j = self._fault_nu(f, t, p_pred_en)
-            step = self._ramp_step(f, t, nu, j, sigma_h_m, P_vel_en) if f.kind == "ramp" and j is not None else None
-            if j is None:
-                unjudged.append(f)
-            elif step is not None and step[1] < step[0]:
-                continue  # the fixes jumped back off the line: the carry-off ended
-            else:
-                scored.append((f, nis_of(nu - j, S)))
-                followed = f if step is not None and step[0] <= self.gate else followed
-        # A ramp is a line extrapolated: once it misses a fix by more than the gate it is no explanation (a dead
-        # reckoning diverging against an overconfident velocity covariance first looked like one, then curves away).
-        scored = [(f, n) for f, n in scored if f.kind != "ramp" or n <= self.gate]
-        best = min((n for _, n in scored), default=None)
-        self.faults = tuple(unjudged + untold + [f for f, n in scored if n <= best + self.gate])
-        if repeating is not None and repeating in self.faults:
-            return repeating
-        if followed is not None and followed in self.faults:
-            return followed
-        if unjudged:
-            return unjudged[0]
-        return next((f for f, n in scored if n == best), None) if best is not None and best <= nis else None
-
-    def _ramp_step(self, f: Fault, t: float, nu: np.ndarray, j: np.ndarray, sigma_h_m: float,
-                   P_vel_en: Optional[np.ndarray]) -> Optional[tuple]:
-        """This fix's step off ramp ``f`` (line ``j`` now) since the fix before (ramp.py); None where untold."""
-        if self.step_from is None or P_vel_en is None:
-            return None
-        return step_off_line_nis(f.rate_enps, j, nu, self.step_from[1], t - self.step_from[0], sigma_h_m, P_vel_en)
-
-    def _open_faults(self, t: float, nu: np.ndarray, S: np.ndarray, p_pred_en: Optional[np.ndarray],
-                     jump: bool) -> tuple:
-        """The faults an episode opens with: a hold (with the prediction); for a jump, the jump itself and the lag
-        that best explains the fix, if one does."""
-        faults = [] if p_pred_en is None else [Fault("hold", fix_en=p_pred_en + nu, pred_en=p_pred_en.copy())]
-        if not jump:
-            return tuple(faults)
-        faults.append(Fault("jump", nu.copy()))
-        c = self.cfg
-        if p_pred_en is not None:
-            best = None
-            for lag in np.arange(c.lag_min_s, c.lag_max_s + 1e-9, c.track_dt_s / 2):
-                f = Fault("lag", lag_s=round(float(lag), 3))
-                j = self._fault_nu(f, t, p_pred_en)
-                if j is not None:
-                    n = nis_of(nu - j, S)
-                    if best is None or n < best[0]:
-                        best = (n, f)
-            if best is not None and best[0] <= self.gate:
-                faults.append(best[1])
-        return tuple(faults)
 
     def observe_gnss(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], sigma_h_m: float,
                      vel_sigma_mps: float = math.nan) -> None:
@@ -481,8 +380,9 @@ class IntegrityMonitor:
         gate = self.gate
         changed = self.quality.evidence(t, *quality) if quality is not None else ""
         evidence = spoof_flag or bool(changed)
-        if self.state != GnssState.REJECTED:  # while rejected only the gate decides re-admission
-            self.g = max(0.0, self.g + min(nis_whole, 10 * gate) - 2.0 - c.cusum_drift)
+        if self.state != GnssState.REJECTED and self.cusum_armed:  # while rejected only the gate decides re-admission
+            kw = measured.kw if measured is not None else 1.0
+            self.g = max(0.0, self.g + min(nis_whole / kw, 10 * gate) - 2.0 - c.cusum_drift)
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
         camera_disagrees = (self.n_fix_bad > 0 and t - self.t_fix_bad <= c.camera_memory_s

@@ -19,8 +19,11 @@ The same innovations against ``P + f s^2`` give a NIS that should be
 chi-square(2); :func:`tail_scale` is the scale ``k >= 1`` that brings its 99th
 percentile to chi-square's, so a test against ``k (P + f s^2)`` keeps its
 false-alarm rate on a receiver (or a prediction) whose tail is heavier than
-Gauss's. :class:`InnovationSplit` keeps the latest trusted innovations of one
-horizontal quantity and re-measures both every so many.
+Gauss's. The same scale against ``P + s^2`` (the receiver's whole claim) is
+``whole_scale``: a receiver whose slow error exceeds its claim (the estimate,
+held by the IMU, does not follow all of it) shows it there. :class:`InnovationSplit`
+keeps the latest trusted innovations of one horizontal quantity and re-measures
+them every so many.
 """
 from __future__ import annotations
 
@@ -72,6 +75,7 @@ class InnovationSplit:
         self._reported: Optional[float] = None  # the fraction last reported
         self.fraction = 0.0
         self.nis_scale = 1.0
+        self.whole_scale = 1.0  # the same against the receiver's whole claimed variance, P + s^2
         self.measured = False
 
     def __len__(self) -> int:
@@ -90,6 +94,7 @@ class InnovationSplit:
         self.fraction = white_fraction(np.r_[a[:, 0], a[:, 1]], np.r_[a[:, 2], a[:, 3]], np.r_[a[:, 4], a[:, 4]])
         w = self.fraction * a[:, 4]
         self.nis_scale = tail_scale(a[:, 0] / (a[:, 2] + w) + a[:, 1] / (a[:, 3] + w))
+        self.whole_scale = tail_scale(a[:, 0] / (a[:, 2] + a[:, 4]) + a[:, 1] / (a[:, 3] + a[:, 4]))
         self.measured = True
         if self._reported is not None and abs(self.fraction - self._reported) < self.report_change:
             return False

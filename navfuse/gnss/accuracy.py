@@ -1,0 +1,130 @@
+"""Does the receiver deliver the accuracy it claims? A scale on its ``h_acc`` from the log's own fix-to-fix steps.
+
+A receiver reports its horizontal accuracy ``s`` (``h_acc``, 1 sigma per axis). Many claim less error than
+they deliver (multipath, a claimed RTK fix that is float, a figure from a filter's own covariance). A
+navigator that believes the claim is overconfident, and a monitor that tests against it convicts an honest
+GNSS: on the shared logs with white noise of 1.5 times the claim added, 11 ``spoof_confirmed`` on the SITL
+tlog and 2.4 m RMSE against 0.27 m without the monitor; at twice the claim 35 m against 0.37 m.
+
+**The test.** Between consecutive fixes ``k-1`` and ``k`` the IMU alone carries the estimate:
+
+    d = (p_k - p_{k-1}) - (p^-_k - p^+_{k-1}),
+
+``p_k`` the fix, ``p^-_k`` the prediction at fix ``k``, ``p^+_{k-1}`` the estimate once fix ``k-1`` was
+judged (fused or not). Per axis ``d = (w_k - w_{k-1}) + (b_k - b_{k-1}) - e``: ``w`` the receiver's white
+error, ``b`` its shared error (it moves little between fixes), ``e`` the propagation's error over the
+interval, of variance ``P_e = P^-_k - P^+_{k-1}`` (the growth of the position variance; what the estimate
+itself got wrong at ``k-1`` cancels, since both ends carry it). With an honest claim ``var(w) <= s^2``, so
+
+    r = d^2 / (s_k^2 + s_{k-1}^2 + P_e)
+
+is at most chi-square(1); a claim short by a factor ``q`` where the white error dominates makes it
+``q^2 chi2_1``, whose mean is ``q^2``. The statistic does not depend on what was fused (both ends are the
+IMU's). So ``q^2`` is the mean of ``r`` over the latest ``window`` values (each axis of each pair), each
+clipped at chi-square(1)'s 99.9 % point of the median's reading (``median(r) / 0.4549``: a step or a glitch
+is one value, and counts no more than that), applied only where the data show it: its one-sided lower
+bound ``mean (1 - sqrt(2 / N))`` (one standard error of a chi-square(1) mean), from ``min_values`` on,
+floored at 1 and capped at ``q_max``. An honest or
+pessimistic claim stays as it is (:mod:`navfuse.gnss.split` measures how much of it is white); an
+over-cautious IMU model makes ``P_e`` large and ``q`` stays 1 (KITTI at 1 Hz: the receiver is never
+scaled).
+
+**What counts.** Pairs the monitor judged trusted at both ends: a frozen receiver's steps are the vehicle's
+whole motion and a carry-off adds its rate to every step, and those episodes stay out. No pair across another
+measurement (a camera fix moves the estimate), a restart, a gap over ``max_gap_s``, or a repeated fix (a
+receiver whose output is faster than its solutions).
+
+The scale multiplies the claimed horizontal sigma wherever the navigator uses it: the GNSS factors, the
+monitor's tests, the consider covariance (:mod:`navfuse.fusion.gnss_error`). The log's receiver: kept across
+re-initialisations.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from navfuse.gnss.motion import STALE_M
+from navfuse.gnss.split import CHI2_1_MEDIAN
+
+CHI2_1_999 = 10.828  # chi-square(1)'s 99.9 % point
+
+
+def optimism_scale(r: np.ndarray, q_max: float = math.inf) -> float:
+    """``q^2`` (module doc) from the normalised squared steps ``r``: their mean (chi-square(1)'s is 1), each
+    clipped at chi-square(1)'s 99.9 % point of the median's reading (a step, a glitch: one value each), at
+    its one-sided lower bound ``mean (1 - sqrt(2 / N))`` (one standard error), in ``[1, q_max^2]``; 1 for no
+    values."""
+    r = np.asarray(r, float)
+    r = r[np.isfinite(r)]
+    if r.size == 0:
+        return 1.0
+    clip = float(np.median(r)) / CHI2_1_MEDIAN * CHI2_1_999
+    est = float(np.mean(np.minimum(r, clip))) * max(0.0, 1.0 - math.sqrt(2.0 / r.size))
+    return float(np.clip(est, 1.0, q_max ** 2))
+
+
+@dataclass
+class ReceiverAccuracy:
+    """The receiver's accuracy scale ``q`` (:attr:`scale`) from consecutive fixes (module doc)."""
+
+    enabled: bool = True
+    min_values: int = 20
+    window: int = 400
+    max_gap_s: float = 2.0
+    q_max: float = 30.0
+    report_change: float = 0.1  # an event when q moved by this fraction since the last one reported
+    scale: float = 1.0
+    _values: deque = field(default_factory=deque)
+    _last: Optional[tuple] = None  # (t, p_fix_en, s^2, p_post_en, P_post_en diag) once fix k-1 was judged
+    _reported: float = 1.0
+
+    def __post_init__(self):
+        self._values = deque(maxlen=self.window)
+
+    def observe(self, t: float, p_fix_en: np.ndarray, s_m: float, p_pred_en: np.ndarray,
+                P_pred_en: np.ndarray) -> Optional[str]:
+        """Fix ``k`` (the receiver's claimed ``s_m``) against the prediction at it; the event's text when the
+        scale moved by ``report_change`` or more."""
+        last, self._last = self._last, None
+        if not self.enabled or last is None:
+            return None
+        t0, p0, s0_2, post0, P0 = last
+        p = np.asarray(p_fix_en, float)[:2]
+        if not 0.0 < t - t0 <= self.max_gap_s or float(np.hypot(*(p - p0))) < STALE_M:
+            return None
+        d = (p - p0) - (np.asarray(p_pred_en, float)[:2] - post0)
+        P_e = np.maximum(np.diag(np.asarray(P_pred_en, float))[:2] - P0, 0.0)
+        self._values.extend(d ** 2 / (s_m ** 2 + s0_2 + P_e))
+        if len(self._values) < self.min_values:
+            return None
+        self.scale = math.sqrt(optimism_scale(np.fromiter(self._values, float), self.q_max))
+        if abs(self.scale - self._reported) < self.report_change * self._reported:
+            return None
+        self._reported = self.scale
+        return (f"the receiver's fix-to-fix steps over {len(self._values) // 2} pairs against the IMU's are "
+                f"{self.scale:.2f} x what its claimed accuracy allows: its horizontal sigma is scaled by that")
+
+    def settle(self, t: float, p_fix_en: np.ndarray, s_m: float, p_post_en: np.ndarray, P_post_en: np.ndarray,
+               trusted: bool) -> None:
+        """Fix ``k`` judged (``trusted``: the monitor trusts the GNSS, or there is none) with the estimate after it:
+        the start of the next pair, if it counts."""
+        self._last = (t, np.asarray(p_fix_en, float)[:2].copy(), s_m ** 2, np.asarray(p_post_en, float)[:2].copy(),
+                      np.diag(np.asarray(P_post_en, float))[:2].copy()) if trusted and self.enabled else None
+
+    def interrupt(self) -> None:
+        """Something other than the IMU moved the estimate (a camera fix, a restart): no pair across it."""
+        self._last = None
+
+    @property
+    def checked(self) -> bool:
+        """The claim has been checked against ``min_values`` steps (or is not to be): until then a test that
+        sums evidence over many fixes (the monitor's CUSUM) has no baseline."""
+        return not self.enabled or len(self._values) >= self.min_values
+
+    @property
+    def figures(self) -> dict:
+        return {"gnss_accuracy_scale": round(self.scale, 3), "gnss_accuracy_pairs": len(self._values) // 2}

@@ -1,0 +1,103 @@
+"""The receiver's accuracy scale (navfuse.gnss.accuracy): an honest claim is left alone, a claim short by a
+factor is found to be, the estimate's own error cancels out of a step, and a step across something else is no
+step; on a real log, a receiver twice as noisy as it claims is neither convicted nor followed blindly."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from navfuse.gnss.accuracy import ReceiverAccuracy, optimism_scale
+from navfuse.gnss.attacks import SpecError, apply_attacks, parse_spec
+
+LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "logs"
+
+
+def _walk(acc: ReceiverAccuracy, times: float, n: int = 300, s: float = 0.5, seed: int = 0, offset=None) -> float:
+    """A receiver of claimed sigma ``s`` and white error ``times * s`` on a vehicle at 3 m/s east, 5 Hz; the
+    estimate carried exactly by the IMU from wherever it was (``offset(k)``: its own error after fix k)."""
+    rng = np.random.default_rng(seed)
+    v, dt = np.array([3.0, 0.0]), 0.2
+    P = np.eye(2) * 0.01
+    for k in range(n):
+        t = k * dt
+        truth = v * t
+        fix = truth + rng.normal(0.0, times * s, 2)
+        e_prev = np.zeros(2) if offset is None else offset(k - 1)
+        acc.observe(t, fix, s, truth + e_prev, P)  # the prediction: the truth plus the error carried from k-1
+        acc.settle(t, fix, s, truth + (np.zeros(2) if offset is None else offset(k)), P, trusted=True)
+    return acc.scale
+
+
+def test_an_honest_claim_is_left_alone_and_a_short_one_is_found():
+    assert _walk(ReceiverAccuracy(), 1.0) == 1.0
+    assert _walk(ReceiverAccuracy(), 0.5) == 1.0  # pessimistic: what of it is white is gnss.split's to say
+    assert 1.8 <= _walk(ReceiverAccuracy(), 2.0) <= 2.1
+    assert 2.6 <= _walk(ReceiverAccuracy(), 3.0) <= 3.1
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000), st.floats(-50.0, 50.0), st.floats(-50.0, 50.0))
+def test_the_estimates_own_error_cancels_out_of_a_step(seed, ex, ny):
+    """Whatever error the estimate carries from one fix to the next (it cancels between the two ends of a
+    step), the scale is the one an exact estimate gives."""
+    drift = lambda k: np.array([ex, ny]) * np.sin(0.1 * k)  # noqa: E731
+    assert _walk(ReceiverAccuracy(), 2.0, 120, seed=seed, offset=drift) == pytest.approx(
+        _walk(ReceiverAccuracy(), 2.0, 120, seed=seed))
+
+
+def test_no_step_across_an_untrusted_fix_a_camera_fix_or_a_gap_and_one_glitch_counts_once():
+    acc = ReceiverAccuracy(min_values=2)
+    P = np.eye(2) * 0.01
+    acc.settle(0.0, np.zeros(2), 1.0, np.zeros(2), P, trusted=False)
+    acc.observe(0.2, np.array([5.0, 0.0]), 1.0, np.zeros(2), P)
+    acc.settle(0.2, np.array([5.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
+    acc.interrupt()
+    acc.observe(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P)
+    acc.settle(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
+    acc.observe(3.0, np.array([15.0, 0.0]), 1.0, np.zeros(2), P)  # 2.6 s later: beyond max_gap_s
+    assert acc.figures["gnss_accuracy_pairs"] == 0 and acc.scale == 1.0
+    r = np.random.default_rng(1).chisquare(1, 400)
+    glitched = np.r_[r[:-1], 1e9]
+    assert optimism_scale(glitched) - optimism_scale(r) < 11.0 / 400 * 1.1 * np.median(r) / 0.4549 + 1e-9
+
+
+def test_the_overclaim_scenario_adds_what_the_claim_leaves_out():
+    """``overclaim:...,times=2``: white noise of sqrt(3) x h_acc added, the quality reported as it was."""
+    from navfuse.types import GnssFix
+
+    a = parse_spec("overclaim:start=0,dur=10000,times=2")
+    assert a.quality == "keep"
+    with pytest.raises(SpecError, match="times must be >= 1"):
+        parse_spec("overclaim:start=0,dur=100,times=0.5")
+    fixes = [GnssFix(float(t), 47.0, 8.0, 400.0, None, 0.4, 0.8, 3, 10) for t in range(2000)]
+    out = list(apply_attacks(fixes, [a], 0.0))
+    from navfuse.geo import LocalFrame
+
+    f = LocalFrame(47.0, 8.0, 400.0)
+    d = np.array([f.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)[:2] for g in out])
+    assert np.std(d, axis=0) == pytest.approx([np.sqrt(3) * 0.4] * 2, rel=0.06)
+    assert all(g.h_acc_m == 0.4 for g in out)
+
+
+@pytest.mark.skipif(not (LOGS / "arducopter_sitl_autotest.tlog").exists(), reason="../shared/data/logs is not here")
+def test_a_receiver_twice_as_noisy_as_it_claims_is_not_convicted_on_the_sitl_tlog():
+    """The SITL tlog (a 0.3 m claim) with white noise making its error twice its claim: without the scale the
+    monitor confirmed a spoof 27 times and the RMSE against the recorded fixes was 35 m (0.37 m with the
+    monitor off). With it: the scale found within 1.5-2.3, no spoof confirmed, <= 0.5 % rejected, and the RMSE
+    within 1.1 x the monitor-off one."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import HeldRecords, clean_run
+
+    case = log_case(LOGS / "arducopter_sitl_autotest.tlog")
+    noisy = list(apply_attacks(case.ds.stream(), [parse_spec("overclaim:start=0,dur=100000,times=2")],
+                               case.ds.stream_start()))
+    fig = clean_run(HeldRecords(noisy, case.ds.frame), case.make_nav, case.truth)
+    assert not any(e["kind"] == "spoof_confirmed" for e in fig["clean_events"])
+    assert fig["false_rejection_rate"] <= 0.005
+    assert fig["clean_online_rmse_m"] <= 1.1 * fig["clean_online_rmse_no_monitor_m"]
+    scaled = [e for e in fig["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
+    assert scaled and 1.5 <= scaled[-1]["gnss_accuracy_scale"] <= 2.3
