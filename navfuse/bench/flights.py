@@ -31,6 +31,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.apps.replay import replay
+from navfuse.bench.spoof import OVERCLAIM
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.gnss.attacks import parse_spec
 from navfuse.io.frames import read_frames_csv
@@ -173,6 +174,9 @@ def run_flight(spec: FlightSpec, work: Path, frame_step: int = 2, progress=None)
     result["clean"] = clean
     if progress:
         progress(spec.name, "clean", clean)
+    result["overclaim"] = _overclaim(go)
+    if progress:
+        progress(spec.name, "overclaim", result["overclaim"])
     for family, template in FAMILIES:
         att = template.format(start=ONSET_S, dur=WINDOW_S)
         s, sc, ev = go(family, (att,))
@@ -205,6 +209,19 @@ def run_flight(spec: FlightSpec, work: Path, frame_step: int = 2, progress=None)
     return result
 
 
+def _overclaim(go) -> dict:
+    """The clean rules with the receiver short of its claim (:data:`OVERCLAIM`), monitor on and off."""
+    s_on, sc_on, ev_on = go("overclaim", (OVERCLAIM,))
+    _, sc_off, _ = go("overclaim_off", (OVERCLAIM,), integrity=False)
+    fig = {"family": "overclaim", "spec": OVERCLAIM, "spoof_confirmed": sum(e["kind"] == "spoof_confirmed" for e in ev_on),
+           "false_rejection_rate": _rejection_rate(s_on), "rmse_m": round(sc_on.rmse(), 3),
+           "rmse_monitor_off_m": round(sc_off.rmse(), 3)}
+    fig["verdicts"] = {"no_spoof_confirmed": fig["spoof_confirmed"] == 0,
+                       "false_rejections<=0.5%": fig["false_rejection_rate"] <= 0.005,
+                       "rmse<=1.1x_monitor_off": fig["rmse_m"] <= 1.1 * fig["rmse_monitor_off_m"] + 1e-9}
+    return fig
+
+
 def _rejection_rate(summary: dict) -> float:
     """The share of the GNSS fixes the monitor judged and kept out."""
     st = summary.get("integrity") or {}
@@ -221,6 +238,11 @@ def flight_table_rows(r: dict) -> list[str]:
     rows = [f"| {r['input']} | clean (rejected {100 * c['false_rejection_rate']:.1f} %, RMSE {f(c['rmse_m'], 2)} vs "
             f"{f(c['rmse_monitor_off_m'], 2)} off, fixes beyond 3-sigma {c['fixes_beyond_3sigma']}/"
             f"{c['fixes_accepted']}) | | | | | | | | {', '.join(bad)} |"]
+    o = r.get("overclaim")
+    if o is not None:
+        rows.append(f"| {r['input']} | `{o['spec']}` (no attack: rejected {100 * o['false_rejection_rate']:.1f} %, RMSE "
+                    f"{f(o['rmse_m'], 2)} vs {f(o['rmse_monitor_off_m'], 2)} off, {o['spoof_confirmed']} spoof_confirmed) "
+                    f"| | | | | | | | {', '.join(k for k, ok in o['verdicts'].items() if not ok)} |")
     for s in r["scenarios"]:
         bad = [k for k, ok in s["verdicts"].items() if not ok]
         extra = f" (faulty fused {s['faulty_fused']}/{s['faulty']}, GNSS fixes rejected {s['gnss_rejected']})" \

@@ -29,6 +29,11 @@ the figures it compares:
 * attack: max error in the window <= max(1.1 x the dead-reckoning bound, the
   monitor-off error); <= 10 m 30 s after the end where detected (60 s where not);
 * denial: the truth inside the 3-sigma envelope >= 90 % of the window.
+
+And one that is no attack, judged by the clean rules (:func:`overclaim_run`): the receiver short of its
+claimed accuracy from the start (``OVERCLAIM``: its white error twice its ``h_acc``, its quality reported as
+before), where its fixes claim one. Real receivers often claim less error than they make; a monitor that
+believes the claim convicts them (:mod:`navfuse.gnss.accuracy`).
 """
 from __future__ import annotations
 
@@ -40,12 +45,13 @@ from typing import Callable, Optional
 from navfuse.bench.flights import flight_specs, flight_table_rows, run_flight
 from navfuse.bench.kitti import kitti_config
 from navfuse.bench.quadrotor import build_records, calibrate, quadrotor_config
-from navfuse.bench.spoof import RecordStream, clean_run, run_attack
+from navfuse.bench.spoof import OVERCLAIM, RecordStream, clean_run, run_attack
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.ekf import Ekf
-from navfuse.fusion.navigator import Navigator, gnss_fix_usable
+from navfuse.fusion.gnss_fixes import gnss_fix_usable
+from navfuse.fusion.navigator import Navigator
 from navfuse.geo import LocalFrame
-from navfuse.gnss.attacks import parse_spec
+from navfuse.gnss.attacks import apply_attacks, parse_spec
 from navfuse.io.datasets import read_kitti, read_quadrotor
 from navfuse.io.logs import read_log
 from navfuse.io.logs.base import LogError
@@ -85,6 +91,24 @@ class LogRecords(RecordStream):
     records: list
     frame: LocalFrame
     imu: list
+
+
+@dataclass
+class AttackedRecords:
+    """An input with scenarios applied to its stream, in the shape :func:`~navfuse.bench.spoof.clean_run` reads."""
+
+    ds: object
+    attacks: list
+
+    @property
+    def frame(self):
+        return self.ds.frame
+
+    def stream_start(self) -> float:
+        return self.ds.stream_start()
+
+    def stream(self):
+        return apply_attacks(self.ds.stream(), self.attacks, self.ds.stream_start())
 
 
 @dataclass
@@ -224,6 +248,18 @@ def verdicts(family: str, fig: dict) -> dict:
     return out
 
 
+def overclaim_run(case: Case) -> Optional[dict]:
+    """The clean rules with the receiver short of its claim (``OVERCLAIM``), scored against its own fixes as
+    recorded; None where its fixes claim no accuracy (KITTI's OXTS)."""
+    if not any(g.h_acc_m for g in case.truth[:100]):
+        return None
+    fig = clean_run(AttackedRecords(case.ds, [parse_spec(OVERCLAIM)]), case.make_nav, case.truth)
+    fig.pop("first_scored_t", None)
+    fig["spec"] = OVERCLAIM
+    fig["verdicts"] = verdicts("clean", fig)
+    return fig
+
+
 def run_case(case: Case, progress=None) -> dict:
     """Every scenario on one input."""
     clean = clean_run(case.ds, case.make_nav, case.truth)
@@ -233,6 +269,11 @@ def run_case(case: Case, progress=None) -> dict:
     out = {"input": case.name, "first_output_s": round(t_first, 2), "clean": clean, "scenarios": []}
     if progress is not None:
         progress(case.name, "clean", clean)
+    over = overclaim_run(case)
+    if over is not None:
+        out["overclaim"] = over
+        if progress is not None:
+            progress(case.name, "overclaim", over)
     for family, spec in scenarios(case, t_first):
         fig = attack_figures(case, spec)
         fig["family"] = family
@@ -255,9 +296,12 @@ def run_integrity(logs_dir: Optional[Path], kitti: bool = True, quadrotor_dir: O
     flown = [run_flight(f, flights.work, flights.frame_step, progress) for f in specs]
     everything = results + flown
     failed = [(r["input"], "clean", k) for r in everything for k, ok in r["clean"]["verdicts"].items() if not ok]
+    failed += [(r["input"], OVERCLAIM, k) for r in everything if "overclaim" in r
+               for k, ok in r["overclaim"]["verdicts"].items() if not ok]
     failed += [(r["input"], s["spec"], k) for r in everything for s in r["scenarios"] for k, ok in s["verdicts"].items()
                if not ok]
-    n_rules = sum(len(r["clean"]["verdicts"]) + sum(len(s["verdicts"]) for s in r["scenarios"]) for r in everything)
+    n_rules = sum(len(r["clean"]["verdicts"]) + len(r.get("overclaim", {}).get("verdicts", {}))
+                  + sum(len(s["verdicts"]) for s in r["scenarios"]) for r in everything)
     return {"cases": results, "flights": flown, "refused": [{"input": n, "reason": why} for n, why in refused],
             "rules_checked": n_rules, "rules_failed": len(failed),
             "failed_rules": [{"input": i, "scenario": s, "rule": k} for i, s, k in failed]}
@@ -277,6 +321,12 @@ def table(result: dict) -> str:
         rows.append(f"| {r['input']} | clean (rejected {c['false_rejections']}/{c['fixes_judged']}, RMSE "
                     f"{f(c['clean_online_rmse_m'], 2)} vs {f(c['clean_online_rmse_no_monitor_m'], 2)} off) "
                     f"| | | | | | | | {', '.join(bad)} |")
+        o = r.get("overclaim")
+        if o is not None:
+            rows.append(f"| {r['input']} | `{o['spec']}` (no attack: rejected {o['false_rejections']}/{o['fixes_judged']}, "
+                        f"RMSE {f(o['clean_online_rmse_m'], 2)} vs {f(o['clean_online_rmse_no_monitor_m'], 2)} off, "
+                        f"{sum(e['kind'] == 'spoof_confirmed' for e in o['clean_events'])} spoof_confirmed) "
+                        f"| | | | | | | | {', '.join(k for k, ok in o['verdicts'].items() if not ok)} |")
         for s in r["scenarios"]:
             bad = [k for k, ok in s["verdicts"].items() if not ok]
             rows.append(f"| {r['input']} | `{s['spec']}` | {f(s['detect_delay_s'])} | {f(s['max_error_in_window_m'])} "

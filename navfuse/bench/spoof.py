@@ -54,6 +54,8 @@ class Trace:
         return np.array(self.t), np.array(self.err_h_m), np.array(self.nees_h), np.array(self.sigma_h_m)
 
 
+OVERCLAIM = "overclaim:start=0,dur=100000,times=2"  # no attack: the receiver's error twice its claim, all along
+
 class RecordStream:
     """What the scoring here reads of a data set held in memory, from its ``records``: ``stream()`` and
     ``stream_start()``."""
