@@ -59,7 +59,13 @@ def test_no_step_across_an_untrusted_fix_a_camera_fix_or_a_gap_and_one_glitch_co
     acc.observe(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P)
     acc.settle(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
     acc.observe(3.0, np.array([15.0, 0.0]), 1.0, np.zeros(2), P)  # 2.6 s later: beyond max_gap_s
-    assert acc.figures["gnss_accuracy_pairs"] == 0 and acc.scale == 1.0
+    assert acc.figures["gnss_accuracy_pairs"] == 0 and acc.scale == 1.0 and not acc.checked
+    sparse = ReceiverAccuracy()
+    for k in range(1, 6):  # a receiver at 0.1 Hz: its claim cannot be checked, and is taken as it is
+        sparse.settle(10.0 * (k - 1), np.zeros(2), 1.0, np.zeros(2), P, trusted=True)
+        assert not sparse.checked
+        sparse.observe(10.0 * k, np.array([k, 0.0]), 1.0, np.zeros(2), P)
+    assert sparse.checked and sparse.scale == 1.0
     r = np.random.default_rng(1).chisquare(1, 400)
     glitched = np.r_[r[:-1], 1e9]
     assert optimism_scale(glitched) - optimism_scale(r) < 11.0 / 400 * 1.1 * np.median(r) / 0.4549 + 1e-9

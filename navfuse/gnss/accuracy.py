@@ -51,6 +51,7 @@ from navfuse.gnss.motion import STALE_M
 from navfuse.gnss.split import CHI2_1_MEDIAN
 
 CHI2_1_999 = 10.828  # chi-square(1)'s 99.9 % point
+SPARSE_N = 5  # fixes too far apart to make a step, in a row: the claim cannot be checked, taken as it is
 
 
 def optimism_scale(r: np.ndarray, q_max: float = math.inf) -> float:
@@ -81,6 +82,7 @@ class ReceiverAccuracy:
     _values: deque = field(default_factory=deque)
     _last: Optional[tuple] = None  # (t, p_fix_en, s^2, p_post_en, P_post_en diag) once fix k-1 was judged
     _reported: float = 1.0
+    _sparse: int = 0  # consecutive fixes too far apart to make a step
 
     def __post_init__(self):
         self._values = deque(maxlen=self.window)
@@ -94,6 +96,7 @@ class ReceiverAccuracy:
             return None
         t0, p0, s0_2, post0, P0 = last
         p = np.asarray(p_fix_en, float)[:2]
+        self._sparse = self._sparse + 1 if t - t0 > self.max_gap_s else 0
         if not 0.0 < t - t0 <= self.max_gap_s or float(np.hypot(*(p - p0))) < STALE_M:
             return None
         d = (p - p0) - (np.asarray(p_pred_en, float)[:2] - post0)
@@ -121,9 +124,10 @@ class ReceiverAccuracy:
 
     @property
     def checked(self) -> bool:
-        """The claim has been checked against ``min_values`` steps (or is not to be): until then a test that
-        sums evidence over many fixes (the monitor's CUSUM) has no baseline."""
-        return not self.enabled or len(self._values) >= self.min_values
+        """The claim has been checked against ``min_values`` steps, or cannot be (disabled, or a receiver whose
+        fixes come further apart than ``max_gap_s``, five in a row): until then a test that sums evidence over
+        many fixes (the monitor's CUSUM) has no baseline."""
+        return not self.enabled or len(self._values) >= self.min_values or self._sparse >= SPARSE_N
 
     @property
     def figures(self) -> dict:
