@@ -161,6 +161,25 @@ def test_a_lone_borderline_fix_is_down_weighted_not_dropped():
     assert not far.use and far.state == "suspect"
 
 
+def test_just_after_the_start_a_misfit_is_the_estimates_and_is_fused_down_weighted():
+    """For ``settle_fixes`` fixes after ``estimator_started`` the down-weighting band reaches jump_factor x gate
+    (NIS 56 fused, its sigma scaled to the gate), beyond it a jump is still kept out; after them NIS 56 is
+    kept out as before."""
+    nu = np.array([np.sqrt(56.0 * 0.5), 0.0])  # NIS 56 > 2 gate
+    mon = IntegrityMonitor()
+    mon.estimator_started()
+    d = _feed(mon, [np.zeros(2)] * 3 + [nu])[-1]
+    assert d.use and d.state == "trusted" and abs(d.sigma_scale - np.sqrt(56.0 / mon.gate)) < 1e-9
+    mon = IntegrityMonitor()
+    mon.estimator_started()
+    jump = _feed(mon, [np.zeros(2)] * 3 + [nu * 3.0])[-1]  # NIS 504 > 10 gate
+    assert not jump.use and jump.state == "suspect"
+    mon = IntegrityMonitor()
+    mon.estimator_started()
+    late = _feed(mon, [np.zeros(2)] * mon.cfg.settle_fixes + [nu])[-1]
+    assert not late.use and late.state == "suspect"
+
+
 def test_a_step_stays_rejected_while_the_dead_reckoning_covariance_grows_over_it():
     """A 50 m jump opens the episode; later the prediction's sigma grows to 15 m, so 50 m alone would pass the
     gate (NIS 11): the jump explains it better, no credit. When the GNSS jumps back, credit and re-admission."""

@@ -344,6 +344,8 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         for s in init.imu_after:
             self._prop.integrate_to(s[0], s[1], s[2])
             self._last_imu = s
+        if self._monitor is not None:
+            self._monitor.estimator_started()
 
     # ------------------------------------------------------------------ pose fixes
     def observe_fix(self, fix: PoseFix) -> None:

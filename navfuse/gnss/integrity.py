@@ -45,7 +45,14 @@ A lone borderline fix (``gate < NIS <= soft_band * gate`` while trusted) is
 fused with its sigma scaled by ``sqrt(NIS / gate)``, a Huber weight, instead of
 dropped: a turn's model error reaches that band, and two seconds of dead
 reckoning in a turn cost more than the fix's excess (KITTI: one such drop
-took the clean run's online error from 0.22 to 0.29 m).
+took the clean run's online error from 0.22 to 0.29 m). For the first
+``settle_fixes`` fixes after the estimator starts (:meth:`IntegrityMonitor.estimator_started`)
+the band reaches ``jump_factor * gate`` and the CUSUM does not sum: the start
+was fitted to the same receiver, so a misfit there is the new estimate's, not
+the GNSS's (KITTI with
+its IMU halved: 2-4 m off against a 0.4-0.7 m sigma 2 s after the start, a
+spoof confirmed, the GNSS out for 15 s and the output gliding 7 m); a jump
+beyond it is still a jump.
 
 Jumps: an episode opened by ``NIS > jump_factor * gate`` (a step, a meaconing
 lag) remembers its innovation ``J``. While rejected, the dead reckoning's
@@ -166,7 +173,7 @@ from typing import Annotated, NamedTuple, Optional
 
 import numpy as np
 
-from navfuse.config import Count, NonNegative, Positive, Probability, Range
+from navfuse.config import Count, NonNegative, NonNegativeInt, Positive, Probability, Range
 from navfuse.gnss.faults import Fault, FaultJudgement
 from navfuse.gnss.motion import STALE_M, MotionCheck, StaleRun, track_at
 from navfuse.gnss.quality import QualityWatch
@@ -192,6 +199,7 @@ class IntegrityConfig:
     # lock-out that limits a jump's memory does not arise; an episode opened on a jump remembers no ramp.
     ramp_memory_s: NonNegative = 300.0
     soft_band: Annotated[float, Range(1.0)] = 2.0  # a trusted fix with gate < NIS <= soft_band * gate is fused down-weighted
+    settle_fixes: NonNegativeInt = 10  # ... up to jump_factor * gate for this many fixes after the estimator starts
     lag_min_s: Positive = 0.2  # a jump is also tried as meaconing: the fix where the track was this long ago ...
     lag_max_s: Positive = 5.0  # ... up to this long
     track_dt_s: Positive = 0.1  # the recent track is kept at this spacing (record)
@@ -291,6 +299,7 @@ class IntegrityMonitor(FaultJudgement):
     # False until the receiver's claimed accuracy is checked against its steps (navfuse.gnss.accuracy): a CUSUM of
     # NIS against an unchecked claim has no baseline (short of it by half: 4 a fix); the gate still acts.
     cusum_armed: bool = True
+    settle_left: int = 0  # fixes left in the settling after the estimator's start (module doc)
 
     def __post_init__(self):
         c = self.cfg
@@ -367,10 +376,7 @@ class IntegrityMonitor(FaultJudgement):
         prediction's 2x2 velocity covariance (with ``p_pred_en``: the motion test while the GNSS is out),
         ``measured`` the log's own innovation statistics ``(k, f, C)`` once measured (module doc, "Measured S")."""
         c = self.cfg
-        if self.t_last is not None and t - self.t_last > c.lost_s and not self.lost_reported:
-            self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
-        t_prev, self.t_last = self.t_last, t
-        self.lost_reported = False
+        t_prev = self._clock(t)
         nu = np.asarray(nu_en, dtype=float)
         if p_pred_en is not None:
             p_pred_en = np.asarray(p_pred_en, float)[:2]
@@ -380,7 +386,8 @@ class IntegrityMonitor(FaultJudgement):
         gate = self.gate
         changed = self.quality.evidence(t, *quality) if quality is not None else ""
         evidence = spoof_flag or bool(changed)
-        if self.state != GnssState.REJECTED and self.cusum_armed:  # while rejected only the gate decides re-admission
+        settling, self.settle_left = self.settle_left > 0, max(self.settle_left - 1, 0)
+        if self.state != GnssState.REJECTED and self.cusum_armed and not settling:  # rejected: the gate decides
             kw = measured.kw if measured is not None else 1.0
             self.g = max(0.0, self.g + min(nis_whole / kw, 10 * gate) - 2.0 - c.cusum_drift)
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
@@ -418,7 +425,8 @@ class IntegrityMonitor(FaultJudgement):
             self.dr_clean = t_prev is not None and t - self.t_clean <= 2.0 * (t - t_prev) + 1e-6
         if self.state in (GnssState.SUSPECT, GnssState.REJECTED) or self.t_jump == t:
             self.episode.append((t, nu.copy(), sigma_h_m ** 2))
-        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
+        band = c.jump_factor if settling else c.soft_band
+        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= band * gate and self.g <= c.cusum_h
                 and not evidence):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
             # (a Huber weight). Dropping it would leave two seconds of dead reckoning, which in a
@@ -437,6 +445,15 @@ class IntegrityMonitor(FaultJudgement):
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why, repeated)
+
+    def _clock(self, t: float) -> Optional[float]:
+        """A fix at ``t``: ``gnss_lost`` for the gap before it where :meth:`tick` has not said so; the time of the
+        fix before."""
+        if self.t_last is not None and t - self.t_last > self.cfg.lost_s and not self.lost_reported:
+            self._event(self.t_last, "gnss_lost", f"no fix for {t - self.t_last:.1f} s")
+        t_prev, self.t_last = self.t_last, t
+        self.lost_reported = False
+        return t_prev
 
     def _test(self, t: float, nu: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               p_pred_en: Optional[np.ndarray], measured: Optional[InnovationStats]) -> tuple:
@@ -532,6 +549,10 @@ class IntegrityMonitor(FaultJudgement):
         if not keep_episode:
             self.episode.clear()
         self.last_nu = None
+
+    def estimator_started(self) -> None:
+        """The estimator (re)started from an alignment fitted to this receiver: its first fixes settle it."""
+        self.settle_left = self.cfg.settle_fixes
 
     def _enter_probation(self, t: float, why: str) -> None:
         self.t_readmitted = t
