@@ -211,3 +211,17 @@ def test_a_hard_iron_offset_is_found_in_flight_and_the_headings_fit_again():
     assert any(x["kind"] == "smoother_reset" and "corrected heading" in x["detail"] for x in nav.events)
     assert np.mean(nis < 10.83) > 0.95 and yaw_rms < 3.0, (np.mean(nis < 10.83), yaw_rms)
     assert not out[False][0] and np.mean(out[False][1] < 10.83) < 0.9 and out[False][2] > 10.0, out[False][1:3]
+
+
+@pytest.mark.parametrize("stamp", [1.3332088881895668e13, float("nan"), -5.0, 1.0e8])
+def test_a_damaged_or_boot_clock_time_stamp_is_no_date(stamp):
+    """The declination's date comes from the receiver's time only where it can be one (a damaged DataFlash log's
+    GPS time read as the year 424447 and crashed the replay); otherwise the model's own epoch, said so."""
+    from navfuse.fusion.config import MagConfig
+    from navfuse.fusion.mag_aid import MagAid
+    from navfuse.types import GnssFix
+
+    text = MagAid(MagConfig()).place(GnssFix(stamp, 46.0, 8.0, 400.0, None, 1.0, 1.0, 3, 10, gps_time_s=stamp))
+    assert "the log gives no date" in text
+    dated = MagAid(MagConfig()).place(GnssFix(5.0, 46.0, 8.0, 400.0, None, 1.0, 1.0, 3, 10, gps_time_s=1.7e9))
+    assert "2023.87" in dated

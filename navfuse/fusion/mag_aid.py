@@ -53,7 +53,8 @@ import numpy as np
 
 from navfuse.fusion.config import MagConfig
 from navfuse.fusion.hard_iron import sphere_fit
-from navfuse.fusion.magnetic import DEFAULT_YEAR, decimal_year, earth_field, heading_rad, yaw_factor, yaw_of, yaw_variance
+from navfuse.fusion.magnetic import (DEFAULT_YEAR, decimal_year, earth_field, heading_rad, plausible_unix, yaw_factor,
+                                     yaw_of, yaw_variance)
 from navfuse.fusion.smoother import X
 from navfuse.geo import R_enu_frd_from_euler, euler_from_R_enu_frd, wrap_pi
 from navfuse.stats import chi2_threshold
@@ -133,7 +134,7 @@ class MagAid:
         the event's text."""
         if not self.cfg.enabled or self.declination_rad is not None:
             return None
-        unix = g.gps_time_s if g.gps_time_s and g.gps_time_s > 1e9 else (g.t if g.t > 1e9 else None)
+        unix = g.gps_time_s if plausible_unix(g.gps_time_s) else (g.t if plausible_unix(g.t) else None)
         year = decimal_year(unix) if unix is not None else DEFAULT_YEAR
         d, i, f, model = earth_field(g.lat_deg, g.lon_deg, g.alt_m, year)
         self.declination_rad = d

@@ -22,6 +22,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from functools import lru_cache
+from typing import Optional
 import gtsam
 import numpy as np
 
@@ -31,6 +32,14 @@ from navfuse.geo import R_NED_ENU, euler_from_R_enu_frd, rot_x, rot_y, wrap_pi
 WMM_MODELS = ((2025.0, "wmm/WMM_2025.COF"), (2020.0, "wmm/WMM_2020.COF"), (2015.0, "wmm/WMM_2015v2.COF"),
               (2010.0, "wmm/WMM_2010.COF"))
 DEFAULT_YEAR = 2025.0  # a log with no date: the newest model at its epoch (deterministic), said in the event
+
+
+UNIX_PLAUSIBLE_S = (1e9, 4102444800.0)  # 2001-09-09 to 2100: a date, not a boot clock or a glitch
+
+
+def plausible_unix(unix_s: Optional[float]) -> bool:
+    """A Unix time that can be a log's date (a damaged stamp reads as the year 424447)."""
+    return unix_s is not None and math.isfinite(unix_s) and UNIX_PLAUSIBLE_S[0] <= unix_s <= UNIX_PLAUSIBLE_S[1]
 
 
 def decimal_year(unix_s: float) -> float:
