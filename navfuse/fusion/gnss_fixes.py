@@ -61,8 +61,12 @@ class GnssFixes:
         if scaled:
             self._event(g.t, "gnss_accuracy_scaled", scaled, **self._accuracy.figures)
         self._judge_and_fuse(g, p_g, claimed * self._accuracy.scale, pred)
-        post = self._estimate(g.t)
-        self._accuracy.settle(g.t, p_g, claimed, post.p_enu, post.covariance[3:5, 3:5], self.gnss_state == GnssState.TRUSTED)
+        post = self._estimate(g.t)  # None: the fix re-initialised the estimator
+        if post is None:
+            self._accuracy.interrupt()
+        else:
+            self._accuracy.settle(g.t, p_g, claimed, post.p_enu, post.covariance[3:5, 3:5],
+                                  self.gnss_state == GnssState.TRUSTED)
 
     def _judge_and_fuse(self, g: GnssFix, p_g: np.ndarray, sh: float, pred: NavSolution) -> None:
         """The monitor's verdict on a fix of horizontal sigma ``sh`` (the claim times the accuracy scale) against
