@@ -16,9 +16,11 @@ from navfuse.gnss.attacks import SpecError, apply_attacks, parse_spec
 LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "logs"
 
 
-def _walk(acc: ReceiverAccuracy, times: float, n: int = 300, s: float = 0.5, seed: int = 0, offset=None) -> float:
+def _walk(acc: ReceiverAccuracy, times: float, n: int = 300, s: float = 0.5, seed: int = 0, offset=None,
+          pe: float = 0.0) -> float:
     """A receiver of claimed sigma ``s`` and white error ``times * s`` on a vehicle at 3 m/s east, 5 Hz; the
-    estimate carried exactly by the IMU from wherever it was (``offset(k)``: its own error after fix k)."""
+    estimate carried by the IMU from wherever it was (``offset(k)``: its own error after fix k), exactly or,
+    with ``pe``, with an error of that variance per axis over each interval (and a prediction that says so)."""
     rng = np.random.default_rng(seed)
     v, dt = np.array([3.0, 0.0]), 0.2
     P = np.eye(2) * 0.01
@@ -27,7 +29,8 @@ def _walk(acc: ReceiverAccuracy, times: float, n: int = 300, s: float = 0.5, see
         truth = v * t
         fix = truth + rng.normal(0.0, times * s, 2)
         e_prev = np.zeros(2) if offset is None else offset(k - 1)
-        acc.observe(t, fix, s, truth + e_prev, P)  # the prediction: the truth plus the error carried from k-1
+        pred = truth + e_prev + rng.normal(0.0, np.sqrt(pe), 2)  # the truth, the error carried from k-1, the IMU's
+        acc.observe(t, fix, s, pred, P + pe * np.eye(2))
         acc.settle(t, fix, s, truth + (np.zeros(2) if offset is None else offset(k)), P, trusted=True)
     return acc.scale
 
@@ -37,6 +40,16 @@ def test_an_honest_claim_is_left_alone_and_a_short_one_is_found():
     assert _walk(ReceiverAccuracy(), 0.5) == 1.0  # pessimistic: what of it is white is gnss.split's to say
     assert 1.8 <= _walk(ReceiverAccuracy(), 2.0) <= 2.1
     assert 2.6 <= _walk(ReceiverAccuracy(), 3.0) <= 3.1
+
+
+def test_a_prediction_far_less_certain_than_the_claim_neither_hides_a_short_claim_nor_invents_one():
+    """KITTI's case: a 5 cm claim, a prediction over one interval of about 0.3 m (variance 32 times the claim's
+    sum over a pair). A receiver 12 times worse than its claim read as 3 when the propagation's variance was
+    divided into the steps; taken out of them (the moment estimate), it reads 10-12.5 (the lower bound over
+    400 values costs a little), and an honest receiver stays at 1."""
+    s, pe = 0.05, 32 * 2 * 0.05 ** 2
+    assert 10.0 <= _walk(ReceiverAccuracy(), 12.0, 200, s=s, pe=pe) <= 12.5
+    assert _walk(ReceiverAccuracy(), 1.0, 200, s=s, pe=pe) == 1.0
 
 
 @settings(max_examples=20, deadline=None)
@@ -68,7 +81,9 @@ def test_no_step_across_an_untrusted_fix_a_camera_fix_or_a_gap_and_one_glitch_co
     assert sparse.checked and sparse.scale == 1.0
     r = np.random.default_rng(1).chisquare(1, 400)
     glitched = np.r_[r[:-1], 1e9]
-    assert optimism_scale(glitched) - optimism_scale(r) < 11.0 / 400 * 1.1 * np.median(r) / 0.4549 + 1e-9
+    ones, zeros = np.ones(400), np.zeros(400)
+    assert (optimism_scale(glitched, ones, zeros) - optimism_scale(r, ones, zeros)
+            < 11.0 / 400 * 1.1 * np.median(r) / 0.4549 + 1e-9)
 
 
 def test_the_overclaim_scenario_adds_what_the_claim_leaves_out():
@@ -87,6 +102,44 @@ def test_the_overclaim_scenario_adds_what_the_claim_leaves_out():
     d = np.array([f.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)[:2] for g in out])
     assert np.std(d, axis=0) == pytest.approx([np.sqrt(3) * 0.4] * 2, rel=0.06)
     assert all(g.h_acc_m == 0.4 for g in out)
+
+
+def test_the_wander_scenario_is_a_gauss_markov_error_of_its_sigma_and_time_constant():
+    """``wander:...,sigma=2,tau=30,white=0.6``: per axis a stationary 2 m error whose correlation one tau apart
+    is exp(-1), plus 0.6 m white; the quality reported as it was. A bad tau is named."""
+    from navfuse.geo import LocalFrame
+    from navfuse.types import GnssFix
+
+    a = parse_spec("wander:start=0,dur=100000,sigma=2,tau=30,white=0.6")
+    assert a.quality == "keep"
+    with pytest.raises(SpecError, match="tau must be > 0"):
+        parse_spec("wander:start=0,dur=100,sigma=2,tau=0")
+    fixes = [GnssFix(float(t), 47.0, 8.0, 400.0, None, 0.4, 0.8, 3, 10) for t in range(20000)]
+    f = LocalFrame(47.0, 8.0, 400.0)
+    d = np.array([f.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m)[:2] for g in apply_attacks(fixes, [a], 0.0)])
+    assert np.std(d, axis=0) == pytest.approx([np.hypot(2.0, 0.6)] * 2, rel=0.1)
+    lag = 30
+    corr = np.mean(d[lag:] * d[:-lag], axis=0) / np.var(d, axis=0)
+    assert corr == pytest.approx([np.exp(-1.0) * 4.0 / (4.0 + 0.36)] * 2, abs=0.08)
+
+
+def test_a_receiver_that_wanders_metres_beyond_a_5_cm_claim_is_not_convicted_on_kitti():
+    """KITTI (no claim: the 5 cm default) with 2 m of slow error (tau 30 s) and 0.6 m white: with the
+    propagation's variance divided into the steps the scale read 4, the monitor confirmed a spoof 20 times and
+    the RMSE was 32.7 m against 3.5 m with the monitor off. Now: the scale 10-20 within the first 10 s, no spoof
+    confirmed, <= 0.5 % rejected, the RMSE within 1.1 x the monitor-off one."""
+    from navfuse.bench.integrity import kitti_case
+    from navfuse.bench.spoof import HeldRecords, clean_run
+
+    case = kitti_case()
+    t0 = case.ds.stream_start()
+    wandering = list(apply_attacks(case.ds.stream(), [parse_spec("wander:start=0,dur=100000,sigma=2,tau=30,white=0.6")], t0))
+    fig = clean_run(HeldRecords(wandering, case.ds.frame), case.make_nav, case.truth)
+    assert not any(e["kind"] == "spoof_confirmed" for e in fig["clean_events"])
+    assert fig["false_rejection_rate"] <= 0.005
+    assert fig["clean_online_rmse_m"] <= 1.1 * fig["clean_online_rmse_no_monitor_m"]
+    scaled = [e for e in fig["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
+    assert scaled and scaled[0]["t"] - fig["first_scored_t"] <= 10.0 and 10.0 <= scaled[-1]["gnss_accuracy_scale"] <= 20.0
 
 
 @pytest.mark.skipif(not (LOGS / "arducopter_sitl_autotest.tlog").exists(), reason="../shared/data/logs is not here")

@@ -9,7 +9,8 @@ Variants (each a transform of the input's stream; the truth stays the recorded f
   claimed ``h_acc`` (the ``overclaim`` scenario of :mod:`navfuse.gnss.attacks`; quality kept);
 * ``white2_slow3``: the same at 2, and a Gauss-Markov error of 3 x the claim (tau 30 s): slow error beyond
   the claim, which no fix-to-fix step shows;
-* ``slow2m_optimistic``: 2 m of Gauss-Markov error (tau 30 s) and 0.6 m white whatever the claim;
+* ``slow2m_optimistic``: 2 m of Gauss-Markov error (tau 30 s) and 0.6 m white whatever the claim (the
+  ``wander`` scenario of :mod:`navfuse.gnss.attacks`);
 * ``slow2m_honest``: the same with ``h_acc`` raised to cover it;
 * ``gnss_1hz``: one fix a second; ``imu_half``: every other IMU sample; ``gnss_late0.2``: every fix 0.2 s late.
 
@@ -33,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 from navfuse.bench.integrity import kitti_case, log_case  # noqa: E402
 from navfuse.bench.spoof import clean_run  # noqa: E402
 from navfuse.geo import LocalFrame  # noqa: E402
-from navfuse.gnss.attacks import apply_attacks, parse_spec  # noqa: E402
+from navfuse.gnss.attacks import apply_attacks, gauss_markov_step, parse_spec  # noqa: E402
 from navfuse.io.logs.base import LogError  # noqa: E402
 from navfuse.types import GnssFix, ImuSample  # noqa: E402
 
@@ -61,12 +62,11 @@ def slow_error(sigma_of, white_of, tau_s=30.0, honest=False, seed=0):
     """A Gauss-Markov error of ``sigma_of(fix)`` m and white ``white_of(fix)`` m per axis (``honest``: h_acc
     raised to cover both)."""
     def fn(stream):
-        rng, b, t_last = np.random.default_rng(seed), np.zeros(2), None
+        rng, b, t_last = np.random.default_rng(seed), np.zeros(2), -math.inf
         for r in stream:
             if isinstance(r, GnssFix) and sigma_of(r) is not None:
-                a = 0.0 if t_last is None else math.exp(-(r.t - t_last) / tau_s)
+                b = gauss_markov_step(b, r.t - t_last, tau_s, sigma_of(r), rng)
                 t_last = r.t
-                b = a * b + math.sqrt(1.0 - a * a) * rng.normal(0.0, sigma_of(r), 2)
                 e, n = b + rng.normal(0.0, white_of(r), 2)
                 cover = math.hypot(sigma_of(r), white_of(r))
                 r = _moved(r, e, n, max(r.h_acc_m or 0.0, cover) if honest else None)
@@ -116,13 +116,14 @@ def _claim(r):
     return r.h_acc_m if r.h_acc_m and math.isfinite(r.h_acc_m) else None
 
 
+WANDER_2M = "wander:start=0,dur=100000,sigma=2,tau=30,white=0.6"
 VARIANTS = {
     "white1.5": ("overclaim:start=0,dur=100000,times=1.5", None),
     "white2": ("overclaim:start=0,dur=100000,times=2", None),
     "white3": ("overclaim:start=0,dur=100000,times=3", None),
     "white2_slow3": (None, slow_error(lambda r: None if _claim(r) is None else 3.0 * _claim(r),
                                       lambda r: math.sqrt(3.0) * _claim(r))),
-    "slow2m_optimistic": (None, slow_error(lambda r: 2.0, lambda r: 0.6)),
+    "slow2m_optimistic": (WANDER_2M, None),
     "slow2m_honest": (None, slow_error(lambda r: 2.0, lambda r: 0.6, honest=True)),
     "gnss_1hz": (None, gnss_every(1.0)),
     "imu_half": (None, imu_every(2)),

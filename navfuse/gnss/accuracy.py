@@ -18,13 +18,19 @@ itself got wrong at ``k-1`` cancels, since both ends carry it). With an honest c
 
     r = d^2 / (s_k^2 + s_{k-1}^2 + P_e)
 
-is at most chi-square(1); a claim short by a factor ``q`` where the white error dominates makes it
-``q^2 chi2_1``, whose mean is ``q^2``. The statistic does not depend on what was fused (both ends are the
-IMU's). So ``q^2`` is the mean of ``r`` over the latest ``window`` values (each axis of each pair), each
-clipped at chi-square(1)'s 99.9 % point of the median's reading (``median(r) / 0.4549``: a step or a glitch
-is one value, and counts no more than that), applied only where the data show it: its one-sided lower
-bound ``mean (1 - sqrt(2 / N))`` (one standard error of a chi-square(1) mean), from ``min_values`` on,
-floored at 1 and capped at ``q_max``. An honest or
+is at most chi-square(1). A claim short by a factor ``q`` makes ``E[d^2] = q^2 (s_k^2 + s_{k-1}^2) + P_e``,
+so over the latest ``window`` values (each axis of each pair)
+
+    q^2 = (sum d^2 - sum P_e) / sum (s_k^2 + s_{k-1}^2),
+
+the moment estimate: the propagation's share is taken out, not divided in (divided in, a prediction whose
+variance dwarfs the claim, KITTI's at 1 Hz against a 5 cm claim, hid a receiver 12 times worse than its claim
+behind a scale of 4). Each ``d^2`` is first clipped at chi-square(1)'s 99.9 % point of the median reading of
+``r`` (``median(r) / 0.4549``: a step or a glitch is one value, and counts no more than that), and the sum of
+``d^2`` is taken at its one-sided lower bound ``(1 - sqrt(2 / N))`` (one standard error of a chi-square(1)
+mean), so the scale moves only where the data show it, from ``min_values`` on, floored at 1 and capped at
+``q_max``. A prediction more cautious than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI
+as recorded); one less cautious than its error would read as the receiver's.floored at 1 and capped at ``q_max``. An honest or
 pessimistic claim stays as it is (:mod:`navfuse.gnss.split` measures how much of it is white); an
 over-cautious IMU model makes ``P_e`` large and ``q`` stays 1 (KITTI at 1 Hz: the receiver is never
 scaled).
@@ -54,18 +60,20 @@ CHI2_1_999 = 10.828  # chi-square(1)'s 99.9 % point
 SPARSE_N = 5  # fixes too far apart to make a step, in a row: the claim cannot be checked, taken as it is
 
 
-def optimism_scale(r: np.ndarray, q_max: float = math.inf) -> float:
-    """``q^2`` (module doc) from the normalised squared steps ``r``: their mean (chi-square(1)'s is 1), each
-    clipped at chi-square(1)'s 99.9 % point of the median's reading (a step, a glitch: one value each), at
-    its one-sided lower bound ``mean (1 - sqrt(2 / N))`` (one standard error), in ``[1, q_max^2]``; 1 for no
-    values."""
-    r = np.asarray(r, float)
-    r = r[np.isfinite(r)]
-    if r.size == 0:
+def optimism_scale(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: float = math.inf) -> float:
+    """``q^2`` (module doc) from the squared steps ``d2`` (one per axis per pair), the claimed variances of their
+    two ends summed ``s2`` and the propagation's variance over them ``P_e``: the moment estimate with each
+    ``d2`` clipped at chi-square(1)'s 99.9 % point of the median's reading, the sum at its one-sided lower bound
+    ``(1 - sqrt(2 / N))`` (one standard error), in ``[1, q_max^2]``; 1 for no values."""
+    d2, s2, P_e = (np.asarray(x, float) for x in (d2, s2, P_e))
+    ok = np.isfinite(d2) & np.isfinite(s2) & np.isfinite(P_e) & (s2 > 0.0) & (P_e >= 0.0)
+    d2, s2, P_e = d2[ok], s2[ok], P_e[ok]
+    if d2.size == 0:
         return 1.0
-    clip = float(np.median(r)) / CHI2_1_MEDIAN * CHI2_1_999
-    est = float(np.mean(np.minimum(r, clip))) * max(0.0, 1.0 - math.sqrt(2.0 / r.size))
-    return float(np.clip(est, 1.0, q_max ** 2))
+    V = s2 + P_e
+    clip = float(np.median(d2 / V)) / CHI2_1_MEDIAN * CHI2_1_999
+    lower = float(np.sum(np.minimum(d2, clip * V))) * max(0.0, 1.0 - math.sqrt(2.0 / d2.size))
+    return float(np.clip((lower - float(np.sum(P_e))) / float(np.sum(s2)), 1.0, q_max ** 2))
 
 
 @dataclass
@@ -73,13 +81,13 @@ class ReceiverAccuracy:
     """The receiver's accuracy scale ``q`` (:attr:`scale`) from consecutive fixes (module doc)."""
 
     enabled: bool = True
-    min_values: int = 20
+    min_values: int = 10
     window: int = 400
     max_gap_s: float = 2.0
     q_max: float = 30.0
     report_change: float = 0.1  # an event when q moved by this fraction since the last one reported
     scale: float = 1.0
-    _values: deque = field(default_factory=deque)
+    _values: deque = field(default_factory=deque)  # (d^2, s_k^2 + s_{k-1}^2, P_e) per axis of each pair
     _last: Optional[tuple] = None  # (t, p_fix_en, s^2, p_post_en, P_post_en diag) once fix k-1 was judged
     _reported: float = 1.0
     _sparse: int = 0  # consecutive fixes too far apart to make a step
@@ -101,10 +109,10 @@ class ReceiverAccuracy:
             return None
         d = (p - p0) - (np.asarray(p_pred_en, float)[:2] - post0)
         P_e = np.maximum(np.diag(np.asarray(P_pred_en, float))[:2] - P0, 0.0)
-        self._values.extend(d ** 2 / (s_m ** 2 + s0_2 + P_e))
+        self._values.extend(zip(d ** 2, (s_m ** 2 + s0_2,) * 2, P_e))
         if len(self._values) < self.min_values:
             return None
-        self.scale = math.sqrt(optimism_scale(np.fromiter(self._values, float), self.q_max))
+        self.scale = math.sqrt(optimism_scale(*np.asarray(self._values, float).T, self.q_max))
         if abs(self.scale - self._reported) < self.report_change * self._reported:
             return None
         self._reported = self.scale

@@ -13,6 +13,10 @@ metres, rates in m/s, bearings in degrees from north towards east::
     noise:start=200,dur=60,sigma=20[,seed=0]         Gaussian noise added to the position
     overclaim:start=0,dur=600,times=2[,seed=0]       no attack: a receiver short of its claim, white noise of
                                                      (times^2 - 1)^0.5 x its h_acc added (its quality kept)
+    wander:start=0,dur=600,sigma=2,tau=30[,white=0,seed=0]
+                                                     no attack: a receiver's slow error (multipath), a
+                                                     Gauss-Markov error of ``sigma`` per axis and time
+                                                     constant ``tau`` s, plus ``white`` (its quality kept)
 
 and two faults of the *camera* fixes, beside them (applied by
 :mod:`navfuse.register.faults`, not to the GNSS stream)::
@@ -56,16 +60,18 @@ KINDS = {
     "delay": {"required": ("start", "dur", "lag"), "optional": {}},
     "noise": {"required": ("start", "dur", "sigma"), "optional": {"seed": 0.0}},
     "overclaim": {"required": ("start", "dur", "times"), "optional": {"seed": 0.0}},
+    "wander": {"required": ("start", "dur", "sigma", "tau"), "optional": {"white": 0.0, "seed": 0.0}},
     "camstep": {"required": ("start", "dur"), "optional": {"north": 0.0, "east": 0.0}},
     "camburst": {"required": ("start", "dur"), "optional": {"max": 60.0, "seed": 0.0}},
     "magbias": {"required": ("start", "dur"), "optional": {"deg": 30.0}},
 }
+RECEIVER_KINDS = frozenset({"overclaim", "wander"})  # no attack: a receiver worse than it says
 CAMERA_KINDS = frozenset({"camstep", "camburst"})  # faults of the camera fixes, not of the GNSS
 MAG_KINDS = frozenset({"magbias"})  # a disturbed magnetometer: its heading reads ``deg`` more
 COMMON_OPTIONAL = {"quality": "spoof"}  # "spoof" (fake good quality) or "keep"
 # What a scenario's values may be: a spoofer's offsets within 1000 km, rates and lags of a vehicle's world.
 LIMITS = {"start": 1e7, "dur": 1e7, "north": 1e6, "east": 1e6, "up": 1e5, "rate": 1000.0, "up_rate": 1000.0,
-          "bearing": 360.0, "lag": 3600.0, "sigma": 1e5, "times": 1e3, "max": 1e5, "deg": 180.0, "seed": 2.0**32}
+          "bearing": 360.0, "lag": 3600.0, "sigma": 1e5, "tau": 1e6, "white": 1e5, "times": 1e3, "max": 1e5, "deg": 180.0, "seed": 2.0**32}
 
 
 class SpecError(ValueError):
@@ -130,13 +136,15 @@ def parse_spec(spec: str) -> Attack:
         raise SpecError(f"spoof spec {spec!r}: lag must be > 0")
     if kind == "camburst" and values.get("max", 1.0) <= 0:
         raise SpecError(f"spoof spec {spec!r}: max must be > 0")
-    if kind == "noise" and values["sigma"] < 0:
+    if kind in ("noise", "wander") and values["sigma"] < 0:
         raise SpecError(f"spoof spec {spec!r}: sigma must be >= 0")
+    if kind == "wander" and (values["tau"] <= 0 or values.get("white", 0.0) < 0):
+        raise SpecError(f"spoof spec {spec!r}: tau must be > 0 and white >= 0")
     if kind == "overclaim" and values["times"] < 1:
         raise SpecError(f"spoof spec {spec!r}: times must be >= 1 (the receiver's error over its claim)")
     params = dict(KINDS[kind]["optional"])
     params.update({k: v for k, v in values.items() if k not in ("start", "dur", "quality")})
-    default_quality = "keep" if kind == "overclaim" else "spoof"  # not an attack: the receiver reports as it does
+    default_quality = "keep" if kind in RECEIVER_KINDS else "spoof"  # not an attack: the receiver reports as it does
     return Attack(kind, values["start"], values["dur"], params, values.get("quality", default_quality), spec)
 
 
@@ -150,6 +158,13 @@ def offset_enu_m(attack: Attack, t_rel: float) -> np.ndarray:
         b = math.radians(p["bearing"])
         return np.array([p["rate"] * dt * math.sin(b), p["rate"] * dt * math.cos(b), p["up_rate"] * dt])
     return np.zeros(3)
+
+
+def gauss_markov_step(b: np.ndarray, dt_s: float, tau_s: float, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """A first-order Gauss-Markov error ``dt_s`` later: ``b' = a b + sqrt(1 - a^2) sigma n``, ``a = exp(-dt/tau)``,
+    ``n`` standard normal per axis; stationary at ``sigma`` (from ``b = 0`` with ``dt = inf``)."""
+    a = math.exp(-max(dt_s, 0.0) / tau_s) if math.isfinite(dt_s) else 0.0
+    return a * np.asarray(b, float) + math.sqrt(1.0 - a * a) * rng.normal(0.0, sigma, np.shape(b))
 
 
 def _shift(fix: GnssFix, d_enu: np.ndarray) -> tuple[float, float, float]:
@@ -173,6 +188,7 @@ class _AttackState:
     def __init__(self, attack: Attack, index: int):
         self.attack = attack
         self.frozen: Optional[GnssFix] = None
+        self.wander, self.t_wander = np.zeros(2), -math.inf  # a wander's slow error and when it was drawn
         self.history: deque = deque()
         seed = int(attack.params.get("seed", 0)) * 1000 + index
         self.rng = np.random.default_rng(seed)
@@ -223,6 +239,12 @@ class _AttackState:
             # Its own error (the claim's worth, at most) plus this makes times x the claim in all.
             extra = math.sqrt(a.params["times"] ** 2 - 1.0) * fix.h_acc_m
             e, n = self.rng.normal(0.0, extra, 2)
+            lat, lon, alt = _shift(fix, np.array([e, n, 0.0]))
+            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+        if a.kind == "wander":
+            self.wander = gauss_markov_step(self.wander, fix.t - self.t_wander, a.params["tau"], a.params["sigma"], self.rng)
+            self.t_wander = fix.t
+            e, n = self.wander + self.rng.normal(0.0, a.params["white"], 2)
             lat, lon, alt = _shift(fix, np.array([e, n, 0.0]))
             return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
         raise AssertionError(a.kind)
