@@ -43,6 +43,22 @@ def test_slow_drift_is_caught_by_the_cusum():
     assert first < gate_alone and "CUSUM" in out[first].reason
 
 
+def test_the_cusums_evidence_is_per_second_not_per_fix():
+    """A receiver's error is shared by fixes close in time, so ten fixes in a second are not ten seconds of
+    evidence: the same misfit (NIS 6 a fix, under the gate) fed at 10 Hz reaches the CUSUM's threshold at the
+    same time as at 1 Hz (the 1 Hz clock is unchanged), where counted per fix it had taken a tenth of it."""
+    nu = np.array([np.sqrt(6.0 * (0.25 + SIG ** 2)), 0.0])
+
+    def t_alarm(dt, step_s):
+        mon = IntegrityMonitor(IntegrityConfig(cusum_step_s=step_s))
+        out = _feed(mon, [nu] * int(60 / dt), dt=dt)
+        return next(i for i, d in enumerate(out) if not d.use) * dt
+
+    assert t_alarm(1.0, 1.0) == t_alarm(1.0, 0.0) == pytest.approx(20.0)  # (6 - 2 - 2) a second: 40 at 20 s
+    assert t_alarm(0.1, 1.0) == pytest.approx(20.0, abs=1.0)  # the first fix, with none before it, counts whole
+    assert t_alarm(0.1, 0.0) == pytest.approx(2.0, abs=0.15)
+
+
 def test_readmission_through_probation():
     cfg = IntegrityConfig(probation_n=3, trust_n=4)
     mon = IntegrityMonitor(cfg)

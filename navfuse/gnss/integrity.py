@@ -12,9 +12,14 @@ Two tests, one state machine:
 
 * a gate: ``NIS > chi2_2(1 - alpha)`` (``alpha = 1e-4``: 18.4) rejects the fix at
   once: a step, a jump back, a meaconing lag;
-* a CUSUM for slow carry-off: ``g <- max(0, g + NIS - 2 - drift)``, alarm when
-  ``g > h``; a ramp that the gate lets through one fix at a time keeps its NIS
-  above the chi-square mean and accumulates. It sums from the time the
+* a CUSUM for slow carry-off: ``g <- max(0, g + w (NIS - 2 - drift))``, alarm
+  when ``g > h``; a ramp that the gate lets through one fix at a time keeps its
+  NIS above the chi-square mean and accumulates. ``w = min(1, dt /
+  cusum_step_s)``, ``dt`` the time since the fix before: a receiver's error is
+  shared by fixes close in time, so evidence is counted per second, not per
+  fix (counted per fix, px4_sitl_events.ulg's 10 Hz receiver with 2 m of slow
+  error beyond its claim was convicted six times in 20 s; a 1 Hz receiver is
+  summed as before). It sums from the time the
   receiver's claimed accuracy has been checked against its own fix-to-fix
   steps (:mod:`navfuse.gnss.accuracy`, which scales the claim where it is
   short; before that the baseline, the claim, is a guess, and a receiver short
@@ -188,6 +193,9 @@ class IntegrityConfig:
     alpha: Probability = 1e-4  # per-fix false-rejection probability of the gate
     cusum_drift: NonNegative = 2.0
     cusum_h: Positive = 40.0
+    # Each fix adds to the CUSUM in proportion to the time since the one before, one full step per this many s:
+    # fixes faster than it share their error, and evidence must not grow with the receiver's rate.
+    cusum_step_s: NonNegative = 1.0
     confirm_n: Count = 3
     probation_n: Count = 5
     trust_n: Count = 10
@@ -389,7 +397,8 @@ class IntegrityMonitor(FaultJudgement):
         settling, self.settle_left = self.settle_left > 0, max(self.settle_left - 1, 0)
         if self.state != GnssState.REJECTED and self.cusum_armed and not settling:  # rejected: the gate decides
             kw = measured.kw if measured is not None else 1.0
-            self.g = max(0.0, self.g + min(nis_whole / kw, 10 * gate) - 2.0 - c.cusum_drift)
+            w = 1.0 if t_prev is None or c.cusum_step_s <= 0.0 else min(1.0, (t - t_prev) / c.cusum_step_s)
+            self.g = max(0.0, self.g + w * (min(nis_whole / kw, 10 * gate) - 2.0 - c.cusum_drift))
         # A slow carry-off passes the per-fix test against an estimate it drags along; while the
         # camera's fixes still disagree, the GNSS earns no credit towards re-admission.
         camera_disagrees = (self.n_fix_bad > 0 and t - self.t_fix_bad <= c.camera_memory_s
