@@ -1,7 +1,7 @@
 """Clean runs of every shared log and KITTI with the receiver or the IMU made unlike the recording: is the
 integrity monitor still quiet on honest GNSS it did not see?
 
-    python tools/bench_receivers.py [--logs ../shared/data/logs] [--variants A,B] [--json OUT]
+    python tools/bench_receivers.py [--logs ../shared/data/logs] [--variants A,B] [--seeds N] [--no-kitti] [--json OUT]
 
 Variants (each a transform of the input's stream; the truth stays the recorded fixes):
 
@@ -13,6 +13,9 @@ Variants (each a transform of the input's stream; the truth stays the recorded f
   ``wander`` scenario of :mod:`navfuse.gnss.attacks`);
 * ``slow2m_honest``: the same with ``h_acc`` raised to cover it;
 * ``gnss_1hz``: one fix a second; ``imu_half``: every other IMU sample; ``gnss_late0.2``: every fix 0.2 s late.
+
+``--seeds N`` runs each variant that draws noise with seeds 0..N-1 (one seed is one draw of the noise: a
+short log's RMSE ratio moves by more than the rule's 10 % between draws).
 
 Per run the clean rules of ``navfuse bench integrity``: no ``spoof_confirmed``, <= 0.5 % of the fixes
 rejected, RMSE with the monitor <= 1.1 x without (:func:`navfuse.bench.spoof.clean_run`).
@@ -117,32 +120,46 @@ def _claim(r):
 
 
 WANDER_2M = "wander:start=0,dur=100000,sigma=2,tau=30,white=0.6"
+# name -> (a scenario spec seeded with ",seed=K", a transform of the stream made from a seed, a fixed transform
+# for a variant that draws nothing): one of the three
 VARIANTS = {
-    "white1.5": ("overclaim:start=0,dur=100000,times=1.5", None),
-    "white2": ("overclaim:start=0,dur=100000,times=2", None),
-    "white3": ("overclaim:start=0,dur=100000,times=3", None),
-    "white2_slow3": (None, slow_error(lambda r: None if _claim(r) is None else 3.0 * _claim(r),
-                                      lambda r: math.sqrt(3.0) * _claim(r))),
-    "slow2m_optimistic": (WANDER_2M, None),
-    "slow2m_honest": (None, slow_error(lambda r: 2.0, lambda r: 0.6, honest=True)),
-    "gnss_1hz": (None, gnss_every(1.0)),
-    "imu_half": (None, imu_every(2)),
-    "gnss_late0.2": (None, gnss_late(0.2)),
+    "white1.5": ("overclaim:start=0,dur=100000,times=1.5", None, None),
+    "white2": ("overclaim:start=0,dur=100000,times=2", None, None),
+    "white3": ("overclaim:start=0,dur=100000,times=3", None, None),
+    "white2_slow3": (None, lambda seed: slow_error(lambda r: None if _claim(r) is None else 3.0 * _claim(r),
+                                                   lambda r: math.sqrt(3.0) * _claim(r), seed=seed), None),
+    "slow2m_optimistic": (WANDER_2M, None, None),
+    "slow2m_honest": (None, lambda seed: slow_error(lambda r: 2.0, lambda r: 0.6, honest=True, seed=seed), None),
+    "gnss_1hz": (None, None, gnss_every(1.0)),
+    "imu_half": (None, None, imu_every(2)),
+    "gnss_late0.2": (None, None, gnss_late(0.2)),
 }
 
 
-def run_variant(case, name: str) -> dict:
-    spec, fn = VARIANTS[name]
-    if spec:
-        attacks, t0 = [parse_spec(spec)], case.ds.stream_start()
-        fn = lambda stream: apply_attacks(stream, attacks, t0)  # noqa: E731
-    ds = Transformed(case.ds, fn)
+def _transform(case, name: str, seed: int):
+    """The variant's transform of the case's stream for one seed (module doc)."""
+    spec, make, fixed = VARIANTS[name]
+    if fixed is not None:
+        return fixed
+    if make is not None:
+        return make(seed)
+    attacks, t0 = [parse_spec(f"{spec},seed={seed}")], case.ds.stream_start()
+    return lambda stream: apply_attacks(stream, attacks, t0)
+
+
+def seeded(name: str) -> bool:
+    """Does the variant draw random numbers (so that another seed is another run)?"""
+    return VARIANTS[name][2] is None
+
+
+def run_variant(case, name: str, seed: int = 0) -> dict:
+    ds = Transformed(case.ds, _transform(case, name, seed))
     c = clean_run(ds, case.make_nav, case.truth)
     confirmed = sum(1 for e in c["clean_events"] if e["kind"] == "spoof_confirmed")
     scales = [e["gnss_accuracy_scale"] for e in c["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
     ok = (confirmed == 0 and (c["false_rejection_rate"] or 0.0) <= 0.005
           and c["clean_online_rmse_m"] <= 1.1 * c["clean_online_rmse_no_monitor_m"] + 1e-9)
-    return {"input": case.name, "variant": name, "ok": ok, "spoof_confirmed": confirmed,
+    return {"input": case.name, "variant": name, "seed": seed, "ok": ok, "spoof_confirmed": confirmed,
             "rejected": c["false_rejections"], "fixes": c["fixes_judged"], "rmse_m": c["clean_online_rmse_m"],
             "rmse_monitor_off_m": c["clean_online_rmse_no_monitor_m"],
             "accuracy_scale": scales[-1] if scales else 1.0}
@@ -153,6 +170,7 @@ def main() -> int:
     ap.add_argument("--logs", default=str(ROOT.parent / "shared" / "data" / "logs"))
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--no-kitti", action="store_true")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 of each variant that draws noise (default 1)")
     ap.add_argument("--json")
     a = ap.parse_args()
     names = [v for v in a.variants.split(",") if v]
@@ -169,10 +187,10 @@ def main() -> int:
         cases.append(kitti_case())
     rows = []
     for case in cases:
-        for name in names:
-            r = run_variant(case, name)
+        for name, seed in ((n, k) for n in names for k in range(a.seeds if seeded(n) else 1)):
+            r = run_variant(case, name, seed)
             rows.append(r)
-            print(f"{r['input']:32s} {name:18s} {'ok ' if r['ok'] else 'BAD'} confirmed {r['spoof_confirmed']} "
+            print(f"{r['input']:32s} {name:18s} {seed:2d} {'ok ' if r['ok'] else 'BAD'} confirmed {r['spoof_confirmed']} "
                   f"rejected {r['rejected']}/{r['fixes']} rmse {r['rmse_m']} (off {r['rmse_monitor_off_m']}) "
                   f"scale {r['accuracy_scale']:.2f}", flush=True)
     if a.json:
