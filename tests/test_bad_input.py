@@ -73,6 +73,7 @@ CASES = [
  (["bench", "integrity", "--logs", "/nonexistent"], "/nonexistent"),
  (["bench", "integrity", "--seeds", "abc"], "--seeds"),
  (["bench", "integrity", "--frame-step", "0"], "--frame-step"),
+ (["bench", "integrity", "--no-kitti", "--logs", "{D}/adir", "--quadrotor", "{D}/adir"], "nothing to benchmark: logs"),
  (["bench", "real", "--turn", "5,1"], "--turn 5,1"),
  (["bench", "real", "--prior-sigma", "50"], "--prior-sigma"),
  (["bench", "real", "--data", "{D}/adir", "--no-sim"], "neither brighton_beach/ nor aerial_template_matching/"),

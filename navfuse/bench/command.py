@@ -131,9 +131,22 @@ def integrity(args) -> dict:
         flights = FlightsConfig(Path(args.flights), args.turku, args.seeds, args.frame_step)
     result = run_integrity(logs, kitti=not args.no_kitti, quadrotor_dir=quad, only=args.only, progress=show,
                            flights=flights)
+    if not result["cases"] and not result["flights"]:
+        looked = [f"logs {logs or '(../shared/data/logs not found)'}", f"quadrotor {quad or '(not found)'}",
+                  "KITTI left out" if args.no_kitti else "KITTI", f"flights {args.flights or '(no --flights)'}"]
+        raise UsageError(f"nothing to benchmark: {', '.join(looked)}" + (f", --only {args.only!r}" if args.only else "")
+                         + _refused_text(result["refused"]))
     if args.table:
         Path(args.table).write_text(table(result) + "\n")
     return result
+
+
+def _refused_text(refused: list, n: int = 3) -> str:
+    """``"; refused: a: why; b: why (and 4 more)"`` of the inputs the corpus could not use, or ""."""
+    if not refused:
+        return ""
+    more = f" (and {len(refused) - n} more)" if len(refused) > n else ""
+    return "; refused: " + "; ".join(f"{r['input']}: {r['reason']}" for r in refused[:n]) + more
 
 
 def command(args) -> int:
