@@ -29,11 +29,10 @@ behind a scale of 4). Each ``d^2`` is first clipped at chi-square(1)'s 99.9 % po
 ``r`` (``median(r) / 0.4549``: a step or a glitch is one value, and counts no more than that), and the sum of
 ``d^2`` is taken at its one-sided lower bound ``(1 - sqrt(2 / N))`` (one standard error of a chi-square(1)
 mean), so the scale moves only where the data show it, from ``min_values`` on, floored at 1 and capped at
-``q_max``. A prediction more cautious than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI
-as recorded); one less cautious than its error would read as the receiver's.floored at 1 and capped at ``q_max``. An honest or
-pessimistic claim stays as it is (:mod:`navfuse.gnss.split` measures how much of it is white); an
-over-cautious IMU model makes ``P_e`` large and ``q`` stays 1 (KITTI at 1 Hz: the receiver is never
-scaled).
+``q_max``. An honest or pessimistic claim stays as it is (:mod:`navfuse.gnss.split` measures how much of it
+is white). A prediction more cautious than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI
+as recorded, at 1 Hz: the receiver is never scaled); one less cautious than its error would read as the
+receiver's.
 
 **What counts.** Pairs the monitor judged trusted at both ends: a frozen receiver's steps are the vehicle's
 whole motion and a carry-off adds its rate to every step, and those episodes stay out. No pair across another
