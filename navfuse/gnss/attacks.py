@@ -173,6 +173,12 @@ def _shift(fix: GnssFix, d_enu: np.ndarray) -> tuple[float, float, float]:
     return float(lat), float(lon), float(alt)
 
 
+def _moved(fix: GnssFix, d_enu) -> GnssFix:
+    """The fix with its position moved by ``d_enu`` (m, ENU at the fix), everything else as it was."""
+    lat, lon, alt = _shift(fix, np.asarray(d_enu, float))
+    return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+
+
 def _fake_quality(fix: GnssFix) -> GnssFix:
     h = min(fix.h_acc_m, 1.0) if fix.h_acc_m else fix.h_acc_m
     v = min(fix.v_acc_m, 1.5) if fix.v_acc_m else fix.v_acc_m
@@ -231,22 +237,19 @@ class _AttackState:
             return replace(fix, lat_deg=old.lat_deg, lon_deg=old.lon_deg, alt_m=old.alt_m,
                            vel_ned_mps=old.vel_ned_mps)
         if a.kind == "noise":
-            lat, lon, alt = _shift(fix, self.rng.normal(0.0, a.params["sigma"], 3))
-            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+            return _moved(fix, self.rng.normal(0.0, a.params["sigma"], 3))
         if a.kind == "overclaim":
             if not fix.h_acc_m or not math.isfinite(fix.h_acc_m):
                 return fix  # no claim to fall short of
             # Its own error (the claim's worth, at most) plus this makes times x the claim in all.
             extra = math.sqrt(a.params["times"] ** 2 - 1.0) * fix.h_acc_m
             e, n = self.rng.normal(0.0, extra, 2)
-            lat, lon, alt = _shift(fix, np.array([e, n, 0.0]))
-            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+            return _moved(fix, [e, n, 0.0])
         if a.kind == "wander":
             self.wander = gauss_markov_step(self.wander, fix.t - self.t_wander, a.params["tau"], a.params["sigma"], self.rng)
             self.t_wander = fix.t
             e, n = self.wander + self.rng.normal(0.0, a.params["white"], 2)
-            lat, lon, alt = _shift(fix, np.array([e, n, 0.0]))
-            return replace(fix, lat_deg=lat, lon_deg=lon, alt_m=alt)
+            return _moved(fix, [e, n, 0.0])
         raise AssertionError(a.kind)
 
 
