@@ -177,15 +177,15 @@ def test_a_lone_borderline_fix_is_down_weighted_not_dropped():
     assert not far.use and far.state == "suspect"
 
 
-def test_just_after_the_start_a_misfit_is_the_estimates_and_is_fused_down_weighted():
-    """For ``settle_fixes`` fixes after ``estimator_started`` the down-weighting band reaches jump_factor x gate
-    (NIS 56 fused, its sigma scaled to the gate), beyond it a jump is still kept out; after them NIS 56 is
-    kept out as before."""
+def test_just_after_the_start_a_misfit_is_the_estimates_and_is_fused_at_its_own_sigma():
+    """For ``settle_fixes`` fixes after ``estimator_started`` a misfit up to jump_factor x gate is the start's
+    (NIS 56 fused at the fix's own sigma, so it pulls the estimate in); beyond it a jump is still kept out;
+    after them NIS 56 is kept out as before."""
     nu = np.array([np.sqrt(56.0 * 0.5), 0.0])  # NIS 56 > 2 gate
     mon = IntegrityMonitor()
     mon.estimator_started()
     d = _feed(mon, [np.zeros(2)] * 3 + [nu])[-1]
-    assert d.use and d.state == "trusted" and abs(d.sigma_scale - np.sqrt(56.0 / mon.gate)) < 1e-9
+    assert d.use and d.state == "trusted" and d.sigma_scale == 1.0 and d.reason == "settling: fused"
     mon = IntegrityMonitor()
     mon.estimator_started()
     jump = _feed(mon, [np.zeros(2)] * 3 + [nu * 3.0])[-1]  # NIS 504 > 10 gate

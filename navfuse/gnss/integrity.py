@@ -52,12 +52,14 @@ dropped: a turn's model error reaches that band, and two seconds of dead
 reckoning in a turn cost more than the fix's excess (KITTI: one such drop
 took the clean run's online error from 0.22 to 0.29 m). For the first
 ``settle_fixes`` fixes after the estimator starts (:meth:`IntegrityMonitor.estimator_started`)
-the band reaches ``jump_factor * gate`` and the CUSUM does not sum: the start
-was fitted to the same receiver, so a misfit there is the new estimate's, not
-the GNSS's (KITTI with
-its IMU halved: 2-4 m off against a 0.4-0.7 m sigma 2 s after the start, a
-spoof confirmed, the GNSS out for 15 s and the output gliding 7 m); a jump
-beyond it is still a jump.
+a misfit up to ``jump_factor * gate`` is fused at the fix's own sigma and the
+CUSUM does not sum: the start was fitted to the same receiver, so a misfit
+there is the new estimate's, not the GNSS's (KITTI with its IMU halved: 2-4 m
+off against a 0.4-0.7 m sigma 2 s after the start, a spoof confirmed, the GNSS
+out for 15 s and the output gliding 7 m). Down-weighted, such a fix left the
+start's own error in place: a ULog aligned at a first fix three times worse
+than its claim started 15 m off and came in at 7 m against 3 m with no
+monitor. A jump beyond the band is still a jump.
 
 Jumps: an episode opened by ``NIS > jump_factor * gate`` (a step, a meaconing
 lag) remembers its innovation ``J``. While rejected, the dead reckoning's
@@ -434,8 +436,14 @@ class IntegrityMonitor(FaultJudgement):
             self.dr_clean = t_prev is not None and t - self.t_clean <= 2.0 * (t - t_prev) + 1e-6
         if self.state in (GnssState.SUSPECT, GnssState.REJECTED) or self.t_jump == t:
             self.episode.append((t, nu.copy(), sigma_h_m ** 2))
-        band = c.jump_factor if settling else c.soft_band
-        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= band * gate and self.g <= c.cusum_h
+        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.jump_factor * gate and settling
+                and not evidence):
+            # The start was fitted to this receiver: the misfit is the new estimate's (module doc), so the
+            # fix is fused at its own sigma and pulls the estimate in; down-weighted, it left the start's error.
+            self.stats["settling_fused"] = self.stats.get("settling_fused", 0) + 1
+            self.n_good = 0
+            return Decision(True, 1.0, self.state, nis, "settling: fused")
+        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
                 and not evidence):
             # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
             # (a Huber weight). Dropping it would leave two seconds of dead reckoning, which in a
