@@ -107,14 +107,14 @@ def flat_swellendam():
     return world_from_manifest({"orthophotos": ["ortho_south_3420B.tif"], "flat_height_m": 0.0}, DEFAULT_WORLD_DIR)
 
 
-def _photo_of_map(world, loc, C, yaw_deg, K, size=(640, 480)):
-    """The map as a nadir camera at ``C`` with ``yaw_deg`` sees it over flat ground at 0 m (through the plane
-    homography of navfuse.register.global_search)."""
+def _photo_of_map(world, loc, C, yaw_deg, K, size=(640, 480), ground_m=0.0):
+    """The map as a nadir camera at ``C`` with ``yaw_deg`` sees it over flat ground at ``ground_m`` (through the
+    plane homography of navfuse.register.global_search)."""
     import cv2
 
     fe = loc._front_end(2.0)
     A = np.vstack([loc._px_to_en(C), [0, 0, 1]])
-    H = ground_to_image(K, R_enu_cam_of_angles(yaw_deg, -90.0, 0.0), C, 0.0) @ A
+    H = ground_to_image(K, R_enu_cam_of_angles(yaw_deg, -90.0, 0.0), C, ground_m) @ A
     return np.clip(cv2.warpPerspective(fe.map_gray, H, size, flags=cv2.INTER_LINEAR) * 255, 0, 255).astype(np.uint8)
 
 
@@ -142,6 +142,30 @@ def test_a_photo_made_from_the_map_is_found_from_a_prior_40_m_and_5_deg_off(flat
     assert not off.accepted and "footprint" in off.reason
     blank = loc.locate(np.full_like(img, 128), intr, PhotoPrior(float(lat), float(lon), float(alt), 35.0))
     assert not blank.accepted and blank.reason
+
+
+def test_the_search_finds_the_ground_the_terrain_model_misses(flat_swellendam):
+    """The ground is 40 m above the terrain model's (0 m) under a camera 400 m up: the photo's scale is that of
+    360 m above the ground. The search over heights finds the factor 0.9, correlates better than at the
+    model's ground alone, and puts the place within two coarse pixels (4 map pixels) of the truth."""
+    from navfuse.register.locate import LocateConfig, agl_factors, yaw_hypotheses
+
+    w = flat_swellendam
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    C = w.frame.lla_to_enu(-34.035, 20.512, 400.0)
+    prior = PhotoPrior(-34.035, 20.512, 400.0, 35.0, sigma_h_m=20.0, sigma_ang_deg=2.0)
+    p_prior = C + np.array([25.0, -15.0, 0.0])
+    found = {}
+    for s in (0.1, 0.0):
+        loc = PhotoLocator(w, LocateConfig(agl_search=s))
+        img = _photo_of_map(w, loc, C, 30.0, K, ground_m=40.0).astype(np.float32) / 255.0
+        fe = loc._front_end(prior.sigma_ang_deg)
+        found[s] = loc._search(img, K, p_prior, prior, yaw_hypotheses(prior, loc.cfg), 0.0, fe)
+    assert list(agl_factors(LocateConfig(agl_search=0.1))) == pytest.approx([0.9, 1.0, 1.1])
+    assert found[0.1].agl_factor == pytest.approx(0.9) and found[0.0].agl_factor == 1.0
+    assert found[0.1].ncc > found[0.0].ncc + 0.05, (found[0.1].ncc, found[0.0].ncc)
+    assert np.hypot(*(found[0.1].p_enu - C)[:2]) < 4 * loc._front_end(2.0).gsd_m
+    assert abs(found[0.1].yaw_deg - 30.0) <= 2.0
 
 
 def test_xmp_fields_are_read_from_attributes_and_elements():

@@ -124,13 +124,15 @@ def ground_to_image(K: np.ndarray, R_enu_cam: np.ndarray, C_enu: np.ndarray, h0_
 @dataclass
 class SearchResult:
     """The best place: the prior moved by the best offset (``p_enu``, height kept), its yaw, its score, the best
-    score elsewhere and the number of yaw hypotheses tried."""
+    score elsewhere, the number of hypotheses tried, and the best height above the ground over the prior's
+    (``agl_factor``, :func:`search`)."""
 
     p_enu: np.ndarray
     yaw_deg: float
     ncc: float
     second_ncc: float
     hypotheses: int
+    agl_factor: float = 1.0
 
 
 def padded_window(a: np.ndarray, c0: int, r0: int, w: int, h: int) -> np.ndarray:
@@ -199,26 +201,32 @@ def slide(photo: np.ndarray, hypotheses: Sequence, H_of: Callable, map_gray: np.
 def search(photo: np.ndarray, K: np.ndarray, prior_p_enu: np.ndarray, R_enu_cam_for_yaw: Callable[[float], np.ndarray],
            yaws_deg: Sequence[float], h0_m: float, map_gray: np.ndarray, map_valid: np.ndarray,
            px_to_en: np.ndarray, gsd_m: float, radius_m: float, min_cover: float,
-           highpass_m: float = 0.0) -> SearchResult:
-    """The camera search of the module doc: :func:`slide` over yaw hypotheses of a calibrated camera.
+           highpass_m: float = 0.0, agl_factors: Sequence[float] = (1.0,)) -> SearchResult:
+    """The camera search of the module doc: :func:`slide` over yaw and height hypotheses of a calibrated camera.
 
     ``photo`` float32 gray; ``R_enu_cam_for_yaw(yaw)`` the prior's attitude turned to ``yaw`` (deg);
     ``px_to_en`` the 2x3 affine from map pixels ``(col, row, 1)`` to ground ``(e, n)`` (local to the prior),
     ``gsd_m`` the map's pixel size; ``radius_m`` how far from the prior to look; ``highpass_m`` > 0 correlates
-    the structure finer than it (:func:`highpass`) instead of the intensities.
+    the structure finer than it (:func:`highpass`) instead of the intensities. ``agl_factors``: the ground
+    planes tried, each at ``f`` times the prior's height above ``h0_m`` below the camera (the ground under
+    the photo where the terrain model is only a guess: a nadir view's scale is its height above the ground).
     """
     A_map = np.vstack([px_to_en, [0.0, 0.0, 1.0]])
     centre = np.linalg.solve(A_map, [prior_p_enu[0], prior_p_enu[1], 1.0])[:2]
-    half = int(math.ceil(_footprint_half_m(photo.shape, K, prior_p_enu[2] - h0_m) / gsd_m))
+    agl = prior_p_enu[2] - h0_m
+    half = int(math.ceil(_footprint_half_m(photo.shape, K, max(agl_factors) * agl) / gsd_m))
 
-    def H_of(yaw, T_shift):  # template px -> map px -> ground -> photo px
-        return ground_to_image(K, R_enu_cam_for_yaw(float(yaw)), prior_p_enu, h0_m) @ A_map @ T_shift
+    def H_of(hyp, T_shift):  # template px -> map px -> ground -> photo px
+        yaw, f = hyp
+        return ground_to_image(K, R_enu_cam_for_yaw(yaw), prior_p_enu, prior_p_enu[2] - f * agl) @ A_map @ T_shift
 
-    found = slide(photo, [float(y) for y in yaws_deg], H_of, map_gray, map_valid, tuple(centre), half,
+    hyps = [(float(y), float(f)) for f in agl_factors for y in yaws_deg]
+    found = slide(photo, hyps, H_of, map_gray, map_valid, tuple(centre), half,
                   int(math.ceil(radius_m / gsd_m)), min_cover, highpass_m / gsd_m)
     d_en = px_to_en[:, :2] @ found.offset_px
     p = np.array([prior_p_enu[0] + d_en[0], prior_p_enu[1] + d_en[1], prior_p_enu[2]])
-    return SearchResult(p, found.hypothesis, found.ncc, found.second_ncc, found.hypotheses)
+    yaw, f = found.hypothesis
+    return SearchResult(p, yaw, found.ncc, found.second_ncc, found.hypotheses, f)
 
 
 def similarity_of(centre_px, scale: float, yaw_deg: float, photo_shape: tuple) -> np.ndarray:

@@ -14,7 +14,11 @@ with its covariance and its attitude, or a refusal that says why.
    ``min_distinct_ratio``, Lowe's ratio test): an ambiguous match is not a fix.
    On the Brighton photos (EXIF position, yaw unknown) the photos inside the map
    scored 0.28-0.33 against 0.14-0.20 elsewhere; those over its edge 0.10-0.14
-   against 0.10-0.12.
+   against 0.10-0.12. The ground's height is searched too (``agl_search``):
+   where the terrain model is a guess (flat at the take-off height, without a
+   DEM), the photo's scale is its height above the real ground. On the Brighton
+   photos from their true poses the correlation peaks with the ground 2-4 m
+   above take-off (0.42-0.61 against 0.34-0.37 at it).
 2. **Local**: the seed is handed to the orthophoto front end
    (:class:`navfuse.register.fix.OrthoFrontEnd`: the seed thesis's direct,
    joint geometric and photometric registration, then PnP), with all of its
@@ -85,6 +89,10 @@ class LocateConfig:
     min_agl_m: Positive = 5.0
     highpass_m: Annotated[float, Range(0.0, 1000.0)] = 4.0  # correlate the structure finer than this (0: intensities)
     coarse_factor: Annotated[int, Range(1, 8)] = 2  # the first pass of the search on a map this much coarser
+    # The ground under the photo is the terrain model's guess (flat at the take-off height without a DEM):
+    # heights above it within this fraction of the prior's are searched, in steps of agl_step (module doc).
+    agl_search: Annotated[float, Range(0.0, 0.9)] = 0.1
+    agl_step: Annotated[float, Range(0.0, 0.5, lo_open=True)] = 0.1
     fix: FixConfig = field(default_factory=_default_fix)
 
 
@@ -125,6 +133,12 @@ def angles_of_R_enu_cam(R_enu_cam: np.ndarray) -> tuple[float, float, float]:
     if abs(roll) > 90.0:
         yaw, pitch, roll = yaw + 180.0, math.copysign(180.0, pitch) - pitch, roll - math.copysign(180.0, roll)
     return (yaw + 180.0) % 360.0 - 180.0, pitch, roll
+
+
+def agl_factors(cfg: LocateConfig) -> np.ndarray:
+    """The heights above the ground tried, as factors of the prior's: ``1 +- k agl_step`` within ``agl_search``."""
+    k = math.floor(cfg.agl_search / cfg.agl_step + 1e-9)
+    return 1.0 + cfg.agl_step * np.arange(-k, k + 1)
 
 
 def yaw_hypotheses(prior: PhotoPrior, cfg: LocateConfig) -> np.ndarray:
@@ -193,29 +207,35 @@ class PhotoLocator:
         if found.ncc < cfg.min_distinct_ratio * max(found.second_ncc, 0.0):
             return Located(False, f"ambiguous: another place or heading matches nearly as well (correlation "
                                   f"{found.ncc:.2f} against {found.second_ncc:.2f})", quality=q)
+        q["search_agl_factor"] = round(found.agl_factor, 3)
         return self._refine(photo_gray, intrinsics, prior, p_prior, found, fe, q)
 
     def _search(self, photo, K, p_prior, prior, yaws, h0, fe):
-        """The global search, coarse to fine: every yaw over three sigmas on a map ``coarse_factor`` times
-        coarser, then the best yaw and its neighbours, a few coarse pixels around the best place, on the map
-        itself: the place and yaw of the fine pass, the scores of the coarse one (it saw the whole area)."""
+        """The global search, coarse to fine: every yaw over three sigmas and every height (:func:`agl_factors`)
+        on a map ``coarse_factor`` times coarser, then the best yaw and its neighbours at the best height, a few
+        coarse pixels around the best place, on the map itself: the place and yaw of the fine pass, the scores
+        of the coarse one (it saw the whole area). (A fine pass over heights half a step either way too: the
+        same fixes on the Brighton photos, to 0.05 m in their p90, at a third more time.)"""
         cfg = self.cfg
         R_of = lambda yaw: R_enu_cam_of_angles(yaw, prior.pitch_deg, prior.roll_deg)  # noqa: E731
         A = self._px_to_en(p_prior)
         radius = 3.0 * prior.sigma_h_m + 2.0 * fe.gsd_m
-        f = cfg.coarse_factor
+        f, heights = cfg.coarse_factor, agl_factors(cfg)
         if f > 1:
             g, v, Ac = downsampled(fe.map_gray, fe.map_valid, A, f)
-            coarse = search(photo, K, p_prior, R_of, yaws, h0, g, v, Ac, f * fe.gsd_m, radius, cfg.min_cover, cfg.highpass_m)
+            coarse = search(photo, K, p_prior, R_of, yaws, h0, g, v, Ac, f * fe.gsd_m, radius, cfg.min_cover,
+                            cfg.highpass_m, heights)
             if coarse.ncc <= -1.0:
                 return coarse
             step = float(np.min(np.diff(yaws))) if len(yaws) > 1 else cfg.yaw_step_deg
             fine_yaws = coarse.yaw_deg + np.arange(-step, step + 1e-9, cfg.yaw_step_deg)
             fine = search(photo, K, coarse.p_enu, R_of, fine_yaws, h0, fe.map_gray, fe.map_valid,
-                          self._px_to_en(coarse.p_enu), fe.gsd_m, 2.0 * f * fe.gsd_m, cfg.min_cover, cfg.highpass_m)
+                          self._px_to_en(coarse.p_enu), fe.gsd_m, 2.0 * f * fe.gsd_m, cfg.min_cover, cfg.highpass_m,
+                          (coarse.agl_factor,))
             return SearchResult(fine.p_enu, fine.yaw_deg, coarse.ncc, coarse.second_ncc,
-                                coarse.hypotheses + fine.hypotheses)
-        return search(photo, K, p_prior, R_of, yaws, h0, fe.map_gray, fe.map_valid, A, fe.gsd_m, radius, cfg.min_cover, cfg.highpass_m)
+                                coarse.hypotheses + fine.hypotheses, fine.agl_factor)
+        return search(photo, K, p_prior, R_of, yaws, h0, fe.map_gray, fe.map_valid, A, fe.gsd_m, radius, cfg.min_cover,
+                      cfg.highpass_m, heights)
 
     def _refine(self, photo_gray, intrinsics, prior, p_prior, found, fe, q) -> Located:
         """2. and 3. of the module doc."""
