@@ -1,4 +1,4 @@
-"""``navfuse locate`` on the real Brighton photos, two speed-ups each against its own baseline, in one process.
+"""``navfuse locate`` on the real Brighton photos, two speed-ups and one cost, each against its own baseline, in one process.
 
     python tools/bench_locate.py [--data ../shared/data/real] [--rounds 5] [--json OUT]
 
@@ -10,6 +10,8 @@
   restarts sharing one :class:`navfuse.register.ortho.Pyramids` (what the front end does) against the pyramids
   and the template's levels made again for each of the four registrations (the baseline: the code before);
   per accepted fix.
+* ``heights``: the same ``locate`` with the search over the ground's height (the default) against the terrain
+  model's ground alone: its cost per accepted fix, and the fixes each gives (they differ: that is its point).
 
 In each, the two alternate within a round, so that the machine's drift falls on both; the figures are medians
 over rounds and their ratio. Both give the same places and fixes (checked, to the bit; exit 1 otherwise).
@@ -31,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from navfuse.bench import real  # noqa: E402
 from navfuse.io.camera_csv import Intrinsics  # noqa: E402
 from navfuse.register import fix, global_search, ortho  # noqa: E402
-from navfuse.register.locate import PhotoLocator, yaw_hypotheses  # noqa: E402
+from navfuse.register.locate import LocateConfig, PhotoLocator, yaw_hypotheses  # noqa: E402
 
 SHARED_NCC = global_search.MaskedNCC  # the search's own scorer (the module attributes are swapped below)
 SHARED_PYRAMIDS = ortho.register_pyramids  # the front end's registration on pyramids made once
@@ -98,7 +100,8 @@ def _search_part(loc, world, inside, data: Path, rounds: int) -> dict:
             "same_places": outs["reused"] == outs["per_heading"]}
 
 
-def _fix_part(loc, world, inside, data: Path, rounds: int) -> dict:
+def _fix_calls(world, inside, data: Path) -> list:
+    """``(photo, intrinsics, prior, p_true)`` of each photo inside the map from priors 10 and 20 m off."""
     import cv2
 
     calls = []
@@ -106,17 +109,30 @@ def _fix_part(loc, world, inside, data: Path, rounds: int) -> dict:
         img = cv2.imread(str(data / "brighton_beach" / "images" / name), cv2.IMREAD_GRAYSCALE)
         for k, off in enumerate(real.OFFSETS_M[1:3], start=1):  # 10 and 20 m
             prior = real.perturbed_prior(world, truth, off, np.random.default_rng([real.hash_name(name), k, 0]))
-            calls.append((img, Intrinsics(meta.K(), meta.width, meta.height), prior))
+            calls.append((img, Intrinsics(meta.K(), meta.width, meta.height), prior,
+                          world.frame.lla_to_enu(truth[0], truth[1], truth[2])))
+    return calls
+
+
+def _locate_all(loc, calls) -> tuple:
+    """``(median ms per accepted fix, [(accepted, p_enu or None, horizontal error or None)])``."""
+    times, out = [], []
+    for img, intr, prior, p_true in calls:
+        t0 = time.perf_counter()
+        res = loc.locate(img, intr, prior)
+        if res.accepted:
+            times.append((time.perf_counter() - t0) * 1e3)
+        p = None if res.p_enu is None else np.asarray(res.p_enu)
+        out.append((res.accepted, None if p is None else p.tolist(),
+                    None if p is None else round(float(np.hypot(*(p - p_true)[:2])), 3)))
+    return statistics.median(times), out
+
+
+def _fix_part(loc, world, inside, data: Path, rounds: int) -> dict:
+    calls = _fix_calls(world, inside, data)
 
     def run():
-        times, out = [], []
-        for c in calls:
-            t0 = time.perf_counter()
-            res = loc.locate(*c)
-            if res.accepted:
-                times.append((time.perf_counter() - t0) * 1e3)
-            out.append((res.accepted, None if res.p_enu is None else np.asarray(res.p_enu).tolist()))
-        return statistics.median(times), out
+        return _locate_all(loc, calls)
 
     try:
         ms, outs = _alternate(rounds, {"per_registration": lambda: _use_register(_fresh_pyramids),
@@ -126,6 +142,25 @@ def _fix_part(loc, world, inside, data: Path, rounds: int) -> dict:
     return {"trials": len(calls), "accepted": sum(x[0] for x in outs["shared"]), "ms_per_accepted_fix_median": ms,
             "speedup": round(ms["per_registration"] / ms["shared"], 2),
             "same_fixes": outs["shared"] == outs["per_registration"]}
+
+
+def _heights_part(world, inside, data: Path, rounds: int) -> dict:
+    """The search over the ground's height (``LocateConfig.agl_search``) against the terrain model's ground alone:
+    what it costs per accepted fix, and what it finds (not the same fixes: that is its point)."""
+    calls = _fix_calls(world, inside, data)
+    locs = {"model_ground": PhotoLocator(world, LocateConfig(agl_search=0.0)), "heights": PhotoLocator(world)}
+    use = {}
+
+    def run():
+        return _locate_all(use["loc"], calls)
+
+    ms, outs = _alternate(rounds, {k: (lambda k=k: use.update(loc=locs[k])) for k in locs}, run)
+    summary = {}
+    for k, out in outs.items():
+        errs = [e for ok, _, e in out if ok]
+        summary[k] = {"accepted": len(errs), "error_h_median_m": round(statistics.median(errs), 3) if errs else None}
+    return {"trials": len(calls), "ms_per_accepted_fix_median": ms,
+            "cost": round(ms["heights"] / ms["model_ground"], 2), "fixes": summary}
 
 
 def main() -> int:
@@ -138,7 +173,7 @@ def main() -> int:
     world, inside = real.brighton_inside(data)
     loc = PhotoLocator(world)
     out = {"rounds": a.rounds, "search": _search_part(loc, world, inside, data, a.rounds),
-           "fix": _fix_part(loc, world, inside, data, a.rounds)}
+           "fix": _fix_part(loc, world, inside, data, a.rounds), "heights": _heights_part(world, inside, data, a.rounds)}
     print(json.dumps(out, indent=1))
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1) + "\n")
