@@ -436,21 +436,9 @@ class IntegrityMonitor(FaultJudgement):
             self.dr_clean = t_prev is not None and t - self.t_clean <= 2.0 * (t - t_prev) + 1e-6
         if self.state in (GnssState.SUSPECT, GnssState.REJECTED) or self.t_jump == t:
             self.episode.append((t, nu.copy(), sigma_h_m ** 2))
-        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.jump_factor * gate and settling
-                and not evidence):
-            # The start was fitted to this receiver: the misfit is the new estimate's (module doc), so the
-            # fix is fused at its own sigma and pulls the estimate in; down-weighted, it left the start's error.
-            self.stats["settling_fused"] = self.stats.get("settling_fused", 0) + 1
-            self.n_good = 0
-            return Decision(True, 1.0, self.state, nis, "settling: fused")
-        if (inconsistent and self.state == GnssState.TRUSTED and gate < nis <= c.soft_band * gate and self.g <= c.cusum_h
-                and not evidence):
-            # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's
-            # (a Huber weight). Dropping it would leave two seconds of dead reckoning, which in a
-            # turn costs more than the fix's excess.
-            self.stats["downweighted"] = self.stats.get("downweighted", 0) + 1
-            self.n_good = 0
-            return Decision(True, float(np.sqrt(nis / gate)), self.state, nis, "borderline: down-weighted")
+        fused = self._fused_anyway(nis, settling) if inconsistent and not evidence else None
+        if fused is not None:
+            return fused
         why = frozen or (f"NIS {nis:.1f} > gate {gate:.1f}" if nis > gate else
                          f"CUSUM {self.g:.1f} > {c.cusum_h:.1f}" if self.g > c.cusum_h else
                          "camera fixes still disagree" if camera_disagrees else
@@ -462,6 +450,28 @@ class IntegrityMonitor(FaultJudgement):
         if opened_lag:
             why += f"; the fix is where the track was {opened_lag[0].lag_s:.2f} s ago (meaconing?)"
         return self._advance(t, inconsistent, nis, why, repeated)
+
+    def _fused_anyway(self, nis: float, settling: bool) -> Optional[Decision]:
+        """A trusted fix over the gate, with nothing else against the GNSS, that is fused all the same (module
+        doc): in the settling after a start up to ``jump_factor`` x the gate, at its own sigma; otherwise
+        borderline (``soft_band``) and alone, down-weighted. None: it is not."""
+        c, gate = self.cfg, self.gate
+        if self.state != GnssState.TRUSTED or nis <= gate:
+            return None
+        if settling and nis <= c.jump_factor * gate:
+            # The start was fitted to this receiver: the misfit is the new estimate's, so the fix is fused at
+            # its own sigma and pulls the estimate in; down-weighted, it left the start's error in place.
+            kind, scale, why = "settling_fused", 1.0, "settling: fused"
+        elif nis <= c.soft_band * gate and self.g <= c.cusum_h:
+            # Borderline and alone: fused with its sigma scaled so that its NIS is the gate's (a Huber
+            # weight). Dropping it would leave two seconds of dead reckoning, which in a turn costs more
+            # than the fix's excess.
+            kind, scale, why = "downweighted", float(np.sqrt(nis / gate)), "borderline: down-weighted"
+        else:
+            return None
+        self.stats[kind] = self.stats.get(kind, 0) + 1
+        self.n_good = 0
+        return Decision(True, scale, self.state, nis, why)
 
     def _clock(self, t: float) -> Optional[float]:
         """A fix at ``t``: ``gnss_lost`` for the gap before it where :meth:`tick` has not said so; the time of the
