@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navfuse.gnss.accuracy import ReceiverAccuracy, optimism_scale
+from navfuse.gnss.accuracy import ReceiverAccuracy, delivered_accuracy
 from navfuse.gnss.attacks import SpecError, apply_attacks, parse_spec
 
 LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "logs"
@@ -32,7 +32,12 @@ def _walk(acc: ReceiverAccuracy, times: float, n: int = 300, s: float = 0.5, see
         pred = truth + e_prev + rng.normal(0.0, np.sqrt(pe), 2)  # the truth, the error carried from k-1, the IMU's
         acc.observe(t, fix, s, pred, P + pe * np.eye(2))
         acc.settle(t, fix, s, truth + (np.zeros(2) if offset is None else offset(k)), P, trusted=True)
-    return acc.scale
+    return acc.sigma_m(s) / s
+
+
+def _delivered_ratio(event: dict) -> float:
+    """The delivered sigma over the claim at a ``gnss_accuracy_scaled`` event."""
+    return event["gnss_delivered_sigma_m"] / event["gnss_claimed_sigma_m"]
 
 
 def test_an_honest_claim_is_left_alone_and_a_short_one_is_found():
@@ -50,6 +55,31 @@ def test_a_prediction_far_less_certain_than_the_claim_neither_hides_a_short_clai
     s, pe = 0.05, 32 * 2 * 0.05 ** 2
     assert 10.0 <= _walk(ReceiverAccuracy(), 12.0, 200, s=s, pe=pe) <= 12.5
     assert _walk(ReceiverAccuracy(), 1.0, 200, s=s, pe=pe) == 1.0
+
+
+def test_a_claim_that_shrinks_while_the_error_does_not_is_told_from_a_claim_short_by_a_factor():
+    """A receiver's ``h_acc`` falling from 1.2 m to 0.3 m over its first 10 s (px4_sitl_events.ulg's does) while
+    its error stays 0.6 m white: the ratio of the sums, the early large claims in it, reads an honest claim, and
+    the monitor confirmed a spoof on the honest GNSS. The weighted fit finds the floor (0.6 m within 15 %, the
+    scale about 1), so the delivered sigma at the 0.3 m claim is the error's. A steady claim short by 2 is all
+    scale (the ratio of the sums), and one that changes with an error twice it is found twice short at either end."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 20.0, 0.1)
+    s = np.maximum(0.3, 1.2 - 0.09 * t)
+    s2 = np.repeat(s[1:] ** 2 + s[:-1] ** 2, 2)
+    d2 = rng.normal(0.0, 0.6 * np.sqrt(2.0), s2.size) ** 2
+    zeros = np.zeros(s2.size)
+    assert np.sum(d2) / np.sum(s2) < 1.05  # the pooled ratio: the claim looks honest
+    q2, f2 = delivered_accuracy(d2, s2, zeros)
+    assert 0.51 <= np.sqrt(f2) <= 0.69 and q2 <= 1.3
+    assert 0.85 * 0.6 <= np.sqrt(q2 * 0.3 ** 2 + f2) <= 1.15 * 0.6
+    steady = np.full(s2.size, 2 * 0.3 ** 2)
+    q2, f2 = delivered_accuracy(d2, steady, zeros)
+    assert q2 == pytest.approx(np.sum(d2) * (1 - np.sqrt(2 / d2.size)) / np.sum(steady), rel=0.05) and f2 < 0.01
+    prop = rng.normal(0.0, 2.0, s2.size) ** 2 * s2  # an error twice a changing claim
+    q2, f2 = delivered_accuracy(prop, s2, zeros)
+    for claim in (0.3, 1.2):
+        assert 0.85 * 2 * claim <= np.sqrt(q2 * claim ** 2 + f2) <= 1.1 * 2 * claim
 
 
 @settings(max_examples=20, deadline=None)
@@ -82,8 +112,9 @@ def test_no_step_across_an_untrusted_fix_a_camera_fix_or_a_gap_and_one_glitch_co
     r = np.random.default_rng(1).chisquare(1, 400)
     glitched = np.r_[r[:-1], 1e9]
     ones, zeros = np.ones(400), np.zeros(400)
-    assert (optimism_scale(glitched, ones, zeros) - optimism_scale(r, ones, zeros)
-            < 11.0 / 400 * 1.1 * np.median(r) / 0.4549 + 1e-9)
+    q2_glitched, f2_glitched = delivered_accuracy(glitched, ones, zeros)
+    q2, f2 = delivered_accuracy(r, ones, zeros)
+    assert (q2_glitched + 2 * f2_glitched) - (q2 + 2 * f2) < 11.0 / 400 * 1.1 * np.median(r) / 0.4549 + 1e-9
 
 
 def test_the_overclaim_scenario_adds_what_the_claim_leaves_out():
@@ -126,7 +157,8 @@ def test_the_wander_scenario_is_a_gauss_markov_error_of_its_sigma_and_time_const
 def test_a_receiver_that_wanders_metres_beyond_a_5_cm_claim_is_not_convicted_on_kitti():
     """KITTI (no claim: the 5 cm default) with 2 m of slow error (tau 30 s) and 0.6 m white: with the
     propagation's variance divided into the steps the scale read 4, the monitor confirmed a spoof 20 times and
-    the RMSE was 32.7 m against 3.5 m with the monitor off. Now: the scale 10-20 within the first 10 s, no spoof
+    the RMSE was 32.7 m against 3.5 m with the monitor off. Now: the delivered sigma 10-20 x the claim within the
+    first 10 s, no spoof
     confirmed, <= 0.5 % rejected, the RMSE within 1.1 x the monitor-off one."""
     from navfuse.bench.integrity import kitti_case
     from navfuse.bench.spoof import HeldRecords, clean_run
@@ -139,14 +171,14 @@ def test_a_receiver_that_wanders_metres_beyond_a_5_cm_claim_is_not_convicted_on_
     assert fig["false_rejection_rate"] <= 0.005
     assert fig["clean_online_rmse_m"] <= 1.1 * fig["clean_online_rmse_no_monitor_m"]
     scaled = [e for e in fig["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
-    assert scaled and scaled[0]["t"] - fig["first_scored_t"] <= 10.0 and 10.0 <= scaled[-1]["gnss_accuracy_scale"] <= 20.0
+    assert scaled and scaled[0]["t"] - fig["first_scored_t"] <= 10.0 and 10.0 <= _delivered_ratio(scaled[-1]) <= 20.0
 
 
 @pytest.mark.skipif(not (LOGS / "arducopter_sitl_autotest.tlog").exists(), reason="../shared/data/logs is not here")
 def test_a_receiver_twice_as_noisy_as_it_claims_is_not_convicted_on_the_sitl_tlog():
     """The SITL tlog (a 0.3 m claim) with white noise making its error twice its claim: without the scale the
     monitor confirmed a spoof 27 times and the RMSE against the recorded fixes was 35 m (0.37 m with the
-    monitor off). With it: the scale found within 1.5-2.3, no spoof confirmed, <= 0.5 % rejected, and the RMSE
+    monitor off). With it: the delivered sigma found 1.5-2.3 x the claim, no spoof confirmed, <= 0.5 % rejected, and the RMSE
     within 1.1 x the monitor-off one."""
     from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import HeldRecords, clean_run
@@ -159,4 +191,4 @@ def test_a_receiver_twice_as_noisy_as_it_claims_is_not_convicted_on_the_sitl_tlo
     assert fig["false_rejection_rate"] <= 0.005
     assert fig["clean_online_rmse_m"] <= 1.1 * fig["clean_online_rmse_no_monitor_m"]
     scaled = [e for e in fig["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
-    assert scaled and 1.5 <= scaled[-1]["gnss_accuracy_scale"] <= 2.3
+    assert scaled and 1.5 <= _delivered_ratio(scaled[-1]) <= 2.3

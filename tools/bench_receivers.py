@@ -156,13 +156,15 @@ def run_variant(case, name: str, seed: int = 0) -> dict:
     ds = Transformed(case.ds, _transform(case, name, seed))
     c = clean_run(ds, case.make_nav, case.truth)
     confirmed = sum(1 for e in c["clean_events"] if e["kind"] == "spoof_confirmed")
-    scales = [e["gnss_accuracy_scale"] for e in c["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
+    scaled = [e for e in c["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
     ok = (confirmed == 0 and (c["false_rejection_rate"] or 0.0) <= 0.005
           and c["clean_online_rmse_m"] <= 1.1 * c["clean_online_rmse_no_monitor_m"] + 1e-9)
     return {"input": case.name, "variant": name, "seed": seed, "ok": ok, "spoof_confirmed": confirmed,
             "rejected": c["false_rejections"], "fixes": c["fixes_judged"], "rmse_m": c["clean_online_rmse_m"],
             "rmse_monitor_off_m": c["clean_online_rmse_no_monitor_m"],
-            "accuracy_scale": scales[-1] if scales else 1.0}
+            # the last measure of the receiver: the sigma it delivers over its claim there, and the floor beside q
+            "accuracy_scale": round(scaled[-1]["gnss_delivered_sigma_m"] / scaled[-1]["gnss_claimed_sigma_m"], 3)
+            if scaled else 1.0, "accuracy_floor_m": scaled[-1]["gnss_accuracy_floor_m"] if scaled else 0.0}
 
 
 def main() -> int:
@@ -192,7 +194,7 @@ def main() -> int:
             rows.append(r)
             print(f"{r['input']:32s} {name:18s} {seed:2d} {'ok ' if r['ok'] else 'BAD'} confirmed {r['spoof_confirmed']} "
                   f"rejected {r['rejected']}/{r['fixes']} rmse {r['rmse_m']} (off {r['rmse_monitor_off_m']}) "
-                  f"scale {r['accuracy_scale']:.2f}", flush=True)
+                  f"delivered/claimed {r['accuracy_scale']:.2f} floor {r['accuracy_floor_m']:.2f} m", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows,
                                             "failed": sum(not r["ok"] for r in rows)}, indent=1) + "\n")

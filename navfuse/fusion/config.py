@@ -48,12 +48,13 @@ class GnssErrorConfig:
     window: Annotated[int, Range(2)] = 600  # the latest trusted fixes it is measured over
     every: Count = 50  # re-measured every this many fixes
     report_change: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.1  # an event when the fraction moves this much
-    # The receiver's claimed h_acc scaled by what its fix-to-fix steps against the IMU show (navfuse.gnss.accuracy):
+    # The receiver's claimed h_acc replaced by the sigma its fix-to-fix steps against the IMU show, a scale and a
+    # floor (navfuse.gnss.accuracy):
     accuracy_scale: bool = True
     accuracy_min_values: Annotated[int, Range(2)] = 10  # steps x 2 axes before the scale is measured (1 until then)
     accuracy_window: Annotated[int, Range(2)] = 400  # the latest values it is measured over
     accuracy_max_gap_s: Positive = 2.0  # consecutive fixes further apart make no step
-    accuracy_max: Annotated[float, Range(1.0)] = 30.0  # the scale's cap
+    accuracy_max: Annotated[float, Range(1.0)] = 30.0  # the scale's cap (the floor's: this times the median claim)
 
     def config_problems(self) -> list:
         out = [("min_fixes", f"expected at most window ({self.window}), got {self.min_fixes}")] \

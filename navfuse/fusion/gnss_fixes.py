@@ -1,8 +1,8 @@
 """GNSS fixes in the Navigator (a mixin): each one judged by the integrity monitor, then fused.
 
-A fix's horizontal sigma is the receiver's claim (``h_acc``, defaults and floors: :func:`gnss_sigmas`) times
-the accuracy scale the log's own fix-to-fix steps show (:mod:`navfuse.gnss.accuracy`), in the monitor's
-tests and in the factors alike. The monitor's verdict (:mod:`navfuse.gnss.admission`) keeps the fix out, or
+A fix's horizontal sigma is the one the receiver delivers at its claim (``h_acc``, defaults and floors:
+:func:`gnss_sigmas`), the scale and floor the log's own fix-to-fix steps show (:mod:`navfuse.gnss.accuracy`),
+in the monitor's tests and in the factors alike. The monitor's verdict (:mod:`navfuse.gnss.admission`) keeps the fix out, or
 fuses it with its sigma scaled (probation, a borderline fix); its events may undo a carry-off's pull
 (:mod:`navfuse.fusion.rollback`) or restart the smoother weakly (the Navigator's module doc, "Restarts").
 """
@@ -24,7 +24,7 @@ from navfuse.types import GnssFix, GnssState, NavSolution
 
 
 class GnssFixes:
-    """The Navigator's GNSS fixes (uses its graph, monitor, admission, accuracy scale, prediction and events)."""
+    """The Navigator's GNSS fixes (uses its graph, monitor, admission, delivered accuracy, prediction and events)."""
 
     def _gnss_usable(self, g: GnssFix) -> bool:
         ok = gnss_fix_usable(g, self.cfg.gnss.min_fix_type)
@@ -45,7 +45,7 @@ class GnssFixes:
         claimed = gnss_sigmas(g, self.cfg)[0]
         if self.mode != "running":
             self.mode = "aligning"
-            init = self._aligner.add_fix(g.t, p_g, claimed * self._accuracy.scale, velocity_enu(g),
+            init = self._aligner.add_fix(g.t, p_g, self._accuracy.sigma_m(claimed), velocity_enu(g),
                                          self._gnss_velocity_sigma(g))
             if init is not None:
                 self._start_from(init, g)
@@ -59,8 +59,9 @@ class GnssFixes:
         pred = self._estimate(g.t)  # not the published one: the fix carries the same shared error
         scaled = self._accuracy.observe(g.t, p_g, claimed, pred.p_enu, pred.covariance[3:5, 3:5])
         if scaled:
-            self._event(g.t, "gnss_accuracy_scaled", scaled, **self._accuracy.figures)
-        self._judge_and_fuse(g, p_g, claimed * self._accuracy.scale, pred)
+            self._event(g.t, "gnss_accuracy_scaled", scaled, gnss_claimed_sigma_m=round(claimed, 3),
+                        gnss_delivered_sigma_m=round(self._accuracy.sigma_m(claimed), 3), **self._accuracy.figures)
+        self._judge_and_fuse(g, p_g, self._accuracy.sigma_m(claimed), pred)
         post = self._estimate(g.t)  # None: the fix re-initialised the estimator
         if post is None:
             self._accuracy.interrupt()
@@ -69,7 +70,7 @@ class GnssFixes:
                                   self.gnss_state == GnssState.TRUSTED)
 
     def _judge_and_fuse(self, g: GnssFix, p_g: np.ndarray, sh: float, pred: NavSolution) -> None:
-        """The monitor's verdict on a fix of horizontal sigma ``sh`` (the claim times the accuracy scale) against
+        """The monitor's verdict on a fix of horizontal sigma ``sh`` (the receiver's delivered sigma at its claim) against
         the prediction ``pred``, and the fix fused if admitted."""
         if self._admission is None:
             self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
@@ -107,7 +108,7 @@ class GnssFixes:
         v_enu = self._gnss_velocity_enu(g) if velocity_scale is not None else None
         h, v = gnss_sigmas(g, self.cfg)
         return gnss_factors(k, self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m),
-                            [h * self._accuracy.scale * scale, v * scale], self._lever, v_enu,
+                            [self._accuracy.sigma_m(h) * scale, v * scale], self._lever, v_enu,
                             None if v_enu is None else self._gnss_velocity_sigma(g, scale * velocity_scale))
 
     def _absorb_monitor_events(self, t: float, gnss_nis: float = math.inf) -> None:

@@ -1,4 +1,5 @@
-"""Does the receiver deliver the accuracy it claims? A scale on its ``h_acc`` from the log's own fix-to-fix steps.
+"""Does the receiver deliver the accuracy it claims? A scale and a floor on its ``h_acc`` from the log's own fix-to-fix
+steps.
 
 A receiver reports its horizontal accuracy ``s`` (``h_acc``, 1 sigma per axis). Many claim less error than
 they deliver (multipath, a claimed RTK fix that is float, a figure from a filter's own covariance). A
@@ -18,29 +19,39 @@ itself got wrong at ``k-1`` cancels, since both ends carry it). With an honest c
 
     r = d^2 / (s_k^2 + s_{k-1}^2 + P_e)
 
-is at most chi-square(1). A claim short by a factor ``q`` makes ``E[d^2] = q^2 (s_k^2 + s_{k-1}^2) + P_e``,
-so over the latest ``window`` values (each axis of each pair)
+is at most chi-square(1). A claim short by a factor ``q``, and an error the claim leaves out whatever it says
+(a floor ``f``: multipath, a figure from a filter that has converged on itself), make the receiver deliver
+``sigma^2 = q^2 s^2 + f^2`` and ``E[d^2] = q^2 S + 2 f^2 + P_e`` (``S = s_k^2 + s_{k-1}^2``). Over the latest
+``window`` values (each axis of each pair) ``(q^2, f^2)`` is the weighted least-squares fit of that line, by
+turns (``f`` given ``q``, then ``q`` given ``f``) from the ratio of the sums ``q^2 = (sum d^2 - sum P_e) /
+sum S``, each value weighted by its inverse variance ``w = 1 / E[d^2]^2`` (a Gaussian step's ``d^2`` has
+variance ``2 E[d^2]^2``):
 
-    q^2 = (sum d^2 - sum P_e) / sum (s_k^2 + s_{k-1}^2),
+    2 f^2 = sum w (d^2 - q^2 S - P_e) / sum w,      q^2 = sum a (d^2 - 2 f^2 - P_e) / sum a S,  a = S w.
 
-the moment estimate: the propagation's share is taken out, not divided in (divided in, a prediction whose
-variance dwarfs the claim, KITTI's at 1 Hz against a 5 cm claim, hid a receiver 12 times worse than its claim
-behind a scale of 4). Each ``d^2`` is first clipped at chi-square(1)'s 99.9 % point of the median reading of
-``r`` (``median(r) / 0.4549``: a step or a glitch is one value, and counts no more than that), and the sum of
-``d^2`` is taken at its one-sided lower bound ``(1 - sqrt(2 / N))`` (one standard error of a chi-square(1)
-mean), so the scale moves only where the data show it, from ``min_values`` on, floored at 1 and capped at
-``q_max``. An honest or pessimistic claim stays as it is (:mod:`navfuse.gnss.split` measures how much of it
-is white). A prediction more cautious than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI
-as recorded, at 1 Hz: the receiver is never scaled); one less cautious than its error would read as the
-receiver's.
+With the claim steady the two are one figure (``q^2 S + 2 f^2``; the ratio of the sums gives it to ``q``, and
+``f`` stays 0). With a claim that changes while the error does not (px4_sitl_events.ulg's ``h_acc`` shrinks
+from 1.2 to 0.3 m in its first ten seconds) they are told apart: the ratio of the sums, the early large claims
+in it, read ``q = 1.0`` against a 0.6 m error, and the monitor confirmed a spoof on the honest GNSS. The
+propagation's share is taken out, not divided in (divided in, a prediction whose variance dwarfs the claim,
+KITTI's at 1 Hz against a 5 cm claim, hid a receiver 12 times worse than its claim behind a scale of 4). Each
+``d^2`` is first clipped at chi-square(1)'s 99.9 % point of the median reading of ``r`` (``median(r) /
+0.4549``: a step or a glitch is one value, and counts no more than that), and each weighted sum of ``d^2`` is
+taken at its one-sided lower bound, one standard error below (``sqrt(2 sum a^2 / w)``; ``sqrt(2 / N)`` of
+the sum for the equal weights of the first ratio), so the figures move only where the data show it, from
+``min_values`` on: ``q`` in ``[0.1, q_max]`` (a claim pessimistic early may fit below 1), ``f >= 0`` and at most
+``q_max`` times the median claim, and the delivered sigma never below the claim: an honest or pessimistic claim
+stays as it is (:mod:`navfuse.gnss.split` measures how much of it is white). A
+prediction more cautious than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI as recorded,
+at 1 Hz: the receiver is never scaled); one less cautious than its error would read as the receiver's.
 
 **What counts.** Pairs the monitor judged trusted at both ends: a frozen receiver's steps are the vehicle's
 whole motion and a carry-off adds its rate to every step, and those episodes stay out. No pair across another
 measurement (a camera fix moves the estimate), a restart, a gap over ``max_gap_s``, or a repeated fix (a
 receiver whose output is faster than its solutions).
 
-The scale multiplies the claimed horizontal sigma wherever the navigator uses it: the GNSS factors, the
-monitor's tests, the consider covariance (:mod:`navfuse.fusion.gnss_error`). The log's receiver: kept across
+The delivered sigma ``sqrt((q s)^2 + f^2)`` (:meth:`ReceiverAccuracy.sigma_m`) replaces the claimed horizontal
+sigma wherever the navigator uses it: the GNSS factors, the monitor's tests, the consider covariance (:mod:`navfuse.fusion.gnss_error`). The log's receiver: kept across
 re-initialisations.
 """
 from __future__ import annotations
@@ -56,39 +67,55 @@ from navfuse.gnss.motion import STALE_M
 from navfuse.gnss.split import CHI2_1_MEDIAN
 
 CHI2_1_999 = 10.828  # chi-square(1)'s 99.9 % point
+Q2_MIN = 0.01  # the fit's least q^2 (a claim ten times pessimistic): the weights stay finite
 SPARSE_N = 5  # fixes too far apart to make a step, in a row: the claim cannot be checked, taken as it is
 
 
-def optimism_scale(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: float = math.inf) -> float:
-    """``q^2`` (module doc) from the squared steps ``d2`` (one per axis per pair), the claimed variances of their
-    two ends summed ``s2`` and the propagation's variance over them ``P_e``: the moment estimate with each
-    ``d2`` clipped at chi-square(1)'s 99.9 % point of the median's reading, the sum at its one-sided lower bound
-    ``(1 - sqrt(2 / N))`` (one standard error), in ``[1, q_max^2]``; 1 for no values."""
+def delivered_accuracy(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: float = math.inf,
+                       rounds: int = 8) -> tuple[float, float]:
+    """``(q^2, f^2)`` (module doc) from the squared steps ``d2`` (one per axis per pair), the claimed variances of
+    their two ends summed ``s2`` and the propagation's variance over them ``P_e``: the ratio of the sums, then
+    ``rounds`` turns of the weighted fit (the floor given the scale, the scale given the floor), each ``d2``
+    clipped at chi-square(1)'s 99.9 % point of the median's reading and each weighted sum at its one-sided lower
+    bound; ``q^2`` in ``[Q2_MIN, q_max^2]`` (1 at least for the first ratio), ``f^2`` in ``[0, q_max^2 median(s2) / 2]``.
+    ``(1, 0)`` for no values."""
     d2, s2, P_e = (np.asarray(x, float) for x in (d2, s2, P_e))
     ok = np.isfinite(d2) & np.isfinite(s2) & np.isfinite(P_e) & (s2 > 0.0) & (P_e >= 0.0)
     d2, s2, P_e = d2[ok], s2[ok], P_e[ok]
     if d2.size == 0:
-        return 1.0
+        return 1.0, 0.0
     V = s2 + P_e
     clip = float(np.median(d2 / V)) / CHI2_1_MEDIAN * CHI2_1_999
-    lower = float(np.sum(np.minimum(d2, clip * V))) * max(0.0, 1.0 - math.sqrt(2.0 / d2.size))
-    return float(np.clip((lower - float(np.sum(P_e))) / float(np.sum(s2)), 1.0, q_max ** 2))
+    d2 = np.minimum(d2, clip * V)
+    lower = float(np.sum(d2)) * max(0.0, 1.0 - math.sqrt(2.0 / d2.size))
+    q2 = float(np.clip((lower - float(np.sum(P_e))) / float(np.sum(s2)), 1.0, q_max ** 2))
+    c, c_max = 0.0, q_max ** 2 * float(np.median(s2))  # c = 2 f^2, each pair's two ends
+    for _ in range(rounds):
+        # var(d2) = 2 / w, so a weighted sum b @ d2 has variance 2 sum(b^2 / w): its standard error.
+        w = 1.0 / (q2 * s2 + c + P_e) ** 2
+        c = float(np.clip((w @ (d2 - q2 * s2 - P_e) - math.sqrt(2.0 * float(np.sum(w)))) / float(np.sum(w)), 0.0, c_max))
+        w = 1.0 / (q2 * s2 + c + P_e) ** 2
+        a = s2 * w
+        q2 = float(np.clip((a @ (d2 - c - P_e) - math.sqrt(2.0 * float(a @ s2))) / float(a @ s2), Q2_MIN, q_max ** 2))
+    return q2, 0.5 * c
 
 
 @dataclass
 class ReceiverAccuracy:
-    """The receiver's accuracy scale ``q`` (:attr:`scale`) from consecutive fixes (module doc)."""
+    """The receiver's accuracy scale ``q`` (:attr:`scale`) and floor ``f`` (:attr:`floor_m`) from consecutive fixes, and
+    the sigma they deliver (:meth:`sigma_m`; module doc)."""
 
     enabled: bool = True
     min_values: int = 10
     window: int = 400
     max_gap_s: float = 2.0
     q_max: float = 30.0
-    report_change: float = 0.1  # an event when q moved by this fraction since the last one reported
-    scale: float = 1.0
+    report_change: float = 0.1  # an event when the delivered sigma moved by this fraction since the last one reported
+    scale: float = 1.0  # q
+    floor_m: float = 0.0  # f
     _values: deque = field(default_factory=deque)  # (d^2, s_k^2 + s_{k-1}^2, P_e) per axis of each pair
     _last: Optional[tuple] = None  # (t, p_fix_en, s^2, p_post_en, P_post_en diag) once fix k-1 was judged
-    _reported: float = 1.0
+    _reported: tuple = (1.0, 0.0)  # (q, f) last reported
     _sparse: int = 0  # consecutive fixes too far apart to make a step
 
     def __post_init__(self):
@@ -111,12 +138,21 @@ class ReceiverAccuracy:
         self._values.extend(zip(d ** 2, (s_m ** 2 + s0_2,) * 2, P_e))
         if len(self._values) < self.min_values:
             return None
-        self.scale = math.sqrt(optimism_scale(*np.asarray(self._values, float).T, self.q_max))
-        if abs(self.scale - self._reported) < self.report_change * self._reported:
+        q2, f2 = delivered_accuracy(*np.asarray(self._values, float).T, self.q_max)
+        self.scale, self.floor_m = math.sqrt(q2), math.sqrt(f2)
+        q0, f0 = self._reported
+        before = max(s_m, math.hypot(q0 * s_m, f0))
+        if abs(self.sigma_m(s_m) - before) < self.report_change * before:
             return None
-        self._reported = self.scale
-        return (f"the receiver's fix-to-fix steps over {len(self._values) // 2} pairs against the IMU's are "
-                f"{self.scale:.2f} x what its claimed accuracy allows: its horizontal sigma is scaled by that")
+        self._reported = (self.scale, self.floor_m)
+        return (f"the receiver's fix-to-fix steps over {len(self._values) // 2} pairs against the IMU's show an error of "
+                f"{self.sigma_m(s_m):.2f} m where it claims {s_m:.2f} m (its claim times {self.scale:.2f} and "
+                f"{self.floor_m:.2f} m beside it): its horizontal sigma is sqrt((q h_acc)^2 + f^2), never below the claim")
+
+    def sigma_m(self, claimed_m: float) -> float:
+        """The horizontal sigma the receiver delivers where it claims ``claimed_m``, never less than the claim
+        (module doc)."""
+        return max(claimed_m, math.hypot(self.scale * claimed_m, self.floor_m))
 
     def settle(self, t: float, p_fix_en: np.ndarray, s_m: float, p_post_en: np.ndarray, P_post_en: np.ndarray,
                trusted: bool) -> None:
@@ -138,4 +174,5 @@ class ReceiverAccuracy:
 
     @property
     def figures(self) -> dict:
-        return {"gnss_accuracy_scale": round(self.scale, 3), "gnss_accuracy_pairs": len(self._values) // 2}
+        return {"gnss_accuracy_scale": round(self.scale, 3), "gnss_accuracy_floor_m": round(self.floor_m, 3),
+                "gnss_accuracy_pairs": len(self._values) // 2}
