@@ -18,7 +18,8 @@ Variants (each a transform of the input's stream; the truth stays the recorded f
 short log's RMSE ratio moves by more than the rule's 10 % between draws).
 
 Per run the clean rules of ``navfuse bench integrity``: no ``spoof_confirmed``, <= 0.5 % of the fixes
-rejected, RMSE with the monitor <= 1.1 x without (:func:`navfuse.bench.spoof.clean_run`).
+rejected, RMSE with the monitor <= 1.1 x without (:func:`navfuse.bench.spoof.clean_run`); beside them, not a
+rule, how often the recorded fix lies inside the prediction's 99 % ellipse (its 2-D NEES), monitor on and off.
 """
 from __future__ import annotations
 
@@ -161,7 +162,8 @@ def run_variant(case, name: str, seed: int = 0) -> dict:
           and c["clean_online_rmse_m"] <= 1.1 * c["clean_online_rmse_no_monitor_m"] + 1e-9)
     return {"input": case.name, "variant": name, "seed": seed, "ok": ok, "spoof_confirmed": confirmed,
             "rejected": c["false_rejections"], "fixes": c["fixes_judged"], "rmse_m": c["clean_online_rmse_m"],
-            "rmse_monitor_off_m": c["clean_online_rmse_no_monitor_m"],
+            "rmse_monitor_off_m": c["clean_online_rmse_no_monitor_m"], "coverage99": c["clean_nees99_coverage"],
+            "coverage99_monitor_off": c["clean_nees99_coverage_no_monitor"],
             # the last measure of the receiver: the sigma it delivers over its claim there, and the floor beside q
             "accuracy_scale": round(scaled[-1]["gnss_delivered_sigma_m"] / scaled[-1]["gnss_claimed_sigma_m"], 3)
             if scaled else 1.0, "accuracy_floor_m": scaled[-1]["gnss_accuracy_floor_m"] if scaled else 0.0}
@@ -194,6 +196,7 @@ def main() -> int:
             rows.append(r)
             print(f"{r['input']:32s} {name:18s} {seed:2d} {'ok ' if r['ok'] else 'BAD'} confirmed {r['spoof_confirmed']} "
                   f"rejected {r['rejected']}/{r['fixes']} rmse {r['rmse_m']} (off {r['rmse_monitor_off_m']}) "
+                  f"99% {r['coverage99']} (off {r['coverage99_monitor_off']}) "
                   f"delivered/claimed {r['accuracy_scale']:.2f} floor {r['accuracy_floor_m']:.2f} m", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows,

@@ -200,7 +200,8 @@ def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix], horizon_
 
 
 def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
-    """The monitor on clean data: false rejections and the online error against the monitor-free Navigator."""
+    """The monitor on clean data: false rejections, the online error and the truth's coverage by the 99 % ellipse,
+    against the monitor-free Navigator."""
     nav = make_nav(True)
     tr = trace_online(nav, ds.stream(), truth, ds.frame)
     ref = trace_online(make_nav(False), ds.stream(), truth, ds.frame)
@@ -210,9 +211,13 @@ def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
     def rmse(x):
         return round(float(np.sqrt(np.mean(np.square(x)))), 3)
 
+    def coverage(x):  # the truth inside the prediction's 99 % ellipse (2-D NEES)
+        return round(float(np.mean(np.asarray(x) <= chi2_quantile(2, 0.99))), 4) if x else None
+
     return {"false_rejection_rate": round(rejected / n_fix, 4) if n_fix else None,
             "false_rejections": rejected, "fixes_judged": n_fix,
             "clean_online_rmse_m": rmse(tr.err_h_m), "clean_online_rmse_no_monitor_m": rmse(ref.err_h_m),
+            "clean_nees99_coverage": coverage(tr.nees_h), "clean_nees99_coverage_no_monitor": coverage(ref.nees_h),
             "clean_events": [e for e in nav.events if e["kind"].startswith(("spoof", "gnss"))],
             "first_scored_t": tr.t[0] if tr.t else None}
 
