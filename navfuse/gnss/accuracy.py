@@ -31,7 +31,7 @@ variance ``2 E[d^2]^2``):
 
 With the claim steady the two are one figure (``q^2 S + 2 f^2``; the ratio of the sums gives it to ``q``, and
 ``f`` stays 0). With a claim that changes while the error does not (px4_sitl_events.ulg's ``h_acc`` shrinks
-from 1.2 to 0.3 m in its first ten seconds) they are told apart: the ratio of the sums, the early large claims
+from 1.2 to 0.3 m over the ten seconds after its start) they are told apart: the ratio of the sums, the early large claims
 in it, read ``q = 1.0`` against a 0.6 m error, and the monitor confirmed a spoof on the honest GNSS. The
 propagation's share is taken out, not divided in (divided in, a prediction whose variance dwarfs the claim,
 KITTI's at 1 Hz against a 5 cm claim, hid a receiver 12 times worse than its claim behind a scale of 4). Each
@@ -39,11 +39,11 @@ KITTI's at 1 Hz against a 5 cm claim, hid a receiver 12 times worse than its cla
 0.4549``: a step or a glitch is one value, and counts no more than that), and each weighted sum of ``d^2`` is
 taken at its one-sided lower bound, one standard error below (``sqrt(2 sum a^2 / w)``; ``sqrt(2 / N)`` of
 the sum for the equal weights of the first ratio), so the figures move only where the data show it, from
-``min_values`` on: ``q`` in ``[0.1, q_max]`` (a claim pessimistic early may fit below 1), ``f >= 0`` and at most
-``q_max`` times the median claim, and the delivered sigma never below the claim: an honest or pessimistic claim
-stays as it is (:mod:`navfuse.gnss.split` measures how much of it is white). A
-prediction more cautious than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI as recorded,
-at 1 Hz: the receiver is never scaled); one less cautious than its error would read as the receiver's.
+``min_values`` on: ``q`` in ``[0.1, q_max]`` (a claim pessimistic early may fit below 1), ``f >= 0`` and at
+most ``q_max`` times the median claim, and the delivered sigma never below the claim: an honest or pessimistic
+claim stays as it is (:mod:`navfuse.gnss.split` measures how much of it is white). A prediction more cautious
+than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI as recorded, at 1 Hz: the receiver is
+never scaled); one less cautious than its error would read as the receiver's.
 
 **What counts.** Pairs the monitor judged trusted at both ends: a frozen receiver's steps are the vehicle's
 whole motion and a carry-off adds its rate to every step, and those episodes stay out. No pair across another
@@ -51,8 +51,8 @@ measurement (a camera fix moves the estimate), a restart, a gap over ``max_gap_s
 receiver whose output is faster than its solutions).
 
 The delivered sigma ``sqrt((q s)^2 + f^2)`` (:meth:`ReceiverAccuracy.sigma_m`) replaces the claimed horizontal
-sigma wherever the navigator uses it: the GNSS factors, the monitor's tests, the consider covariance (:mod:`navfuse.fusion.gnss_error`). The log's receiver: kept across
-re-initialisations.
+sigma wherever the navigator uses it: the GNSS factors, the monitor's tests, the consider covariance
+(:mod:`navfuse.fusion.gnss_error`). The log's receiver: kept across re-initialisations.
 """
 from __future__ import annotations
 
@@ -77,8 +77,8 @@ def delivered_accuracy(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: f
     their two ends summed ``s2`` and the propagation's variance over them ``P_e``: the ratio of the sums, then
     ``rounds`` turns of the weighted fit (the floor given the scale, the scale given the floor), each ``d2``
     clipped at chi-square(1)'s 99.9 % point of the median's reading and each weighted sum at its one-sided lower
-    bound; ``q^2`` in ``[Q2_MIN, q_max^2]`` (1 at least for the first ratio), ``f^2`` in ``[0, q_max^2 median(s2) / 2]``.
-    ``(1, 0)`` for no values."""
+    bound; ``q^2`` in ``[Q2_MIN, q_max^2]`` (1 at least for the first ratio), ``f^2`` in ``[0, q_max^2
+    median(s2) / 2]``; ``(1, 0)`` for no values."""
     d2, s2, P_e = (np.asarray(x, float) for x in (d2, s2, P_e))
     ok = np.isfinite(d2) & np.isfinite(s2) & np.isfinite(P_e) & (s2 > 0.0) & (P_e >= 0.0)
     d2, s2, P_e = d2[ok], s2[ok], P_e[ok]
@@ -93,7 +93,8 @@ def delivered_accuracy(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: f
     for _ in range(rounds):
         # var(d2) = 2 / w, so a weighted sum b @ d2 has variance 2 sum(b^2 / w): its standard error.
         w = 1.0 / (q2 * s2 + c + P_e) ** 2
-        c = float(np.clip((w @ (d2 - q2 * s2 - P_e) - math.sqrt(2.0 * float(np.sum(w)))) / float(np.sum(w)), 0.0, c_max))
+        c = float(np.clip((w @ (d2 - q2 * s2 - P_e) - math.sqrt(2.0 * float(np.sum(w)))) / float(np.sum(w)),
+                          0.0, c_max))
         w = 1.0 / (q2 * s2 + c + P_e) ** 2
         a = s2 * w
         q2 = float(np.clip((a @ (d2 - c - P_e) - math.sqrt(2.0 * float(a @ s2))) / float(a @ s2), Q2_MIN, q_max ** 2))
@@ -102,15 +103,15 @@ def delivered_accuracy(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: f
 
 @dataclass
 class ReceiverAccuracy:
-    """The receiver's accuracy scale ``q`` (:attr:`scale`) and floor ``f`` (:attr:`floor_m`) from consecutive fixes, and
-    the sigma they deliver (:meth:`sigma_m`; module doc)."""
+    """The receiver's accuracy scale ``q`` (:attr:`scale`) and floor ``f`` (:attr:`floor_m`) from consecutive
+    fixes, and the sigma they deliver (:meth:`sigma_m`; module doc)."""
 
     enabled: bool = True
     min_values: int = 10
     window: int = 400
     max_gap_s: float = 2.0
     q_max: float = 30.0
-    report_change: float = 0.1  # an event when the delivered sigma moved by this fraction since the last one reported
+    report_change: float = 0.1  # an event when the delivered sigma moved by this fraction since the last report
     scale: float = 1.0  # q
     floor_m: float = 0.0  # f
     _values: deque = field(default_factory=deque)  # (d^2, s_k^2 + s_{k-1}^2, P_e) per axis of each pair
