@@ -38,6 +38,14 @@ from navfuse.stats import chi2_quantile
 from navfuse.types import GnssFix
 
 CHI2_2DOF_3SIGMA = chi2_quantile(2, 0.9973)  # the 2-D equivalent of |e| <= 3 sigma
+
+
+def nees99_coverage(nees) -> Optional[float]:
+    """The share of 2-D NEES values inside the 99 % ellipse (None for none)."""
+    nees = np.asarray(nees, float)
+    return round(float(np.mean(nees <= chi2_quantile(2, 0.99))), 4) if nees.size else None
+
+
 DETECT_KINDS = {"denial": ("gnss_lost",)}
 
 
@@ -211,13 +219,11 @@ def clean_run(ds, make_nav, truth: list[GnssFix]) -> dict:
     def rmse(x):
         return round(float(np.sqrt(np.mean(np.square(x)))), 3)
 
-    def coverage(x):  # the truth inside the prediction's 99 % ellipse (2-D NEES)
-        return round(float(np.mean(np.asarray(x) <= chi2_quantile(2, 0.99))), 4) if x else None
-
     return {"false_rejection_rate": round(rejected / n_fix, 4) if n_fix else None,
             "false_rejections": rejected, "fixes_judged": n_fix,
             "clean_online_rmse_m": rmse(tr.err_h_m), "clean_online_rmse_no_monitor_m": rmse(ref.err_h_m),
-            "clean_nees99_coverage": coverage(tr.nees_h), "clean_nees99_coverage_no_monitor": coverage(ref.nees_h),
+            "clean_nees99_coverage": nees99_coverage(tr.nees_h),
+            "clean_nees99_coverage_no_monitor": nees99_coverage(ref.nees_h),
             "clean_events": [e for e in nav.events if e["kind"].startswith(("spoof", "gnss"))],
             "first_scored_t": tr.t[0] if tr.t else None}
 
@@ -263,7 +269,7 @@ def scored_run(ds, truth: list[GnssFix], config_of, scenario: Optional[str], set
     rejected = len(getattr(est, "rejected_fixes", ()))
     row = {"duration_s": round(float(truth[-1].t - truth[0].t), 3), "h_rmse_m": float(np.sqrt(np.mean(e ** 2))),
            "h_max_m": round(float(e.max()), 3),
-           "nees99_coverage": round(float(np.mean(nees <= chi2_quantile(2, 0.99))), 4),
+           "nees99_coverage": nees99_coverage(nees),
            "gnss_rejected_fraction": rejected / stats["fixes"] if stats.get("fixes") else None,
            "reference": reference}
     windows = [{"spec": scenario, "start_t": t0 + a.start_s, "end_t": t0 + a.end_s} for a in attacks]

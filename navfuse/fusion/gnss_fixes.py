@@ -2,8 +2,8 @@
 
 A fix's horizontal sigma is the one the receiver delivers at its claim (``h_acc``, defaults and floors:
 :func:`gnss_sigmas`), the scale and floor the log's own fix-to-fix steps show (:mod:`navfuse.gnss.accuracy`),
-in the monitor's tests and in the factors alike. The monitor's verdict (:mod:`navfuse.gnss.admission`) keeps the fix out, or
-fuses it with its sigma scaled (probation, a borderline fix); its events may undo a carry-off's pull
+in the monitor's tests and in the factors alike. The monitor's verdict (:mod:`navfuse.gnss.admission`) keeps
+the fix out, or fuses it with its sigma scaled (probation, a borderline fix); its events may undo a carry-off's pull
 (:mod:`navfuse.fusion.rollback`) or restart the smoother weakly (the Navigator's module doc, "Restarts").
 """
 from __future__ import annotations
@@ -58,10 +58,11 @@ class GnssFixes:
             return
         pred = self._estimate(g.t)  # not the published one: the fix carries the same shared error
         scaled = self._accuracy.observe(g.t, p_g, claimed, pred.p_enu, pred.covariance[3:5, 3:5])
+        sh = self._accuracy.sigma_m(claimed)
         if scaled:
             self._event(g.t, "gnss_accuracy_scaled", scaled, gnss_claimed_sigma_m=round(claimed, 3),
-                        gnss_delivered_sigma_m=round(self._accuracy.sigma_m(claimed), 3), **self._accuracy.figures)
-        self._judge_and_fuse(g, p_g, self._accuracy.sigma_m(claimed), pred)
+                        gnss_delivered_sigma_m=round(sh, 3), **self._accuracy.figures)
+        self._judge_and_fuse(g, p_g, sh, pred)
         post = self._estimate(g.t)  # None: the fix re-initialised the estimator
         if post is None:
             self._accuracy.interrupt()
@@ -70,8 +71,8 @@ class GnssFixes:
                                   self.gnss_state == GnssState.TRUSTED)
 
     def _judge_and_fuse(self, g: GnssFix, p_g: np.ndarray, sh: float, pred: NavSolution) -> None:
-        """The monitor's verdict on a fix of horizontal sigma ``sh`` (the receiver's delivered sigma at its claim) against
-        the prediction ``pred``, and the fix fused if admitted."""
+        """The monitor's verdict on a fix of horizontal sigma ``sh`` (the receiver's delivered sigma at its claim)
+        against the prediction ``pred``, and the fix fused if admitted."""
         if self._admission is None:
             self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
             scale, vel_scale = 1.0, 1.0

@@ -101,6 +101,11 @@ def delivered_accuracy(d2: np.ndarray, s2: np.ndarray, P_e: np.ndarray, q_max: f
     return q2, 0.5 * c
 
 
+def delivered_sigma(claimed_m: float, q: float, f_m: float) -> float:
+    """``sqrt((q s)^2 + f^2)``, never less than the claim ``s`` (module doc)."""
+    return max(claimed_m, math.hypot(q * claimed_m, f_m))
+
+
 @dataclass
 class ReceiverAccuracy:
     """The receiver's accuracy scale ``q`` (:attr:`scale`) and floor ``f`` (:attr:`floor_m`) from consecutive
@@ -141,19 +146,18 @@ class ReceiverAccuracy:
             return None
         q2, f2 = delivered_accuracy(*np.asarray(self._values, float).T, self.q_max)
         self.scale, self.floor_m = math.sqrt(q2), math.sqrt(f2)
-        q0, f0 = self._reported
-        before = max(s_m, math.hypot(q0 * s_m, f0))
-        if abs(self.sigma_m(s_m) - before) < self.report_change * before:
+        now, before = self.sigma_m(s_m), delivered_sigma(s_m, *self._reported)
+        if abs(now - before) < self.report_change * before:
             return None
         self._reported = (self.scale, self.floor_m)
         return (f"the receiver's fix-to-fix steps over {len(self._values) // 2} pairs against the IMU's show an error of "
-                f"{self.sigma_m(s_m):.2f} m where it claims {s_m:.2f} m (its claim times {self.scale:.2f} and "
+                f"{now:.2f} m where it claims {s_m:.2f} m (its claim times {self.scale:.2f} and "
                 f"{self.floor_m:.2f} m beside it): its horizontal sigma is sqrt((q h_acc)^2 + f^2), never below the claim")
 
     def sigma_m(self, claimed_m: float) -> float:
         """The horizontal sigma the receiver delivers where it claims ``claimed_m``, never less than the claim
         (module doc)."""
-        return max(claimed_m, math.hypot(self.scale * claimed_m, self.floor_m))
+        return delivered_sigma(claimed_m, self.scale, self.floor_m)
 
     def settle(self, t: float, p_fix_en: np.ndarray, s_m: float, p_post_en: np.ndarray, P_post_en: np.ndarray,
                trusted: bool) -> None:
