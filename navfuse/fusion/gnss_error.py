@@ -29,6 +29,14 @@ estimate shares (an ``h_acc`` that is simply pessimistic about white noise
 looks the same, so the covariance errs large). Until ``min_fixes`` trusted
 fixes are in, ``f = 0``.
 
+**Beyond the claim.** A receiver whose shared error exceeds its claim (a
+claim that shrinks while the error does not) is carried at its claim's share
+by the rule above. Its own velocity shows more (:mod:`navfuse.gnss.walk`: the
+track less the integrated velocity walks with ``b``); that measure ``W`` is
+carried beside ``C``, by the same rules, and the published covariance takes
+the larger, ``max(C, W)``. The monitor keeps ``C``: its tests are of fixes that
+carry the same shared error.
+
 The same trusted fixes give the integrity monitor its measured test
 (:mod:`navfuse.gnss.integrity`, "Measured S"): ``f``, ``C`` and ``k``, the
 scale that brings the 99th percentile of their NIS against ``P + f s^2`` to
@@ -45,6 +53,9 @@ import numpy as np
 from navfuse.fusion.config import GnssErrorConfig
 from navfuse.gnss.integrity import InnovationStats
 from navfuse.gnss.split import InnovationSplit
+from navfuse.gnss.walk import SharedWalk
+
+WALK_REPORT_CHANGE = 0.25  # an event when the walk's sigma moves by this fraction of the one last reported
 
 
 def carried_after_fix(C: float, P_graph: float, R_fix: float) -> float:
@@ -57,13 +68,18 @@ def carried_after_fix(C: float, P_graph: float, R_fix: float) -> float:
 
 
 class InheritedGnssError:
-    """``C`` (m^2, each horizontal axis) over time and the white fraction it comes from (module doc)."""
+    """``C`` and ``W`` (m^2, each horizontal axis) over time, the white fraction and the walk they come from
+    (module doc); ``tau_s`` the shared error's correlation time the walk assumes (:mod:`navfuse.gnss.walk`)."""
 
-    def __init__(self, cfg: GnssErrorConfig, horizon_s: float):
+    def __init__(self, cfg: GnssErrorConfig, horizon_s: float, tau_s: float = math.inf):
         self.cfg, self.horizon_s = cfg, horizon_s
         self.split = InnovationSplit(cfg.min_fixes, cfg.window, cfg.every, cfg.report_change)
-        self._history: deque = deque()  # (t, C) change points, the newest last
-        self.C = 0.0
+        self.walk = SharedWalk(cfg.walk_window_s, cfg.accuracy_max_gap_s, cfg.walk_min_windows, tau_s) \
+            if cfg.enabled and cfg.walk else None
+        self._walk_reported: Optional[float] = None  # the walk's sigma last reported
+        self._history: deque = deque()  # (t, C, W) change points, the newest last
+        self.C = 0.0  # the claim's shared part carried: the monitor's
+        self.W = 0.0  # the walk's, carried by the same rules
 
     def observe(self, nu_en: np.ndarray, P_en: np.ndarray, sigma_h_m: float) -> Optional[str]:
         """A trusted fix's horizontal innovation ``nu_en`` against the prediction of covariance ``P_en``;
@@ -79,26 +95,46 @@ class InheritedGnssError:
                 f"{s * math.sqrt(1 - sp.fraction):.2f} m, carried by the estimate) over {len(sp)} trusted fixes; "
                 f"their innovations' tail scales the monitor's covariance {sp.nis_scale:.2f} x")
 
+    def track(self, t: float, p_en: np.ndarray, v_en: Optional[np.ndarray], trusted: bool) -> Optional[str]:
+        """A fix's position and velocity (None: none) for the walk, ``trusted`` as the monitor judged it; an
+        event's text when the walk's figure was measured, or re-measured and moved."""
+        if self.walk is None or not self.walk.add(t, p_en, v_en, trusted) or self.walk.variance <= 0.0:
+            return None
+        s, last = math.sqrt(self.walk.variance), self._walk_reported
+        if last is not None and abs(s - last) <= WALK_REPORT_CHANGE * last:
+            return None
+        self._walk_reported = s
+        return (f"the receiver's track leaves its own velocity as a shared error of sigma {s:.2f} m would "
+                f"(tau {self.walk.tau_s:g} s); carried where it exceeds the claim's shared part")
+
     def gnss_fused(self, t: float, sigma_h_m: float) -> None:
         """A GNSS fix of horizontal sigma ``sigma_h_m`` fused at ``t``: the estimate carries its shared error."""
-        self._set(t, (1.0 - self.split.fraction) * sigma_h_m ** 2 if self.cfg.enabled else 0.0)
+        if not self.cfg.enabled:
+            self._set(t, 0.0, 0.0)
+            return
+        self._set(t, (1.0 - self.split.fraction) * sigma_h_m ** 2, self.walk.variance if self.walk else 0.0)
 
     def fix_fused(self, t: float, P_graph: float, R_fix: float) -> None:
         """An independent fix of horizontal variance ``R_fix`` fused at ``t`` where the graph's is ``P_graph``."""
-        self._set(t, carried_after_fix(self.C, P_graph, R_fix))
+        self._set(t, carried_after_fix(self.C, P_graph, R_fix), carried_after_fix(self.W, P_graph, R_fix))
+
+    @property
+    def published(self) -> float:
+        """What the published covariance adds to each horizontal axis: ``max(C, W)`` (module doc)."""
+        return max(self.C, self.W)
 
     def at(self, t: float) -> float:
-        """``C`` as it was at ``t`` (the smoothed keyframes are read out a lag late)."""
-        for t_c, C in reversed(self._history):
+        """The published figure as it was at ``t`` (the smoothed keyframes are read out a lag late)."""
+        for t_c, C, W in reversed(self._history):
             if t_c <= t + 1e-9:
-                return C
-        return self._history[0][1] if self._history else self.C
+                return max(C, W)
+        return max(self._history[0][1:]) if self._history else self.published
 
-    def _set(self, t: float, C: float) -> None:
-        if self._history and abs(self._history[-1][1] - C) < 1e-12:
+    def _set(self, t: float, C: float, W: float) -> None:
+        if self._history and abs(self._history[-1][1] - C) < 1e-12 and abs(self._history[-1][2] - W) < 1e-12:
             return
-        self.C = C
-        self._history.append((t, C))
+        self.C, self.W = C, W
+        self._history.append((t, C, W))
         while len(self._history) > 1 and self._history[1][0] < t - self.horizon_s:
             self._history.popleft()
 
@@ -112,4 +148,5 @@ class InheritedGnssError:
     def figures(self) -> dict:
         sp = self.split
         return {"gnss_white_fraction": round(sp.fraction, 3), "gnss_white_measured": sp.measured,
-                "gnss_nis_scale": round(sp.nis_scale, 3)}
+                "gnss_nis_scale": round(sp.nis_scale, 3),
+                "gnss_walk_sigma_m": round(math.sqrt(self.walk.variance), 3) if self.walk else 0.0}

@@ -62,7 +62,10 @@ class GnssFixes:
         if scaled:
             self._event(g.t, "gnss_accuracy_scaled", scaled, gnss_claimed_sigma_m=round(claimed, 3),
                         gnss_delivered_sigma_m=round(sh, 3), **self._accuracy.figures)
-        self._judge_and_fuse(g, p_g, sh, pred)
+        trusted = self._judge_and_fuse(g, p_g, sh, pred)
+        walked = self._inherited.track(g.t, p_g, velocity_enu(g), trusted)
+        if walked:
+            self._event(g.t, "gnss_shared_error_measured", walked, **self._inherited.figures)
         post = self._estimate(g.t)  # None: the fix re-initialised the estimator
         if post is None:
             self._accuracy.interrupt()
@@ -70,9 +73,10 @@ class GnssFixes:
             self._accuracy.settle(g.t, p_g, claimed, post.p_enu, post.covariance[3:5, 3:5],
                                   self.gnss_state == GnssState.TRUSTED)
 
-    def _judge_and_fuse(self, g: GnssFix, p_g: np.ndarray, sh: float, pred: NavSolution) -> None:
+    def _judge_and_fuse(self, g: GnssFix, p_g: np.ndarray, sh: float, pred: NavSolution) -> bool:
         """The monitor's verdict on a fix of horizontal sigma ``sh`` (the receiver's delivered sigma at its claim)
-        against the prediction ``pred``, and the fix fused if admitted."""
+        against the prediction ``pred``, and the fix fused if admitted; True if it was trusted (fused whole,
+        nothing building up against the GNSS)."""
         if self._admission is None:
             self.innovations.append((g.t, "gnss", nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)), 2, True))
             scale, vel_scale = 1.0, 1.0
@@ -81,7 +85,7 @@ class GnssFixes:
             scale = self._admission.position(g, p_g, sh, pred, self._inherited.test, self._gnss_velocity_sigma(g))
             self._absorb_monitor_events(g.t, nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)))
             if scale is None:
-                return
+                return False
             vel_scale = self._admission.velocity(g, self._gnss_velocity_enu(g), self._estimate(g.t),
                                                  self._gnss_velocity_sigma(g, scale))
         # The first fix after a gap: the smoother iterates on it, the output glides over the step it makes.
@@ -96,6 +100,7 @@ class GnssFixes:
         if split:
             self._event(g.t, "gnss_noise_calibrated", split, **self._inherited.figures)
         self._inherited.gnss_fused(g.t, sh)
+        return trusted
 
     def _gnss_velocity_sigma(self, g: GnssFix, scale: float = 1.0) -> float:
         return velocity_sigma(g, self.cfg.gnss.vel_sigma_default_mps, self.cfg.gnss.vel_sigma_floor_mps, scale)

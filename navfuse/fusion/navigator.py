@@ -141,7 +141,8 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         self._fit = NoiseFit(c.noise_fit, c.imu)  # the log's IMU, kept across re-initialisations
         self._aid = AttitudeAid(c.attitude_aid)
         self._mag = MagAid(c.mag)
-        self._inherited = InheritedGnssError(c.gnss_error, c.smoother.lag_s + 5.0)  # the log's receiver: kept
+        self._inherited = InheritedGnssError(c.gnss_error, c.smoother.lag_s + 5.0,
+                                             c.monitor.shared_tau_s)  # the log's receiver: kept
         ge = c.gnss_error
         self._accuracy = ReceiverAccuracy(ge.accuracy_scale, ge.accuracy_min_values, ge.accuracy_window,
                                           ge.accuracy_max_gap_s, ge.accuracy_max)  # the log's receiver too
@@ -402,7 +403,7 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
     def predict(self, t: float) -> Optional[NavSolution]:
         """The online estimate at ``t`` (not before the newest keyframe; held IMU beyond the last sample), its
         covariance with the GNSS error it carries (:mod:`.gnss_error`)."""
-        return self._estimate(t, self._inherited.C)
+        return self._estimate(t, self._inherited.published)
 
     def _estimate(self, t: float, inherited_m2: float = 0.0) -> Optional[NavSolution]:
         if self.mode != "running" or self._last_imu is None or t < self._graph.kf.t:
@@ -414,14 +415,14 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
     def _publish(self, t: float) -> NavSolution:
         """The estimate at ``t`` as published: with the GNSS error it carries; after a re-admission, gliding to it
         instead of jumping (:mod:`.glide`)."""
-        sol = self._solution(t, inherited_m2=self._inherited.C)
+        sol = self._solution(t, inherited_m2=self._inherited.published)
         started = self._glide.observe(sol.t, sol.p_enu, sol.v_enu, self._after_gap)
         if started is not None:
             self._event(sol.t, "gnss_blend", f"the output glides {started:.1f} m to the estimate over "
                                              f"{self.cfg.gnss.readmit_blend_s:g} s")
         self._after_gap = False
         dp = self._glide.offset(t)
-        return sol if dp is None else self._solution(t, dp, self._inherited.C)
+        return sol if dp is None else self._solution(t, dp, self._inherited.published)
 
     def _solution(self, t: float, dp: Optional[np.ndarray] = None, inherited_m2: float = 0.0) -> NavSolution:
         """The estimate at ``t``; ``dp``: published that far off it (:meth:`_publish`), its covariance grown by it;

@@ -1,0 +1,132 @@
+"""The receiver's shared error measured against its own velocity (navfuse.gnss.walk): a Gauss-Markov error of
+known variance back within sampling error, white noise read as none, stretches that a held-out fix breaks,
+and the Navigator publishing it where the receiver's claim leaves it out."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scenario import FRAME, circle_records
+
+from navfuse.fusion.config import NavigatorConfig
+from navfuse.fusion.gnss_error import InheritedGnssError
+from navfuse.fusion.navigator import Navigator
+from navfuse.gnss.walk import SharedWalk, lag_variance
+from navfuse.types import GnssFix
+
+
+def receiver(duration_s=240.0, hz=5.0, sigma_b=2.0, tau_s=60.0, white_m=0.3, vel_sigma=0.05, seed=0):
+    """``(t, p_en, v_en)`` of a receiver on a 60 m circle at 6 m/s: its positions carry a Gauss-Markov error
+    ``sigma_b`` (stationary from the start, correlation ``tau_s``) plus white ``white_m``; its velocity is the
+    truth plus white ``vel_sigma``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 1.0 / hz)
+    w = 0.1
+    p = 60.0 * np.c_[np.cos(w * t), np.sin(w * t)]
+    v = 6.0 * np.c_[-np.sin(w * t), np.cos(w * t)]
+    b = np.zeros((len(t), 2))
+    b[0] = rng.normal(0.0, sigma_b, 2)
+    phi = math.exp(-1.0 / (hz * tau_s))
+    for k in range(1, len(t)):
+        b[k] = phi * b[k - 1] + rng.normal(0.0, sigma_b * math.sqrt(1.0 - phi * phi), 2)
+    return t, p + b + rng.normal(0.0, white_m, p.shape), v + rng.normal(0.0, vel_sigma, v.shape)
+
+
+def walked(t, p, v, trusted=None, tau_s=60.0, window_s=240.0):
+    w = SharedWalk(window_s, 2.0, 8.0, tau_s, every=1)
+    for k in range(len(t)):
+        w.add(t[k], p[k], v[k], True if trusted is None else trusted[k])
+    return w
+
+
+def test_a_gauss_markov_error_is_read_at_its_variance():
+    """Over 12 draws of 240 s at 5 Hz, sigma_b 2 m (tau 60 s, the model's): the median reading within 25 % of
+    2 m, every one within a factor 2 (one draw holds four correlation times)."""
+    sig = [math.sqrt(walked(*receiver(seed=s)).variance) for s in range(12)]
+    assert np.median(sig) == pytest.approx(2.0, rel=0.25)
+    assert 1.0 <= min(sig) and max(sig) <= 4.0
+
+
+@settings(max_examples=15, deadline=None)
+@given(white_m=st.floats(0.05, 3.0), seed=st.integers(0, 10_000))
+def test_white_noise_alone_reads_no_shared_error(white_m, seed):
+    """Positions with white error only (any size) and a 0.05 m/s velocity: what is read is the velocity's
+    integrated error (module doc: about u^2 dt tau / 2 = 0.015 m^2), not the white position noise."""
+    w = walked(*receiver(sigma_b=0.0, white_m=white_m, seed=seed))
+    assert w.variance <= 0.05
+
+
+def test_no_velocity_or_a_track_made_of_its_velocity_shows_nothing():
+    t, p, v = receiver(sigma_b=0.0, white_m=0.0, vel_sigma=0.0)
+    assert walked(t, p, [None] * len(t)).variance == 0.0
+    # positions integrated from the velocity itself (a receiver that smooths one with the other)
+    dt = np.diff(t)[:, None]
+    p_int = np.vstack([p[:1], p[0] + np.cumsum(0.5 * (v[1:] + v[:-1]) * dt, axis=0)])
+    assert walked(t, p_int, v).variance == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_jump_while_held_out_is_not_counted():
+    """A clean receiver whose fixes jump 100 m for 20 s, held out by the monitor (not trusted): the
+    stretches on either side read nothing, the jump is not in any lag."""
+    t, p, v = receiver(sigma_b=0.0, white_m=0.3, seed=2)
+    held = (t >= 100.0) & (t < 120.0)
+    p = p.copy()
+    p[held] += [100.0, 0.0]
+    assert walked(t, p, v, trusted=~held).variance <= 0.05
+    assert walked(t, p, v).variance > 100.0  # the same jump trusted is read (the check can fail)
+
+
+def test_lag_variance_pairs_within_a_stretch():
+    t = np.arange(10.0)
+    r = np.c_[t, np.zeros(10)]  # walks 1 m a second east
+    stretch = np.r_[np.zeros(5), np.ones(5)]
+    d, n = lag_variance(t, r, stretch, 2.0, 0.5)
+    assert d == pytest.approx(4.0 / 2.0)  # m = 2 m east, 0 north: mean over the two axes of m^2
+    assert n == pytest.approx(2.0 * 6 * 1.0 / 2.0)  # 3 pairs in each stretch
+    assert lag_variance(t, r, stretch, 0.0, 0.5)[0] == pytest.approx(0.5)
+
+
+def test_the_walk_is_carried_beside_the_claims_share_and_published_as_the_larger():
+    cfg = NavigatorConfig().gnss_error
+    inh = InheritedGnssError(cfg, 10.0, 60.0)
+    inh.walk.variance = 4.0  # as measured
+    inh.gnss_fused(1.0, 0.5)  # the split unmeasured: the claim all shared, C = 0.25
+    assert (inh.C, inh.W, inh.published) == pytest.approx((0.25, 4.0, 4.0))
+    assert inh.test is None or inh.test.C == pytest.approx(0.25)  # the monitor keeps the claim's
+    inh.fix_fused(2.0, 1.0, 1.0)  # a camera fix as good as the graph: each carried part quartered
+    assert (inh.C, inh.W, inh.at(2.0), inh.at(1.5)) == pytest.approx((0.0625, 1.0, 1.0, 4.0))
+
+
+def _run(claim_shared: bool, walk: bool):
+    """A 150 s circle whose fixes share 1.5 m of Gauss-Markov error (tau 60 s) beside 0.2 m white; the
+    receiver claims the white part only unless ``claim_shared``: 3-sigma coverage and median sigma."""
+    recs, sc = circle_records(duration_s=150.0, imu_hz=100, gnss_sigma_m=0.2, gnss_shared=(1.5, 60.0), seed=5)
+    if not claim_shared:
+        recs = [dataclasses.replace(r, h_acc_m=0.2, v_acc_m=0.3) if isinstance(r, GnssFix) else r for r in recs]
+    cfg = NavigatorConfig()
+    cfg.gnss_error.walk = walk
+    nav = Navigator(cfg, frame=FRAME)
+    inside, sig = [], []
+    for r in recs:
+        for sol in nav.step(r):
+            if sol.t >= 60.0 and int(round(sol.t * 100)) % 10 == 3:
+                e = (sol.p_enu - np.asarray(sc.pose(sol.t).translation()))[:2]
+                P = sol.covariance[3:5, 3:5]
+                inside.append(float(e @ np.linalg.solve(P, e)) <= 11.83)
+                sig.append(math.sqrt(0.5 * np.trace(P)))
+    nav.finish()
+    return float(np.mean(inside)), float(np.median(sig)), nav
+
+
+def test_a_claim_short_of_the_shared_error_is_covered_by_the_walk():
+    """The receiver claims 0.2 m while its fixes share 1.5 m: with the claim's share alone the published
+    covariance misses the error the estimate carries; with the walk it covers it, at about the shared 1.5 m."""
+    cov_off, sig_off, _ = _run(claim_shared=False, walk=False)
+    cov_on, sig_on, nav = _run(claim_shared=False, walk=True)
+    assert cov_off < 0.5  # the defect this answers
+    assert cov_on >= 0.9
+    assert 0.9 <= sig_on <= 2.5
+    ev = [e for e in nav.events if e["kind"] == "gnss_shared_error_measured"]
+    assert ev and 0.9 <= ev[-1]["gnss_walk_sigma_m"] <= 2.5
