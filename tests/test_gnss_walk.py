@@ -130,3 +130,14 @@ def test_a_claim_short_of_the_shared_error_is_covered_by_the_walk():
     assert 0.9 <= sig_on <= 2.5
     ev = [e for e in nav.events if e["kind"] == "gnss_shared_error_measured"]
     assert ev and 0.9 <= ev[-1]["gnss_walk_sigma_m"] <= 2.5
+
+
+def test_time_that_goes_back_starts_afresh():
+    """A replay whose clock jumps back 100 s: the samples before the jump are dropped (the lags need increasing
+    times), and a clean receiver still reads nothing after it."""
+    t, p, v = receiver(sigma_b=0.0, white_m=0.3, seed=4)
+    half = len(t) // 2
+    t2 = np.r_[t[:half], t[half:] - 100.0]
+    w = walked(t2, p, v)
+    assert len(w._samples) == len(t) - half
+    assert w.variance <= 0.05

@@ -57,8 +57,8 @@ import numpy as np
 def lag_variance(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, lag_s: float, step_s: float) -> tuple:
     """``(D, n)`` at ``lag_s`` (module doc): the mean of ``m^2`` over both axes, each sample ``i`` paired with
     the first sample at or after ``t_i + lag_s`` in its own stretch and less than ``step_s`` beyond it (0:
-    the next sample in its stretch, one fix step); ``n`` the independent values that mean holds (two axes times the
-    non-overlapping windows). ``t`` increasing, ``r`` (n, 2), ``stretch`` the stretch of each sample."""
+    the next sample in its stretch, one fix step); ``n`` the independent values that mean holds (two axes
+    times the non-overlapping windows). ``t`` increasing, ``r`` (n, 2), ``stretch`` the stretch of each sample."""
     if lag_s <= 0:
         j = np.arange(1, len(t) + 1)
     else:
@@ -77,7 +77,7 @@ def lag_variance(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, lag_s: float
     return float(np.mean(m2)) / 2.0, 2.0 * len(i) * step / max(span, step)
 
 
-def shared_variance_bound(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, step_s: float,
+def shared_variance(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, step_s: float,
                           min_windows: float, tau_s: float = math.inf) -> float:
     """``sigma_b^2`` per axis (module doc) from the samples ``(t, r, stretch)``: the largest over the lags of
     ``(D_lo(L) - D(L_1)) / (2 (1 - exp(-L / tau_s)))``, ``D_lo`` one standard error under ``D``."""
@@ -117,6 +117,8 @@ class SharedWalk:
         if not usable:
             self._last = None
             return False
+        if self._samples and t <= self._samples[-1][0]:
+            self._samples.clear()  # time went back (a replay's jump): the lags need increasing times
         if last is None or not 0.0 < t - last[0] <= self.max_step_s:
             self._stretch += 1
             r = p.copy()
@@ -131,6 +133,5 @@ class SharedWalk:
             return False
         self._since = 0
         a = np.asarray(self._samples)
-        self.variance = shared_variance_bound(a[:, 0], a[:, 1:3], a[:, 3], self.max_step_s, self.min_windows,
-                                              self.tau_s)
+        self.variance = shared_variance(a[:, 0], a[:, 1:3], a[:, 3], self.max_step_s, self.min_windows, self.tau_s)
         return True
