@@ -81,7 +81,9 @@ at the start, each interval's noise grown by what its samples change by
 (:class:`~navfuse.fusion.propagation.SampleDifferences`), and a variance scale
 from dead-reckoning probes scored against the fixes fused with full trust.
 Each change is an ``imu_noise_calibrated`` event; the GNSS's split into white and
-shared error is a ``gnss_noise_calibrated`` one, the sigma it delivers (its accuracy's scale and floor) a ``gnss_accuracy_scaled`` one.
+shared error is a ``gnss_noise_calibrated`` one, the sigma it delivers (its accuracy's scale and floor) a
+``gnss_accuracy_scaled`` one, the shared error its track shows against its own velocity a
+``gnss_shared_error_measured`` one.
 
 Never dies
 ----------
