@@ -77,7 +77,7 @@ class InheritedGnssError:
         self.walk = SharedWalk(cfg.walk_window_s, cfg.accuracy_max_gap_s, cfg.walk_min_windows, tau_s) \
             if cfg.enabled and cfg.walk else None
         self._walk_reported: Optional[float] = None  # the walk's sigma last reported
-        self._history: deque = deque()  # (t, C, W) change points, the newest last
+        self._history: deque = deque()  # (t, max(C, W)) change points, the newest last
         self.C = 0.0  # the claim's shared part carried: the monitor's
         self.W = 0.0  # the walk's, carried by the same rules
 
@@ -125,16 +125,16 @@ class InheritedGnssError:
 
     def at(self, t: float) -> float:
         """The published figure as it was at ``t`` (the smoothed keyframes are read out a lag late)."""
-        for t_c, C, W in reversed(self._history):
+        for t_c, published in reversed(self._history):
             if t_c <= t + 1e-9:
-                return max(C, W)
-        return max(self._history[0][1:]) if self._history else self.published
+                return published
+        return self._history[0][1] if self._history else self.published
 
     def _set(self, t: float, C: float, W: float) -> None:
-        if self._history and abs(self._history[-1][1] - C) < 1e-12 and abs(self._history[-1][2] - W) < 1e-12:
+        if self._history and abs(self.C - C) < 1e-12 and abs(self.W - W) < 1e-12:
             return
         self.C, self.W = C, W
-        self._history.append((t, C, W))
+        self._history.append((t, self.published))
         while len(self._history) > 1 and self._history[1][0] < t - self.horizon_s:
             self._history.popleft()
 
