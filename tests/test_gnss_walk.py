@@ -11,7 +11,7 @@ from scenario import FRAME, circle_records
 from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.navigator import Navigator
-from navfuse.gnss.walk import SharedWalk, lag_variance
+from navfuse.gnss.walk import SharedWalk, lag_statistics, mean_square_variance
 from navfuse.types import GnssFix
 
 
@@ -47,24 +47,40 @@ def test_a_gauss_markov_error_is_read_at_its_variance():
     assert 1.0 <= min(sig) and max(sig) <= 4.0
 
 
-def test_white_noise_alone_is_rarely_read_as_shared_error():
-    """Positions with white error only (0.05-3 m, 200 fixed draws) and a 0.05 m/s velocity: in at least 95 %
-    of draws the reading is the velocity's integrated error (module doc: about u^2 dt tau / 2 = 0.015 m^2),
-    not the white noise. The rest are the one-standard-error test's false readings at the short lags, where
-    the model's 1 / (1 - exp(-L / tau)) multiplies a chance excess (measured: 1-1.5 % of draws, at most
-    0.8 w^2): an over-large covariance, never above the white variance itself."""
+def _read_once(t, p, v):
+    walk = SharedWalk(240.0, 2.0, 8.0, 60.0, every=len(t))  # measured once, at the end
+    for k in range(len(t)):
+        walk.add(t[k], p[k], v[k], True)
+    return walk.variance
+
+
+@pytest.mark.parametrize("outliers", [False, True])
+def test_white_noise_alone_reads_as_no_shared_error(outliers):
+    """Positions with white error only (0.05-3 m, 200 fixed draws; Gaussian, or with 5 % of fixes four
+    times as far off) and a 0.05 m/s velocity: every reading is at most the velocity's integrated error
+    (module doc: about u^2 dt tau / 2 = 0.015 m^2) plus 1 % of the white variance. The two-standard-error
+    bound with the overlaps counted (measured: 1 of 2000 Gaussian draws above it, at 0.03 w^2, and 1 of 1600
+    with outliers); the one-standard-error bound on windows it replaced read 1.5 % of draws at up to 0.8 w^2."""
     rng = np.random.default_rng(1)
     excess = []
     for _ in range(200):
         w_m = float(rng.uniform(0.05, 3.0))
-        t, p, v = receiver(sigma_b=0.0, white_m=w_m, seed=int(rng.integers(0, 10 ** 6)))
-        walk = SharedWalk(240.0, 2.0, 8.0, 60.0, every=len(t))  # measured once, at the end
-        for k in range(len(t)):
-            walk.add(t[k], p[k], v[k], True)
-        excess.append((walk.variance - 0.05) / w_m ** 2)
-    excess = np.array(excess)
-    assert np.mean(excess <= 0.01) >= 0.95
-    assert excess.max() < 1.0
+        seed = int(rng.integers(0, 10 ** 6))
+        t, p, v = receiver(sigma_b=0.0, white_m=0.0, seed=seed)
+        g = np.random.default_rng(seed + 1)
+        noise = g.normal(0.0, 1.0, p.shape)
+        if outliers:
+            noise *= np.where(g.random(p.shape) < 0.05, 4.0, 1.0) / math.sqrt(0.95 + 0.05 * 16.0)
+        excess.append((_read_once(t, p + w_m * noise, v) - 0.05) / w_m ** 2)
+    assert max(excess) <= 0.01
+
+
+def test_a_shared_error_as_large_as_the_white_noise_is_read():
+    """1 m shared beside 1 m white over 240 s (12 draws): read at 0.5-1.0 m, a lower bound (the one-standard-
+    error test on non-overlapping windows, which took every window as a single value, read 0 in all 12)."""
+    sig = [math.sqrt(_read_once(*receiver(sigma_b=1.0, white_m=1.0, seed=s))) for s in range(12)]
+    assert 0.5 <= np.median(sig) <= 1.0
+    assert max(sig) <= 1.25
 
 
 def test_no_velocity_or_a_track_made_of_its_velocity_shows_nothing():
@@ -87,14 +103,32 @@ def test_a_jump_while_held_out_is_not_counted():
     assert walked(t, p, v).variance > 100.0  # the same jump trusted is read (the check can fail)
 
 
-def test_lag_variance_pairs_within_a_stretch():
+def test_lag_statistics_pair_within_a_stretch():
     t = np.arange(10.0)
     r = np.c_[t, np.zeros(10)]  # walks 1 m a second east
     stretch = np.r_[np.zeros(5), np.ones(5)]
-    d, n = lag_variance(t, r, stretch, 2.0, 0.5)
-    assert d == pytest.approx(4.0 / 2.0)  # m = 2 m east, 0 north: mean over the two axes of m^2
-    assert n == pytest.approx(2.0 * 6 * 1.0 / 2.0)  # 3 pairs in each stretch
-    assert lag_variance(t, r, stretch, 0.0, 0.5)[0] == pytest.approx(0.5)
+    lag = lag_statistics(t, r, stretch, 2.0, 0.5)
+    assert lag.D == pytest.approx(4.0 / 2.0)  # m = 2 m east, 0 north: mean over the two axes of m^2
+    assert (lag.pairs, lag.steps) == (6, 2.0)  # 3 pairs in each stretch, two fix steps apart
+    assert lag.windows == pytest.approx(2.0 * 6 * 1.0 / 2.0)
+    assert lag_statistics(t, r, stretch, 0.0, 0.5).D == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_the_mean_squares_variance_is_that_of_its_sampling(shared):
+    """``var D(L)`` (module doc) against its spread over 600 draws of 600 fixes at a lag of 5 steps: white
+    noise alone (overlapping pairs share an end), and a random walk alone (overlapping pairs share
+    increments). Within 15 %: the 600 draws' own sampling error is 6 %."""
+    rng = np.random.default_rng(3)
+    t = np.arange(600.0)
+    D, var = [], []
+    for _ in range(600):
+        x = rng.normal(0.0, 1.0, (600, 2))
+        r = np.cumsum(x, axis=0) if shared else x
+        lag = lag_statistics(t, r, np.zeros(600), 5.0, 0.5)
+        D.append(lag.D)
+        var.append(mean_square_variance(lag._replace(D=5.0 if shared else 2.0), 0.0 if shared else 2.0))
+    assert np.var(D) == pytest.approx(np.mean(var), rel=0.15)
 
 
 def test_the_walk_is_carried_beside_the_claims_share_and_published_as_the_larger():

@@ -33,13 +33,33 @@ velocity error (0.015 m^2 at 0.05 m/s, 5 Hz, ``tau`` 60 s).
 running ``r(t) = p(t) - int v dt`` (trapezoid between fixes); a fix held out, a
 missing velocity or a gap over ``max_step_s`` starts a new stretch (``m`` is
 taken within a stretch only). Over the fixes of the last ``window_s``,
-``D(L)`` is the mean of ``m^2`` over both axes at lags ``L = 1, 2, 4, ...`` s;
-a lag is used where the stretches hold at least ``min_windows`` independent
-values (``2 x`` the non-overlapping windows: two axes), and taken at its
-one-standard-error lower bound (``var m^2 = 2 D^2`` for a Gaussian ``m``), so
-that a lag whose ``m`` is mostly white noise reads nothing. The answer is the
-largest figure over the lags (0 where none is long enough): the variance per
-axis of the shared error the receiver shows, whatever it claims.
+``D(L)`` is the mean of ``m^2`` over both axes at lags ``L = 1, 2, 4, ...`` s,
+each sample paired with the one ``n_L`` fix steps on; a lag is used where the
+stretches hold at least ``min_windows`` non-overlapping windows (two axes
+each), so that the shared error's increments are sampled more than a few times.
+
+**Its standard error.** The ``N`` pairs overlap, so their ``m`` covary. For
+Gaussian ``m``, ``cov(m_i^2, m_j^2) = 2 gamma(j - i)^2`` with ``gamma`` the
+autocovariance of ``m`` over the sample offset ``k``: the white part gives
+``D_w (delta_0 - delta_{|k| = n_L} / 2)``, the shared part's increments over
+overlapping spans ``D_s (1 - |k| / n_L)`` (while ``L << tau``). So
+
+    var D(L) = (D_s^2 S(n_L) + 2 D_s D_w + 3/2 D_w^2) / N,
+    S(n) = sum_k (1 - |k| / n)^2 = 1 + (n - 1)(2n - 1) / (3n),
+
+with ``D_w = D(L_1)`` and ``D_s = max(0, D(L) - D_w)``. (A factor for the
+sample's own kurtosis was tried and left out: a 100 m jump that the monitor
+let through is shared error, and its tails would have hidden it.) The excess ``D(L) - D(L_1)`` is
+taken at ``K_SE = 2`` standard errors under it, the two estimates' variances
+added: squares of jointly Gaussian values never covary negatively, so the sum
+errs large. That lower bound over ``2 (1 - exp(-L / tau))`` is the lag's
+figure, and the answer the largest over the lags (0 where none is long
+enough): the variance per axis of the shared error the receiver shows,
+whatever it claims. A lag whose ``m`` is mostly white noise reads nothing
+(measured: 1 in 2000 white receivers read more than their velocity's
+integrated error, and then by 0.03 of the white variance), and the short lags,
+where the model multiplies a chance excess by ``1 / (1 - exp(-L / tau))``
+(30 at 1 s), no longer dominate.
 
 A receiver that smooths its positions with its own velocity shows nothing
 here (``m ~ 0``), nor one that gives no velocity: the figure is then 0 and the
@@ -49,16 +69,28 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
 
-def lag_variance(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, lag_s: float, step_s: float) -> tuple:
-    """``(D, n)`` at ``lag_s`` (module doc): the mean of ``m^2`` over both axes, each sample ``i`` paired with
-    the first sample at or after ``t_i + lag_s`` in its own stretch and less than ``step_s`` beyond it (0:
-    the next sample in its stretch, one fix step); ``n`` the independent values that mean holds (two axes
-    times the non-overlapping windows). ``t`` increasing, ``r`` (n, 2), ``stretch`` the stretch of each sample."""
+K_SE = 2.0  # the standard errors a lag's excess is taken under (module doc)
+
+
+class LagStats(NamedTuple):
+    """One lag's sample (module doc): ``D`` the mean of ``m^2`` per axis, ``pairs`` the pairs it averages,
+    ``steps`` the lag in fix steps (``n_L``) and ``windows`` the non-overlapping windows (two axes each)."""
+    D: float
+    pairs: int
+    steps: float
+    windows: float
+
+
+def lag_statistics(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, lag_s: float, step_s: float) -> LagStats:
+    """The sample at ``lag_s`` (module doc), each sample ``i`` paired with the first sample at or after
+    ``t_i + lag_s`` in its own stretch and less than ``step_s`` beyond it (0: the next sample in its stretch,
+    one fix step). ``t`` increasing, ``r`` (n, 2), ``stretch`` the stretch of each sample; ``D`` NaN and
+    ``pairs`` 0 where no pair is found."""
     if lag_s <= 0:
         j = np.arange(1, len(t) + 1)
     else:
@@ -70,28 +102,38 @@ def lag_variance(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, lag_s: float
         ok &= t[j] - t[i] < lag_s + step_s
     i, j = i[ok], j[ok]
     if len(i) == 0:
-        return math.nan, 0.0
-    m2 = np.sum((r[j] - r[i]) ** 2, axis=1)
+        return LagStats(math.nan, 0, 0.0, 0.0)
+    D = float(np.mean((r[j] - r[i]) ** 2))
     span = float(np.median(t[j] - t[i]))
     step = float(np.median(np.diff(t))) if len(t) > 1 else span
-    return float(np.mean(m2)) / 2.0, 2.0 * len(i) * step / max(span, step)
+    return LagStats(D, len(i), max(1.0, span / step), 2.0 * len(i) * step / max(span, step))
+
+
+def mean_square_variance(lag: LagStats, white: float) -> float:
+    """``var D(L)`` (module doc) of the sample ``lag`` whose white part is ``white`` (``D(L_1)``)."""
+    shared = max(0.0, lag.D - white)
+    n = lag.steps
+    overlap = 1.0 + (n - 1.0) * (2.0 * n - 1.0) / (3.0 * n)
+    return (shared * shared * overlap + 2.0 * shared * white + 1.5 * white * white) / lag.pairs
 
 
 def shared_variance(t: np.ndarray, r: np.ndarray, stretch: np.ndarray, step_s: float,
-                          min_windows: float, tau_s: float = math.inf) -> float:
+                    min_windows: float, tau_s: float = math.inf) -> float:
     """``sigma_b^2`` per axis (module doc) from the samples ``(t, r, stretch)``: the largest over the lags of
-    ``(D_lo(L) - D(L_1)) / (2 (1 - exp(-L / tau_s)))``, ``D_lo`` one standard error under ``D``."""
+    ``(D(L) - D(L_1) - K_SE se) / (2 (1 - exp(-L / tau_s)))``."""
     if len(t) < 3:
         return 0.0
-    d1, n1 = lag_variance(t, r, stretch, 0.0, step_s)
-    if not n1:
+    one = lag_statistics(t, r, stretch, 0.0, step_s)
+    if not one.pairs:
         return 0.0
-    best, lag = 0.0, 1.0
-    while lag <= t[-1] - t[0]:
-        d, n = lag_variance(t, r, stretch, lag, step_s)
-        if n >= min_windows:
-            best = max(best, (d * max(0.0, 1.0 - math.sqrt(2.0 / n)) - d1) / (2.0 * -math.expm1(-lag / tau_s)))
-        lag *= 2.0
+    var_one = mean_square_variance(one, one.D)
+    best, lag_s = 0.0, 1.0
+    while lag_s <= t[-1] - t[0]:
+        lag = lag_statistics(t, r, stretch, lag_s, step_s)
+        if lag.windows >= min_windows:
+            se = math.sqrt(mean_square_variance(lag, one.D) + var_one)
+            best = max(best, (lag.D - one.D - K_SE * se) / (2.0 * -math.expm1(-lag_s / tau_s)))
+        lag_s *= 2.0
     return best
 
 
