@@ -57,7 +57,7 @@ class GnssErrorConfig:
     accuracy_max: Annotated[float, Range(1.0)] = 30.0  # the scale's cap (the floor's: this times the median claim)
     # The shared error measured from the receiver's track against its own velocity (navfuse.gnss.walk), carried
     # where it exceeds the claim's shared part; over the fixes of the last walk_window_s, at lags with at least
-    # walk_min_windows independent values:
+    # walk_min_windows non-overlapping windows (two axes each):
     walk: bool = True
     walk_window_s: Positive = 240.0
     walk_min_windows: Annotated[float, Range(2.0)] = 8.0
