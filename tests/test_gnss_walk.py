@@ -12,24 +12,8 @@ from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.navigator import Navigator
 from navfuse.gnss.walk import SharedWalk, lag_statistics, mean_square_variance
+from navfuse.sim.receiver import circle_receiver
 from navfuse.types import GnssFix
-
-
-def receiver(duration_s=240.0, hz=5.0, sigma_b=2.0, tau_s=60.0, white_m=0.3, vel_sigma=0.05, seed=0):
-    """``(t, p_en, v_en)`` of a receiver on a 60 m circle at 6 m/s: its positions carry a Gauss-Markov error
-    ``sigma_b`` (stationary from the start, correlation ``tau_s``) plus white ``white_m``; its velocity is the
-    truth plus white ``vel_sigma``."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(0.0, duration_s, 1.0 / hz)
-    w = 0.1
-    p = 60.0 * np.c_[np.cos(w * t), np.sin(w * t)]
-    v = 6.0 * np.c_[-np.sin(w * t), np.cos(w * t)]
-    b = np.zeros((len(t), 2))
-    b[0] = rng.normal(0.0, sigma_b, 2)
-    phi = math.exp(-1.0 / (hz * tau_s))
-    for k in range(1, len(t)):
-        b[k] = phi * b[k - 1] + rng.normal(0.0, sigma_b * math.sqrt(1.0 - phi * phi), 2)
-    return t, p + b + rng.normal(0.0, white_m, p.shape), v + rng.normal(0.0, vel_sigma, v.shape)
 
 
 def walked(t, p, v, trusted=None, tau_s=60.0, window_s=240.0):
@@ -42,7 +26,7 @@ def walked(t, p, v, trusted=None, tau_s=60.0, window_s=240.0):
 def test_a_gauss_markov_error_is_read_at_its_variance():
     """Over 12 draws of 240 s at 5 Hz, sigma_b 2 m (tau 60 s, the model's): the median reading within 25 % of
     2 m, every one within a factor 2 (one draw holds four correlation times)."""
-    sig = [math.sqrt(walked(*receiver(seed=s)).variance) for s in range(12)]
+    sig = [math.sqrt(walked(*circle_receiver(seed=s)).variance) for s in range(12)]
     assert np.median(sig) == pytest.approx(2.0, rel=0.25)
     assert 1.0 <= min(sig) and max(sig) <= 4.0
 
@@ -59,14 +43,15 @@ def test_white_noise_alone_reads_as_no_shared_error(outliers):
     """Positions with white error only (0.05-3 m, 200 fixed draws; Gaussian, or with 5 % of fixes four
     times as far off) and a 0.05 m/s velocity: every reading is at most the velocity's integrated error
     (module doc: about u^2 dt tau / 2 = 0.015 m^2) plus 1 % of the white variance. The two-standard-error
-    bound with the overlaps counted (measured: 1 of 2000 Gaussian draws above it, at 0.03 w^2, and 1 of 1600
-    with outliers); the one-standard-error bound on windows it replaced read 1.5 % of draws at up to 0.8 w^2."""
+    bound with the overlaps counted: measured by tools/bench_walk.py, 1 of 2000 Gaussian draws above it (at
+    0.8 w^2) and none of 2000 with outliers; the one-standard-error bound on windows it replaced read 20 and 11
+    of 2000, up to 2.6 w^2."""
     rng = np.random.default_rng(1)
     excess = []
     for _ in range(200):
         w_m = float(rng.uniform(0.05, 3.0))
         seed = int(rng.integers(0, 10 ** 6))
-        t, p, v = receiver(sigma_b=0.0, white_m=0.0, seed=seed)
+        t, p, v = circle_receiver(sigma_b=0.0, white_m=0.0, seed=seed)
         g = np.random.default_rng(seed + 1)
         noise = g.normal(0.0, 1.0, p.shape)
         if outliers:
@@ -78,13 +63,13 @@ def test_white_noise_alone_reads_as_no_shared_error(outliers):
 def test_a_shared_error_as_large_as_the_white_noise_is_read():
     """1 m shared beside 1 m white over 240 s (12 draws): read at 0.5-1.0 m, a lower bound (the one-standard-
     error test on non-overlapping windows, which took every window as a single value, read 0 in all 12)."""
-    sig = [math.sqrt(_read_once(*receiver(sigma_b=1.0, white_m=1.0, seed=s))) for s in range(12)]
+    sig = [math.sqrt(_read_once(*circle_receiver(sigma_b=1.0, white_m=1.0, seed=s))) for s in range(12)]
     assert 0.5 <= np.median(sig) <= 1.0
     assert max(sig) <= 1.25
 
 
 def test_no_velocity_or_a_track_made_of_its_velocity_shows_nothing():
-    t, p, v = receiver(sigma_b=0.0, white_m=0.0, vel_sigma=0.0)
+    t, p, v = circle_receiver(sigma_b=0.0, white_m=0.0, vel_sigma=0.0)
     assert walked(t, p, [None] * len(t)).variance == 0.0
     # positions integrated from the velocity itself (a receiver that smooths one with the other)
     dt = np.diff(t)[:, None]
@@ -95,7 +80,7 @@ def test_no_velocity_or_a_track_made_of_its_velocity_shows_nothing():
 def test_a_jump_while_held_out_is_not_counted():
     """A clean receiver whose fixes jump 100 m for 20 s, held out by the monitor (not trusted): the
     stretches on either side read nothing, the jump is not in any lag."""
-    t, p, v = receiver(sigma_b=0.0, white_m=0.3, seed=2)
+    t, p, v = circle_receiver(sigma_b=0.0, white_m=0.3, seed=2)
     held = (t >= 100.0) & (t < 120.0)
     p = p.copy()
     p[held] += [100.0, 0.0]
@@ -178,7 +163,7 @@ def test_a_claim_short_of_the_shared_error_is_covered_by_the_walk():
 def test_time_that_goes_back_starts_afresh():
     """A replay whose clock jumps back 100 s: the samples before the jump are dropped (the lags need increasing
     times), and a clean receiver still reads nothing after it."""
-    t, p, v = receiver(sigma_b=0.0, white_m=0.3, seed=4)
+    t, p, v = circle_receiver(sigma_b=0.0, white_m=0.3, seed=4)
     half = len(t) // 2
     t2 = np.r_[t[:half], t[half:] - 100.0]
     w = walked(t2, p, v)

@@ -55,11 +55,12 @@ added: squares of jointly Gaussian values never covary negatively, so the sum
 errs large. That lower bound over ``2 (1 - exp(-L / tau))`` is the lag's
 figure, and the answer the largest over the lags (0 where none is long
 enough): the variance per axis of the shared error the receiver shows,
-whatever it claims. A lag whose ``m`` is mostly white noise reads nothing
-(measured: 1 in 2000 white receivers read more than their velocity's
-integrated error, and then by 0.03 of the white variance), and the short lags,
-where the model multiplies a chance excess by ``1 / (1 - exp(-L / tau))``
-(30 at 1 s), no longer dominate.
+whatever it claims. A lag whose ``m`` is mostly white noise reads nothing:
+measured (``tools/bench_walk.py``), 1 in 2000 white receivers read more than
+their velocity's integrated error, where the one standard error on windows
+read 20 in 2000. The rare one can still read much: at the 1 s lag the model
+multiplies a chance excess by ``1 / (1 - exp(-L / tau))`` (30), and a one-step
+figure that came out 2.9 standard errors low made 0.8 of the white variance.
 
 A receiver that smooths its positions with its own velocity shows nothing
 here (``m ~ 0``), nor one that gives no velocity: the figure is then 0 and the

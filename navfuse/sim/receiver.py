@@ -1,0 +1,29 @@
+"""A receiver whose error is known: fixes on a circle with a Gauss-Markov shared error and white noise.
+
+The shared error's walk (:mod:`navfuse.gnss.walk`) is tested and measured on
+these: ``e = b + w`` per axis, ``b`` Gauss-Markov of variance ``sigma_b^2``
+(stationary from the first fix: ``b_0 ~ N(0, sigma_b^2)``, then
+``b_k = phi b_{k-1} + sqrt(1 - phi^2) sigma_b n_k``, ``phi = exp(-dt / tau)``),
+``w`` white of ``white_m``; the velocity is the truth's plus white ``vel_sigma``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def circle_receiver(duration_s: float = 240.0, hz: float = 5.0, sigma_b: float = 2.0, tau_s: float = 60.0,
+                    white_m: float = 0.3, vel_sigma: float = 0.05, seed: int = 0) -> tuple:
+    """``(t, p_en, v_en)`` of a receiver on a 60 m circle at 6 m/s (module doc), ``p_en`` and ``v_en`` (n, 2)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 1.0 / hz)
+    w = 0.1
+    p = 60.0 * np.c_[np.cos(w * t), np.sin(w * t)]
+    v = 6.0 * np.c_[-np.sin(w * t), np.cos(w * t)]
+    b = np.zeros((len(t), 2))
+    b[0] = rng.normal(0.0, sigma_b, 2)
+    phi = math.exp(-1.0 / (hz * tau_s))
+    for k in range(1, len(t)):
+        b[k] = phi * b[k - 1] + rng.normal(0.0, sigma_b * math.sqrt(1.0 - phi * phi), 2)
+    return t, p + b + rng.normal(0.0, white_m, p.shape), v + rng.normal(0.0, vel_sigma, v.shape)
