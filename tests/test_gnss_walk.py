@@ -12,7 +12,7 @@ from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.navigator import Navigator
 from navfuse.gnss.walk import SharedWalk, lag_statistics, mean_square_variance
-from navfuse.sim.receiver import circle_receiver
+from navfuse.sim.receiver import circle_receiver, white_receiver
 from navfuse.types import GnssFix
 
 
@@ -51,12 +51,7 @@ def test_white_noise_alone_reads_as_no_shared_error(outliers):
     for _ in range(200):
         w_m = float(rng.uniform(0.05, 3.0))
         seed = int(rng.integers(0, 10 ** 6))
-        t, p, v = circle_receiver(sigma_b=0.0, white_m=0.0, seed=seed)
-        g = np.random.default_rng(seed + 1)
-        noise = g.normal(0.0, 1.0, p.shape)
-        if outliers:
-            noise *= np.where(g.random(p.shape) < 0.05, 4.0, 1.0) / math.sqrt(0.95 + 0.05 * 16.0)
-        excess.append((_read_once(t, p + w_m * noise, v) - 0.05) / w_m ** 2)
+        excess.append((_read_once(*white_receiver(w_m, seed, outliers)) - 0.05) / w_m ** 2)
     assert max(excess) <= 0.01
 
 

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from navfuse.gnss.walk import SharedWalk  # noqa: E402
-from navfuse.sim.receiver import circle_receiver  # noqa: E402
+from navfuse.sim.receiver import circle_receiver, white_receiver  # noqa: E402
 
 SHARED_CASES = [(2.0, 0.3, 240.0), (1.0, 1.0, 240.0), (1.0, 2.0, 240.0), (0.5, 0.3, 240.0), (1.0, 0.3, 70.0),
                 (2.0, 2.0, 70.0), (2.0, 2.8, 60.0)]  # (sigma_b m, white m, duration s)
@@ -40,12 +40,7 @@ def white(draws: int, outliers: bool, seed: int) -> dict:
     rng, excess = np.random.default_rng(seed), []
     for _ in range(draws):
         w_m, s = float(rng.uniform(0.05, 3.0)), int(rng.integers(0, 10 ** 6))
-        t, p, v = circle_receiver(sigma_b=0.0, white_m=0.0, seed=s)
-        g = np.random.default_rng(s + 1)
-        noise = g.normal(0.0, 1.0, p.shape)
-        if outliers:
-            noise *= np.where(g.random(p.shape) < 0.05, 4.0, 1.0) / math.sqrt(0.95 + 0.05 * 16.0)
-        excess.append((read_once(t, p + w_m * noise, v) - 0.05) / w_m ** 2)
+        excess.append((read_once(*white_receiver(w_m, s, outliers)) - 0.05) / w_m ** 2)
     e = np.array(excess)
     return {"draws": draws, "outliers": outliers, "false_readings": int(np.sum(e > 0.01)),
             "max_excess_over_w2": round(float(e.max()), 4)}
