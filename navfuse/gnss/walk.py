@@ -49,10 +49,10 @@ overlapping spans ``D_s (1 - |k| / n_L)`` (while ``L << tau``). So
 
 with ``D_w = D(L_1)`` and ``D_s = max(0, D(L) - D_w)``. (A factor for the
 sample's own kurtosis was tried and left out: a 100 m jump that the monitor
-let through is shared error, and its tails would have hidden it.) The excess ``D(L) - D(L_1)`` is
-taken at ``K_SE = 2`` standard errors under it, the two estimates' variances
-added: squares of jointly Gaussian values never covary negatively, so the sum
-errs large. That lower bound over ``2 (1 - exp(-L / tau))`` is the lag's
+let through is shared error, and its tails would have hidden it.) The excess
+``D(L) - D(L_1)`` is taken at ``K_SE = 2`` standard errors under it, the two
+estimates' variances added: squares of jointly Gaussian values never covary
+negatively, so the sum errs large. That lower bound over ``2 (1 - exp(-L / tau))`` is the lag's
 figure, and the answer the largest over the lags (0 where none is long
 enough): the variance per axis of the shared error the receiver shows,
 whatever it claims. A lag whose ``m`` is mostly white noise reads nothing:

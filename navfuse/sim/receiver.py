@@ -19,9 +19,9 @@ def circle_receiver(duration_s: float = 240.0, hz: float = 5.0, sigma_b: float =
     """``(t, p_en, v_en)`` of a receiver on a 60 m circle at 6 m/s (module doc), ``p_en`` and ``v_en`` (n, 2)."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, 1.0 / hz)
-    w = 0.1
-    p = 60.0 * np.c_[np.cos(w * t), np.sin(w * t)]
-    v = 6.0 * np.c_[-np.sin(w * t), np.cos(w * t)]
+    rate_radps = 0.1
+    p = 60.0 * np.c_[np.cos(rate_radps * t), np.sin(rate_radps * t)]
+    v = 6.0 * np.c_[-np.sin(rate_radps * t), np.cos(rate_radps * t)]
     b = np.zeros((len(t), 2))
     b[0] = rng.normal(0.0, sigma_b, 2)
     phi = math.exp(-1.0 / (hz * tau_s))
