@@ -61,6 +61,17 @@ class GnssErrorConfig:
     walk: bool = True
     walk_window_s: Positive = 240.0
     walk_min_windows: Annotated[float, Range(2.0)] = 8.0
+    # The receiver's latency against the gyro, from the course of the trusted fixes of the last latency_window_s,
+    # measured every latency_every fixes; taken out of each fix once it is latency_k_se standard errors from zero
+    # over at least latency_min_pairs pairs where the gyro explains the course's turning
+    # (navfuse.fusion.gnss_latency):
+    latency: bool = True
+    latency_window_s: Positive = 300.0
+    latency_every: Count = 10
+    latency_min_pairs: Annotated[int, Range(3)] = 20
+    latency_k_se: Positive = 3.0
+    latency_min_speed_mps: NonNegative = 2.0  # slower, the course is the receiver's noise (as align.min_speed_mps)
+    latency_min_explained: Probability = 0.9  # the share of the course's turning the gyro must explain
 
     def config_problems(self) -> list:
         out = [("min_fixes", f"expected at most window ({self.window}), got {self.min_fixes}")] \

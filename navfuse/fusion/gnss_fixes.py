@@ -57,6 +57,10 @@ class GnssFixes:
             self.counters["gnss_unused"] += 1  # ahead of the IMU: the IMU stream stalled
             return
         pred = self._estimate(g.t)  # not the published one: the fix carries the same shared error
+        raw, p_raw = g, p_g
+        g = self._latency.corrected(raw, self.frame, p_raw, pred.v_enu)
+        if g is not raw:
+            p_g, claimed = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m), gnss_sigmas(g, self.cfg)[0]
         scaled = self._accuracy.observe(g.t, p_g, claimed, pred.p_enu, pred.covariance[3:5, 3:5])
         sh = self._accuracy.sigma_m(claimed)
         if scaled:
@@ -64,6 +68,9 @@ class GnssFixes:
                         gnss_delivered_sigma_m=round(sh, 3), **self._accuracy.figures)
         trusted = self._judge_and_fuse(g, p_g, sh, pred)
         walked = self._inherited.track(g.t, p_g, velocity_enu(g), trusted)
+        timed = self._latency.fix(raw.t, p_raw, raw) if trusted else None
+        if timed:
+            self._event(g.t, "gnss_latency_measured", timed, **self._latency.figures)
         if walked:
             self._event(g.t, "gnss_shared_error_measured", walked, **self._inherited.figures)
         post = self._estimate(g.t)  # None: the fix re-initialised the estimator

@@ -108,6 +108,7 @@ from navfuse.fusion.config import NavigatorConfig
 from navfuse.fusion.gnss_error import InheritedGnssError
 from navfuse.fusion.glide import Glide
 from navfuse.fusion.gnss_fixes import GnssFixes
+from navfuse.fusion.gnss_latency import GnssLatency
 from navfuse.fusion.keyframes import Keyframes
 from navfuse.fusion.mag_aid import MagAid
 from navfuse.fusion.noise_fit import NoiseFit
@@ -146,6 +147,7 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         self._inherited = InheritedGnssError(c.gnss_error, c.smoother.lag_s + 5.0,
                                              c.monitor.shared_tau_s)  # the log's receiver: kept
         ge = c.gnss_error
+        self._latency = GnssLatency(ge)  # the log's receiver: kept
         self._accuracy = ReceiverAccuracy(ge.accuracy_scale, ge.accuracy_min_values, ge.accuracy_window,
                                           ge.accuracy_max_gap_s, ge.accuracy_max)  # the log's receiver too
         self._graph = Keyframes(c, self._prop, self.counters, self._event,
@@ -187,6 +189,7 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         self._aligner.declination_rad = self._mag.declination_rad
         self._graph.reset()
         self._accuracy.interrupt()
+        self._latency.interrupt()
         self._prop.clear()
         self._fit.abandon()
         self._t_last_gnss_kf = -math.inf
@@ -276,6 +279,8 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
             self._switch_fill(m.filled)
         self._fit.integrate(m.t - self._last_imu[0], m.accel_mps2, m.gyro_radps)
         self._prop.integrate_to(m.t, m.accel_mps2, m.gyro_radps)
+        if self._latency.enabled:
+            self._latency.imu(m.t, m.t - self._last_imu[0], self._yaw_rate_up(m.gyro_radps))
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
         self._prop.note_rate(m.t, m.accel_mps2, m.gyro_radps)
         if self._monitor is not None:
@@ -287,6 +292,12 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         if self._imu_count % self.cfg.output_every:
             return []
         return [self._publish(m.t)]
+
+    def _yaw_rate_up(self, gyro_radps: np.ndarray) -> float:
+        """The sample's rate less the keyframe's gyro bias, about ENU up at the propagated attitude (rad/s)."""
+        kf = self._graph.kf
+        R_enu_body = self._prop.predict(kf).attitude().matrix()
+        return float(R_enu_body[2] @ (gyro_radps - kf.bias.gyroscope()))
 
     def _tick_monitor(self, t: float) -> None:
         """The monitor's recent track (for the lag test) and its clock (a GNSS gap is reported as it passes)."""
@@ -318,7 +329,7 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
     def noise_fit(self) -> dict:
         """The IMU noise in use and where it came from (:class:`~navfuse.fusion.noise_fit.NoiseFit`), and the
         GNSS's white fractions (:mod:`~navfuse.fusion.gnss_error`, :mod:`~navfuse.gnss.admission`)."""
-        return {**self._fit.figures, **self._inherited.figures, **self._accuracy.figures,
+        return {**self._fit.figures, **self._inherited.figures, **self._accuracy.figures, **self._latency.figures,
                 **(self._admission.figures if self._admission else {})}
 
     def _measurement_at(self, t: float, make_factors, marked: bool = False) -> None:

@@ -1,0 +1,122 @@
+"""The GNSS's latency against the IMU: when the track turned, and when the gyro felt it.
+
+A fix stamped ``t`` that describes the vehicle at ``t - d`` (the receiver's
+processing, the link, a log's clock) lags the IMU by ``d``. While the velocity
+is constant nothing shows it: the track is the true one moved back along
+itself, and the estimator fuses it as a position error of ``v d``, unclaimed
+(2 m at 10 m/s and 0.2 s, against a 5 cm receiver). A turn shows it: the gyro
+feels it ``d`` before the fixes make it.
+
+**The gyro, not the accelerometer.** The velocity's change is also the
+integrated specific force, but accelerometers are often filtered: on KITTI
+(OXTS) the lateral acceleration lags the gyro's yaw rate times the speed by
+0.04 s, and a fit against the accelerometer reads the fixes 0.056 s *early*
+where the gyro reads them on time (0.01 +- 0.008 s). So the turn is timed by
+the yaw about the vertical, the gyro's rate less its bias rotated to ENU by the
+estimator's attitude and integrated:
+
+    psi(t) = int e_up . R_enu_body (omega_body - b_g) dt
+
+and the GNSS's turn by its course ``chi``: of the receiver's velocity at the
+fix times, or without one of each pair of consecutive fixes (a chord of a
+steady turn points along the tangent at its middle, so it is the course at the
+pair's midpoint). Over consecutive courses ``k, k + 1`` (at most
+``max_step_s`` apart, both at speeds above ``min_speed_mps``) the residual
+
+    r_k(d) = vbar_k wrap(chi_{k+1} - chi_k - (psi(t_{k+1} - d) - psi(t_k - d)))
+
+(``vbar_k`` the pair's mean speed: a course's noise is the velocity's over the
+speed, so the residual is a lateral velocity, in m/s) is least at the latency.
+The course turns with the heading only where the vehicle moves along it, or at
+a steady angle to it (a car, a fixed wing in a steady wind, a multirotor that
+faces its leg); a multirotor that yaws while it flies sideways makes the
+residuals large, and the standard error says so.
+
+With ``C(d)`` the mean of ``r_k^2`` over ``n`` pairs, near its minimum
+``C(d) = C0 + C'' (d - d0)^2 / 2`` and (least squares in ``d``, residuals of
+variance ``C0``)
+
+    se^2 = 2 C0 / (n C'')
+
+``C''`` the second difference of ``C`` over ``CURVATURE_SPAN_S`` either side.
+The residuals of neighbouring pairs share a course, which makes them
+negatively correlated: against a smooth turn that counts the information
+short, so the figure errs large. Without turns ``C''`` is about zero and the
+standard error infinite: the latency is not observable, and nothing is claimed.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, 0.01), 6)  # the latencies tried
+CURVATURE_SPAN_S = 0.05
+
+
+class LatencyFit(NamedTuple):
+    """A measured latency (s, the fix later than the IMU when positive), its standard error, the pairs it came
+    from, their residual's rms (m/s) and the share of the course's turning the gyro explains (module doc)."""
+
+    latency_s: float
+    se_s: float
+    pairs: int
+    rms_mps: float
+    explained: float
+
+
+def courses(t_s: np.ndarray, x_enu: np.ndarray, positions: bool, max_step_s: float) -> tuple:
+    """``(t, chi_rad, speed_mps)``: the course and speed of the receiver's velocities ``x_enu`` at ``t_s``, or
+    with ``positions`` of each pair of consecutive positions at most ``max_step_s`` apart, at its midpoint."""
+    t, x = np.asarray(t_s, float), np.asarray(x_enu, float)[:, :2]
+    if positions:
+        dt = np.diff(t)
+        ok = (dt > 0) & (dt <= max_step_s)
+        t, x = 0.5 * (t[1:] + t[:-1])[ok], (np.diff(x, axis=0)[ok].T / dt[ok]).T
+    return t, np.arctan2(x[:, 1], x[:, 0]), np.hypot(x[:, 0], x[:, 1])
+
+
+def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad: np.ndarray, positions: bool,
+                max_step_s: float, min_speed_mps: float) -> Optional[LatencyFit]:
+    """The latency of the fixes (the receiver's velocities ``x_enu``, or with ``positions`` the positions, at
+    ``t_fix``) against the gyro's yaw ``psi_rad`` at ``t_imu`` (module doc); None with fewer than 3 pairs inside
+    the yaw's span at every latency tried, or a minimum on the grid's edge (the latency is outside it, or
+    nothing is observable)."""
+    t, chi, speed = courses(t_fix, x_enu, positions, max_step_s)
+    t_i, psi = np.asarray(t_imu, float), np.asarray(psi_rad, float)
+    if len(t) < 4 or len(t_i) < 2:
+        return None
+    a, b = t[:-1], t[1:]
+    ok = ((b - a > 0) & (b - a <= max_step_s) & (speed[:-1] > min_speed_mps) & (speed[1:] > min_speed_mps)
+          & (a - GRID_S[-1] >= t_i[0]) & (b - GRID_S[0] <= t_i[-1]))
+    n = int(ok.sum())
+    if n < 3:
+        return None
+    a, b, dchi = a[ok], b[ok], np.diff(chi)[ok]
+    vbar = 0.5 * (speed[:-1] + speed[1:])[ok]
+
+    def cost(d: float) -> float:
+        dpsi = np.interp(b - d, t_i, psi) - np.interp(a - d, t_i, psi)
+        return float(np.mean((vbar * np.angle(np.exp(1j * (dchi - dpsi)))) ** 2))
+
+    c = np.array([cost(d) for d in GRID_S])
+    k = int(np.argmin(c))
+    if k == 0 or k == len(GRID_S) - 1:
+        return None
+    d0 = float(GRID_S[k]) + parabola_offset(c[k - 1], c[k], c[k + 1], GRID_S[1] - GRID_S[0])
+    c0 = cost(d0)
+    h = CURVATURE_SPAN_S
+    curvature = (cost(d0 + h) - 2.0 * c0 + cost(d0 - h)) / h ** 2
+    se = math.sqrt(2.0 * c0 / (n * curvature)) if curvature > 0 else math.inf
+    turning = float(np.mean((vbar * dchi) ** 2))
+    return LatencyFit(d0, se, n, math.sqrt(c0), 1.0 - c0 / turning if turning > 0 else 0.0)
+
+
+def parabola_offset(c_lo: float, c_mid: float, c_hi: float, step: float) -> float:
+    """Where the parabola through three equally spaced values has its vertex, from the middle one (within half
+    a step either side)."""
+    den = c_lo - 2.0 * c_mid + c_hi
+    if den <= 0:
+        return 0.0
+    return float(np.clip(0.5 * (c_lo - c_hi) / den, -0.5, 0.5)) * step
