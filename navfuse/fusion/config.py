@@ -69,7 +69,7 @@ class GnssErrorConfig:
     latency_window_s: Positive = 300.0
     latency_every: Count = 10
     latency_min_pairs: Annotated[int, Range(3)] = 20
-    latency_k_se: Positive = 3.0
+    latency_k_se: Positive = 4.0  # not 3: it is looked at again every latency_every fixes, some 50 times a log
     latency_min_speed_mps: NonNegative = 2.0  # slower, the course is the receiver's noise (as align.min_speed_mps)
     latency_min_explained: Probability = 0.9  # the share of the course's turning the gyro must explain
 

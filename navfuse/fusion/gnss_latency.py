@@ -1,7 +1,7 @@
 """The GNSS's latency in the Navigator: measured from the log (:mod:`navfuse.gnss.latency`), taken out of each fix.
 
-The gyro's yaw about the vertical ``psi`` is integrated at every sample with the propagator's attitude and the
-keyframe's gyro bias; the trusted fixes of the last ``latency_window_s`` are fitted against it every
+The gyro's yaw about the vertical ``psi`` is integrated at every sample with the propagator's attitude (its bias
+is the fit's); the trusted fixes of the last ``latency_window_s`` are fitted against it every
 ``latency_every`` of them. The receiver's own velocity gives the course where most fixes carry one, else the
 positions do. A latency counts once it is ``latency_k_se`` standard errors from zero over at least
 ``latency_min_pairs`` pairs, and the gyro explains at least ``latency_min_explained`` of the course's turning
@@ -57,7 +57,7 @@ class GnssLatency:
         self._fixes: deque = deque()  # (t, p_enu, v_enu or None)
 
     def imu(self, t: float, dt: float, omega_up_radps: float) -> None:
-        """The gyro's rate about the vertical (ENU up, bias removed) held over the ``dt`` that ends at ``t``."""
+        """The gyro's rate about the vertical (ENU up) held over the ``dt`` that ends at ``t``."""
         if not self.enabled:
             return
         self._psi_now += omega_up_radps * dt

@@ -294,10 +294,9 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         return [self._publish(m.t)]
 
     def _yaw_rate_up(self, gyro_radps: np.ndarray) -> float:
-        """The sample's rate less the keyframe's gyro bias, about ENU up at the propagated attitude (rad/s)."""
-        kf = self._graph.kf
-        R_enu_body = self._prop.predict(kf).attitude().matrix()
-        return float(R_enu_body[2] @ (gyro_radps - kf.bias.gyroscope()))
+        """The sample's rate about ENU up at the propagated attitude (rad/s; the bias is the latency fit's own)."""
+        R_enu_body = self._prop.predict(self._graph.kf).attitude().matrix()
+        return float(R_enu_body[2] @ gyro_radps)
 
     def _tick_monitor(self, t: float) -> None:
         """The monitor's recent track (for the lag test) and its clock (a GNSS gap is reported as it passes)."""

@@ -12,21 +12,27 @@ integrated specific force, but accelerometers are often filtered: on KITTI
 (OXTS) the lateral acceleration lags the gyro's yaw rate times the speed by
 0.04 s, and a fit against the accelerometer reads the fixes 0.056 s *early*
 where the gyro reads them on time (0.01 +- 0.008 s). So the turn is timed by
-the yaw about the vertical, the gyro's rate less its bias rotated to ENU by the
-estimator's attitude and integrated:
+the yaw about the vertical, the gyro's rate rotated to ENU by the estimator's
+attitude and integrated:
 
-    psi(t) = int e_up . R_enu_body (omega_body - b_g) dt
+    psi(t) = int e_up . R_enu_body omega_body dt
 
 and the GNSS's turn by its course ``chi``: of the receiver's velocity at the
 fix times, or without one of each pair of consecutive fixes (a chord of a
 steady turn points along the tangent at its middle, so it is the course at the
-pair's midpoint). Over consecutive courses ``k, k + 1`` (at most
-``max_step_s`` apart, both at speeds above ``min_speed_mps``) the residual
+pair's midpoint). Over pairs of courses ``k, j``, ``j`` the first at least
+``SPAN_S`` after ``k`` (every step between at most ``max_step_s``, both at
+speeds above ``min_speed_mps``) the residual
 
-    r_k(d) = vbar_k wrap(chi_{k+1} - chi_k - (psi(t_{k+1} - d) - psi(t_k - d)))
+    r_k(d) = vbar_k (wrap(chi_j - chi_k - (psi(t_j - d) - psi(t_k - d))) - b (t_j - t_k))
 
 (``vbar_k`` the pair's mean speed: a course's noise is the velocity's over the
 speed, so the residual is a lateral velocity, in m/s) is least at the latency.
+``b`` is the gyro's bias about the vertical, fitted with ``d`` (least squares,
+at each ``d``). The estimator's own bias estimate is not used: while the fixes
+are late the smoother pulls it by whatever their inconsistency asks (on the
+test's slalom with fixes 0.3 s late the yaw from it wanders 0.1 rad rms from
+the truth, from the raw gyro 0.0004 rad, and the fit reads 0.24 s, not 0.30 s).
 The course turns with the heading only where the vehicle moves along it, or at
 a steady angle to it (a car, a fixed wing in a steady wind, a multirotor that
 faces its leg); a multirotor that yaws while it flies sideways makes the
@@ -39,7 +45,9 @@ variance ``C0``)
     se^2 = 2 C0 / (n C'')
 
 ``C''`` the second difference of ``C`` over ``CURVATURE_SPAN_S`` either side.
-The residuals of neighbouring pairs share a course, which makes them
+The span makes a turn's change large against the courses' noise at any fix
+rate (a 10 Hz receiver's consecutive courses differ by their noise more than
+by the turn); pairs ``SPAN_S`` apart share a course, which makes them
 negatively correlated: against a smooth turn that counts the information
 short, so the figure errs large. Without turns ``C''`` is about zero and the
 standard error infinite: the latency is not observable, and nothing is claimed.
@@ -53,6 +61,7 @@ import numpy as np
 
 GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, 0.01), 6)  # the latencies tried
 CURVATURE_SPAN_S = 0.05
+SPAN_S = 1.0  # the course's change is taken over at least this long (module doc)
 
 
 class LatencyFit(NamedTuple):
@@ -77,6 +86,22 @@ def courses(t_s: np.ndarray, x_enu: np.ndarray, positions: bool, max_step_s: flo
     return t, np.arctan2(x[:, 1], x[:, 0]), np.hypot(x[:, 0], x[:, 1])
 
 
+def span_pairs(t_s: np.ndarray, max_step_s: float, span_s: float = SPAN_S) -> tuple[np.ndarray, np.ndarray]:
+    """``(i, j)``: each sample ``i`` with the first ``j > i`` at least ``span_s`` later (or the next one, if that
+    is later still), every step between them in ``(0, max_step_s]``."""
+    t = np.asarray(t_s, float)
+    if len(t) < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    i = np.arange(len(t) - 1)
+    j = np.maximum(np.searchsorted(t, t[:-1] + span_s - 1e-9), i + 1)
+    inside = j < len(t)
+    i, j = i[inside], j[inside]
+    step = np.diff(t)
+    bad = np.concatenate([[0], np.cumsum((step <= 0) | (step > max_step_s))])  # bad steps before each sample
+    keep = bad[j] == bad[i]
+    return i[keep], j[keep]
+
+
 def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad: np.ndarray, positions: bool,
                 max_step_s: float, min_speed_mps: float) -> Optional[LatencyFit]:
     """The latency of the fixes (the receiver's velocities ``x_enu``, or with ``positions`` the positions, at
@@ -87,18 +112,23 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     t_i, psi = np.asarray(t_imu, float), np.asarray(psi_rad, float)
     if len(t) < 4 or len(t_i) < 2:
         return None
-    a, b = t[:-1], t[1:]
-    ok = ((b - a > 0) & (b - a <= max_step_s) & (speed[:-1] > min_speed_mps) & (speed[1:] > min_speed_mps)
+    i, j = span_pairs(t, max_step_s)
+    a, b = t[i], t[j]
+    ok = ((speed[i] > min_speed_mps) & (speed[j] > min_speed_mps)
           & (a - GRID_S[-1] >= t_i[0]) & (b - GRID_S[0] <= t_i[-1]))
     n = int(ok.sum())
     if n < 3:
         return None
-    a, b, dchi = a[ok], b[ok], np.diff(chi)[ok]
-    vbar = 0.5 * (speed[:-1] + speed[1:])[ok]
+    i, j, a, b = i[ok], j[ok], a[ok], b[ok]
+    dchi = chi[j] - chi[i]
+    vbar = 0.5 * (speed[i] + speed[j])
+
+    w2, span = vbar ** 2, b - a
 
     def cost(d: float) -> float:
-        dpsi = np.interp(b - d, t_i, psi) - np.interp(a - d, t_i, psi)
-        return float(np.mean((vbar * np.angle(np.exp(1j * (dchi - dpsi)))) ** 2))
+        e = np.angle(np.exp(1j * (dchi - (np.interp(b - d, t_i, psi) - np.interp(a - d, t_i, psi)))))
+        bias = float(np.sum(w2 * e * span) / np.sum(w2 * span ** 2))
+        return float(np.mean(w2 * (e - bias * span) ** 2))
 
     c = np.array([cost(d) for d in GRID_S])
     k = int(np.argmin(c))
@@ -109,7 +139,7 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     h = CURVATURE_SPAN_S
     curvature = (cost(d0 + h) - 2.0 * c0 + cost(d0 - h)) / h ** 2
     se = math.sqrt(2.0 * c0 / (n * curvature)) if curvature > 0 else math.inf
-    turning = float(np.mean((vbar * dchi) ** 2))
+    turning = float(np.mean(w2 * dchi ** 2))
     return LatencyFit(d0, se, n, math.sqrt(c0), 1.0 - c0 / turning if turning > 0 else 0.0)
 
 

@@ -1,0 +1,138 @@
+"""The GNSS's latency against the gyro: measured on a slalom with known latency, refused where it cannot be seen,
+and taken out of the fixes in the Navigator (error against the scenario's truth)."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scenario import FRAME, Wobble
+
+from navfuse.fusion.config import GnssErrorConfig, NavigatorConfig
+from navfuse.fusion.navigator import Navigator
+from navfuse.geo import R_ENU_NED, euler_zyx_to_R
+from navfuse.gnss.latency import latency_fit, parabola_offset
+from navfuse.sim.scenario import iter_records
+from navfuse.types import GnssFix
+
+SPEED_MPS, SWAY_M, SWAY_RADPS = 12.0, 15.0, 2 * math.pi / 20.0
+
+
+class Slalom(Wobble):
+    """A car's slalom: ``p(t) = (12 t, 15 sin(2 pi t / 20), 100)`` ENU, level, heading along the velocity (so the
+    course turns with the gyro), the IMU by central differences (:class:`Wobble`)."""
+
+    def p(self, t):
+        return np.array([SPEED_MPS * t, SWAY_M * math.sin(SWAY_RADPS * t), 100.0])
+
+    def R(self, t):
+        v_e, v_n = SPEED_MPS, SWAY_M * SWAY_RADPS * math.cos(SWAY_RADPS * t)
+        return R_ENU_NED @ euler_zyx_to_R(0.0, 0.0, math.pi / 2 - math.atan2(v_n, v_e))
+
+
+class Crab(Slalom):
+    """The slalom's track flown by a multirotor that yaws on its own (a full turn every 25 s): the heading says
+    nothing of the course."""
+
+    def R(self, t):
+        return R_ENU_NED @ euler_zyx_to_R(0.0, 0.0, 2 * math.pi * t / 25.0)
+
+
+def _late(recs, late_s):
+    """The records with every fix stamped ``late_s`` later, in time order."""
+    moved = [(r.t + late_s if isinstance(r, GnssFix) else r.t, i, r) for i, r in enumerate(recs)]
+    out = []
+    for t, _, r in sorted(moved, key=lambda x: (x[0], x[1])):
+        out.append(dataclasses.replace(r, t=t) if isinstance(r, GnssFix) else r)
+    return out
+
+
+def _yaw_and_fixes(sc, late_s, gnss_hz=5, sigma_m=0.5, duration_s=120.0, seed=1):
+    """The gyro's true yaw about up at 200 Hz, and fixes (positions, velocities) stamped ``late_s`` late."""
+    rng = np.random.default_rng(seed)
+    t_imu = np.arange(0.0, duration_s, 0.005)
+    psi = np.unwrap([math.atan2(*(sc.R(t)[:, 0][[1, 0]])) for t in t_imu])
+    t_true = np.arange(1.0, duration_s - 1.0, 1.0 / gnss_hz)
+    p = np.array([sc.p(t) for t in t_true]) + rng.normal(0.0, sigma_m, (len(t_true), 3))
+    v = np.array([sc.velocity_n(t) for t in t_true]) + rng.normal(0.0, 0.1, (len(t_true), 3))
+    return t_imu, psi, t_true + late_s, p, v
+
+
+@pytest.mark.parametrize("late_s", [0.0, 0.15, 0.4, -0.1])
+@pytest.mark.parametrize("positions", [True, False])
+def test_the_latency_of_a_slalom_is_read_within_its_standard_error(late_s, positions):
+    # The course from the positions of a 5 cm receiver at 1 Hz (KITTI's), or from the velocities of a 0.5 m one
+    # at 5 Hz (0.1 m/s): the track's own courses are only as good as the positions over their spacing.
+    t_imu, psi, t_fix, p, v = _yaw_and_fixes(Slalom(), late_s, *((1, 0.05) if positions else (5, 0.5)))
+    fit = latency_fit(t_fix, p if positions else v, t_imu, psi, positions, 1.5, 2.0)
+    assert fit is not None and fit.explained > 0.9
+    assert abs(fit.latency_s - late_s) <= 3.0 * fit.se_s + 0.005
+    assert fit.se_s < 0.05  # a 15 m slalom at 12 m/s times its fixes to a few hundredths of a second
+
+
+def test_a_straight_drive_shows_no_latency():
+    class Straight(Slalom):
+        def p(self, t):
+            return np.array([SPEED_MPS * t, 0.0, 100.0])
+
+        def R(self, t):
+            return R_ENU_NED @ euler_zyx_to_R(0.0, 0.0, math.pi / 2)
+
+    t_imu, psi, t_fix, p, _ = _yaw_and_fixes(Straight(), 0.3, 1, 0.05)
+    fit = latency_fit(t_fix, p, t_imu, psi, True, 1.5, 2.0)
+    assert fit is None or abs(fit.latency_s) < 3.0 * fit.se_s or fit.explained < 0.9
+
+
+def test_a_heading_that_is_not_the_course_is_refused():
+    t_imu, psi, t_fix, _, v = _yaw_and_fixes(Crab(), 0.3)
+    fit = latency_fit(t_fix, v, t_imu, psi, False, 1.5, 2.0)
+    assert fit is None or fit.explained < 0.5
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-0.5, 0.5), st.floats(0.1, 100.0), st.floats(-10.0, 10.0))
+def test_the_parabolas_vertex_is_found(vertex, curvature, floor):
+    c = [floor + curvature * (x - vertex) ** 2 for x in (-1.0, 0.0, 1.0)]
+    assert parabola_offset(*c, 0.01) == pytest.approx(vertex * 0.01, abs=1e-9)
+
+
+def _navigate(recs, sc, latency: bool):
+    """``(errors after 60 s, 2-D NEES after 60 s, latency events)`` of the Navigator against the truth."""
+    nav = Navigator(NavigatorConfig(gnss_error=GnssErrorConfig(latency=latency)), frame=FRAME)
+    err, nees = [], []
+    for r in recs:
+        for sol in nav.step(r):
+            if sol.t >= 60.0 and int(round(sol.t * 200)) % 20 == 7:
+                e = (sol.p_enu - sc.p(sol.t))[:2]
+                err.append(float(np.hypot(*e)))
+                nees.append(float(e @ np.linalg.solve(sol.covariance[3:5, 3:5], e)))
+    nav.finish()
+    return np.array(err), np.array(nees), [e for e in nav.events if e["kind"] == "gnss_latency_measured"]
+
+
+@pytest.fixture(scope="module")
+def slalom():
+    sc = Slalom(seed=5)
+    return list(iter_records(sc, sc, 120.0, 200, 5, 0.5, frame=FRAME, seed=5)), sc
+
+
+def test_the_navigator_takes_a_late_receivers_latency_out(slalom):
+    recs, sc = slalom
+    late = _late(recs, 0.3)
+    err_on, nees_on, events = _navigate(late, sc, True)
+    err_off, nees_off, none = _navigate(late, sc, False)
+    assert not none and events and events[0]["gnss_latency_applied"]
+    fit = events[-1]
+    assert abs(fit["gnss_latency_s"] - 0.3) <= 3.0 * fit["gnss_latency_se_s"] + 0.005
+    # Uncorrected the estimate follows the fixes 0.3 s behind: 3.6 m off at 12 m/s, claiming about 0.2 m.
+    assert np.sqrt(np.mean(err_off ** 2)) > 2.0 and np.mean(nees_off < 9.21) < 0.5
+    # Corrected it is within the receiver's 0.5 m white noise, and its 99 % ellipse holds the truth.
+    assert np.sqrt(np.mean(err_on ** 2)) < 0.5 and np.mean(nees_on < 9.21) > 0.9
+
+
+def test_a_receiver_on_time_is_left_alone(slalom):
+    recs, sc = slalom
+    err, _, events = _navigate(recs, sc, True)
+    assert not events
+    assert np.sqrt(np.mean(err ** 2)) < 0.5
