@@ -10,11 +10,13 @@ ArduCopter SITL tlog; 0.04 on the PX4 octocopter's log, where the fit reads -0.6
 0.2 s on fixes made 0.2 s late. Until a latency counts (and where none is observable: no turns) fixes are taken
 at their time stamps.
 
-A counted latency ``d`` (standard error ``s``) moves each fix to its time stamp: the position by ``v d`` (``v``
-the prediction's velocity), the receiver's velocity turned by what the gyro turned over the last ``d``
-(``psi(t) - psi(t - d)``; a change of speed is left), and its claimed horizontal accuracy, where it has one,
-grows by ``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp: the
-smoother's keyframe stays where the IMU is.
+A counted latency ``d`` (standard error ``s``) moves each fix to its time stamp: the position along the chord
+the vehicle flew over the last ``d``, ``d`` times the prediction's velocity ``v`` turned back by half what the
+gyro turned over it (``psi(t) - psi(t - d)``: a steady turn's chord points along the tangent at its middle;
+``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at 3 m/s^2 and 0.5 s); the receiver's velocity turned by what
+the gyro turned (a change of speed is left); and its claimed horizontal accuracy, where it has one, grown by
+``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp: the smoother's
+keyframe stays where the IMU is.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.config import GnssErrorConfig
-from navfuse.geo import LocalFrame
+from navfuse.geo import LocalFrame, enu_to_ned, ned_to_enu
 from navfuse.gnss.latency import LatencyFit, latency_fit
 from navfuse.gnss.velocity import velocity_enu
 from navfuse.types import GnssFix
@@ -115,13 +117,11 @@ class GnssLatency:
         d = self.applied
         if d is None or not self._psi:
             return g
-        lat, lon, alt = frame.enu_to_lla(p_enu + v_pred_enu * d.latency_s)
+        turn = self._psi_now - self._psi_at(g.t - d.latency_s)
+        lat, lon, alt = frame.enu_to_lla(p_enu + d.latency_s * turned_enu(v_pred_enu, -0.5 * turn))
         vel = g.vel_ned_mps
         if vel is not None:
-            turn = self._psi_now - self._psi_at(g.t - d.latency_s)
-            c, s = math.cos(turn), math.sin(turn)
-            v = np.asarray(vel, float)  # NED; the turn is about up: counter-clockwise seen from above, east to north
-            vel = np.array([c * v[0] + s * v[1], c * v[1] - s * v[0], v[2]])
+            vel = enu_to_ned(turned_enu(ned_to_enu(np.asarray(vel, float)), turn))
         h_acc = g.h_acc_m
         if h_acc is not None and math.isfinite(h_acc):
             h_acc = math.hypot(h_acc, float(np.hypot(*v_pred_enu[:2])) * d.se_s)
@@ -146,3 +146,9 @@ class GnssLatency:
         return {"gnss_latency_s": round(f.latency_s, 4), "gnss_latency_explained": round(f.explained, 4),
                 "gnss_latency_se_s": round(f.se_s, 4) if math.isfinite(f.se_s) else None,
                 "gnss_latency_pairs": f.pairs, "gnss_latency_applied": self.applied is not None}
+
+
+def turned_enu(v_enu: np.ndarray, angle_rad: float) -> np.ndarray:
+    """``v_enu`` turned about up by ``angle_rad`` (counter-clockwise seen from above: east towards north)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([c * v_enu[0] - s * v_enu[1], s * v_enu[0] + c * v_enu[1], v_enu[2]])
