@@ -12,7 +12,8 @@ from scenario import FRAME, Wobble
 from navfuse.fusion.config import GnssErrorConfig, NavigatorConfig
 from navfuse.fusion.navigator import Navigator
 from navfuse.geo import R_ENU_NED, euler_zyx_to_R
-from navfuse.gnss.latency import latency_fit, parabola_offset
+from navfuse.fusion.gnss_latency import turned_enu
+from navfuse.gnss.latency import latency_fit, parabola_offset, span_pairs
 from navfuse.sim.scenario import iter_records
 from navfuse.types import GnssFix
 
@@ -95,6 +96,27 @@ def test_a_heading_that_is_not_the_course_is_refused():
 def test_the_parabolas_vertex_is_found(vertex, curvature, floor):
     c = [floor + curvature * (x - vertex) ** 2 for x in (-1.0, 0.0, 1.0)]
     assert parabola_offset(*c, 0.01) == pytest.approx(vertex * 0.01, abs=1e-9)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.01, 2.5), min_size=2, max_size=60))
+def test_a_span_pair_is_the_first_a_second_on_with_no_gap_between(steps):
+    t = np.concatenate([[0.0], np.cumsum(steps)])
+    i, j = span_pairs(t, 1.5, 1.0)
+    for a, b in zip(i, j):
+        first = next((k for k in range(a + 1, len(t)) if t[k] >= t[a] + 1.0 - 1e-9), None)
+        assert b == max(first, a + 1)
+        assert all(0 < t[k + 1] - t[k] <= 1.5 for k in range(a, b))
+    # every sample with such a partner has one
+    starts = {int(a) for a in i}
+    for a in range(len(t) - 1):
+        first = next((k for k in range(a + 1, len(t)) if t[k] >= t[a] + 1.0 - 1e-9), None)
+        if first is not None and all(0 < t[k + 1] - t[k] <= 1.5 for k in range(a, first)):
+            assert a in starts
+
+
+def test_turned_east_by_a_right_angle_is_north():
+    assert turned_enu(np.array([3.0, 0.0, -1.0]), math.pi / 2) == pytest.approx([0.0, 3.0, -1.0], abs=1e-12)
 
 
 def _navigate(recs, sc, latency: bool):
