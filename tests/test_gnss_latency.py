@@ -119,9 +119,9 @@ def test_turned_east_by_a_right_angle_is_north():
     assert turned_enu(np.array([3.0, 0.0, -1.0]), math.pi / 2) == pytest.approx([0.0, 3.0, -1.0], abs=1e-12)
 
 
-def _navigate(recs, sc, latency: bool):
+def _navigate(recs, sc, latency: bool, apply: bool = True):
     """``(errors after 60 s, 2-D NEES after 60 s, latency events)`` of the Navigator against the truth."""
-    nav = Navigator(NavigatorConfig(gnss_error=GnssErrorConfig(latency=latency)), frame=FRAME)
+    nav = Navigator(NavigatorConfig(gnss_error=GnssErrorConfig(latency=latency, latency_apply=apply)), frame=FRAME)
     err, nees = [], []
     for r in recs:
         for sol in nav.step(r):
@@ -158,3 +158,14 @@ def test_a_receiver_on_time_is_left_alone(slalom):
     err, _, events = _navigate(recs, sc, True)
     assert not events
     assert np.sqrt(np.mean(err ** 2)) < 0.5
+
+
+def test_by_default_the_latency_is_reported_and_the_fixes_left(slalom):
+    # latency_apply is off unless the user says the course follows the heading (gnss_latency's module doc)
+    recs, sc = slalom
+    late = _late(recs, 0.3)
+    err_default, _, events = _navigate(late, sc, True, apply=False)
+    err_off, _, _ = _navigate(late, sc, False)
+    assert events and "not taken out" in events[0]["detail"]
+    assert abs(events[-1]["gnss_latency_s"] - 0.3) <= 3.0 * events[-1]["gnss_latency_se_s"] + 0.005
+    np.testing.assert_array_equal(err_default, err_off)

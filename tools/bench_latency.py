@@ -5,7 +5,9 @@ made 0.1, 0.2 and 0.5 s later still.
 
     python tools/bench_latency.py [--late 0,0.1,0.2,0.5] [--json OUT]
 
-Per run, the Navigator as the integrity bench builds it (monitor on), with the latency fit and without: the
+Per run, the Navigator as the integrity bench builds it (monitor on), with the latency fit taken out of the
+fixes (``gnss_error.latency_apply``, off by default: the module doc of navfuse.fusion.gnss_latency says why)
+and without: the
 latency it read at the end (and its standard error, the share of the course's turning the gyro explained,
 whether it was counted), the online horizontal RMSE against the truth from 60 s into the run (the fit needs
 turns before it can speak), and how often the truth lies inside the prediction's 99 % ellipse there.
@@ -52,7 +54,7 @@ def _inputs():
 
 def run(case, config_of, truth, late_s: float, latency: bool) -> dict:
     cfg = config_of()
-    cfg.gnss_error = dataclasses.replace(cfg.gnss_error, latency=latency)
+    cfg.gnss_error = dataclasses.replace(cfg.gnss_error, latency=latency, latency_apply=latency)
     nav = Navigator(cfg, frame=case.ds.frame)
     ds = Transformed(case.ds, gnss_late(late_s)) if late_s else case.ds
     tr = trace_online(nav, ds.stream(), truth, ds.frame)

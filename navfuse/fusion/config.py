@@ -62,10 +62,12 @@ class GnssErrorConfig:
     walk_window_s: Positive = 240.0
     walk_min_windows: Annotated[float, Range(2.0)] = 8.0
     # The receiver's latency against the gyro, from the course of the trusted fixes of the last latency_window_s,
-    # measured every latency_every fixes; taken out of each fix once it is latency_k_se standard errors from zero
-    # over at least latency_min_pairs pairs where the gyro explains the course's turning
-    # (navfuse.fusion.gnss_latency):
+    # measured every latency_every fixes; counted once it is latency_k_se standard errors from zero over at least
+    # latency_min_pairs pairs where the gyro explains the course's turning (navfuse.fusion.gnss_latency).
+    # latency_apply takes a counted latency out of each fix: off unless the vehicle's course follows its heading
+    # at once (a car; not the simulated multirotor, whose course lags its heading by 0.3 s, read as latency):
     latency: bool = True
+    latency_apply: bool = False
     latency_window_s: Positive = 300.0
     latency_every: Count = 10
     latency_min_pairs: Annotated[int, Range(3)] = 20

@@ -10,13 +10,24 @@ ArduCopter SITL tlog; 0.04 on the PX4 octocopter's log, where the fit reads -0.6
 0.2 s on fixes made 0.2 s late. Until a latency counts (and where none is observable: no turns) fixes are taken
 at their time stamps.
 
-A counted latency ``d`` (standard error ``s``) moves each fix to its time stamp: the position along the chord
-the vehicle flew over the last ``d``, ``d`` times the prediction's velocity ``v`` turned back by half what the
-gyro turned over it (``psi(t) - psi(t - d)``: a steady turn's chord points along the tangent at its middle;
-``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at 3 m/s^2 and 0.5 s); the receiver's velocity turned by what
-the gyro turned (a change of speed is left); and its claimed horizontal accuracy, where it has one, grown by
-``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp: the smoother's
-keyframe stays where the IMU is.
+With ``latency_apply``, a counted latency ``d`` (standard error ``s``) moves each fix to its time stamp: the
+position along the chord the vehicle flew over the last ``d``, ``d`` times the prediction's velocity ``v`` turned
+back by half what the gyro turned over it (``psi(t) - psi(t - d)``: a steady turn's chord points along the tangent
+at its middle; ``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at 3 m/s^2 and 0.5 s); the receiver's velocity
+turned by what the gyro turned (a change of speed is left); and its claimed horizontal accuracy, where it has one,
+grown by ``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp: the
+smoother's keyframe stays where the IMU is.
+
+**Why ``latency_apply`` is off by default.** The gyro times the heading; the fixes time the course. Where the
+course follows the heading at once (a car: KITTI's read -0.002 s, the SITL copter's 0.074 s, the receiver's own),
+the two are the same clock. The simulated multirotor over Turku yaws towards its next waypoint and its velocity
+follows: its true course matches its true yaw 0.3 s earlier, while its fixes match the truth at their own time
+stamps, and the fit reads that lag as a 0.30-0.33 s latency (se 0.01 s, the gyro explaining 0.92-0.99 of the
+turning). Moved by it, the Turku flight's error against its truth (its tlog replayed without frames) went 0.81 ->
+26.7 m RMSE, 110 m at worst. The accelerometer times the velocity's own change and would tell the two apart, but it
+is often filtered (KITTI's lags its gyro by 0.04 s): counting a latency only where both clocks agree is the next
+step. Until then the latency is measured and reported (``gnss_latency_measured``, the figures), and taken out only
+where the user says the course follows the heading.
 """
 from __future__ import annotations
 
@@ -41,7 +52,7 @@ class GnssLatency:
     """The latency measured and taken out (module doc); ``figures`` for the run's record."""
 
     def __init__(self, cfg: GnssErrorConfig):
-        self.enabled = cfg.latency
+        self.enabled, self.apply = cfg.latency, cfg.latency_apply
         self.window_s, self.every = cfg.latency_window_s, cfg.latency_every
         self.min_pairs, self.k_se = cfg.latency_min_pairs, cfg.latency_k_se
         self.min_speed_mps, self.min_explained = cfg.latency_min_speed_mps, cfg.latency_min_explained
@@ -106,7 +117,9 @@ class GnssLatency:
             return (f"the GNSS's latency no longer measured ({self._describe(self.fit)}): fixes taken at their "
                     f"time stamps")
         return (f"the GNSS's fixes are {new.latency_s:+.3f} s (se {new.se_s:.3f} s) late against the IMU, from "
-                f"{new.pairs} pairs of course changes: each fix moved to its time stamp")
+                f"{new.pairs} pairs of course changes: " + ("each fix moved to its time stamp" if self.apply else
+                                                           "not taken out (gnss_error.latency_apply is off: the "
+                                                           "vehicle's course may lag its heading)"))
 
     @staticmethod
     def _describe(fit: Optional[LatencyFit]) -> str:
@@ -115,7 +128,7 @@ class GnssLatency:
     def corrected(self, g: GnssFix, frame: LocalFrame, p_enu: np.ndarray, v_pred_enu: np.ndarray) -> GnssFix:
         """The fix ``g`` (at ``p_enu``) moved to its time stamp (module doc); itself while no latency counts."""
         d = self.applied
-        if d is None or not self._psi:
+        if d is None or not self.apply or not self._psi:
             return g
         turn = self._psi_now - self._psi_at(g.t - d.latency_s)
         lat, lon, alt = frame.enu_to_lla(p_enu + d.latency_s * turned_enu(v_pred_enu, -0.5 * turn))
