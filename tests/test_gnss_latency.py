@@ -144,7 +144,7 @@ def test_the_navigator_takes_a_late_receivers_latency_out(slalom):
     late = _late(recs, 0.3)
     err_on, nees_on, events = _navigate(late, sc, True)
     err_off, nees_off, none = _navigate(late, sc, False)
-    assert not none and events and events[0]["gnss_latency_applied"]
+    assert not none and events and events[0]["gnss_latency_taken_out"]
     fit = events[-1]
     assert abs(fit["gnss_latency_s"] - 0.3) <= 3.0 * fit["gnss_latency_se_s"] + 0.005
     # Uncorrected the estimate follows the fixes 0.3 s behind: 3.6 m off at 12 m/s, claiming about 0.2 m.
@@ -167,5 +167,6 @@ def test_by_default_the_latency_is_reported_and_the_fixes_left(slalom):
     err_default, _, events = _navigate(late, sc, True, apply=False)
     err_off, _, _ = _navigate(late, sc, False)
     assert events and "not taken out" in events[0]["detail"]
+    assert events[0]["gnss_latency_counted"] and not events[0]["gnss_latency_taken_out"]
     assert abs(events[-1]["gnss_latency_s"] - 0.3) <= 3.0 * events[-1]["gnss_latency_se_s"] + 0.005
     np.testing.assert_array_equal(err_default, err_off)

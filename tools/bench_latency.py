@@ -64,7 +64,7 @@ def run(case, config_of, truth, late_s: float, latency: bool) -> dict:
     return {"rmse_m": round(float(np.sqrt(np.mean(err[keep] ** 2))), 3),
             "coverage99": round(float(np.mean(nees[keep] < CHI2_2_99)), 3),
             **({"latency_s": fit.get("gnss_latency_s"), "se_s": fit.get("gnss_latency_se_s"),
-                "explained": fit.get("gnss_latency_explained"), "counted": fit.get("gnss_latency_applied")}
+                "explained": fit.get("gnss_latency_explained"), "counted": fit.get("gnss_latency_counted")}
                if latency else {})}
 
 

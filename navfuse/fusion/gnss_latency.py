@@ -57,7 +57,7 @@ class GnssLatency:
         self.min_pairs, self.k_se = cfg.latency_min_pairs, cfg.latency_k_se
         self.min_speed_mps, self.min_explained = cfg.latency_min_speed_mps, cfg.latency_min_explained
         self.fit: Optional[LatencyFit] = None  # the newest fit, counted or not
-        self.applied: Optional[LatencyFit] = None  # the one taken out of the fixes
+        self.counted: Optional[LatencyFit] = None  # the one that counts (taken out of the fixes with latency_apply)
         self._reported: Optional[LatencyFit] = None
         self._since = 0
         self.interrupt()
@@ -93,7 +93,7 @@ class GnssLatency:
         f = self.fit
         counted = f is not None and f.pairs >= self.min_pairs and f.explained >= self.min_explained and \
             abs(f.latency_s) >= self.k_se * f.se_s
-        self.applied = self.fit if counted else None
+        self.counted = self.fit if counted else None
         return self._report()
 
     def _measure(self) -> Optional[LatencyFit]:
@@ -106,7 +106,7 @@ class GnssLatency:
         return latency_fit(t[list(keep)], x, t_psi, psi, not use_velocity, MAX_STEP_S, self.min_speed_mps)
 
     def _report(self) -> Optional[str]:
-        old, new = self._reported, self.applied
+        old, new = self._reported, self.counted
         if old is None and new is None:
             return None
         if old is not None and new is not None and \
@@ -127,7 +127,7 @@ class GnssLatency:
 
     def corrected(self, g: GnssFix, frame: LocalFrame, p_enu: np.ndarray, v_pred_enu: np.ndarray) -> GnssFix:
         """The fix ``g`` (at ``p_enu``) moved to its time stamp (module doc); itself while no latency counts."""
-        d = self.applied
+        d = self.counted
         if d is None or not self.apply or not self._psi:
             return g
         turn = self._psi_now - self._psi_at(g.t - d.latency_s)
@@ -158,7 +158,8 @@ class GnssLatency:
             return {}
         return {"gnss_latency_s": round(f.latency_s, 4), "gnss_latency_explained": round(f.explained, 4),
                 "gnss_latency_se_s": round(f.se_s, 4) if math.isfinite(f.se_s) else None,
-                "gnss_latency_pairs": f.pairs, "gnss_latency_applied": self.applied is not None}
+                "gnss_latency_pairs": f.pairs, "gnss_latency_counted": self.counted is not None,
+                "gnss_latency_taken_out": self.counted is not None and self.apply}
 
 
 def turned_enu(v_enu: np.ndarray, angle_rad: float) -> np.ndarray:
