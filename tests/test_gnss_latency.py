@@ -85,9 +85,11 @@ def test_a_straight_drive_shows_no_latency():
     assert fit is None or abs(fit.latency_s) < 3.0 * fit.se_s or fit.explained < 0.9
 
 
-def test_a_heading_that_is_not_the_course_is_refused():
+@pytest.mark.parametrize("westward", [False, True])
+def test_a_heading_that_is_not_the_course_is_refused(westward):
+    # westward: the course crosses +-pi at every sway, which must not count as turning
     t_imu, psi, t_fix, _, v = _yaw_and_fixes(Crab(), 0.3)
-    fit = latency_fit(t_fix, v, t_imu, psi, False, 1.5, 2.0)
+    fit = latency_fit(t_fix, -v if westward else v, t_imu, psi, False, 1.5, 2.0)
     assert fit is None or fit.explained < 0.5
 
 

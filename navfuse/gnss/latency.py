@@ -120,10 +120,8 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     if n < 3:
         return None
     i, j, a, b = i[ok], j[ok], a[ok], b[ok]
-    dchi = chi[j] - chi[i]
-    vbar = 0.5 * (speed[i] + speed[j])
-
-    w2, span = vbar ** 2, b - a
+    dchi = np.angle(np.exp(1j * (chi[j] - chi[i])))  # a course through west crosses +-pi
+    w2, span = (0.5 * (speed[i] + speed[j])) ** 2, b - a
 
     def cost(d: float) -> float:
         e = np.angle(np.exp(1j * (dchi - (np.interp(b - d, t_i, psi) - np.interp(a - d, t_i, psi)))))
