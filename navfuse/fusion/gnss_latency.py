@@ -5,7 +5,7 @@ is the fit's); the trusted fixes of the last ``latency_window_s`` are fitted aga
 ``latency_every`` of them. The receiver's own velocity gives the course where most fixes carry one, else the
 positions do. A latency counts once it is ``latency_k_se`` standard errors from zero over at least
 ``latency_min_pairs`` pairs, and the gyro explains at least ``latency_min_explained`` of the course's turning
-(the vehicle moves along its heading, or at a steady angle to it). Measured: 0.997 on KITTI and 0.99998 on the
+(the vehicle moves along its heading, or at a steady angle to it). Measured: 0.989 on KITTI and 0.9997 on the
 ArduCopter SITL tlog; 0.04 on the PX4 octocopter's log, where the fit reads -0.6 s with a standard error of
 0.2 s on fixes made 0.2 s late. Until a latency counts (and where none is observable: no turns) fixes are taken
 at their time stamps.
@@ -22,7 +22,7 @@ smoother's keyframe stays where the IMU is.
 course follows the heading at once (a car: KITTI's read -0.002 s, the SITL copter's 0.074 s, the receiver's own),
 the two are the same clock. The simulated multirotor over Turku yaws towards its next waypoint and its velocity
 follows: its true course matches its true yaw 0.3 s earlier, while its fixes match the truth at their own time
-stamps, and the fit reads that lag as a 0.30-0.33 s latency (se 0.01 s, the gyro explaining 0.92-0.99 of the
+stamps, and the fit reads that lag as a 0.30-0.36 s latency (se 0.01 s, the gyro explaining 0.92-0.98 of the
 turning). Moved by it, the Turku flight's error against its truth (its tlog replayed without frames) went 0.81 ->
 26.7 m RMSE, 110 m at worst. The accelerometer times the velocity's own change and would tell the two apart, but it
 is often filtered (KITTI's lags its gyro by 0.04 s): counting a latency only where both clocks agree is the next
