@@ -11,8 +11,7 @@ from scenario import FRAME, Wobble
 
 from navfuse.fusion.config import GnssErrorConfig, NavigatorConfig
 from navfuse.fusion.navigator import Navigator
-from navfuse.geo import R_ENU_NED, euler_zyx_to_R
-from navfuse.fusion.gnss_latency import turned_enu
+from navfuse.geo import R_ENU_NED, euler_zyx_to_R, rot_z
 from navfuse.gnss.latency import latency_fit, parabola_offset, span_pairs
 from navfuse.sim.scenario import iter_records
 from navfuse.types import GnssFix
@@ -118,7 +117,8 @@ def test_a_span_pair_is_the_first_a_second_on_with_no_gap_between(steps):
 
 
 def test_turned_east_by_a_right_angle_is_north():
-    assert turned_enu(np.array([3.0, 0.0, -1.0]), math.pi / 2) == pytest.approx([0.0, 3.0, -1.0], abs=1e-12)
+    # the sense the correction turns a velocity by (counter-clockwise seen from above)
+    assert rot_z(math.pi / 2) @ np.array([3.0, 0.0, -1.0]) == pytest.approx([0.0, 3.0, -1.0], abs=1e-12)
 
 
 def _navigate(recs, sc, latency: bool, apply: bool = True):

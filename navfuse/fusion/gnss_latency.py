@@ -39,7 +39,7 @@ from typing import Optional
 import numpy as np
 
 from navfuse.fusion.config import GnssErrorConfig
-from navfuse.geo import LocalFrame, enu_to_ned, ned_to_enu
+from navfuse.geo import LocalFrame, enu_to_ned, ned_to_enu, rot_z
 from navfuse.gnss.latency import LatencyFit, latency_fit
 from navfuse.gnss.velocity import velocity_enu
 from navfuse.types import GnssFix
@@ -70,9 +70,8 @@ class GnssLatency:
         self._fixes: deque = deque()  # (t, p_enu, v_enu or None)
 
     def imu(self, t: float, dt: float, omega_up_radps: float) -> None:
-        """The gyro's rate about the vertical (ENU up) held over the ``dt`` that ends at ``t``."""
-        if not self.enabled:
-            return
+        """The gyro's rate about the vertical (ENU up) held over the ``dt`` that ends at ``t`` (the Navigator calls
+        it only where the latency is measured: ``enabled``)."""
         self._psi_now += omega_up_radps * dt
         self._psi.append((t, self._psi_now))
         while self._psi[0][0] < t - self.window_s - 2.0:
@@ -131,10 +130,10 @@ class GnssLatency:
         if d is None or not self.apply or not self._psi:
             return g
         turn = self._psi_now - self._psi_at(g.t - d.latency_s)
-        lat, lon, alt = frame.enu_to_lla(p_enu + d.latency_s * turned_enu(v_pred_enu, -0.5 * turn))
+        lat, lon, alt = frame.enu_to_lla(p_enu + d.latency_s * rot_z(-0.5 * turn) @ v_pred_enu)
         vel = g.vel_ned_mps
         if vel is not None:
-            vel = enu_to_ned(turned_enu(ned_to_enu(np.asarray(vel, float)), turn))
+            vel = enu_to_ned(rot_z(turn) @ ned_to_enu(np.asarray(vel, float)))
         h_acc = g.h_acc_m
         if h_acc is not None and math.isfinite(h_acc):
             h_acc = math.hypot(h_acc, float(np.hypot(*v_pred_enu[:2])) * d.se_s)
@@ -161,8 +160,3 @@ class GnssLatency:
                 "gnss_latency_pairs": f.pairs, "gnss_latency_counted": self.counted is not None,
                 "gnss_latency_taken_out": self.counted is not None and self.apply}
 
-
-def turned_enu(v_enu: np.ndarray, angle_rad: float) -> np.ndarray:
-    """``v_enu`` turned about up by ``angle_rad`` (counter-clockwise seen from above: east towards north)."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([c * v_enu[0] - s * v_enu[1], s * v_enu[0] + c * v_enu[1], v_enu[2]])

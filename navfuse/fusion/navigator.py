@@ -83,8 +83,8 @@ from dead-reckoning probes scored against the fixes fused with full trust.
 Each change is an ``imu_noise_calibrated`` event; the GNSS's split into white and
 shared error is a ``gnss_noise_calibrated`` one, the sigma it delivers (its accuracy's scale and floor) a
 ``gnss_accuracy_scaled`` one, the shared error its track shows against its own velocity a
-``gnss_shared_error_measured`` one, its latency against the gyro (:mod:`navfuse.fusion.gnss_latency`: taken
-out of each fix once measured) a ``gnss_latency_measured`` one.
+``gnss_shared_error_measured`` one, its latency against the gyro (:mod:`navfuse.fusion.gnss_latency`:
+measured, and taken out of each fix only with ``latency_apply``) a ``gnss_latency_measured`` one.
 
 Never dies
 ----------
