@@ -12,7 +12,7 @@ from scenario import FRAME, Wobble
 from navfuse.fusion.config import GnssErrorConfig, NavigatorConfig
 from navfuse.fusion.navigator import Navigator
 from navfuse.geo import R_ENU_NED, euler_zyx_to_R, rot_z
-from navfuse.gnss.latency import latency_fit, parabola_offset, span_pairs
+from navfuse.gnss.latency import LatencyFit, accel_latency_fit, clocks_agree, latency_fit, parabola_offset, span_pairs
 from navfuse.sim.scenario import iter_records
 from navfuse.types import GnssFix
 
@@ -29,6 +29,18 @@ class Slalom(Wobble):
     def R(self, t):
         v_e, v_n = SPEED_MPS, SWAY_M * SWAY_RADPS * math.cos(SWAY_RADPS * t)
         return R_ENU_NED @ euler_zyx_to_R(0.0, 0.0, math.pi / 2 - math.atan2(v_n, v_e))
+
+
+class Yawing(Slalom):
+    """The slalom flown by a multirotor that yaws first and follows with its velocity: its heading leads its
+    course by ``LEAD_S`` (the simulated Turku flight's 0.3 s). The fixes are on time; the gyro alone reads them
+    late."""
+
+    def R(self, t):
+        return Slalom.R(self, t + LEAD_S)
+
+
+LEAD_S = 0.3
 
 
 class Crab(Slalom):
@@ -69,6 +81,35 @@ def test_the_latency_of_a_slalom_is_read_within_its_standard_error(late_s, posit
     assert fit is not None and fit.explained > 0.9
     assert abs(fit.latency_s - late_s) <= 3.0 * fit.se_s + 0.005
     assert fit.se_s < 0.05  # a 15 m slalom at 12 m/s times its fixes to a few hundredths of a second
+
+
+@pytest.mark.parametrize("late_s", [0.0, 0.3])
+def test_the_accelerometer_times_the_velocity_not_the_heading(late_s):
+    # The level slalom's horizontal specific force integrates to its velocity (plus a constant, and a bias the
+    # fit takes out). Against it the fixes are read late by what they are, whether the heading leads the course
+    # or not; the gyro reads the lead as well.
+    for sc, lead_s in ((Slalom(), 0.0), (Yawing(), LEAD_S)):
+        t_imu, psi, t_fix, p, v = _yaw_and_fixes(sc, late_s)
+        f_int = np.array([sc.velocity_n(t)[:2] for t in t_imu]) + 0.05 * t_imu[:, None]  # a 0.05 m/s^2 bias
+        accel = accel_latency_fit(t_fix, v, t_imu, f_int, False, 1.5, 2.0)
+        gyro = latency_fit(t_fix, v, t_imu, psi, False, 1.5, 2.0)
+        assert accel is not None and accel.explained > 0.9 and accel.se_s < 0.05
+        assert abs(accel.latency_s - late_s) <= 3.0 * accel.se_s + 0.005
+        assert abs(gyro.latency_s - late_s - lead_s) <= 3.0 * gyro.se_s + 0.005
+        assert clocks_agree(gyro, accel, 0.9, 0.1) == (lead_s == 0.0)
+
+
+def _fit(d, se=0.01, explained=0.99):
+    return LatencyFit(d, se, 100, 0.1, explained)
+
+
+def test_the_clocks_agree_within_the_tolerance_and_their_errors():
+    assert clocks_agree(_fit(0.2), _fit(0.15), 0.9, 0.1)  # KITTI's accelerometer, 0.05 s behind its gyro
+    assert not clocks_agree(_fit(0.36), _fit(-0.01), 0.9, 0.1)  # the Turku multirotor's course behind its yaw
+    assert clocks_agree(_fit(0.36), _fit(0.0, se=0.2), 0.9, 0.1)  # an accelerometer that cannot tell...
+    assert not clocks_agree(_fit(0.36), _fit(0.0, se=math.inf), 0.9, 0.1)  # ...or has no error at all
+    assert not clocks_agree(_fit(0.2), _fit(0.2, explained=0.5), 0.9, 0.1)  # nor one that does not explain
+    assert not clocks_agree(_fit(0.2), None, 0.9, 0.1)
 
 
 def test_a_straight_drive_shows_no_latency():
@@ -122,7 +163,8 @@ def test_turned_east_by_a_right_angle_is_north():
 
 
 def _navigate(recs, sc, latency: bool, apply: bool = True):
-    """``(errors after 60 s, 2-D NEES after 60 s, latency events)`` of the Navigator against the truth."""
+    """``(errors after 60 s, 2-D NEES after 60 s, latency events)`` of the Navigator against the truth; the
+    noise record's figures at the end in the last event's ``at_end``."""
     nav = Navigator(NavigatorConfig(gnss_error=GnssErrorConfig(latency=latency, latency_apply=apply)), frame=FRAME)
     err, nees = [], []
     for r in recs:
@@ -132,7 +174,10 @@ def _navigate(recs, sc, latency: bool, apply: bool = True):
                 err.append(float(np.hypot(*e)))
                 nees.append(float(e @ np.linalg.solve(sol.covariance[3:5, 3:5], e)))
     nav.finish()
-    return np.array(err), np.array(nees), [e for e in nav.events if e["kind"] == "gnss_latency_measured"]
+    events = [dict(e) for e in nav.events if e["kind"] == "gnss_latency_measured"]
+    if events:
+        events[-1]["at_end"] = nav.noise_fit
+    return np.array(err), np.array(nees), events
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +191,9 @@ def test_the_navigator_takes_a_late_receivers_latency_out(slalom):
     late = _late(recs, 0.3)
     err_on, nees_on, events = _navigate(late, sc, True)
     err_off, nees_off, none = _navigate(late, sc, False)
-    assert not none and events and events[0]["gnss_latency_taken_out"]
+    # The first fits are refused: the accelerometer, rotated to ENU by an attitude the late fixes pull, reads them
+    # near on time at first (gnss_latency's module doc); the gyro's reading counts once the two clocks agree.
+    assert not none and events and events[-1]["gnss_latency_taken_out"]
     fit = events[-1]
     assert abs(fit["gnss_latency_s"] - 0.3) <= 3.0 * fit["gnss_latency_se_s"] + 0.005
     # Uncorrected the estimate follows the fixes 0.3 s behind: 3.6 m off at 12 m/s, claiming about 0.2 m.
@@ -162,13 +209,30 @@ def test_a_receiver_on_time_is_left_alone(slalom):
     assert np.sqrt(np.mean(err ** 2)) < 0.5
 
 
-def test_by_default_the_latency_is_reported_and_the_fixes_left(slalom):
-    # latency_apply is off unless the user says the course follows the heading (gnss_latency's module doc)
+def test_a_heading_that_leads_the_course_is_not_taken_for_latency():
+    # The Turku failure (gnss_latency's module doc): the gyro reads the heading's lead as a late receiver, the
+    # accelerometer reads the fixes on time; the fixes are left alone, and the event says why.
+    sc = Yawing(seed=5)
+    recs = list(iter_records(sc, sc, 120.0, 200, 5, 0.5, frame=FRAME, seed=5))
+    err_on, _, events = _navigate(recs, sc, True)
+    err_off, _, _ = _navigate(recs, sc, False)
+    assert events and "lags the heading" in events[0]["detail"]
+    assert not any(e["gnss_latency_counted"] for e in events)
+    # Read through the estimator's attitude, whose tilt trails the slalom's manoeuvre by a few mrad, the
+    # accelerometer reads on-time fixes about 0.1 s early (0.00 s through the true attitude: 4 mrad in quadrature
+    # with a 1.5 m/s^2 lateral acceleration at 0.31 rad/s is a 0.1 s shift); the gyro reads the lead.
+    end = events[-1]["at_end"]
+    assert abs(end["gnss_latency_s"] - LEAD_S) < 0.05 and abs(end["gnss_latency_accel_s"]) < 0.15
+    assert end["gnss_latency_s"] - end["gnss_latency_accel_s"] > LEAD_S
+    np.testing.assert_array_equal(err_on, err_off)
+
+
+def test_without_latency_apply_the_latency_is_reported_and_the_fixes_left(slalom):
     recs, sc = slalom
     late = _late(recs, 0.3)
     err_default, _, events = _navigate(late, sc, True, apply=False)
     err_off, _, _ = _navigate(late, sc, False)
-    assert events and "not taken out" in events[0]["detail"]
-    assert events[0]["gnss_latency_counted"] and not events[0]["gnss_latency_taken_out"]
+    counted = [e for e in events if e["gnss_latency_counted"]]
+    assert counted and "not taken out" in counted[0]["detail"] and not counted[0]["gnss_latency_taken_out"]
     assert abs(events[-1]["gnss_latency_s"] - 0.3) <= 3.0 * events[-1]["gnss_latency_se_s"] + 0.005
     np.testing.assert_array_equal(err_default, err_off)

@@ -64,7 +64,8 @@ def run(case, config_of, truth, late_s: float, latency: bool) -> dict:
     return {"rmse_m": round(float(np.sqrt(np.mean(err[keep] ** 2))), 3),
             "coverage99": round(float(np.mean(nees[keep] < CHI2_2_99)), 3),
             **({"latency_s": fit.get("gnss_latency_s"), "se_s": fit.get("gnss_latency_se_s"),
-                "explained": fit.get("gnss_latency_explained"), "counted": fit.get("gnss_latency_counted")}
+                "explained": fit.get("gnss_latency_explained"), "counted": fit.get("gnss_latency_counted"),
+                "accel_s": fit.get("gnss_latency_accel_s"), "accel_se_s": fit.get("gnss_latency_accel_se_s")}
                if latency else {})}
 
 
@@ -79,7 +80,7 @@ def main() -> int:
             on, off = run(case, config_of, truth, late_s, True), run(case, config_of, truth, late_s, False)
             rows.append({"input": name, "late_s": late_s, "on": on, "off": off})
             print(f"{name:30s} +{late_s:.1f} s: read {on['latency_s']} s (se {on['se_s']}, explained "
-                  f"{on['explained']}, counted {on['counted']}); RMSE {on['rmse_m']} m (off {off['rmse_m']}), "
+                  f"{on['explained']}, accelerometer {on['accel_s']} se {on['accel_se_s']}, counted {on['counted']}); RMSE {on['rmse_m']} m (off {off['rmse_m']}), "
                   f"99% {on['coverage99']} (off {off['coverage99']})", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=1) + "\n")

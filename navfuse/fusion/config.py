@@ -63,17 +63,18 @@ class GnssErrorConfig:
     walk_min_windows: Annotated[float, Range(2.0)] = 8.0
     # The receiver's latency against the gyro, from the course of the trusted fixes of the last latency_window_s,
     # measured every latency_every fixes; counted once it is latency_k_se standard errors from zero over at least
-    # latency_min_pairs pairs where the gyro explains the course's turning (navfuse.fusion.gnss_latency).
-    # latency_apply takes a counted latency out of each fix: off unless the vehicle's course follows its heading
-    # at once (a car; not the simulated multirotor, whose course lags its heading by 0.3 s, read as latency):
+    # latency_min_pairs pairs where the gyro explains the course's turning and the accelerometer's latency agrees
+    # (a course that lags the heading moves the gyro's alone; navfuse.fusion.gnss_latency). latency_apply takes a
+    # counted latency out of each fix:
     latency: bool = True
-    latency_apply: bool = False
+    latency_apply: bool = True
     latency_window_s: Positive = 300.0
     latency_every: Count = 10
     latency_min_pairs: Annotated[int, Range(3)] = 20
     latency_k_se: Positive = 4.0  # not 3: it is looked at again every latency_every fixes, some 50 times a log
     latency_min_speed_mps: NonNegative = 2.0  # slower, the course is the receiver's noise (as align.min_speed_mps)
     latency_min_explained: Probability = 0.9  # the share of the course's turning the gyro must explain
+    latency_clock_tolerance_s: NonNegative = 0.1  # how far an accelerometer's filter may lag its gyro
 
     def config_problems(self) -> list:
         out = [("min_fixes", f"expected at most window ({self.window}), got {self.min_fixes}")] \

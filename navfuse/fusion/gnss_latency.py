@@ -1,33 +1,37 @@
 """The GNSS's latency in the Navigator: measured from the log (:mod:`navfuse.gnss.latency`), taken out of each fix.
 
-The gyro's yaw about the vertical ``psi`` is integrated at every sample with the propagator's attitude (its bias
-is the fit's); the trusted fixes of the last ``latency_window_s`` are fitted against it every
-``latency_every`` of them. The receiver's own velocity gives the course where most fixes carry one, else the
-positions do. A latency counts once it is ``latency_k_se`` standard errors from zero over at least
-``latency_min_pairs`` pairs, and the gyro explains at least ``latency_min_explained`` of the course's turning
-(the vehicle moves along its heading, or at a steady angle to it). Measured: 0.989 on KITTI and 0.9997 on the
-ArduCopter SITL tlog; 0.04 on the PX4 octocopter's log, where the fit reads -0.6 s with a standard error of
-0.2 s on fixes made 0.2 s late. Until a latency counts (and where none is observable: no turns) fixes are taken
-at their time stamps.
+At every IMU sample the gyro's yaw about the vertical ``psi`` and the horizontal specific force ``F`` are integrated
+in ENU with the propagator's attitude (their biases are the fits' own); the trusted fixes of the last
+``latency_window_s`` are fitted against both every ``latency_every`` of them. The receiver's own velocity gives the
+course where most fixes carry one, else the positions do. The gyro's latency counts once
 
-With ``latency_apply``, a counted latency ``d`` (standard error ``s``) moves each fix to its time stamp: the
-position along the chord the vehicle flew over the last ``d``, ``d`` times the prediction's velocity ``v`` turned
-back by half what the gyro turned over it (``psi(t) - psi(t - d)``: a steady turn's chord points along the tangent
-at its middle; ``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at 3 m/s^2 and 0.5 s); the receiver's velocity
-turned by what the gyro turned (a change of speed is left); and its claimed horizontal accuracy, where it has one,
-grown by ``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp: the
-smoother's keyframe stays where the IMU is.
+- it is ``latency_k_se`` standard errors from zero over at least ``latency_min_pairs`` pairs;
+- the gyro explains at least ``latency_min_explained`` of the course's turning (the vehicle moves along its heading,
+  or at a steady angle to it). Measured: 0.989 on KITTI and 0.9997 on the ArduCopter SITL tlog; 0.04 on the PX4
+  octocopter's log, 0.17 on the quadrotor paths, 0.01-0.02 on the simulated Swellendam flights;
+- the accelerometer's latency, explaining as much of the velocity's change, agrees with it within
+  ``latency_clock_tolerance_s`` and twice their standard errors (:func:`navfuse.gnss.latency.clocks_agree`). The
+  gyro times the heading, the accelerometer the velocity, the fixes the course. The simulated multirotor over Turku
+  yaws towards its next waypoint and its velocity follows: its fixes are on time (the accelerometer reads
+  -0.007 s and -0.017 s on seeds 1 and 2) but its course follows its yaw 0.3 s later (the gyro reads +0.36 s, se
+  0.01 s, explaining 0.97). Moved by that reading, the flight's error against its truth (its tlog replayed without
+  frames) went from 0.81 to 26.7 m RMSE, 110 m at worst; refused, it stays. The tolerance is for the
+  accelerometer's filter: KITTI's reads 0.05 s earlier than its gyro, the SITL tlog's 0.01-0.04 s later.
 
-**Why ``latency_apply`` is off by default.** The gyro times the heading; the fixes time the course. Where the
-course follows the heading at once (a car: KITTI's read -0.002 s, the SITL copter's 0.074 s, the receiver's own),
-the two are the same clock. The simulated multirotor over Turku yaws towards its next waypoint and its velocity
-follows: its true course matches its true yaw 0.3 s earlier, while its fixes match the truth at their own time
-stamps, and the fit reads that lag as a 0.30-0.36 s latency (se 0.01 s, the gyro explaining 0.92-0.98 of the
-turning). Moved by it, the Turku flight's error against its truth (its tlog replayed without frames) went 0.81 ->
-26.7 m RMSE, 110 m at worst. The accelerometer times the velocity's own change and would tell the two apart, but it
-is often filtered (KITTI's lags its gyro by 0.04 s): counting a latency only where both clocks agree is the next
-step. Until then the latency is measured and reported (``gnss_latency_measured``, the figures), and taken out only
-where the user says the course follows the heading.
+Until a latency counts (and where none is observable: no turns) fixes are taken at their time stamps. The
+accelerometer is rotated to ENU by the estimator's attitude, and its tilt errs: it trails a manoeuvre by a few mrad
+(on the test's slalom on-time fixes read 0.1 s early through it, 0.00 s through the true attitude), and a late
+receiver's fixes pull it, so that clock reads them nearer on time until the latency is taken out (the slalom's
+first fits; KITTI made 0.5 s late reads 0.43 s). Either errs towards a refusal, the safe side.
+
+With ``latency_apply`` (the default) a counted latency ``d`` (standard error ``s``) moves each fix to its time
+stamp: the position along the chord the vehicle flew over the last ``d``, ``d`` times the prediction's velocity
+``v`` turned back by half what the gyro turned over it (``psi(t) - psi(t - d)``: a steady turn's chord points along
+the tangent at its middle; ``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at 3 m/s^2 and 0.5 s); the receiver's
+velocity turned by what the gyro turned (a change of speed is left); and its claimed horizontal accuracy, where it
+has one, grown by ``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp:
+the smoother's keyframe stays where the IMU is. Without it the latency is measured and reported
+(``gnss_latency_measured``, the figures) and the fixes are left.
 """
 from __future__ import annotations
 
@@ -40,7 +44,7 @@ import numpy as np
 
 from navfuse.fusion.config import GnssErrorConfig
 from navfuse.geo import LocalFrame, enu_to_ned, ned_to_enu, rot_z
-from navfuse.gnss.latency import LatencyFit, latency_fit
+from navfuse.gnss.latency import LatencyFit, accel_latency_fit, clocks_agree, latency_fit
 from navfuse.gnss.velocity import velocity_enu
 from navfuse.types import GnssFix
 
@@ -56,24 +60,29 @@ class GnssLatency:
         self.window_s, self.every = cfg.latency_window_s, cfg.latency_every
         self.min_pairs, self.k_se = cfg.latency_min_pairs, cfg.latency_k_se
         self.min_speed_mps, self.min_explained = cfg.latency_min_speed_mps, cfg.latency_min_explained
+        self.clock_tolerance_s = cfg.latency_clock_tolerance_s
         self.fit: Optional[LatencyFit] = None  # the newest fit, counted or not
+        self.accel_fit: Optional[LatencyFit] = None  # the same fixes against the accelerometer (the second clock)
         self.counted: Optional[LatencyFit] = None  # the one that counts (taken out of the fixes with latency_apply)
         self._reported: Optional[LatencyFit] = None
+        self._refused_reported = False
         self._since = 0
         self.interrupt()
 
     def interrupt(self) -> None:
         """The IMU's velocity starts again (a re-initialisation): what was collected is dropped, the latency
         kept (it is the receiver's)."""
-        self._psi: deque = deque()  # (t, psi_rad)
+        self._psi: deque = deque()  # (t, psi_rad, F_enu_h (2,))
         self._psi_now = 0.0
+        self._f_int_now = np.zeros(2)
         self._fixes: deque = deque()  # (t, p_enu, v_enu or None)
 
-    def imu(self, t: float, dt: float, omega_up_radps: float) -> None:
-        """The gyro's rate about the vertical (ENU up) held over the ``dt`` that ends at ``t`` (the Navigator calls
-        it only where the latency is measured: ``enabled``)."""
+    def imu(self, t: float, dt: float, omega_up_radps: float, f_enu_h_mps2: np.ndarray) -> None:
+        """The gyro's rate about the vertical (ENU up) and the horizontal specific force in ENU, held over the
+        ``dt`` that ends at ``t`` (the Navigator calls it only where the latency is measured: ``enabled``)."""
         self._psi_now += omega_up_radps * dt
-        self._psi.append((t, self._psi_now))
+        self._f_int_now = self._f_int_now + f_enu_h_mps2 * dt
+        self._psi.append((t, self._psi_now, self._f_int_now))
         while self._psi[0][0] < t - self.window_s - 2.0:
             self._psi.popleft()
 
@@ -88,37 +97,51 @@ class GnssLatency:
         if self._since < self.every:
             return None
         self._since = 0
-        self.fit = self._measure()
+        self.fit, self.accel_fit = self._measure()
         f = self.fit
-        counted = f is not None and f.pairs >= self.min_pairs and f.explained >= self.min_explained and \
+        seen = f is not None and f.pairs >= self.min_pairs and f.explained >= self.min_explained and \
             abs(f.latency_s) >= self.k_se * f.se_s
-        self.counted = self.fit if counted else None
-        return self._report()
+        confirmed = seen and clocks_agree(f, self.accel_fit, self.min_explained, self.clock_tolerance_s)
+        self.counted = f if confirmed else None
+        return self._report(seen and not confirmed)
 
-    def _measure(self) -> Optional[LatencyFit]:
-        t_psi, psi = (np.array(c) for c in zip(*self._psi))
+    def _measure(self) -> tuple[Optional[LatencyFit], Optional[LatencyFit]]:
+        t_psi, psi, f_int = (np.array(c) for c in zip(*self._psi))
         t = np.array([r[0] for r in self._fixes])
         vel = [r[2] for r in self._fixes]
         use_velocity = sum(v is not None for v in vel) >= VELOCITY_SHARE * len(vel)
         keep = [i for i, v in enumerate(vel) if v is not None] if use_velocity else range(len(t))
         x = np.array([vel[i] if use_velocity else self._fixes[i][1] for i in keep])
-        return latency_fit(t[list(keep)], x, t_psi, psi, not use_velocity, MAX_STEP_S, self.min_speed_mps)
+        args = (t[list(keep)], x, t_psi)
+        tail = (not use_velocity, MAX_STEP_S, self.min_speed_mps)
+        return latency_fit(*args, psi, *tail), accel_latency_fit(*args, f_int, *tail)
 
-    def _report(self) -> Optional[str]:
+    def _report(self, refused: bool) -> Optional[str]:
         old, new = self._reported, self.counted
+        refusal = refused and not self._refused_reported
+        self._refused_reported = refused
         if old is None and new is None:
-            return None
+            return self._refusal() if refusal else None
         if old is not None and new is not None and \
                 abs(new.latency_s - old.latency_s) <= max(2.0 * new.se_s, 0.02):
             return None
         self._reported = new
         if new is None:
-            return (f"the GNSS's latency no longer measured ({self._describe(self.fit)}): fixes taken at their "
-                    f"time stamps")
-        return (f"the GNSS's fixes are {new.latency_s:+.3f} s (se {new.se_s:.3f} s) late against the IMU, from "
-                f"{new.pairs} pairs of course changes: " + ("each fix moved to its time stamp" if self.apply else
-                                                           "not taken out (gnss_error.latency_apply is off: the "
-                                                           "vehicle's course may lag its heading)"))
+            return self._refusal() if refused else (
+                f"the GNSS's latency no longer measured ({self._describe(self.fit)}): fixes taken at their "
+                f"time stamps")
+        return (f"the GNSS's fixes are {new.latency_s:+.3f} s (se {new.se_s:.3f} s) late against the gyro, "
+                f"{self._describe(self.accel_fit)} against the accelerometer, from {new.pairs} pairs of course "
+                f"changes: " + ("each fix moved to its time stamp" if self.apply else
+                                "not taken out (gnss_error.latency_apply is off)"))
+
+    def _refusal(self) -> str:
+        f, a = self.fit, self.accel_fit
+        return (f"the GNSS's course is {f.latency_s:+.3f} s (se {f.se_s:.3f} s) late against the gyro, but "
+                f"{self._describe(a)} against the accelerometer"
+                + (f" (explaining {a.explained:.2f} of the velocity's change)" if a is not None else "")
+                + ": the course lags the heading (a multirotor that yaws first) or a clock is filtered; "
+                  "not counted, fixes taken at their time stamps")
 
     @staticmethod
     def _describe(fit: Optional[LatencyFit]) -> str:
@@ -145,7 +168,7 @@ class GnssLatency:
         later = self._psi[-1]
         for earlier in reversed(self._psi):
             if earlier[0] <= t:
-                (t0, p0), (t1, p1) = earlier, later
+                (t0, p0), (t1, p1) = earlier[:2], later[:2]
                 return p0 + (p1 - p0) * ((t - t0) / (t1 - t0) if t1 > t0 else 1.0)
             later = earlier
         return later[1]
@@ -158,5 +181,13 @@ class GnssLatency:
         return {"gnss_latency_s": round(f.latency_s, 4), "gnss_latency_explained": round(f.explained, 4),
                 "gnss_latency_se_s": round(f.se_s, 4) if math.isfinite(f.se_s) else None,
                 "gnss_latency_pairs": f.pairs, "gnss_latency_counted": self.counted is not None,
+                **_accel_figures(self.accel_fit),
                 "gnss_latency_taken_out": self.counted is not None and self.apply}
 
+
+def _accel_figures(f: Optional[LatencyFit]) -> dict:
+    if f is None:
+        return {"gnss_latency_accel_s": None}
+    return {"gnss_latency_accel_s": round(f.latency_s, 4),
+            "gnss_latency_accel_se_s": round(f.se_s, 4) if math.isfinite(f.se_s) else None,
+            "gnss_latency_accel_explained": round(f.explained, 4)}

@@ -281,7 +281,7 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
         self._fit.integrate(m.t - self._last_imu[0], m.accel_mps2, m.gyro_radps)
         self._prop.integrate_to(m.t, m.accel_mps2, m.gyro_radps)
         if self._latency.enabled:
-            self._latency.imu(m.t, m.t - self._last_imu[0], self._yaw_rate_up(m.gyro_radps))
+            self._latency.imu(m.t, m.t - self._last_imu[0], *self._in_enu(m.gyro_radps, m.accel_mps2))
         self._last_imu = (m.t, m.accel_mps2, m.gyro_radps)
         self._prop.note_rate(m.t, m.accel_mps2, m.gyro_radps)
         if self._monitor is not None:
@@ -294,10 +294,11 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
             return []
         return [self._publish(m.t)]
 
-    def _yaw_rate_up(self, gyro_radps: np.ndarray) -> float:
-        """The sample's rate about ENU up at the propagated attitude (rad/s; the bias is the latency fit's own)."""
+    def _in_enu(self, gyro_radps: np.ndarray, accel_mps2: np.ndarray) -> tuple[float, np.ndarray]:
+        """The sample's rate about ENU up and its horizontal specific force in ENU, at the propagated attitude
+        (raw: the biases are the latency fit's own)."""
         R_enu_body = self._prop.predict(self._graph.kf).attitude().matrix()
-        return float(R_enu_body[2] @ gyro_radps)
+        return float(R_enu_body[2] @ gyro_radps), R_enu_body[:2] @ accel_mps2
 
     def _tick_monitor(self, t: float) -> None:
         """The monitor's recent track (for the lag test) and its clock (a GNSS gap is reported as it passes)."""

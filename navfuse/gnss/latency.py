@@ -7,11 +7,11 @@ itself, and the estimator fuses it as a position error of ``v d``, unclaimed
 (2 m at 10 m/s and 0.2 s, against a 5 cm receiver). A turn shows it: the gyro
 feels it ``d`` before the fixes make it.
 
-**The gyro, not the accelerometer.** The velocity's change is also the
-integrated specific force, but accelerometers are often filtered: on KITTI
-(OXTS) the lateral acceleration lags the gyro's yaw rate times the speed by
-0.04 s, and a fit against the accelerometer reads the fixes 0.056 s *early*
-where the gyro reads them on time (0.01 +- 0.008 s). So the turn is timed by
+**The gyro times it; the accelerometer confirms.** The velocity's change is
+also the integrated specific force, but accelerometers are often filtered: on
+KITTI (OXTS) a fit against the accelerometer (:func:`accel_latency_fit`) reads
+the fixes 0.05 s *early* where the gyro reads them on time (-0.002 +- 0.009 s);
+on the ArduCopter SITL tlog 0.04 s later than the gyro. So the turn is timed by
 the yaw about the vertical, the gyro's rate rotated to ENU by the estimator's
 attitude and integrated:
 
@@ -36,7 +36,11 @@ the truth, from the raw gyro 0.0004 rad, and the fit reads 0.24 s, not 0.30 s).
 The course turns with the heading only where the vehicle moves along it, or at
 a steady angle to it (a car, a fixed wing in a steady wind, a multirotor that
 faces its leg); a multirotor that yaws while it flies sideways makes the
-residuals large, and the standard error says so.
+residuals large, and the standard error says so. A multirotor that yaws first
+and lets its velocity follow (the simulated Turku flight: the course 0.3 s
+behind the heading) fits well, and the gyro reads the lag as latency. The
+accelerometer times the velocity itself and reads such fixes on time, so a
+latency counts only where the two clocks agree (:func:`clocks_agree`).
 
 With ``C(d)`` the mean of ``r_k^2`` over ``n`` pairs, near its minimum
 ``C(d) = C0 + C'' (d - d0)^2 / 2`` and (least squares in ``d``, residuals of
@@ -75,15 +79,21 @@ class LatencyFit(NamedTuple):
     explained: float
 
 
-def courses(t_s: np.ndarray, x_enu: np.ndarray, positions: bool, max_step_s: float) -> tuple:
-    """``(t, chi_rad, speed_mps)``: the course and speed of the receiver's velocities ``x_enu`` at ``t_s``, or
-    with ``positions`` of each pair of consecutive positions at most ``max_step_s`` apart, at its midpoint."""
+def velocities(t_s: np.ndarray, x_enu: np.ndarray, positions: bool, max_step_s: float) -> tuple:
+    """``(t, v_enu_h)``: the receiver's horizontal velocities ``x_enu`` at ``t_s``, or with ``positions`` the
+    velocity of each pair of consecutive positions at most ``max_step_s`` apart, at its midpoint."""
     t, x = np.asarray(t_s, float), np.asarray(x_enu, float)[:, :2]
     if positions:
         dt = np.diff(t)
         ok = (dt > 0) & (dt <= max_step_s)
         t, x = 0.5 * (t[1:] + t[:-1])[ok], (np.diff(x, axis=0)[ok].T / dt[ok]).T
-    return t, np.arctan2(x[:, 1], x[:, 0]), np.hypot(x[:, 0], x[:, 1])
+    return t, x
+
+
+def courses(t_s: np.ndarray, x_enu: np.ndarray, positions: bool, max_step_s: float) -> tuple:
+    """``(t, chi_rad, speed_mps)``: the course and speed of :func:`velocities`."""
+    t, v = velocities(t_s, x_enu, positions, max_step_s)
+    return t, np.arctan2(v[:, 1], v[:, 0]), np.hypot(v[:, 0], v[:, 1])
 
 
 def span_pairs(t_s: np.ndarray, max_step_s: float, span_s: float = SPAN_S) -> tuple[np.ndarray, np.ndarray]:
@@ -102,6 +112,16 @@ def span_pairs(t_s: np.ndarray, max_step_s: float, span_s: float = SPAN_S) -> tu
     return i[keep], j[keep]
 
 
+def _usable_pairs(t: np.ndarray, speed: np.ndarray, t_imu: np.ndarray, max_step_s: float,
+                  min_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The span pairs both at speeds above ``min_speed_mps`` whose spans stay inside the IMU's at every latency
+    tried."""
+    i, j = span_pairs(t, max_step_s)
+    ok = ((speed[i] > min_speed_mps) & (speed[j] > min_speed_mps)
+          & (t[i] - GRID_S[-1] >= t_imu[0]) & (t[j] - GRID_S[0] <= t_imu[-1]))
+    return i[ok], j[ok]
+
+
 def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad: np.ndarray, positions: bool,
                 max_step_s: float, min_speed_mps: float) -> Optional[LatencyFit]:
     """The latency of the fixes (the receiver's velocities ``x_enu``, or with ``positions`` the positions, at
@@ -112,14 +132,10 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     t_i, psi = np.asarray(t_imu, float), np.asarray(psi_rad, float)
     if len(t) < 4 or len(t_i) < 2:
         return None
-    i, j = span_pairs(t, max_step_s)
-    a, b = t[i], t[j]
-    ok = ((speed[i] > min_speed_mps) & (speed[j] > min_speed_mps)
-          & (a - GRID_S[-1] >= t_i[0]) & (b - GRID_S[0] <= t_i[-1]))
-    n = int(ok.sum())
-    if n < 3:
+    i, j = _usable_pairs(t, speed, t_i, max_step_s, min_speed_mps)
+    if len(i) < 3:
         return None
-    i, j, a, b = i[ok], j[ok], a[ok], b[ok]
+    a, b = t[i], t[j]
     dchi = np.angle(np.exp(1j * (chi[j] - chi[i])))  # a course through west crosses +-pi
     w2, span = (0.5 * (speed[i] + speed[j])) ** 2, b - a
 
@@ -128,6 +144,42 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
         bias = float(np.sum(w2 * e * span) / np.sum(w2 * span ** 2))
         return float(np.mean(w2 * (e - bias * span) ** 2))
 
+    return _grid_minimum(cost, len(i), 1, float(np.mean(w2 * dchi ** 2)))
+
+
+def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f_int_enu_h: np.ndarray,
+                      positions: bool, max_step_s: float, min_speed_mps: float) -> Optional[LatencyFit]:
+    """The latency of the same fixes as :func:`latency_fit` against the accelerometer: ``f_int_enu_h`` (n x 2) is
+    the horizontal specific force rotated to ENU and integrated, at ``t_imu``. Over the same span pairs the
+    residual is the velocity's change less the integrated specific force's over the span moved by ``d``,
+
+        r_k(d) = (v_j - v_k) - (F(t_j - d) - F(t_k - d)) - c (t_j - t_k)
+
+    with ``c`` the horizontal bias (the accelerometer's, and gravity leaking through a tilt error), fitted at
+    each ``d``. Two residuals per pair: ``se^2 = C0 / (n C'')``. ``explained`` is the share of the velocity's
+    change the accelerometer explains."""
+    t, v = velocities(t_fix, x_enu, positions, max_step_s)
+    t_i, F = np.asarray(t_imu, float), np.asarray(f_int_enu_h, float)
+    if len(t) < 4 or len(t_i) < 2:
+        return None
+    i, j = _usable_pairs(t, np.hypot(v[:, 0], v[:, 1]), t_i, max_step_s, min_speed_mps)
+    if len(i) < 3:
+        return None
+    a, b = t[i], t[j]
+    dv, span = v[j] - v[i], (b - a)[:, None]
+
+    def cost(d: float) -> float:
+        e = dv - np.column_stack([np.interp(b - d, t_i, F[:, k]) - np.interp(a - d, t_i, F[:, k]) for k in (0, 1)])
+        bias = np.sum(e * span, axis=0) / np.sum(span ** 2)
+        return float(np.mean(np.sum((e - bias * span) ** 2, axis=1)))
+
+    return _grid_minimum(cost, len(i), 2, float(np.mean(np.sum(dv ** 2, axis=1))))
+
+
+def _grid_minimum(cost, n: int, per_pair: int, signal: float) -> Optional[LatencyFit]:
+    """The latency where the mean ``cost`` over ``n`` pairs (``per_pair`` residuals each) is least: on the grid,
+    then the parabola through its neighbours; ``se^2 = 2 C0 / (per_pair n C'')`` (module doc); ``signal`` the
+    mean square the residuals are measured against (its share explained). None on the grid's edge."""
     c = np.array([cost(d) for d in GRID_S])
     k = int(np.argmin(c))
     if k == 0 or k == len(GRID_S) - 1:
@@ -136,9 +188,18 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     c0 = cost(d0)
     h = CURVATURE_SPAN_S
     curvature = (cost(d0 + h) - 2.0 * c0 + cost(d0 - h)) / h ** 2
-    se = math.sqrt(2.0 * c0 / (n * curvature)) if curvature > 0 else math.inf
-    turning = float(np.mean(w2 * dchi ** 2))
-    return LatencyFit(d0, se, n, math.sqrt(c0), 1.0 - c0 / turning if turning > 0 else 0.0)
+    se = math.sqrt(2.0 * c0 / (per_pair * n * curvature)) if curvature > 0 else math.inf
+    return LatencyFit(d0, se, n, math.sqrt(c0), 1.0 - c0 / signal if signal > 0 else 0.0)
+
+
+def clocks_agree(gyro: LatencyFit, accel: Optional[LatencyFit], min_explained: float, tolerance_s: float) -> bool:
+    """Whether the accelerometer's latency (:func:`accel_latency_fit`, explaining at least ``min_explained`` of the
+    velocity's change) confirms the gyro's: within ``tolerance_s`` (what an accelerometer's filter may lag its
+    gyro by) and twice their standard errors combined. A course that lags the heading moves the gyro's reading
+    alone; an accelerometer with no finite standard error confirms nothing."""
+    if accel is None or accel.explained < min_explained or not math.isfinite(accel.se_s):
+        return False
+    return abs(gyro.latency_s - accel.latency_s) <= tolerance_s + 2.0 * math.hypot(gyro.se_s, accel.se_s)
 
 
 def parabola_offset(c_lo: float, c_mid: float, c_hi: float, step: float) -> float:
