@@ -25,12 +25,11 @@ receiver's fixes pull it, so that clock reads them nearer on time until the late
 first fits; KITTI made 0.5 s late reads 0.43 s). Either errs towards a refusal, the safe side.
 
 With ``latency_apply`` (the default) a counted latency ``d`` (standard error ``s``) moves each fix to its time
-stamp: the position along the chord the vehicle flew over the last ``d``, ``d`` times the prediction's velocity
-``v`` turned back by half what the gyro turned over it (``psi(t) - psi(t - d)``: a steady turn's chord points along
-the tangent at its middle; ``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at 3 m/s^2 and 0.5 s); the receiver's
-velocity turned by what the gyro turned (a change of speed is left); and its claimed horizontal accuracy, where it
-has one, grown by ``|v_h| s`` in quadrature (what is left of the latency's error). The fix keeps its time stamp:
-the smoother's keyframe stays where the IMU is. Without it the latency is measured and reported
+stamp: the position along the path the prediction flew over the last ``d`` (its velocity, integrated at every IMU
+sample: a turn's chord and a change of speed both follow; ``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at
+3 m/s^2 and 0.5 s); the receiver's velocity turned by what the gyro turned (``psi(t) - psi(t - d)``; a change of
+speed is left); and its claimed horizontal accuracy, where it has one, grown by ``|v_h| s`` in quadrature (what is
+left of the latency's error). The fix keeps its time stamp: the smoother's keyframe stays where the IMU is. Without it the latency is measured and reported
 (``gnss_latency_measured``, the figures) and the fixes are left.
 """
 from __future__ import annotations
@@ -72,17 +71,20 @@ class GnssLatency:
     def interrupt(self) -> None:
         """The IMU's velocity starts again (a re-initialisation): what was collected is dropped, the latency
         kept (it is the receiver's)."""
-        self._psi: deque = deque()  # (t, psi_rad, F_enu_h (2,))
+        self._psi: deque = deque()  # (t, psi_rad, F_enu_h (2,), P_enu (3,))
         self._psi_now = 0.0
-        self._f_int_now = np.zeros(2)
+        self._f_int_now = np.zeros(2)  # the horizontal specific force, integrated
+        self._p_int_now = np.zeros(3)  # the prediction's velocity, integrated
         self._fixes: deque = deque()  # (t, p_enu, v_enu or None)
 
-    def imu(self, t: float, dt: float, omega_up_radps: float, f_enu_h_mps2: np.ndarray) -> None:
-        """The gyro's rate about the vertical (ENU up) and the horizontal specific force in ENU, held over the
-        ``dt`` that ends at ``t`` (the Navigator calls it only where the latency is measured: ``enabled``)."""
+    def imu(self, t: float, dt: float, omega_up_radps: float, f_enu_h_mps2: np.ndarray, v_enu_mps: np.ndarray) -> None:
+        """The gyro's rate about the vertical (ENU up), the horizontal specific force in ENU and the prediction's
+        velocity, held over the ``dt`` that ends at ``t`` (the Navigator calls it only where the latency is
+        measured: ``enabled``)."""
         self._psi_now += omega_up_radps * dt
         self._f_int_now = self._f_int_now + f_enu_h_mps2 * dt
-        self._psi.append((t, self._psi_now, self._f_int_now))
+        self._p_int_now = self._p_int_now + v_enu_mps * dt
+        self._psi.append((t, self._psi_now, self._f_int_now, self._p_int_now))
         while self._psi[0][0] < t - self.window_s - 2.0:
             self._psi.popleft()
 
@@ -106,7 +108,7 @@ class GnssLatency:
         return self._report(seen and not confirmed)
 
     def _measure(self) -> tuple[Optional[LatencyFit], Optional[LatencyFit]]:
-        t_psi, psi, f_int = (np.array(c) for c in zip(*self._psi))
+        t_psi, psi, f_int, _ = (np.array(c) for c in zip(*self._psi))
         t = np.array([r[0] for r in self._fixes])
         vel = [r[2] for r in self._fixes]
         use_velocity = sum(v is not None for v in vel) >= VELOCITY_SHARE * len(vel)
@@ -152,8 +154,10 @@ class GnssLatency:
         d = self.counted
         if d is None or not self.apply or not self._psi:
             return g
-        turn = self._psi_now - self._psi_at(g.t - d.latency_s)
-        lat, lon, alt = frame.enu_to_lla(p_enu + d.latency_s * rot_z(-0.5 * turn) @ v_pred_enu)
+        (psi_then, p_then), (psi_now, p_now) = self._at(g.t - d.latency_s), self._at(g.t)
+        turn = psi_now - psi_then
+        ahead_s = max(0.0, g.t - self._psi[-1][0]) - max(0.0, g.t - d.latency_s - self._psi[-1][0])
+        lat, lon, alt = frame.enu_to_lla(p_enu + (p_now - p_then) + v_pred_enu * ahead_s)
         vel = g.vel_ned_mps
         if vel is not None:
             vel = enu_to_ned(rot_z(turn) @ ned_to_enu(np.asarray(vel, float)))
@@ -163,15 +167,17 @@ class GnssLatency:
         return dataclasses.replace(g, lat_deg=float(lat), lon_deg=float(lon), alt_m=float(alt),
                                    vel_ned_mps=vel, h_acc_m=h_acc)
 
-    def _psi_at(self, t: float) -> float:
-        """``psi`` at ``t``, linear between samples; searched from the newest (``t`` is at most a second back)."""
+    def _at(self, t: float) -> tuple[float, np.ndarray]:
+        """``(psi, P)`` at ``t``, linear between samples, held past either end (a fix may be stamped after the
+        newest sample: the chord's part beyond it is the prediction's velocity times the time); searched from the
+        newest (``t`` is at most a second back)."""
         later = self._psi[-1]
         for earlier in reversed(self._psi):
             if earlier[0] <= t:
-                (t0, p0), (t1, p1) = earlier[:2], later[:2]
-                return p0 + (p1 - p0) * ((t - t0) / (t1 - t0) if t1 > t0 else 1.0)
+                w = (t - earlier[0]) / (later[0] - earlier[0]) if later[0] > earlier[0] else 1.0
+                return earlier[1] + (later[1] - earlier[1]) * w, earlier[3] + (later[3] - earlier[3]) * w
             later = earlier
-        return later[1]
+        return later[1], later[3]
 
     @property
     def figures(self) -> dict:

@@ -294,11 +294,12 @@ class Navigator(GnssFixes, LateFixes, AttitudeSources, ProvisionalOutput):
             return []
         return [self._publish(m.t)]
 
-    def _in_enu(self, gyro_radps: np.ndarray, accel_mps2: np.ndarray) -> tuple[float, np.ndarray]:
-        """The sample's rate about ENU up and its horizontal specific force in ENU, at the propagated attitude
-        (raw: the biases are the latency fit's own)."""
-        R_enu_body = self._prop.predict(self._graph.kf).attitude().matrix()
-        return float(R_enu_body[2] @ gyro_radps), R_enu_body[:2] @ accel_mps2
+    def _in_enu(self, gyro_radps: np.ndarray, accel_mps2: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """The sample's rate about ENU up and its horizontal specific force in ENU at the propagated attitude
+        (raw: the biases are the latency fit's own), and the propagated velocity."""
+        state = self._prop.predict(self._graph.kf)
+        R_enu_body = state.attitude().matrix()
+        return float(R_enu_body[2] @ gyro_radps), R_enu_body[:2] @ accel_mps2, np.asarray(state.velocity())
 
     def _tick_monitor(self, t: float) -> None:
         """The monitor's recent track (for the lag test) and its clock (a GNSS gap is reported as it passes)."""
