@@ -42,19 +42,25 @@ behind the heading) fits well, and the gyro reads the lag as latency. The
 accelerometer times the velocity itself and reads such fixes on time, so a
 latency counts only where the two clocks agree (:func:`clocks_agree`).
 
-With ``C(d)`` the mean of ``r_k^2`` over ``n`` pairs, near its minimum
-``C(d) = C0 + C'' (d - d0)^2 / 2`` and (least squares in ``d``, residuals of
-variance ``C0``)
+With ``C0`` the mean over the ``n`` pairs of ``|r_k|^2`` (``m`` residuals a
+pair: 1 against the gyro, 2 against the accelerometer) at the minimum ``d0``,
+and ``J`` the residuals' sensitivity to ``d`` there (the rate of the yaw or of
+the specific force at the pair's ends, with the part the bias takes projected
+out), least squares in ``d`` gives
 
-    se^2 = 2 C0 / (n C'')
+    se^2 = C0 / (m sum J^2)
 
-``C''`` the second difference of ``C`` over ``CURVATURE_SPAN_S`` either side.
-The span makes a turn's change large against the courses' noise at any fix
-rate (a 10 Hz receiver's consecutive courses differ by their noise more than
-by the turn); pairs ``SPAN_S`` apart share a course, which makes them
-negatively correlated: against a smooth turn that counts the information
-short, so the figure errs large. Without turns ``C''`` is about zero and the
-standard error infinite: the latency is not observable, and nothing is claimed.
+(Gauss-Newton: the cost's own curvature measured on the grid was tried first.
+On a circle flown at a steady rate, where nothing shows a latency, the cost is
+flat but for noise, its minimum hopped between +0.14 and +0.36 s and its
+measured curvature claimed se 0.09 s: counted. ``J`` is about zero there, and
+the standard error large.) The span makes a turn's change large against the
+courses' noise at any fix rate (a 10 Hz receiver's consecutive courses differ
+by their noise more than by the turn); pairs ``SPAN_S`` apart share a course,
+which makes them negatively correlated: against a smooth turn that counts the
+information short, so the figure errs large. Without changes of turn rate
+``J`` is zero and the standard error infinite: the latency is not observable,
+and nothing is claimed.
 """
 from __future__ import annotations
 
@@ -64,7 +70,7 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, 0.01), 6)  # the latencies tried
-CURVATURE_SPAN_S = 0.05
+RATE_SPAN_S = 0.05  # the rates in the standard error are central differences over this either side
 SPAN_S = 1.0  # the course's change is taken over at least this long (module doc)
 
 
@@ -144,7 +150,11 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
         bias = float(np.sum(w2 * e * span) / np.sum(w2 * span ** 2))
         return float(np.mean(w2 * (e - bias * span) ** 2))
 
-    return _grid_minimum(cost, len(i), 1, float(np.mean(w2 * dchi ** 2)))
+    def sensitivity(d: float) -> np.ndarray:
+        w = np.sqrt(w2)
+        return _without(w * (_rate(b - d, t_i, psi) - _rate(a - d, t_i, psi)), w * span)[:, None]
+
+    return _grid_minimum(cost, sensitivity, float(np.mean(w2 * dchi ** 2)))
 
 
 def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f_int_enu_h: np.ndarray,
@@ -156,7 +166,7 @@ def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f
         r_k(d) = (v_j - v_k) - (F(t_j - d) - F(t_k - d)) - c (t_j - t_k)
 
     with ``c`` the horizontal bias (the accelerometer's, and gravity leaking through a tilt error), fitted at
-    each ``d``. Two residuals per pair: ``se^2 = C0 / (n C'')``. ``explained`` is the share of the velocity's
+    each ``d``. Two residuals per pair (module doc). ``explained`` is the share of the velocity's
     change the accelerometer explains."""
     t, v = velocities(t_fix, x_enu, positions, max_step_s)
     t_i, F = np.asarray(t_imu, float), np.asarray(f_int_enu_h, float)
@@ -173,23 +183,39 @@ def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f
         bias = np.sum(e * span, axis=0) / np.sum(span ** 2)
         return float(np.mean(np.sum((e - bias * span) ** 2, axis=1)))
 
-    return _grid_minimum(cost, len(i), 2, float(np.mean(np.sum(dv ** 2, axis=1))))
+    def sensitivity(d: float) -> np.ndarray:
+        return np.column_stack([_without(_rate(b - d, t_i, F[:, k]) - _rate(a - d, t_i, F[:, k]), span[:, 0])
+                                for k in (0, 1)])
+
+    return _grid_minimum(cost, sensitivity, float(np.mean(np.sum(dv ** 2, axis=1))))
 
 
-def _grid_minimum(cost, n: int, per_pair: int, signal: float) -> Optional[LatencyFit]:
-    """The latency where the mean ``cost`` over ``n`` pairs (``per_pair`` residuals each) is least: on the grid,
-    then the parabola through its neighbours; ``se^2 = 2 C0 / (per_pair n C'')`` (module doc); ``signal`` the
-    mean square the residuals are measured against (its share explained). None on the grid's edge."""
+def _grid_minimum(cost, sensitivity, signal: float) -> Optional[LatencyFit]:
+    """The latency where the mean ``cost`` over the pairs is least: on the grid, then the parabola through its
+    neighbours; its standard error from the residuals' ``sensitivity`` to it there (n x m, module doc);
+    ``signal`` the mean square the residuals are measured against (its share explained). None on the grid's
+    edge."""
     c = np.array([cost(d) for d in GRID_S])
     k = int(np.argmin(c))
     if k == 0 or k == len(GRID_S) - 1:
         return None
     d0 = float(GRID_S[k]) + parabola_offset(c[k - 1], c[k], c[k + 1], GRID_S[1] - GRID_S[0])
     c0 = cost(d0)
-    h = CURVATURE_SPAN_S
-    curvature = (cost(d0 + h) - 2.0 * c0 + cost(d0 - h)) / h ** 2
-    se = math.sqrt(2.0 * c0 / (per_pair * n * curvature)) if curvature > 0 else math.inf
-    return LatencyFit(d0, se, n, math.sqrt(c0), 1.0 - c0 / signal if signal > 0 else 0.0)
+    J = sensitivity(d0)
+    information = float(np.sum(J ** 2))
+    se = math.sqrt(c0 / (J.shape[1] * information)) if information > 0 else math.inf
+    return LatencyFit(d0, se, len(J), math.sqrt(c0), 1.0 - c0 / signal if signal > 0 else 0.0)
+
+
+def _rate(t: np.ndarray, t_imu: np.ndarray, integral: np.ndarray) -> np.ndarray:
+    """The rate of an integrated signal at ``t``: its central difference over ``RATE_SPAN_S`` either side."""
+    h = RATE_SPAN_S
+    return (np.interp(t + h, t_imu, integral) - np.interp(t - h, t_imu, integral)) / (2.0 * h)
+
+
+def _without(J: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``J`` less its projection on the regressor ``x`` (a bias fitted beside the latency takes that part)."""
+    return J - x * (float(x @ J) / float(x @ x))
 
 
 def clocks_agree(gyro: LatencyFit, accel: Optional[LatencyFit], min_explained: float, tolerance_s: float) -> bool:
