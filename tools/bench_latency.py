@@ -5,12 +5,11 @@ made 0.1, 0.2 and 0.5 s later still.
 
     python tools/bench_latency.py [--late 0,0.1,0.2,0.5] [--json OUT]
 
-Per run, the Navigator as the integrity bench builds it (monitor on), with the latency fit taken out of the
-fixes (``gnss_error.latency_apply``, off by default: the module doc of navfuse.fusion.gnss_latency says why)
-and without: the
-latency it read at the end (and its standard error, the share of the course's turning the gyro explained,
-whether it was counted), the online horizontal RMSE against the truth from 60 s into the run (the fit needs
-turns before it can speak), and how often the truth lies inside the prediction's 99 % ellipse there.
+Per run, the Navigator as the integrity bench builds it (monitor on), with the latency fit and taken out of the
+fixes (``gnss_error.latency`` and ``latency_apply``, the defaults) and without the fit: the latency it read at the
+end against the gyro (its standard error, the share of the course's turning the gyro explained) and against the
+accelerometer, whether it was counted, the online horizontal RMSE against the truth from 60 s into the run (the
+fit needs turns before it can speak), and how often the truth lies inside the prediction's 99 % ellipse there.
 """
 from __future__ import annotations
 
@@ -80,7 +79,8 @@ def main() -> int:
             on, off = run(case, config_of, truth, late_s, True), run(case, config_of, truth, late_s, False)
             rows.append({"input": name, "late_s": late_s, "on": on, "off": off})
             print(f"{name:30s} +{late_s:.1f} s: read {on['latency_s']} s (se {on['se_s']}, explained "
-                  f"{on['explained']}, accelerometer {on['accel_s']} se {on['accel_se_s']}, counted {on['counted']}); RMSE {on['rmse_m']} m (off {off['rmse_m']}), "
+                  f"{on['explained']}, accelerometer {on['accel_s']} se {on['accel_se_s']}, counted {on['counted']}); "
+                  f"RMSE {on['rmse_m']} m (off {off['rmse_m']}), "
                   f"99% {on['coverage99']} (off {off['coverage99']})", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=1) + "\n")

@@ -8,7 +8,7 @@ course where most fixes carry one, else the positions do. The gyro's latency cou
 - it is ``latency_k_se`` standard errors from zero over at least ``latency_min_pairs`` pairs;
 - the gyro explains at least ``latency_min_explained`` of the course's turning (the vehicle moves along its heading,
   or at a steady angle to it). Measured: 0.989 on KITTI and 0.9997 on the ArduCopter SITL tlog; 0.04 on the PX4
-  octocopter's log, 0.17 on the quadrotor paths, 0.01-0.02 on the simulated Swellendam flights;
+  octocopter's log, 0.17 on the quadrotor paths, 0.01-0.03 on the simulated Swellendam flights;
 - the accelerometer's latency, explaining as much of the velocity's change, agrees with it within
   ``latency_clock_tolerance_s`` and twice their standard errors (:func:`navfuse.gnss.latency.clocks_agree`). The
   gyro times the heading, the accelerometer the velocity, the fixes the course. The simulated multirotor over Turku
@@ -29,8 +29,8 @@ stamp: the position along the path the prediction flew over the last ``d`` (its 
 sample: a turn's chord and a change of speed both follow; ``v d`` alone leaves a turn's ``a d^2 / 2``, 0.4 m at
 3 m/s^2 and 0.5 s); the receiver's velocity turned by what the gyro turned (``psi(t) - psi(t - d)``; a change of
 speed is left); and its claimed horizontal accuracy, where it has one, grown by ``|v_h| s`` in quadrature (what is
-left of the latency's error). The fix keeps its time stamp: the smoother's keyframe stays where the IMU is. Without it the latency is measured and reported
-(``gnss_latency_measured``, the figures) and the fixes are left.
+left of the latency's error). The fix keeps its time stamp: the smoother's keyframe stays where the IMU is.
+Without it the latency is measured and reported (``gnss_latency_measured``, the figures) and the fixes are left.
 """
 from __future__ import annotations
 
@@ -71,26 +71,27 @@ class GnssLatency:
     def interrupt(self) -> None:
         """The IMU's velocity starts again (a re-initialisation): what was collected is dropped, the latency
         kept (it is the receiver's)."""
-        self._psi: deque = deque()  # (t, psi_rad, F_enu_h (2,), P_enu (3,))
-        self._psi_now = 0.0
+        self._samples: deque = deque()  # (t, psi_rad, F_enu_h (2,), P_enu (3,))
+        self._psi_int_now = 0.0
         self._f_int_now = np.zeros(2)  # the horizontal specific force, integrated
         self._p_int_now = np.zeros(3)  # the prediction's velocity, integrated
         self._fixes: deque = deque()  # (t, p_enu, v_enu or None)
 
-    def imu(self, t: float, dt: float, omega_up_radps: float, f_enu_h_mps2: np.ndarray, v_enu_mps: np.ndarray) -> None:
+    def imu(self, t: float, dt: float, omega_up_radps: float, f_enu_h_mps2: np.ndarray,
+            v_enu_mps: np.ndarray) -> None:
         """The gyro's rate about the vertical (ENU up), the horizontal specific force in ENU and the prediction's
         velocity, held over the ``dt`` that ends at ``t`` (the Navigator calls it only where the latency is
         measured: ``enabled``)."""
-        self._psi_now += omega_up_radps * dt
+        self._psi_int_now += omega_up_radps * dt
         self._f_int_now = self._f_int_now + f_enu_h_mps2 * dt
         self._p_int_now = self._p_int_now + v_enu_mps * dt
-        self._psi.append((t, self._psi_now, self._f_int_now, self._p_int_now))
-        while self._psi[0][0] < t - self.window_s - 2.0:
-            self._psi.popleft()
+        self._samples.append((t, self._psi_int_now, self._f_int_now, self._p_int_now))
+        while self._samples[0][0] < t - self.window_s - 2.0:
+            self._samples.popleft()
 
     def fix(self, t: float, p_enu: np.ndarray, g: GnssFix) -> Optional[str]:
         """A trusted fix, as the receiver gave it; an event's detail when the latency taken out changes."""
-        if not self.enabled or not self._psi:
+        if not self.enabled or not self._samples:
             return None
         self._fixes.append((t, p_enu, velocity_enu(g)))
         while self._fixes[0][0] < t - self.window_s:
@@ -108,7 +109,7 @@ class GnssLatency:
         return self._report(seen and not confirmed)
 
     def _measure(self) -> tuple[Optional[LatencyFit], Optional[LatencyFit]]:
-        t_psi, psi, f_int, _ = (np.array(c) for c in zip(*self._psi))
+        t_psi, psi, f_int, _ = (np.array(c) for c in zip(*self._samples))
         t = np.array([r[0] for r in self._fixes])
         vel = [r[2] for r in self._fixes]
         use_velocity = sum(v is not None for v in vel) >= VELOCITY_SHARE * len(vel)
@@ -152,11 +153,11 @@ class GnssLatency:
     def corrected(self, g: GnssFix, frame: LocalFrame, p_enu: np.ndarray, v_pred_enu: np.ndarray) -> GnssFix:
         """The fix ``g`` (at ``p_enu``) moved to its time stamp (module doc); itself while no latency counts."""
         d = self.counted
-        if d is None or not self.apply or not self._psi:
+        if d is None or not self.apply or not self._samples:
             return g
         (psi_then, p_then), (psi_now, p_now) = self._at(g.t - d.latency_s), self._at(g.t)
         turn = psi_now - psi_then
-        ahead_s = max(0.0, g.t - self._psi[-1][0]) - max(0.0, g.t - d.latency_s - self._psi[-1][0])
+        ahead_s = max(0.0, g.t - self._samples[-1][0]) - max(0.0, g.t - d.latency_s - self._samples[-1][0])
         lat, lon, alt = frame.enu_to_lla(p_enu + (p_now - p_then) + v_pred_enu * ahead_s)
         vel = g.vel_ned_mps
         if vel is not None:
@@ -171,8 +172,8 @@ class GnssLatency:
         """``(psi, P)`` at ``t``, linear between samples, held past either end (a fix may be stamped after the
         newest sample: the chord's part beyond it is the prediction's velocity times the time); searched from the
         newest (``t`` is at most a second back)."""
-        later = self._psi[-1]
-        for earlier in reversed(self._psi):
+        later = self._samples[-1]
+        for earlier in reversed(self._samples):
             if earlier[0] <= t:
                 w = (t - earlier[0]) / (later[0] - earlier[0]) if later[0] > earlier[0] else 1.0
                 return earlier[1] + (later[1] - earlier[1]) * w, earlier[3] + (later[3] - earlier[3]) * w
