@@ -71,9 +71,9 @@ class GnssLatency:
     def interrupt(self) -> None:
         """The IMU's velocity starts again (a re-initialisation): what was collected is dropped, the latency
         kept (it is the receiver's)."""
-        self._samples: deque = deque()  # (t, psi_rad, F_enu_h (2,), P_enu (3,))
+        self._samples: deque = deque()  # (t, psi_rad, P_enu (3,), F_e, F_n)
         self._psi_int_now = 0.0
-        self._f_int_now = np.zeros(2)  # the horizontal specific force, integrated
+        self._f_int_now = (0.0, 0.0)  # the horizontal specific force, integrated (floats: the fit stacks them)
         self._p_int_now = np.zeros(3)  # the prediction's velocity, integrated
         self._fixes: deque = deque()  # (t, p_enu, v_enu or None)
 
@@ -83,9 +83,10 @@ class GnssLatency:
         velocity, held over the ``dt`` that ends at ``t`` (the Navigator calls it only where the latency is
         measured: ``enabled``)."""
         self._psi_int_now += omega_up_radps * dt
-        self._f_int_now = self._f_int_now + f_enu_h_mps2 * dt
+        self._f_int_now = (self._f_int_now[0] + float(f_enu_h_mps2[0]) * dt,
+                           self._f_int_now[1] + float(f_enu_h_mps2[1]) * dt)
         self._p_int_now = self._p_int_now + v_enu_mps * dt
-        self._samples.append((t, self._psi_int_now, self._f_int_now, self._p_int_now))
+        self._samples.append((t, self._psi_int_now, self._p_int_now, *self._f_int_now))
         while self._samples[0][0] < t - self.window_s - 2.0:
             self._samples.popleft()
 
@@ -109,7 +110,9 @@ class GnssLatency:
         return self._report(seen and not confirmed)
 
     def _measure(self) -> tuple[Optional[LatencyFit], Optional[LatencyFit]]:
-        t_psi, psi, f_int, _ = (np.array(c) for c in zip(*self._samples))
+        n = len(self._samples)
+        t_psi, psi = (np.fromiter((s[k] for s in self._samples), float, n) for k in (0, 1))
+        f_int = np.column_stack([np.fromiter((s[k] for s in self._samples), float, n) for k in (3, 4)])
         t = np.array([r[0] for r in self._fixes])
         vel = [r[2] for r in self._fixes]
         use_velocity = sum(v is not None for v in vel) >= VELOCITY_SHARE * len(vel)
@@ -176,9 +179,9 @@ class GnssLatency:
         for earlier in reversed(self._samples):
             if earlier[0] <= t:
                 w = (t - earlier[0]) / (later[0] - earlier[0]) if later[0] > earlier[0] else 1.0
-                return earlier[1] + (later[1] - earlier[1]) * w, earlier[3] + (later[3] - earlier[3]) * w
+                return earlier[1] + (later[1] - earlier[1]) * w, earlier[2] + (later[2] - earlier[2]) * w
             later = earlier
-        return later[1], later[3]
+        return later[1], later[2]
 
     @property
     def figures(self) -> dict:

@@ -145,16 +145,17 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     dchi = np.angle(np.exp(1j * (chi[j] - chi[i])))  # a course through west crosses +-pi
     w2, span = (0.5 * (speed[i] + speed[j])) ** 2, b - a
 
-    def cost(d: float) -> float:
+    def costs(d: np.ndarray) -> np.ndarray:
+        d = d[:, None]  # a row of residuals per latency tried
         e = np.angle(np.exp(1j * (dchi - (np.interp(b - d, t_i, psi) - np.interp(a - d, t_i, psi)))))
-        bias = float(np.sum(w2 * e * span) / np.sum(w2 * span ** 2))
-        return float(np.mean(w2 * (e - bias * span) ** 2))
+        bias = np.sum(w2 * e * span, axis=1) / np.sum(w2 * span ** 2)
+        return np.mean(w2 * (e - bias[:, None] * span) ** 2, axis=1)
 
     def sensitivity(d: float) -> np.ndarray:
         w = np.sqrt(w2)
         return _without(w * (_rate(b - d, t_i, psi) - _rate(a - d, t_i, psi)), w * span)[:, None]
 
-    return _grid_minimum(cost, sensitivity, float(np.mean(w2 * dchi ** 2)))
+    return _grid_minimum(costs, sensitivity, float(np.mean(w2 * dchi ** 2)))
 
 
 def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f_int_enu_h: np.ndarray,
@@ -178,29 +179,30 @@ def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f
     a, b = t[i], t[j]
     dv, span = v[j] - v[i], (b - a)[:, None]
 
-    def cost(d: float) -> float:
-        e = dv - np.column_stack([np.interp(b - d, t_i, F[:, k]) - np.interp(a - d, t_i, F[:, k]) for k in (0, 1)])
-        bias = np.sum(e * span, axis=0) / np.sum(span ** 2)
-        return float(np.mean(np.sum((e - bias * span) ** 2, axis=1)))
+    def costs(d: np.ndarray) -> np.ndarray:
+        d = d[:, None]  # a (pairs x 2) block of residuals per latency tried
+        e = dv - np.stack([np.interp(b - d, t_i, F[:, k]) - np.interp(a - d, t_i, F[:, k]) for k in (0, 1)], axis=2)
+        bias = np.sum(e * span, axis=1) / np.sum(span ** 2)
+        return np.mean(np.sum((e - bias[:, None, :] * span) ** 2, axis=2), axis=1)
 
     def sensitivity(d: float) -> np.ndarray:
         return np.column_stack([_without(_rate(b - d, t_i, F[:, k]) - _rate(a - d, t_i, F[:, k]), span[:, 0])
                                 for k in (0, 1)])
 
-    return _grid_minimum(cost, sensitivity, float(np.mean(np.sum(dv ** 2, axis=1))))
+    return _grid_minimum(costs, sensitivity, float(np.mean(np.sum(dv ** 2, axis=1))))
 
 
-def _grid_minimum(cost, sensitivity, signal: float) -> Optional[LatencyFit]:
-    """The latency where the mean ``cost`` over the pairs is least: on the grid, then the parabola through its
-    neighbours; its standard error from the residuals' ``sensitivity`` to it there (n x m, module doc);
-    ``signal`` the mean square the residuals are measured against (its share explained). None on the grid's
-    edge."""
-    c = np.array([cost(d) for d in GRID_S])
+def _grid_minimum(costs, sensitivity, signal: float) -> Optional[LatencyFit]:
+    """The latency where the mean cost over the pairs is least (``costs``: at each latency of an array): on the
+    grid, then the parabola through its neighbours; its standard error from the residuals' ``sensitivity`` to it
+    there (n x m, module doc); ``signal`` the mean square the residuals are measured against (its share
+    explained). None on the grid's edge."""
+    c = costs(GRID_S)
     k = int(np.argmin(c))
     if k == 0 or k == len(GRID_S) - 1:
         return None
     d0 = float(GRID_S[k]) + parabola_offset(c[k - 1], c[k], c[k + 1], GRID_S[1] - GRID_S[0])
-    c0 = cost(d0)
+    c0 = float(costs(np.array([d0]))[0])
     J = sensitivity(d0)
     information = float(np.sum(J ** 2))
     se = math.sqrt(c0 / (J.shape[1] * information)) if information > 0 else math.inf
