@@ -54,12 +54,14 @@ def test_kitti_step_denial_and_clean_run():
     the 3-sigma ellipse holds the truth at >= 99 % of the fixes (the issue's "done when" items that hold).
     Meaconing (fixes 2 s late) is kept out for its whole window, within the same bound, and so is a receiver
     frozen from 300 s, and one frozen from 200 s while the car is slow (its displacement never passed the gate
-    against the dead reckoning's covariance: re-admitted and followed, 185 m; now told by the repeated fix). (Each attack's runs stop 31 s after its end: every figure asserted is then final.)"""
+    against the dead reckoning's covariance: re-admitted and followed, 185 m; now told by the repeated fix). (Each
+    attack's runs stop 31 s after its end: every figure asserted is then final. The EKF baseline, asserted
+    nowhere here, is left out: a quarter of the test's time.)"""
     from navfuse.bench.kitti import run_kitti_spoof
 
     out = run_kitti_spoof(["step:start=200,dur=30,north=50", "denial:start=200,dur=60",
                            "delay:start=200,dur=60,lag=2", "freeze:start=300,dur=30", "freeze:start=200,dur=30"],
-                          horizon_s=31.0)
+                          horizon_s=31.0, ekf=False)
     assert out["false_rejection_rate"] <= 0.01, out["false_rejection_rate"]
     assert out["clean_online_rmse_m"] <= 1.1 * out["clean_online_rmse_no_monitor_m"], out
     d = out["attacks"][1]

@@ -194,11 +194,12 @@ def _example_arrays(ds):
 
 
 def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress=None,
-                    horizon_s: Optional[float] = None) -> dict:
+                    horizon_s: Optional[float] = None, ekf: bool = True) -> dict:
     """``bench kitti --spoof SPEC ...``: each attack scored with every estimator (:mod:`navfuse.bench.spoof`).
 
     ``gate_nis``: the EKF baseline's gate, by default the monitor's (chi-square 2 dof at 1e-4).
     ``horizon_s``: each attack's runs stop this long after its end (None: the whole drive).
+    ``ekf``: whether the EKF baseline runs too.
     """
     ds = read_kitti()
     if gate_nis is None:
@@ -217,7 +218,7 @@ def run_kitti_spoof(specs: list[str], gate_nis: Optional[float] = None, progress
     out.update(clean_run(ds, make_nav, truth))
     out["attacks"] = []
     for spec in specs:
-        out["attacks"].append(run_attack(ds, spec, make_nav, make_ekf, truth, horizon_s))
+        out["attacks"].append(run_attack(ds, spec, make_nav, make_ekf if ekf else None, truth, horizon_s))
         if progress is not None:
             progress(out["attacks"][-1])
     return out

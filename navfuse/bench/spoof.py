@@ -24,7 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -170,11 +170,13 @@ def detection(events: list[dict], attack: Attack, start_t: float, end_t: float):
     return min(hits) if hits else None
 
 
-def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix], horizon_s: Optional[float] = None) -> dict:
+def run_attack(ds, spec: str, make_nav, make_ekf: Optional[Callable], truth: list[GnssFix],
+               horizon_s: Optional[float] = None) -> dict:
     """One attack scenario, every estimator, in this process.
 
     ``horizon_s``: each run stops this long after the attack's end (the estimators are causal, so every figure
-    up to there is the whole drive's); None: the whole drive. Figures past the horizon are then None."""
+    up to there is the whole drive's); None: the whole drive. Figures past the horizon are then None.
+    ``make_ekf`` None: no EKF baseline."""
     attack = parse_spec(spec)
     t0 = ds.stream_start()
     start_t, end_t = t0 + attack.start_s, t0 + attack.end_s
@@ -199,10 +201,11 @@ def run_attack(ds, spec: str, make_nav, make_ekf, truth: list[GnssFix], horizon_
     naive = make_nav(False)
     base["naive"] = window_figures(trace_online(naive, apply_attacks(stream(), [attack], t0), truth, ds.frame),
                                    start_t, end_t)
-    ekf = make_ekf()
-    base["ekf_gate_reset"] = window_figures(trace_online(ekf, apply_attacks(stream(), [attack], t0), truth, ds.frame),
-                                            start_t, end_t)
-    base["ekf_gate_reset"]["resets"] = sum(1 for e in ekf.events if e["kind"] == "gnss_reset")
+    if make_ekf is not None:
+        ekf = make_ekf()
+        base["ekf_gate_reset"] = window_figures(
+            trace_online(ekf, apply_attacks(stream(), [attack], t0), truth, ds.frame), start_t, end_t)
+        base["ekf_gate_reset"]["resets"] = sum(1 for e in ekf.events if e["kind"] == "gnss_reset")
     out["baselines"] = base
     return out
 
