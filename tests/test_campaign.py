@@ -118,10 +118,11 @@ def e2e(tmp_path_factory):
                             '[[inputs.simulated]]\nname = "bad"\nconfig = { duration_s = 45, vehicle = "boat" }\n'
                             f'[scenarios]\nspoof = ["clean", "step:start=20,dur=20,north=50"]\n')
     c = load_campaign(spec)
-    # Run again from scratch: the bundled log and the damaged one (the same keys as theirs in the first); KITTI
-    # and the simulated flight are left out of it for time (their replays' determinism has its own tests).
+    # Run again from scratch: the bundled log and the damaged one, clean (the same keys as theirs in the first);
+    # KITTI, the simulated flight and the step are left out of it for time (replays' determinism, attacked ones
+    # too, has its own tests).
     c_again = load_campaign(_write(tmp_path, spec.read_text().replace("kitti = true\n", "").split(
-        "[[inputs.simulated]]")[0] + "[scenarios]" + spec.read_text().split("[scenarios]")[1], "again.toml"))
+        "[[inputs.simulated]]")[0] + '[scenarios]\nspoof = ["clean"]\n', "again.toml"))
     out, again = tmp_path / "out", tmp_path / "again"
     seen = []
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local Ray for the three campaigns
@@ -185,16 +186,16 @@ def test_a_campaign_on_a_real_local_ray_with_a_failure_and_a_resume(e2e):
 
 
 def test_the_same_spec_twice_gives_the_same_table(e2e):
-    """Run again from scratch (the logs' runs of the campaign, fixture e2e), the rows are those of the first
-    run but for the timing and memory columns and where the run directories went."""
+    """Run again from scratch (the logs' clean runs of the campaign, fixture e2e), the rows are those of the
+    first run but for the timing and memory columns and where the run directories went."""
     def table(out):
         rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
         return {r["key"]: {k: v for k, v in r.items() if k not in ("wall_s", "rss_mb", "run_dir")} for r in rows}
 
     first, second = table(e2e["out"]), table(e2e["again"])
-    assert len(first) == 10 and len(second) == 4
+    assert len(first) == 10 and len(second) == 2
     assert {k: first[k] for k in second} == second
-    assert sum(r["status"] == "ok" for r in second.values()) == 2  # the bundled log's two runs, compared whole
+    assert sum(r["status"] == "ok" for r in second.values()) == 1  # the bundled log's clean run, compared whole
 
 
 def test_the_campaign_page_draws_in_chromium(e2e):

@@ -1,4 +1,5 @@
 """The reader on real logs recorded by others, and on real logs damaged at random."""
+import itertools
 import math
 import struct
 from collections import Counter
@@ -13,6 +14,17 @@ from navfuse.io.inspect import summarize
 from navfuse.io.logs import LogError, LogReader
 from navfuse.io.logs.validate import screen
 from navfuse.types import AttitudeRef, BaroSample, GnssFix, ImuSample, Truth
+
+HORIZON_S = 31.0  # an attack's runs stop this long after its end: every figure asserted is then final (causal)
+
+
+def _attacked(case, attack):
+    """The log's stream under ``attack``, cut ``HORIZON_S`` after the attack's end."""
+    from navfuse.gnss.attacks import apply_attacks
+
+    t0 = case.ds.stream_start()
+    t_stop = t0 + attack.end_s + HORIZON_S
+    return itertools.takewhile(lambda r: r.t <= t_stop, apply_attacks(case.ds.stream(), [attack], t0))
 
 
 def test_px4log_summary():
@@ -220,12 +232,12 @@ def test_sitl_denial_is_covered_and_the_gnss_comes_back():
     GNSS is re-admitted when it returns (before issue 20 it was locked out: 661 m off 30 s after, sigma 10x short)."""
     from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import trace_online, window_figures
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
+    from navfuse.gnss.attacks import parse_spec
 
     case = log_case(SITL_TLOG)
     attack, t0 = parse_spec("denial:start=78.3,dur=60"), case.ds.stream_start()
     nav = case.make_nav(True)
-    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    tr = trace_online(nav, _attacked(case, attack), case.truth, case.ds.frame)
     fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
     assert fig["error_30s_after_end_m"] < 1.0
     assert fig["contained_3sigma_in_window"] >= 0.6
@@ -240,12 +252,12 @@ def test_a_sitl_ramp_caught_early_is_kept_out_for_its_whole_length():
     back in once the dead reckoning's covariance covered the offset, and followed to 240 m)."""
     from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import dr_max_error, trace_online, window_figures
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
+    from navfuse.gnss.attacks import parse_spec
 
     case = log_case(SITL_TLOG)
     attack, t0 = parse_spec("ramp:start=60,dur=120,rate=2"), case.ds.stream_start()
     nav = case.make_nav(True)
-    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    tr = trace_online(nav, _attacked(case, attack), case.truth, case.ds.frame)
     fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
     bound = dr_max_error(case.ds, attack, case.make_nav(False), case.truth)
     assert any(e["kind"] == "gnss_carry_off" for e in nav.events)
@@ -266,7 +278,7 @@ def test_a_slow_sitl_carry_off_is_caught_against_the_innovations_the_log_measure
     from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import trace_online, window_figures
     from navfuse.fusion.config import NavigatorConfig
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
+    from navfuse.gnss.attacks import parse_spec
 
     def cfg():
         c = NavigatorConfig()
@@ -276,7 +288,7 @@ def test_a_slow_sitl_carry_off_is_caught_against_the_innovations_the_log_measure
     case = log_case(SITL_TLOG, cfg)
     attack, t0 = parse_spec("ramp:start=43,dur=120,rate=0.5,bearing=45"), case.ds.stream_start()
     nav = case.make_nav(True)
-    tr = trace_online(nav, apply_attacks(case.ds.stream(), [attack], t0), case.truth, case.ds.frame)
+    tr = trace_online(nav, _attacked(case, attack), case.truth, case.ds.frame)
     fig = window_figures(tr, t0 + attack.start_s, t0 + attack.end_s)
     caught = [e["t"] - t0 - attack.start_s for e in nav.events if e["kind"] == "spoof_suspected"
               and e["t"] >= t0 + attack.start_s]
@@ -300,14 +312,14 @@ def test_a_sitl_carry_off_whose_way_the_dead_reckoning_drifts_is_kept_out_to_its
     fused before it was caught), and the line's end, a jump back, lets the GNSS back within 30 s."""
     from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import trace_online, window_figures
-    from navfuse.gnss.attacks import apply_attacks, parse_spec
+    from navfuse.gnss.attacks import parse_spec
 
     case = log_case(SITL_TLOG)
     attack, t0 = parse_spec("ramp:start=43,dur=120,rate=1,bearing=45"), case.ds.stream_start()
     start, end = t0 + attack.start_s, t0 + attack.end_s
     nav = case.make_nav(True)
     innovations = []
-    stream = apply_attacks(case.ds.stream(), [attack], t0)
+    stream = _attacked(case, attack)
     tr = trace_online(nav, (innovations.extend(nav.innovations) or nav.innovations.clear() or r for r in stream),
                       case.truth, case.ds.frame)
     fig = window_figures(tr, start, end)
@@ -340,17 +352,26 @@ def test_px4log_step_readmitted_then_its_end_too():
     assert fig["error_30s_after_end_m"] <= 10.0
 
 
+@pytest.fixture(scope="module")
+def px4log_clean():
+    """The px4log's case and its clean run's trace, monitor on (the glitch tests' reference, run once)."""
+    from navfuse.bench.integrity import log_case
+    from navfuse.bench.spoof import trace_online
+
+    case = log_case(BUNDLED_PX4LOG)
+    return case, trace_online(case.make_nav(True), case.ds.stream(), case.truth, case.ds.frame)
+
+
 @pytest.mark.parametrize("glitch_s", [0.0, 1.6, 2.0])
-def test_a_barometer_glitch_on_the_px4log_moves_nothing(glitch_s):
+def test_a_barometer_glitch_on_the_px4log_moves_nothing(glitch_s, px4log_clean):
     """One barometer sample (0 s: the first in the window only), or 1.6 s of them, reading 0 m (about 200 m below
     the vehicle) 30 s into the real px4log: left out by the barometer's gate, no spoof declared, the error within
     2x the clean run's (issue 25; before the gate: spoof declared, 174 fixes rejected, 1.7 km off)."""
     import dataclasses
 
-    from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import trace_online, window_figures
 
-    case = log_case(BUNDLED_PX4LOG)
+    case, clean_trace = px4log_clean
     t0 = case.ds.stream_start()
     a, b = t0 + 30.0, t0 + 30.0 + max(glitch_s, 1e-3)
 
@@ -364,7 +385,7 @@ def test_a_barometer_glitch_on_the_px4log_moves_nothing(glitch_s):
 
     nav = case.make_nav(True)
     bad = window_figures(trace_online(nav, glitched(case.ds.stream()), case.truth, case.ds.frame), a, b)
-    clean = window_figures(trace_online(case.make_nav(True), case.ds.stream(), case.truth, case.ds.frame), a, b)
+    clean = window_figures(clean_trace, a, b)
     kinds = [e["kind"] for e in nav.events]
     assert "spoof_confirmed" not in kinds and "baro_rejected" in kinds
     assert bad["max_error_after_end_m"] <= 2.0 * clean["max_error_after_end_m"]
