@@ -186,11 +186,18 @@ def slalom():
     return list(iter_records(sc, sc, 120.0, 200, 5, 0.5, frame=FRAME, seed=5)), sc
 
 
-def test_the_navigator_takes_a_late_receivers_latency_out(slalom):
+@pytest.fixture(scope="module")
+def late_slalom(slalom):
+    """The slalom's fixes 0.3 s late, and the Navigator's run on them without the latency fit (``_navigate``)."""
     recs, sc = slalom
     late = _late(recs, 0.3)
+    return late, _navigate(late, sc, False)
+
+
+def test_the_navigator_takes_a_late_receivers_latency_out(slalom, late_slalom):
+    sc = slalom[1]
+    late, (err_off, nees_off, none) = late_slalom
     err_on, nees_on, events = _navigate(late, sc, True)
-    err_off, nees_off, none = _navigate(late, sc, False)
     # The first fits are refused: the accelerometer, rotated to ENU by an attitude the late fixes pull, reads them
     # near on time at first (gnss_latency's module doc); the gyro's reading counts once the two clocks agree.
     assert not none and events and events[-1]["gnss_latency_taken_out"]
@@ -227,11 +234,10 @@ def test_a_heading_that_leads_the_course_is_not_taken_for_latency():
     np.testing.assert_array_equal(err_on, err_off)
 
 
-def test_without_latency_apply_the_latency_is_reported_and_the_fixes_left(slalom):
-    recs, sc = slalom
-    late = _late(recs, 0.3)
+def test_without_latency_apply_the_latency_is_reported_and_the_fixes_left(slalom, late_slalom):
+    sc = slalom[1]
+    late, (err_off, _, _) = late_slalom
     err_default, _, events = _navigate(late, sc, True, apply=False)
-    err_off, _, _ = _navigate(late, sc, False)
     counted = [e for e in events if e["gnss_latency_counted"]]
     assert counted and "not taken out" in counted[0]["detail"] and not counted[0]["gnss_latency_taken_out"]
     assert abs(events[-1]["gnss_latency_s"] - 0.3) <= 3.0 * events[-1]["gnss_latency_se_s"] + 0.005

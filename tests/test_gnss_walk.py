@@ -17,7 +17,10 @@ from navfuse.types import GnssFix
 
 
 def walked(t, p, v, trusted=None, tau_s=60.0, window_s=240.0):
-    w = SharedWalk(window_s, 2.0, 8.0, tau_s, every=1)
+    # A reading is its window's whenever it is taken: with every fix trusted, one at the last fix is the same as
+    # one at each (and the Gauss-Markov test's 12 draws take 1 s, not 25); a fix held out leaves the count short,
+    # so then at each.
+    w = SharedWalk(window_s, 2.0, 8.0, tau_s, every=1 if trusted is not None else len(t))
     for k in range(len(t)):
         w.add(t[k], p[k], v[k], True if trusted is None else trusted[k])
     return w
