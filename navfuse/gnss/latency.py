@@ -119,13 +119,15 @@ def span_pairs(t_s: np.ndarray, max_step_s: float, span_s: float = SPAN_S) -> tu
 
 
 def _usable_pairs(t: np.ndarray, speed: np.ndarray, t_imu: np.ndarray, max_step_s: float,
-                  min_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+                  min_speed_mps: float) -> Optional[tuple[np.ndarray, np.ndarray]]:
     """The span pairs both at speeds above ``min_speed_mps`` whose spans stay inside the IMU's at every latency
-    tried."""
+    tried; None with fewer than 4 samples, 2 IMU samples or 3 such pairs (nothing to fit)."""
+    if len(t) < 4 or len(t_imu) < 2:
+        return None
     i, j = span_pairs(t, max_step_s)
     ok = ((speed[i] > min_speed_mps) & (speed[j] > min_speed_mps)
           & (t[i] - GRID_S[-1] >= t_imu[0]) & (t[j] - GRID_S[0] <= t_imu[-1]))
-    return i[ok], j[ok]
+    return (i[ok], j[ok]) if ok.sum() >= 3 else None
 
 
 def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad: np.ndarray, positions: bool,
@@ -136,11 +138,10 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
     nothing is observable)."""
     t, chi, speed = courses(t_fix, x_enu, positions, max_step_s)
     t_i, psi = np.asarray(t_imu, float), np.asarray(psi_rad, float)
-    if len(t) < 4 or len(t_i) < 2:
+    pairs = _usable_pairs(t, speed, t_i, max_step_s, min_speed_mps)
+    if pairs is None:
         return None
-    i, j = _usable_pairs(t, speed, t_i, max_step_s, min_speed_mps)
-    if len(i) < 3:
-        return None
+    i, j = pairs
     a, b = t[i], t[j]
     dchi = np.angle(np.exp(1j * (chi[j] - chi[i])))  # a course through west crosses +-pi
     w2, span = (0.5 * (speed[i] + speed[j])) ** 2, b - a
@@ -171,11 +172,10 @@ def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f
     change the accelerometer explains."""
     t, v = velocities(t_fix, x_enu, positions, max_step_s)
     t_i, F = np.asarray(t_imu, float), np.asarray(f_int_enu_h, float)
-    if len(t) < 4 or len(t_i) < 2:
+    pairs = _usable_pairs(t, np.hypot(v[:, 0], v[:, 1]), t_i, max_step_s, min_speed_mps)
+    if pairs is None:
         return None
-    i, j = _usable_pairs(t, np.hypot(v[:, 0], v[:, 1]), t_i, max_step_s, min_speed_mps)
-    if len(i) < 3:
-        return None
+    i, j = pairs
     a, b = t[i], t[j]
     dv, span = v[j] - v[i], (b - a)[:, None]
 
