@@ -99,6 +99,22 @@ def test_the_accelerometer_times_the_velocity_not_the_heading(late_s):
         assert clocks_agree(gyro, accel, 0.9, 0.1) == (lead_s == 0.0)
 
 
+def test_the_grid_costed_in_blocks_is_the_grid_costed_at_once(monkeypatch):
+    # The grid's costs are taken in blocks of GRID_CELLS latencies x pairs (bounded memory at any fix rate):
+    # each latency's cost is its own, so blocks of one latency, of a few or all at once give the same fits, to the bit.
+    import navfuse.gnss.latency as L
+
+    t_imu, psi, t_fix, p, v = _yaw_and_fixes(Slalom(), 0.15)
+    f_int = np.array([Slalom().velocity_n(t)[:2] for t in t_imu])
+    fits = []
+    for cells in (10 ** 9, 7 * 500, 1):
+        monkeypatch.setattr(L, "GRID_CELLS", cells)
+        fits.append((latency_fit(t_fix, v, t_imu, psi, False, 1.5, 2.0),
+                     accel_latency_fit(t_fix, v, t_imu, f_int, False, 1.5, 2.0)))
+    assert fits[0][0] is not None and fits[0][1] is not None
+    assert fits[1] == fits[0] and fits[2] == fits[0]
+
+
 def _fit(d, se=0.01, explained=0.99):
     return LatencyFit(d, se, 100, 0.1, explained)
 

@@ -72,6 +72,7 @@ import numpy as np
 GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, 0.01), 6)  # the latencies tried
 RATE_SPAN_S = 0.05  # the rates in the standard error are central differences over this either side
 SPAN_S = 1.0  # the course's change is taken over at least this long (module doc)
+GRID_CELLS = 250_000  # latencies x pairs costed at once: a few MB a temporary at any fix rate
 
 
 class LatencyFit(NamedTuple):
@@ -156,7 +157,7 @@ def latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, psi_rad
         w = np.sqrt(w2)
         return _without(w * (_rate(b - d, t_i, psi) - _rate(a - d, t_i, psi)), w * span)[:, None]
 
-    return _grid_minimum(costs, sensitivity, float(np.mean(w2 * dchi ** 2)))
+    return _grid_minimum(costs, sensitivity, float(np.mean(w2 * dchi ** 2)), len(a))
 
 
 def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f_int_enu_h: np.ndarray,
@@ -189,15 +190,17 @@ def accel_latency_fit(t_fix: np.ndarray, x_enu: np.ndarray, t_imu: np.ndarray, f
         return np.column_stack([_without(_rate(b - d, t_i, F[:, k]) - _rate(a - d, t_i, F[:, k]), span[:, 0])
                                 for k in (0, 1)])
 
-    return _grid_minimum(costs, sensitivity, float(np.mean(np.sum(dv ** 2, axis=1))))
+    return _grid_minimum(costs, sensitivity, float(np.mean(np.sum(dv ** 2, axis=1))), len(a))
 
 
-def _grid_minimum(costs, sensitivity, signal: float) -> Optional[LatencyFit]:
-    """The latency where the mean cost over the pairs is least (``costs``: at each latency of an array): on the
-    grid, then the parabola through its neighbours; its standard error from the residuals' ``sensitivity`` to it
-    there (n x m, module doc); ``signal`` the mean square the residuals are measured against (its share
-    explained). None on the grid's edge."""
-    c = costs(GRID_S)
+def _grid_minimum(costs, sensitivity, signal: float, n_pairs: int) -> Optional[LatencyFit]:
+    """The latency where the mean cost over the ``n_pairs`` pairs is least (``costs``: at each latency of an
+    array, each independently of the others, so the grid is costed in blocks of ``GRID_CELLS``): on the grid,
+    then the parabola through its neighbours; its standard error from the residuals' ``sensitivity`` to it there
+    (n x m, module doc); ``signal`` the mean square the residuals are measured against (its share explained).
+    None on the grid's edge."""
+    rows = max(1, GRID_CELLS // max(n_pairs, 1))
+    c = np.concatenate([costs(GRID_S[k:k + rows]) for k in range(0, len(GRID_S), rows)])
     k = int(np.argmin(c))
     if k == 0 or k == len(GRID_S) - 1:
         return None
