@@ -1,5 +1,4 @@
 """The reader on real logs recorded by others, and on real logs damaged at random."""
-import itertools
 import math
 import struct
 from collections import Counter
@@ -20,11 +19,11 @@ HORIZON_S = 31.0  # an attack's runs stop this long after its end: every figure 
 
 def _attacked(case, attack):
     """The log's stream under ``attack``, cut ``HORIZON_S`` after the attack's end."""
+    from navfuse.bench.spoof import until
     from navfuse.gnss.attacks import apply_attacks
 
     t0 = case.ds.stream_start()
-    t_stop = t0 + attack.end_s + HORIZON_S
-    return itertools.takewhile(lambda r: r.t <= t_stop, apply_attacks(case.ds.stream(), [attack], t0))
+    return until(apply_attacks(case.ds.stream(), [attack], t0), t0 + attack.end_s + HORIZON_S)
 
 
 def test_px4log_summary():

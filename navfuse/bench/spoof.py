@@ -153,13 +153,19 @@ def window_figures(trace: Trace, start_t: float, end_t: float) -> dict:
     }
 
 
+def until(records, t_stop: float):
+    """``records`` up to and including ``t_stop`` (an attack's horizon: the estimators are causal, so every figure
+    up to there is the whole stream's)."""
+    return itertools.takewhile(lambda rec: rec.t <= t_stop, records)
+
+
 def dr_max_error(ds, attack: Attack, estimator, truth: list[GnssFix]) -> Optional[float]:
     """The dead-reckoning bound of ``attack``: ``estimator``'s (the monitor off) largest error over its window
     with the GNSS denied there; the run stops at the window's end (causal: nothing after it counts)."""
     t0 = ds.stream_start()
     end_t = t0 + attack.end_s
     denial = parse_spec(f"denial:start={attack.start_s},dur={attack.dur_s}")
-    stream = itertools.takewhile(lambda rec: rec.t <= end_t, apply_attacks(ds.stream(), [denial], t0))
+    stream = until(apply_attacks(ds.stream(), [denial], t0), end_t)
     return window_figures(trace_online(estimator, stream, truth, ds.frame), t0 + attack.start_s,
                           end_t)["max_error_in_window_m"]
 
@@ -182,9 +188,8 @@ def run_attack(ds, spec: str, make_nav, make_ekf: Optional[Callable], truth: lis
     start_t, end_t = t0 + attack.start_s, t0 + attack.end_s
     t_stop = math.inf if horizon_s is None else end_t + horizon_s
 
-
     def stream():  # the drive, cut at the horizon
-        return itertools.takewhile(lambda rec: rec.t <= t_stop, ds.stream())
+        return until(ds.stream(), t_stop)
 
     out: dict = {"spec": spec, "start_s": attack.start_s, "end_s": attack.end_s}
     nav = make_nav(True)
