@@ -226,6 +226,34 @@ def test_navigator_survives_damaged_real_logs(tmp_path_factory, data):
 
 
 @pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
+def test_a_simulators_log_is_scored_against_the_simulators_truth():
+    """The benches' truth for the SITL tlog is SIMSTATE, not its own receiver, whose fixes are the simulator's
+    track 0.074 s late (the latency fit's reading): 0.15 m RMS off SIMSTATE at their stamps, under 3 cm once
+    moved back by it. A log without a simulator's truth is scored against its clean fixes."""
+    from navfuse.bench.integrity import log_case
+
+    case = log_case(SITL_TLOG)
+    assert case.truth_source == "SIMSTATE" and len(case.truth) > len(case.fixes) > 1000
+    frame = case.ds.frame
+    t = np.array([r.t for r in case.truth])
+    p = frame.lla_to_enu([r.lat_deg for r in case.truth], [r.lon_deg for r in case.truth],
+                         [r.alt_m for r in case.truth])
+    assert np.all(np.isfinite(p))  # SIMSTATE's missing heights are the origin's
+    tf = np.array([g.t for g in case.fixes])
+    q = frame.lla_to_enu([g.lat_deg for g in case.fixes], [g.lon_deg for g in case.fixes],
+                         [g.alt_m for g in case.fixes])
+    inside = (tf > t[0] + 1.0) & (tf < t[-1] - 1.0)
+
+    def rms_off(lag_s):
+        d = [np.interp(tf[inside] - lag_s, t, p[:, k]) - q[inside, k] for k in (0, 1)]
+        return float(np.sqrt(np.mean(d[0] ** 2 + d[1] ** 2)))
+
+    assert rms_off(0.0) > 0.1 and rms_off(0.074) < 0.03
+    px4 = log_case(BUNDLED_PX4LOG)
+    assert px4.truth_source == "the clean GNSS" and px4.truth is px4.fixes
+
+
+@pytest.mark.skipif(not SITL_TLOG.is_file(), reason="shared SITL log not present")
 def test_sitl_denial_is_covered_and_the_gnss_comes_back():
     """A 60 s denial on the 10 Hz SITL telemetry log: the dead reckoning's 3-sigma holds most of the truth, and the
     GNSS is re-admitted when it returns (before issue 20 it was locked out: 661 m off 30 s after, sigma 10x short)."""

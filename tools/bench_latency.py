@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -32,7 +31,6 @@ from navfuse.bench.spoof import trace_online  # noqa: E402
 from navfuse.bench.kitti import kitti_config  # noqa: E402
 from navfuse.fusion.config import NavigatorConfig  # noqa: E402
 from navfuse.fusion.navigator import Navigator  # noqa: E402
-from navfuse.types import Truth  # noqa: E402
 
 SITL = ROOT.parent / "shared" / "data" / "logs" / "arducopter_sitl_autotest.tlog"
 SCORED_AFTER_S = 60.0
@@ -40,15 +38,12 @@ CHI2_2_99 = 9.2103
 
 
 def _inputs():
-    """``(name, case, config, truth)``: KITTI against its own fixes, the SITL tlog against SIMSTATE (its heights
-    are unknown: the origin's, which moves the horizontal by nothing that matters)."""
+    """``(name, case, config, truth)``: KITTI against its own fixes, the SITL tlog against SIMSTATE (the case's
+    truth: :func:`navfuse.bench.integrity.log_truth`)."""
     k = kitti_case()
     yield "kitti", k, kitti_config, k.truth
     s = log_case(SITL)
-    alt0 = s.ds.frame.alt0_m
-    truth = [dataclasses.replace(r, alt_m=alt0 if not math.isfinite(r.alt_m) else r.alt_m)
-             for r in s.ds.records if isinstance(r, Truth)]
-    yield "arducopter_sitl_autotest.tlog", s, NavigatorConfig, truth
+    yield "arducopter_sitl_autotest.tlog", s, NavigatorConfig, s.truth
 
 
 def run(case, config_of, truth, late_s: float, latency: bool) -> dict:

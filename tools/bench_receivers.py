@@ -3,7 +3,8 @@ integrity monitor still quiet on honest GNSS it did not see?
 
     python tools/bench_receivers.py [--logs ../shared/data/logs] [--variants A,B] [--seeds N] [--no-kitti] [--json OUT]
 
-Variants (each a transform of the input's stream; the truth stays the recorded fixes):
+Variants (each a transform of the input's stream; the truth stays the input's: the simulator's where the log
+carries it, else the recorded fixes, :func:`navfuse.bench.integrity.log_truth`):
 
 * ``white1.5``, ``white2``, ``white3``: white noise added so that the receiver's error is that many times its
   claimed ``h_acc`` (the ``overclaim`` scenario of :mod:`navfuse.gnss.attacks`; quality kept);
@@ -19,7 +20,7 @@ short log's RMSE ratio moves by more than the rule's 10 % between draws).
 
 Per run the clean rules of ``navfuse bench integrity``: no ``spoof_confirmed``, <= 0.5 % of the fixes
 rejected, RMSE with the monitor <= 1.1 x without (:func:`navfuse.bench.spoof.clean_run`); beside them, not a
-rule, how often the recorded fix lies inside the prediction's 99 % ellipse (its 2-D NEES), monitor on and off.
+rule, how often the truth lies inside the prediction's 99 % ellipse (its 2-D NEES), monitor on and off.
 """
 from __future__ import annotations
 

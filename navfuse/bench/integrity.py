@@ -2,12 +2,15 @@
 
 Inputs (:func:`corpus`): every log in a directory that :class:`~navfuse.io.logs.LogReader`
 can navigate (a log it refuses is listed with its reason), KITTI from the
-gtsam wheel, and the quadrotor paths with RTK truth. Truth is each input's
-clean GNSS track (the log's own receiver before any attack is applied; KITTI's
-OXTS; the quadrotor's synthesised fixes around its RTK truth), so one rule
-scores every input: the horizontal error of the online prediction at each
-clean fix time, *before* that fix is given, and its 3-sigma containment
-(:mod:`navfuse.bench.spoof`).
+gtsam wheel, and the quadrotor paths with RTK truth. Truth is the simulator's
+own where the log carries it (ArduPilot's SIMSTATE, PX4's ground-truth topics:
+:func:`log_truth`), else the input's clean GNSS track (the log's own receiver
+before any attack is applied; KITTI's OXTS; the quadrotor's synthesised fixes
+around its RTK truth). A receiver's own fixes, taken as truth, hide what it
+gets wrong (the SITL tlog's are 0.074 s late: its RMSE against them is 0.13 m,
+against SIMSTATE 0.08 m). One rule scores every input: the horizontal error of
+the online prediction at each truth time, *before* the record at that time is
+given, and its 3-sigma containment (:mod:`navfuse.bench.spoof`).
 
 Scenarios (:func:`scenarios`): clean; a 50 m step; carry-off ramps at 0.5, 1
 and 2 m/s; a freeze; a 2 s meaconing delay; a 60 s denial. Each is placed
@@ -38,7 +41,7 @@ believes the claim convicts them (:mod:`navfuse.gnss.accuracy`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -56,7 +59,7 @@ from navfuse.io.datasets import read_kitti, read_quadrotor
 from navfuse.io.logs import read_log
 from navfuse.io.logs.base import LogError
 from navfuse.stats import chi2_threshold
-from navfuse.types import GnssFix, ImuSample
+from navfuse.types import GnssFix, ImuSample, Truth
 
 # (family, spec template with {start} and {dur}, nominal duration s)
 FAMILIES = (
@@ -113,7 +116,9 @@ class AttackedRecords:
 
 @dataclass
 class Case:
-    """One input: its records, its truth, how to make each estimator, its extra scenarios."""
+    """One input: its records, its truth, how to make each estimator, its extra scenarios. ``fixes``: its clean
+    GNSS fixes (None: ``truth`` is them), which place the scenarios and tell whether the receiver claims an
+    accuracy; ``truth_source`` says what the truth is."""
 
     name: str
     ds: object
@@ -122,6 +127,12 @@ class Case:
     make_ekf: Callable[[], object]
     extra_specs: tuple = ()
     families: Optional[tuple] = None  # None: every family
+    fixes: Optional[list] = None
+    truth_source: str = "the clean GNSS"
+
+    def __post_init__(self):
+        if self.fixes is None:
+            self.fixes = self.truth
 
 
 def usable_fix(g) -> bool:
@@ -142,17 +153,29 @@ def _makers(cfg_of: Callable[[], NavigatorConfig], frame: LocalFrame):
     return make_nav, make_ekf
 
 
+def log_truth(records: list, frame: LocalFrame) -> list[Truth]:
+    """The log's own truth records (a simulator's: ArduPilot's SIMSTATE, PX4's ground truth), an unknown height
+    (SIMSTATE has none) at the frame's origin's: only the horizontal is scored, and a height ``dh`` off moves it
+    by about ``dh / R`` times the distance from the origin (under a millimetre on the shared logs). Empty where
+    the log carries none."""
+    return [r if math.isfinite(r.alt_m) else replace(r, alt_m=frame.alt0_m) for r in records if isinstance(r, Truth)]
+
+
 def log_case(path: Path, cfg_of: Callable[[], NavigatorConfig] = NavigatorConfig) -> Case:
-    """A log as a Case (its clean GNSS as truth); LogError if it cannot be read or navigated."""
+    """A log as a Case (its own truth if it carries one, else its clean GNSS: :func:`log_truth`); LogError if it
+    cannot be read or navigated."""
     records, _ = read_log(str(path))
-    truth = [r for r in records if usable_fix(r)]
+    fixes = [r for r in records if usable_fix(r)]
     imu = [r for r in records if isinstance(r, ImuSample)]
-    if not truth or not imu:
-        raise LogError(str(path), "no usable GNSS fix" if not truth else "no IMU samples")
-    frame = LocalFrame(truth[0].lat_deg, truth[0].lon_deg, truth[0].alt_m)
+    if not fixes or not imu:
+        raise LogError(str(path), "no usable GNSS fix" if not fixes else "no IMU samples")
+    frame = LocalFrame(fixes[0].lat_deg, fixes[0].lon_deg, fixes[0].alt_m)
     make_nav, make_ekf = _makers(cfg_of, frame)
     extra = ("ramp:start=60,dur=120,rate=2",) if "sitl" in path.name and path.suffix == ".tlog" else ()
-    return Case(path.name, LogRecords(path.name, records, frame, imu), truth, make_nav, make_ekf, extra)
+    truth = log_truth(records, frame)
+    source = ", ".join(sorted({r.source for r in truth})) if truth else "the clean GNSS"
+    return Case(path.name, LogRecords(path.name, records, frame, imu), truth or fixes, make_nav, make_ekf, extra,
+                fixes=fixes, truth_source=source)
 
 
 def kitti_case() -> Case:
@@ -193,7 +216,7 @@ def scenarios(case: Case, t_first_out: float) -> list[tuple[str, str]]:
     """``(family, spec)`` of every scenario for ``case``: each family after the clean run's first output
     (``t_first_out``, s from the stream's start), shortened to fit with :data:`AFTER_S` to spare where it can."""
     ds = case.ds
-    span = case.truth[-1].t - ds.stream_start()
+    span = case.fixes[-1].t - ds.stream_start()
     onset = t_first_out + max(10.0, 0.1 * (span - t_first_out))
     room = span - onset
     out = []
@@ -251,7 +274,7 @@ def verdicts(family: str, fig: dict) -> dict:
 def overclaim_run(case: Case) -> Optional[dict]:
     """The clean rules with the receiver short of its claim (``OVERCLAIM``), scored against its own fixes as
     recorded; None where its fixes claim no accuracy (KITTI's OXTS)."""
-    if not any(g.h_acc_m for g in case.truth[:100]):
+    if not any(g.h_acc_m for g in case.fixes[:100]):
         return None
     fig = clean_run(AttackedRecords(case.ds, [parse_spec(OVERCLAIM)]), case.make_nav, case.truth)
     fig.pop("first_scored_t", None)
@@ -266,7 +289,8 @@ def run_case(case: Case, progress=None) -> dict:
     t0 = case.ds.stream_start()
     t_first = (clean.pop("first_scored_t") or t0) - t0  # the clean run's first prediction, s from the start
     clean["verdicts"] = verdicts("clean", clean)
-    out = {"input": case.name, "first_output_s": round(t_first, 2), "clean": clean, "scenarios": []}
+    out = {"input": case.name, "truth": case.truth_source, "first_output_s": round(t_first, 2), "clean": clean,
+           "scenarios": []}
     if progress is not None:
         progress(case.name, "clean", clean)
     over = overclaim_run(case)
@@ -318,8 +342,9 @@ def table(result: dict) -> str:
     for r in result["cases"]:
         c = r["clean"]
         bad = [k for k, ok in c["verdicts"].items() if not ok]
+        truth = "" if r.get("truth", "the clean GNSS") == "the clean GNSS" else f"; truth {r['truth']}"
         rows.append(f"| {r['input']} | clean (rejected {c['false_rejections']}/{c['fixes_judged']}, RMSE "
-                    f"{f(c['clean_online_rmse_m'], 2)} vs {f(c['clean_online_rmse_no_monitor_m'], 2)} off) "
+                    f"{f(c['clean_online_rmse_m'], 2)} vs {f(c['clean_online_rmse_no_monitor_m'], 2)} off{truth}) "
                     f"| | | | | | | | {', '.join(bad)} |")
         o = r.get("overclaim")
         if o is not None:
