@@ -34,8 +34,11 @@ class ErrorTrack:
         dt = ref.t - sol.t
         if dt < -0.05 or dt > 0.5:
             return
-        p_ref = frame.lla_to_enu(ref.lat_deg, ref.lon_deg, ref.alt_m if math.isfinite(ref.alt_m) else 0.0)
         p = sol.p_enu + sol.v_enu * dt
+        # A reference without heights (SIMSTATE) is put at the estimate's: a point's east and north move with
+        # its height by h / R of its distance from the origin (a height of 0 m put SITL's truth up to 1.8 cm off).
+        alt = ref.alt_m if math.isfinite(ref.alt_m) else frame.alt0_m + float(p[2])
+        p_ref = frame.lla_to_enu(ref.lat_deg, ref.lon_deg, alt)
         self.source = ref.source
         self.t.append(ref.t)
         self.err_h.append(float(np.hypot(*(p - p_ref)[:2])))
