@@ -258,3 +258,26 @@ def test_without_latency_apply_the_latency_is_reported_and_the_fixes_left(slalom
     assert counted and "not taken out" in counted[0]["detail"] and not counted[0]["gnss_latency_taken_out"]
     assert abs(events[-1]["gnss_latency_s"] - 0.3) <= 3.0 * events[-1]["gnss_latency_se_s"] + 0.005
     np.testing.assert_array_equal(err_default, err_off)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 3.0), st.floats(-1e3, 1e3)), min_size=1, max_size=300),
+       st.floats(0.5, 20.0))
+def test_the_sample_rows_keep_what_a_deque_would(steps, window_s):
+    """The latency's sample store (one array, rows dropped from the front, the room doubled or reused when full)
+    holds exactly the rows a deque appended and popped at the same times would."""
+    from collections import deque
+
+    from navfuse.fusion.gnss_latency import SampleRows
+
+    rows, model, t = SampleRows(3, capacity=4), deque(), 0.0
+    for dt, x in steps:
+        t += dt + 1e-3
+        row = (t, x, -x)
+        rows.append(row)
+        model.append(row)
+        rows.drop_before(t - window_s)
+        while model[0][0] < t - window_s:
+            model.popleft()
+        assert len(rows) == len(model)
+    assert np.array_equal(rows.rows, np.array(model))

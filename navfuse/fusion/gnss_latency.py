@@ -71,7 +71,7 @@ class GnssLatency:
     def interrupt(self) -> None:
         """The IMU's velocity starts again (a re-initialisation): what was collected is dropped, the latency
         kept (it is the receiver's)."""
-        self._samples: deque = deque()  # (t, psi_rad, P_enu (3,), F_e, F_n)
+        self._samples = SampleRows(7)  # t, psi_rad, P_enu (3), F_e, F_n
         self._psi_int_now = 0.0
         self._f_int_now = (0.0, 0.0)  # the horizontal specific force, integrated (floats: the fit stacks them)
         self._p_int_now = np.zeros(3)  # the prediction's velocity, integrated
@@ -86,9 +86,9 @@ class GnssLatency:
         self._f_int_now = (self._f_int_now[0] + float(f_enu_h_mps2[0]) * dt,
                            self._f_int_now[1] + float(f_enu_h_mps2[1]) * dt)
         self._p_int_now = self._p_int_now + v_enu_mps * dt
-        self._samples.append((t, self._psi_int_now, self._p_int_now, *self._f_int_now))
-        while self._samples[0][0] < t - self.window_s - 2.0:
-            self._samples.popleft()
+        p = self._p_int_now
+        self._samples.append((t, self._psi_int_now, p[0], p[1], p[2], *self._f_int_now))
+        self._samples.drop_before(t - self.window_s - 2.0)
 
     def fix(self, t: float, p_enu: np.ndarray, g: GnssFix) -> Optional[str]:
         """A trusted fix, as the receiver gave it; an event's detail when the latency taken out changes."""
@@ -110,9 +110,8 @@ class GnssLatency:
         return self._report(seen and not confirmed)
 
     def _measure(self) -> tuple[Optional[LatencyFit], Optional[LatencyFit]]:
-        n = len(self._samples)
-        t_psi, psi = (np.fromiter((s[k] for s in self._samples), float, n) for k in (0, 1))
-        f_int = np.column_stack([np.fromiter((s[k] for s in self._samples), float, n) for k in (3, 4)])
+        a = self._samples.rows
+        t_psi, psi, f_int = a[:, 0].copy(), a[:, 1].copy(), a[:, 5:7].copy()
         t = np.array([r[0] for r in self._fixes])
         vel = [r[2] for r in self._fixes]
         use_velocity = sum(v is not None for v in vel) >= VELOCITY_SHARE * len(vel)
@@ -160,7 +159,8 @@ class GnssLatency:
             return g
         (psi_then, p_then), (psi_now, p_now) = self._at(g.t - d.latency_s), self._at(g.t)
         turn = psi_now - psi_then
-        ahead_s = max(0.0, g.t - self._samples[-1][0]) - max(0.0, g.t - d.latency_s - self._samples[-1][0])
+        t_newest = float(self._samples.rows[-1, 0])
+        ahead_s = max(0.0, g.t - t_newest) - max(0.0, g.t - d.latency_s - t_newest)
         lat, lon, alt = frame.enu_to_lla(p_enu + (p_now - p_then) + v_pred_enu * ahead_s)
         vel = g.vel_ned_mps
         if vel is not None:
@@ -173,15 +173,14 @@ class GnssLatency:
 
     def _at(self, t: float) -> tuple[float, np.ndarray]:
         """``(psi, P)`` at ``t``, linear between samples, held past either end (a fix may be stamped after the
-        newest sample: the chord's part beyond it is the prediction's velocity times the time); searched from the
-        newest (``t`` is at most a second back)."""
-        later = self._samples[-1]
-        for earlier in reversed(self._samples):
-            if earlier[0] <= t:
-                w = (t - earlier[0]) / (later[0] - earlier[0]) if later[0] > earlier[0] else 1.0
-                return earlier[1] + (later[1] - earlier[1]) * w, earlier[2] + (later[2] - earlier[2]) * w
-            later = earlier
-        return later[1], later[2]
+        newest sample: the chord's part beyond it is the prediction's velocity times the time)."""
+        a = self._samples.rows
+        k = int(np.searchsorted(a[:, 0], t, side="right")) - 1  # the newest sample at or before t
+        if k < 0:
+            return a[0, 1], a[0, 2:5]
+        earlier, later = a[k], a[min(k + 1, len(a) - 1)]
+        w = (t - earlier[0]) / (later[0] - earlier[0]) if later[0] > earlier[0] else 1.0
+        return earlier[1] + (later[1] - earlier[1]) * w, earlier[2:5] + (later[2:5] - earlier[2:5]) * w
 
     @property
     def figures(self) -> dict:
@@ -193,6 +192,37 @@ class GnssLatency:
                 "gnss_latency_pairs": f.pairs, "gnss_latency_counted": self.counted is not None,
                 **_accel_figures(self.accel_fit),
                 "gnss_latency_taken_out": self.counted is not None and self.apply}
+
+
+class SampleRows:
+    """Rows of ``width`` floats, appended at the end and dropped from the front, in one array: a fit reads the
+    window's columns as slices (a deque of tuples was copied through Python at every fit, 30 000 samples of a
+    100 Hz IMU's 300 s). ``rows`` is a view, oldest first."""
+
+    def __init__(self, width: int, capacity: int = 1024):
+        self._a = np.empty((capacity, width))
+        self._lo = self._hi = 0
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self._a[self._lo:self._hi]
+
+    def append(self, row: tuple) -> None:
+        if self._hi == len(self._a):  # full: the rows kept move to the front, into twice the room if they need it
+            n = len(self)
+            a = np.empty((2 * len(self._a), self._a.shape[1])) if 2 * n > len(self._a) else self._a
+            a[:n] = self._a[self._lo:self._hi]
+            self._a, self._lo, self._hi = a, 0, n
+        self._a[self._hi] = row
+        self._hi += 1
+
+    def drop_before(self, t: float) -> None:
+        """The rows whose first column is under ``t`` go (the times increase)."""
+        while self._lo < self._hi and self._a[self._lo, 0] < t:
+            self._lo += 1
 
 
 def _accel_figures(f: Optional[LatencyFit]) -> dict:
