@@ -472,12 +472,12 @@ def solution_at(t: float, prop: Propagator, kf, frame: LocalFrame, gnss_state, i
     Position and covariance in geodetic form are derived when first read."""
     st = prop.predict(kf)
     p = np.asarray(st.position())
-    R_kf, P_kf, snap = kf.state.attitude().matrix(), kf.P, prop.snapshot()
+    state_kf, P_kf, snap = kf.state, kf.P, prop.snapshot()
     if dp is not None:
         p = p + dp
 
     def derive():
-        P = propagate_covariance(R_kf, P_kf, snap)
+        P = propagate_covariance(state_kf.attitude().matrix(), P_kf, snap)
         if dp is not None:
             P[3:6, 3:6] += np.outer(dp, dp)
         return frame.enu_to_lla(p), with_inherited(P, inherited_m2, copy=False)

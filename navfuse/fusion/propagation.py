@@ -129,6 +129,8 @@ class Propagator:
         self.gyro_bias = np.zeros(3)
         self.dynamics = cfg.noise_fit.dynamics
         self._diffs = SampleDifferences()
+        self._changes = 0  # in-place changes of ``pim`` (with the pim itself, predict's cache key)
+        self._predicted: Optional[tuple] = None  # (pim, _changes, state, bias, NavState)
 
     def clear(self) -> None:
         """Nothing integrated (a re-initialisation); the noise parameters stay."""
@@ -160,6 +162,7 @@ class Propagator:
         t0 = self.t_integrated
         if t > t0:
             self.pim.integrateMeasurement(acc, gyr, t - t0)
+            self._changes += 1
             self.t_integrated = t
 
     def note_rate(self, t: float, accel_mps2: np.ndarray, gyro_radps: np.ndarray) -> None:
@@ -185,6 +188,7 @@ class Propagator:
         self._diffs.restart()
         if rate_noise <= 0.0 and dyn == (0, 0):
             self.pim.resetIntegrationAndSetBias(bias)
+            self._changes += 1
             return
         level = 0
         if rate_noise > 0.0:
@@ -201,8 +205,14 @@ class Propagator:
         self.pim = gtsam.PreintegratedCombinedMeasurements(self._rate_params[key], bias)
 
     def predict(self, kf):
-        """The ``NavState`` now, from keyframe ``kf``."""
-        return self.pim.predict(kf.state, kf.bias)
+        """The ``NavState`` now, from keyframe ``kf``; worked out once per integrated state and keyframe (the
+        output, the latency's attitude and the monitor's track each ask for it at a sample)."""
+        c = self._predicted
+        if c is not None and c[0] is self.pim and c[1] == self._changes and c[2] is kf.state and c[3] is kf.bias:
+            return c[4]
+        st = self.pim.predict(kf.state, kf.bias)
+        self._predicted = (self.pim, self._changes, kf.state, kf.bias, st)
+        return st
 
     def snapshot(self) -> tuple:
         return snapshot_of(self.pim)
