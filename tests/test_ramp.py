@@ -44,3 +44,31 @@ def test_a_curved_error_widens_the_slope():
     line = fit_ramp(t, [np.array([ti, 0.0]) for ti in t], [0.01] * len(t), np.zeros((2, 2)))
     bent = fit_ramp(t, [np.array([ti + 0.5 * ti**2, 0.0]) for ti in t], [0.01] * len(t), np.zeros((2, 2)))
     assert bent.P_rate[0, 0] > 20 * line.P_rate[0, 0]  # 85x here: residuals of 3.7 m against 0.1 m of noise
+
+
+def test_a_shared_error_that_wanders_slowly_tells_the_slope_better_than_independent_fixes():
+    """A receiver whose 0.3 m error is all shared, Gauss-Markov over 60 s (the SITL tlog's, 0 % white), 5 s of 5 Hz
+    fixes. With no carry-off the slope's NIS with the measured split stays a chi-square's or under (mean <= 2, none
+    over the gate: the floor is no optimist under its own model); a 0.5 m/s carry-off against a 0.09 m/s velocity
+    sigma stands over the gate in most draws, where fixes taken as independent at the ends keep it under."""
+    import math
+
+    rng = np.random.default_rng(5)
+    t, sig, tau = np.arange(0.0, 5.0, 0.2), 0.3, 60.0
+    rho = math.exp(-0.2 / tau)
+    var, P_v = [sig**2] * len(t), np.eye(2) * 0.09**2
+    quiet, split, whole = [], [], []
+    for _ in range(300):
+        e = np.empty((len(t), 2))
+        e[0] = rng.normal(0.0, sig, 2)
+        for k in range(1, len(t)):
+            e[k] = rho * e[k - 1] + rng.normal(0.0, sig * math.sqrt(1 - rho**2), 2)
+        quiet.append(fit_ramp(t, list(e), var, np.zeros((2, 2)), 0.0, tau).nis_rate)
+        ramp = list(e + np.outer(t, [0.5 / math.sqrt(2)] * 2))
+        split.append(fit_ramp(t, ramp, var, P_v, 0.0, tau).nis_rate)
+        whole.append(fit_ramp(t, ramp, var, P_v).nis_rate)
+    assert np.mean(quiet) <= 2.0 and max(quiet) < GATE
+    assert np.median(split) > GATE > np.median(whole)
+    # measured all white, the floor is the two independent fixes' as before
+    line = [np.array([0.5 * ti, 0.0]) for ti in t]
+    assert fit_ramp(t, line, var, P_v, 1.0, tau).P_rate[0, 0] == fit_ramp(t, line, var, P_v).P_rate[0, 0]

@@ -300,8 +300,10 @@ def test_a_slow_sitl_carry_off_is_caught_against_the_innovations_the_log_measure
     consecutive fixes (the log's split: 0 % white), so against the receiver's whole sigma its per-fix pull is
     invisible (largest NIS 3.0, the gate 18.4) and the estimate follows it (``measured_test`` off: never
     detected, 60 m off at the end, 76 m 30 s after). Against the covariance the log's clean fixes measured
-    (integrity.py, "Measured S") it is caught within 5 s of its onset (2.8 s measured), and 30 s after its end
-    the estimate is within 1 m of the clean GNSS."""
+    (integrity.py, "Measured S") it is caught within 5 s of its onset (2.2 s measured), its rate stands out
+    against a slope the shared error cannot make (ramp.py) so it is kept out to its end (before, let back in 13 s
+    later and followed to 60 m, the truth inside the 3-sigma 0.13 of the window), and 30 s after its end the
+    estimate is within 1 m of the truth (SIMSTATE)."""
     from navfuse.bench.integrity import log_case
     from navfuse.bench.spoof import trace_online, window_figures
     from navfuse.fusion.config import NavigatorConfig
@@ -321,6 +323,8 @@ def test_a_slow_sitl_carry_off_is_caught_against_the_innovations_the_log_measure
               and e["t"] >= t0 + attack.start_s]
     if measured:
         assert caught and caught[0] <= 5.0, caught
+        assert any(e["kind"] == "gnss_carry_off" for e in nav.events)
+        assert fig["contained_3sigma_in_window"] >= 0.9 and fig["max_error_in_window_m"] <= 0.7 * 60.0, fig
         assert fig["error_30s_after_end_m"] <= 1.0, fig
     else:  # the defect this answers
         assert not caught or caught[0] > attack.dur_s, caught

@@ -411,7 +411,7 @@ class IntegrityMonitor(FaultJudgement):
             # The GNSS may have jumped back to the truth after fooling us: do not lock out.
             self.faults = tuple(f for f in self.faults if f.kind == "ramp" and t - self.t_jump <= c.ramp_memory_s)
         if self.state in (GnssState.SUSPECT, GnssState.REJECTED) and P_vel_en is not None:
-            self._remember_ramp(t, P_vel_en)
+            self._remember_ramp(t, P_vel_en, measured.f if measured is not None and c.measured_test else 1.0)
         persists = self._persisting(t, nu, S, nis, p_pred_en, sigma_h_m, P_vel_en) \
             if self.state != GnssState.TRUSTED else None
         motion, stale = self._motion_nis(t, nu, p_pred_en, sigma_h_m, P_vel_en) or (None, False)
@@ -509,9 +509,10 @@ class IntegrityMonitor(FaultJudgement):
             f"the receiver repeats its fix while its own velocity moves it {np.hypot(*self.stale.D):.2f} m in "
             f"{self.stale.T:.1f} s (NIS {x:.1f} > gate {self.gate:.1f}): frozen")
 
-    def _remember_ramp(self, t: float, P_vel_en: np.ndarray) -> None:
+    def _remember_ramp(self, t: float, P_vel_en: np.ndarray, white_fraction: float) -> None:
         """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
-        velocity error (:mod:`navfuse.gnss.ramp`), joins the remembered faults: once, fitted while ``jump_memory_s``
+        velocity error (:mod:`navfuse.gnss.ramp`; ``white_fraction`` the receiver's measured ``f``, 1 before it is
+        measured), joins the remembered faults: once, fitted while ``jump_memory_s``
         lasts, kept for ``ramp_memory_s``; not after a jump (the jump's own memory covers the episode), and only
         against a clean dead reckoning: the episode opened right after a clean fix, or the estimate was rolled back
         to before it. An estimate the GNSS had been pulling for a while dead-reckons with the pull in its velocity,
@@ -521,7 +522,7 @@ class IntegrityMonitor(FaultJudgement):
                 or not self.episode):
             return
         ts, nus, variances = zip(*self.episode)
-        fit = fit_ramp(ts, nus, variances, P_vel_en)
+        fit = fit_ramp(ts, nus, variances, P_vel_en, white_fraction, self.cfg.shared_tau_s)
         if fit is None or fit.nis_rate <= self.gate:
             return
         self.faults += (Fault("ramp", offset_en=fit.offset_en, rate_enps=fit.rate_enps, t_ref=fit.t_ref),)

@@ -18,9 +18,20 @@ are uncorrelated:
 
 The slope's variance is ``1 / sum w_k dt_k^2`` scaled by the residuals'
 chi-square per degree of freedom where that exceeds one (a curved dead
-reckoning error is no line), and never below ``2 var_min / T^2`` (``T`` the
-span): consecutive fixes share their errors (a receiver's slow wander), so the
-slope is known no better than from two independent fixes at the ends.
+reckoning error is no line), and never below what two fixes at the ends give,
+``T`` apart (the span): consecutive fixes share their errors (a receiver's slow
+wander), so more fixes between them tell the slope no better. Of a fix's
+variance ``var`` the white share ``f`` differs between the ends whole, and the
+shared part, Gauss-Markov with correlation time ``tau`` (the monitor's
+``shared_tau_s``, the same model as its measured test's), by
+``2 (1 - f) var (1 - exp(-T / tau))``:
+
+    var_b >= 2 var_min (f + (1 - f) (1 - exp(-T / tau))) / T^2.
+
+Unmeasured (``f = 1``) that is two independent fixes. The SITL tlog's receiver
+(0 % white) wanders 0.3 m over minutes, not over the few seconds a ramp is
+told in: taken as independent, its 0.5 m/s carry-off stood at rate NIS 18.0
+against the gate's 18.4 and was let back in and followed to 60 m.
 
 The dead reckoning itself drifts at the rate of its velocity error, so the
 rate is a fault only when it is *significant* against both:
@@ -35,6 +46,7 @@ as well as the line's extrapolation.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -61,10 +73,10 @@ class RampFit:
 
 
 def fit_ramp(t_s: Sequence[float], nu_en: Sequence[np.ndarray], var_m2: Sequence[float],
-             P_v_en: np.ndarray) -> Optional[RampFit]:
-    """The line of the module doc through the innovations ``nu_en`` at ``t_s`` (variances ``var_m2``), with
-    ``NIS_b`` against the velocity covariance ``P_v_en``; None for fewer than ``MIN_FIXES`` fixes or a span
-    under ``MIN_SPAN_S``."""
+             P_v_en: np.ndarray, white_fraction: float = 1.0, tau_s: float = math.inf) -> Optional[RampFit]:
+    """The line of the module doc through the innovations ``nu_en`` at ``t_s`` (variances ``var_m2``, of which
+    ``white_fraction`` white and the rest shared with correlation time ``tau_s``), with ``NIS_b`` against the
+    velocity covariance ``P_v_en``; None for fewer than ``MIN_FIXES`` fixes or a span under ``MIN_SPAN_S``."""
     t = np.asarray(t_s, float)
     if len(t) < MIN_FIXES or t[-1] - t[0] < MIN_SPAN_S:
         return None
@@ -79,7 +91,9 @@ def fit_ramp(t_s: Sequence[float], nu_en: Sequence[np.ndarray], var_m2: Sequence
     resid = nu - a - np.outer(dt, b)
     chi2_dof = float(np.sum(w[:, None] * resid ** 2)) / (2 * (len(t) - 2)) if len(t) > 2 else 1.0
     span = float(t[-1] - t[0])
-    var_b = max(max(1.0, chi2_dof) / sxx, 2.0 * float(var.min()) / span ** 2)
+    f = min(max(white_fraction, 0.0), 1.0)
+    ends = f + (1.0 - f) * -math.expm1(-span / tau_s)  # of var: what differs between fixes T apart
+    var_b = max(max(1.0, chi2_dof) / sxx, 2.0 * float(var.min()) * ends / span ** 2)
     P_b = var_b * np.eye(2)
     return RampFit(t_ref, a, b, P_b, nis_of(b, P_b + np.asarray(P_v_en, float)[:2, :2]))
 
