@@ -272,8 +272,8 @@ def verdicts(family: str, fig: dict) -> dict:
 
 
 def overclaim_run(case: Case) -> Optional[dict]:
-    """The clean rules with the receiver short of its claim (``OVERCLAIM``), scored against its own fixes as
-    recorded; None where its fixes claim no accuracy (KITTI's OXTS)."""
+    """The clean rules with the receiver short of its claim (``OVERCLAIM``), scored against the case's truth (its
+    clean fixes as recorded, or the simulator's); None where its fixes claim no accuracy (KITTI's OXTS)."""
     if not any(g.h_acc_m for g in case.fixes[:100]):
         return None
     fig = clean_run(AttackedRecords(case.ds, [parse_spec(OVERCLAIM)]), case.make_nav, case.truth)

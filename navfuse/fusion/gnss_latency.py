@@ -177,7 +177,7 @@ class GnssLatency:
         a = self._samples.rows
         k = int(np.searchsorted(a[:, 0], t, side="right")) - 1  # the newest sample at or before t
         if k < 0:
-            return a[0, 1], a[0, 2:5]
+            return a[0, 1], a[0, 2:5].copy()  # not a view: the rows move when the store is full
         earlier, later = a[k], a[min(k + 1, len(a) - 1)]
         w = (t - earlier[0]) / (later[0] - earlier[0]) if later[0] > earlier[0] else 1.0
         return earlier[1] + (later[1] - earlier[1]) * w, earlier[2:5] + (later[2:5] - earlier[2:5]) * w
