@@ -13,6 +13,9 @@ carries it, else the recorded fixes, :func:`navfuse.bench.integrity.log_truth`):
 * ``slow2m_optimistic``: 2 m of Gauss-Markov error (tau 30 s) and 0.6 m white whatever the claim (the
   ``wander`` scenario of :mod:`navfuse.gnss.attacks`);
 * ``slow2m_honest``: the same with ``h_acc`` raised to cover it;
+* ``slow2m_fast``: 2 m of Gauss-Markov error over 3 s (and 0.6 m white), twenty times faster than the monitor's
+  model of a shared error (``shared_tau_s``, 60 s): where a carry-off's rate would be read against too small a
+  slope (:mod:`navfuse.gnss.ramp`); ``carry_offs`` counts the rates remembered on this honest GNSS;
 * ``gnss_1hz``: one fix a second; ``imu_half``: every other IMU sample; ``gnss_late0.2``: every fix 0.2 s late.
 
 ``--seeds N`` runs each variant that draws noise with seeds 0..N-1 (one seed is one draw of the noise: a
@@ -122,6 +125,7 @@ def _claim(r):
 
 
 WANDER_2M = "wander:start=0,dur=100000,sigma=2,tau=30,white=0.6"
+WANDER_2M_FAST = "wander:start=0,dur=100000,sigma=2,tau=3,white=0.6"
 # name -> (a scenario spec seeded with ",seed=K", a transform of the stream made from a seed, a fixed transform
 # for a variant that draws nothing): one of the three
 VARIANTS = {
@@ -132,6 +136,7 @@ VARIANTS = {
                                                    lambda r: math.sqrt(3.0) * _claim(r), seed=seed), None),
     "slow2m_optimistic": (WANDER_2M, None, None),
     "slow2m_honest": (None, lambda seed: slow_error(lambda r: 2.0, lambda r: 0.6, honest=True, seed=seed), None),
+    "slow2m_fast": (WANDER_2M_FAST, None, None),
     "gnss_1hz": (None, None, gnss_every(1.0)),
     "imu_half": (None, None, imu_every(2)),
     "gnss_late0.2": (None, None, gnss_late(0.2)),
@@ -158,10 +163,12 @@ def run_variant(case, name: str, seed: int = 0) -> dict:
     ds = Transformed(case.ds, _transform(case, name, seed))
     c = clean_run(ds, case.make_nav, case.truth)
     confirmed = sum(1 for e in c["clean_events"] if e["kind"] == "spoof_confirmed")
+    carry_offs = sum(1 for e in c["clean_events"] if e["kind"] == "gnss_carry_off")
     scaled = [e for e in c["clean_events"] if e["kind"] == "gnss_accuracy_scaled"]
     ok = (confirmed == 0 and (c["false_rejection_rate"] or 0.0) <= 0.005
           and c["clean_online_rmse_m"] <= 1.1 * c["clean_online_rmse_no_monitor_m"] + 1e-9)
     return {"input": case.name, "variant": name, "seed": seed, "ok": ok, "spoof_confirmed": confirmed,
+            "carry_offs": carry_offs,
             "rejected": c["false_rejections"], "fixes": c["fixes_judged"], "rmse_m": c["clean_online_rmse_m"],
             "rmse_monitor_off_m": c["clean_online_rmse_no_monitor_m"], "coverage99": c["clean_nees99_coverage"],
             "coverage99_monitor_off": c["clean_nees99_coverage_no_monitor"],
@@ -196,6 +203,7 @@ def main() -> int:
             r = run_variant(case, name, seed)
             rows.append(r)
             print(f"{r['input']:32s} {name:18s} {seed:2d} {'ok ' if r['ok'] else 'BAD'} confirmed {r['spoof_confirmed']} "
+                  f"carry-offs {r['carry_offs']} "
                   f"rejected {r['rejected']}/{r['fixes']} rmse {r['rmse_m']} (off {r['rmse_monitor_off_m']}) "
                   f"99% {r['coverage99']} (off {r['coverage99_monitor_off']}) "
                   f"delivered/claimed {r['accuracy_scale']:.2f} floor {r['accuracy_floor_m']:.2f} m", flush=True)
