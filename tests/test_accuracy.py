@@ -93,16 +93,28 @@ def test_the_estimates_own_error_cancels_out_of_a_step(seed, ex, ny):
 
 
 def test_no_step_across_an_untrusted_fix_a_camera_fix_or_a_gap_and_one_glitch_counts_once():
+    """Once the claim is checked, no step from a fix the monitor did not trust; before, every step counts (the
+    claim, unchecked, must not hold out the receiver it has the monitor reject); never one across a camera fix or
+    a gap."""
     acc = ReceiverAccuracy(min_values=2)
     P = np.eye(2) * 0.01
     acc.settle(0.0, np.zeros(2), 1.0, np.zeros(2), P, trusted=False)
-    acc.observe(0.2, np.array([5.0, 0.0]), 1.0, np.zeros(2), P)
-    acc.settle(0.2, np.array([5.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
-    acc.interrupt()
-    acc.observe(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P)
+    acc.observe(0.2, np.array([3.0, 0.0]), 1.0, np.zeros(2), P)  # unchecked: the untrusted fix's step counts
+    assert acc.figures["gnss_accuracy_pairs"] == 1 and acc.checked
+    scale = acc.scale
+    acc.settle(0.2, np.array([3.0, 0.0]), 1.0, np.zeros(2), P, trusted=False)
+    acc.observe(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P)  # checked: it does not
     acc.settle(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
-    acc.observe(3.0, np.array([15.0, 0.0]), 1.0, np.zeros(2), P)  # 2.6 s later: beyond max_gap_s
-    assert acc.figures["gnss_accuracy_pairs"] == 0 and acc.scale == 1.0 and not acc.checked
+    acc.interrupt()
+    acc.observe(0.6, np.array([15.0, 0.0]), 1.0, np.zeros(2), P)
+    acc.settle(0.6, np.array([15.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
+    acc.observe(3.2, np.array([20.0, 0.0]), 1.0, np.zeros(2), P)  # 2.6 s later: beyond max_gap_s
+    assert acc.figures["gnss_accuracy_pairs"] == 1 and acc.scale == scale
+    gap = ReceiverAccuracy(min_values=2)
+    gap.settle(0.0, np.zeros(2), 1.0, np.zeros(2), P, trusted=True)
+    gap.interrupt()
+    gap.observe(0.2, np.array([5.0, 0.0]), 1.0, np.zeros(2), P)
+    assert gap.figures["gnss_accuracy_pairs"] == 0 and gap.scale == 1.0 and not gap.checked
     sparse = ReceiverAccuracy()
     for k in range(1, 6):  # a receiver at 0.1 Hz: its claim cannot be checked, and is taken as it is
         sparse.settle(10.0 * (k - 1), np.zeros(2), 1.0, np.zeros(2), P, trusted=True)
