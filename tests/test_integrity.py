@@ -620,3 +620,32 @@ def test_the_measured_covariance_grows_with_the_time_out_to_the_shared_errors_wh
     base = 1.3 * (0.04 + f * s * s)
     walk = 2.0 * (1 - f) * s * s
     assert at == pytest.approx([base, base + walk * (1 - np.exp(-1.0)), base + walk])
+
+
+
+def test_a_jump_read_against_a_claim_the_steps_showed_short_is_forgotten():
+    """A 5 cm claim and a 1.5 m misfit: NIS 900, a jump against the claim. Once the receiver's steps show it
+    delivers 20 times its claim (``accuracy_rescaled``, in two steps), the same offset is within ``jump_factor``
+    times the gate of what it can do: the jump is forgotten (``gnss_jump_reread``) and the fixes are judged on "no
+    offset" alone. A 50 m step stays a jump at the rescaled sigma; a fix that claims 1 m after the 1.5 m jump (a
+    spoofer raising its h_acc) re-reads nothing; and the scale is the product of its changes, down as well as up
+    (2, 1/2, 2: twice the claim, NIS 222, still a jump)."""
+    P_small = np.eye(2) * 1e-4
+
+    def run(offset_m, ratios, sigma_after=0.05):
+        mon = IntegrityMonitor()
+        for k in range(5):
+            mon.check(float(k), np.zeros(2), P_small, 0.05)
+        mon.check(5.0, np.array([offset_m, 0.0]), P_small, 0.05)
+        assert any(f.kind == "jump" for f in mon.faults)
+        for k, r in enumerate(ratios):
+            mon.accuracy_rescaled(6.0 + k, r)
+            mon.check(6.0 + k, np.array([offset_m, 0.0]), P_small, sigma_after)
+        return mon
+
+    reread = run(1.5, [4.0, 5.0], sigma_after=1.0)
+    assert [e["kind"] for e in reread.events].count("gnss_jump_reread") == 1
+    assert not any(f.kind in ("jump", "lag") for f in reread.faults)
+    for held in (run(50.0, [4.0, 5.0], sigma_after=1.0), run(1.5, [], sigma_after=1.0), run(1.5, [2.0, 0.5, 2.0])):
+        assert not any(e["kind"] == "gnss_jump_reread" for e in held.events)
+        assert any(f.kind == "jump" for f in held.faults)

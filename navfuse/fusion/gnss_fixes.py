@@ -61,11 +61,14 @@ class GnssFixes:
         g = self._latency.corrected(raw, self.frame, p_raw, pred.v_enu)
         if g is not raw:
             p_g, claimed = self.frame.lla_to_enu(g.lat_deg, g.lon_deg, g.alt_m), gnss_sigmas(g, self.cfg)[0]
+        before = self._accuracy.sigma_m(claimed)
         scaled = self._accuracy.observe(g.t, p_g, claimed, pred.p_enu, pred.covariance[3:5, 3:5])
         sh = self._accuracy.sigma_m(claimed)
         if scaled:
             self._event(g.t, "gnss_accuracy_scaled", scaled, gnss_claimed_sigma_m=round(claimed, 3),
                         gnss_delivered_sigma_m=round(sh, 3), **self._accuracy.figures)
+        if self._monitor is not None and sh != before:
+            self._monitor.accuracy_rescaled(g.t, sh / before)
         trusted = self._judge_and_fuse(g, p_g, sh, pred)
         walked = self._inherited.track(g.t, p_g, velocity_enu(g), trusted)
         timed = self._latency.fix(raw.t, p_raw, raw) if trusted else None

@@ -78,6 +78,13 @@ the prediction has moved away from where it was at the opening. A fault that
 explains a fix worse than the best one by more than the gate is forgotten: a
 freeze's first stale fix also reads as a one-second lag, and that reading,
 kept, would hold out the truth when the receiver thaws.
+A jump is read against the receiver's sigma as then known: when the log's own steps show that it delivers more
+than was taken at the opening (:mod:`navfuse.gnss.accuracy`, :meth:`IntegrityMonitor.accuracy_rescaled`), an
+opening within ``jump_factor`` times the gate of the sigma so scaled (with the prediction's covariance at the
+opening) was no jump, and the jump and the lag tried with it are forgotten (``gnss_jump_reread``): KITTI with 2 m
+of error over 3 s against its 5 cm claim opened a "jump" of NIS 672 on its second fix, one of 1-2 m, and held the
+receiver out for 25 s on it. Only that scale re-reads it, not the sigma a later fix claims: a spoofer that raises
+its ``h_acc`` after its step does not talk the step away.
 The memory lasts ``jump_memory_s`` at most: after a carry-off that was never
 detected, the GNSS's return to the truth also looks like a jump, and
 remembering it forever would lock the GNSS out for good.
@@ -297,6 +304,7 @@ class IntegrityMonitor(FaultJudgement):
     t_moving: Optional[float] = None  # since when the GNSS, held out, has moved as the IMU does
     t_clean: float = -np.inf  # the newest fix judged trusted with nothing building up against the GNSS
     t_readmitted: float = -np.inf  # the newest re-admission (probation) from a rejection
+    jump_S_en: Optional[tuple] = None  # (the prediction's covariance, the fix's sigma) at the opening: a jump re-read
     last_fix_en: Optional[np.ndarray] = None  # the previous fix's position (a repeated fix is no evidence)
     last_nu: Optional[tuple] = None  # (t, nu_en) of the latest fix, None once the estimate moved on its own
     stale: StaleRun = field(default_factory=StaleRun)  # the current run of repeated fixes (motion.py)
@@ -428,6 +436,7 @@ class IntegrityMonitor(FaultJudgement):
         if inconsistent and self.state == GnssState.TRUSTED:
             self.faults = self._open_faults(t, nu, S, p_pred_en, jump=jumped)
             self.t_jump = t
+            self.jump_S_en = (np.asarray(P_pred_en, float)[:2, :2].copy(), float(sigma_h_m))
             self.crept = nis <= gate
             self.jumped = jumped or bool(frozen)  # told by the receiver itself at once: nothing was fused
             self.episode.clear()
@@ -508,6 +517,25 @@ class IntegrityMonitor(FaultJudgement):
         return "" if x is None or not x > self.gate else (
             f"the receiver repeats its fix while its own velocity moves it {np.hypot(*self.stale.D):.2f} m in "
             f"{self.stale.T:.1f} s (NIS {x:.1f} > gate {self.gate:.1f}): frozen")
+
+    def accuracy_rescaled(self, t: float, ratio: float) -> None:
+        """The receiver's delivered sigma was rescaled by ``ratio`` (:mod:`navfuse.gnss.accuracy`, from its own
+        steps): a remembered jump is re-read at the opening's sigma times it, and forgotten with the lag tried with
+        it when ``J^T (P_open + (ratio sigma_open)^2 I)^-1 J`` is within ``jump_factor`` times the gate (module doc,
+        "Jumps")."""
+        jump = next((f for f in self.faults if f.kind == "jump"), None)
+        if jump is None or self.jump_S_en is None or not ratio > 0.0:
+            return
+        P_open, sigma_open = self.jump_S_en[0], self.jump_S_en[1] * ratio
+        self.jump_S_en = (P_open, sigma_open)
+        x = nis_of(jump.offset_en, measured_S(P_open, sigma_open, None))
+        if x > self.cfg.jump_factor * self.gate:
+            return
+        self.faults = tuple(f for f in self.faults if f.kind not in ("jump", "lag"))
+        self._event(t, "gnss_jump_reread", f"the episode's opening, {np.hypot(*jump.offset_en):.2f} m off, is within "
+                                           f"what the receiver's {sigma_open:.2f} m could do, its sigma as "
+                                           f"its steps show it (NIS {x:.1f} <= {self.cfg.jump_factor * self.gate:.0f}): "
+                                           f"no jump, forgotten")
 
     def _remember_ramp(self, t: float, P_vel_en: np.ndarray, white_fraction: float) -> None:
         """The carry-off the episode's fixes so far show, when its rate stands out from the dead reckoning's
