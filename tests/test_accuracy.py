@@ -93,16 +93,19 @@ def test_the_estimates_own_error_cancels_out_of_a_step(seed, ex, ny):
 
 
 def test_no_step_across_an_untrusted_fix_a_camera_fix_or_a_gap_and_one_glitch_counts_once():
-    """Once the claim is checked, no step from a fix the monitor did not trust; before, every step counts (the
-    claim, unchecked, must not hold out the receiver it has the monitor reject); never one across a camera fix or
-    a gap."""
+    """No step from a fix the monitor did not trust, but in the settling after a start while the claim is
+    unchecked (the claim, unchecked, must not hold out the receiver it has the monitor reject); never one across a
+    camera fix or a gap."""
     acc = ReceiverAccuracy(min_values=2)
     P = np.eye(2) * 0.01
     acc.settle(0.0, np.zeros(2), 1.0, np.zeros(2), P, trusted=False)
-    acc.observe(0.2, np.array([3.0, 0.0]), 1.0, np.zeros(2), P)  # unchecked: the untrusted fix's step counts
+    acc.observe(0.1, np.array([3.0, 0.0]), 1.0, np.zeros(2), P)  # unchecked, but not settling: it does not count
+    assert acc.figures["gnss_accuracy_pairs"] == 0
+    acc.settle(0.1, np.zeros(2), 1.0, np.zeros(2), P, trusted=False, settling=True)
+    acc.observe(0.2, np.array([3.0, 0.0]), 1.0, np.zeros(2), P)  # settling and unchecked: it counts
     assert acc.figures["gnss_accuracy_pairs"] == 1 and acc.checked
     scale = acc.scale
-    acc.settle(0.2, np.array([3.0, 0.0]), 1.0, np.zeros(2), P, trusted=False)
+    acc.settle(0.2, np.array([3.0, 0.0]), 1.0, np.zeros(2), P, trusted=False, settling=True)
     acc.observe(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P)  # checked: it does not
     acc.settle(0.4, np.array([10.0, 0.0]), 1.0, np.zeros(2), P, trusted=True)
     acc.interrupt()

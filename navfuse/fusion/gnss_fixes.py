@@ -81,7 +81,8 @@ class GnssFixes:
             self._accuracy.interrupt()
         else:
             self._accuracy.settle(g.t, p_g, claimed, post.p_enu, post.covariance[3:5, 3:5],
-                                  self.gnss_state == GnssState.TRUSTED)
+                                  self.gnss_state == GnssState.TRUSTED,
+                                  settling=self._monitor is not None and self._monitor.settling)
 
     def _judge_and_fuse(self, g: GnssFix, p_g: np.ndarray, sh: float, pred: NavSolution) -> bool:
         """The monitor's verdict on a fix of horizontal sigma ``sh`` (the receiver's delivered sigma at its claim)

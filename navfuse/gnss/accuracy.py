@@ -46,11 +46,13 @@ than its error makes ``sum P_e`` too large and keeps ``q`` at 1 (KITTI as record
 never scaled); one less cautious than its error would read as the receiver's.
 
 **What counts.** Pairs the monitor judged trusted at both ends: a frozen receiver's steps are the vehicle's
-whole motion and a carry-off adds its rate to every step, and those episodes stay out. Until the claim has been
-checked, every pair: a claim far short of the error has the monitor reject the receiver before ``min_values``
-trusted steps are in, and the claim, never checked, then held it out (KITTI with 2 m of error over 3 s against its
-5 cm claim: out 62 s from its fifth fix, four pairs counted); the steps do not depend on what was fused, and a
-step's one jump is clipped. No pair across another
+whole motion and a carry-off adds its rate to every step, and those episodes stay out. In the settling after a
+start (the monitor's first ``settle_fixes``) and until the claim has been checked, every pair: a claim far short
+of the error has the monitor reject the receiver before ``min_values`` trusted steps are in, and the claim, never
+checked, then held it out (KITTI with 2 m of error over 3 s against its 5 cm claim: out 62 s from its fifth fix,
+four pairs counted); the steps do not depend on what was fused, and a step's one jump is clipped. Not beyond the
+settling: where camera fixes break the pairs the check can take minutes, and an attack's steps would enter it
+(a simulated flight's 2 m/s carry-off moved its figures by 3 mm). No pair across another
 measurement (a camera fix moves the estimate), a restart, a gap over ``max_gap_s``, or a repeated fix (a
 receiver whose output is faster than its solutions).
 
@@ -164,12 +166,13 @@ class ReceiverAccuracy:
         return delivered_sigma(claimed_m, self.scale, self.floor_m)
 
     def settle(self, t: float, p_fix_en: np.ndarray, s_m: float, p_post_en: np.ndarray, P_post_en: np.ndarray,
-               trusted: bool) -> None:
-        """Fix ``k`` judged (``trusted``: the monitor trusts the GNSS, or there is none) with the estimate after it:
-        the start of the next pair, if it counts (trusted, or the claim not yet checked: module doc)."""
+               trusted: bool, settling: bool = False) -> None:
+        """Fix ``k`` judged (``trusted``: the monitor trusts the GNSS, or there is none; ``settling``: in the
+        monitor's settling after a start) with the estimate after it: the start of the next pair, if it counts
+        (trusted, or settling with the claim not yet checked: module doc)."""
         self._last = (t, np.asarray(p_fix_en, float)[:2].copy(), s_m ** 2, np.asarray(p_post_en, float)[:2].copy(),
                       np.diag(np.asarray(P_post_en, float))[:2].copy()) \
-            if (trusted or not self.checked) and self.enabled else None
+            if (trusted or (settling and not self.checked)) and self.enabled else None
 
     def interrupt(self) -> None:
         """Something other than the IMU moved the estimate (a camera fix, a restart): no pair across it."""

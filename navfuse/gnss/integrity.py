@@ -378,6 +378,11 @@ class IntegrityMonitor(FaultJudgement):
         return self.state == GnssState.TRUSTED and self.g < h and self.gx < h and self.n_fix_bad == 0
 
     @property
+    def settling(self) -> bool:
+        """In the settling after the estimator's start: fixes left of its first ``settle_fixes`` (module doc)."""
+        return self.settle_left > 0
+
+    @property
     def gate(self) -> float:
         return chi2_threshold(2, self.cfg.alpha)
 
