@@ -51,8 +51,8 @@ start (the monitor's first ``settle_fixes``) and until the claim has been checke
 of the error has the monitor reject the receiver before ``min_values`` trusted steps are in, and the claim, never
 checked, then held it out (KITTI with 2 m of error over 3 s against its 5 cm claim: out 62 s from its fifth fix,
 four pairs counted); the steps do not depend on what was fused, and a step's one jump is clipped. Not beyond the
-settling: where camera fixes break the pairs the check can take minutes, and an attack's steps would enter it
-(a simulated flight's 2 m/s carry-off moved its figures by 3 mm). No pair across another
+settling: where camera fixes break the pairs the check can take minutes, and an attack's steps would enter it.
+No pair across another
 measurement (a camera fix moves the estimate), a restart, a gap over ``max_gap_s``, or a repeated fix (a
 receiver whose output is faster than its solutions).
 
