@@ -1,17 +1,27 @@
-"""Every command with each kind of bad input, as a user would type it (a subprocess each): exit 2, one line
-naming the file or option and what was expected, no traceback, within 20 s, and nothing half-written.
+"""Every command with each kind of bad input, as a user would type it: exit 2, one line naming the file or
+option and what was expected, no traceback, within 20 s, and nothing half-written.
+
+The first case of each command runs as a subprocess (``python -m navfuse.cli``: the interpreter's start, the
+module's entry, whatever a library prints to the terminal at import); the others call the same entry point
+(``navfuse.cli.main``) in this process, their output read at the file descriptors, with a 20 s alarm. The
+interpreter's start is a second or more a case: 85 subprocesses took 113 s of the suite.
 
 ``{D}`` is a folder of bad inputs (and one good run directory), ``{O}`` an empty folder the command's outputs
 would go in: it must still be empty afterwards.
 """
 from __future__ import annotations
 
+import io
 import os
+import signal
 import subprocess
 import sys
+import threading
 
 import pytest
 from conftest import BUNDLED_PX4LOG
+
+from navfuse.cli import main
 
 LOG = str(BUNDLED_PX4LOG)
 CASES = [
@@ -126,18 +136,49 @@ def bad_inputs(tmp_path_factory):
     return d
 
 
-@pytest.mark.parametrize("argv, expected", CASES, ids=[" ".join(a[:3]) + f" #{i}" for i, (a, _) in enumerate(CASES)])
-def test_bad_input_is_one_line_exit_2_and_leaves_nothing(bad_inputs, tmp_path, argv, expected):
-    out = tmp_path / "out"
-    out.mkdir()
-    args = [a.replace("{D}", str(bad_inputs)).replace("{O}", str(out)) for a in argv]
+SUBPROCESS = {i for i, (argv, _) in enumerate(CASES) if argv[0] not in {a[0] for a, _ in CASES[:i]}}
+
+
+def _as_subprocess(args: list) -> tuple:
     env = {**os.environ, "CI": "1"}
     env.pop("NAVFUSE_TOKEN", None)
     p = subprocess.run([sys.executable, "-m", "navfuse.cli", *args], capture_output=True, text=True, timeout=20,
                        stdin=subprocess.DEVNULL, env=env)
-    lines = p.stderr.strip().splitlines()
-    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
+    return p.returncode, p.stdout, p.stderr
+
+
+def _in_process(args: list, monkeypatch, capfd) -> tuple:
+    monkeypatch.setenv("CI", "1")
+    monkeypatch.delenv("NAVFUSE_TOKEN", raising=False)
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))
+    timed = threading.current_thread() is threading.main_thread()
+
+    def over(*_):
+        raise TimeoutError(f"navfuse {' '.join(args)}: still running after 20 s")
+
+    previous = signal.signal(signal.SIGALRM, over) if timed else None
+    if timed:
+        signal.alarm(20)
+    try:
+        code = main(args)
+    finally:
+        if timed:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, previous)
+    out, err = capfd.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("i", range(len(CASES)), ids=[" ".join(a[:3]) + f" #{i}" for i, (a, _) in enumerate(CASES)])
+def test_bad_input_is_one_line_exit_2_and_leaves_nothing(bad_inputs, tmp_path, monkeypatch, capfd, i):
+    argv, expected = CASES[i]
+    out = tmp_path / "out"
+    out.mkdir()
+    args = [a.replace("{D}", str(bad_inputs)).replace("{O}", str(out)) for a in argv]
+    code, stdout, stderr = _as_subprocess(args) if i in SUBPROCESS else _in_process(args, monkeypatch, capfd)
+    lines = stderr.strip().splitlines()
+    assert code == 2, (code, stderr[-2000:])
     assert len(lines) == 1 and lines[0].startswith("navfuse: error: "), lines
-    assert expected in lines[0] and "Traceback" not in p.stderr + p.stdout
+    assert expected in lines[0] and "Traceback" not in stderr + stdout
     assert list(out.iterdir()) == [], "left behind: " + ", ".join(x.name for x in out.iterdir())
     assert (bad_inputs / "afile").read_text() == "hi\n"
