@@ -649,3 +649,27 @@ def test_a_jump_read_against_a_claim_the_steps_showed_short_is_forgotten():
     for held in (run(50.0, [4.0, 5.0], sigma_after=1.0), run(1.5, [], sigma_after=1.0), run(1.5, [2.0, 0.5, 2.0])):
         assert not any(e["kind"] == "gnss_jump_reread" for e in held.events)
         assert any(f.kind == "jump" for f in held.faults)
+
+
+def test_before_the_innovations_are_measured_the_whole_sigma_is_at_least_the_receivers_walk():
+    """A receiver claiming 0.5 m whose own velocity shows a shared error of 2 m (integrity.py, "Before the
+    innovations are measured"): a 4.5 m innovation is NIS 40.5 against the claim (0.25 + 0.25 m^2 an axis: beyond
+    the gate's soft band) and 4.8 against the walk's 4 m^2 (with the prediction's 0.25). Without the walk's figure
+    three of them in a row confirm a spoof; with it none is suspected. Once the innovations are measured, their S
+    rules and the walk is not read (the measured test sees the same 40.5 as before). A 50 m step is a jump
+    against either."""
+    nu = np.array([4.5, 0.0])
+    plain = IntegrityMonitor()
+    out = [plain.check(float(i), nu, P, SIG) for i in range(4)]
+    assert out[0].nis == pytest.approx(40.5) and not any(d.use for d in out)
+    assert any(e["kind"] == "spoof_confirmed" for e in plain.events)
+    walked = IntegrityMonitor(walk_m2=4.0)
+    out = [walked.check(float(i), nu, P, SIG) for i in range(4)]
+    assert out[0].nis == pytest.approx(20.25 / 4.25) and all(d.use for d in out)
+    assert walked.state == GnssState.TRUSTED and not walked.events
+    measured = InnovationStats(1.0, 1.0, 0.0)  # all white: S = P + sigma^2, the walk unread
+    d = IntegrityMonitor(walk_m2=4.0).check(0.0, nu, P, SIG, measured=measured)
+    assert d.nis == pytest.approx(40.5) and not d.use
+    jumped = IntegrityMonitor(walk_m2=4.0)
+    jumped.check(0.0, np.array([50.0, 0.0]), P, SIG, p_pred_en=np.zeros(2))
+    assert "jump" in [f.kind for f in jumped.faults]

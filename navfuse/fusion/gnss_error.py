@@ -35,7 +35,10 @@ by the rule above. Its own velocity shows more (:mod:`navfuse.gnss.walk`: the
 track less the integrated velocity walks with ``b``); that measure ``W`` is
 carried beside ``C``, by the same rules, and the published covariance takes
 the larger, ``max(C, W)``. The monitor keeps ``C``: its tests are of fixes that
-carry the same shared error.
+carry the same shared error. Only until the innovations are measured does it
+read the walk (:attr:`InheritedGnssError.walk_variance`, the receiver's figure,
+not the carried one): its whole sigma is then at least the walk's
+(:mod:`navfuse.gnss.integrity`, "Before the innovations are measured").
 
 The same trusted fixes give the integrity monitor its measured test
 (:mod:`navfuse.gnss.integrity`, "Measured S"): ``f``, ``C`` and ``k``, the
@@ -117,6 +120,11 @@ class InheritedGnssError:
     def fix_fused(self, t: float, P_graph: float, R_fix: float) -> None:
         """An independent fix of horizontal variance ``R_fix`` fused at ``t`` where the graph's is ``P_graph``."""
         self._set(t, carried_after_fix(self.C, P_graph, R_fix), carried_after_fix(self.W, P_graph, R_fix))
+
+    @property
+    def walk_variance(self) -> float:
+        """The walk's figure as the receiver shows it now (m^2, each horizontal axis; 0 without a walk)."""
+        return self.walk.variance if self.walk is not None else 0.0
 
     @property
     def published(self) -> float:

@@ -93,6 +93,7 @@ class GnssFixes:
             scale, vel_scale = 1.0, 1.0
         else:
             self._monitor.cusum_armed = self._accuracy.checked
+            self._monitor.walk_m2 = self._inherited.walk_variance
             scale = self._admission.position(g, p_g, sh, pred, self._inherited.test, self._gnss_velocity_sigma(g))
             self._absorb_monitor_events(g.t, nis_against(pred, p_g, np.eye(2) * sh ** 2, slice(0, 2)))
             if scale is None:

@@ -176,6 +176,15 @@ While out, a fix that repeats the previous one to the centimetre earns no
 credit towards re-admission: a frozen receiver in a hover is consistent with
 any dead reckoning (the shared logs' honest receivers repeat a fix at most 3
 times in a row).
+
+Before the innovations are measured (the first trusted fixes of a log), a fix is tested against the receiver's
+whole sigma: the one it delivers at its claim, which its fix-to-fix steps scale (:mod:`navfuse.gnss.accuracy`),
+or, where it is larger, the shared error its own track shows against its own velocity
+(:mod:`navfuse.gnss.walk`, ``walk_m2``, set by the caller): the steps see only the white share and what of the
+shared error moves within one interval. A receiver wandering 2 m over 3 s beyond a 0.3 m claim (the SITL tlog
+made so, seed 1) was convicted 10 s after the walk had read 1.47 m, with 0.72 m delivered. Once measured, the
+innovations' own covariance rules and the walk is not read: an attack that moves the fixes but not the
+receiver's velocity reads as a walk too, so it loosens the test only over the log's first trusted fixes.
 """
 from __future__ import annotations
 
@@ -317,6 +326,9 @@ class IntegrityMonitor(FaultJudgement):
     # False until the receiver's claimed accuracy is checked against its steps (navfuse.gnss.accuracy): a CUSUM of
     # NIS against an unchecked claim has no baseline (short of it by half: 4 a fix); the gate still acts.
     cusum_armed: bool = True
+    # The variance (m^2, each axis) of the shared error the receiver's track shows against its own velocity
+    # (navfuse.gnss.walk), set by the caller: until the innovations are measured, the whole sigma is at least it.
+    walk_m2: float = 0.0
     settle_left: int = 0  # fixes left in the settling after the estimator's start (module doc)
 
     def __post_init__(self):
@@ -498,13 +510,15 @@ class IntegrityMonitor(FaultJudgement):
 
     def _test(self, t: float, nu: np.ndarray, P_pred_en: np.ndarray, sigma_h_m: float,
               p_pred_en: Optional[np.ndarray], measured: Optional[InnovationStats]) -> tuple:
-        """``(S, NIS, NIS against the whole sigma, repeated, frozen)`` of one fix (module doc, "Measured S"; ``frozen``
+        """``(S, NIS, NIS against the whole sigma, repeated, frozen)`` of one fix (module doc, "Measured S" and
+        "Before the innovations are measured"; ``frozen``
         the reason when the receiver contradicts itself, :meth:`_frozen`, else ""). A jump is one
         beyond what the receiver's whole error could do (the measured S would make every snap back of an
         undetected carry-off one, and its memory would hold the truth out); the CUSUM reads the same NIS.
         ``repeated``: the fix is the previous one to the centimetre."""
         c = self.cfg
-        S_whole = measured_S(P_pred_en, sigma_h_m, None)
+        S_whole = measured_S(P_pred_en, sigma_h_m if measured is not None else
+                             max(sigma_h_m, math.sqrt(max(self.walk_m2, 0.0))), None)
         S = S_whole if measured is None or not c.measured_test else measured_S(
             P_pred_en, sigma_h_m, measured, 0.0 if self.state in MEASURED_STATES else t - self.t_clean, c.shared_tau_s)
         nis_whole = nis_of(nu, S_whole)
